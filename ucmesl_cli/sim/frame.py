@@ -1,0 +1,70 @@
+"""What the batched simulator hands the robot each control step.
+
+The estimation stack (``ucmesl_cli.estimation``) sees only the sensor fields; the ``true_*``
+fields are ground truth kept for metrics, descriptors and plots, never for the robot's belief.
+Batch on axis 0 (B episodes); R LiDAR rays.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+# Detector modalities (Sec. 4.4), used in SensorFrame.detections[:, DET_MODALITY].
+MOD_THERMAL = 0
+MOD_ACOUSTIC = 1
+MOD_VISUAL = 2
+MOD_CO2 = 3
+MODALITY_NAMES = ("thermal", "acoustic", "visual", "co2")
+
+# Columns of SensorFrame.detections.
+DET_BATCH = 0       # episode index in the batch
+DET_MODALITY = 1    # MOD_*
+DET_RANGE = 2       # measured range in m
+DET_BEARING = 3     # measured bearing in rad, robot frame
+DET_CONFIDENCE = 4  # detector confidence in [0, 1]
+DET_VICTIM = 5      # ground truth: victim index, or -1 for a false positive (metrics only)
+DET_COLUMNS = 6
+
+
+@dataclass
+class SensorFrame:
+    """One control step of sensor output for B episodes."""
+
+    t: float
+    """Mission time in s after this step."""
+    lidar_angles: np.ndarray
+    """(R,) ray angles in rad relative to the heading."""
+    lidar_ranges: np.ndarray
+    """(B, R) measured ranges in m, clipped to max range; meaningless where missing."""
+    lidar_missing: np.ndarray
+    """(B, R) bool: ray dropped out (no return)."""
+    lidar_max_range: np.ndarray
+    """(B,) max range in m of each episode's LiDAR."""
+    odom_delta: np.ndarray
+    """(B, 3) wheel-odometry pose increment dx, dy, dtheta in the previous robot frame."""
+    gyro: np.ndarray
+    """(B,) IMU yaw rate in rad/s."""
+    detections: np.ndarray
+    """(N, DET_COLUMNS) victim detections of this step, all episodes."""
+    thermal_points: np.ndarray
+    """(B, M, 3) thermal hazard readings: robot-frame x, y, heat intensity in [0, 1]; NaN if unseen."""
+    gas: np.ndarray
+    """(B,) point gas reading at the robot in [0, 1]."""
+    water: np.ndarray
+    """(B,) water depth at the robot in m."""
+    comms: np.ndarray
+    """(B,) comms availability c_t in {0, 1}."""
+    battery: np.ndarray
+    """(B,) battery fraction b_t in [0, 1]."""
+    collided: np.ndarray
+    """(B,) bool: a new contact began during this step."""
+    done: np.ndarray
+    """(B,) bool: the episode has ended (time, early termination); stays True."""
+    true_pose: np.ndarray
+    """(B, 3) ground-truth pose."""
+    true_hazard: np.ndarray
+    """(B,) ground-truth c_haz(s_t) at the robot."""
+    true_lidar: np.ndarray
+    """(B, R) noiseless ranges (for tests and the reference benchmark)."""
