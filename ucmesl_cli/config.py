@@ -21,12 +21,14 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from ucmesl_cli.errors import UcmeslError
+
 FAMILIES = ("rubble", "flood", "urban")
 DEGRADATION_LEVELS = ("none", "low", "medium", "high")
 PRESETS = ("smoke", "quick", "paper")
 
 
-class ConfigError(ValueError):
+class ConfigError(UcmeslError, ValueError):
     """A configuration value or file that cannot be used."""
 
 

@@ -1,0 +1,75 @@
+"""``ucmesl bench``: throughput benchmarks (JSON for scripts)."""
+
+from __future__ import annotations
+
+from typing import Annotated
+
+import typer
+from rich.console import Console
+from rich.table import Table
+
+from ucmesl_cli.cli.common import (
+    ConfigOpt,
+    JsonOpt,
+    PresetOpt,
+    SeedOpt,
+    check_family,
+    check_level,
+    check_positive,
+    echo_json,
+    resolve_config,
+)
+from ucmesl_cli.errors import UcmeslError
+
+app = typer.Typer(help="Throughput benchmarks.", no_args_is_help=True,
+                  context_settings={"help_option_names": ["-h", "--help"]})
+
+
+@app.command("sim")
+def sim(
+    family: Annotated[str, typer.Option("--family", help="rubble, flood or urban.")] = "rubble",
+    batch: Annotated[int, typer.Option("--batch", help="Episodes stepped in lockstep.")] = 64,
+    steps: Annotated[int, typer.Option("--steps", help="Control steps per repeat.")] = 300,
+    repeats: Annotated[int, typer.Option("--repeats", help="Timed repeats (median).")] = 3,
+    workers: Annotated[int, typer.Option("--workers", help="Processes sharing the batch.")] = 1,
+    degradation: Annotated[str, typer.Option("--degradation", help="none, low, medium, high.")
+                           ] = "low",
+    reference: Annotated[str | None, typer.Option(
+        "--reference", help="Also time the LiDAR cast by pymunk: 'pymunk-rays'.")] = None,
+    preset: PresetOpt = None,
+    config: ConfigOpt = None,
+    seed: SeedOpt = 0,
+    json_out: JsonOpt = False,
+) -> None:
+    """Robot-steps/s of world + physics + sensors with the 180-ray LiDAR."""
+    from ucmesl_cli.bench import bench_sim
+
+    check_family(family)
+    check_level(degradation)
+    check_positive(batch, "--batch")
+    check_positive(steps, "--steps")
+    check_positive(repeats, "--repeats")
+    check_positive(workers, "--workers")
+    if workers > batch:
+        raise UcmeslError(f"--workers ({workers}) cannot exceed --batch ({batch})")
+    if reference not in (None, "pymunk-rays"):
+        raise UcmeslError(f"unknown --reference {reference!r}; the only one is 'pymunk-rays'")
+    cfg = resolve_config(preset, config)
+    result = bench_sim(cfg, family=family, batch=batch, steps=steps, level=degradation,
+                       repeats=repeats, workers=workers, reference=reference, seed=seed)
+    if json_out:
+        echo_json(result)
+        return
+    table = Table(title=f"bench sim: {family}, B={batch}, {steps} steps x {repeats}")
+    table.add_column("component")
+    table.add_column("ms / batch step", justify="right")
+    table.add_column("share", justify="right")
+    for k, v in result["breakdown_s_per_step"].items():
+        table.add_row(k, f"{v * 1e3:.3f}", f"{result['breakdown_fraction'][k]:.0%}")
+    console = Console()
+    console.print(table)
+    console.print(f"robot-steps/s (median): {result['robot_steps_per_s']:,.0f}")
+    if "reference" in result:
+        console.print(f"pymunk-rays reference: {result['reference']['robot_steps_per_s']:,.0f} "
+                      f"robot-steps/s; speed-up x{result['speedup_vs_reference']:.2f} "
+                      f"(LiDAR alone x{result['lidar_speedup_vs_reference']:.1f})")

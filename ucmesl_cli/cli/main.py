@@ -1,0 +1,69 @@
+"""The ``ucmesl`` command line: thin typer commands over the library.
+
+Library errors (bad paths, foreign or damaged files, impossible options) become a one-line
+``error: ...`` on stderr and a non-zero exit here, at the boundary, and nowhere else.
+"""
+
+from __future__ import annotations
+
+import sys
+
+import click
+import typer
+
+from ucmesl_cli import __version__
+from ucmesl_cli.cli import bench, config_cmd, render
+from ucmesl_cli.errors import UcmeslError
+
+CONTEXT = {"help_option_names": ["-h", "--help"]}
+
+app = typer.Typer(
+    name="ucmesl",
+    help="UC-MESL: a MAP-Elites library of NEAT rescue-navigation skills and its selectors.",
+    context_settings=CONTEXT,
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_enable=False,
+    rich_markup_mode=None,
+)
+app.add_typer(config_cmd.app, name="config")
+app.add_typer(bench.app, name="bench")
+app.add_typer(render.app, name="render")
+
+
+def _version(value: bool) -> None:
+    if value:
+        typer.echo(f"ucmesl {__version__}")
+        raise typer.Exit()
+
+
+@app.callback()
+def _root(
+    version: bool = typer.Option(False, "--version", callback=_version, is_eager=True,
+                                 help="Print the version and exit."),
+) -> None:
+    """UC-MESL command line."""
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of the console script; returns the exit code."""
+    try:
+        result = app(args=argv, prog_name="ucmesl", standalone_mode=False)
+    except click.exceptions.UsageError as exc:
+        typer.echo(f"error: {exc.format_message()}", err=True)
+        return 2
+    except click.exceptions.Abort:
+        typer.echo("error: aborted", err=True)
+        return 130
+    except UcmeslError as exc:
+        typer.echo(f"error: {exc}", err=True)
+        return 1
+    except KeyboardInterrupt:
+        typer.echo("error: interrupted", err=True)
+        return 130
+    return result if isinstance(result, int) else 0
+
+
+def entry() -> None:
+    """``ucmesl`` console script."""
+    sys.exit(main())
