@@ -1,0 +1,118 @@
+"""The skill observation o_t (Sec. 5.1) and the mission state g_t (Sec. 5.4.1), batched.
+
+Both are assembled from the robot's belief only. The layout (sizes, order, names) lives in
+``ucmesl_cli/layout.py`` and ``docs/observation.md``; this module fills it.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+
+import numpy as np
+
+from ucmesl_cli.layout import G_DIM, G_INDEX, OBS_DIM, OBS_GROUPS, OBS_SLICES
+
+LIDAR_SECTORS = OBS_SLICES["lidar_range"].stop - OBS_SLICES["lidar_range"].start
+R_MAX_NORM = 10.0
+"""r_max normalising every LiDAR feature, whatever the family's range (Sec. 5.1)."""
+TRACE_SCALE = 0.5
+"""Tr(Sigma_pp) in m^2 mapped to 0.5 by tr / (tr + scale) (ours; Sec. 5.4.1 normalisation)."""
+
+
+def lidar_features(ranges: np.ndarray, missing: np.ndarray,
+                   sectors: int = LIDAR_SECTORS) -> tuple[np.ndarray, np.ndarray]:
+    """Pool R rays into ``sectors`` equal sectors (Sec. 5.1: 5 deg over the 180 deg FOV).
+
+    Args:
+        ranges: (B, R) measured ranges in m.
+        missing: (B, R) bool dropout mask.
+        sectors: number of sectors; R must be a multiple of it.
+
+    Returns:
+        (B, sectors) min valid range / r_max clipped to [0, 1] (1 where nothing returned),
+        and (B, sectors) 1.0 where every ray of the sector is missing.
+    """
+    b, r = ranges.shape
+    if r % sectors:
+        raise ValueError(f"{r} rays do not pool into {sectors} equal sectors")
+    valid = np.where(missing, np.inf, ranges).reshape(b, sectors, r // sectors)
+    near = valid.min(axis=2)
+    all_missing = np.isinf(near)
+    rng = np.clip(np.where(all_missing, R_MAX_NORM, near) / R_MAX_NORM, 0.0, 1.0)
+    return rng, all_missing.astype(np.float64)
+
+
+def normalise_trace(trace: np.ndarray) -> np.ndarray:
+    """Map Tr(Sigma_pp) >= 0 into [0, 1)."""
+    t = np.maximum(np.asarray(trace, dtype=np.float64), 0.0)
+    return t / (t + TRACE_SCALE)
+
+
+def build_observation(*, ranges: np.ndarray, missing: np.ndarray, odometry: np.ndarray,
+                      semantic_patch: np.ndarray, h_local: np.ndarray, h_global: np.ndarray,
+                      trace: np.ndarray, h_sem: np.ndarray, v_max: np.ndarray,
+                      v_mean: np.ndarray, v_direction: np.ndarray, battery: np.ndarray,
+                      comms: np.ndarray, goal: np.ndarray) -> np.ndarray:
+    """Assemble o_t for B robots.
+
+    Args:
+        ranges, missing: (B, R) LiDAR scan.
+        odometry: (B, 6) already normalised: v, omega, v_{t-1}, v_{t-2}, omega_{t-1}, omega_{t-2}.
+        semantic_patch: (B, 42) the 6 x 7 local patch.
+        h_local, h_global, h_sem: (B,) entropies in [0, 1].
+        trace: (B,) Tr(Sigma_pp) in m^2 (normalised here).
+        v_max, v_mean: (B,) victim likelihood features.
+        v_direction: (B, 2) sin, cos of the bearing to the local peak.
+        battery, comms: (B,) resource state.
+        goal: (B, 2) robot-frame goal direction.
+
+    Returns:
+        (B, OBS_DIM) float64.
+    """
+    n = ranges.shape[0]
+    obs = np.zeros((n, OBS_DIM))
+    lr, lm = lidar_features(ranges, missing)
+    obs[:, OBS_SLICES["lidar_range"]] = lr
+    obs[:, OBS_SLICES["lidar_missing"]] = lm
+    obs[:, OBS_SLICES["odometry"]] = odometry
+    obs[:, OBS_SLICES["semantic_patch"]] = semantic_patch
+    obs[:, OBS_SLICES["uncertainty"]] = np.stack(
+        [h_local, h_global, normalise_trace(trace), h_sem], axis=1)
+    obs[:, OBS_SLICES["victim"]] = np.column_stack([v_max, v_mean, v_direction])
+    obs[:, OBS_SLICES["resource"]] = np.stack([battery, comms], axis=1)
+    obs[:, OBS_SLICES["goal"]] = goal
+    return obs
+
+
+def build_mission_state(*, h_local: np.ndarray, h_global: np.ndarray, h_sem: np.ndarray,
+                        trace: np.ndarray, hazard: np.ndarray, v_max: np.ndarray,
+                        battery: np.ndarray, comms: np.ndarray) -> np.ndarray:
+    """Assemble g_t (Sec. 5.4.1) for B robots: (B, 8), every entry in [0, 1]."""
+    g = np.stack([h_local, h_global, h_sem, normalise_trace(trace), hazard, v_max, battery,
+                  comms], axis=1).astype(np.float64)
+    assert g.shape[1] == G_DIM
+    return np.clip(g, 0.0, 1.0)
+
+
+def blank_groups(obs: np.ndarray, g: np.ndarray, groups: Iterable[str]) -> None:
+    """Zero the named ablation groups (Table 3) in place in o_t (B, OBS_DIM) and g_t (B, 8)."""
+    for name in groups:
+        if name not in OBS_GROUPS:
+            raise ValueError(f"unknown feature group {name!r}; choose from {sorted(OBS_GROUPS)}")
+        spec = OBS_GROUPS[name]
+        for part, sub in spec["obs"]:
+            sl = OBS_SLICES[part]
+            if sub is None:
+                obs[:, sl] = 0.0
+            else:
+                obs[:, [sl.start + i for i in sub]] = 0.0
+        for key in spec["g"]:
+            g[:, G_INDEX[key]] = 0.0
+
+
+def odometry_history(v_hist: np.ndarray, w_hist: np.ndarray, v_max: float,
+                     omega_max: float) -> np.ndarray:
+    """The 6 odometry entries from (B, 3) histories [t, t-1, t-2] of v and omega."""
+    return np.column_stack([v_hist[:, 0] / v_max, w_hist[:, 0] / omega_max,
+                            v_hist[:, 1] / v_max, v_hist[:, 2] / v_max,
+                            w_hist[:, 1] / omega_max, w_hist[:, 2] / omega_max])
