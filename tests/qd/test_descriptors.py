@@ -1,0 +1,201 @@
+"""Descriptors (Sec. 5.2.1, App. A.1-A.2) and the per-episode accumulator."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from ucmesl_cli.config import load_config
+from ucmesl_cli.qd.descriptors import (
+    EpisodeAccumulator,
+    cell_index,
+    descriptor_ranges,
+    normalize,
+    percentile_ranges,
+    risk_exposure,
+    tortuosity,
+    uncertainty_preference,
+)
+from ucmesl_cli.qd.quality import quality
+
+CFG = load_config("smoke")
+EPS = CFG.descriptor.epsilon
+NU = CFG.descriptor.nu
+
+
+def _run(positions: np.ndarray, omega: np.ndarray, **series: np.ndarray) -> dict:
+    """Feed one trajectory (positions[0] is the start) through a 1-episode accumulator."""
+    t = len(omega)
+    acc = EpisodeAccumulator.from_config(1, CFG, start=positions[:1])
+    get = {k: np.asarray(v, dtype=float) for k, v in series.items()}
+    for i in range(t):
+        acc.add(c_haz=get.get("c_haz", np.zeros(t))[i:i + 1],
+                h_local=get.get("h_local", np.zeros(t))[i:i + 1],
+                pos=positions[i + 1:i + 2], v=get.get("v", np.zeros(t))[i:i + 1],
+                omega=omega[i:i + 1],
+                min_clearance=get.get("clearance", np.full(t, 5.0))[i:i + 1],
+                collided=get.get("collided", np.zeros(t, bool))[i:i + 1].astype(bool),
+                active=np.ones(1, bool))
+    return acc.finish([np.array([])], np.zeros(1))
+
+
+def test_straight_line_kappa_is_about_one_plus_nu_var():
+    n = 200
+    positions = np.stack([np.linspace(0.0, 10.0, n + 1), np.full(n + 1, 2.0)], axis=1)
+    omega = np.where(np.arange(n) % 2 == 0, 0.2, -0.2)  # Var = 0.04 exactly
+    kappa = tortuosity(positions, omega, EPS, NU)
+    assert kappa == pytest.approx(10.0 / (10.0 + EPS) + NU * 0.04, rel=1e-12)
+    assert abs(kappa - (1.0 + NU * 0.04)) < EPS / 10.0 + 1e-12
+    out = _run(positions, omega)
+    assert out["kappa"][0] == pytest.approx(kappa, rel=1e-12)
+
+
+def test_square_loop_has_near_zero_displacement_and_large_kappa():
+    side, per_side = 2.0, 50
+    corners = np.array([[0, 0], [side, 0], [side, side], [0, side], [0, 0]], dtype=float)
+    pts = [corners[0]]
+    for a, b in zip(corners[:-1], corners[1:], strict=True):
+        for s in np.linspace(0, 1, per_side + 1)[1:]:
+            pts.append(a + s * (b - a))
+    positions = np.array(pts)
+    omega = np.zeros(len(positions) - 1)
+    omega[per_side - 1::per_side] = 1.0  # one turn at each corner
+    kappa = tortuosity(positions, omega, EPS, NU)
+    assert kappa == pytest.approx(4 * side / EPS + NU * np.var(omega), rel=1e-9)
+    out = _run(positions, omega)
+    assert out["kappa"][0] == pytest.approx(kappa, rel=1e-9)
+    assert out["kappa_norm"][0] == 1.0  # far above the pilot p99: clipped (Eq. A3)
+
+
+@pytest.mark.parametrize("theta", [0.3, 0.8, 1.2])
+def test_zig_zag_kappa_is_one_over_cos(theta):
+    n_seg, seg = 40, 0.5
+    steps = np.array([[np.cos(theta), np.sin(theta) * (1 if i % 2 == 0 else -1)]
+                      for i in range(n_seg)]) * seg
+    positions = np.vstack([[0.0, 0.0], np.cumsum(steps, axis=0)])
+    omega = np.zeros(n_seg)
+    length = n_seg * seg
+    disp = np.linalg.norm(positions[-1])
+    assert disp == pytest.approx(length * np.cos(theta), abs=seg)
+    expected = length / (disp + EPS)
+    assert tortuosity(positions, omega, EPS, NU) == pytest.approx(expected, rel=1e-12)
+    assert _run(positions, omega)["kappa"][0] == pytest.approx(expected, rel=1e-12)
+
+
+def test_zig_zag_is_more_tortuous_than_straight_and_less_than_loop():
+    straight = np.stack([np.linspace(0, 5, 21), np.zeros(21)], axis=1)
+    zz = np.stack([np.linspace(0, 5, 21), np.where(np.arange(21) % 2, 0.5, 0.0)], axis=1)
+    loop = np.stack([np.cos(np.linspace(0, 2 * np.pi, 21)), np.sin(np.linspace(0, 2 * np.pi, 21))],
+                    axis=1)
+    w = np.zeros(20)
+    k = [tortuosity(p, w, EPS, NU) for p in (straight, zz, loop)]
+    assert k[0] < k[1] < k[2]
+
+
+def test_means_of_hazard_and_entropy():
+    c = np.array([0.0, 0.5, 1.0, 0.5])
+    h = np.array([0.9, 0.1])
+    assert risk_exposure(c) == pytest.approx(0.5)
+    assert uncertainty_preference(h) == pytest.approx(0.5)
+    np.testing.assert_allclose(risk_exposure(np.stack([c, 2 * c / 2])), [0.5, 0.5])
+    with pytest.raises(ValueError):
+        risk_exposure(np.zeros(0))
+
+
+def test_near_miss_counts_one_per_run_of_at_least_n_near():
+    d = CFG.safety.d_near
+    assert CFG.safety.n_near == 3
+    lo, hi = d - 0.05, d + 0.05
+    clearance = np.array([hi, lo, lo, lo, lo, hi,  # run of 4 -> 1
+                          lo, lo, hi,              # run of 2 -> 0
+                          lo, lo, lo,              # run of 3 -> 1
+                          np.nan, lo, lo, hi,      # NaN breaks the run: 0
+                          d, d, d, d])             # exactly d_near is not "< d_near": 0
+    t = len(clearance)
+    positions = np.zeros((t + 1, 2))
+    out = _run(positions, np.zeros(t), clearance=clearance)
+    assert out["near_misses"][0] == 2
+    assert out["S_collision"][0] == pytest.approx(CFG.quality.near_miss_beta * 2)
+
+
+def test_accumulator_matches_reference_with_ragged_episodes():
+    rng = np.random.default_rng(7)
+    n, t = 4, 60
+    ends = np.array([60, 37, 1, 15])  # active steps per episode
+    start = rng.uniform(0, 5, size=(n, 2))
+    pos = start[:, None, :] + np.cumsum(rng.normal(0, 0.05, size=(n, t, 2)), axis=1)
+    v = rng.uniform(-0.5, 0.5, size=(n, t))
+    w = rng.uniform(-1, 1, size=(n, t))
+    c = rng.uniform(0, 1, size=(n, t))
+    h = rng.uniform(0, 1, size=(n, t))
+    clr = rng.uniform(0.1, 0.4, size=(n, t))
+    col = rng.uniform(size=(n, t)) < 0.1
+    acc = EpisodeAccumulator.from_config(n, CFG, start=start)
+    for i in range(t):
+        active = i < ends
+        # after an episode ends the engine may hand over anything; it must be ignored
+        junk = np.where(active, 1.0, 1e6)
+        acc.add(c[:, i] * junk, h[:, i] * junk, pos[:, i] * junk[:, None], v[:, i] * junk,
+                w[:, i] * junk, clr[:, i], col[:, i], active)
+    times = [np.array([30.0, 12.0]), np.array([]), np.array([5.0]), np.array([])]
+    cov = np.array([0.5, 0.2, 0.0, 0.9])
+    out = acc.finish(times, cov)
+    lam = CFG.quality.energy_lambda
+    for e in range(n):
+        k = ends[e]
+        traj = np.vstack([start[e], pos[e, :k]])
+        assert out["steps"][e] == k
+        assert out["rho"][e] == pytest.approx(c[e, :k].mean())
+        assert out["eta"][e] == pytest.approx(h[e, :k].mean())
+        assert out["kappa"][e] == pytest.approx(tortuosity(traj, w[e, :k], EPS, NU), rel=1e-9)
+        assert out["S_energy"][e] == pytest.approx(np.mean(np.abs(v[e, :k]) + lam * np.abs(w[e, :k])))
+        assert out["collisions"][e] == col[e, :k].sum()
+    np.testing.assert_array_equal(out["victims"], [2, 0, 1, 0])
+    assert out["ttfv"][0] == 12.0 and out["ttfv"][2] == 5.0
+    assert np.isnan(out["ttfv"][1]) and np.isnan(out["ttfv"][3])
+    b = normalize(np.stack([out["rho"], out["eta"], out["kappa"]], 1),
+                  descriptor_ranges(CFG.descriptor))
+    np.testing.assert_allclose(out["rho_norm"], b[:, 0])
+    q = quality(out["S_victim"], cov, out["rho_norm"], out["S_energy"], out["S_collision"],
+                CFG.quality.weights)
+    np.testing.assert_allclose(out["Q"], q)
+
+
+def test_accumulator_without_start_uses_first_position():
+    acc = EpisodeAccumulator.from_config(1, CFG)
+    for x in (1.0, 2.0, 3.0):
+        acc.add(np.zeros(1), np.zeros(1), np.array([[x, 0.0]]), np.zeros(1), np.zeros(1),
+                np.full(1, 5.0), np.zeros(1, bool), np.ones(1, bool))
+    out = acc.finish([np.array([])], np.zeros(1))
+    assert out["kappa"][0] == pytest.approx(2.0 / (2.0 + EPS))
+
+
+def test_normalize_clips_to_unit_interval():
+    ranges = np.array([[0.0, 1.0], [0.5, 1.5], [1.0, 9.0]])
+    raw = np.array([[-1.0, 0.5, 5.0], [0.25, 2.0, 1.0], [2.0, 1.0, 9.0]])
+    np.testing.assert_allclose(normalize(raw, ranges),
+                               [[0.0, 0.0, 0.5], [0.25, 1.0, 0.0], [1.0, 0.5, 1.0]])
+    with pytest.raises(ValueError, match="p99 > p1"):
+        normalize(raw, np.array([[0.0, 1.0], [1.0, 1.0], [0.0, 1.0]]))
+    with pytest.raises(ValueError, match="shape"):
+        normalize(raw[:, :2], ranges)
+
+
+def test_percentile_ranges_of_uniform_samples():
+    rng = np.random.default_rng(0)
+    raw = rng.uniform(0, 1, size=(20000, 3)) * np.array([1.0, 2.0, 10.0])
+    r = percentile_ranges(raw)
+    np.testing.assert_allclose(r[:, 0], [0.01, 0.02, 0.1], atol=0.01)
+    np.testing.assert_allclose(r[:, 1], [0.99, 1.98, 9.9], atol=0.05)
+
+
+def test_cell_index_floor_with_top_edge_in_last_bin():
+    grid = CFG.descriptor.grid
+    b = np.array([[0.0, 0.0, 0.0], [1.0, 1.0, 1.0], [0.1, 0.55, 0.125], [0.0999, 0.95, 0.999]])
+    idx = cell_index(b, grid)
+    np.testing.assert_array_equal(idx[0], [0, 0, 0])
+    np.testing.assert_array_equal(idx[1], np.asarray(grid) - 1)
+    np.testing.assert_array_equal(idx[2], [1, 5, 1])
+    np.testing.assert_array_equal(idx[3], [0, 9, 7])
+    with pytest.raises(ValueError):
+        cell_index(np.array([[np.nan, 0, 0]]), grid)

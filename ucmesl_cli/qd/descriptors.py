@@ -1,0 +1,351 @@
+"""Behaviour descriptors (Sec. 5.2.1, App. A.1-A.2) and the per-episode accumulator.
+
+The descriptor of a policy is ``b = (rho, eta, kappa)``:
+
+* ``rho``: risk exposure, the mean hazard cost ``c_haz`` along the episode;
+* ``eta``: uncertainty preference, the mean local occupancy entropy ``H_N(x_t)``;
+* ``kappa``: search style, path tortuosity plus a turning-rate variance term.
+
+Raw values are mapped to ``[0, 1]`` with the pilot-episode percentiles (Eq. A1-A3) and the
+normalised descriptor is discretised onto the ``10 x 10 x 8`` grid (Sec. 5.2.3, App. A.2).
+
+:class:`EpisodeAccumulator` keeps running sums for a batch of episodes so that the episode
+engine never stores a per-step trace: one :meth:`~EpisodeAccumulator.add` call per control
+step, one :meth:`~EpisodeAccumulator.finish` at the end.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+
+from ucmesl_cli.qd.quality import collision_score, quality, victim_scores
+
+DESCRIPTOR_NAMES = ("rho", "eta", "kappa")
+"""Names of the three descriptor components, in grid-axis order (Sec. 5.2.1)."""
+
+PERCENTILE_LEVELS = (1.0, 99.0)
+"""Pilot-episode percentiles mapped to 0 and 1 (App. A.1; config.py has no field) (ours)."""
+
+
+def risk_exposure(c_haz: np.ndarray) -> float | np.ndarray:
+    """Risk exposure rho = mean of c_haz(s_t) over the episode (Sec. 5.2.1).
+
+    Args:
+        c_haz: (..., T) hazard cost in [0, 1] at each step.
+
+    Returns:
+        The mean over the last axis: a float for a (T,) input, else a (...,) array.
+    """
+    return _mean_last(c_haz)
+
+
+def uncertainty_preference(h_local: np.ndarray) -> float | np.ndarray:
+    """Uncertainty preference eta = mean local occupancy entropy H_N(x_t) (Sec. 5.2.1).
+
+    Args:
+        h_local: (..., T) mean normalised entropy of the local window at each step.
+
+    Returns:
+        The mean over the last axis: a float for a (T,) input, else a (...,) array.
+    """
+    return _mean_last(h_local)
+
+
+def _mean_last(x: np.ndarray) -> float | np.ndarray:
+    x = np.asarray(x, dtype=np.float64)
+    if x.shape[-1] == 0:
+        raise ValueError("need at least one step to average over")
+    m = x.mean(axis=-1)
+    return float(m) if m.ndim == 0 else m
+
+
+def tortuosity(positions: np.ndarray, omega: np.ndarray, epsilon: float, nu: float) -> float:
+    """Raw search-style value kappa = L / (D + epsilon) + nu Var(omega) (Sec. 5.2.1).
+
+    The printed formula ``min(1, L / (D + eps)) - 1 + nu Var(omega)`` collapses to
+    ``nu Var(omega)`` because L >= D; App. A.1's raw range [1.02, 8.74] matches the ratio
+    without the min and the -1, so that is what is computed here (PAPER-NOTES 2). The value is
+    mapped to [0, 1] later by the percentile normalisation (Eq. A3).
+
+    Args:
+        positions: (T, 2) robot positions in m, the first being the start.
+        omega: (T,) angular rates in rad/s; the variance is the population variance.
+        epsilon: denominator guard in m (``cfg.descriptor.epsilon``).
+        nu: weight of the variance (``cfg.descriptor.nu``).
+
+    Returns:
+        Raw kappa (>= 0; about 1 + nu Var(omega) for a straight run much longer than epsilon).
+    """
+    positions = np.asarray(positions, dtype=np.float64)
+    omega = np.asarray(omega, dtype=np.float64)
+    if positions.ndim != 2 or positions.shape[1] != 2 or len(positions) == 0:
+        raise ValueError(f"positions must have shape (T, 2) with T >= 1, got {positions.shape}")
+    if omega.size == 0:
+        raise ValueError("omega must hold at least one step")
+    path_length = float(np.linalg.norm(np.diff(positions, axis=0), axis=1).sum())
+    displacement = float(np.linalg.norm(positions[-1] - positions[0]))
+    return path_length / (displacement + epsilon) + nu * float(np.var(omega))
+
+
+def descriptor_ranges(descriptor_cfg: Any) -> np.ndarray:
+    """The (3, 2) [p1, p99] rows of rho, eta, kappa from a ``DescriptorConfig`` (App. A.1)."""
+    return np.array([descriptor_cfg.rho_range, descriptor_cfg.eta_range,
+                     descriptor_cfg.kappa_range], dtype=np.float64)
+
+
+def percentile_ranges(raw: np.ndarray, low: float = PERCENTILE_LEVELS[0],
+                      high: float = PERCENTILE_LEVELS[1]) -> np.ndarray:
+    """The [p_low, p_high] percentiles of each raw descriptor column (App. A.1).
+
+    Args:
+        raw: (N, 3) raw descriptors of pilot episodes.
+        low: lower percentile (App. A.1 uses 1).
+        high: upper percentile (App. A.1 uses 99).
+
+    Returns:
+        (3, 2) array of [p_low, p_high] per descriptor.
+    """
+    raw = _check_batch3(raw, "raw")
+    if len(raw) == 0:
+        raise ValueError("need at least one pilot episode to compute percentiles")
+    return np.stack([np.percentile(raw, low, axis=0), np.percentile(raw, high, axis=0)], axis=1)
+
+
+def normalize(raw: np.ndarray, ranges: np.ndarray) -> np.ndarray:
+    """Percentile normalisation clip((x - p1) / (p99 - p1), 0, 1) (Eq. A1-A3).
+
+    Args:
+        raw: (N, 3) raw rho, eta, kappa.
+        ranges: (3, 2) [p1, p99] per descriptor, p99 > p1.
+
+    Returns:
+        (N, 3) normalised descriptors in [0, 1].
+    """
+    raw = _check_batch3(raw, "raw")
+    ranges = np.asarray(ranges, dtype=np.float64)
+    if ranges.shape != (3, 2):
+        raise ValueError(f"ranges must have shape (3, 2), got {ranges.shape}")
+    lo, hi = ranges[:, 0], ranges[:, 1]
+    if not np.all(hi > lo):
+        raise ValueError(f"each range needs p99 > p1, got {ranges.tolist()}")
+    return np.clip((raw - lo) / (hi - lo), 0.0, 1.0)
+
+
+def cell_index(b: np.ndarray, grid: Sequence[int]) -> np.ndarray:
+    """Grid cell c(b) = floor(b * [N_rho, N_eta, N_kappa]) (Sec. 5.2.3).
+
+    b = 1 falls into the last bin (App. A.2 bins are closed at the top), so every point of
+    [0, 1]^3 has a cell.
+
+    Args:
+        b: (N, 3) normalised descriptors in [0, 1].
+        grid: the three bin counts (``cfg.descriptor.grid``).
+
+    Returns:
+        (N, 3) int64 cell indices.
+    """
+    b = _check_batch3(b, "b")
+    if not np.all(np.isfinite(b)):
+        raise ValueError("descriptors must be finite")
+    dims = np.asarray(grid, dtype=np.int64)
+    if dims.shape != (3,) or np.any(dims < 1):
+        raise ValueError(f"grid must be three positive bin counts, got {list(grid)}")
+    return np.clip(np.floor(b * dims).astype(np.int64), 0, dims - 1)
+
+
+def _check_batch3(x: np.ndarray, name: str) -> np.ndarray:
+    x = np.asarray(x, dtype=np.float64)
+    if x.ndim != 2 or x.shape[1] != 3:
+        raise ValueError(f"{name} must have shape (N, 3), got {x.shape}")
+    return x
+
+
+class EpisodeAccumulator:
+    """Running descriptor and quality statistics for n episodes stepped in lockstep.
+
+    Nothing per-step is stored: path length, displacement from the start, a Welford
+    variance of omega, the energy sum, collision and near-miss counters, and the sums of
+    c_haz and H_N. Steps where ``active`` is False (the episode has ended) change nothing.
+
+    Args:
+        n: number of episodes in the batch.
+        epsilon: tortuosity denominator guard in m (``cfg.descriptor.epsilon``).
+        nu: weight of Var(omega) in kappa (``cfg.descriptor.nu``).
+        energy_lambda: lambda weighting |omega| in S_energy (``cfg.quality.energy_lambda``).
+        d_near: near-miss clearance in m (``cfg.safety.d_near``).
+        n_near: near-miss persistence in steps (``cfg.safety.n_near``).
+        alpha: discovery-time decay in 1/s (``cfg.quality.alpha``).
+        near_miss_beta: beta of S_collision (``cfg.quality.near_miss_beta``).
+        weights: w1..w5 of Q (``cfg.quality.weights``).
+        ranges: (3, 2) [p1, p99] of rho, eta, kappa used for the normalised descriptor and
+            for the rho term of Q.
+        start: optional (n, 2) start positions. Without it the position of the first active
+            step is taken as the start (the first step's motion is then not counted).
+    """
+
+    def __init__(self, n: int, *, epsilon: float, nu: float, energy_lambda: float,
+                 d_near: float, n_near: int, alpha: float, near_miss_beta: float,
+                 weights: Sequence[float], ranges: np.ndarray,
+                 start: np.ndarray | None = None) -> None:
+        if n < 1:
+            raise ValueError(f"n must be >= 1, got {n}")
+        if n_near < 1:
+            raise ValueError(f"n_near must be >= 1, got {n_near}")
+        self.n = n
+        self.epsilon = float(epsilon)
+        self.nu = float(nu)
+        self.energy_lambda = float(energy_lambda)
+        self.d_near = float(d_near)
+        self.n_near = int(n_near)
+        self.alpha = float(alpha)
+        self.near_miss_beta = float(near_miss_beta)
+        self.weights = tuple(float(w) for w in weights)
+        if len(self.weights) != 5:
+            raise ValueError(f"weights must hold w1..w5, got {len(self.weights)} values")
+        self.ranges = np.asarray(ranges, dtype=np.float64)
+        normalize(np.zeros((1, 3)), self.ranges)  # validates the ranges early
+
+        self.steps = np.zeros(n, dtype=np.int64)
+        self.sum_c_haz = np.zeros(n)
+        self.sum_h_local = np.zeros(n)
+        self.sum_energy = np.zeros(n)
+        self.path_length = np.zeros(n)
+        self.start = np.full((n, 2), np.nan)
+        self.last_pos = np.full((n, 2), np.nan)
+        self.omega_mean = np.zeros(n)
+        self.omega_m2 = np.zeros(n)
+        self.collisions = np.zeros(n, dtype=np.int64)
+        self.near_misses = np.zeros(n, dtype=np.int64)
+        self.near_run = np.zeros(n, dtype=np.int64)
+        if start is not None:
+            start = np.asarray(start, dtype=np.float64)
+            if start.shape != (n, 2):
+                raise ValueError(f"start must have shape ({n}, 2), got {start.shape}")
+            self.start[:] = start
+            self.last_pos[:] = start
+
+    @classmethod
+    def from_config(cls, n: int, cfg: Any, ranges: np.ndarray | None = None,
+                    start: np.ndarray | None = None) -> EpisodeAccumulator:
+        """An accumulator with every constant taken from a ``Config``.
+
+        Args:
+            n: number of episodes.
+            cfg: the resolved ``ucmesl_cli.config.Config``.
+            ranges: (3, 2) normalisation ranges; defaults to the config's p1/p99 ranges.
+            start: optional (n, 2) start positions.
+        """
+        if ranges is None:
+            ranges = descriptor_ranges(cfg.descriptor)
+        return cls(n, epsilon=cfg.descriptor.epsilon, nu=cfg.descriptor.nu,
+                   energy_lambda=cfg.quality.energy_lambda, d_near=cfg.safety.d_near,
+                   n_near=cfg.safety.n_near, alpha=cfg.quality.alpha,
+                   near_miss_beta=cfg.quality.near_miss_beta, weights=cfg.quality.weights,
+                   ranges=ranges, start=start)
+
+    def add(self, c_haz: np.ndarray, h_local: np.ndarray, pos: np.ndarray, v: np.ndarray,
+            omega: np.ndarray, min_clearance: np.ndarray, collided: np.ndarray,
+            active: np.ndarray) -> None:
+        """Fold one control step into the running sums.
+
+        Args:
+            c_haz: (n,) ground-truth hazard cost c_haz(s_t) in [0, 1].
+            h_local: (n,) local occupancy entropy H_N(x_t) in [0, 1].
+            pos: (n, 2) robot position in m after the step.
+            v: (n,) applied linear speed in m/s.
+            omega: (n,) applied angular rate in rad/s.
+            min_clearance: (n,) minimum LiDAR range in m; NaN (no return) ends a near-miss run.
+            collided: (n,) bool, a new contact began during this step.
+            active: (n,) bool, the episode was still running during this step.
+        """
+        active = np.asarray(active, dtype=bool)
+        if active.shape != (self.n,):
+            raise ValueError(f"active must have shape ({self.n},), got {active.shape}")
+        if not active.any():
+            return
+        pos = np.asarray(pos, dtype=np.float64)
+        if pos.shape != (self.n, 2):
+            raise ValueError(f"pos must have shape ({self.n}, 2), got {pos.shape}")
+        a = active
+        fresh = a & np.isnan(self.start[:, 0])
+        self.start[fresh] = pos[fresh]
+        self.last_pos[fresh] = pos[fresh]
+
+        self.steps[a] += 1
+        self.sum_c_haz[a] += np.asarray(c_haz, dtype=np.float64)[a]
+        self.sum_h_local[a] += np.asarray(h_local, dtype=np.float64)[a]
+        v = np.asarray(v, dtype=np.float64)
+        omega = np.asarray(omega, dtype=np.float64)
+        # S_energy summand |v_t| + lambda |omega_t| (Sec. 5.2.2)
+        self.sum_energy[a] += np.abs(v[a]) + self.energy_lambda * np.abs(omega[a])
+
+        self.path_length[a] += np.linalg.norm(pos[a] - self.last_pos[a], axis=1)
+        self.last_pos[a] = pos[a]
+
+        # Welford's update keeps Var(omega) exact without storing the sequence.
+        k = self.steps[a]
+        delta = omega[a] - self.omega_mean[a]
+        self.omega_mean[a] += delta / k
+        self.omega_m2[a] += delta * (omega[a] - self.omega_mean[a])
+
+        self.collisions[a] += np.asarray(collided, dtype=bool)[a]
+
+        # A near miss is one run of >= n_near consecutive steps below d_near (Sec. 5.2.2, A.3).
+        near = np.asarray(min_clearance, dtype=np.float64) < self.d_near
+        run = np.where(near, self.near_run + 1, 0)
+        self.near_misses[a] += run[a] == self.n_near
+        self.near_run[a] = run[a]
+
+    def raw_descriptors(self) -> np.ndarray:
+        """(n, 3) raw rho, eta, kappa so far; zeros for an episode with no active step."""
+        steps = np.maximum(self.steps, 1)
+        rho = self.sum_c_haz / steps
+        eta = self.sum_h_local / steps
+        has = self.steps > 0
+        displacement = np.where(
+            has, np.linalg.norm(np.nan_to_num(self.last_pos - self.start), axis=1), 0.0)
+        var_omega = self.omega_m2 / steps
+        # raw kappa = L / (D + eps) + nu Var(omega) (Sec. 5.2.1, PAPER-NOTES 2)
+        kappa = self.path_length / (displacement + self.epsilon) + self.nu * var_omega
+        return np.stack([rho, eta, kappa], axis=1)
+
+    def finish(self, victim_times: Sequence[np.ndarray], coverage: np.ndarray
+               ) -> dict[str, np.ndarray]:
+        """Descriptors, quality terms, Q and mission metrics of every episode.
+
+        Args:
+            victim_times: n arrays, each the confirmation times in s of that episode's
+                victims (may be empty).
+            coverage: (n,) explored fraction of the free cells, S_coverage (Sec. 5.2.2).
+
+        Returns:
+            Dict of (n,) arrays: ``rho``, ``eta``, ``kappa`` (raw), ``rho_norm``,
+            ``eta_norm``, ``kappa_norm`` (Eq. A1-A3), ``S_victim``, ``S_coverage``,
+            ``S_energy``, ``S_collision``, ``Q``, ``steps``, ``collisions``, ``near_misses``,
+            ``victims`` (count) and ``ttfv`` (first confirmation time in s, NaN if none).
+        """
+        if len(victim_times) != self.n:
+            raise ValueError(f"victim_times must hold {self.n} arrays, got {len(victim_times)}")
+        coverage = np.asarray(coverage, dtype=np.float64)
+        if coverage.shape != (self.n,):
+            raise ValueError(f"coverage must have shape ({self.n},), got {coverage.shape}")
+        raw = self.raw_descriptors()
+        b = normalize(raw, self.ranges)
+        times = [np.asarray(t, dtype=np.float64).reshape(-1) for t in victim_times]
+        s_victim = victim_scores(times, self.alpha)
+        s_energy = self.sum_energy / np.maximum(self.steps, 1)
+        s_collision = collision_score(self.collisions, self.near_misses, self.near_miss_beta)
+        q = quality(s_victim, coverage, b[:, 0], s_energy, s_collision, self.weights)
+        return {
+            "rho": raw[:, 0], "eta": raw[:, 1], "kappa": raw[:, 2],
+            "rho_norm": b[:, 0], "eta_norm": b[:, 1], "kappa_norm": b[:, 2],
+            "S_victim": s_victim, "S_coverage": coverage.copy(), "S_energy": s_energy,
+            "S_collision": s_collision, "Q": q,
+            "steps": self.steps.copy(), "collisions": self.collisions.copy(),
+            "near_misses": self.near_misses.copy(),
+            "victims": np.array([t.size for t in times], dtype=np.int64),
+            "ttfv": np.array([t.min() if t.size else np.nan for t in times]),
+        }

@@ -1,0 +1,212 @@
+"""Helpers shared by every ucmesl HDF5 file: atomic writes, the header, checked opening.
+
+Every file ucmesl writes is an HDF5 file whose root carries
+
+* ``format``: the format name, e.g. ``"ucmesl-archive"``;
+* ``format_version``: an integer, bumped on any incompatible layout change;
+* ``ucmesl_version``, ``created`` (ISO 8601, UTC), ``config`` (the producing config as
+  JSON), ``python`` and ``platform``.
+
+Files are written to a temporary file beside the target and renamed into place only once
+complete and synced, so a crash or an exception never leaves a half-written file and never
+damages the previous one. Readers go through :func:`open_checked`, which turns every way a
+file can be unusable into an :class:`ArchiveError` with a one-line message.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import platform
+import sys
+import tempfile
+from collections.abc import Callable, Sequence
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any
+
+import h5py
+import numpy as np
+
+import ucmesl_cli
+
+
+class ArchiveError(ValueError):
+    """A ucmesl file that is missing, damaged, foreign or too new; the message is one line."""
+
+
+def atomic_write(path: str | os.PathLike, writer_fn: Callable[[h5py.File], None]) -> Path:
+    """Write an HDF5 file so that ``path`` is either the old file or the complete new one.
+
+    ``writer_fn`` fills an open, empty, writable ``h5py.File`` that lives in a temporary
+    file in the target's directory. After it returns, the file is closed, fsynced and renamed
+    over ``path`` with ``os.replace``. If ``writer_fn`` raises, the temporary file is removed,
+    ``path`` is left untouched and the exception propagates.
+
+    Args:
+        path: the target file.
+        writer_fn: fills the file.
+
+    Returns:
+        The target path.
+    """
+    target = Path(path)
+    directory = target.parent if str(target.parent) else Path(".")
+    fd, tmp_name = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=directory)
+    os.close(fd)
+    tmp = Path(tmp_name)
+    try:
+        # v1.10 object headers carry checksums, so damaged metadata is detected on open.
+        with h5py.File(tmp, "w", libver=("v110", "latest")) as h5:
+            writer_fn(h5)
+            h5.flush()
+        fd = os.open(tmp, os.O_RDONLY)
+        try:
+            os.fsync(fd)
+        finally:
+            os.close(fd)
+        # mkstemp creates 0600; give the file the permissions a normal open() would.
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp, 0o666 & ~umask)
+        os.replace(tmp, target)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+    _fsync_dir(directory)
+    return target
+
+
+def _fsync_dir(directory: Path) -> None:
+    """Make the rename durable; not every platform can open a directory, which is fine."""
+    try:
+        fd = os.open(directory, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
+
+
+def write_header(h5file: h5py.File, format_name: str, format_version: int, cfg_json: str,
+                 extra_attrs: dict[str, Any] | None = None) -> None:
+    """Write the root attributes every ucmesl file carries.
+
+    Args:
+        h5file: the open, writable file.
+        format_name: e.g. ``"ucmesl-archive"``.
+        format_version: integer layout version.
+        cfg_json: the producing config as JSON (``Config.to_json()``).
+        extra_attrs: further root attributes; dicts and lists are stored as JSON strings.
+    """
+    json.loads(cfg_json)  # refuse to write a config nobody can read back
+    attrs = h5file.attrs
+    attrs["format"] = format_name
+    attrs["format_version"] = np.int64(format_version)
+    attrs["ucmesl_version"] = ucmesl_cli.__version__
+    attrs["created"] = datetime.now(UTC).strftime("%Y-%m-%dT%H:%M:%SZ")
+    attrs["config"] = cfg_json
+    attrs["python"] = sys.version.split()[0]
+    attrs["platform"] = platform.platform()
+    for key, value in (extra_attrs or {}).items():
+        attrs[key] = json.dumps(value, sort_keys=True) if isinstance(value, dict | list) else value
+
+
+def read_header(h5file: h5py.File) -> dict[str, Any]:
+    """The header attributes of an open file as plain Python values (missing ones omitted)."""
+    out: dict[str, Any] = {}
+    for key in ("format", "format_version", "ucmesl_version", "created", "config", "python",
+                "platform"):
+        if key in h5file.attrs:
+            out[key] = attr_value(h5file.attrs[key])
+    return out
+
+
+def attr_value(value: Any) -> Any:
+    """An HDF5 attribute as a plain Python value (str, int, float, list)."""
+    if isinstance(value, bytes):
+        return value.decode("utf-8")
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, np.generic):
+        return value.item()
+    return value
+
+
+def open_checked(path: str | os.PathLike, format_name: str, max_version: int,
+                 required: Sequence[str] = ()) -> h5py.File:
+    """Open a ucmesl file for reading after checking that it is what the caller expects.
+
+    Args:
+        path: the file.
+        format_name: the expected ``format`` attribute.
+        max_version: the newest ``format_version`` this code reads.
+        required: groups or datasets that must exist (e.g. ``"/elites"``).
+
+    Returns:
+        The open read-only file; the caller closes it.
+
+    Raises:
+        ArchiveError: missing file, not HDF5, truncated or damaged, foreign ``format``, a
+            ``format_version`` newer than ``max_version``, or a missing required object.
+    """
+    p = Path(path)
+    if not p.exists():
+        raise ArchiveError(f"{p}: no such file")
+    if p.is_dir():
+        raise ArchiveError(f"{p}: is a directory, not a {format_name} file")
+    try:
+        is_hdf5 = h5py.is_hdf5(p)
+    except OSError as exc:
+        raise ArchiveError(f"{p}: cannot read file ({_first_line(exc)})") from None
+    if not is_hdf5:
+        raise ArchiveError(f"{p}: not an HDF5 file (expected a {format_name} file)")
+    try:
+        h5 = h5py.File(p, "r")
+    except OSError as exc:
+        raise ArchiveError(f"{p}: damaged or truncated HDF5 file ({_first_line(exc)})") from None
+    try:
+        _check_open(h5, p, format_name, max_version, required)
+    except BaseException:
+        h5.close()
+        raise
+    return h5
+
+
+def _check_open(h5: h5py.File, p: Path, format_name: str, max_version: int,
+                required: Sequence[str]) -> None:
+    try:
+        attrs = dict(h5.attrs)
+    except (OSError, RuntimeError, KeyError) as exc:
+        raise ArchiveError(f"{p}: damaged HDF5 file, cannot read attributes "
+                           f"({_first_line(exc)})") from None
+    if "format" not in attrs:
+        raise ArchiveError(f"{p}: not a ucmesl file (no 'format' attribute; expected "
+                           f"{format_name!r})")
+    found = attr_value(attrs["format"])
+    if found != format_name:
+        raise ArchiveError(f"{p}: is a {found!r} file, expected {format_name!r}")
+    version = attr_value(attrs.get("format_version"))
+    if isinstance(version, bool) or not isinstance(version, int):
+        raise ArchiveError(f"{p}: missing or non-integer 'format_version' attribute")
+    if version > max_version:
+        raise ArchiveError(f"{p}: {format_name} format_version {version} is newer than this "
+                           f"ucmesl ({ucmesl_cli.__version__}) reads (<= {max_version}); "
+                           "upgrade ucmesl")
+    if version < 1:
+        raise ArchiveError(f"{p}: invalid format_version {version}")
+    for name in required:
+        try:
+            ok = name in h5
+        except (OSError, RuntimeError, KeyError):
+            ok = False
+        if not ok:
+            raise ArchiveError(f"{p}: missing required {name!r}")
+
+
+def _first_line(exc: BaseException) -> str:
+    text = str(exc).strip()
+    return text.splitlines()[0] if text else type(exc).__name__
