@@ -29,9 +29,10 @@ import h5py
 import numpy as np
 
 import ucmesl_cli
+from ucmesl_cli.errors import UcmeslError
 
 
-class ArchiveError(ValueError):
+class ArchiveError(UcmeslError, ValueError):
     """A ucmesl file that is missing, damaged, foreign or too new; the message is one line."""
 
 
