@@ -1,0 +1,267 @@
+"""Detector-level victim sensors (Sec. 4.4) and point hazard sensors (Sec. 4.5).
+
+Victim detectors decide at the first call and then once per ``1 / rate_hz`` s, every
+modality at the same instant. Per modality and episode, each victim in reach is detected with
+the modality's true-positive probability, and one false positive occurs with probability
+``fp * fp_scale[b]`` (Sec. 4.4, 7.2) at a uniform bearing in the modality's field of view and
+a uniform range within reach:
+
+* thermal: line of sight, inside the 90 deg camera FOV, within ``thermal_range``, and the
+  victim's elevation ``signature * victim_temp_delta`` above ``thermal_delta_t``;
+* acoustic: omnidirectional, ``acoustic_tp * signature * (1 - d / acoustic_range)``, halved
+  without line of sight (a wall in between);
+* visual: line of sight, FOV, ``d < visual_range``, ``visual_tp * (1 - smoke_loss * s)``
+  with ``s`` the mean smoke density at the robot and the victim;
+* CO2: the summed concentration ``signature * exp(-d^2 / (2 L^2))`` of all victims at the
+  robot plus ``gas_noise`` above ``co2_threshold``; the detection points at the strongest
+  source.
+
+Every detection carries a measured range (``range_noise_frac``) and bearing (``bearing_noise``).
+Its confidence is the modality's nominal detection probability at the measured range, the
+same function for true and false positives, so it carries no ground truth.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ucmesl_cli.config import DetectorConfig, HazardConfig
+from ucmesl_cli.sim.frame import (
+    DET_BATCH,
+    DET_BEARING,
+    DET_COLUMNS,
+    DET_CONFIDENCE,
+    DET_MODALITY,
+    DET_RANGE,
+    DET_VICTIM,
+    MOD_ACOUSTIC,
+    MOD_CO2,
+    MOD_THERMAL,
+    MOD_VISUAL,
+)
+from ucmesl_cli.sim.hazards import GAS, HEAT, HazardField, PackedGrids
+from ucmesl_cli.sim.world import World
+
+THERMAL_FOV = np.pi / 2
+"""Horizontal field of view of the thermal camera in rad (ours)."""
+
+VISUAL_FOV = np.pi / 2
+"""Horizontal field of view of the RGB-D human detector in rad (ours)."""
+
+THERMAL_BEARINGS = 4
+"""Bearings of the thermal hazard sample points across the thermal FOV (ours)."""
+
+THERMAL_RANGES = 4
+"""Ranges of the thermal hazard sample points up to ``thermal_map_range`` (ours)."""
+
+_TIME_EPS = 1e-6
+
+
+def co2_range(cfg: DetectorConfig) -> float:
+    """Distance in m at which a unit-signature CO2 plume falls to the detection threshold."""
+    return float(cfg.co2_diffusion * np.sqrt(2.0 * np.log(1.0 / cfg.co2_threshold)))
+
+
+def _wrap(angle: np.ndarray) -> np.ndarray:
+    return (angle + np.pi) % (2.0 * np.pi) - np.pi
+
+
+class VictimDetectors:
+    """The four victim-detection modalities of B episodes (Sec. 4.4).
+
+    Attributes:
+        n: batch size B.
+        victims: (B, V, 2) victim positions, NaN-padded to V = max victim count.
+        n_victims: (B,) victim count of each episode.
+    """
+
+    def __init__(self, worlds: list[World], cfg: DetectorConfig, hazards_cfg: HazardConfig,
+                 fp_scale: np.ndarray, smoke_loss: float, rng: np.random.Generator) -> None:
+        """Args:
+            worlds: the B worlds.
+            cfg: detector rates, ranges and noise.
+            hazards_cfg: ambient and victim temperatures.
+            fp_scale: (B,) factor on every modality's FP rate (Sec. 7.2 level).
+            smoke_loss: fraction of the visual TP rate lost in smoke of density 1.
+            rng: source of every draw.
+        """
+        n = len(worlds)
+        fp_scale = np.asarray(fp_scale, dtype=np.float64)
+        if n == 0 or fp_scale.shape != (n,):
+            raise ValueError(f"need at least one world and fp_scale of shape ({n},)")
+        if cfg.rate_hz <= 0:
+            raise ValueError("detectors.rate_hz must be > 0")
+        self.n = n
+        self.cfg = cfg
+        self.fp_scale = fp_scale
+        self.smoke_loss = float(smoke_loss)
+        self._rng = rng
+        self.n_victims = np.array([w.n_victims for w in worlds], dtype=np.int64)
+        v = int(self.n_victims.max())
+        self.victims = np.full((n, v, 2), np.nan)
+        signature = np.zeros((n, v, 3))
+        for b, w in enumerate(worlds):
+            self.victims[b, : w.n_victims] = w.victims
+            signature[b, : w.n_victims] = w.victim_signature
+        self._valid = np.arange(v)[None, :] < self.n_victims[:, None]
+        self._thermal_ok = signature[:, :, 0] * hazards_cfg.victim_temp_delta > cfg.thermal_delta_t
+        self._acoustic_sig = signature[:, :, 1]
+        self._co2_sig = signature[:, :, 2]
+        self._smoke = PackedGrids.from_worlds(worlds, "smoke")
+        bidx = np.repeat(np.arange(n), v)
+        self._smoke_victim = self._smoke.lookup(
+            bidx, np.nan_to_num(self.victims.reshape(-1, 2))).reshape(n, v)
+        self._fp = np.array([cfg.thermal_fp, cfg.acoustic_fp, cfg.visual_fp, cfg.co2_fp])
+        self._fov = np.array([THERMAL_FOV, 2 * np.pi, VISUAL_FOV, 2 * np.pi])
+        self._reach = np.array([cfg.thermal_range, cfg.acoustic_range, cfg.visual_range,
+                                co2_range(cfg)])
+        self.period = 1.0 / cfg.rate_hz
+        self._next = -np.inf  # the first call decides, then every period after it
+
+    def confidence(self, modality: np.ndarray, measured_range: np.ndarray) -> np.ndarray:
+        """Nominal detection probability of ``modality`` (N,) at ``measured_range`` (N,)."""
+        c = self.cfg
+        r = np.maximum(measured_range, 0.0)
+        table = np.stack([
+            np.full_like(r, c.thermal_tp),
+            c.acoustic_tp * np.clip(1.0 - r / c.acoustic_range, 0.0, 1.0),
+            np.full_like(r, c.visual_tp),
+            np.exp(-r * r / (2.0 * c.co2_diffusion ** 2)),
+        ])
+        return table[modality.astype(np.int64), np.arange(r.size)]
+
+    def detect(self, poses: np.ndarray, t: float, los: np.ndarray,
+               active: np.ndarray) -> np.ndarray:
+        """Detections of this control step.
+
+        Args:
+            poses: (B, 3) true robot poses x, y, theta.
+            t: mission time in s.
+            los: (B, V) bool, line of sight from robot to victim (padding ignored).
+            active: (B,) bool, episodes still running.
+
+        Returns:
+            (N, DET_COLUMNS) rows sorted by episode then modality; (0, DET_COLUMNS) between
+            decisions.
+        """
+        if t + _TIME_EPS < self._next:
+            return np.zeros((0, DET_COLUMNS))
+        self._next = t + self.period
+        poses = np.asarray(poses, dtype=np.float64)
+        los = np.asarray(los, dtype=bool)
+        active = np.asarray(active, dtype=bool)
+        v = self.victims.shape[1]
+        if poses.shape != (self.n, 3) or los.shape != (self.n, v) or active.shape != (self.n,):
+            raise ValueError(f"poses, los, active must be ({self.n}, 3), ({self.n}, {v}), "
+                             f"({self.n},); got {poses.shape}, {los.shape}, {active.shape}")
+        return self._decide(poses, los & self._valid, active)
+
+    def _decide(self, poses: np.ndarray, los: np.ndarray, active: np.ndarray) -> np.ndarray:
+        c, rng = self.cfg, self._rng
+        v = self.victims.shape[1]
+        rel = self.victims - poses[:, None, :2]
+        with np.errstate(invalid="ignore"):
+            dist = np.hypot(rel[..., 0], rel[..., 1])
+            bearing = _wrap(np.arctan2(rel[..., 1], rel[..., 0]) - poses[:, None, 2])
+            dist = np.where(self._valid, dist, np.inf)
+            smoke = 0.5 * (self._smoke.lookup(np.arange(self.n), poses[:, :2])[:, None]
+                           + self._smoke_victim)
+            p = np.zeros((self.n, v, 3))
+            p[..., MOD_THERMAL] = c.thermal_tp * (
+                los & self._thermal_ok & (np.abs(bearing) <= THERMAL_FOV / 2)
+                & (dist < c.thermal_range))
+            p[..., MOD_ACOUSTIC] = (c.acoustic_tp * self._acoustic_sig
+                                    * np.clip(1.0 - dist / c.acoustic_range, 0.0, 1.0)
+                                    * np.where(los, 1.0, 0.5))
+            p[..., MOD_VISUAL] = (c.visual_tp * np.clip(1.0 - self.smoke_loss * smoke, 0.0, 1.0)
+                                  * (los & (np.abs(bearing) <= VISUAL_FOV / 2)
+                                     & (dist < c.visual_range)))
+            conc = self._co2_sig * np.exp(-(dist ** 2) / (2.0 * c.co2_diffusion ** 2))
+        hit = (rng.random((self.n, v, 3)) < p) & active[:, None, None]
+        tb, tv, tm = np.nonzero(hit)
+        reading = conc.sum(axis=1) + c.gas_noise * rng.standard_normal(self.n)
+        co2_b = np.flatnonzero((reading > c.co2_threshold) & active & (self.n_victims > 0))
+        co2_v = np.argmax(conc[co2_b], axis=1) if v else np.zeros(0, dtype=np.int64)
+        fp_hit = (rng.random((self.n, 4)) < self._fp * self.fp_scale[:, None]) & active[:, None]
+        fb, fm = np.nonzero(fp_hit)
+        n_true, n_fp = tb.size + co2_b.size, fb.size
+        rows = np.empty((n_true + n_fp, DET_COLUMNS))
+        rows[:, DET_BATCH] = np.concatenate([tb, co2_b, fb])
+        rows[:, DET_MODALITY] = np.concatenate([tm, np.full(co2_b.size, MOD_CO2), fm])
+        rows[:, DET_VICTIM] = np.concatenate([tv, co2_v, np.full(n_fp, -1)])
+        u = rng.random((n_fp, 2))
+        rows[:, DET_RANGE] = np.concatenate([dist[tb, tv], dist[co2_b, co2_v],
+                                             u[:, 0] * self._reach[fm]])
+        rows[:, DET_BEARING] = np.concatenate([bearing[tb, tv], bearing[co2_b, co2_v],
+                                               (u[:, 1] - 0.5) * self._fov[fm]])
+        z = rng.standard_normal((rows.shape[0], 2))
+        # True and false detections get the same measurement noise.
+        rows[:, DET_RANGE] = np.maximum(rows[:, DET_RANGE] * (1.0 + c.range_noise_frac * z[:, 0]),
+                                        0.0)
+        rows[:, DET_BEARING] = _wrap(rows[:, DET_BEARING] + c.bearing_noise * z[:, 1])
+        rows[:, DET_CONFIDENCE] = self.confidence(rows[:, DET_MODALITY], rows[:, DET_RANGE])
+        order = np.lexsort((rows[:, DET_MODALITY], rows[:, DET_BATCH]))
+        return rows[order]
+
+
+def thermal_sample_points(cfg: DetectorConfig) -> np.ndarray:
+    """(M, 2) robot-frame bearing (rad) and range (m) of the thermal hazard samples, bearing-major."""
+    bearings = ((np.arange(THERMAL_BEARINGS) + 0.5) / THERMAL_BEARINGS - 0.5) * THERMAL_FOV
+    ranges = (np.arange(THERMAL_RANGES) + 1.0) / THERMAL_RANGES * cfg.thermal_map_range
+    b, r = np.meshgrid(bearings, ranges, indexing="ij")
+    return np.stack([b.ravel(), r.ravel()], axis=1)
+
+
+_GEOMETRY_CACHE: dict[tuple[float, bytes], tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
+
+
+def _thermal_geometry(cfg: DetectorConfig,
+                      angles: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Robot-frame points (M + 1, 2) (the robot last), sample ranges (M,), nearest ray (M,)."""
+    key = (float(cfg.thermal_map_range), angles.tobytes())
+    if key not in _GEOMETRY_CACHE:
+        sample = thermal_sample_points(cfg)
+        local = np.zeros((sample.shape[0] + 1, 2))
+        local[:-1, 0] = sample[:, 1] * np.cos(sample[:, 0])
+        local[:-1, 1] = sample[:, 1] * np.sin(sample[:, 0])
+        ray = np.argmin(np.abs(_wrap(angles[None, :] - sample[:, :1])), axis=1)
+        if len(_GEOMETRY_CACHE) > 16:
+            _GEOMETRY_CACHE.clear()
+        _GEOMETRY_CACHE[key] = (local, sample[:, 1].copy(), ray)
+    return _GEOMETRY_CACHE[key]
+
+
+def hazard_readings(field: HazardField, poses: np.ndarray, t: float, lidar_true: np.ndarray,
+                    angles: np.ndarray, cfg: DetectorConfig,
+                    rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Thermal hazard samples, gas and water readings of B robots (Sec. 4.5).
+
+    Args:
+        field: the batch's hazard field.
+        poses: (B, 3) true robot poses.
+        t: mission time in s.
+        lidar_true: (B, R) noiseless LiDAR ranges (inf for no hit): a thermal sample farther
+            than the nearest ray's range is occluded.
+        angles: (R,) ray angles relative to the heading.
+        cfg: thermal map range and gas noise.
+        rng: source of the gas-sensor noise.
+
+    Returns:
+        thermal_points: (B, M, 3) robot-frame x, y and heat intensity; whole row NaN if
+            occluded (M = THERMAL_BEARINGS * THERMAL_RANGES).
+        gas: (B,) gas reading at the robot in [0, 1], with ``gas_noise``.
+        water: (B,) water depth at the robot in m.
+    """
+    poses = np.asarray(poses, dtype=np.float64)
+    n = poses.shape[0]
+    if poses.shape != (field.n, 3) or lidar_true.shape[0] != n:
+        raise ValueError(f"poses must be ({field.n}, 3) and lidar_true ({field.n}, R)")
+    local, ranges, ray = _thermal_geometry(cfg, np.ascontiguousarray(angles, dtype=np.float64))
+    m = ranges.size
+    values = field.evaluate_local(poses, local, t)
+    thermal = np.empty((n, m, 3))
+    thermal[:, :, :2] = local[:m]
+    thermal[:, :, 2] = values[:, :m, HEAT]
+    thermal[ranges[None, :] > lidar_true[:, ray]] = np.nan
+    gas = np.clip(values[:, m, GAS] + cfg.gas_noise * rng.standard_normal(n), 0.0, 1.0)
+    return thermal, gas, values[:, m, 4].copy()

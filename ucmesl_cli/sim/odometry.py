@@ -1,0 +1,120 @@
+"""Wheel-odometry and IMU drift (App. A.6 "moderate" / "high"; Sec. 7.1 wheel-slip model).
+
+Per control step the robot-frame pose increment (dx, dy, dth) is corrupted as follows:
+
+* Translation: multiplied by ``1 + scale_bias + water_bias + noise``. The per-episode
+  ``scale_bias`` (wheel-radius error) makes the error grow linearly with distance; the
+  white ``noise`` has variance proportional to the distance of the step, so the random part
+  grows like sqrt(distance) independently of the control period. Water adds
+  ``water_slip * depth`` to the slip std and biases the odometry towards over-reading: the
+  wheels turn at the commanded speed while drag slows the body.
+* Heading: a per-episode rotational scale bias (wheel-base error) proportional to dth, plus
+  white noise whose variance grows with |dth| and with the distance of the step.
+* Gyro: the true yaw rate plus a per-episode bias plus white noise.
+
+All stds come from :class:`ucmesl_cli.config.OdometryConfig` for the episode's drift model.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ucmesl_cli.config import OdometryConfig
+
+DRIFT_MODELS = ("moderate", "high")
+"""Drift model names; their index is the drift code."""
+
+DRIFT_MODERATE, DRIFT_HIGH = 0, 1
+
+SCALE_BIAS_FRACTION = 0.5
+"""Std of the per-episode odometry scale bias, as a fraction of the model's slip std (ours)."""
+
+HEADING_PER_METRE = 1.0
+"""Heading-noise variance per metre travelled, in units of the variance per radian turned (ours)."""
+
+WATER_SLIP_BIAS = 0.5
+"""Mean over-reading per unit of water slip std: mean factor 1 + 0.5 water_slip depth (ours)."""
+
+_REFERENCE_DISTANCE = 1.0
+"""Distance in m over which the slip std of the config is the translational error std."""
+
+
+def drift_codes(drift: np.ndarray | list) -> np.ndarray:
+    """Drift model names or codes (n,) -> int codes (n,); raises ValueError on unknown names."""
+    arr = np.asarray(drift)
+    if arr.dtype.kind in "iu":
+        if np.any((arr < 0) | (arr >= len(DRIFT_MODELS))):
+            raise ValueError(f"drift codes must be in [0, {len(DRIFT_MODELS)})")
+        return arr.astype(np.int64)
+    names = [str(d) for d in arr.reshape(-1)]
+    bad = sorted(set(names) - set(DRIFT_MODELS))
+    if bad:
+        raise ValueError(f"unknown odometry drift model(s) {bad}; choose from {DRIFT_MODELS}")
+    return np.array([DRIFT_MODELS.index(d) for d in names], dtype=np.int64).reshape(arr.shape)
+
+
+class Odometry:
+    """Drifting wheel odometry and gyro of n episodes.
+
+    Attributes:
+        n: number of episodes.
+        scale_bias: (n,) per-episode translational scale error.
+        rot_bias: (n,) per-episode rotational scale error.
+        gyro_bias: (n,) per-episode gyro bias in rad/s.
+    """
+
+    def __init__(self, n: int, drift: np.ndarray | list, cfg: OdometryConfig,
+                 rng: np.random.Generator) -> None:
+        """Args:
+            n: number of episodes.
+            drift: (n,) "moderate"/"high" or codes DRIFT_MODERATE/DRIFT_HIGH.
+            cfg: the drift stds.
+            rng: source of every draw.
+        """
+        codes = drift_codes(drift)
+        if codes.shape != (n,):
+            raise ValueError(f"drift must have shape ({n},), got {codes.shape}")
+        self.n = n
+        self.cfg = cfg
+        self._rng = rng
+        self._trans = np.array([cfg.moderate_trans, cfg.high_trans])[codes]
+        self._rot = np.array([cfg.moderate_rot, cfg.high_rot])[codes]
+        z = rng.standard_normal((n, 3))
+        self.scale_bias = SCALE_BIAS_FRACTION * self._trans * z[:, 0]
+        self.rot_bias = self._rot * z[:, 1]
+        self.gyro_bias = cfg.gyro_bias * z[:, 2]
+
+    def measure(self, true_delta: np.ndarray, water_depth: np.ndarray,
+                dt: float) -> tuple[np.ndarray, np.ndarray]:
+        """Odometry increment and gyro rate for one control step.
+
+        Args:
+            true_delta: (n, 3) true increment dx, dy, dth in the previous robot frame.
+            water_depth: (n,) water depth in m under the robot.
+            dt: control period in s.
+
+        Returns:
+            odom_delta: (n, 3) measured dx, dy, dth.
+            gyro: (n,) measured yaw rate in rad/s.
+        """
+        true_delta = np.asarray(true_delta, dtype=np.float64)
+        if true_delta.shape != (self.n, 3):
+            raise ValueError(f"true_delta must have shape ({self.n}, 3), got {true_delta.shape}")
+        if dt <= 0:
+            raise ValueError(f"dt must be > 0, got {dt}")
+        depth = np.maximum(np.asarray(water_depth, dtype=np.float64), 0.0)
+        z = self._rng.standard_normal((self.n, 3))
+        dist = np.hypot(true_delta[:, 0], true_delta[:, 1])
+        water = self.cfg.water_slip * depth
+        # Sec. 7.1 wheel slip: error variance proportional to the distance of the step.
+        slip_std = self._trans + water
+        noise = slip_std * np.sqrt(dist * _REFERENCE_DISTANCE) * z[:, 0]
+        scale = 1.0 + self.scale_bias + WATER_SLIP_BIAS * water + noise / np.maximum(dist, 1e-12)
+        dth = true_delta[:, 2]
+        heading_std = self._rot * np.sqrt(np.abs(dth) + HEADING_PER_METRE * dist)
+        out = np.empty_like(true_delta)
+        out[:, 0] = true_delta[:, 0] * scale
+        out[:, 1] = true_delta[:, 1] * scale
+        out[:, 2] = dth * (1.0 + self.rot_bias) + heading_std * z[:, 1]
+        gyro = dth / dt + self.gyro_bias + self.cfg.gyro_noise * z[:, 2]
+        return out, gyro
