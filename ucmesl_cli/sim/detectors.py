@@ -130,6 +130,11 @@ class VictimDetectors:
         ])
         return table[modality.astype(np.int64), np.arange(r.size)]
 
+    def due(self, t: float) -> bool:
+        """Whether a call to :meth:`detect` at time ``t`` makes a decision (so that the caller
+        computes line of sight only then)."""
+        return t + _TIME_EPS >= self._next
+
     def detect(self, poses: np.ndarray, t: float, los: np.ndarray,
                active: np.ndarray) -> np.ndarray:
         """Detections of this control step.
@@ -144,7 +149,7 @@ class VictimDetectors:
             (N, DET_COLUMNS) rows sorted by episode then modality; (0, DET_COLUMNS) between
             decisions.
         """
-        if t + _TIME_EPS < self._next:
+        if not self.due(t):
             return np.zeros((0, DET_COLUMNS))
         self._next = t + self.period
         poses = np.asarray(poses, dtype=np.float64)
