@@ -320,11 +320,14 @@ def test_wall_kind_world_from_the_data_model():
     assert ranges[0, 1] == pytest.approx(1.5 / np.cos(0.5), abs=TOL)
 
 
-def test_mismatched_batch_is_rejected():
+def test_mismatched_batch_is_rejected_and_bad_poses_give_nan():
     world = make_world(boundary(5.0, 5.0), (5.0, 5.0))
     scene = LidarScene.from_worlds([world, world])
     dseg, dstart = dynamic_segments([world, world], 0.0)
     with pytest.raises(ValueError, match="must agree"):
         cast_rays(scene, np.zeros((3, 3)), ray_angles(4, np.pi), np.ones(3), dseg, dstart)
+    ranges, _ = cast_rays(scene, np.array([[np.nan, 1.0, 0.0], [1.0, 1.0, np.nan]]),
+                          ray_angles(4, np.pi), np.ones(2), dseg, dstart)
+    assert np.isnan(ranges).all()
     with pytest.raises(ValueError, match="targets"):
         line_of_sight(scene, np.zeros((2, 2)), np.zeros((2, 2)), dseg, dstart)

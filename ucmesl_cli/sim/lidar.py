@@ -258,7 +258,8 @@ def cast_rays(scene: LidarScene, poses: np.ndarray, angles: np.ndarray,
         dstart: (B+1,) offsets of each world's dynamic edges.
 
     Returns:
-        ranges: (B, R) float64, ``max_range`` where nothing is hit within range.
+        ranges: (B, R) float64, ``max_range`` where nothing is hit within range (NaN for
+            a non-finite pose).
         hit_reflective: (B, R) bool, the first hit is a reflective static edge.
     """
     poses = np.ascontiguousarray(poses, dtype=np.float64)
@@ -612,12 +613,17 @@ def _cast_kernel(cs, grid_shape, grid_origin, cell_base, cell_start, geom, geom_
         b = k // n_chunks
         r0 = (k - b * n_chunks) * RAY_CHUNK
         px, py = poses[b, 0], poses[b, 1]
+        r1 = min(r0 + RAY_CHUNK, n_r)
+        if not (math.isfinite(px) and math.isfinite(py) and math.isfinite(cos_h[b])):
+            ranges[b, r0:r1] = np.nan
+            refl_out[b, r0:r1] = False
+            continue
         nx, ny = grid_shape[b, 0], grid_shape[b, 1]
         ox, oy = grid_origin[b, 0], grid_origin[b, 1]
         gw, gh = nx * cs, ny * cs
         inside = px >= ox and px <= ox + gw and py >= oy and py <= oy + gh
         ix0, iy0 = _cell_of(px, ox, cs, nx), _cell_of(py, oy, cs, ny)
-        for r in range(r0, min(r0 + RAY_CHUNK, n_r)):
+        for r in range(r0, r1):
             # Rotating the precomputed ray angles by the heading saves two trig calls per ray.
             dx = cos_h[b] * cos_a[r] - sin_h[b] * sin_a[r]
             dy = sin_h[b] * cos_a[r] + cos_h[b] * sin_a[r]
