@@ -25,7 +25,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 from numba import njit, prange
 
-from ucmesl_cli.sim.world import DYN_DOOR, DynamicObstacle, World
+from ucmesl_cli.sim.world import DYN_DOOR, DynamicObstacle, World, dynamic_poses
 
 if TYPE_CHECKING:
     import pymunk
@@ -206,14 +206,9 @@ def dynamic_segments(worlds: Sequence[World], t: float) -> tuple[np.ndarray, np.
     pk = _pack_dynamic(worlds)
     if len(pk.obstacles) == 0:
         return np.zeros((0, 4)), pk.dstart
-    # Door: intermittent swing, shut half of each period; debris: a slide that starts at
-    # ``phase`` and lasts ``period`` (see dynamic_pose).
-    swing = pk.amplitude * np.maximum(np.sin(2.0 * np.pi * t / pk.period + pk.phase), 0.0)
-    slide = pk.amplitude * np.clip((t - pk.phase) / pk.period, 0.0, 1.0)
-    door = pk.is_door
-    th = pk.anchor[:, 2] + np.where(door, swing, 0.0)
-    x = pk.anchor[:, 0] + np.where(door, 0.0, slide * np.cos(pk.direction))
-    y = pk.anchor[:, 1] + np.where(door, 0.0, slide * np.sin(pk.direction))
+    pose = dynamic_poses(pk.is_door, pk.anchor, pk.amplitude, pk.period, pk.phase,
+                         pk.direction, t)
+    x, y, th = pose[:, 0], pose[:, 1], pose[:, 2]
     c, s = np.cos(th)[pk.owner], np.sin(th)[pk.owner]
     vx, vy = pk.verts[:, 0], pk.verts[:, 1]
     wx = c * vx - s * vy + x[pk.owner]

@@ -18,7 +18,7 @@ import numpy as np
 import pymunk
 
 from ucmesl_cli.config import RobotConfig
-from ucmesl_cli.sim.world import World, dynamic_pose
+from ucmesl_cli.sim.world import DYN_DOOR, World, dynamic_pose, dynamic_poses
 
 ROBOT_CT = 1
 OBSTACLE_CT = 2
@@ -83,6 +83,14 @@ class BatchPhysics:
 
     def _build_dynamic(self) -> None:
         self._dyn: list[tuple[int, object, pymunk.Body]] = []
+        obstacles = [(b, o) for b, w in enumerate(self.worlds) for o in w.dynamic]
+        self._dyn_params = (
+            np.array([o.kind == DYN_DOOR for _, o in obstacles], dtype=bool),
+            np.array([o.anchor for _, o in obstacles], dtype=np.float64).reshape(-1, 3),
+            *(np.array([getattr(o, k) for _, o in obstacles], dtype=np.float64)
+              for k in ("amplitude", "period", "phase", "direction")))
+        self._dyn_offset = (self.offsets[[b for b, _ in obstacles]] if obstacles
+                            else np.zeros((0, 2)))
         for b, world in enumerate(self.worlds):
             for obs in world.dynamic:
                 body = pymunk.Body(body_type=pymunk.Body.KINEMATIC)
@@ -155,13 +163,15 @@ class BatchPhysics:
         Returns:
             (B,) bool: a collision began during this step.
         """
-        for b, obs, body in self._dyn:
-            p0 = dynamic_pose(obs, t)
-            p1 = dynamic_pose(obs, t + dt)
-            body.position = tuple(p0[:2] + self.offsets[b])
-            body.angle = float(p0[2])
-            body.velocity = tuple((p1[:2] - p0[:2]) / dt)
-            body.angular_velocity = float((p1[2] - p0[2]) / dt)
+        if self._dyn:
+            p0 = dynamic_poses(*self._dyn_params, t)
+            rate = (dynamic_poses(*self._dyn_params, t + dt) - p0) / dt
+            p0[:, :2] += self._dyn_offset
+            for k, (_, _, body) in enumerate(self._dyn):
+                body.position = (p0[k, 0], p0[k, 1])
+                body.angle = p0[k, 2]
+                body.velocity = (rate[k, 0], rate[k, 1])
+                body.angular_velocity = rate[k, 2]
         for b, body in enumerate(self.bodies):
             a = body.angle
             body.velocity = (v[b] * math.cos(a), v[b] * math.sin(a))

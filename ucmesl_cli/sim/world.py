@@ -53,16 +53,28 @@ class DynamicObstacle:
     """Debris: slide direction in rad (world frame)."""
 
 
+def dynamic_poses(is_door: np.ndarray, anchor: np.ndarray, amplitude: np.ndarray,
+                  period: np.ndarray, phase: np.ndarray, direction: np.ndarray,
+                  t: float) -> np.ndarray:
+    """World poses (K, 3) of K dynamic obstacles at time ``t``, from their (K,) parameters.
+
+    A door swings intermittently (it rests shut half of each period); debris slides
+    ``amplitude`` metres along ``direction`` during ``[phase, phase + period]``.
+    """
+    swing = amplitude * np.maximum(np.sin(2.0 * np.pi * t / period + phase), 0.0)
+    slide = amplitude * np.clip((t - phase) / period, 0.0, 1.0)
+    out = np.array(anchor, dtype=np.float64, copy=True).reshape(-1, 3)
+    out[:, 2] += np.where(is_door, swing, 0.0)
+    out[:, 0] += np.where(is_door, 0.0, slide * np.cos(direction))
+    out[:, 1] += np.where(is_door, 0.0, slide * np.sin(direction))
+    return out
+
+
 def dynamic_pose(obs: DynamicObstacle, t: float) -> np.ndarray:
-    """World pose (x, y, theta) of a dynamic obstacle at time ``t`` in s."""
-    x, y, th = obs.anchor
-    if obs.kind == DYN_DOOR:
-        # Intermittent swing: the door rests shut half of each period.
-        s = np.sin(2.0 * np.pi * t / obs.period + obs.phase)
-        return np.array([x, y, th + obs.amplitude * max(s, 0.0)])
-    frac = np.clip((t - obs.phase) / obs.period, 0.0, 1.0)
-    d = obs.amplitude * frac
-    return np.array([x + d * np.cos(obs.direction), y + d * np.sin(obs.direction), th])
+    """World pose (x, y, theta) of one dynamic obstacle at time ``t`` in s."""
+    return dynamic_poses(np.array([obs.kind == DYN_DOOR]), obs.anchor, np.array([obs.amplitude]),
+                         np.array([obs.period]), np.array([obs.phase]),
+                         np.array([obs.direction]), t)[0]
 
 
 @dataclass
