@@ -11,6 +11,11 @@ import sys
 import click
 import typer
 
+try:  # recent typer releases vendor their own click
+    from typer._click import exceptions as _typer_click
+except ImportError:  # pragma: no cover - older typer uses click itself
+    _typer_click = click.exceptions
+
 from ucmesl_cli import __version__
 from ucmesl_cli.cli import bench, config_cmd, render
 from ucmesl_cli.errors import UcmeslError
@@ -49,10 +54,10 @@ def main(argv: list[str] | None = None) -> int:
     """Entry point of the console script; returns the exit code."""
     try:
         result = app(args=argv, prog_name="ucmesl", standalone_mode=False)
-    except click.exceptions.UsageError as exc:
-        typer.echo(f"error: {exc.format_message()}", err=True)
+    except (click.exceptions.UsageError, _typer_click.UsageError) as exc:
+        typer.echo(f"error: {' '.join(exc.format_message().split())}", err=True)
         return 2
-    except click.exceptions.Abort:
+    except (click.exceptions.Abort, typer.Abort):
         typer.echo("error: aborted", err=True)
         return 130
     except UcmeslError as exc:
