@@ -8,7 +8,14 @@ from typing import Annotated, Any
 
 import typer
 
-from ucmesl_cli.config import DEGRADATION_LEVELS, FAMILIES, PRESETS, Config, ConfigError, load_config
+from ucmesl_cli.config import (
+    DEGRADATION_LEVELS,
+    FAMILIES,
+    PRESETS,
+    Config,
+    ConfigError,
+    load_config,
+)
 from ucmesl_cli.errors import UcmeslError
 
 PresetOpt = Annotated[str | None, typer.Option(

@@ -1,0 +1,102 @@
+"""``ucmesl inspect-archive`` on archives written by the library, and on bad files."""
+
+from __future__ import annotations
+
+import json
+
+import h5py
+import numpy as np
+import pytest
+
+from ucmesl_cli.cli.main import main
+from ucmesl_cli.config import load_config
+from ucmesl_cli.qd.archive import SkillArchive
+from ucmesl_cli.qd.map_elites import METRIC_NAMES
+from ucmesl_cli.skills.innovation import InnovationTracker
+from ucmesl_cli.skills.variation import minimal_genome, mutate_add_node
+from ucmesl_cli.storage.archive_file import empty_history, save_archive
+
+
+@pytest.fixture
+def archive_file(tmp_path):
+    cfg = load_config("smoke")
+    rng = np.random.default_rng(0)
+    tracker = InnovationTracker(8, 2)
+    archive = SkillArchive.from_config(cfg, METRIC_NAMES)
+    genomes = []
+    for _ in range(12):
+        g = minimal_genome(8, 2, tracker, rng, 0.5)
+        genomes.append(mutate_add_node(g, tracker, rng, activation=0))
+    desc = rng.uniform(0, 1, (12, 3))
+    q = rng.normal(1.0, 1.0, 12)
+    metrics = {k: rng.uniform(0, 0.5, 12) for k in METRIC_NAMES}
+    archive.add(genomes, desc, q, metrics)
+    path = tmp_path / "skills.h5"
+    loop = {"iteration": 7, "rng_state": rng.bit_generator.state,
+            "innovation": tracker.state(), "population": genomes[:3], "mode": "map-elites"}
+    save_archive(path, archive, cfg.to_json(),
+                 {"rho": [0.003, 0.52], "eta": [0.041, 0.89], "kappa": [1.02, 8.74]},
+                 empty_history(), loop)
+    return path, archive
+
+
+def run(args, capsys):
+    code = main(args)
+    out = capsys.readouterr()
+    return code, out.out, out.err
+
+
+def test_inspect_json(archive_file, capsys):
+    path, archive = archive_file
+    code, out, _ = run(["inspect-archive", str(path), "--json"], capsys)
+    assert code == 0
+    data = json.loads(out)
+    for key in ("format_version", "iterations", "filled", "coverage", "qd_score", "mean_q",
+                "max_q", "min_q", "mean_hidden_nodes", "mean_connections"):
+        assert key in data
+    assert data["iterations"] == 7
+    assert data["filled"] == len(archive)
+    assert data["qd_score"] == pytest.approx(archive.qd_score())
+    assert data["mean_hidden_nodes"] == pytest.approx(1.0)
+    assert sum(data["skill_types"].values()) == pytest.approx(1.0)
+    assert sum(data["fill_per_dimension"]["rho"]) == data["filled"]
+
+
+def test_inspect_table_and_cell(archive_file, capsys):
+    path, archive = archive_file
+    code, out, _ = run(["inspect-archive", str(path)], capsys)
+    assert code == 0 and "QD-score" in out
+    elite = next(archive.elites())
+    cell = ",".join(str(c) for c in elite.cell)
+    code, out, _ = run(["inspect-archive", str(path), "--cell", cell, "--json"], capsys)
+    assert code == 0
+    assert json.loads(out)["quality"] == pytest.approx(elite.quality)
+
+
+def test_inspect_empty_and_bad_cell(archive_file, capsys):
+    path, archive = archive_file
+    filled = {e.cell for e in archive.elites()}
+    empty = next((i, j, k) for i in range(10) for j in range(10) for k in range(8)
+                 if (i, j, k) not in filled)
+    code, _, err = run(["inspect-archive", str(path), "--cell", ",".join(map(str, empty))],
+                       capsys)
+    assert code == 1 and "is empty" in err
+    code, _, err = run(["inspect-archive", str(path), "--cell", "99,0,0"], capsys)
+    assert code == 1 and "outside" in err
+
+
+@pytest.mark.parametrize("kind", ["missing", "text", "truncated", "foreign"])
+def test_inspect_refuses_bad_files(kind, archive_file, tmp_path, capsys):
+    path, _ = archive_file
+    bad = tmp_path / f"{kind}.h5"
+    if kind == "text":
+        bad.write_text("hello, not an archive\n")
+    elif kind == "truncated":
+        data = path.read_bytes()
+        bad.write_bytes(data[: len(data) // 2])
+    elif kind == "foreign":
+        with h5py.File(bad, "w") as f:
+            f.attrs["format"] = "something-else"
+    code, out, err = run(["inspect-archive", str(bad)], capsys)
+    assert code == 1 and out == ""
+    assert len(err.strip().splitlines()) == 1 and err.startswith("error: ")

@@ -1,0 +1,115 @@
+"""``ucmesl inspect-archive``: what is in a skills.h5 (the Sec. 7.5 table)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated, Any
+
+import numpy as np
+import typer
+from rich.console import Console
+from rich.table import Table
+
+from ucmesl_cli.cli.common import JsonOpt, echo_json
+from ucmesl_cli.config import config_from_json
+from ucmesl_cli.errors import UcmeslError
+from ucmesl_cli.qd.skill_types import distribution, skill_type
+from ucmesl_cli.storage.archive_file import check_archive, load_archive
+
+
+def _parse_cell(text: str, grid: tuple[int, ...]) -> tuple[int, int, int]:
+    try:
+        cell = tuple(int(x) for x in text.split(","))
+    except ValueError:
+        raise UcmeslError(f"--cell must be three integers I,J,K, got {text!r}") from None
+    if len(cell) != 3 or any(not 0 <= c < n for c, n in zip(cell, grid, strict=True)):
+        raise UcmeslError(f"--cell {text!r} is outside the {'x'.join(map(str, grid))} grid")
+    return cell  # type: ignore[return-value]
+
+
+def summarize(path: Path) -> tuple[dict[str, Any], Any]:
+    """The inspect-archive report of ``path`` (validated first) and the loaded data."""
+    info = check_archive(path)
+    data = load_archive(path)
+    cfg = config_from_json(data.config_json)
+    elites = list(data.archive.elites())
+    labels = [skill_type(e.descriptor, e.metrics.get("mean_speed", 0.0) / cfg.robot.v_max)
+              for e in elites]
+    grid = info.grid
+    cells = np.array([e.cell for e in elites], dtype=np.int64).reshape(-1, 3)
+    fill = {name: np.bincount(cells[:, d], minlength=grid[d]).tolist()
+            for d, name in enumerate(("rho", "eta", "kappa"))}
+    report = {
+        "path": str(path),
+        "format_version": info.format_version,
+        "ucmesl_version": info.ucmesl_version,
+        "created": info.created,
+        "mode": data.loop_state.get("mode", "map-elites"),
+        "iterations": info.iterations,
+        "grid": list(grid),
+        "cells": info.cells,
+        "filled": info.filled,
+        "coverage": info.coverage,
+        "qd_score": info.qd_score,
+        "mean_q": info.mean_q,
+        "max_q": info.max_q,
+        "min_q": info.min_q,
+        "mean_hidden_nodes": info.mean_hidden_nodes,
+        "mean_connections": info.mean_enabled_connections,
+        "skill_types": distribution(labels),
+        "fill_per_dimension": fill,
+        "normalization": data.normalization,
+        "history_rows": info.history_rows,
+    }
+    return report, data
+
+
+def inspect_archive(
+    archive: Annotated[Path, typer.Argument(help="A skills archive (.h5).")],
+    cell: Annotated[str | None, typer.Option("--cell", help="Show one elite: I,J,K.")] = None,
+    json_out: JsonOpt = False,
+) -> None:
+    """Summarise a skill archive: coverage, QD-score, quality, sizes, skill types."""
+    report, data = summarize(archive)
+    if cell is not None:
+        idx = _parse_cell(cell, tuple(report["grid"]))
+        elite = data.archive.elite_at(idx)
+        if elite is None:
+            raise UcmeslError(f"cell {cell} of {archive} is empty")
+        g = elite.genome
+        detail = {"cell": list(elite.cell), "descriptor": elite.descriptor.tolist(),
+                  "quality": elite.quality, "metrics": elite.metrics,
+                  "hidden_nodes": g.n_hidden, "connections": g.n_enabled,
+                  "genes": int(len(g.conns))}
+        if json_out:
+            echo_json(detail)
+            return
+        table = Table(title=f"elite at cell {tuple(elite.cell)}")
+        table.add_column("field")
+        table.add_column("value", justify="right")
+        for k, v in detail.items():
+            if k != "metrics":
+                table.add_row(k, str(v))
+        for k, v in elite.metrics.items():
+            table.add_row(k, f"{v:.4g}")
+        Console().print(table)
+        return
+    if json_out:
+        echo_json(report)
+        return
+    console = Console()
+    table = Table(title=f"{archive} ({report['mode']}, {report['iterations']} iterations)")
+    table.add_column("metric")
+    table.add_column("value", justify="right")
+    table.add_row("archive coverage", f"{report['coverage']:.1%} "
+                  f"({report['filled']}/{report['cells']})")
+    for key, label in (("qd_score", "QD-score"), ("mean_q", "mean elite quality"),
+                       ("max_q", "max elite quality"), ("min_q", "min elite quality"),
+                       ("mean_hidden_nodes", "mean hidden nodes"),
+                       ("mean_connections", "mean connections")):
+        table.add_row(label, f"{report[key]:.3f}")
+    for name, frac in report["skill_types"].items():
+        table.add_row(f"  {name.replace('_', ' ')}", f"{frac:.0%}")
+    console.print(table)
+    for name, counts in report["fill_per_dimension"].items():
+        console.print(f"filled cells per {name} bin: {counts}")
