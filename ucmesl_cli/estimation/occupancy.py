@@ -1,0 +1,400 @@
+"""Batched occupancy log-odds grid built from LiDAR at the estimated pose (Sec. 4.1, 4.2).
+
+One :class:`OccupancyGrid` holds the belief maps of B episodes in lockstep, padded to a
+common (B, NY, NX) array; episode b uses the cells ``[0, ny_b) x [0, nx_b)``. Cell (iy, ix)
+covers ``[ix*r_c, (ix+1)*r_c) x [iy*r_c, (iy+1)*r_c)`` in the world frame of
+``ucmesl_cli.sim.world`` (origin at the arena's lower-left corner), the same grid as
+``World.free_mask``. Log-odds 0 means p = 0.5 (unknown).
+
+The scan update is a ray-wise inverse sensor model: cells a ray crosses before its return get
+logit(p_free), the return cell gets logit(p_occ) when the return is short of the maximum
+range, dropped rays update nothing. Two refinements (ours, ``docs/deviations.md``):
+
+* every cell is updated at most once per scan, and a return beats a crossing ray, so the
+  cells next to the robot (crossed by every ray) are not over-counted and a wall cell grazed
+  by a neighbouring ray keeps its occupied evidence;
+* log-odds are clamped to ``[-LOGODDS_CLAMP, LOGODDS_CLAMP]`` so the map can still follow
+  moved debris and undo drift-smeared cells.
+
+The kernel keeps, per episode, the sum of cell entropies, the number of known cells and the
+number of known ground-truth free cells up to date from each touched cell's before/after
+values, so Eq. 14 and the coverage of Sec. 5.2.2 never rescan the grid. Cell entropies come
+from a 16385-point table over the clamped log-odds range (error < 1e-7 bit) and are stored
+per cell for Eq. 13; 4 x 4 blocks keep the summed expected information gain and their count
+of occupied cells for the viewpoint scoring of ``infogain``.
+
+Cost (B = 64, rubble, one core): about 2.9 ms per full 180-ray scan and 1.3 ms at
+``RAY_STRIDE`` = 3; integrating every 5 control steps (``MapConfig.map_update_every``; 0.5 s,
+at most 0.25 m of travel at v_max) with stride 3 keeps mapping near 0.3 ms per step.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit, prange
+
+from ucmesl_cli.config import MapConfig
+from ucmesl_cli.estimation.entropy import (
+    entropy_table,
+    expected_gain_table,
+    logodds,
+    lookup_linear,
+    prob,
+)
+
+LOGODDS_CLAMP = 4.0
+"""Bound on |log-odds| (p in [0.018, 0.982]); three opposite updates flip a saturated cell (ours)."""
+
+GAIN_BLOCK = 4
+"""Occupancy cells per side of the blocks whose expected information gain is kept (ours)."""
+
+RAY_STRIDE = 3
+"""Recommended ray stride: integrate every 3rd LiDAR ray, rotating the offset per scan (ours)."""
+
+
+
+@njit(cache=True, inline="always")
+def _touch(logodds_, cell_h, free, block_gain, block_occ, b, iy, ix, delta, clamp, l_hi, l_lo,
+           h_table, g_table, lo, scale):
+    """Apply one log-odds increment; return the entropy, known and known-free deltas."""
+    l_old = logodds_[b, iy, ix]
+    l_new = np.float32(l_old + delta)
+    if l_new > clamp:
+        l_new = np.float32(clamp)
+    elif l_new < -clamp:
+        l_new = np.float32(-clamp)
+    h_old = cell_h[b, iy, ix]
+    h_new = np.float32(lookup_linear(h_table, lo, scale, l_new))
+    logodds_[b, iy, ix] = l_new
+    cell_h[b, iy, ix] = h_new
+    by = iy // GAIN_BLOCK
+    bx = ix // GAIN_BLOCK
+    block_gain[b, by, bx] += np.float32(lookup_linear(g_table, lo, scale, l_new)
+                                        - lookup_linear(g_table, lo, scale, l_old))
+    block_occ[b, by, bx] += (1 if l_new > l_hi else 0) - (1 if l_old > l_hi else 0)
+    k_old = 1 if (l_old > l_hi or l_old < l_lo) else 0
+    k_new = 1 if (l_new > l_hi or l_new < l_lo) else 0
+    dk = k_new - k_old
+    dkf = dk if free[b, iy, ix] else 0
+    return np.float64(h_new) - np.float64(h_old), dk, dkf
+
+
+@njit(cache=True, parallel=True)
+def _integrate_kernel(logodds_, cell_h, stamp, free, block_gain, block_occ, shapes, poses,
+                      angles, ranges, missing, max_range, active, stride, scan_id, res, l_occ,
+                      l_free, clamp, l_hi, l_lo, h_table, g_table, lo, scale, h_sum, n_known,
+                      n_known_free):
+    n_b = poses.shape[0]
+    n_r = angles.shape[0]
+    for b in prange(n_b):
+        if not active[b]:
+            continue
+        ny = shapes[b, 0]
+        nx = shapes[b, 1]
+        sid = scan_id[b]
+        offset = sid % stride
+        px = poses[b, 0] / res
+        py = poses[b, 1] / res
+        r_max = max_range[b]
+        dh = 0.0
+        dk = 0
+        dkf = 0
+        # Pass 1: returns, so that pass 2 cannot clear a cell that a return marks this scan.
+        for r in range(offset, n_r, stride):
+            d = ranges[b, r]
+            if missing[b, r] or not d < r_max:
+                continue
+            if d < 0.0:
+                d = 0.0
+            a = poses[b, 2] + angles[r]
+            ix = int(math.floor(px + d * math.cos(a) / res))
+            iy = int(math.floor(py + d * math.sin(a) / res))
+            if ix < 0 or iy < 0 or ix >= nx or iy >= ny or stamp[b, iy, ix] == sid:
+                continue
+            stamp[b, iy, ix] = sid
+            h, k, kf = _touch(logodds_, cell_h, free, block_gain, block_occ, b, iy, ix, l_occ,
+                              clamp, l_hi, l_lo, h_table, g_table, lo, scale)
+            dh += h
+            dk += k
+            dkf += kf
+        # Pass 2: free space along each ray (Amanatides-Woo grid walk, t in cell units).
+        for r in range(offset, n_r, stride):
+            d = ranges[b, r]
+            if missing[b, r] or d != d:
+                continue
+            hit = d < r_max
+            if not hit:
+                d = r_max
+            if d < 0.0:
+                d = 0.0
+            t_end = d / res
+            a = poses[b, 2] + angles[r]
+            cx = math.cos(a)
+            cy = math.sin(a)
+            ix = int(math.floor(px))
+            iy = int(math.floor(py))
+            if cx > 0.0:
+                sx, tx, dtx = 1, (ix + 1 - px) / cx, 1.0 / cx
+            elif cx < 0.0:
+                sx, tx, dtx = -1, (px - ix) / -cx, -1.0 / cx
+            else:
+                sx, tx, dtx = 0, np.inf, np.inf
+            if cy > 0.0:
+                sy, ty, dty = 1, (iy + 1 - py) / cy, 1.0 / cy
+            elif cy < 0.0:
+                sy, ty, dty = -1, (py - iy) / -cy, -1.0 / cy
+            else:
+                sy, ty, dty = 0, np.inf, np.inf
+            while 0 <= ix < nx and 0 <= iy < ny:
+                last = min(tx, ty) >= t_end
+                if last and hit:
+                    break
+                if stamp[b, iy, ix] != sid:
+                    stamp[b, iy, ix] = sid
+                    h, k, kf = _touch(logodds_, cell_h, free, block_gain, block_occ, b, iy,
+                                      ix, l_free, clamp, l_hi, l_lo, h_table, g_table, lo,
+                                      scale)
+                    dh += h
+                    dk += k
+                    dkf += kf
+                if last:
+                    break
+                if tx < ty:
+                    ix += sx
+                    tx += dtx
+                else:
+                    iy += sy
+                    ty += dty
+        h_sum[b] += dh
+        n_known[b] += dk
+        n_known_free[b] += dkf
+
+
+@njit(cache=True, parallel=True)
+def _disc_mean_kernel(grid, shapes, positions, res, radius, out):
+    n_b = positions.shape[0]
+    rc = radius / res
+    for b in prange(n_b):
+        ny = shapes[b, 0]
+        nx = shapes[b, 1]
+        cx = positions[b, 0] / res
+        cy = positions[b, 1] / res
+        total = 0.0
+        count = 0
+        iy0 = max(0, int(math.floor(cy - rc)))
+        iy1 = min(ny - 1, int(math.floor(cy + rc)))
+        for iy in range(iy0, iy1 + 1):
+            dy = iy + 0.5 - cy
+            w2 = rc * rc - dy * dy
+            if w2 < 0.0:
+                continue
+            w = math.sqrt(w2)
+            # Cells whose centre (ix + 0.5) lies in [cx - w, cx + w].
+            ix0 = max(0, int(math.ceil(cx - w - 0.5)))
+            ix1 = min(nx - 1, int(math.floor(cx + w - 0.5)))
+            for ix in range(ix0, ix1 + 1):
+                total += grid[b, iy, ix]
+            if ix1 >= ix0:
+                count += ix1 - ix0 + 1
+        out[b] = total / count if count > 0 else 1.0
+
+
+class OccupancyGrid:
+    """Occupancy log-odds maps of B episodes with incremental entropy bookkeeping.
+
+    Args:
+        n: number of episodes B.
+        shapes: B grid shapes (ny, nx) at ``cfg.resolution`` (``World.free_mask.shape``).
+        cfg: the map settings (resolution, inverse sensor model, known thresholds).
+        free_masks: optional B ground-truth free masks (``World.free_mask``); when given, the
+            number of known free cells is kept incrementally for :func:`coverage`.
+
+    Attributes:
+        logodds: (B, NY, NX) float32 log-odds, 0 = unknown; padding stays 0.
+        shapes: (B, 2) int64 valid extents.
+        h_sum: (B,) float64 sum of cell entropies over each episode's cells, in bits.
+        n_known: (B,) int64 cells with p > known_hi or p < known_lo.
+        n_known_free: (B,) int64 known cells that are ground-truth free (0 without masks).
+        n_free: (B,) int64 ground-truth free cells (0 without masks).
+        stamp: (B, NY, NX) int32 id of the last scan that touched each cell.
+        block_gain: (B, NY/4, NX/4) float32 sum over each GAIN_BLOCK^2 block of the expected
+            entropy reduction of one observation (Sec. 5.4.4), for ``information_gain``.
+        block_occ: (B, NY/4, NX/4) int16 believed-occupied cells (p > known_hi) per block.
+        scan_id: (B,) int32 id of each episode's last integrated scan (0 = none yet).
+    """
+
+    def __init__(self, n: int, shapes: list[tuple[int, int]], cfg: MapConfig, *,
+                 free_masks: list[np.ndarray] | None = None) -> None:
+        if len(shapes) != n:
+            raise ValueError(f"got {len(shapes)} shapes for n={n} episodes; pass one per episode")
+        if free_masks is not None and len(free_masks) != n:
+            raise ValueError(f"got {len(free_masks)} free masks for n={n} episodes")
+        self.n = n
+        self.res = float(cfg.resolution)
+        self.l_occ = float(logodds(cfg.p_occ))
+        self.l_free = float(logodds(cfg.p_free))
+        self.l_hi = float(logodds(cfg.known_hi))
+        self.l_lo = float(logodds(cfg.known_lo))
+        self.clamp = LOGODDS_CLAMP
+        self.shapes = np.array(shapes, dtype=np.int64).reshape(n, 2)
+        if (self.shapes < 1).any():
+            raise ValueError("every grid shape must be at least (1, 1)")
+        ny, nx = self.shapes.max(axis=0)
+        self.logodds = np.zeros((n, ny, nx), dtype=np.float32)
+        self.cell_h = np.zeros((n, ny, nx), dtype=np.float32)
+        self.stamp = np.zeros((n, ny, nx), dtype=np.int32)
+        self.free = np.zeros((n, ny, nx), dtype=bool)
+        by, bx = -(-ny // GAIN_BLOCK), -(-nx // GAIN_BLOCK)
+        self.block_gain = np.zeros((n, by, bx), dtype=np.float32)
+        self.block_occ = np.zeros((n, by, bx), dtype=np.int16)
+        self._h_table, lo, scale = entropy_table(self.clamp)
+        # Both tables share the log-odds grid, hence lo and scale.
+        self._g_table = expected_gain_table(self.l_occ, self.l_free, self.clamp,
+                                            n=self._h_table.shape[0])[0]
+        self._lo, self._scale = lo, scale
+        self.scan_id = np.zeros(n, dtype=np.int32)
+        self.h_sum = np.zeros(n, dtype=np.float64)
+        self.n_known = np.zeros(n, dtype=np.int64)
+        self.n_known_free = np.zeros(n, dtype=np.int64)
+        self.n_free = np.zeros(n, dtype=np.int64)
+        self.has_free_masks = free_masks is not None
+        self._mask_ids: list[int | None] = [None] * n
+        for b in range(n):
+            self.reset(b, free_mask=None if free_masks is None else free_masks[b])
+
+    def reset(self, b: int, shape: tuple[int, int] | None = None,
+              free_mask: np.ndarray | None = None) -> None:
+        """Forget episode ``b``'s map, optionally for a new world of grid ``shape``.
+
+        The padded arrays grow if the new shape is larger than every current one.
+        """
+        if shape is not None:
+            self.shapes[b] = shape
+        ny, nx = (int(v) for v in self.shapes[b])
+        if ny > self.logodds.shape[1] or nx > self.logodds.shape[2]:
+            self._grow(max(ny, self.logodds.shape[1]), max(nx, self.logodds.shape[2]))
+        self.logodds[b] = 0.0
+        self.cell_h[b] = 0.0
+        self.stamp[b] = 0
+        self.scan_id[b] = 0
+        self.free[b] = False
+        self._mask_ids[b] = None
+        if free_mask is not None:
+            if free_mask.shape != (ny, nx):
+                raise ValueError(f"free mask of episode {b} has shape {free_mask.shape}, grid "
+                                 f"is {(ny, nx)}; build the grid from World.free_mask.shape")
+            self.free[b, :ny, :nx] = free_mask
+            self._mask_ids[b] = id(free_mask)
+        self.n_free[b] = int(self.free[b].sum())
+        self.recompute(b)
+
+    def _grow(self, ny: int, nx: int) -> None:
+        def pad(a: np.ndarray) -> np.ndarray:
+            out = np.zeros((a.shape[0], ny, nx), dtype=a.dtype)
+            out[:, :a.shape[1], :a.shape[2]] = a
+            return out
+        self.logodds, self.cell_h = pad(self.logodds), pad(self.cell_h)
+        self.stamp, self.free = pad(self.stamp), pad(self.free)
+        by, bx = -(-ny // GAIN_BLOCK), -(-nx // GAIN_BLOCK)
+        gain = np.zeros((self.n, by, bx), dtype=np.float32)
+        occ = np.zeros((self.n, by, bx), dtype=np.int16)
+        gain[:, :self.block_gain.shape[1], :self.block_gain.shape[2]] = self.block_gain
+        occ[:, :self.block_occ.shape[1], :self.block_occ.shape[2]] = self.block_occ
+        self.block_gain, self.block_occ = gain, occ
+
+    def integrate(self, poses: np.ndarray, angles: np.ndarray, ranges: np.ndarray,
+                  missing: np.ndarray, max_range: np.ndarray, active: np.ndarray | None = None,
+                  ray_stride: int = RAY_STRIDE) -> None:
+        """Integrate one LiDAR scan per active episode at its estimated pose (Sec. 4.1).
+
+        Args:
+            poses: (B, 3) estimated x, y, theta of the robot (SLAM output).
+            angles: (R,) ray angles relative to the heading (``SensorFrame.lidar_angles``).
+            ranges: (B, R) measured ranges in m; a range >= max_range is a ray without return.
+            missing: (B, R) bool dropped rays; they update nothing.
+            max_range: (B,) maximum LiDAR range of each episode in m.
+            active: (B,) bool; inactive episodes are left untouched (default: all).
+            ray_stride: use every ``ray_stride``-th ray, starting at ``scan_id % ray_stride`` so
+                successive scans use interleaved rays.
+        """
+        if ray_stride < 1:
+            raise ValueError(f"ray_stride must be >= 1, got {ray_stride}")
+        n = self.n
+        active = np.ones(n, dtype=bool) if active is None else np.asarray(active, dtype=bool)
+        self.scan_id[active] += 1
+        _integrate_kernel(
+            self.logodds, self.cell_h, self.stamp, self.free, self.block_gain, self.block_occ,
+            self.shapes,
+            np.ascontiguousarray(poses, dtype=np.float64),
+            np.ascontiguousarray(angles, dtype=np.float64),
+            np.ascontiguousarray(ranges, dtype=np.float64),
+            np.ascontiguousarray(missing, dtype=bool),
+            np.broadcast_to(np.asarray(max_range, dtype=np.float64), (n,)).copy(),
+            active, int(ray_stride), self.scan_id, self.res, self.l_occ, self.l_free,
+            self.clamp, self.l_hi, self.l_lo, self._h_table, self._g_table, self._lo,
+            self._scale, self.h_sum, self.n_known, self.n_known_free)
+
+    def recompute(self, b: int) -> None:
+        """Rebuild episode ``b``'s entropies, counters and blocks from ``logodds`` by a full scan.
+
+        The slow reference for the incremental bookkeeping, and the way to load a map: write
+        ``logodds[b]`` (clamped to the bound), then call this.
+        """
+        ny, nx = (int(v) for v in self.shapes[b])
+        lv = np.clip(self.logodds[b, :ny, :nx], -self.clamp, self.clamp)
+        self.logodds[b, :ny, :nx] = lv
+        grid = self._lo + np.arange(self._h_table.shape[0]) / self._scale
+        h = np.interp(lv, grid, self._h_table).astype(np.float32)
+        self.cell_h[b, :ny, :nx] = h
+        self.h_sum[b] = float(h.sum(dtype=np.float64))
+        known = (lv > self.l_hi) | (lv < self.l_lo)
+        self.n_known[b] = int(known.sum())
+        self.n_known_free[b] = int((known & self.free[b, :ny, :nx]).sum())
+        by, bx = self.block_gain.shape[1:]
+        gain = np.zeros((by * GAIN_BLOCK, bx * GAIN_BLOCK), dtype=np.float64)
+        gain[:ny, :nx] = np.interp(lv, grid, self._g_table)
+        occ = np.zeros(gain.shape, dtype=np.int64)
+        occ[:ny, :nx] = lv > self.l_hi
+        self.block_gain[b] = gain.reshape(by, GAIN_BLOCK, bx, GAIN_BLOCK).sum(axis=(1, 3))
+        self.block_occ[b] = occ.reshape(by, GAIN_BLOCK, bx, GAIN_BLOCK).sum(axis=(1, 3))
+
+    def probability(self) -> np.ndarray:
+        """(B, NY, NX) float32 occupancy probabilities p_i (Eq. 11); padding reads 0.5."""
+        return prob(self.logodds).astype(np.float32)
+
+    def entropy_global(self) -> np.ndarray:
+        """(B,) mean cell entropy over each episode's map, in bits (Eq. 14)."""
+        return self.h_sum / (self.shapes[:, 0] * self.shapes[:, 1])
+
+    def entropy_local(self, positions: np.ndarray, radius: float) -> np.ndarray:
+        """(B,) mean cell entropy over the map cells whose centre is within ``radius`` (Eq. 13).
+
+        Args:
+            positions: (B, 2) or (B, 3) robot positions (estimated), in m.
+            radius: disc radius in m (``MapConfig.local_radius``).
+
+        Returns:
+            (B,) mean entropy in bits; 1 where no map cell lies in the disc.
+        """
+        out = np.empty(self.n, dtype=np.float64)
+        pos = np.ascontiguousarray(np.asarray(positions, dtype=np.float64)[:, :2])
+        _disc_mean_kernel(self.cell_h, self.shapes, pos, self.res, float(radius), out)
+        return out
+
+    def known_mask(self, b: int) -> np.ndarray:
+        """(ny, nx) bool of episode ``b``: p > known_hi or p < known_lo (Sec. 5.2.2)."""
+        ny, nx = self.shapes[b]
+        lv = self.logodds[b, :ny, :nx]
+        return (lv > self.l_hi) | (lv < self.l_lo)
+
+    def occupied_mask(self, b: int) -> np.ndarray:
+        """(ny, nx) bool of episode ``b``: believed occupied, p > known_hi."""
+        ny, nx = self.shapes[b]
+        return self.logodds[b, :ny, :nx] > self.l_hi
+
+    def masks_match(self, free_masks: list[np.ndarray]) -> bool:
+        """Whether ``free_masks`` are the very arrays the grid was built or reset with."""
+        return (self.has_free_masks and len(free_masks) == self.n
+                and all(id(m) == i for m, i in zip(free_masks, self._mask_ids, strict=True)))
