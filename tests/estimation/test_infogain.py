@@ -1,0 +1,135 @@
+"""Information gain of candidate viewpoints and the goal direction (Sec. 5.1, 5.4.4)."""
+
+import numpy as np
+import pytest
+
+from ucmesl_cli.config import MapConfig
+from ucmesl_cli.estimation.infogain import (
+    IG_GRID,
+    IG_SPACING,
+    candidate_grid,
+    direction_to,
+    goal_direction,
+    information_gain,
+    nearest_frontier,
+)
+from ucmesl_cli.estimation.occupancy import LOGODDS_CLAMP, OccupancyGrid
+
+
+def half_mapped(n=1, shape=(100, 100), known_below_x=5.0):
+    """Cells with x < ``known_below_x`` are known free, the rest unknown."""
+    grid = OccupancyGrid(n, [shape] * n, MapConfig())
+    ix = int(round(known_below_x / grid.res))
+    for b in range(n):
+        grid.logodds[b, :, :ix] = -LOGODDS_CLAMP
+        grid.recompute(b)
+    return grid
+
+
+def test_candidates_form_a_grid_around_the_robot():
+    cand = candidate_grid(np.array([[5.0, 4.0, 1.0]]))
+    assert cand.shape == (1, IG_GRID ** 2, 2)
+    np.testing.assert_allclose(cand[0].mean(axis=0), [5.0, 4.0])
+    np.testing.assert_allclose(cand[0, 1] - cand[0, 0], [IG_SPACING, 0.0])
+    np.testing.assert_allclose(cand[0, IG_GRID] - cand[0, 0], [0.0, IG_SPACING])
+
+
+def test_ig_is_larger_towards_unknown_space():
+    grid = half_mapped()
+    pose = np.array([[5.0, 5.0, 0.0]])
+    ig, cand = information_gain(grid, pose, 4.0)
+    assert ig.shape == (1, 25) and cand.shape == (1, 25, 2)
+    east = ig[0, cand[0, :, 0] > 5.5]
+    west = ig[0, cand[0, :, 0] < 4.5]
+    assert east.min() > west.max()
+    # A fully mapped map offers almost nothing; an empty one the most.
+    mapped = half_mapped(known_below_x=10.0)
+    empty = OccupancyGrid(1, [(100, 100)], MapConfig())
+    ig_mapped = information_gain(mapped, pose, 4.0)[0]
+    ig_empty = information_gain(empty, pose, 4.0)[0]
+    assert ig_mapped.max() < 0.05 * ig_empty.min()
+
+
+def test_ig_rays_stop_at_believed_walls():
+    pose = np.array([[5.0, 5.0, 0.0]])
+    open_map = half_mapped()
+    walled = half_mapped()
+    walled.logodds[0, :, 52:54] = LOGODDS_CLAMP  # a wall at x = 5.2 m, before the unknown half
+    walled.recompute(0)
+    ig_open = information_gain(open_map, pose, 4.0)[0]
+    ig_wall = information_gain(walled, pose, 4.0)[0]
+    assert ig_wall[0, 12] < 0.5 * ig_open[0, 12]
+
+
+def test_invalid_candidates_score_minus_infinity():
+    grid = half_mapped()
+    # Off-map: a robot in the corner has candidates at negative coordinates.
+    ig, cand = information_gain(grid, np.array([[0.5, 0.5, 0.0]]), 4.0)
+    off = (cand[0] < 0).any(axis=1)
+    assert np.isneginf(ig[0, off]).all() and np.isfinite(ig[0, ~off]).all()
+    # A candidate inside a believed-occupied cell.
+    ix, iy = int(6.5 / grid.res), int(5.0 / grid.res)
+    grid.logodds[0, iy, ix] = LOGODDS_CLAMP
+    grid.recompute(0)
+    ig, cand = information_gain(grid, np.array([[5.0, 5.0, 0.0]]), 4.0)
+    k = np.argmin(np.linalg.norm(cand[0] - [6.5, 5.0], axis=1))
+    assert np.isneginf(ig[0, k])
+    ig, _ = information_gain(grid, np.array([[5.0, 5.0, 0.0]]), 4.0, active=np.array([False]))
+    assert np.isneginf(ig).all()
+
+
+def test_nearest_frontier_and_direction():
+    grid = half_mapped()
+    targets, found = nearest_frontier(grid, np.array([[3.0, 5.0]]))
+    assert found[0]
+    # The frontier is the last known column, x in [4.9, 5.0).
+    assert targets[0, 0] == pytest.approx(4.95)
+    assert targets[0, 1] == pytest.approx(5.0, abs=0.06)
+    d = goal_direction(grid, np.array([[3.0, 5.0, 0.0]]), np.array([False]))
+    np.testing.assert_allclose(d, [[1.0, 0.0]], atol=0.05)
+    # Robot-frame: facing north, the frontier to the east is on the right (-y).
+    d = goal_direction(grid, np.array([[3.0, 5.0, np.pi / 2]]), np.array([False]))
+    np.testing.assert_allclose(d, [[0.0, -1.0]], atol=0.05)
+    assert np.linalg.norm(d) == pytest.approx(1.0)
+
+
+def test_nearest_frontier_prefers_the_closer_one():
+    grid = OccupancyGrid(1, [(100, 100)], MapConfig())
+    grid.logodds[0] = -LOGODDS_CLAMP
+    grid.logodds[0, 50, 70] = 0.0  # unknown cell 2 m east
+    grid.logodds[0, 35, 50] = 0.0  # unknown cell 1.5 m south
+    grid.recompute(0)
+    targets, found = nearest_frontier(grid, np.array([[5.05, 5.05]]))
+    assert found[0]
+    assert targets[0] == pytest.approx([5.05, 3.65])
+
+
+def test_no_frontier_gives_zeros():
+    grid = OccupancyGrid(2, [(60, 60)] * 2, MapConfig())
+    grid.logodds[1] = -LOGODDS_CLAMP
+    for b in range(2):
+        grid.recompute(b)
+    d = goal_direction(grid, np.array([[3.0, 3.0, 0.0]] * 2), np.array([False, False]))
+    assert (d == 0).all()
+
+
+def test_search_mode_points_to_the_most_informative_candidate():
+    grid = half_mapped(n=2)
+    poses = np.array([[5.0, 5.0, 0.0], [5.0, 5.0, np.pi]])
+    d = goal_direction(grid, poses, np.array([True, True]), max_range=4.0)
+    assert d[0, 0] > 0.5  # east is ahead for the first robot
+    assert d[1, 0] < -0.5  # and behind the second
+    np.testing.assert_allclose(np.linalg.norm(d, axis=1), 1.0)
+    # Reusing precomputed scores gives the same answer.
+    ig, cand = information_gain(grid, poses, 4.0)
+    d2 = goal_direction(grid, poses, np.array([True, True]), ig=ig, candidates=cand)
+    np.testing.assert_allclose(d, d2)
+    with pytest.raises(ValueError):
+        goal_direction(grid, poses, np.array([True, False]))
+
+
+def test_direction_to_handles_invalid_and_coincident_targets():
+    poses = np.array([[1.0, 1.0, 0.0], [1.0, 1.0, 0.0], [0.0, 0.0, np.pi / 2]])
+    targets = np.array([[2.0, 1.0], [1.0, 1.0], [0.0, 3.0]])
+    d = direction_to(poses, targets, np.array([False, True, True]))
+    np.testing.assert_allclose(d, [[0, 0], [0, 0], [1, 0]], atol=1e-12)

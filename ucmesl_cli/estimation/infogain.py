@@ -1,0 +1,293 @@
+"""Expected information gain of candidate viewpoints and the o_t goal direction (Sec. 5.1, 5.4.4).
+
+``information_gain`` scores a 5 x 5 world-aligned grid of candidate viewpoints centred on the
+robot, ``IG_SPACING`` apart. From each candidate, ``IG_RAYS`` rays are cast on the belief map
+up to the sensor range. Each cell i a ray sees adds
+
+    H(p_i) - E[H(p'_i)],  E[H(p'_i)] = p_i H(l_i + l_occ) + (1 - p_i) H(l_i + l_free)   (Sec. 5.4.4)
+
+(the expected entropy after one observation with the occupancy filter's own inverse sensor
+model). Candidates off the map or in believed-occupied cells (p > known_hi) score -inf.
+
+For speed the rays walk the 4 x 4-cell blocks whose summed gain the occupancy kernel keeps up
+to date (``OccupancyGrid.block_gain``): a block crossed adds a quarter of its sum (a ray
+crosses about 4 of its 16 cells), and a ray stops after the first block holding a believed-
+occupied cell (other than the candidate's own block) or at the map edge. This takes 4x fewer
+steps than a cell walk, at the price of stopping rays up to 0.4 m early beside obstacles.
+Cells crossed by several rays of one candidate count once per ray; every candidate is
+biased alike. About 0.8 ms for B = 64 on two threads, so callers refresh the scores every
+``IG_EVERY`` control steps and re-aim at the cached target every step with
+:func:`direction_to` (or pass the cached ``ig`` to :func:`goal_direction`).
+
+``goal_direction`` gives the robot-frame unit vector of o_t: towards the argmax-IG candidate
+in search mode (Sec. 5.4.4), otherwise towards the nearest frontier cell (a known-free cell
+4-adjacent to an unknown cell, Sec. 5.1), searched outward in square rings up to
+``FRONTIER_RADIUS``; zeros when there is none.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit, prange
+
+from ucmesl_cli.estimation.occupancy import GAIN_BLOCK, OccupancyGrid
+
+IG_GRID = 5
+"""Candidates per side of the viewpoint grid (Sec. 5.4.4: 5 x 5)."""
+IG_SPACING = 1.5
+"""Spacing of the candidate viewpoints in m (ours)."""
+IG_RAYS = 16
+"""Rays cast from each candidate over 360 deg (ours)."""
+IG_EVERY = 20
+"""Recommended refresh period of the IG targets in control steps, 2 s (ours)."""
+FRONTIER_RADIUS = 10.0
+"""Nearest-frontier search radius in m (ours)."""
+FRONTIER_MIN_DISTANCE = 0.3
+"""Frontier cells and candidates closer than this to the robot are ignored (ours)."""
+
+
+@njit(cache=True, parallel=True)
+def _ig_kernel(logodds, block_gain, block_occ, shapes, cand, max_range, active, n_rays, res,
+               block, l_hi, out):
+    n_b, n_k = cand.shape[0], cand.shape[1]
+    res_b = res * block
+    for job in prange(n_b * n_k):
+        b = job // n_k
+        k = job - b * n_k
+        if not active[b]:
+            out[b, k] = -np.inf
+            continue
+        ny, nx = shapes[b, 0], shapes[b, 1]
+        fx = int(math.floor(cand[b, k, 0] / res))
+        fy = int(math.floor(cand[b, k, 1] / res))
+        if fx < 0 or fy < 0 or fx >= nx or fy >= ny or logodds[b, fy, fx] > l_hi:
+            out[b, k] = -np.inf
+            continue
+        nby = (ny + block - 1) // block
+        nbx = (nx + block - 1) // block
+        px = cand[b, k, 0] / res_b
+        py = cand[b, k, 1] / res_b
+        t_end = max_range[b] / res_b
+        total = 0.0
+        for r in range(n_rays):
+            a = 2.0 * math.pi * r / n_rays
+            cx = math.cos(a)
+            cy = math.sin(a)
+            ix = int(math.floor(px))
+            iy = int(math.floor(py))
+            if cx > 0.0:
+                sx, tx, dtx = 1, (ix + 1 - px) / cx, 1.0 / cx
+            elif cx < 0.0:
+                sx, tx, dtx = -1, (px - ix) / -cx, -1.0 / cx
+            else:
+                sx, tx, dtx = 0, np.inf, np.inf
+            if cy > 0.0:
+                sy, ty, dty = 1, (iy + 1 - py) / cy, 1.0 / cy
+            elif cy < 0.0:
+                sy, ty, dty = -1, (py - iy) / -cy, -1.0 / cy
+            else:
+                sy, ty, dty = 0, np.inf, np.inf
+            t_enter = 0.0
+            first = True
+            while 0 <= ix < nbx and 0 <= iy < nby and t_enter < t_end:
+                # A ray crosses about `block` of the block's block^2 cells.
+                total += block_gain[b, iy, ix] / block
+                if block_occ[b, iy, ix] > 0 and not first:
+                    break
+                first = False
+                if tx < ty:
+                    t_enter = tx
+                    ix += sx
+                    tx += dtx
+                else:
+                    t_enter = ty
+                    iy += sy
+                    ty += dty
+        out[b, k] = total
+
+
+@njit(cache=True, inline="always")
+def _is_frontier(logodds, b, iy, ix, ny, nx, l_hi, l_lo):
+    if not logodds[b, iy, ix] < l_lo:
+        return False
+    for dy, dx in ((1, 0), (-1, 0), (0, 1), (0, -1)):
+        jy, jx = iy + dy, ix + dx
+        if 0 <= jy < ny and 0 <= jx < nx:
+            lv = logodds[b, jy, jx]
+            if l_lo <= lv <= l_hi:
+                return True
+    return False
+
+
+@njit(cache=True, parallel=True)
+def _frontier_kernel(logodds, shapes, positions, active, res, l_hi, l_lo, max_ring, min_d,
+                     out, found):
+    n_b = positions.shape[0]
+    for b in prange(n_b):
+        found[b] = False
+        if not active[b]:
+            continue
+        ny, nx = shapes[b, 0], shapes[b, 1]
+        px = positions[b, 0] / res
+        py = positions[b, 1] / res
+        cx = int(math.floor(px))
+        cy = int(math.floor(py))
+        best = np.inf
+        min_d2 = min_d * min_d
+        for ring in range(max_ring + 1):
+            # Every cell of this ring is at least ring - 1 cells from the robot.
+            if found[b] and (ring - 1) * (ring - 1) > best:
+                break
+            for t in range(-ring, ring + 1):
+                for side in range(4):
+                    if side == 0:
+                        iy, ix = cy - ring, cx + t
+                    elif side == 1:
+                        iy, ix = cy + ring, cx + t
+                    elif side == 2:
+                        iy, ix = cy + t, cx - ring
+                    else:
+                        iy, ix = cy + t, cx + ring
+                    if (side >= 2 and (t == -ring or t == ring)) or (ring == 0 and side > 0):
+                        continue
+                    if iy < 0 or ix < 0 or iy >= ny or ix >= nx:
+                        continue
+                    dx = ix + 0.5 - px
+                    dy = iy + 0.5 - py
+                    d2 = dx * dx + dy * dy
+                    if d2 < min_d2 or d2 >= best:
+                        continue
+                    if _is_frontier(logodds, b, iy, ix, ny, nx, l_hi, l_lo):
+                        best = d2
+                        found[b] = True
+                        out[b, 0] = (ix + 0.5) * res
+                        out[b, 1] = (iy + 0.5) * res
+
+
+def candidate_grid(poses: np.ndarray, spacing: float = IG_SPACING,
+                   size: int = IG_GRID) -> np.ndarray:
+    """(B, size^2, 2) world-aligned candidate viewpoints centred on each robot, row-major."""
+    offs = (np.arange(size) - (size - 1) / 2.0) * spacing
+    oy, ox = np.meshgrid(offs, offs, indexing="ij")
+    grid = np.stack([ox.ravel(), oy.ravel()], axis=1)
+    return np.asarray(poses, dtype=np.float64)[:, None, :2] + grid[None]
+
+
+def information_gain(occ: OccupancyGrid, poses: np.ndarray, max_range: np.ndarray | float, *,
+                     spacing: float = IG_SPACING, n_rays: int = IG_RAYS,
+                     active: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Expected information gain IG(f) of the 5 x 5 candidate viewpoints (Sec. 5.4.4).
+
+    Args:
+        occ: the belief maps.
+        poses: (B, 3) estimated poses; the grid is centred on each robot.
+        max_range: (B,) or scalar ray length in m (the LiDAR max range).
+        spacing: candidate spacing in m.
+        n_rays: rays per candidate over 360 deg.
+        active: (B,) bool episodes to score; others get -inf.
+
+    Returns:
+        ig: (B, 25) expected entropy reduction in bits; -inf for invalid candidates.
+        candidates: (B, 25, 2) world positions of the candidates.
+    """
+    n = occ.n
+    cand = np.ascontiguousarray(candidate_grid(poses, spacing))
+    ig = np.empty(cand.shape[:2], dtype=np.float64)
+    active = np.ones(n, dtype=bool) if active is None else np.asarray(active, dtype=bool)
+    rng_b = np.broadcast_to(np.asarray(max_range, dtype=np.float64), (n,)).copy()
+    _ig_kernel(occ.logodds, occ.block_gain, occ.block_occ, occ.shapes, cand, rng_b, active,
+               int(n_rays), occ.res, GAIN_BLOCK, occ.l_hi, ig)
+    return ig, cand
+
+
+def nearest_frontier(occ: OccupancyGrid, positions: np.ndarray, *,
+                     radius: float = FRONTIER_RADIUS,
+                     active: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Nearest frontier cell centre of each robot (Sec. 5.1 goal direction).
+
+    Args:
+        occ: the belief maps.
+        positions: (B, 2) or (B, 3) estimated robot positions.
+        radius: search radius in m.
+        active: (B,) bool episodes to search.
+
+    Returns:
+        targets: (B, 2) world positions (meaningless where not found).
+        found: (B,) bool.
+    """
+    n = occ.n
+    pos = np.ascontiguousarray(np.asarray(positions, dtype=np.float64)[:, :2])
+    active = np.ones(n, dtype=bool) if active is None else np.asarray(active, dtype=bool)
+    out = np.zeros((n, 2), dtype=np.float64)
+    found = np.zeros(n, dtype=bool)
+    _frontier_kernel(occ.logodds, occ.shapes, pos, active, occ.res, occ.l_hi, occ.l_lo,
+                     int(math.ceil(radius / occ.res)), FRONTIER_MIN_DISTANCE / occ.res, out,
+                     found)
+    return out, found
+
+
+def direction_to(poses: np.ndarray, targets: np.ndarray, valid: np.ndarray) -> np.ndarray:
+    """(B, 2) robot-frame unit vectors from each pose to its target; zeros where not valid."""
+    poses = np.asarray(poses, dtype=np.float64)
+    d = np.asarray(targets, dtype=np.float64) - poses[:, :2]
+    c, s = np.cos(poses[:, 2]), np.sin(poses[:, 2])
+    local = np.stack([c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1]], axis=1)
+    norm = np.linalg.norm(local, axis=1, keepdims=True)
+    ok = np.asarray(valid, dtype=bool)[:, None] & (norm > 1e-9)
+    return np.where(ok, local / np.where(norm > 0, norm, 1.0), 0.0)
+
+
+def best_candidate(ig: np.ndarray, candidates: np.ndarray,
+                   poses: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """argmax-IG candidate of each robot, ignoring the one under the robot.
+
+    Returns:
+        targets: (B, 2) world positions; found: (B,) bool (False if every score is -inf).
+    """
+    dist = np.linalg.norm(candidates - np.asarray(poses)[:, None, :2], axis=2)
+    score = np.where(dist >= FRONTIER_MIN_DISTANCE, ig, -np.inf)
+    k = np.argmax(score, axis=1)
+    rows = np.arange(ig.shape[0])
+    return candidates[rows, k], np.isfinite(score[rows, k])
+
+
+def goal_direction(occ: OccupancyGrid, poses: np.ndarray, search_mode: np.ndarray, *,
+                   max_range: np.ndarray | float | None = None,
+                   ig: np.ndarray | None = None, candidates: np.ndarray | None = None,
+                   radius: float = FRONTIER_RADIUS) -> np.ndarray:
+    """(B, 2) robot-frame unit vector of o_t's goal direction (Sec. 5.1, 5.4.4).
+
+    Args:
+        occ: the belief maps.
+        poses: (B, 3) estimated poses.
+        search_mode: (B,) bool, H_global >= h_search: aim at the argmax-IG candidate.
+        max_range: sensor range for the IG rays; needed unless ``ig`` is given.
+        ig: optional (B, 25) precomputed scores (from a lower-rate refresh).
+        candidates: their (B, 25, 2) positions, with ``ig``.
+        radius: nearest-frontier search radius in m for the other episodes.
+
+    Returns:
+        (B, 2) unit vectors, zeros where there is no valid target.
+    """
+    search_mode = np.asarray(search_mode, dtype=bool)
+    targets = np.zeros((occ.n, 2), dtype=np.float64)
+    valid = np.zeros(occ.n, dtype=bool)
+    if search_mode.any():
+        if ig is not None and candidates is None:
+            raise ValueError("pass the candidates returned with ig")
+        if ig is None:
+            if max_range is None:
+                raise ValueError("goal_direction needs max_range (or a precomputed ig) in "
+                                 "search mode")
+            ig, candidates = information_gain(occ, poses, max_range, active=search_mode)
+        t, ok = best_candidate(ig, candidates, poses)
+        targets[search_mode] = t[search_mode]
+        valid[search_mode] = ok[search_mode]
+    rest = ~search_mode
+    if rest.any():
+        t, ok = nearest_frontier(occ, poses, radius=radius, active=rest)
+        targets[rest] = t[rest]
+        valid[rest] = ok[rest]
+    return direction_to(poses, targets, valid)
