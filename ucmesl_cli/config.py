@@ -390,8 +390,12 @@ class MapConfig:
     semantic_classes: tuple[str, ...] = (
         "free", "rubble", "water", "fire_heat", "doorway", "victim")
     """The class set C (Sec. 4.1)."""
-    map_update_every: int = 1
-    """Integrate a scan into the maps every this many control steps (ours)."""
+    map_update_every: int = 5
+    """Integrate a scan into the maps every this many control steps: 2 Hz (ours; speed)."""
+    ray_stride: int = 3
+    """Integrate every this many rays per scan, interleaved across scans (ours; speed)."""
+    infogain_every: int = 20
+    """Recompute the information-gain goal every this many control steps (ours; speed)."""
 
 
 @dataclass
