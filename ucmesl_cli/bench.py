@@ -6,22 +6,23 @@ runs made in the same invocation, so that a noisy shared machine affects both si
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import platform
 import statistics
 import time
-from collections.abc import Callable
-from concurrent.futures import ProcessPoolExecutor
 from typing import Any
 
 import numpy as np
 
 from ucmesl_cli import __version__
 from ucmesl_cli.config import Config
+from ucmesl_cli.parallel.executors import ProcessExecutor
 from ucmesl_cli.sim.batch import BatchSim, Sensing
 from ucmesl_cli.sim.generate import generate_world
 
 COMPONENTS = ("world", "physics", "lidar", "sensors")
+ESTIMATION = ("slam", "occupancy", "semantic", "victims", "hazard_map", "features")
 
 
 def _random_actions(rng: np.random.Generator, n: int, cfg: Config) -> np.ndarray:
@@ -39,36 +40,64 @@ def make_sim(cfg: Config, family: str, batch: int, *, level: str, seed: int,
                     lidar_backend=lidar_backend)
 
 
+def _no_early_termination(cfg: Config) -> Config:
+    """Throughput is measured with every robot running for the whole benchmark."""
+    ep = dataclasses.replace(cfg.episode, t_max=1e9, collision_window=-1.0, stuck_time=1e9,
+                             hazard_budget=float("inf"))
+    robot = dataclasses.replace(cfg.robot, battery_capacity=float("inf"))
+    return dataclasses.replace(cfg, episode=ep, robot=robot)
+
+
 def _run_sim(cfg: Config, family: str, batch: int, steps: int, level: str, seed: int,
-             lidar_backend: str, step_hook: Callable[[BatchSim], Any] | None = None,
-             ) -> dict[str, Any]:
-    """Time ``steps`` steps of one BatchSim (after a warm-up that compiles the kernels)."""
+             lidar_backend: str, full: bool = False) -> dict[str, Any]:
+    """Time ``steps`` steps of one BatchSim (after a warm-up that compiles the kernels).
+
+    With ``full`` the robot's onboard estimation (SLAM, maps, o_t and g_t) runs too.
+    """
+    cfg = _no_early_termination(cfg)
     sim = make_sim(cfg, family, batch, level=level, seed=seed, lidar_backend=lidar_backend)
+    robot = None
+    if full:
+        from ucmesl_cli.runtime.robot import OnboardEstimator
+
+        robot = OnboardEstimator(cfg, sim, seed=seed)
     rng = np.random.default_rng(seed)
-    sim.reset()
-    for _ in range(3):
-        sim.step(_random_actions(rng, batch, cfg))
-    for k in sim.timings:
-        sim.timings[k] = 0.0
+    active = np.ones(batch, dtype=bool)
+
+    def one_step(frame):
+        if robot is not None:
+            robot.features(frame)
+        frame = sim.step(_random_actions(rng, batch, cfg))
+        if robot is not None:
+            robot.update(frame, active)
+        return frame
+
+    frame = sim.reset()
+    for _ in range(max(3, cfg.maps.infogain_every)):
+        frame = one_step(frame)
+    timers = [sim.timings] + ([robot.timings] if robot is not None else [])
+    for timer in timers:
+        for k in timer:
+            timer[k] = 0.0
     t0 = time.perf_counter()
     for _ in range(steps):
-        sim.step(_random_actions(rng, batch, cfg))
-        if step_hook is not None:
-            step_hook(sim)
+        frame = one_step(frame)
     wall = time.perf_counter() - t0
-    return {"wall": wall, "timings": dict(sim.timings), "robot_steps": batch * steps}
+    timings = {k: v for timer in timers for k, v in timer.items()}
+    return {"wall": wall, "timings": timings, "robot_steps": batch * steps}
 
 
 def _worker(args: tuple) -> dict[str, Any]:
-    cfg_json, family, batch, steps, level, seed, backend = args
+    cfg_json, family, batch, steps, level, seed, backend, full = args
     from ucmesl_cli.config import config_from_json
 
-    return _run_sim(config_from_json(cfg_json), family, batch, steps, level, seed, backend)
+    return _run_sim(config_from_json(cfg_json), family, batch, steps, level, seed, backend,
+                    full)
 
 
 def bench_sim(cfg: Config, *, family: str, batch: int, steps: int, level: str = "low",
               repeats: int = 3, workers: int = 1, reference: str | None = None,
-              seed: int = 0) -> dict[str, Any]:
+              seed: int = 0, full: bool = False) -> dict[str, Any]:
     """Robot-steps per second of world + physics + sensors (issue "Foundation").
 
     Args:
@@ -81,6 +110,7 @@ def bench_sim(cfg: Config, *, family: str, batch: int, steps: int, level: str = 
         workers: processes, each simulating ``batch / workers`` episodes at the same time.
         reference: ``"pymunk-rays"`` to also time the same work with pymunk segment queries.
         seed: world and sensor seed.
+        full: also run the onboard estimation (SLAM, maps, features) every step.
 
     Returns:
         A JSON-ready dict: ``robot_steps_per_s`` (median), per-repeat values, the per-component
@@ -91,19 +121,18 @@ def bench_sim(cfg: Config, *, family: str, batch: int, steps: int, level: str = 
         runs = []
         for r in range(repeats):
             if workers <= 1:
-                runs.append(_run_sim(cfg, family, batch, steps, level, seed + r, backend))
+                runs.append(_run_sim(cfg, family, batch, steps, level, seed + r, backend,
+                                     full))
             else:
                 per = [batch // workers + (1 if i < batch % workers else 0)
                        for i in range(workers)]
-                jobs = [(cfg.to_json(), family, p, steps, level, seed + r + 7919 * i, backend)
-                        for i, p in enumerate(per)]
-                t0 = time.perf_counter()
-                with ProcessPoolExecutor(workers) as pool:
-                    parts = list(pool.map(_worker, jobs))
-                # Throughput of the slowest worker bounds the batch (lockstep per worker).
+                jobs = [(cfg.to_json(), family, p, steps, level, seed + r + 7919 * i, backend,
+                         full) for i, p in enumerate(per)]
+                with ProcessExecutor(workers) as pool:
+                    parts = pool.map(_worker, jobs)
+                # The slowest worker bounds the batch: each steps its share in lockstep.
                 wall = max(p["wall"] for p in parts)
-                del t0
-                timings = {k: max(p["timings"][k] for p in parts) for k in COMPONENTS}
+                timings = {k: max(p["timings"][k] for p in parts) for k in parts[0]["timings"]}
                 runs.append({"wall": wall, "timings": timings, "robot_steps": batch * steps})
         return runs
 
@@ -111,7 +140,7 @@ def bench_sim(cfg: Config, *, family: str, batch: int, steps: int, level: str = 
         rates = [r["robot_steps"] / r["wall"] for r in runs]
         med = statistics.median(rates)
         per_step = {k: statistics.median(r["timings"][k] / steps for r in runs)
-                    for k in COMPONENTS}
+                    for k in runs[0]["timings"]}
         walls = statistics.median(r["wall"] / steps for r in runs)
         per_step["other"] = max(0.0, walls - sum(per_step.values()))
         return {
@@ -123,7 +152,8 @@ def bench_sim(cfg: Config, *, family: str, batch: int, steps: int, level: str = 
         }
 
     out: dict[str, Any] = {
-        "benchmark": "sim",
+        "benchmark": "sim-full" if full else "sim",
+        "early_termination": "disabled (every robot runs every step)",
         "family": family,
         "batch": batch,
         "steps": steps,

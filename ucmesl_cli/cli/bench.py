@@ -36,12 +36,14 @@ def sim(
                            ] = "low",
     reference: Annotated[str | None, typer.Option(
         "--reference", help="Also time the LiDAR cast by pymunk: 'pymunk-rays'.")] = None,
+    full: Annotated[bool, typer.Option(
+        "--full", help="Also run the onboard estimation: SLAM, maps, o_t and g_t.")] = False,
     preset: PresetOpt = None,
     config: ConfigOpt = None,
     seed: SeedOpt = 0,
     json_out: JsonOpt = False,
 ) -> None:
-    """Robot-steps/s of world + physics + sensors with the 180-ray LiDAR."""
+    """Robot-steps/s of world + physics + sensors with the 180-ray LiDAR (+ estimation)."""
     from ucmesl_cli.bench import bench_sim
 
     check_family(family)
@@ -56,7 +58,8 @@ def sim(
         raise UcmeslError(f"unknown --reference {reference!r}; the only one is 'pymunk-rays'")
     cfg = resolve_config(preset, config)
     result = bench_sim(cfg, family=family, batch=batch, steps=steps, level=degradation,
-                       repeats=repeats, workers=workers, reference=reference, seed=seed)
+                       repeats=repeats, workers=workers, reference=reference, seed=seed,
+                       full=full)
     if json_out:
         echo_json(result)
         return

@@ -206,6 +206,10 @@ class BatchSim:
         self.collisions += collided
         return self._sense(collided, true_delta)
 
+    def current_dynamic_segments(self) -> tuple[np.ndarray, np.ndarray]:
+        """The dynamic obstacle edges and offsets of the latest frame (for line of sight)."""
+        return self._dynamic
+
     # ------------------------------------------------------------------ sensing
     def _sense(self, collided: np.ndarray, true_delta: np.ndarray) -> SensorFrame:
         cfg = self.cfg
@@ -214,6 +218,7 @@ class BatchSim:
             dseg, dstart = dynamic_segments(self.worlds, self.t)
         else:
             dseg, dstart = np.zeros((0, 4)), np.zeros(self.n + 1, dtype=np.int64)
+        self._dynamic = (dseg, dstart)
         hazard = self.hazards.cost(self.pose[:, :2], self.t)
         t1 = time.perf_counter()
         if self.lidar_backend == "kernel":

@@ -1,0 +1,139 @@
+"""Where evaluation chunks run: in-process, a local process pool, or Ray.
+
+Every backend maps one picklable function over a list of chunks and returns the results in
+chunk order. The work is split into chunks the same way whatever the backend or worker
+count, and every chunk seeds its own random draws, so all backends give the same results.
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import os
+from collections.abc import Callable, Sequence
+from concurrent.futures import ProcessPoolExecutor
+from typing import Any
+
+from ucmesl_cli.errors import UcmeslError
+
+BACKENDS = ("serial", "process", "ray")
+
+
+class Executor:
+    """Maps ``fn`` over chunks; subclasses decide where."""
+
+    workers: int = 1
+
+    def map(self, fn: Callable[[Any], Any], chunks: Sequence[Any]) -> list[Any]:
+        """Results of ``fn(chunk)`` for every chunk, in order."""
+        raise NotImplementedError
+
+    def close(self) -> None:
+        """Release workers."""
+
+    def __enter__(self) -> Executor:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+class SerialExecutor(Executor):
+    """Runs every chunk in this process."""
+
+    def map(self, fn: Callable[[Any], Any], chunks: Sequence[Any]) -> list[Any]:
+        return [fn(c) for c in chunks]
+
+
+def _init_worker() -> None:
+    # One process per core: numba's own threads would only fight over the same cores.
+    os.environ["NUMBA_NUM_THREADS"] = "1"
+    try:
+        import numba
+
+        numba.set_num_threads(1)
+    except (ImportError, ValueError):
+        pass
+
+
+class ProcessExecutor(Executor):
+    """A pool of ``workers`` local processes (every core by default).
+
+    Worker processes are started with ``spawn`` so that no numba thread pool is forked.
+    """
+
+    def __init__(self, workers: int = 0) -> None:
+        self.workers = workers or os.cpu_count() or 1
+        self._pool: ProcessPoolExecutor | None = None
+
+    def _ensure(self) -> ProcessPoolExecutor:
+        if self._pool is None:
+            previous = os.environ.get("NUMBA_NUM_THREADS")
+            os.environ["NUMBA_NUM_THREADS"] = "1"
+            try:
+                self._pool = ProcessPoolExecutor(self.workers, mp_context=mp.get_context("spawn"),
+                                                 initializer=_init_worker)
+            finally:
+                if previous is None:
+                    os.environ.pop("NUMBA_NUM_THREADS", None)
+                else:
+                    os.environ["NUMBA_NUM_THREADS"] = previous
+        return self._pool
+
+    def map(self, fn: Callable[[Any], Any], chunks: Sequence[Any]) -> list[Any]:
+        if len(chunks) <= 1:
+            return [fn(c) for c in chunks]
+        return list(self._ensure().map(fn, chunks))
+
+    def close(self) -> None:
+        if self._pool is not None:
+            self._pool.shutdown(cancel_futures=True)
+            self._pool = None
+
+
+class RayExecutor(Executor):
+    """The same chunks as Ray tasks; a local ``ray.init`` when no address is given."""
+
+    def __init__(self, workers: int = 0, address: str | None = None) -> None:
+        try:
+            import ray
+        except ImportError as exc:  # pragma: no cover - ray is a declared dependency
+            raise UcmeslError(f"the ray backend needs ray installed: {exc}") from None
+        self._ray = ray
+        self._owns = False
+        if not ray.is_initialized():
+            kwargs: dict[str, Any] = {"include_dashboard": False, "log_to_driver": False,
+                                      "runtime_env": {"env_vars": {"NUMBA_NUM_THREADS": "1"}}}
+            if address:
+                kwargs["address"] = address
+            else:
+                kwargs["num_cpus"] = workers or os.cpu_count() or 1
+            try:
+                ray.init(**kwargs)
+            except (ConnectionError, ValueError, RuntimeError) as exc:
+                raise UcmeslError(f"cannot start or reach ray"
+                                  f"{' at ' + address if address else ''}: {exc}") from None
+            self._owns = True
+        self.workers = int(ray.cluster_resources().get("CPU", 1))
+        self._remote: dict[Callable, Any] = {}
+
+    def map(self, fn: Callable[[Any], Any], chunks: Sequence[Any]) -> list[Any]:
+        if fn not in self._remote:
+            self._remote[fn] = self._ray.remote(num_cpus=1)(fn)
+        task = self._remote[fn]
+        return self._ray.get([task.remote(c) for c in chunks])
+
+    def close(self) -> None:
+        if self._owns and self._ray.is_initialized():
+            self._ray.shutdown()
+            self._owns = False
+
+
+def make_executor(backend: str, workers: int = 0, address: str | None = None) -> Executor:
+    """The executor for ``backend`` (serial, process or ray)."""
+    if backend == "serial":
+        return SerialExecutor()
+    if backend == "process":
+        return ProcessExecutor(workers)
+    if backend == "ray":
+        return RayExecutor(workers, address)
+    raise UcmeslError(f"unknown backend {backend!r}; choose one of {', '.join(BACKENDS)}")

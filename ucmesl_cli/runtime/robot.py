@@ -1,0 +1,206 @@
+"""The robot's onboard estimation for B episodes: SLAM, maps, o_t and g_t (Alg. 2 lines 5-10).
+
+``OnboardEstimator`` turns each :class:`~ucmesl_cli.sim.frame.SensorFrame` into the robot's
+belief: a gtsam pose graph (Sec. 4.3), occupancy and semantic maps integrated at the
+*estimated* pose (Sec. 4.1-4.2), victim likelihood and confirmations (Sec. 4.4, 5.2.2), the
+hazard map (Sec. 4.5), and from those the skill observation o_t and mission state g_t.
+
+Ground truth enters only where the simulator stands in for a sensor pipeline it does not run
+(scan matching, landmark and place recognition, the semantic detector's true class): each
+such input is turned into a noisy measurement inside the estimation module.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Sequence
+
+import numpy as np
+
+from ucmesl_cli.config import Config
+from ucmesl_cli.estimation.coverage import coverage
+from ucmesl_cli.estimation.hazard_map import HazardMap
+from ucmesl_cli.estimation.infogain import goal_direction, information_gain
+from ucmesl_cli.estimation.occupancy import OccupancyGrid
+from ucmesl_cli.estimation.semantic import SEM_FACTOR, SemanticMap, confusion_matrix, semantic_truth
+from ucmesl_cli.estimation.slam import PoseGraphSlam, scan_quality
+from ucmesl_cli.estimation.victims import VictimConfirmation, VictimLikelihood
+from ucmesl_cli.features import blank_groups, build_mission_state, build_observation
+from ucmesl_cli.sim.batch import BatchSim
+from ucmesl_cli.sim.frame import SensorFrame
+from ucmesl_cli.sim.lidar import line_of_sight
+
+COMPONENTS = ("slam", "occupancy", "semantic", "victims", "hazard_map", "features")
+
+
+def footprint_distance(angles: np.ndarray, length: float, width: float) -> np.ndarray:
+    """(R,) distance from the robot centre to its rectangular footprint's edge along each ray."""
+    c = np.abs(np.cos(angles))
+    s = np.abs(np.sin(angles))
+    with np.errstate(divide="ignore"):
+        return np.minimum(np.where(c > 0, (length / 2) / c, np.inf),
+                          np.where(s > 0, (width / 2) / s, np.inf))
+
+
+class OnboardEstimator:
+    """Everything the robot knows, for the B episodes of ``sim``.
+
+    Args:
+        cfg: resolved config.
+        sim: the simulator whose frames will be fed in (for world sizes and sensing).
+        seed: seed of the estimation noise (scan matching, semantic labels).
+        blank: ablation groups to zero in o_t and g_t (``layout.OBS_GROUPS``).
+    """
+
+    def __init__(self, cfg: Config, sim: BatchSim, *, seed: int,
+                 blank: Sequence[str] = ()) -> None:
+        self.cfg = cfg
+        self.sim = sim
+        self.n = n = sim.n
+        self.blank = tuple(blank)
+        worlds = sim.worlds
+        self.rng = np.random.default_rng(np.random.SeedSequence([int(seed), 0xE5]))
+        self.timings = dict.fromkeys(COMPONENTS, 0.0)
+        starts = np.array([w.start_pose for w in worlds])
+        self.slam = PoseGraphSlam(n, cfg.slam, starts, self.rng, odometry=cfg.odometry,
+                                  drift=[str(d) for d in sim.sensing.drift],
+                                  landmarks=[w.landmarks for w in worlds])
+        shapes = [w.free_mask.shape for w in worlds]
+        self.free_masks = [w.free_mask for w in worlds]
+        self.occ = OccupancyGrid(n, shapes, cfg.maps, free_masks=self.free_masks)
+        sem_res = cfg.maps.resolution * SEM_FACTOR
+        self.sem = SemanticMap(n, shapes, cfg.maps,
+                               truths=[semantic_truth(w, sem_res) for w in worlds],
+                               vision_range=cfg.detectors.visual_range)
+        level_fp = (sim.sensing.fp_scale
+                    * cfg.degradation.level(cfg.degradation.reference_level).victim_fp_rate)
+        self.confusion = np.stack([confusion_matrix(float(f)) for f in level_fp])
+        sizes = np.array([w.size for w in worlds])
+        self.victims = VictimLikelihood(n, sizes, cfg)
+        self.confirm = VictimConfirmation(n, cfg.quality)
+        self.hazmap = HazardMap(n, sizes, cfg)
+        self.confirmed: list[tuple[int, float, float, float]] = []
+        self.est_pose = starts.copy()
+        self.v_hist = np.zeros((n, 3))
+        self.w_hist = np.zeros((n, 3))
+        self.steps = 0
+        self._clearance_offset = footprint_distance(sim.angles, cfg.robot.length,
+                                                    cfg.robot.width)
+        self._goal_angle = np.full(n, np.nan)
+        self._ig: tuple[np.ndarray, np.ndarray] | None = None
+        # Map-derived features change only when a map does: they are recomputed then.
+        self._map_version = 0
+        self._cached_version = -1
+        self._cache: dict[str, np.ndarray] = {}
+
+    # ------------------------------------------------------------------ update
+    def _landmark_visible(self, frame: SensorFrame):
+        """Line of sight from the true pose to (B, L, 2) landmark targets, for SLAM."""
+        def visible(targets: np.ndarray) -> np.ndarray:
+            return line_of_sight(self.sim.scene, frame.true_pose[:, :2], targets,
+                                 *self.sim.current_dynamic_segments())
+        return visible
+
+    def update(self, frame: SensorFrame, active: np.ndarray) -> None:
+        """Feed one SensorFrame (Alg. 2 lines 5-9) for the episodes still ``active``."""
+        cfg, t = self.cfg, self.timings
+        t0 = time.perf_counter()
+        quality = scan_quality(frame.lidar_missing.mean(axis=1), self.sim.sensing.noise)
+        est, _ = self.slam.step(frame.odom_delta, frame.gyro, cfg.episode.dt, quality,
+                                frame.true_pose, landmark_visible=self._landmark_visible(frame),
+                                active=active, water=frame.water)
+        self.est_pose = est
+        t1 = time.perf_counter()
+        if self.steps % cfg.maps.map_update_every == 0:
+            self.occ.integrate(est, frame.lidar_angles, frame.lidar_ranges, frame.lidar_missing,
+                               frame.lidar_max_range, active, ray_stride=cfg.maps.ray_stride)
+            t2 = time.perf_counter()
+            self.sem.observe(est, self.occ, self.confusion, self.rng, active)
+            self._map_version += 1
+        else:
+            t2 = time.perf_counter()
+        t3 = time.perf_counter()
+        if len(frame.detections):
+            self.victims.update(est, frame.detections, self.sim.sensing.fp_scale,
+                                pos_var=self.slam.trace_pp() / 2.0)
+            self.confirmed += self.confirm.update(est, frame.detections, frame.t)
+            self._map_version += 1
+        t4 = time.perf_counter()
+        self.hazmap.update(est, frame.thermal_points, frame.gas, frame.water, frame.t, active)
+        t5 = time.perf_counter()
+        # Odometry-derived speeds for the o_t history (Sec. 5.1).
+        dt = cfg.episode.dt
+        v = np.hypot(frame.odom_delta[:, 0], frame.odom_delta[:, 1]) / dt
+        self.v_hist = np.column_stack([v, self.v_hist[:, :2]])
+        self.w_hist = np.column_stack([frame.gyro, self.w_hist[:, :2]])
+        self.steps += 1
+        t["slam"] += t1 - t0
+        t["occupancy"] += t2 - t1
+        t["semantic"] += t3 - t2
+        t["victims"] += t4 - t3
+        t["hazard_map"] += t5 - t4
+
+    # ------------------------------------------------------------------ features
+    def clearance(self, frame: SensorFrame) -> np.ndarray:
+        """(B,) minimum LiDAR clearance from the footprint over valid rays (Sec. 5.5)."""
+        ranges = np.where(frame.lidar_missing, np.inf, frame.lidar_ranges)
+        return (ranges - self._clearance_offset).min(axis=1)
+
+    def _goal(self, h_global: np.ndarray, v_max: np.ndarray) -> np.ndarray:
+        """Robot-frame goal direction (Sec. 5.1, 5.4.4), refreshed at map updates."""
+        cfg, est = self.cfg, self.est_pose
+        search = h_global >= cfg.selector.h_search
+        if self._ig is None or (self.steps - 1) % cfg.maps.infogain_every == 0:
+            self._ig = information_gain(self.occ, est, self.sim.sensing.max_range)
+        if self._ig is not None and (self.steps - 1) % cfg.maps.map_update_every == 0:
+            g = goal_direction(self.occ, est, search, ig=self._ig[0], candidates=self._ig[1])
+            ok = np.hypot(g[:, 0], g[:, 1]) > 0
+            self._goal_angle = np.where(ok, np.arctan2(g[:, 1], g[:, 0]) + est[:, 2], np.nan)
+        rel = self._goal_angle - est[:, 2]
+        goal = np.column_stack([np.cos(rel), np.sin(rel)])
+        approach = v_max >= cfg.selector.v_approach
+        goal[np.isnan(self._goal_angle) | approach] = 0.0
+        return goal
+
+    def features(self, frame: SensorFrame) -> tuple[np.ndarray, np.ndarray]:
+        """o_t (B, OBS_DIM) and g_t (B, 8) from the current belief (Alg. 2 line 10)."""
+        cfg = self.cfg
+        t0 = time.perf_counter()
+        est = self.est_pose
+        if self._cached_version != self._map_version:
+            # At the map rate (Sec. 4 maps are integrated every map_update_every steps).
+            self._cache = {
+                "h_local": self.occ.entropy_local(est[:, :2], cfg.maps.local_radius),
+                "patch": self.sem.patch(est),
+                "victim": self.victims.features(est),
+            }
+            self._cached_version = self._map_version
+        self.h_local = self._cache["h_local"]
+        vic = self._cache["victim"]
+        h_global = self.occ.entropy_global()
+        h_sem = self.sem.entropy_global()
+        trace = self.slam.trace_pp()
+        self.hazard = self.hazmap.local_hazard(est[:, :2])
+        odo = np.column_stack([self.v_hist[:, 0] / cfg.robot.v_max,
+                               self.w_hist[:, 0] / cfg.robot.omega_max,
+                               self.v_hist[:, 1] / cfg.robot.v_max,
+                               self.v_hist[:, 2] / cfg.robot.v_max,
+                               self.w_hist[:, 1] / cfg.robot.omega_max,
+                               self.w_hist[:, 2] / cfg.robot.omega_max])
+        obs = build_observation(
+            ranges=frame.lidar_ranges, missing=frame.lidar_missing, odometry=np.clip(odo, -1, 1),
+            semantic_patch=self._cache["patch"], h_local=self.h_local, h_global=h_global,
+            trace=trace, h_sem=h_sem, v_max=vic[:, 0], v_mean=vic[:, 1],
+            v_direction=vic[:, 2:4], battery=frame.battery, comms=frame.comms,
+            goal=self._goal(h_global, vic[:, 0]))
+        g = build_mission_state(h_local=self.h_local, h_global=h_global, h_sem=h_sem,
+                                trace=trace, hazard=self.hazard, v_max=vic[:, 0],
+                                battery=frame.battery, comms=frame.comms)
+        if self.blank:
+            blank_groups(obs, g, self.blank)
+        self.timings["features"] += time.perf_counter() - t0
+        return obs, g
+
+    def coverage(self) -> np.ndarray:
+        """(B,) S_coverage (Sec. 5.2.2) of the current occupancy belief."""
+        return coverage(self.occ, self.free_masks)
