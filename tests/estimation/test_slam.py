@@ -1,0 +1,167 @@
+"""Tests of the batched pose-graph SLAM backend (Sec. 4.3)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from ucmesl_cli.config import OdometryConfig, SlamConfig
+from ucmesl_cli.estimation.slam import PoseGraphSlam, scan_quality
+from ucmesl_cli.sim.odometry import Odometry
+
+DT = 0.1
+
+
+def _drive(rng, n, steps, v, w, *, drift="moderate", odometry=None):
+    """Unicycle run measured by the simulator's drifting odometry and gyro.
+
+    Returns true poses (steps+1, n, 3), odometry increments (steps, n, 3), gyro (steps, n).
+    """
+    odo = Odometry(n, [drift] * n, odometry or OdometryConfig(), rng)
+    pose = np.zeros((n, 3))
+    poses, odom, gyro = [pose.copy()], [], []
+    for _ in range(steps):
+        d, dth = np.full(n, v * DT), np.full(n, w * DT)
+        true_delta = np.stack([d * np.cos(dth / 2), d * np.sin(dth / 2), dth], axis=1)
+        c, s = np.cos(pose[:, 2]), np.sin(pose[:, 2])
+        dx, dy = true_delta[:, 0], true_delta[:, 1]
+        pose = pose + np.stack([c * dx - s * dy, s * dx + c * dy, dth], axis=1)
+        poses.append(pose.copy())
+        o, g = odo.measure(true_delta, np.zeros(n), DT)
+        odom.append(o)
+        gyro.append(g)
+    return np.array(poses), np.array(odom), np.array(gyro)
+
+
+def _run(slam, poses, odom, gyro, q, visible=None):
+    est, trace = [], []
+    for t in range(len(odom)):
+        e, _ = slam.step(odom[t], gyro[t], DT, np.full(slam.n, q), poses[t + 1], visible)
+        est.append(e)
+        trace.append(slam.trace_pp())
+    return np.array(est), np.array(trace)
+
+
+def test_trace_grows_along_open_corridor():
+    rng = np.random.default_rng(0)
+    poses, odom, gyro = _drive(rng, 2, 400, 0.4, 0.0)
+    slam = PoseGraphSlam(2, SlamConfig(), poses[0], np.random.default_rng(1))
+    _, trace = _run(slam, poses, odom, gyro, 0.7)
+    assert slam.loop_closures.sum() == 0
+    assert slam.optimisations.min() >= 2
+    per_second = trace[::10]
+    assert np.all(per_second[1:] >= per_second[:-1] * 0.999)
+    assert np.all(trace[-1] > 10 * trace[50])
+
+
+def test_trace_drops_after_loop_closure():
+    rng = np.random.default_rng(2)
+    radius = 2.5
+    steps = int(2.3 * np.pi * radius / 0.4 / DT)
+    poses, odom, gyro = _drive(rng, 1, steps, 0.4, 0.4 / radius, drift="high")
+    slam = PoseGraphSlam(1, SlamConfig(), poses[0], np.random.default_rng(3), drift="high")
+    closures = []
+    trace = []
+    for t in range(steps):
+        slam.step(odom[t], gyro[t], DT, np.ones(1), poses[t + 1])
+        closures.append(int(slam.loop_closures[0]))
+        trace.append(float(slam.trace_pp()[0]))
+    first = closures.index(1)
+    assert trace[first] < 0.7 * trace[first - 1]
+
+
+def test_landmarks_keep_estimate_near_truth():
+    rng = np.random.default_rng(14)
+    n, steps = 8, 500
+    # A blind LiDAR (no scan matching) and a noisy gyro: heading drifts as a random walk.
+    odometry = OdometryConfig(gyro_noise=0.05)
+    poses, odom, gyro = _drive(rng, n, steps, 0.4, 0.0, drift="high", odometry=odometry)
+    lm = np.stack([np.arange(0.0, 24.0, 2.0), np.tile([-2.0, 2.0], 6)], axis=1)
+    final, nees = {}, {}
+    for name, landmarks in (("none", None), ("landmarks", [lm] * n)):
+        slam = PoseGraphSlam(n, SlamConfig(), poses[0], np.random.default_rng(5), drift="high",
+                             landmarks=landmarks, odometry=odometry)
+        visible = np.ones((n, len(lm)), dtype=bool)
+        err, stat = [], []
+        for t in range(steps):
+            est, cov = slam.step(odom[t], gyro[t], DT, np.full(n, 0.04), poses[t + 1], visible)
+            e = est - poses[t + 1]
+            e[:, 2] = (e[:, 2] + np.pi) % (2 * np.pi) - np.pi
+            err.append(np.hypot(e[:, 0], e[:, 1]))
+            stat.append(np.einsum("bi,bij,bj->b", e, np.linalg.inv(cov), e))
+        final[name], nees[name] = err[-1], np.mean(stat[100:])
+    assert final["landmarks"].mean() < 0.6
+    assert final["landmarks"].mean() < 0.5 * final["none"].mean()
+    # The covariance is consistent with the error it claims (NEES near 3 for 3 dof).
+    assert 1.0 < nees["landmarks"] < 6.0 and 1.0 < nees["none"] < 6.0
+
+
+def test_composed_covariance_matches_isam_marginal():
+    # Between optimisations the pose and covariance are composed through the pending chain;
+    # for a chain this must agree with iSAM2's marginal (optimising at every keyframe).
+    rng = np.random.default_rng(6)
+    poses, odom, gyro = _drive(rng, 2, 300, 0.4, 0.2)
+    out = []
+    for every in (1, 10):
+        slam = PoseGraphSlam(2, SlamConfig(optimize_every=every), poses[0],
+                             np.random.default_rng(7))
+        traces, logdets, ests = [], [], []
+        for t in range(300):
+            e, _ = slam.step(odom[t], gyro[t], DT, np.full(2, 0.5), poses[t + 1])
+            traces.append(slam.trace_pp())
+            logdets.append(slam.logdet())
+            ests.append(e)
+        out.append((np.array(ests), np.array(traces), np.array(logdets)))
+    np.testing.assert_allclose(out[0][1], out[1][1], rtol=1e-2)
+    np.testing.assert_allclose(out[0][2], out[1][2], atol=2e-2)
+    np.testing.assert_allclose(out[0][0], out[1][0], atol=1e-3)
+
+
+def test_same_seed_same_result_and_inactive_frozen():
+    rng = np.random.default_rng(8)
+    poses, odom, gyro = _drive(rng, 2, 120, 0.4, 0.3)
+    results = []
+    for _ in range(2):
+        slam = PoseGraphSlam(2, SlamConfig(), poses[0], np.random.default_rng(9))
+        active = np.array([True, False])
+        for t in range(120):
+            est, cov = slam.step(odom[t], gyro[t], DT, np.full(2, 0.5), poses[t + 1],
+                                 active=active)
+        results.append((est, cov, slam.logdet()))
+    np.testing.assert_array_equal(results[0][0], results[1][0])
+    np.testing.assert_array_equal(results[0][0][1], poses[0][1])
+    assert slam.kf_count[1] == 1
+    np.testing.assert_allclose(results[0][2], np.log(np.linalg.det(results[0][1])))
+
+
+def test_landmark_callable_gets_only_in_range_candidates():
+    rng = np.random.default_rng(10)
+    poses, odom, gyro = _drive(rng, 2, 60, 0.4, 0.0)
+    lm = np.array([[3.0, 1.0], [5.0, -1.0], [40.0, 0.0]])  # the last is never in range
+    asked = []
+
+    def visible(targets):
+        asked.append(np.isfinite(targets[..., 0]))
+        return np.ones(targets.shape[:2], dtype=bool)
+
+    slam = PoseGraphSlam(2, SlamConfig(), poses[0], np.random.default_rng(11),
+                         landmarks=[lm, lm[:2]])
+    assert slam.landmarks.shape == (2, 3, 2) and np.isnan(slam.landmarks[1, 2]).all()
+    for t in range(60):
+        slam.step(odom[t], gyro[t], DT, np.full(2, 0.8), poses[t + 1], visible)
+    asked = np.array(asked)
+    assert 0 < len(asked) <= int(slam.kf_count.sum() - 2)
+    assert not asked[:, :, 2].any()
+    np.testing.assert_array_equal(slam.lm_seen, [[True, True, False], [True, True, False]])
+
+
+def test_scan_quality_falls_with_degradation():
+    q = scan_quality(np.array([0.0, 0.1, 0.3, 0.3]), np.array([0.02, 0.05, 0.05, 0.18]))
+    assert np.all(np.diff(q) < 0) and np.all((q > 0) & (q <= 1))
+
+
+def test_bad_inputs_raise():
+    with pytest.raises(ValueError, match="start_poses"):
+        PoseGraphSlam(2, SlamConfig(), np.zeros((3, 3)), np.random.default_rng(0))
+    with pytest.raises(ValueError, match="drift"):
+        PoseGraphSlam(1, SlamConfig(), np.zeros((1, 3)), np.random.default_rng(0), drift="x")

@@ -1,0 +1,576 @@
+"""Pose-graph SLAM backend: one gtsam iSAM2 per episode, batched over B episodes (Sec. 4.3).
+
+The robot's pose belief comes from four factor types (Sec. 4.3): odometry, LiDAR scan matching,
+semantic landmarks and loop closures. The simulator runs no ICP and no place recognition, so
+the last three are *detector-level models*: their measurements are synthesised from the ground
+truth the episode engine hands over (``true_pose``, landmark line of sight) plus noise whose
+sigma grows with the LiDAR degradation. The truth enters the belief only through these noisy
+measurements; the estimate itself is never read from it. Loop-closure candidates are old
+keyframes within ``loop_closure_radius`` of the *true* position: place recognition matches
+appearance, so it does not depend on how far the estimate has drifted.
+
+Between keyframes the pose is dead-reckoned from wheel odometry fused with the gyro, and the
+covariance is propagated to first order (Sigma <- J Sigma J^T + Q). A keyframe is taken every
+``keyframe_distance`` m or ``keyframe_angle`` rad. Between optimisations, the latest keyframe's
+pose and covariance are composed from the last optimised keyframe through the pending odometry
+and scan-matching constraints fused in information form (exact for a chain); iSAM2 runs every
+``optimize_every`` keyframes or at once on a loop closure, and its marginal covariance of the
+latest pose then replaces the composed one.
+
+Frames: poses are (x, y, theta) in the world frame; covariances returned by :meth:`step` are in
+world coordinates (x, y, theta). gtsam's Pose2 covariances live in the body frame and are
+rotated on the way in and out.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Sequence
+
+import gtsam
+import numpy as np
+from gtsam.symbol_shorthand import L, X
+from numba import njit
+
+from ucmesl_cli.config import OdometryConfig, SlamConfig
+from ucmesl_cli.sim.odometry import HEADING_PER_METRE, SCALE_BIAS_FRACTION, WATER_SLIP_BIAS
+
+PRIOR_SIGMA = np.array([1e-3, 1e-3, 1e-3])
+"""Sigmas of the prior on the known start pose, m, m, rad (ours)."""
+GYRO_BIAS_TIME = 60.0
+"""Horizon in s over which the per-episode gyro bias is treated as fully correlated (ours).
+
+Biases are not states of the graph. Each enters the per-step variance as a random walk
+whose accumulated variance equals that of the constant bias at the horizon: here
+``(gyro_bias dt)^2 GYRO_BIAS_TIME / dt`` per step.
+"""
+ODOM_BIAS_DISTANCE = 5.0
+"""The same horizon, in m travelled, for the odometry scale bias (ours)."""
+ROT_BIAS_ANGLE = np.pi
+"""The same horizon, in rad turned, for the odometry rotational scale bias (ours)."""
+ODOM_STEP_FLOOR = 1e-4
+"""Per-step floor on the odometry translation sigma in m (ours; keeps Sigma positive)."""
+ODOM_FACTOR_FLOOR = np.array([2e-3, 2e-3, 1e-3])
+"""Sigma floor added to an odometry factor's covariance, m, m, rad (ours)."""
+SCAN_SIGMA = np.array([0.01, 0.01, 0.005])
+"""Scan-matching sigma per keyframe pair at perfect scan quality, m, m, rad (ours)."""
+SCAN_MIN_QUALITY = 0.05
+"""Below this scan quality scan matching and loop closure fail (no factor) (ours)."""
+SCAN_NOISE_REF = 0.1
+"""Range-noise sigma in m that halves the scan quality in :func:`scan_quality` (ours)."""
+LANDMARK_BEARING_SIGMA = 0.02
+"""Bearing sigma of a landmark observation in rad (ours)."""
+LANDMARK_RANGE_SIGMA = 0.05
+"""Range sigma of a landmark observation in m (ours)."""
+LOOP_RECOGNITION = 0.8
+"""Place-recognition probability at perfect scan quality, per keyframe in range (ours)."""
+LOOP_SIGMA = np.array([0.03, 0.03, 0.01])
+"""Loop-closure sigma at match confidence 1, m, m, rad (ours)."""
+LOOP_MIN_GAP = 10
+"""A loop closure links keyframes at least this many keyframes apart (ours)."""
+LOOP_COOLDOWN = 20
+"""Keyframes between two accepted loop closures of an episode (ours; bounds iSAM2 cost)."""
+LANDMARK_MAX_PER_KEYFRAME = 3
+"""At most this many (the nearest) landmark observations enter the graph per keyframe (ours)."""
+LANDMARK_REOBSERVE = 3
+"""Keyframes between two factors to the same landmark (ours; bounds iSAM2 cost)."""
+
+
+def scan_quality(missing_fraction: np.ndarray, range_noise: np.ndarray | float) -> np.ndarray:
+    """Scan quality in [0, 1] from LiDAR dropout and range noise (ours).
+
+    Args:
+        missing_fraction: (B,) fraction of rays without a return this step.
+        range_noise: (B,) or scalar range-noise sigma in m of each episode's LiDAR.
+
+    Returns:
+        (B,) ``(1 - missing) / (1 + noise / SCAN_NOISE_REF)``.
+    """
+    return (1.0 - np.asarray(missing_fraction)) / (1.0 + np.asarray(range_noise) / SCAN_NOISE_REF)
+
+
+# The kernels are serial on purpose: each call is ~5 us of work at B = 64, less than a
+# parallel fork-join, which also stalls whenever the 2 cores are shared.
+
+
+@njit(cache=True)
+def _wrap(a: float) -> float:
+    return (a + np.pi) % (2.0 * np.pi) - np.pi
+
+
+@njit(cache=True)
+def _propagate(cov, px, py, c, s, q, out):  # pragma: no cover
+    """out = A cov A^T + R q R^T for a planar compose, A = d(p1 (+) p2)/dp1, R = rot(theta1).
+
+    cov, q: (3, 3); (px, py): translation of p2 in p1's frame; c, s: cos, sin of theta1.
+    Written out by hand: small-matrix temporaries would dominate the cost.
+    """
+    a02 = -s * px - c * py
+    a12 = c * px - s * py
+    # A cov A^T with A = [[1, 0, a02], [0, 1, a12], [0, 0, 1]].
+    m00 = cov[0, 0] + 2.0 * a02 * cov[0, 2] + a02 * a02 * cov[2, 2]
+    m01 = cov[0, 1] + a02 * cov[1, 2] + a12 * cov[0, 2] + a02 * a12 * cov[2, 2]
+    m11 = cov[1, 1] + 2.0 * a12 * cov[1, 2] + a12 * a12 * cov[2, 2]
+    m02 = cov[0, 2] + a02 * cov[2, 2]
+    m12 = cov[1, 2] + a12 * cov[2, 2]
+    m22 = cov[2, 2]
+    # R q R^T with R = [[c, -s, 0], [s, c, 0], [0, 0, 1]].
+    r00 = c * c * q[0, 0] - 2.0 * c * s * q[0, 1] + s * s * q[1, 1]
+    r11 = s * s * q[0, 0] + 2.0 * c * s * q[0, 1] + c * c * q[1, 1]
+    r01 = c * s * (q[0, 0] - q[1, 1]) + (c * c - s * s) * q[0, 1]
+    r02 = c * q[0, 2] - s * q[1, 2]
+    r12 = s * q[0, 2] + c * q[1, 2]
+    out[0, 0] = m00 + r00
+    out[1, 1] = m11 + r11
+    out[2, 2] = m22 + q[2, 2]
+    out[0, 1] = out[1, 0] = m01 + r01
+    out[0, 2] = out[2, 0] = m02 + r02
+    out[1, 2] = out[2, 1] = m12 + r12
+
+
+@njit(cache=True)
+def _dead_reckon(rel, rel_cov, odom, gyro, dt, k_t, k_r, slip, gyro_var,
+                 active):  # pragma: no cover
+    """Compose one odometry step into the keyframe-relative pose and covariance, in place.
+
+    rel (B, 3), rel_cov (B, 3, 3), odom (B, 3), gyro (B,) in rad/s; per episode (B,): k_t and
+    k_r the drift model's slip and rotational stds, slip the water slip std
+    ``water_slip * depth``, gyro_var the gyro variance in rad^2/s^2 per sample; active (B,).
+    The variances follow the wheel-slip model of ``ucmesl_cli.sim.odometry`` (the robot's
+    calibrated sensor model), biases as in GYRO_BIAS_TIME.
+    """
+    for b in range(rel.shape[0]):
+        if not active[b]:
+            continue
+        # Water makes the wheels over-read (drag slows the body): undo the expected part.
+        scale = 1.0 / (1.0 + WATER_SLIP_BIAS * slip[b])
+        dx, dy, dth_o = odom[b, 0] * scale, odom[b, 1] * scale, odom[b, 2]
+        d = np.sqrt(dx * dx + dy * dy)
+        # Heading: inverse-variance fusion of wheel odometry and gyro (Sec. 4.3 "IMU").
+        turn = abs(dth_o)
+        var_o = k_r[b] ** 2 * (turn + HEADING_PER_METRE * d + turn * ROT_BIAS_ANGLE) + 1e-12
+        var_g = gyro_var[b] * dt * dt
+        w = var_g / (var_o + var_g)
+        dth = w * dth_o + (1.0 - w) * gyro[b] * dt
+        # Slip acts along the motion; its variance grows with the distance of the step.
+        var_along = ((k_t[b] + slip[b]) ** 2 * d
+                     + (SCALE_BIAS_FRACTION * k_t[b]) ** 2 * d * ODOM_BIAS_DISTANCE)
+        var_lat = ODOM_STEP_FLOOR ** 2
+        ux, uy = (dx / d, dy / d) if d > 0.0 else (1.0, 0.0)
+        q = np.zeros((3, 3))
+        q[0, 0] = var_along * ux * ux + var_lat * uy * uy + var_lat
+        q[1, 1] = var_along * uy * uy + var_lat * ux * ux + var_lat
+        q[0, 1] = q[1, 0] = (var_along - var_lat) * ux * uy
+        q[2, 2] = var_o * var_g / (var_o + var_g)
+        th = rel[b, 2]
+        c, s = np.cos(th), np.sin(th)
+        # First-order propagation: Sigma <- Jx Sigma Jx^T + Ju Q Ju^T (Sec. 4.3).
+        _propagate(rel_cov[b].copy(), dx, dy, c, s, q, rel_cov[b])
+        rel[b, 0] += c * dx - s * dy
+        rel[b, 1] += s * dx + c * dy
+        rel[b, 2] = _wrap(th + dth)
+
+
+@njit(cache=True)
+def _compose_cov(p1, cov1, p2, cov2, out_p, out_cov):  # pragma: no cover
+    """out = p1 (+) p2 with first-order covariance; all (B, 3) / (B, 3, 3), world frame."""
+    for b in range(p1.shape[0]):
+        c, s = np.cos(p1[b, 2]), np.sin(p1[b, 2])
+        x2, y2 = p2[b, 0], p2[b, 1]
+        _propagate(cov1[b], x2, y2, c, s, cov2[b], out_cov[b])
+        out_p[b, 0] = p1[b, 0] + c * x2 - s * y2
+        out_p[b, 1] = p1[b, 1] + s * x2 + c * y2
+        out_p[b, 2] = _wrap(p1[b, 2] + p2[b, 2])
+
+
+@njit(cache=True)
+def _close_keyframes(rows, q, true_now, true_prev, eps, rel, rel_cov, kf_pose, kf_cov,
+                     z_o, cov_o_body, z_s, sig_s):  # pragma: no cover
+    """Turn the dead-reckoned relative pose of each row into keyframe measurements, in place.
+
+    For row i (episode rows[i]) writes the odometry measurement z_o[i] with its body-frame
+    covariance cov_o_body[i] (gtsam's Pose2 tangent space), the simulated scan match z_s[i]
+    with sigmas sig_s[i] (zero sigmas: no scan match), and moves the episode's keyframe pose
+    and world-frame covariance forward through both constraints fused in information form.
+    eps (k, 3) are standard-normal draws; true_now / true_prev (k, 3) are true poses.
+    """
+    zero = np.zeros((3, 3))
+    for i in range(rows.shape[0]):
+        b = rows[i]
+        cov_o = rel_cov[b].copy()
+        for j in range(3):
+            z_o[i, j] = rel[b, j]
+            cov_o[j, j] += ODOM_FACTOR_FLOOR[j] ** 2
+        c, s = np.cos(z_o[i, 2]), np.sin(z_o[i, 2])
+        _propagate(zero, 0.0, 0.0, c, -s, cov_o, cov_o_body[i])
+        fused = z_o[i].copy()
+        cov_f = cov_o
+        sig_s[i] = 0.0
+        if q[i] >= SCAN_MIN_QUALITY:
+            # Detector-level scan matching: true relative pose plus degradation-scaled noise.
+            cp, sp = np.cos(true_prev[i, 2]), np.sin(true_prev[i, 2])
+            ddx, ddy = true_now[i, 0] - true_prev[i, 0], true_now[i, 1] - true_prev[i, 1]
+            rx, ry = cp * ddx + sp * ddy, -sp * ddx + cp * ddy
+            rth = _wrap(true_now[i, 2] - true_prev[i, 2])
+            for j in range(3):
+                sig_s[i, j] = SCAN_SIGMA[j] / q[i]
+            ex, ey = eps[i, 0] * sig_s[i, 0], eps[i, 1] * sig_s[i, 1]
+            cr, sr = np.cos(rth), np.sin(rth)
+            z_s[i, 0] = rx + cr * ex - sr * ey
+            z_s[i, 1] = ry + sr * ex + cr * ey
+            z_s[i, 2] = _wrap(rth + eps[i, 2] * sig_s[i, 2])
+            cov_s = np.zeros((3, 3))
+            diag = np.diag(sig_s[i] ** 2)
+            _propagate(zero, 0.0, 0.0, np.cos(z_s[i, 2]), np.sin(z_s[i, 2]), diag, cov_s)
+            innov = z_s[i] - z_o[i]
+            innov[2] = _wrap(innov[2])
+            gain = cov_o @ np.linalg.inv(cov_o + cov_s)
+            fused = z_o[i] + gain @ innov
+            cov_f = cov_o - gain @ cov_o
+            cov_f = 0.5 * (cov_f + cov_f.T)
+        th = kf_pose[b, 2]
+        c, s = np.cos(th), np.sin(th)
+        _propagate(kf_cov[b].copy(), fused[0], fused[1], c, s, cov_f, kf_cov[b])
+        kf_pose[b, 0] += c * fused[0] - s * fused[1]
+        kf_pose[b, 1] += s * fused[0] + c * fused[1]
+        kf_pose[b, 2] = _wrap(th + fused[2])
+        rel[b] = 0.0
+        rel_cov[b] = 0.0
+
+
+@njit(cache=True)
+def _loop_candidates(kf_true, kf_count, rows, true_now, gap):  # pragma: no cover
+    """Nearest old keyframe (at least ``gap`` keyframes back) of each row by true distance.
+
+    Returns (k,) keyframe indices (-1: none) and (k,) distances in m.
+    """
+    k = rows.shape[0]
+    best = np.full(k, -1, dtype=np.int64)
+    dist = np.full(k, np.inf)
+    for i in range(k):
+        b = rows[i]
+        for j in range(kf_count[b] - gap):
+            d = np.hypot(kf_true[b, j, 0] - true_now[i, 0], kf_true[b, j, 1] - true_now[i, 1])
+            if d < dist[i]:
+                dist[i], best[i] = d, j
+    return best, dist
+
+
+@njit(cache=True)
+def _select_landmarks(landmarks, rows, kf, true_now, vis, lm_last, max_range, max_per,
+                      reobserve):  # pragma: no cover
+    """The nearest ``max_per`` visible landmarks in range of each row, not re-observed too soon.
+
+    Returns row index i, landmark j, true bearing (robot frame) and true range of each pick,
+    and stamps ``lm_last[rows[i], j] = kf[i]``.
+    """
+    k, n_lm = rows.shape[0], landmarks.shape[1]
+    out_i = np.empty(k * max_per, dtype=np.int64)
+    out_j = np.empty(k * max_per, dtype=np.int64)
+    out_b = np.empty(k * max_per)
+    out_r = np.empty(k * max_per)
+    m = 0
+    best_d = np.empty(max_per)
+    best_j = np.empty(max_per, dtype=np.int64)
+    for i in range(k):
+        b = rows[i]
+        best_d[:] = np.inf
+        best_j[:] = -1
+        for j in range(n_lm):
+            if not vis[i, j] or kf[i] - lm_last[b, j] < reobserve:
+                continue
+            d = np.hypot(landmarks[b, j, 0] - true_now[i, 0], landmarks[b, j, 1] - true_now[i, 1])
+            if not d <= max_range or d >= best_d[max_per - 1]:
+                continue
+            c = max_per - 1
+            while c > 0 and best_d[c - 1] > d:
+                best_d[c], best_j[c] = best_d[c - 1], best_j[c - 1]
+                c -= 1
+            best_d[c], best_j[c] = d, j
+        for c in range(max_per):
+            j = best_j[c]
+            if j < 0:
+                break
+            out_i[m], out_j[m], out_r[m] = i, j, best_d[c]
+            out_b[m] = _wrap(np.arctan2(landmarks[b, j, 1] - true_now[i, 1],
+                                        landmarks[b, j, 0] - true_now[i, 0]) - true_now[i, 2])
+            lm_last[b, j] = kf[i]
+            m += 1
+    return out_i[:m], out_j[:m], out_b[:m], out_r[:m]
+
+
+def _compose(p1: np.ndarray, p2: np.ndarray) -> np.ndarray:
+    c, s = np.cos(p1[2]), np.sin(p1[2])
+    return np.array([p1[0] + c * p2[0] - s * p2[1], p1[1] + s * p2[0] + c * p2[1],
+                     (p1[2] + p2[2] + np.pi) % (2 * np.pi) - np.pi])
+
+
+def _between(p1: np.ndarray, p2: np.ndarray) -> np.ndarray:
+    c, s = np.cos(p1[2]), np.sin(p1[2])
+    dx, dy = p2[0] - p1[0], p2[1] - p1[1]
+    return np.array([c * dx + s * dy, -s * dx + c * dy,
+                     (p2[2] - p1[2] + np.pi) % (2 * np.pi) - np.pi])
+
+
+class PoseGraphSlam:
+    """Batched pose-graph SLAM with iSAM2 (Sec. 4.3); batch on axis 0.
+
+    Args:
+        n: number of episodes B.
+        cfg: keyframe, optimisation, loop-closure and landmark settings.
+        start_poses: (B, 3) known start poses (the prior of keyframe 0).
+        rng: generator for every simulated measurement noise and recognition draw.
+        odometry: drift model; defaults to ``OdometryConfig()``.
+        drift: "moderate" or "high", one for all or one per episode (App. A.6).
+        landmarks: per episode an (L_b, 2) array of true landmark positions
+            (``World.landmarks``), used only to synthesise bearing/range measurements.
+    """
+
+    def __init__(self, n: int, cfg: SlamConfig, start_poses: np.ndarray,
+                 rng: np.random.Generator, *, odometry: OdometryConfig | None = None,
+                 drift: str | Sequence[str] = "moderate",
+                 landmarks: Sequence[np.ndarray] | None = None) -> None:
+        start_poses = np.asarray(start_poses, dtype=np.float64)
+        if start_poses.shape != (n, 3):
+            raise ValueError(f"start_poses must be ({n}, 3), got {start_poses.shape}")
+        odo = odometry or OdometryConfig()
+        drifts = [drift] * n if isinstance(drift, str) else list(drift)
+        if len(drifts) != n or any(d not in ("moderate", "high") for d in drifts):
+            raise ValueError("drift must be 'moderate' or 'high', one value or one per episode")
+        if landmarks is not None and len(landmarks) != n:
+            raise ValueError(f"landmarks must hold one (L, 2) array per episode ({n})")
+        self.n, self.cfg, self.rng = n, cfg, rng
+        self.k_t = np.array([getattr(odo, f"{d}_trans") for d in drifts])
+        """(B,) slip std of each episode's drift model (App. A.6)."""
+        self.k_r = np.array([getattr(odo, f"{d}_rot") for d in drifts])
+        self.gyro_noise2, self.gyro_bias2 = odo.gyro_noise ** 2, odo.gyro_bias ** 2
+        self.water_slip = odo.water_slip
+        n_lm = max((len(a) for a in landmarks), default=0) if landmarks is not None else 0
+        self.landmarks = np.full((n, n_lm, 2), np.nan)
+        """(B, L, 2) true landmark positions, NaN-padded."""
+        for b, a in enumerate(landmarks or []):
+            self.landmarks[b, :len(a)] = a
+        self.lm_seen = np.zeros((n, n_lm), dtype=bool)
+        """(B, L) landmarks already in each graph."""
+        self._lm_last = np.full((n, n_lm), -LANDMARK_REOBSERVE, dtype=np.int64)
+
+        self.kf_pose = start_poses.copy()
+        """(B, 3) estimate of the latest keyframe."""
+        self.kf_cov = np.tile(np.diag(PRIOR_SIGMA ** 2), (n, 1, 1))
+        """(B, 3, 3) its covariance, world frame."""
+        self.rel = np.zeros((n, 3))
+        """(B, 3) dead-reckoned pose since the latest keyframe, in its frame."""
+        self.rel_cov = np.zeros((n, 3, 3))
+        self.est_pose = start_poses.copy()
+        self.cov = self.kf_cov.copy()
+        self.kf_count = np.ones(n, dtype=np.int64)
+        self._kf_true = np.zeros((n, 64, 3))
+        self._kf_true[:, 0] = start_poses
+        self.pending = np.ones(n, dtype=np.int64)
+        """(B,) keyframes added since the last iSAM2 update."""
+        self.last_loop = np.full(n, -LOOP_COOLDOWN, dtype=np.int64)
+        self.loop_closures = np.zeros(n, dtype=np.int64)
+        """(B,) accepted loop closures."""
+        self.optimisations = np.zeros(n, dtype=np.int64)
+        """(B,) iSAM2 updates."""
+        self.timing = {"dead_reckon": 0.0, "keyframe": 0.0, "update": 0.0, "marginals": 0.0,
+                       "visibility": 0.0}
+        """Cumulative seconds per component: dead reckoning, keyframe measurements and factor
+        building, iSAM2 update (with reading the latest estimate), marginal covariance, and
+        the caller's ``landmark_visible`` callable."""
+        self.durations: dict[str, list[float]] = {"keyframe": [], "update": [], "marginals": []}
+        """Per-event seconds (keyframe: per step with keyframes, divided by their number)."""
+
+        self._isam = [gtsam.ISAM2(gtsam.ISAM2Params()) for _ in range(n)]
+        self._graph = [gtsam.NonlinearFactorGraph() for _ in range(n)]
+        self._values = [gtsam.Values() for _ in range(n)]
+        prior = gtsam.noiseModel.Diagonal.Sigmas(PRIOR_SIGMA)
+        for b in range(n):
+            pose = gtsam.Pose2(*start_poses[b])
+            self._graph[b].add(gtsam.PriorFactorPose2(X(0), pose, prior))
+            self._values[b].insert(X(0), pose)
+        self._lm_noise = gtsam.noiseModel.Diagonal.Sigmas(
+            np.array([LANDMARK_BEARING_SIGMA, LANDMARK_RANGE_SIGMA]))
+
+    def step(self, odom_delta: np.ndarray, gyro: np.ndarray, dt: float,
+             scan_quality: np.ndarray, true_pose: np.ndarray,
+             landmark_visible: np.ndarray | Callable[[np.ndarray], np.ndarray] | None = None,
+             active: np.ndarray | None = None,
+             water: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """Advance every episode by one control step.
+
+        Args:
+            odom_delta: (B, 3) wheel-odometry increment dx, dy, dtheta in the previous robot frame.
+            gyro: (B,) IMU yaw rate in rad/s.
+            dt: control period in s.
+            scan_quality: (B,) LiDAR scan quality in [0, 1] (see :func:`scan_quality`).
+            true_pose: (B, 3) ground-truth pose, read only to synthesise the scan-matching,
+                landmark and loop-closure measurements at keyframes.
+            landmark_visible: line of sight from the true pose to each landmark of
+                :attr:`landmarks`: a (B, L) bool array, or a callable
+                ``f(targets (B, L, 2)) -> (B, L) bool`` (``ucmesl_cli.sim.lidar.line_of_sight``
+                with the scene and true positions bound) called only on steps with keyframes,
+                with every target NaN except the in-range candidates of the keyframing
+                episodes; None means no landmark is visible.
+            active: (B,) bool; inactive (finished) episodes are left untouched.
+            water: (B,) water depth in m at the robot; extra wheel slip (Sec. 7.1).
+
+        Returns:
+            est_pose: (B, 3) estimated pose.
+            cov: (B, 3, 3) its covariance, world frame.
+        """
+        n = self.n
+        active = np.ones(n, dtype=bool) if active is None else np.asarray(active, dtype=bool)
+        slip = (np.zeros(n) if water is None
+                else self.water_slip * np.maximum(np.asarray(water, dtype=np.float64), 0.0))
+        gyro_var = np.full(n, self.gyro_noise2 + self.gyro_bias2 * GYRO_BIAS_TIME / dt)
+        t0 = time.perf_counter()
+        _dead_reckon(self.rel, self.rel_cov, np.ascontiguousarray(odom_delta, dtype=np.float64),
+                     np.ascontiguousarray(gyro, dtype=np.float64), float(dt), self.k_t, self.k_r,
+                     slip, gyro_var, active)
+        t1 = time.perf_counter()
+        due = active & ((np.hypot(self.rel[:, 0], self.rel[:, 1]) >= self.cfg.keyframe_distance)
+                        | (np.abs(self.rel[:, 2]) >= self.cfg.keyframe_angle))
+        rows = np.flatnonzero(due)
+        if rows.size:
+            self._keyframes(rows, np.asarray(scan_quality, dtype=np.float64)[rows],
+                            np.ascontiguousarray(np.asarray(true_pose, dtype=np.float64)[rows]),
+                            landmark_visible)
+        t2 = time.perf_counter()
+        _compose_cov(self.kf_pose, self.kf_cov, self.rel, self.rel_cov, self.est_pose, self.cov)
+        self.timing["dead_reckon"] += (t1 - t0) + (time.perf_counter() - t2)
+        return self.est_pose.copy(), self.cov.copy()
+
+    def _keyframes(self, rows: np.ndarray, q: np.ndarray, true_now: np.ndarray,
+                   landmark_visible: np.ndarray | Callable[[np.ndarray], np.ndarray] | None,
+                   ) -> None:
+        """Close a keyframe in each episode of ``rows``: add its factors, optimise when due."""
+        t0, vis_before = time.perf_counter(), self.timing["visibility"]
+        k = rows.size
+        q = np.clip(q, 0.0, 1.0)
+        kf = self.kf_count[rows]
+        if kf.max() >= self._kf_true.shape[1]:
+            self._kf_true = np.concatenate([self._kf_true, np.zeros_like(self._kf_true)], axis=1)
+        true_prev = self._kf_true[rows, kf - 1]
+        z_o, cov_o, z_s, sig_s = (np.zeros((k, 3)), np.zeros((k, 3, 3)), np.zeros((k, 3)),
+                                  np.zeros((k, 3)))
+        _close_keyframes(rows, q, true_now, true_prev, self.rng.standard_normal((k, 3)),
+                         self.rel, self.rel_cov, self.kf_pose, self.kf_cov, z_o, cov_o, z_s, sig_s)
+        cand, cand_dist = _loop_candidates(self._kf_true, self.kf_count, rows, true_now,
+                                           LOOP_MIN_GAP)
+        radius = self.cfg.loop_closure_radius
+        # Simulated place recognition; its probability falls with the scan quality.
+        loops = ((cand >= 0) & (cand_dist <= radius) & (q >= SCAN_MIN_QUALITY)
+                 & (kf - self.last_loop[rows] >= LOOP_COOLDOWN)
+                 & (self.rng.random(k) < LOOP_RECOGNITION * q))
+        eps_loop = self.rng.standard_normal((k, 3))
+        lm_obs = self._landmark_measurements(rows, kf, true_now, landmark_visible)
+        between, pose2 = gtsam.BetweenFactorPose2, gtsam.Pose2
+        sigmas = gtsam.noiseModel.Diagonal.Sigmas
+        z_o_l, z_s_l, kf_l = z_o.tolist(), z_s.tolist(), kf.tolist()
+        for i, b in enumerate(rows.tolist()):
+            key, graph, values = X(kf_l[i]), self._graph[b], self._values[b]
+            graph.add(between(key - 1, key, pose2(*z_o_l[i]),
+                              gtsam.noiseModel.Gaussian.Covariance(cov_o[i])))
+            if sig_s[i, 0] > 0.0:
+                graph.add(between(key - 1, key, pose2(*z_s_l[i]), sigmas(sig_s[i])))
+            p = self.kf_pose[b].tolist()
+            values.insert(key, pose2(*p))
+            for j, bearing, rng_meas in lm_obs[i]:
+                graph.add(gtsam.BearingRangeFactor2D(key, L(j), gtsam.Rot2(bearing), rng_meas,
+                                                     self._lm_noise))
+                if not self.lm_seen[b, j]:
+                    values.insert(L(j), np.array([p[0] + rng_meas * np.cos(p[2] + bearing),
+                                                  p[1] + rng_meas * np.sin(p[2] + bearing)]))
+                    self.lm_seen[b, j] = True
+            if loops[i]:
+                # Information weight scaled by the match confidence (Sec. 4.3).
+                conf = max(q[i] * (1.0 - cand_dist[i] / radius), 0.1)
+                sig = LOOP_SIGMA / np.sqrt(conf)
+                z = _compose(_between(self._kf_true[b, cand[i]], true_now[i]), eps_loop[i] * sig)
+                graph.add(between(X(int(cand[i])), key, pose2(*z.tolist()), sigmas(sig)))
+                self.last_loop[b] = kf_l[i]
+                self.loop_closures[b] += 1
+        self._kf_true[rows, kf] = true_now
+        self.kf_count[rows] = kf + 1
+        self.pending[rows] += 1
+        elapsed = time.perf_counter() - t0 - (self.timing["visibility"] - vis_before)
+        self.timing["keyframe"] += elapsed
+        self.durations["keyframe"].append(elapsed / k)
+        for i in np.flatnonzero(loops | (self.pending[rows] >= self.cfg.optimize_every)):
+            self._optimise(int(rows[i]), kf_l[i])
+
+    def _landmark_measurements(self, rows: np.ndarray, kf: np.ndarray, true_now: np.ndarray,
+                               landmark_visible: np.ndarray | Callable | None,
+                               ) -> list[list[tuple[int, float, float]]]:
+        """Noisy (landmark, bearing, range) of visible landmarks in range, per row."""
+        out: list[list[tuple[int, float, float]]] = [[] for _ in range(rows.size)]
+        n_lm = self.landmarks.shape[1]
+        if landmark_visible is None or n_lm == 0:
+            return out
+        lm = self.landmarks[rows]
+        with np.errstate(invalid="ignore"):
+            cand = ((np.hypot(lm[..., 0] - true_now[:, :1], lm[..., 1] - true_now[:, 1:2])
+                     <= self.cfg.landmark_range)
+                    & (kf[:, None] - self._lm_last[rows] >= LANDMARK_REOBSERVE))
+        if not cand.any():
+            return out
+        t0 = time.perf_counter()
+        if callable(landmark_visible):
+            # Only the candidates are asked for: every other target is NaN padding.
+            targets = np.full_like(self.landmarks, np.nan)
+            targets[rows] = np.where(cand[..., None], lm, np.nan)
+            vis = np.asarray(landmark_visible(targets), dtype=bool)[rows]
+        else:
+            vis = np.asarray(landmark_visible, dtype=bool)[rows]
+        self.timing["visibility"] += time.perf_counter() - t0
+        ii, jj, bearing, rng_true = _select_landmarks(
+            self.landmarks, rows, kf, true_now, np.ascontiguousarray(vis[:, :n_lm] & cand),
+            self._lm_last, self.cfg.landmark_range, LANDMARK_MAX_PER_KEYFRAME,
+            LANDMARK_REOBSERVE)
+        if ii.size == 0:
+            return out
+        eps = self.rng.standard_normal((ii.size, 2))
+        bearing = bearing + LANDMARK_BEARING_SIGMA * eps[:, 0]
+        rng_meas = rng_true + LANDMARK_RANGE_SIGMA * eps[:, 1]
+        for i, j, br, rg in zip(ii.tolist(), jj.tolist(), bearing.tolist(), rng_meas.tolist(),
+                                strict=True):
+            out[i].append((j, br, rg))
+        return out
+
+    def _optimise(self, b: int, k: int) -> None:
+        """iSAM2 update, then the latest pose and its marginal covariance (Sec. 4.3)."""
+        isam = self._isam[b]
+        t0 = time.perf_counter()
+        isam.update(self._graph[b], self._values[b])
+        # iSAM2 back-substitutes lazily, so reading the estimate is part of the update's cost.
+        pose = isam.calculateEstimatePose2(X(k))
+        t1 = time.perf_counter()
+        cov_body = isam.marginalCovariance(X(k))
+        t2 = time.perf_counter()
+        self.kf_pose[b] = (pose.x(), pose.y(), pose.theta())
+        c, s = np.cos(pose.theta()), np.sin(pose.theta())
+        r = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+        self.kf_cov[b] = r @ cov_body @ r.T
+        self._graph[b] = gtsam.NonlinearFactorGraph()
+        self._values[b] = gtsam.Values()
+        self.pending[b] = 0
+        self.optimisations[b] += 1
+        self.timing["update"] += t1 - t0
+        self.timing["marginals"] += t2 - t1
+        self.durations["update"].append(t1 - t0)
+        self.durations["marginals"].append(t2 - t1)
+
+    def trace_pp(self) -> np.ndarray:
+        """(B,) position uncertainty Tr(Sigma_pp) of the current pose (Eq. 15)."""
+        return self.cov[:, 0, 0] + self.cov[:, 1, 1]
+
+    def logdet(self) -> np.ndarray:
+        """(B,) log det(Sigma) of the current pose (Eq. 16)."""
+        return np.linalg.slogdet(self.cov)[1]
+
+    def landmark_estimates(self, b: int) -> dict[int, np.ndarray]:
+        """Optimised positions of the landmarks episode ``b`` has seen (for plots)."""
+        est = self._isam[b].calculateEstimate()
+        return {int(j): np.asarray(est.atPoint2(L(int(j))))
+                for j in np.flatnonzero(self.lm_seen[b]) if est.exists(L(int(j)))}
