@@ -1,0 +1,277 @@
+"""Hazard field estimation: thermal, gas (kriging) and water layers, composite H_haz (Sec. 4.5).
+
+Three layers per episode on a ``HAZARD_RES`` m grid, all in [0, 1]:
+
+* thermal: heat readings (robot-frame points) projected at the estimated pose, kept as a
+  running mean per cell;
+* gas: point readings at the robot kept as a bounded sample set (one sample per
+  ``GAS_SAMPLE_SPACING`` m travelled, at most ``GAS_MAX_SAMPLES``) and interpolated by
+  ordinary kriging (``pykrige``) every ``KRIGE_PERIOD`` s on a window around the robot;
+* water: depth readings at the robot, normalised by ``HazardConfig.water_hazard_depth``.
+
+The composite combines the layers with the noisy-or ``1 - prod(1 - h)`` of the simulator's
+c_haz (``ucmesl_cli.sim.hazards``), water weighted by ``water_hazard_weight``; unstable zones
+have no sensor and are absent. Unobserved cells are 0. h_t is the mean of H_haz over the
+cells whose centres lie within ``hazard_radius``.
+Batch on axis 0; grids follow the ``ucmesl_cli.sim.world`` convention.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+from numba import njit
+from pykrige.ok import OrdinaryKriging
+
+from ucmesl_cli.config import Config
+from ucmesl_cli.estimation.victims import grid_shapes
+
+HAZARD_RES = 0.25
+"""Cell size of the hazard layers in m (ours; the occupancy grid is 0.1 m)."""
+THERMAL_MEMORY = 10
+"""A thermal cell is the running mean of at most its last ~this many readings (ours)."""
+WATER_RADIUS = 0.3
+"""A depth reading is written to cells within this many metres of the robot (ours)."""
+GAS_MAX_SAMPLES = 64
+"""Gas samples kept per episode; the oldest is dropped (ours)."""
+GAS_SAMPLE_SPACING = 1.0
+"""A new gas sample every this many metres travelled (ours)."""
+GAS_MERGE_RADIUS = 0.25
+"""A sample this close to a kept one replaces it, keeping the kriging system regular (ours)."""
+GAS_FLOOR = 0.05
+"""While every nearby sample is below this (or 3 reading sigmas), the window is set to 0 and
+kriging is skipped (ours; most of an arena holds no gas)."""
+GAS_SURPRISE = 0.2
+"""A sample differing this much from the layer triggers kriging at once (ours)."""
+KRIGE_PERIOD = 5.0
+"""Kriging period per episode in s (ours)."""
+KRIGE_HALF_WIDTH = 3.0
+"""Half-width in m of the square window kriged around the robot (ours; > hazard_radius)."""
+KRIGE_MAX_SAMPLES = 24
+"""Kriging uses at most this many samples, the nearest to the robot (ours; cost ~ samples)."""
+KRIGE_MIN_SAMPLES = 3
+"""Fewer samples than this: the window takes the sample mean (ours)."""
+KRIGE_PSILL = 0.05
+"""Partial sill of the fixed Gaussian variogram of the gas field (ours)."""
+KRIGE_RANGE = 4.0
+"""Range in m of that variogram (ours; a few plume radii, HazardConfig.gas_radius0)."""
+
+
+def krige(samples: np.ndarray, xs: np.ndarray, ys: np.ndarray, nugget: float = 1e-3,
+          ) -> np.ndarray:
+    """Ordinary kriging of point samples on a grid (Sec. 4.5), values clipped to [0, 1].
+
+    The variogram is fixed (Gaussian, KRIGE_PSILL, KRIGE_RANGE) rather than fitted: 64
+    samples along a path fit it poorly, and a fixed model keeps a solve near a millisecond.
+
+    Args:
+        samples: (m, 3) x, y, value.
+        xs: (nx,) grid x coordinates.
+        ys: (ny,) grid y coordinates.
+        nugget: variogram nugget, the variance of a reading's noise.
+
+    Returns:
+        (ny, nx) kriged values.
+    """
+    if len(samples) < KRIGE_MIN_SAMPLES:
+        mean = float(np.mean(samples[:, 2])) if len(samples) else 0.0
+        return np.full((len(ys), len(xs)), np.clip(mean, 0.0, 1.0))
+    ok = OrdinaryKriging(samples[:, 0], samples[:, 1], samples[:, 2],
+                         variogram_model="gaussian",
+                         variogram_parameters={"psill": KRIGE_PSILL, "range": KRIGE_RANGE,
+                                               "nugget": nugget})
+    z, _ = ok.execute("grid", xs, ys, backend="vectorized")
+    return np.clip(np.asarray(z), 0.0, 1.0)
+
+
+@njit(cache=True)
+def _project_thermal(layer, count, shapes, res, poses, points, max_range, memory,
+                     active):  # pragma: no cover
+    """Running-mean update of the thermal layer from robot-frame points (B, M, 3)."""
+    for b in range(points.shape[0]):
+        if not active[b]:
+            continue
+        c, s = np.cos(poses[b, 2]), np.sin(poses[b, 2])
+        for k in range(points.shape[1]):
+            px, py, val = points[b, k, 0], points[b, k, 1], points[b, k, 2]
+            if not (np.isfinite(px) and np.isfinite(py) and np.isfinite(val)):
+                continue
+            if px * px + py * py > max_range * max_range:
+                continue
+            wx = poses[b, 0] + c * px - s * py
+            wy = poses[b, 1] + s * px + c * py
+            ix, iy = int(np.floor(wx / res)), int(np.floor(wy / res))
+            if ix < 0 or iy < 0 or ix >= shapes[b, 1] or iy >= shapes[b, 0]:
+                continue
+            nc = min(count[b, iy, ix] + 1, memory)
+            count[b, iy, ix] = nc
+            layer[b, iy, ix] += (min(max(val, 0.0), 1.0) - layer[b, iy, ix]) / nc
+
+
+@njit(cache=True)
+def _splat_water(layer, count, shapes, res, poses, level, radius, memory,
+                 active):  # pragma: no cover
+    """Running-mean update of the water layer with each robot's normalised depth reading."""
+    for b in range(poses.shape[0]):
+        if not active[b]:
+            continue
+        x, y = poses[b, 0], poses[b, 1]
+        for iy in range(max(int((y - radius) / res), 0), min(int((y + radius) / res) + 1,
+                                                             shapes[b, 0])):
+            for ix in range(max(int((x - radius) / res), 0), min(int((x + radius) / res) + 1,
+                                                                 shapes[b, 1])):
+                if ((ix + 0.5) * res - x) ** 2 + ((iy + 0.5) * res - y) ** 2 > radius * radius:
+                    continue
+                nc = min(count[b, iy, ix] + 1, memory)
+                count[b, iy, ix] = nc
+                layer[b, iy, ix] += (level[b] - layer[b, iy, ix]) / nc
+
+
+@njit(cache=True)
+def _disk_mean(thermal, gas, water, water_weight, shapes, res, positions,
+               radius):  # pragma: no cover
+    """(B,) mean of the noisy-or of thermal, gas and w * water over cells within radius."""
+    n = positions.shape[0]
+    out = np.zeros(n)
+    for b in range(n):
+        x, y = positions[b, 0], positions[b, 1]
+        total, count = 0.0, 0
+        for iy in range(max(int(np.floor((y - radius) / res)), 0),
+                        min(int((y + radius) / res) + 1, shapes[b, 0])):
+            cy = (iy + 0.5) * res
+            for ix in range(max(int(np.floor((x - radius) / res)), 0),
+                            min(int((x + radius) / res) + 1, shapes[b, 1])):
+                cx = (ix + 0.5) * res
+                if (cx - x) ** 2 + (cy - y) ** 2 > radius * radius:
+                    continue
+                total += 1.0 - ((1.0 - thermal[b, iy, ix]) * (1.0 - gas[b, iy, ix])
+                                * (1.0 - water_weight * water[b, iy, ix]))
+                count += 1
+        if count:
+            out[b] = total / count
+    return out
+
+
+class HazardMap:
+    """Per-episode estimated hazard layers and the composite H_haz (Sec. 4.5).
+
+    Args:
+        n: number of episodes B.
+        sizes: (W, H) arena size in m (``World.size``), one for all or (B, 2).
+        cfg: the whole config; reads ``maps.hazard_radius``, ``hazards`` and ``detectors``.
+        res: cell size in m.
+    """
+
+    def __init__(self, n: int, sizes: np.ndarray | Sequence, cfg: Config, *,
+                 res: float = HAZARD_RES) -> None:
+        self.n, self.res = n, float(res)
+        self.shapes = grid_shapes(n, sizes, self.res)
+        ny, nx = self.shapes.max(axis=0)
+        self.thermal = np.zeros((n, ny, nx))
+        """(B, ny, nx) heat layer in [0, 1]."""
+        self.gas = np.zeros((n, ny, nx))
+        """(B, ny, nx) kriged gas layer in [0, 1]."""
+        self.water = np.zeros((n, ny, nx))
+        """(B, ny, nx) water depth / water_hazard_depth, in [0, 1]."""
+        self._thermal_n = np.zeros((n, ny, nx), dtype=np.int64)
+        self._water_n = np.zeros((n, ny, nx), dtype=np.int64)
+        self.hazard_radius = cfg.maps.hazard_radius
+        self.water_depth = cfg.hazards.water_hazard_depth
+        self.water_weight = cfg.hazards.water_hazard_weight
+        self.thermal_range = cfg.detectors.thermal_map_range
+        self.nugget = max(cfg.detectors.gas_noise ** 2, 1e-6)
+        self.gas_floor = max(GAS_FLOOR, 3.0 * cfg.detectors.gas_noise)
+        self.samples = np.zeros((n, GAS_MAX_SAMPLES, 3))
+        """(B, GAS_MAX_SAMPLES, 3) gas samples x, y, value; the first ``n_samples`` are used."""
+        self.n_samples = np.zeros(n, dtype=np.int64)
+        self._next = np.zeros(n, dtype=np.int64)
+        self._last_sample = np.full((n, 2), np.inf)
+        # Staggered so that the episodes of a lockstep batch do not all krige on one step.
+        self._last_krige = -KRIGE_PERIOD * np.arange(n) / max(n, 1)
+        self._dirty = np.zeros(n, dtype=bool)
+        self.krige_calls = 0
+        """Kriging solves so far (for profiling)."""
+
+    def update(self, est_poses: np.ndarray, thermal_points: np.ndarray, gas: np.ndarray,
+               water: np.ndarray, t: float, active: np.ndarray | None = None) -> None:
+        """Integrate one step of hazard readings at the estimated poses.
+
+        Args:
+            est_poses: (B, 3) estimated poses.
+            thermal_points: (B, M, 3) robot-frame x, y, heat in [0, 1]; NaN rows are unseen.
+            gas: (B,) gas reading at the robot in [0, 1].
+            water: (B,) water depth at the robot in m.
+            t: mission time in s.
+            active: (B,) bool; inactive episodes are left untouched.
+        """
+        n = self.n
+        active = np.ones(n, dtype=bool) if active is None else np.asarray(active, dtype=bool)
+        poses = np.ascontiguousarray(est_poses, dtype=np.float64)
+        pts = np.asarray(thermal_points, dtype=np.float64)
+        if pts.size:
+            _project_thermal(self.thermal, self._thermal_n, self.shapes, self.res, poses, pts,
+                             self.thermal_range, THERMAL_MEMORY, active)
+        level = np.clip(np.asarray(water, dtype=np.float64) / self.water_depth, 0.0, 1.0)
+        _splat_water(self.water, self._water_n, self.shapes, self.res, poses, level,
+                     WATER_RADIUS, THERMAL_MEMORY, active)
+        self._sample_gas(poses, np.asarray(gas, dtype=np.float64), active)
+        due = active & self._dirty & (t - self._last_krige >= KRIGE_PERIOD)
+        for b in np.flatnonzero(due):
+            self._krige(int(b), poses[b])
+            self._last_krige[b] = t
+
+    def _sample_gas(self, poses: np.ndarray, gas: np.ndarray, active: np.ndarray) -> None:
+        """Keep a sample every GAS_SAMPLE_SPACING m travelled (bounded set, oldest dropped)."""
+        moved = np.hypot(*(poses[:, :2] - self._last_sample).T)
+        for b in np.flatnonzero(active & (moved >= GAS_SAMPLE_SPACING)):
+            x, y = poses[b, :2]
+            m = self.n_samples[b]
+            d = np.hypot(self.samples[b, :m, 0] - x, self.samples[b, :m, 1] - y)
+            if m and d.min() < GAS_MERGE_RADIUS:
+                slot = int(np.argmin(d))
+            elif m < GAS_MAX_SAMPLES:
+                slot = m
+                self.n_samples[b] = m + 1
+            else:
+                slot = int(self._next[b])
+                self._next[b] = (slot + 1) % GAS_MAX_SAMPLES
+            self.samples[b, slot] = (x, y, gas[b])
+            self._last_sample[b] = (x, y)
+            self._dirty[b] = True
+            ix = min(max(int(x / self.res), 0), self.shapes[b, 1] - 1)
+            iy = min(max(int(y / self.res), 0), self.shapes[b, 0] - 1)
+            if abs(self.gas[b, iy, ix] - gas[b]) > GAS_SURPRISE:
+                self._last_krige[b] = -np.inf
+
+    def _krige(self, b: int, pose: np.ndarray) -> None:
+        """Re-estimate the gas layer of episode b on the window around ``pose``."""
+        ny, nx = self.shapes[b]
+        h = KRIGE_HALF_WIDTH
+        ix0, ix1 = max(int((pose[0] - h) / self.res), 0), min(int((pose[0] + h) / self.res), nx - 1)
+        iy0, iy1 = max(int((pose[1] - h) / self.res), 0), min(int((pose[1] + h) / self.res), ny - 1)
+        if ix0 > ix1 or iy0 > iy1:
+            return
+        s = self.samples[b, :self.n_samples[b]]
+        self._dirty[b] = False
+        window = self.gas[b, iy0:iy1 + 1, ix0:ix1 + 1]
+        d = np.hypot(s[:, 0] - pose[0], s[:, 1] - pose[1])
+        s = s[np.argsort(d)[:KRIGE_MAX_SAMPLES]]
+        if not np.any(s[:, 2] >= self.gas_floor):
+            window[:] = 0.0
+            return
+        xs = (np.arange(ix0, ix1 + 1) + 0.5) * self.res
+        ys = (np.arange(iy0, iy1 + 1) + 0.5) * self.res
+        window[:] = krige(s, xs, ys, self.nugget)
+        self.krige_calls += 1
+
+    def composite(self) -> np.ndarray:
+        """(B, ny, nx) H_haz: noisy-or of thermal, gas and weighted water (Sec. 4.5)."""
+        return 1.0 - (1.0 - self.thermal) * (1.0 - self.gas) * (1.0 - self.water_weight
+                                                                 * self.water)
+
+    def local_hazard(self, est_positions: np.ndarray) -> np.ndarray:
+        """(B,) h_t: mean H_haz over cells within ``hazard_radius`` of each position (Sec. 4.5)."""
+        pos = np.ascontiguousarray(np.asarray(est_positions)[:, :2], dtype=np.float64)
+        return _disk_mean(self.thermal, self.gas, self.water, self.water_weight, self.shapes,
+                          self.res, pos, self.hazard_radius)

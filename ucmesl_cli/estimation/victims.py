@@ -1,0 +1,377 @@
+"""Victim-likelihood layer (Sec. 4.4) and the two-modality confirmation rule (Sec. 5.2.2).
+
+:class:`VictimLikelihood` keeps v_i = P(victim at cell i | o_{0:t}) per episode on a grid of
+``VICTIM_RES`` m (coarser than the 0.1 m occupancy grid: a detection's position is uncertain to
+tens of centimetres at best, so a finer grid only costs time). Each detection is a soft
+likelihood over the cells near its measured position, fused by a per-cell odds update
+(product of experts) with the modality's TP and FP rates.
+
+:class:`VictimConfirmation` turns detections into confirmed places; :func:`match_confirmations`
+scores confirmed places against the ground-truth victims (metrics and Q only).
+
+Batch on axis 0; grids are (B, ny, nx) with cell (iy, ix) covering
+``[ix*res, (ix+1)*res) x [iy*res, (iy+1)*res)`` (the ``ucmesl_cli.sim.world`` convention).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from numba import njit
+
+from ucmesl_cli.config import Config, QualityConfig
+from ucmesl_cli.sim.frame import (
+    DET_BATCH,
+    DET_BEARING,
+    DET_CONFIDENCE,
+    DET_MODALITY,
+    DET_RANGE,
+    MOD_ACOUSTIC,
+    MOD_CO2,
+    MOD_THERMAL,
+    MOD_VISUAL,
+)
+
+VICTIM_RES = 0.25
+"""Cell size of the victim-likelihood grid in m (ours; the occupancy grid is 0.1 m)."""
+CO2_TP = 0.6
+"""CO2 true-positive rate near a victim for :meth:`VictimLikelihood.observe_empty` (ours;
+Sec. 4.4 gives none; detections carry their own rate in DET_CONFIDENCE)."""
+KERNEL_SIGMAS = 3.0
+"""A detection touches cells within this many sigmas of its measured position (ours)."""
+KERNEL_MAX = 4.0
+"""... but never farther than this many metres (ours; bounds the cost of far detections)."""
+NEGATIVE_WEIGHT = 0.1
+"""Exponent tempering the no-detection likelihood ratio in :meth:`observe_empty` (ours)."""
+
+
+def detection_positions(est_poses: np.ndarray, detections: np.ndarray) -> np.ndarray:
+    """World positions of detections measured from the estimated poses.
+
+    Args:
+        est_poses: (B, 3) estimated poses.
+        detections: (N, DET_COLUMNS) rows of ``SensorFrame.detections``.
+
+    Returns:
+        (N, 2) estimated world positions.
+    """
+    b = detections[:, DET_BATCH].astype(np.int64)
+    ang = est_poses[b, 2] + detections[:, DET_BEARING]
+    r = detections[:, DET_RANGE]
+    return np.stack([est_poses[b, 0] + r * np.cos(ang), est_poses[b, 1] + r * np.sin(ang)], axis=1)
+
+
+def grid_shapes(n: int, sizes: np.ndarray | Sequence, res: float) -> np.ndarray:
+    """(B, 2) valid (ny, nx) per episode from (W, H) arena sizes, one or one per episode."""
+    sizes = np.asarray(sizes, dtype=np.float64)
+    if sizes.shape == (2,):
+        sizes = np.tile(sizes, (n, 1))
+    if sizes.shape != (n, 2) or np.any(sizes <= 0):
+        raise ValueError(f"sizes must be (2,) or ({n}, 2) positive (W, H) in m, got {sizes.shape}")
+    return np.stack([np.ceil(sizes[:, 1] / res - 1e-9), np.ceil(sizes[:, 0] / res - 1e-9)],
+                    axis=1).astype(np.int64)
+
+
+@njit(cache=True)
+def _fuse_detections(log_odds, v, shapes, res, b_idx, px, py, ux, uy, sig_a, sig_c, gain,
+                     lo, hi):  # pragma: no cover
+    """Per-cell odds update for each detection (Sec. 4.4), in place on log_odds and v.
+
+    Detection d at (px, py) along unit ray (ux, uy) with along/across sigmas touches cell i
+    with weight w = exp(-0.5 (a^2/sig_a^2 + c^2/sig_c^2)) and likelihood ratio
+    1 + w gain, where gain = TP / FP - 1.
+    """
+    for d in range(px.shape[0]):
+        b = b_idx[d]
+        ny, nx = shapes[b, 0], shapes[b, 1]
+        half = min(KERNEL_SIGMAS * max(sig_a[d], sig_c[d]), KERNEL_MAX)
+        x0 = max(int(np.floor((px[d] - half) / res)), 0)
+        x1 = min(int(np.floor((px[d] + half) / res)), nx - 1)
+        y0 = max(int(np.floor((py[d] - half) / res)), 0)
+        y1 = min(int(np.floor((py[d] + half) / res)), ny - 1)
+        for iy in range(y0, y1 + 1):
+            dy = (iy + 0.5) * res - py[d]
+            for ix in range(x0, x1 + 1):
+                dx = (ix + 0.5) * res - px[d]
+                a = dx * ux[d] + dy * uy[d]
+                c = -dx * uy[d] + dy * ux[d]
+                w = np.exp(-0.5 * (a * a / sig_a[d] ** 2 + c * c / sig_c[d] ** 2))
+                if w < 1e-4:
+                    continue
+                lv = min(max(log_odds[b, iy, ix] + np.log1p(w * gain[d]), lo), hi)
+                log_odds[b, iy, ix] = lv
+                v[b, iy, ix] = 1.0 / (1.0 + np.exp(-lv))
+
+
+@njit(cache=True)
+def _observe_empty(log_odds, v, shapes, res, rows, poses, radius, half_fov, delta,
+                   lo, hi):  # pragma: no cover
+    """Add ``delta`` (< 0) to the log odds of cells within radius and FOV of each row's pose."""
+    for k in range(rows.shape[0]):
+        b = rows[k]
+        ny, nx = shapes[b, 0], shapes[b, 1]
+        x, y, th = poses[b, 0], poses[b, 1], poses[b, 2]
+        x0, x1 = max(int((x - radius) / res), 0), min(int((x + radius) / res), nx - 1)
+        y0, y1 = max(int((y - radius) / res), 0), min(int((y + radius) / res), ny - 1)
+        for iy in range(y0, y1 + 1):
+            dy = (iy + 0.5) * res - y
+            for ix in range(x0, x1 + 1):
+                dx = (ix + 0.5) * res - x
+                if dx * dx + dy * dy > radius * radius:
+                    continue
+                rel = (np.arctan2(dy, dx) - th + np.pi) % (2.0 * np.pi) - np.pi
+                if abs(rel) > half_fov:
+                    continue
+                lv = min(max(log_odds[b, iy, ix] + delta, lo), hi)
+                log_odds[b, iy, ix] = lv
+                v[b, iy, ix] = 1.0 / (1.0 + np.exp(-lv))
+
+
+@njit(cache=True)
+def _local_stats(v, shapes, res, positions, radius, prior):  # pragma: no cover
+    """Max, mean and argmax position of v over cells whose centre lies within radius.
+
+    Returns (B, 4): v_max, mean, peak x, peak y (the position itself if no cell is in range).
+    """
+    n = positions.shape[0]
+    out = np.empty((n, 4))
+    for b in range(n):
+        ny, nx = shapes[b, 0], shapes[b, 1]
+        x, y = positions[b, 0], positions[b, 1]
+        x0, x1 = max(int(np.floor((x - radius) / res)), 0), min(int((x + radius) / res), nx - 1)
+        y0, y1 = max(int(np.floor((y - radius) / res)), 0), min(int((y + radius) / res), ny - 1)
+        vmax, total, count, pxm, pym = -1.0, 0.0, 0, x, y
+        for iy in range(y0, y1 + 1):
+            cy = (iy + 0.5) * res
+            for ix in range(x0, x1 + 1):
+                cx = (ix + 0.5) * res
+                if (cx - x) ** 2 + (cy - y) ** 2 > radius * radius:
+                    continue
+                val = v[b, iy, ix]
+                total += val
+                count += 1
+                if val > vmax:
+                    vmax, pxm, pym = val, cx, cy
+        if count == 0:
+            out[b, 0], out[b, 1], out[b, 2], out[b, 3] = prior, prior, x, y
+        else:
+            out[b, 0], out[b, 1], out[b, 2], out[b, 3] = vmax, total / count, pxm, pym
+    return out
+
+
+class VictimLikelihood:
+    """Per-episode victim-likelihood grids v_i (Sec. 4.4); batch on axis 0.
+
+    Args:
+        n: number of episodes B.
+        sizes: (W, H) arena size in m (``World.size``), one for all or (B, 2).
+        cfg: the whole config; reads ``maps`` (prior, clip, local radius) and ``detectors``.
+        res: cell size in m.
+    """
+
+    def __init__(self, n: int, sizes: np.ndarray | Sequence, cfg: Config, *,
+                 res: float = VICTIM_RES) -> None:
+        self.n, self.res = n, float(res)
+        self.shapes = grid_shapes(n, sizes, self.res)
+        ny, nx = self.shapes.max(axis=0)
+        self.prior = cfg.maps.victim_prior
+        lo, hi = cfg.maps.victim_clip
+        if not 0.0 < lo <= self.prior <= hi < 1.0:
+            raise ValueError("maps.victim_clip must bracket maps.victim_prior inside (0, 1)")
+        self.lo, self.hi = float(np.log(lo / (1 - lo))), float(np.log(hi / (1 - hi)))
+        self.log_odds = np.full((n, ny, nx), np.log(self.prior / (1 - self.prior)))
+        """(B, ny, nx) log odds of v_i."""
+        self.v = np.full((n, ny, nx), self.prior)
+        """(B, ny, nx) v_i; cells beyond an episode's own extent stay at the prior."""
+        self.local_radius = cfg.maps.local_radius
+        det = cfg.detectors
+        self.tp = np.zeros(4)
+        self.fp = np.zeros(4)
+        self.tp[[MOD_THERMAL, MOD_ACOUSTIC, MOD_VISUAL, MOD_CO2]] = (
+            det.thermal_tp, det.acoustic_tp, det.visual_tp, CO2_TP)
+        self.fp[[MOD_THERMAL, MOD_ACOUSTIC, MOD_VISUAL, MOD_CO2]] = (
+            det.thermal_fp, det.acoustic_fp, det.visual_fp, det.co2_fp)
+        self.bearing_noise, self.range_noise_frac = det.bearing_noise, det.range_noise_frac
+
+    def likelihood_ratio(self, modality: np.ndarray, tp: np.ndarray,
+                         fp_scale: np.ndarray | float = 1.0) -> np.ndarray:
+        """Peak likelihood ratio TP / FP of detections of ``modality``; at least 1.
+
+        A detection whose scaled FP rate reaches its TP rate carries no evidence.
+        """
+        fp = np.clip(self.fp[modality] * fp_scale, 1e-6, 1.0)
+        return np.maximum(np.asarray(tp) / fp, 1.0)
+
+    def update(self, est_poses: np.ndarray, detections: np.ndarray,
+               fp_scale: np.ndarray | None = None, pos_var: np.ndarray | None = None) -> None:
+        """Fuse one step's detections (Sec. 4.4): v_i odds *= 1 + w_i (TP / FP - 1).
+
+        The TP rate of a detection is its DET_CONFIDENCE, the detector's nominal detection
+        probability at the measured range (``ucmesl_cli.sim.detectors``); the FP rate is the
+        modality's, times ``fp_scale``. w_i is the measurement kernel at cell i (1 at the
+        measured position).
+
+        Args:
+            est_poses: (B, 3) estimated poses.
+            detections: (N, DET_COLUMNS) ``SensorFrame.detections``; DET_VICTIM is not read.
+            fp_scale: (B,) factor on every modality's FP rate (``DegradationConfig.fp_scale``).
+            pos_var: (B,) optional isotropic position variance in m^2 added to the kernel
+                (e.g. ``PoseGraphSlam.trace_pp() / 2``).
+        """
+        if len(detections) == 0:
+            return
+        det = np.asarray(detections, dtype=np.float64)
+        b = det[:, DET_BATCH].astype(np.int64)
+        mod = det[:, DET_MODALITY].astype(np.int64)
+        scale = 1.0 if fp_scale is None else np.asarray(fp_scale, dtype=np.float64)[b]
+        tp = np.clip(det[:, DET_CONFIDENCE], 0.0, 1.0)
+        gain = self.likelihood_ratio(mod, tp, scale) - 1.0
+        pos = detection_positions(est_poses, det)
+        ang = est_poses[b, 2] + det[:, DET_BEARING]
+        r = np.abs(det[:, DET_RANGE])
+        extra = 0.0 if pos_var is None else np.asarray(pos_var, dtype=np.float64)[b]
+        floor = 0.5 * self.res
+        sig_a = np.sqrt(np.maximum(self.range_noise_frac * r, floor) ** 2 + extra)
+        sig_c = np.sqrt(np.maximum(self.bearing_noise * r, floor) ** 2 + extra)
+        _fuse_detections(self.log_odds, self.v, self.shapes, self.res, b, pos[:, 0], pos[:, 1],
+                         np.cos(ang), np.sin(ang), sig_a, sig_c, gain, self.lo, self.hi)
+
+    def observe_empty(self, est_poses: np.ndarray, rows: np.ndarray, modality: int,
+                      radius: float, fov: float = 2 * np.pi,
+                      fp_scale: np.ndarray | float = 1.0) -> None:
+        """Weak negative evidence: ``modality`` decided and saw nothing (optional; ours).
+
+        Cells within ``radius`` and ``fov`` of each pose in ``rows`` get the no-detection
+        ratio (1 - TP) / (1 - FP) raised to NEGATIVE_WEIGHT; occlusion is ignored, which the
+        small exponent accounts for. Call it before :meth:`update` of the same step.
+        """
+        rows = np.asarray(rows, dtype=np.int64)
+        if rows.size == 0:
+            return
+        fp = float(np.clip(self.fp[modality] * np.mean(fp_scale), 0.0, 0.99))
+        ratio = (1.0 - self.tp[modality]) / (1.0 - fp)
+        delta = NEGATIVE_WEIGHT * float(np.log(min(max(ratio, 1e-6), 1.0)))
+        _observe_empty(self.log_odds, self.v, self.shapes, self.res, rows,
+                       np.asarray(est_poses, dtype=np.float64), float(radius), 0.5 * fov,
+                       delta, self.lo, self.hi)
+
+    def local_stats(self, positions: np.ndarray, radius: float | None = None) -> np.ndarray:
+        """(B, 4) v_max, local mean, peak x, peak y within ``radius`` (default local_radius)."""
+        radius = self.local_radius if radius is None else radius
+        return _local_stats(self.v, self.shapes, self.res,
+                            np.ascontiguousarray(positions[:, :2], dtype=np.float64),
+                            float(radius), self.prior)
+
+    def v_max(self, positions: np.ndarray, radius: float = 3.0) -> np.ndarray:
+        """(B,) v_t^max = max of v_i within ``radius`` of each position (Sec. 4.4)."""
+        return self.local_stats(positions, radius)[:, 0]
+
+    def local_mean(self, positions: np.ndarray, radius: float | None = None) -> np.ndarray:
+        """(B,) mean v_i in the local window (Sec. 5.1 victim features)."""
+        return self.local_stats(positions, radius)[:, 1]
+
+    def peak_direction(self, est_poses: np.ndarray, radius: float | None = None) -> np.ndarray:
+        """(B, 2) sin, cos of the robot-frame bearing to the local peak; zeros if flat."""
+        return self.features(est_poses, radius)[:, 2:]
+
+    def features(self, est_poses: np.ndarray, radius: float | None = None) -> np.ndarray:
+        """(B, 4) the o_t victim block: v_max, local mean, sin and cos of the peak bearing.
+
+        The direction is zero while no cell in the window rises above the prior.
+        """
+        stats = self.local_stats(est_poses, radius)
+        bearing = np.arctan2(stats[:, 3] - est_poses[:, 1], stats[:, 2] - est_poses[:, 0])
+        bearing -= est_poses[:, 2]
+        flat = stats[:, 0] <= self.prior * (1 + 1e-9)
+        out = np.stack([stats[:, 0], stats[:, 1], np.sin(bearing), np.cos(bearing)], axis=1)
+        out[flat, 2:] = 0.0
+        return out
+
+
+class VictimConfirmation:
+    """The confirmation rule of Sec. 5.2.2 over recent detections, per episode.
+
+    A place is confirmed when at least ``confirm_detections`` detections from at least
+    ``confirm_modalities`` distinct modalities lie within ``confirm_radius`` of the newest of
+    them inside ``confirm_window`` s. Detections used are consumed; a cluster that falls within
+    ``confirm_radius`` of a place already confirmed is consumed without a new confirmation.
+    """
+
+    def __init__(self, n: int, cfg: QualityConfig) -> None:
+        if cfg.confirm_detections < 1 or cfg.confirm_modalities > cfg.confirm_detections:
+            raise ValueError("quality.confirm_modalities must be <= confirm_detections (>= 1)")
+        self.n, self.cfg = n, cfg
+        self._recent: list[list[tuple[float, float, int, float]]] = [[] for _ in range(n)]
+        self.confirmed: list[list[tuple[float, float, float]]] = [[] for _ in range(n)]
+        """Per episode, every confirmed place (x, y, t)."""
+
+    def update(self, est_poses: np.ndarray, detections: np.ndarray,
+               t: float) -> list[tuple[int, float, float, float]]:
+        """Add one step's detections; return the places newly confirmed as (b, x, y, t)."""
+        if len(detections) == 0:
+            return []
+        det = np.asarray(detections, dtype=np.float64)
+        pos = detection_positions(est_poses, det)
+        cfg, r2 = self.cfg, self.cfg.confirm_radius ** 2
+        new = []
+        for (x, y), b, m in zip(pos.tolist(), det[:, DET_BATCH].astype(int).tolist(),
+                                det[:, DET_MODALITY].astype(int).tolist(), strict=True):
+            recent = [d for d in self._recent[b] if t - d[3] <= cfg.confirm_window]
+            recent.append((x, y, m, t))
+            near = [d for d in recent if (d[0] - x) ** 2 + (d[1] - y) ** 2 <= r2]
+            if (len(near) >= cfg.confirm_detections
+                    and len({d[2] for d in near}) >= cfg.confirm_modalities):
+                cx = float(np.mean([d[0] for d in near]))
+                cy = float(np.mean([d[1] for d in near]))
+                recent = [d for d in recent if d not in near]
+                if all((px - cx) ** 2 + (py - cy) ** 2 > r2 for px, py, _ in self.confirmed[b]):
+                    self.confirmed[b].append((cx, cy, t))
+                    new.append((b, cx, cy, t))
+            self._recent[b] = recent
+        return new
+
+
+@dataclass
+class ConfirmationMatch:
+    """Ground-truth scoring of confirmed places (metrics and Q only)."""
+
+    found_time: list[np.ndarray]
+    """Per episode, (V_b,) confirmation time t_j of each true victim; NaN if never found."""
+    n_false: np.ndarray
+    """(B,) confirmations with no true victim within the radius."""
+    n_duplicate: np.ndarray
+    """(B,) confirmations near true victims that were all found already."""
+
+
+def match_confirmations(confirmed: Sequence[tuple[int, float, float, float]],
+                        true_victims: Sequence[np.ndarray], radius: float) -> ConfirmationMatch:
+    """Match confirmed places to true victims in time order.
+
+    A confirmation counts for the nearest unfound victim of its episode within ``radius``;
+    if every victim within ``radius`` is already found it is a duplicate, and if none is
+    within ``radius`` it is a false confirmation.
+
+    Args:
+        confirmed: (b, x, y, t) tuples, as returned by :meth:`VictimConfirmation.update`.
+        true_victims: per episode, the (V_b, 2) true victim positions (``World.victims``).
+        radius: match radius in m.
+    """
+    n = len(true_victims)
+    found = [np.full(len(v), np.nan) for v in true_victims]
+    n_false = np.zeros(n, dtype=np.int64)
+    n_dup = np.zeros(n, dtype=np.int64)
+    for b, x, y, t in sorted(confirmed, key=lambda c: c[3]):
+        vic = np.asarray(true_victims[b], dtype=np.float64).reshape(-1, 2)
+        dist = np.hypot(vic[:, 0] - x, vic[:, 1] - y)
+        near = dist <= radius
+        if not near.any():
+            n_false[b] += 1
+            continue
+        free = near & np.isnan(found[b])
+        if not free.any():
+            n_dup[b] += 1
+            continue
+        found[b][np.flatnonzero(free)[np.argmin(dist[free])]] = t
+    return ConfirmationMatch(found, n_false, n_dup)
