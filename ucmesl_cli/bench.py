@@ -182,3 +182,84 @@ def _numba_threads() -> int:
     import numba
 
     return int(numba.get_num_threads())
+
+
+def bench_evolve(cfg: Config, *, iters: int, workers: int = 0, backend: str = "process",
+                 seed: int = 0, forward_calls: int = 200) -> dict[str, Any]:
+    """Seconds per MAP-Elites iteration, robot-steps/s, and the NEAT forward pass alone.
+
+    The first iteration (worker start-up, compilation) is run and timed apart; the medians
+    are over the ``iters`` iterations after it. Budget projections assume full-length
+    episodes and throughput proportional to the number of cores.
+    """
+    from ucmesl_cli.layout import OBS_DIM
+    from ucmesl_cli.parallel.executors import make_executor
+    from ucmesl_cli.qd.evaluation import GenomeEvaluator
+    from ucmesl_cli.qd.map_elites import MapElites
+    from ucmesl_cli.skills.network import NetworkBatch
+
+    d = cfg.descriptor
+    ranges = np.array([d.rho_range, d.eta_range, d.kappa_range])
+    per_iter, rates = [], []
+    with make_executor(backend, workers) as executor:
+        loop = MapElites(cfg, GenomeEvaluator(cfg, seed=seed, ranges=ranges,
+                                              executor=executor), n_in=OBS_DIM, seed=seed)
+        t0 = time.perf_counter()
+        loop.step()
+        warmup = time.perf_counter() - t0
+        for _ in range(iters):
+            steps0, t0 = loop.state.robot_steps, time.perf_counter()
+            loop.step()
+            dt = time.perf_counter() - t0
+            per_iter.append(dt)
+            rates.append((loop.state.robot_steps - steps0) / dt)
+        n_workers = executor.workers
+        genomes = loop.state.population[:64]
+
+    net = NetworkBatch.from_genomes(genomes, v_max=cfg.robot.v_max,
+                                    omega_max=cfg.robot.omega_max)
+    rng = np.random.default_rng(seed)
+    obs = rng.uniform(-1, 1, (64, OBS_DIM))
+    idx = np.arange(64) % len(genomes)
+    net.forward(obs, idx)
+    times = []
+    for _ in range(forward_calls):
+        t0 = time.perf_counter()
+        net.forward(obs, idx)
+        times.append(time.perf_counter() - t0)
+    fwd = 64 / statistics.median(times)
+
+    rate = statistics.median(rates)
+    cores = os.cpu_count() or 1
+
+    def budget(c: Config) -> float:
+        return c.map_elites.iterations * c.neat.population * c.map_elites.episodes_per_eval \
+            * c.steps_per_episode
+
+    from ucmesl_cli.config import load_config
+
+    projections = {}
+    for name in ("quick", "paper"):
+        steps = budget(load_config(name))
+        projections[name] = {
+            "robot_steps": steps,
+            "hours_here": steps / rate / 3600,
+            "hours_32_cores": steps / (rate * 32 / max(n_workers, 1)) / 3600,
+        }
+    return {
+        "benchmark": "evolve",
+        "preset": cfg.preset,
+        "iterations_timed": iters,
+        "backend": backend,
+        "workers": n_workers,
+        "cpu_count": cores,
+        "warmup_iteration_s": warmup,
+        "seconds_per_iteration": statistics.median(per_iter),
+        "seconds_per_iteration_runs": per_iter,
+        "robot_steps_per_s": rate,
+        "robot_steps_per_s_runs": rates,
+        "forward_genome_steps_per_s": fwd,
+        "forward_rows": 64,
+        "projection_full_length_episodes": projections,
+        "ucmesl_version": __version__,
+    }

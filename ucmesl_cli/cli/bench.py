@@ -76,3 +76,40 @@ def sim(
         console.print(f"pymunk-rays reference: {result['reference']['robot_steps_per_s']:,.0f} "
                       f"robot-steps/s; speed-up x{result['speedup_vs_reference']:.2f} "
                       f"(LiDAR alone x{result['lidar_speedup_vs_reference']:.1f})")
+
+
+@app.command("evolve")
+def evolve(
+    iters: Annotated[int, typer.Option("--iters", help="Timed iterations (after a warm-up).")
+                     ] = 3,
+    workers: Annotated[int, typer.Option("--workers", help="Worker processes (0: all cores).")
+                       ] = 0,
+    backend: Annotated[str, typer.Option("--backend", help="serial, process or ray.")
+                       ] = "process",
+    preset: PresetOpt = None,
+    config: ConfigOpt = None,
+    seed: SeedOpt = 0,
+    json_out: JsonOpt = False,
+) -> None:
+    """Seconds per MAP-Elites iteration, robot-steps/s, forward-pass genome-steps/s."""
+    from ucmesl_cli.bench import bench_evolve
+    from ucmesl_cli.parallel.executors import BACKENDS
+
+    check_positive(iters, "--iters")
+    if workers < 0:
+        raise UcmeslError(f"--workers must be >= 0, got {workers}")
+    if backend not in BACKENDS:
+        raise UcmeslError(f"unknown --backend {backend!r}; choose one of {', '.join(BACKENDS)}")
+    cfg = resolve_config(preset, config, default="quick")
+    result = bench_evolve(cfg, iters=iters, workers=workers, backend=backend, seed=seed)
+    if json_out:
+        echo_json(result)
+        return
+    console = Console()
+    console.print(f"seconds per iteration (median of {iters}): "
+                  f"{result['seconds_per_iteration']:.2f} s with {result['workers']} workers")
+    console.print(f"robot-steps/s: {result['robot_steps_per_s']:,.0f}")
+    console.print(f"forward pass: {result['forward_genome_steps_per_s']:,.0f} genome-steps/s")
+    for name, p in result["projection_full_length_episodes"].items():
+        console.print(f"{name} budget: {p['hours_here']:.2f} h here, "
+                      f"{p['hours_32_cores']:.2f} h on 32 cores")
