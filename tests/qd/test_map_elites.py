@@ -1,0 +1,97 @@
+"""The MAP-Elites loop on a cheap synthetic evaluator, and on real episodes (smoke)."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from ucmesl_cli.config import load_config
+from ucmesl_cli.parallel.executors import RayExecutor, SerialExecutor
+from ucmesl_cli.qd.evaluation import GenomeEvaluator
+from ucmesl_cli.qd.map_elites import METRIC_NAMES, Evaluation, MapElites
+from ucmesl_cli.storage.archive_file import load_archive, save_archive
+
+
+def _synthetic(genomes, iteration):
+    """A deterministic stand-in: descriptors and Q from the genome's weights."""
+    d, q = [], []
+    for g in genomes:
+        w = g.conns["weight"][g.conns["enabled"]]
+        d.append([1 / (1 + np.exp(-w[:40].sum())), 1 / (1 + np.exp(-w[40:80].sum())),
+                  1 / (1 + np.exp(-w[80:].sum()))])
+        q.append(-np.abs(w).mean() + 0.1 * g.n_hidden)
+    n = len(genomes)
+    return Evaluation(np.array(d), np.array(q), {k: np.zeros(n) for k in METRIC_NAMES}, 10 * n)
+
+
+def _cfg(**me):
+    cfg = load_config("smoke")
+    return dataclasses.replace(
+        cfg, map_elites=dataclasses.replace(cfg.map_elites, **me),
+        neat=dataclasses.replace(cfg.neat, population=16))
+
+
+def test_loop_fills_archive_and_logs_history():
+    cfg = _cfg(log_every=5)
+    loop = MapElites(cfg, _synthetic, n_in=132, seed=0)
+    loop.run(20)
+    s = loop.summary()
+    assert s["iteration"] == 20 and s["evaluations"] == 320
+    assert s["filled"] > 5 and s["coverage"] == pytest.approx(s["filled"] / 800)
+    h = loop.state.history
+    assert list(h["iteration"]) == [1, 5, 10, 15, 20]
+    assert np.all(np.diff(h["coverage"]) >= 0)  # cells never empty
+
+
+@pytest.mark.parametrize("selection", ["uniform", "quality"])
+def test_resume_through_a_file_equals_uninterrupted(tmp_path, selection):
+    cfg = _cfg(parent_selection=selection)
+    norm = {"rho": [0, 1], "eta": [0, 1], "kappa": [0, 1]}
+    straight = MapElites(cfg, _synthetic, n_in=132, seed=3)
+    straight.run(12)
+    first = MapElites(cfg, _synthetic, n_in=132, seed=3)
+    first.run(5)
+    path = tmp_path / "a.h5"
+    save_archive(path, first.archive, cfg.to_json(), norm, first.state.history,
+                 first.loop_state())
+    data = load_archive(path)
+    resumed = MapElites(cfg, _synthetic, n_in=132, seed=3, archive=data.archive,
+                        state=MapElites.state_from(data.loop_state, data.history))
+    resumed.run(12)
+    a, b = straight.archive.as_arrays(), resumed.archive.as_arrays()
+    assert np.array_equal(a["index"], b["index"])
+    assert np.array_equal(a["quality"], b["quality"])
+    assert straight.state.tracker.state()["next_innovation"] == \
+        resumed.state.tracker.state()["next_innovation"]
+
+
+def test_single_mode_keeps_the_best_population():
+    cfg = _cfg()
+    loop = MapElites(cfg, _synthetic, n_in=132, seed=1, mode="single")
+    loop.run(8)
+    q = loop.state.population_q
+    assert len(loop.state.population) == 16
+    assert np.all(np.diff(q) <= 0)  # sorted best first
+    assert q[0] == pytest.approx(loop.archive.qualities().max())
+
+
+def test_real_evaluation_is_backend_independent():
+    cfg = load_config("smoke")
+    d = cfg.descriptor
+    ranges = np.array([d.rho_range, d.eta_range, d.kappa_range])
+    results = []
+    executors = [SerialExecutor(), RayExecutor(workers=2)]
+    try:
+        for ex in executors:
+            loop = MapElites(cfg, GenomeEvaluator(cfg, seed=5, ranges=ranges, executor=ex),
+                             n_in=132, seed=5)
+            loop.run(2)
+            results.append(loop.archive.as_arrays())
+    finally:
+        for ex in executors:
+            ex.close()
+    a, b = results
+    assert np.array_equal(a["index"], b["index"])
+    assert np.array_equal(a["quality"], b["quality"])

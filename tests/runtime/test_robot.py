@@ -1,0 +1,106 @@
+"""The onboard estimator end to end: o_t / g_t sizes and ranges, maps against ground truth."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from ucmesl_cli.config import load_config
+from ucmesl_cli.layout import G_DIM, OBS_DIM, OBS_SLICES
+from ucmesl_cli.runtime.episode import random_policy, run_episodes
+from ucmesl_cli.runtime.robot import OnboardEstimator, footprint_distance
+from ucmesl_cli.sim.batch import BatchSim, Sensing
+from ucmesl_cli.sim.generate import generate_world
+from ucmesl_cli.sim.raster import rasterize_polygons
+
+
+def _cfg(t_max: float = 20.0):
+    cfg = load_config("smoke")
+    return dataclasses.replace(cfg, episode=dataclasses.replace(cfg.episode, t_max=t_max))
+
+
+def _drive(cfg, worlds, level, steps, seed=0):
+    sim = BatchSim(cfg, worlds, sensing=Sensing.for_level(cfg, worlds, level), seed=seed)
+    robot = OnboardEstimator(cfg, sim, seed=seed)
+    policy = random_policy(cfg, seed)
+    frame = sim.reset()
+    robot.update(frame, ~sim.done)
+    out = []
+    for _ in range(steps):
+        obs, g = robot.features(frame)
+        out.append((obs, g))
+        active = ~sim.done
+        frame = sim.step(policy(obs, g, frame))
+        robot.update(frame, active)
+    return sim, robot, out
+
+
+def test_footprint_distance():
+    d = footprint_distance(np.array([0.0, np.pi / 2, np.arctan2(0.2, 0.3)]), 0.6, 0.4)
+    assert d == pytest.approx([0.3, 0.2, np.hypot(0.3, 0.2)])
+
+
+def test_observation_and_mission_state_sizes_and_ranges():
+    cfg = _cfg()
+    worlds = [generate_world(f, 11, cfg) for f in ("rubble", "flood", "urban")]
+    _, _, out = _drive(cfg, worlds, "medium", 60)
+    for obs, g in out:
+        assert obs.shape == (3, OBS_DIM) and g.shape == (3, G_DIM)
+        assert np.all(np.isfinite(obs)) and np.all(np.isfinite(g))
+        assert obs.min() >= -1.0 - 1e-9 and obs.max() <= 1.0 + 1e-9
+        assert g.min() >= 0.0 and g.max() <= 1.0
+    obs, g = out[-1]
+    lidar = obs[:, OBS_SLICES["lidar_range"]]
+    assert (lidar < 1.0).any()  # walls are seen
+    # Entropies drop from the unknown map's 1 bit as the robot maps.
+    assert np.all(g[:, 1] < 1.0)
+
+
+def _agreement(robot, worlds) -> np.ndarray:
+    """Fraction of known belief cells whose occupied/free state matches ground truth."""
+    p = robot.occ.probability()
+    out = []
+    for b, w in enumerate(worlds):
+        ny, nx = w.free_mask.shape
+        truth = rasterize_polygons(w.obstacles, (ny, nx), robot.cfg.maps.resolution)
+        belief = p[b, :ny, :nx]
+        known = (belief > robot.cfg.maps.known_hi) | (belief < robot.cfg.maps.known_lo)
+        out.append(np.mean((belief[known] > 0.5) == truth[known]))
+    return np.array(out)
+
+
+@pytest.mark.slow
+def test_map_agreement_drops_under_high_degradation():
+    cfg = _cfg(t_max=60.0)
+    worlds = [generate_world("rubble", s, cfg) for s in range(6)]
+    _, clean, _ = _drive(cfg, worlds, "none", 450, seed=1)
+    _, noisy, _ = _drive(cfg, worlds, "high", 450, seed=1)
+    a_clean, a_noisy = _agreement(clean, worlds), _agreement(noisy, worlds)
+    assert a_clean.mean() > 0.9
+    assert a_noisy.mean() < a_clean.mean() - 0.01
+
+
+def test_map_agreement_is_high_in_clean_conditions():
+    cfg = _cfg()
+    worlds = [generate_world("rubble", s, cfg) for s in range(3)]
+    _, robot, _ = _drive(cfg, worlds, "none", 150, seed=2)
+    assert _agreement(robot, worlds).mean() > 0.9
+
+
+def test_run_episodes_metrics_and_determinism():
+    cfg = _cfg(t_max=8.0)
+    worlds = [generate_world("urban", s, cfg) for s in (1, 2)]
+    sensing = Sensing.for_level(cfg, worlds, "low")
+    a = run_episodes(cfg, worlds, sensing, random_policy(cfg, 3), seed=4, record=True)
+    b = run_episodes(cfg, worlds, sensing, random_policy(cfg, 3), seed=4)
+    for key in ("rho_norm", "eta_norm", "kappa_norm", "Q", "S_coverage", "collisions"):
+        assert a.metrics[key].shape == (2,)
+        assert np.array_equal(a.metrics[key], b.metrics[key])
+    for key in ("rho_norm", "eta_norm", "kappa_norm", "S_coverage"):
+        assert np.all((a.metrics[key] >= 0) & (a.metrics[key] <= 1))
+    assert a.trace["est_pose"].shape[1:] == (2, 3)
+    # The estimate starts at the true start and stays near it over a short episode.
+    err = np.hypot(*(a.trace["est_pose"][-1, :, :2] - a.trace["true_pose"][-1, :, :2]).T)
+    assert np.all(err < 1.0)
