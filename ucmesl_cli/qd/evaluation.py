@@ -28,6 +28,8 @@ from ucmesl_cli.skills.network import NetworkBatch
 
 SEED_SPAN = 1_000_000_000
 """Width of each disjoint scenario-seed range (App. A.6: training, selector, evaluation)."""
+PILOT_STREAM = 0xA1A1A1
+"""Iteration slot of the pilot episodes' chunk seeds (never an evolution iteration)."""
 _SENSING_KEYS = ("dropout", "noise", "max_range", "fp_scale", "outage_rate")
 _EPISODE_KEYS = ("rho", "eta", "kappa", "rho_norm", "eta_norm", "kappa_norm", "Q", "S_victim",
                  "S_coverage", "S_energy", "S_collision", "victims", "collisions",
@@ -198,7 +200,7 @@ def pilot_descriptors(cfg: Config, *, seed: int, episodes: int,
     chunks = [Chunk(cfg_json=cfg_json, family=cfg.map_elites.train_family,
                     scenario_seeds=seeds[lo: lo + b],
                     sensing={k: np.asarray(sensing[k])[lo: lo + b] for k in _SENSING_KEYS},
-                    seed=_chunk_seed(seed, -1, k), ranges=ranges)
+                    seed=_chunk_seed(seed, PILOT_STREAM, k), ranges=ranges)
               for k, lo in enumerate(range(0, episodes, b))]
     raw = []
     for start in range(0, len(chunks), max(1, executor.workers)):

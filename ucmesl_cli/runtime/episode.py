@@ -40,6 +40,8 @@ class EpisodeResults:
     """Seconds per component (simulator and estimation)."""
     trace: dict[str, np.ndarray] | None = None
     """Optional per-step trace (T, B, ...) for plots."""
+    robot: OnboardEstimator | None = None
+    """The final onboard belief (kept with ``record``, for plots)."""
 
 
 def random_policy(cfg: Config, seed: int) -> Policy:
@@ -111,5 +113,6 @@ def run_episodes(cfg: Config, worlds: Sequence[World], sensing: Sensing, policy:
     timings: dict[str, Any] = {**sim.timings, **robot.timings,
                                "total": time.perf_counter() - t0}
     return EpisodeResults(metrics=metrics, robot_steps=robot_steps, timings=timings,
-                          trace={k: np.array(v) for k, v in trace.items()} if record else None)
+                          trace={k: np.array(v) for k, v in trace.items()} if record else None,
+                          robot=robot if record else None)
 

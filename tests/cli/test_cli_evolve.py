@@ -1,0 +1,139 @@
+"""``ucmesl evolve`` / ``normalize`` / ``render episode`` end to end at the smoke preset."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+
+from ucmesl_cli.cli.main import main
+from ucmesl_cli.storage.archive_file import check_archive, load_archive
+
+
+def run(args, capsys):
+    code = main(args)
+    out = capsys.readouterr()
+    return code, out.out, out.err
+
+
+def _cli(*args: str) -> list[str]:
+    return [sys.executable, "-c", "import sys; from ucmesl_cli.cli.main import entry; "
+            "sys.argv = ['ucmesl'] + sys.argv[1:]; entry()", *args]
+
+
+def test_evolve_resume_equals_uninterrupted(tmp_path, capsys):
+    a, b = tmp_path / "a.h5", tmp_path / "b.h5"
+    code, out, _ = run(["evolve", "--preset", "smoke", "--backend", "serial", "--iters", "3",
+                        "-o", str(a), "--json"], capsys)
+    assert code == 0 and json.loads(out)["iteration"] == 3
+    assert run(["evolve", "--preset", "smoke", "--backend", "serial", "--iters", "1", "-o",
+                str(b), "--json"], capsys)[0] == 0
+    code, out, _ = run(["evolve", "--preset", "smoke", "--backend", "serial", "--iters", "3",
+                        "-o", str(b), "--resume", "--json"], capsys)
+    assert code == 0
+    da, db = load_archive(a).archive.as_arrays(), load_archive(b).archive.as_arrays()
+    assert (da["index"] == db["index"]).all() and (da["quality"] == db["quality"]).all()
+    info = check_archive(b)
+    assert info.iterations == 3 and info.history_rows >= 1
+
+
+def test_evolve_refuses_to_overwrite_and_bad_options(tmp_path, capsys):
+    target = tmp_path / "skills.h5"
+    target.write_bytes(b"precious")
+    code, _, err = run(["evolve", "--preset", "smoke", "-o", str(target)], capsys)
+    assert code == 1 and "exists" in err and target.read_bytes() == b"precious"
+    code, _, err = run(["evolve", "--preset", "smoke", "--resume", "-o",
+                        str(tmp_path / "none.h5")], capsys)
+    assert code == 1 and "nothing to resume" in err
+    code, _, err = run(["evolve", "--preset", "smoke", "--resume", "-o", str(target)], capsys)
+    assert code == 1 and err.startswith("error: ") and len(err.strip().splitlines()) == 1
+    code, _, err = run(["evolve", "--mode", "diverse", "-o", str(tmp_path / "x.h5")], capsys)
+    assert code == 1 and "unknown --mode" in err
+    code, _, err = run(["evolve", "--backend", "gpu", "-o", str(tmp_path / "x.h5")], capsys)
+    assert code == 1 and "unknown --backend" in err
+
+
+def test_single_mode_archive(tmp_path, capsys):
+    path = tmp_path / "single.h5"
+    code, _, _ = run(["evolve", "--preset", "smoke", "--backend", "serial", "--mode", "single",
+                      "-o", str(path), "--json"], capsys)
+    assert code == 0
+    code, out, _ = run(["inspect-archive", str(path), "--json"], capsys)
+    assert code == 0 and json.loads(out)["mode"] == "single"
+
+
+def test_normalize_then_evolve_with_it(tmp_path, capsys):
+    norm = tmp_path / "norm.h5"
+    code, out, _ = run(["normalize", "--preset", "smoke", "--backend", "serial", "--episodes",
+                        "4", "-o", str(norm), "--json"], capsys)
+    assert code == 0
+    data = json.loads(out)
+    assert data["episodes"] == 4 and data["kappa"][1] > data["kappa"][0]
+    path = tmp_path / "s.h5"
+    code, _, _ = run(["evolve", "--preset", "smoke", "--backend", "serial", "--iters", "1",
+                      "--norm", str(norm), "-o", str(path)], capsys)
+    assert code == 0
+    assert load_archive(path).normalization["kappa"] == pytest.approx(data["kappa"])
+
+
+def _wait_for_checkpoint(path, proc, timeout=120.0):
+    start = time.time()
+    while time.time() - start < timeout:
+        if path.exists() and path.stat().st_size > 0:
+            try:
+                if check_archive(path).iterations >= 1:
+                    return
+            except ValueError:
+                pass
+        if proc.poll() is not None:
+            raise AssertionError(f"evolve exited early: {proc.communicate()}")
+        time.sleep(0.2)
+    raise AssertionError("no checkpoint appeared")
+
+
+def test_sigterm_writes_a_checkpoint_and_resume_continues(tmp_path):
+    path = tmp_path / "t.h5"
+    proc = subprocess.Popen(_cli("evolve", "--preset", "smoke", "--backend", "serial",
+                                 "--iters", "500", "--checkpoint-every", "100", "-o",
+                                 str(path)), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True)
+    time.sleep(8.0)  # past start-up and a few iterations
+    proc.send_signal(signal.SIGTERM)
+    proc.communicate(timeout=120)
+    assert proc.returncode == 130
+    done = check_archive(path).iterations
+    assert 1 <= done < 500
+    res = subprocess.run(_cli("evolve", "--resume", "--backend", "serial", "--iters",
+                              str(done + 1), "-o", str(path)), capture_output=True, text=True,
+                         timeout=120)
+    assert res.returncode == 0, res.stderr
+    assert check_archive(path).iterations == done + 1
+
+
+def test_kill_9_leaves_the_last_checkpoint_readable(tmp_path):
+    path = tmp_path / "k.h5"
+    proc = subprocess.Popen(_cli("evolve", "--preset", "smoke", "--backend", "serial",
+                                 "--iters", "500", "--checkpoint-every", "1", "-o", str(path)),
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    _wait_for_checkpoint(path, proc)
+    time.sleep(1.5)  # kill it somewhere in the middle of later checkpoints
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    assert check_archive(path).iterations >= 1
+    leftovers = [p for p in tmp_path.iterdir() if p.name != "k.h5"]
+    assert all(p.suffix != ".h5" for p in leftovers)
+
+
+def test_render_episode(tmp_path, capsys):
+    out = tmp_path / "ep.png"
+    code, _, _ = run(["render", "episode", "--preset", "smoke", "--family", "flood", "--seed",
+                      "2", "-o", str(out)], capsys)
+    assert code == 0 and out.stat().st_size > 20_000
+    code, _, err = run(["render", "episode", "--preset", "smoke", "--policy", "skill", "-o",
+                        str(tmp_path / "x.png")], capsys)
+    assert code == 1 and "--archive" in err
