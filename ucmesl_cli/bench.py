@@ -161,7 +161,7 @@ def bench_sim(cfg: Config, *, family: str, batch: int, steps: int, level: str = 
         "workers": workers,
         "degradation": level,
         "lidar_rays": cfg.lidar.n_rays,
-        "numba_threads": _numba_threads(),
+        "numba_threads": _numba_threads() if workers <= 1 else 1,
         "ucmesl_version": __version__,
         "python": platform.python_version(),
         "cpu_count": os.cpu_count(),

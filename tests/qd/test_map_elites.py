@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from ucmesl_cli.config import load_config
-from ucmesl_cli.parallel.executors import RayExecutor, SerialExecutor
+from ucmesl_cli.parallel.executors import ProcessExecutor, RayExecutor, SerialExecutor
 from ucmesl_cli.qd.evaluation import GenomeEvaluator
 from ucmesl_cli.qd.map_elites import METRIC_NAMES, Evaluation, MapElites
 from ucmesl_cli.storage.archive_file import load_archive, save_archive
@@ -78,11 +78,12 @@ def test_single_mode_keeps_the_best_population():
 
 
 def test_real_evaluation_is_backend_independent():
+    """Serial, process-pool and Ray evaluation give the same archive for the same seed."""
     cfg = load_config("smoke")
     d = cfg.descriptor
     ranges = np.array([d.rho_range, d.eta_range, d.kappa_range])
     results = []
-    executors = [SerialExecutor(), RayExecutor(workers=2)]
+    executors = [SerialExecutor(), ProcessExecutor(2), RayExecutor(workers=2)]
     try:
         for ex in executors:
             loop = MapElites(cfg, GenomeEvaluator(cfg, seed=5, ranges=ranges, executor=ex),
@@ -92,6 +93,7 @@ def test_real_evaluation_is_backend_independent():
     finally:
         for ex in executors:
             ex.close()
-    a, b = results
-    assert np.array_equal(a["index"], b["index"])
-    assert np.array_equal(a["quality"], b["quality"])
+    for other in results[1:]:
+        assert np.array_equal(results[0]["index"], other["index"])
+        assert np.array_equal(results[0]["quality"], other["quality"])
+        assert np.array_equal(results[0]["descriptor"], other["descriptor"])

@@ -71,7 +71,6 @@ def _agreement(robot, worlds) -> np.ndarray:
     return np.array(out)
 
 
-@pytest.mark.slow
 def test_map_agreement_drops_under_high_degradation():
     cfg = _cfg(t_max=60.0)
     worlds = [generate_world("rubble", s, cfg) for s in range(6)]
