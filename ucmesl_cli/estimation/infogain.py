@@ -33,6 +33,7 @@ import numpy as np
 from numba import njit, prange
 
 from ucmesl_cli.estimation.occupancy import GAIN_BLOCK, OccupancyGrid
+from ucmesl_cli.sim.raster import dda_start
 
 IG_GRID = 5
 """Candidates per side of the viewpoint grid (Sec. 5.4.4: 5 x 5)."""
@@ -77,18 +78,7 @@ def _ig_kernel(logodds, block_gain, block_occ, shapes, cand, max_range, active, 
             cy = math.sin(a)
             ix = int(math.floor(px))
             iy = int(math.floor(py))
-            if cx > 0.0:
-                sx, tx, dtx = 1, (ix + 1 - px) / cx, 1.0 / cx
-            elif cx < 0.0:
-                sx, tx, dtx = -1, (px - ix) / -cx, -1.0 / cx
-            else:
-                sx, tx, dtx = 0, np.inf, np.inf
-            if cy > 0.0:
-                sy, ty, dty = 1, (iy + 1 - py) / cy, 1.0 / cy
-            elif cy < 0.0:
-                sy, ty, dty = -1, (py - iy) / -cy, -1.0 / cy
-            else:
-                sy, ty, dty = 0, np.inf, np.inf
+            sx, tx, dtx, sy, ty, dty = dda_start(px, py, cx, cy)
             t_enter = 0.0
             first = True
             while 0 <= ix < nbx and 0 <= iy < nby and t_enter < t_end:

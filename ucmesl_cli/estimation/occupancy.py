@@ -43,6 +43,7 @@ from ucmesl_cli.estimation.entropy import (
     lookup_linear,
     prob,
 )
+from ucmesl_cli.sim.raster import dda_start
 
 LOGODDS_CLAMP = 4.0
 """Bound on |log-odds| (p in [0.018, 0.982]); three opposite updates flip a saturated cell (ours)."""
@@ -135,18 +136,7 @@ def _integrate_kernel(logodds_, cell_h, stamp, free, block_gain, block_occ, shap
             cy = math.sin(a)
             ix = int(math.floor(px))
             iy = int(math.floor(py))
-            if cx > 0.0:
-                sx, tx, dtx = 1, (ix + 1 - px) / cx, 1.0 / cx
-            elif cx < 0.0:
-                sx, tx, dtx = -1, (px - ix) / -cx, -1.0 / cx
-            else:
-                sx, tx, dtx = 0, np.inf, np.inf
-            if cy > 0.0:
-                sy, ty, dty = 1, (iy + 1 - py) / cy, 1.0 / cy
-            elif cy < 0.0:
-                sy, ty, dty = -1, (py - iy) / -cy, -1.0 / cy
-            else:
-                sy, ty, dty = 0, np.inf, np.inf
+            sx, tx, dtx, sy, ty, dty = dda_start(px, py, cx, cy)
             while 0 <= ix < nx and 0 <= iy < ny:
                 last = min(tx, ty) >= t_end
                 if last and hit:

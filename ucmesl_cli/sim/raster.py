@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
+from numba import njit
 
 
 def rasterize_polygons(polygons: list[np.ndarray], shape: tuple[int, int], res: float,
@@ -37,3 +40,28 @@ def rasterize_polygons(polygons: list[np.ndarray], shape: tuple[int, int], res: 
             inside &= (bx - ax) * (py - ay) - (by - ay) * (px - ax) >= 0.0
         grid[y0:y1, x0:x1] |= inside
     return grid
+
+
+@njit(cache=True, inline="always")
+def dda_start(px: float, py: float, cx: float, cy: float):
+    """Amanatides-Woo set-up of a grid walk from (px, py) along (cx, cy), in cell units.
+
+    Returns:
+        (sx, tx, dtx, sy, ty, dty): the step per axis (-1, 0, 1), the ray parameter at the
+        first cell border crossed on that axis, and the parameter between borders.
+    """
+    ix = math.floor(px)
+    iy = math.floor(py)
+    if cx > 0.0:
+        sx, tx, dtx = 1, (ix + 1 - px) / cx, 1.0 / cx
+    elif cx < 0.0:
+        sx, tx, dtx = -1, (px - ix) / -cx, -1.0 / cx
+    else:
+        sx, tx, dtx = 0, np.inf, np.inf
+    if cy > 0.0:
+        sy, ty, dty = 1, (iy + 1 - py) / cy, 1.0 / cy
+    elif cy < 0.0:
+        sy, ty, dty = -1, (py - iy) / -cy, -1.0 / cy
+    else:
+        sy, ty, dty = 0, np.inf, np.inf
+    return sx, tx, dtx, sy, ty, dty
