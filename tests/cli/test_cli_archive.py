@@ -100,3 +100,14 @@ def test_inspect_refuses_bad_files(kind, archive_file, tmp_path, capsys):
     code, out, err = run(["inspect-archive", str(bad)], capsys)
     assert code == 1 and out == ""
     assert len(err.strip().splitlines()) == 1 and err.startswith("error: ")
+
+
+def test_plot_archive(archive_file, tmp_path, capsys):
+    path, _ = archive_file
+    out = tmp_path / "a.png"
+    code, _, _ = run(["plot", "archive", str(path), "-o", str(out)], capsys)
+    assert code == 0 and out.stat().st_size > 20_000
+    bad = tmp_path / "bad.h5"
+    bad.write_text("nope")
+    code, _, err = run(["plot", "archive", str(bad), "-o", str(tmp_path / "b.png")], capsys)
+    assert code == 1 and err.startswith("error: ")

@@ -17,7 +17,7 @@ except ImportError:  # pragma: no cover - older typer uses click itself
     _typer_click = click.exceptions
 
 from ucmesl_cli import __version__
-from ucmesl_cli.cli import archive_cmd, bench, config_cmd, evolve_cmd, render
+from ucmesl_cli.cli import archive_cmd, bench, config_cmd, evolve_cmd, plot_cmd, render
 from ucmesl_cli.errors import UcmeslError
 
 CONTEXT = {"help_option_names": ["-h", "--help"]}
@@ -34,6 +34,7 @@ app = typer.Typer(
 app.add_typer(config_cmd.app, name="config")
 app.add_typer(bench.app, name="bench")
 app.add_typer(render.app, name="render")
+app.add_typer(plot_cmd.app, name="plot")
 app.command("normalize")(evolve_cmd.normalize)
 app.command("evolve")(evolve_cmd.evolve)
 app.command("inspect-archive")(archive_cmd.inspect_archive)
