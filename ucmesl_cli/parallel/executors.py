@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import multiprocessing as mp
 import os
+import signal
 from collections.abc import Callable, Sequence
 from concurrent.futures import ProcessPoolExecutor
 from typing import Any
@@ -45,6 +46,9 @@ class SerialExecutor(Executor):
 
 
 def _init_worker() -> None:
+    # Ctrl-C reaches the whole process group: the parent checkpoints and stops, so the
+    # workers must not die mid-chunk.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     # One process per core: numba's own threads would only fight over the same cores.
     os.environ["NUMBA_NUM_THREADS"] = "1"
     try:

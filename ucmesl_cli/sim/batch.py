@@ -158,7 +158,8 @@ class BatchSim:
     # ------------------------------------------------------------------ API
     def reset(self) -> SensorFrame:
         """The sensor frame at t = 0 (no motion yet)."""
-        return self._sense(np.zeros(self.n, dtype=bool), np.zeros((self.n, 3)))
+        return self._sense(np.zeros(self.n, dtype=bool), np.zeros((self.n, 3)),
+                           self._site(self._water, self.pose[:, :2]))
 
     def step(self, action: np.ndarray) -> SensorFrame:
         """Advance every episode by one control step.
@@ -204,14 +205,16 @@ class BatchSim:
                              + r.idle_drain) * (~self.done)
         collided = began & ~self.done
         self.collisions += collided
-        return self._sense(collided, true_delta)
+        # The wheels slipped in the water they drove through during this step.
+        return self._sense(collided, true_delta, water)
 
     def current_dynamic_segments(self) -> tuple[np.ndarray, np.ndarray]:
         """The dynamic obstacle edges and offsets of the latest frame (for line of sight)."""
         return self._dynamic
 
     # ------------------------------------------------------------------ sensing
-    def _sense(self, collided: np.ndarray, true_delta: np.ndarray) -> SensorFrame:
+    def _sense(self, collided: np.ndarray, true_delta: np.ndarray,
+               water: np.ndarray) -> SensorFrame:
         cfg = self.cfg
         t0 = time.perf_counter()
         if self._has_dynamic:
@@ -233,9 +236,8 @@ class BatchSim:
         ranges, missing = apply_lidar_degradation(
             true_ranges, reflective, self.sensing.max_range, self.sensing.dropout,
             self.sensing.noise, self.rng, cfg.lidar)
-        water = self._site(self._water, self.pose[:, :2])
         odom, gyro = self.odometry.measure(true_delta, water, self.dt)
-        comms = self.comms.step(self.dt) if self.steps else self.comms.step(0.0)
+        comms = self.comms.step(self.dt if self.steps else 0.0)
         if self.detectors.due(self.t):
             los = line_of_sight(self.scene, self.pose[:, :2], self._victims, dseg, dstart)
             detections = self.detectors.detect(self.pose, self.t, los, ~self.done)
