@@ -378,8 +378,6 @@ class PoseGraphSlam:
         """Cumulative seconds per component: dead reckoning, keyframe measurements and factor
         building, iSAM2 update (with reading the latest estimate), marginal covariance, and
         the caller's ``landmark_visible`` callable."""
-        self.durations: dict[str, list[float]] = {"keyframe": [], "update": [], "marginals": []}
-        """Per-event seconds (keyframe: per step with keyframes, divided by their number)."""
 
         self._isam = [gtsam.ISAM2(gtsam.ISAM2Params()) for _ in range(n)]
         self._graph = [gtsam.NonlinearFactorGraph() for _ in range(n)]
@@ -496,7 +494,6 @@ class PoseGraphSlam:
         self.pending[rows] += 1
         elapsed = time.perf_counter() - t0 - (self.timing["visibility"] - vis_before)
         self.timing["keyframe"] += elapsed
-        self.durations["keyframe"].append(elapsed / k)
         for i in np.flatnonzero(loops | (self.pending[rows] >= self.cfg.optimize_every)):
             self._optimise(int(rows[i]), kf_l[i])
 
@@ -558,8 +555,6 @@ class PoseGraphSlam:
         self.optimisations[b] += 1
         self.timing["update"] += t1 - t0
         self.timing["marginals"] += t2 - t1
-        self.durations["update"].append(t1 - t0)
-        self.durations["marginals"].append(t2 - t1)
 
     def trace_pp(self) -> np.ndarray:
         """(B,) position uncertainty Tr(Sigma_pp) of the current pose (Eq. 15)."""

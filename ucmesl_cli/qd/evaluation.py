@@ -9,6 +9,7 @@ worlds, which is cheaper than shipping them.
 
 from __future__ import annotations
 
+import dataclasses
 from collections import OrderedDict
 from dataclasses import dataclass, field
 from typing import Any
@@ -51,7 +52,16 @@ class Chunk:
     """Row -> genome; empty for the random pilot policy."""
 
 
-_CONFIGS: dict[str, Config] = {}
+def training_world_config(cfg: Config) -> Config:
+    """``cfg`` with the training family's heat intensities drawn from the Sec. 5.3 range."""
+    name = cfg.map_elites.train_family
+    fam = dataclasses.replace(cfg.scenarios.family(name),
+                              heat_intensity=tuple(cfg.map_elites.train_heat_intensity))
+    return dataclasses.replace(cfg, scenarios=dataclasses.replace(cfg.scenarios,
+                                                                  **{name: fam}))
+
+
+_CONFIGS: dict[str, tuple[Config, Config]] = {}
 _WORLDS: OrderedDict[tuple[str, str, int], World] = OrderedDict()
 _WORLD_CACHE = 64
 
@@ -69,10 +79,12 @@ def _world(cfg_json: str, cfg: Config, family: str, seed: int) -> World:
 
 def evaluate_chunk(chunk: Chunk) -> dict[str, Any]:
     """Run one chunk's episodes; per-episode metrics (``_EPISODE_KEYS``) and robot-steps."""
-    cfg = _CONFIGS.get(chunk.cfg_json)
-    if cfg is None:
-        cfg = _CONFIGS.setdefault(chunk.cfg_json, config_from_json(chunk.cfg_json))
-    worlds = [_world(chunk.cfg_json, cfg, chunk.family, s) for s in chunk.scenario_seeds]
+    if chunk.cfg_json not in _CONFIGS:
+        base = config_from_json(chunk.cfg_json)
+        _CONFIGS[chunk.cfg_json] = (base, training_world_config(base))
+    cfg, world_cfg = _CONFIGS[chunk.cfg_json]
+    worlds = [_world(chunk.cfg_json, world_cfg, chunk.family, s)
+              for s in chunk.scenario_seeds]
     n = len(worlds)
     fam = cfg.scenarios.family(chunk.family)
     sensing = Sensing(

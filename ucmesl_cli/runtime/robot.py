@@ -25,7 +25,12 @@ from ucmesl_cli.estimation.occupancy import OccupancyGrid
 from ucmesl_cli.estimation.semantic import SEM_FACTOR, SemanticMap, confusion_matrix, semantic_truth
 from ucmesl_cli.estimation.slam import PoseGraphSlam, scan_quality
 from ucmesl_cli.estimation.victims import VictimConfirmation, VictimLikelihood
-from ucmesl_cli.features import blank_groups, build_mission_state, build_observation
+from ucmesl_cli.features import (
+    blank_groups,
+    build_mission_state,
+    build_observation,
+    odometry_history,
+)
 from ucmesl_cli.sim.batch import BatchSim
 from ucmesl_cli.sim.frame import SensorFrame
 from ucmesl_cli.sim.lidar import line_of_sight
@@ -91,7 +96,9 @@ class OnboardEstimator:
         # Map-derived features change only when a map does: they are recomputed then.
         self._map_version = 0
         self._cached_version = -1
-        self._cache: dict[str, np.ndarray] = {}
+        self._victim_stats = np.zeros((n, 4))
+        self.h_local = np.ones(n)
+        self._last_water = np.zeros(n)
 
     # ------------------------------------------------------------------ update
     def _landmark_visible(self, frame: SensorFrame):
@@ -106,9 +113,12 @@ class OnboardEstimator:
         cfg, t = self.cfg, self.timings
         t0 = time.perf_counter()
         quality = scan_quality(frame.lidar_missing.mean(axis=1), self.sim.sensing.noise)
+        # The odometry of this step slipped in the water read before it (Sec. 7.1).
+        water_before = self._last_water if self.steps else frame.water
         est, _ = self.slam.step(frame.odom_delta, frame.gyro, cfg.episode.dt, quality,
                                 frame.true_pose, landmark_visible=self._landmark_visible(frame),
-                                active=active, water=frame.water)
+                                active=active, water=water_before)
+        self._last_water = frame.water
         self.est_pose = est
         t1 = time.perf_counter()
         if self.steps % cfg.maps.map_update_every == 0:
@@ -127,6 +137,11 @@ class OnboardEstimator:
             self._map_version += 1
         t4 = time.perf_counter()
         self.hazmap.update(est, frame.thermal_points, frame.gas, frame.water, frame.t, active)
+        if self._cached_version != self._map_version:
+            # Map-rate quantities that do not depend on the heading (Sec. 4.2, 4.4).
+            self.h_local = self.occ.entropy_local(est[:, :2], cfg.maps.local_radius)
+            self._victim_stats = self.victims.local_stats(est)
+            self._cached_version = self._map_version
         t5 = time.perf_counter()
         # Odometry-derived speeds for the o_t history (Sec. 5.1).
         dt = cfg.episode.dt
@@ -146,12 +161,24 @@ class OnboardEstimator:
         ranges = np.where(frame.lidar_missing, np.inf, frame.lidar_ranges)
         return (ranges - self._clearance_offset).min(axis=1)
 
+    def _victim_block(self, est: np.ndarray) -> np.ndarray:
+        """(B, 4) v_max, local mean and the robot-frame bearing to the peak, at this pose."""
+        stats = self._victim_stats
+        bearing = np.arctan2(stats[:, 3] - est[:, 1], stats[:, 2] - est[:, 0]) - est[:, 2]
+        out = np.column_stack([stats[:, 0], stats[:, 1], np.sin(bearing), np.cos(bearing)])
+        out[stats[:, 0] <= self.victims.prior * (1 + 1e-9), 2:] = 0.0
+        return out
+
     def _goal(self, h_global: np.ndarray, v_max: np.ndarray) -> np.ndarray:
         """Robot-frame goal direction (Sec. 5.1, 5.4.4), refreshed at map updates."""
         cfg, est = self.cfg, self.est_pose
         search = h_global >= cfg.selector.h_search
         if self._ig is None or (self.steps - 1) % cfg.maps.infogain_every == 0:
-            self._ig = information_gain(self.occ, est, self.sim.sensing.max_range)
+            # Only episodes in search mode aim at the IG argmax (Sec. 5.4.4).
+            wanted = search & ~self.sim.done
+            if self._ig is None or wanted.any():
+                self._ig = information_gain(self.occ, est, self.sim.sensing.max_range,
+                                            active=wanted)
         if self._ig is not None and (self.steps - 1) % cfg.maps.map_update_every == 0:
             g = goal_direction(self.occ, est, search, ig=self._ig[0], candidates=self._ig[1])
             ok = np.hypot(g[:, 0], g[:, 1]) > 0
@@ -167,29 +194,15 @@ class OnboardEstimator:
         cfg = self.cfg
         t0 = time.perf_counter()
         est = self.est_pose
-        if self._cached_version != self._map_version:
-            # At the map rate (Sec. 4 maps are integrated every map_update_every steps).
-            self._cache = {
-                "h_local": self.occ.entropy_local(est[:, :2], cfg.maps.local_radius),
-                "patch": self.sem.patch(est),
-                "victim": self.victims.features(est),
-            }
-            self._cached_version = self._map_version
-        self.h_local = self._cache["h_local"]
-        vic = self._cache["victim"]
+        vic = self._victim_block(est)
         h_global = self.occ.entropy_global()
         h_sem = self.sem.entropy_global()
         trace = self.slam.trace_pp()
         self.hazard = self.hazmap.local_hazard(est[:, :2])
-        odo = np.column_stack([self.v_hist[:, 0] / cfg.robot.v_max,
-                               self.w_hist[:, 0] / cfg.robot.omega_max,
-                               self.v_hist[:, 1] / cfg.robot.v_max,
-                               self.v_hist[:, 2] / cfg.robot.v_max,
-                               self.w_hist[:, 1] / cfg.robot.omega_max,
-                               self.w_hist[:, 2] / cfg.robot.omega_max])
+        odo = odometry_history(self.v_hist, self.w_hist, cfg.robot.v_max, cfg.robot.omega_max)
         obs = build_observation(
             ranges=frame.lidar_ranges, missing=frame.lidar_missing, odometry=np.clip(odo, -1, 1),
-            semantic_patch=self._cache["patch"], h_local=self.h_local, h_global=h_global,
+            semantic_patch=self.sem.patch(est), h_local=self.h_local, h_global=h_global,
             trace=trace, h_sem=h_sem, v_max=vic[:, 0], v_mean=vic[:, 1],
             v_direction=vic[:, 2:4], battery=frame.battery, comms=frame.comms,
             goal=self._goal(h_global, vic[:, 0]))

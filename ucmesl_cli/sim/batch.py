@@ -19,7 +19,7 @@ from ucmesl_cli.config import Config
 from ucmesl_cli.sim.comms import CommsProcess
 from ucmesl_cli.sim.detectors import VictimDetectors, hazard_readings
 from ucmesl_cli.sim.frame import DET_COLUMNS, SensorFrame
-from ucmesl_cli.sim.hazards import HazardField
+from ucmesl_cli.sim.hazards import HazardField, PackedGrids
 from ucmesl_cli.sim.lidar import (
     LidarScene,
     cast_rays,
@@ -74,15 +74,6 @@ class Sensing:
         )
 
 
-def _pack_grids(grids: list[np.ndarray], fill: float) -> tuple[np.ndarray, np.ndarray]:
-    """Pad per-episode grids of any shapes into one (B, NY, NX) array, with (B, 2) shapes."""
-    shapes = np.array([g.shape for g in grids], dtype=np.int64)
-    out = np.full((len(grids), shapes[:, 0].max(), shapes[:, 1].max()), fill)
-    for b, g in enumerate(grids):
-        out[b, : g.shape[0], : g.shape[1]] = g
-    return out, shapes
-
-
 class BatchSim:
     """B episodes of the rescue world, stepped together.
 
@@ -126,9 +117,9 @@ class BatchSim:
         for b, w in enumerate(self.worlds):
             self._victims[b, : w.n_victims] = w.victims
         self._has_dynamic = any(w.dynamic for w in self.worlds)
-        self._water = _pack_grids([w.water_depth for w in self.worlds], 0.0)
-        self._terrain = _pack_grids([w.terrain for w in self.worlds], 1.0)
-        self._grid_res = np.array([w.water_res for w in self.worlds])
+        self._water = PackedGrids.from_worlds(self.worlds, "water_depth")
+        self._terrain = PackedGrids.from_worlds(self.worlds, "terrain")
+        self._rows = np.arange(self.n)
         self._state_reset()
 
     # ------------------------------------------------------------------ state
@@ -148,16 +139,16 @@ class BatchSim:
         self.v = np.zeros(n)
         self.omega = np.zeros(n)
 
-    def _site(self, packed: tuple[np.ndarray, np.ndarray], pos: np.ndarray) -> np.ndarray:
-        """Nearest-cell value of a packed grid at each robot's position."""
-        grids, shapes = packed
-        ix = np.clip((pos[:, 0] / self._grid_res).astype(np.int64), 0, shapes[:, 1] - 1)
-        iy = np.clip((pos[:, 1] / self._grid_res).astype(np.int64), 0, shapes[:, 0] - 1)
-        return grids[np.arange(self.n), iy, ix]
+    def _site(self, grids: PackedGrids, pos: np.ndarray) -> np.ndarray:
+        """Nearest-cell value of a per-episode grid at each robot's position."""
+        return grids.lookup(self._rows, pos)
 
     # ------------------------------------------------------------------ API
     def reset(self) -> SensorFrame:
-        """The sensor frame at t = 0 (no motion yet)."""
+        """The sensor frame at t = 0 (no motion yet); a BatchSim runs its episodes once."""
+        if self.steps:
+            raise RuntimeError("BatchSim.reset() is the t = 0 frame; build a new BatchSim "
+                               "for new episodes")
         return self._sense(np.zeros(self.n, dtype=bool), np.zeros((self.n, 3)),
                            self._site(self._water, self.pose[:, :2]))
 

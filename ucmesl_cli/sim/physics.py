@@ -173,7 +173,8 @@ class BatchPhysics:
                 body.velocity = (rate[k, 0], rate[k, 1])
                 body.angular_velocity = rate[k, 2]
         for b, body in enumerate(self.bodies):
-            a = body.angle
+            # Along the chord of the arc driven in dt, not the heading at its start.
+            a = body.angle + 0.5 * float(omega[b]) * dt
             body.velocity = (v[b] * math.cos(a), v[b] * math.sin(a))
             body.angular_velocity = float(omega[b])
         self._began[:] = False
