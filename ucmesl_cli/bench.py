@@ -194,12 +194,12 @@ def bench_evolve(cfg: Config, *, iters: int, workers: int = 0, backend: str = "p
     """
     from ucmesl_cli.layout import OBS_DIM
     from ucmesl_cli.parallel.executors import make_executor
+    from ucmesl_cli.qd.descriptors import descriptor_ranges
     from ucmesl_cli.qd.evaluation import GenomeEvaluator
     from ucmesl_cli.qd.map_elites import MapElites
     from ucmesl_cli.skills.network import NetworkBatch
 
-    d = cfg.descriptor
-    ranges = np.array([d.rho_range, d.eta_range, d.kappa_range])
+    ranges = descriptor_ranges(cfg.descriptor)
     per_iter, rates = [], []
     with make_executor(backend, workers) as executor:
         loop = MapElites(cfg, GenomeEvaluator(cfg, seed=seed, ranges=ranges,

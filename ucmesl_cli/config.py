@@ -477,7 +477,7 @@ class NeatConfig:
     init_weight_std: float = 0.5
     """Std of initial weights of the minimal genomes (ours)."""
     activation: str = "tanh"
-    """Hidden and output activation (App. A.4)."""
+    """Hidden-node activation, "tanh" or "elu" (App. A.4, Sec. 5.1); outputs are always tanh."""
 
 
 @dataclass
@@ -599,9 +599,10 @@ class ComputeConfig:
     """How the work is spread over this machine (not a paper value)."""
 
     batch: int = 64
-    """Episodes stepped in lockstep in one simulator (ours)."""
+    """Episodes stepped in lockstep in one simulator (ours); part of the experiment, since each
+    batch seeds its own sensor noise: changing it changes the results, not the method."""
     workers: int = 0
-    """Worker processes; 0 means every core (ours)."""
+    """Worker processes; 0 means every core (ours); never changes the results."""
     backend: str = "process"
     """Evaluation backend: serial, process or ray (ours)."""
 
@@ -755,6 +756,24 @@ def validate(cfg: Config) -> Config:
         (cfg.maps.resolution > 0, "maps.resolution must be > 0"),
         (cfg.quality.confirm_modalities >= 1, "quality.confirm_modalities must be >= 1"),
     ]
+    n, me, d = cfg.neat, cfg.map_elites, cfg.descriptor
+    for name in ("p_weight", "p_add_node", "p_add_conn", "p_del_conn", "p_crossover"):
+        checks.append((0.0 <= getattr(n, name) <= 1.0, f"neat.{name} must be in [0, 1]"))
+    checks += [
+        (n.activation in ("tanh", "elu"), "neat.activation must be 'tanh' or 'elu'"),
+        (n.sigma_weight >= 0 and n.init_weight_std >= 0, "neat weight stds must be >= 0"),
+        (me.temperature > 0, "map_elites.temperature must be > 0"),
+        (me.log_every >= 1, "map_elites.log_every must be >= 1"),
+        (me.checkpoint_every >= 1, "map_elites.checkpoint_every must be >= 1"),
+        (d.pilot_episodes >= 1, "descriptor.pilot_episodes must be >= 1"),
+        (d.epsilon > 0, "descriptor.epsilon must be > 0"),
+    ]
+    for name in ("rho_range", "eta_range", "kappa_range"):
+        lo, hi = getattr(d, name)
+        checks.append((hi > lo, f"descriptor.{name} must have p99 > p1"))
+    for name in ("train_dropout", "train_noise", "train_outage_rate", "train_heat_intensity"):
+        lo, hi = getattr(me, name)
+        checks.append((0 <= lo <= hi, f"map_elites.{name} must be 0 <= lo <= hi"))
     for fam in FAMILIES:
         f = cfg.scenarios.family(fam)
         checks.append((f.odometry_drift in ("moderate", "high"),

@@ -137,3 +137,23 @@ def test_render_episode(tmp_path, capsys):
     code, _, err = run(["render", "episode", "--preset", "smoke", "--policy", "skill", "-o",
                         str(tmp_path / "x.png")], capsys)
     assert code == 1 and "--archive" in err
+
+
+def test_resume_refuses_new_settings_and_json_is_strict(tmp_path, capsys):
+    path = tmp_path / "r.h5"
+    code, out, _ = run(["evolve", "--preset", "smoke", "--backend", "serial", "--iters", "1",
+                        "--seed", "7", "-o", str(path), "--json"], capsys)
+    assert code == 0
+    json.loads(out, parse_constant=lambda c: pytest.fail(f"non-JSON constant {c}"))
+    assert json.loads(load_archive(path).config_json)["seed"] == 7
+    code, _, err = run(["evolve", "--resume", "--seed", "8", "--iters", "2", "-o", str(path)],
+                       capsys)
+    assert code == 1 and "--seed cannot change" in err
+    code, out, _ = run(["inspect-archive", str(path), "--json"], capsys)
+    json.loads(out, parse_constant=lambda c: pytest.fail(f"non-JSON constant {c}"))
+
+
+def test_image_outputs_need_an_image_suffix(tmp_path, capsys):
+    code, _, err = run(["render", "world", "-o", str(tmp_path / "world.xyz")], capsys)
+    assert code == 1 and "must end in one of" in err
+    assert not (tmp_path / "world.xyz").exists()

@@ -97,3 +97,12 @@ def test_real_evaluation_is_backend_independent():
         assert np.array_equal(results[0]["index"], other["index"])
         assert np.array_equal(results[0]["quality"], other["quality"])
         assert np.array_equal(results[0]["descriptor"], other["descriptor"])
+
+
+def test_stop_in_the_last_iteration_still_checkpoints():
+    cfg = _cfg()
+    loop = MapElites(cfg, _synthetic, n_in=132, seed=0)
+    saved = []
+    loop.run(3, checkpoint=lambda lp: saved.append(lp.state.iteration), checkpoint_every=2,
+             should_stop=lambda: loop.state.iteration == 3)
+    assert saved[-1] == 3

@@ -70,11 +70,16 @@ def make_archive(rng: np.random.Generator, k: int = 12) -> SkillArchive:
 
 
 def make_state(rng: np.random.Generator) -> dict:
+    from ucmesl_cli.skills.innovation import InnovationTracker
+
     gen = np.random.default_rng(123)
     gen.normal(size=17)
+    tracker = InnovationTracker(N_IN, N_OUT)
+    for src, dst in ((0, N_IN + 1), (1, N_IN + 2), (2, N_IN + 1)):
+        tracker.connection(src, dst)
+    tracker.split_node(1)
     return {"iteration": 42, "rng_state": gen.bit_generator.state,
-            "innovation": {"next_innovation": 77, "next_node": 131,
-                           "pairs": np.arange(12, dtype=np.int64).reshape(4, 3)},
+            "innovation": tracker.state(),
             "population": [make_genome(rng, 2) for _ in range(3)],
             "evaluations": 1234}
 
@@ -134,8 +139,9 @@ def test_round_trip_every_field(saved):
     original.bit_generator.state = state["rng_state"]
     np.testing.assert_array_equal(restored.integers(0, 1 << 30, 8),
                                   original.integers(0, 1 << 30, 8))
-    assert ls["innovation"]["next_innovation"] == 77
-    np.testing.assert_array_equal(ls["innovation"]["pairs"], state["innovation"]["pairs"])
+    assert ls["innovation"]["next_innovation"] == state["innovation"]["next_innovation"]
+    np.testing.assert_array_equal(ls["innovation"]["conn_keys"],
+                                  state["innovation"]["conn_keys"])
     assert all(_genomes_equal(x, y)
                for x, y in zip(ls["population"], state["population"], strict=True))
     # the reloaded archive samples exactly like the original
@@ -254,7 +260,7 @@ def test_refuses_cyclic_and_dangling_genomes(tmp_path):
     dang.conns = dang.conns.copy()
     dang.conns["dst"][-1] = 5000
     _save_with_genome(tmp_path / "dang.h5", dang)
-    _refused(tmp_path / "dang.h5", "does not exist")
+    _refused(tmp_path / "dang.h5", "dangling")
     dup = g.copy()
     dup.nodes = dup.nodes.copy()
     dup.nodes["id"][-1] = dup.nodes["id"][-2]

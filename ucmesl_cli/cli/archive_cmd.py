@@ -10,27 +10,16 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
-from ucmesl_cli.cli.common import JsonOpt, echo_json
+from ucmesl_cli.cli.common import JsonOpt, echo_json, parse_cell
 from ucmesl_cli.config import config_from_json
 from ucmesl_cli.errors import UcmeslError
 from ucmesl_cli.qd.skill_types import distribution, skill_type
-from ucmesl_cli.storage.archive_file import check_archive, load_archive
-
-
-def _parse_cell(text: str, grid: tuple[int, ...]) -> tuple[int, int, int]:
-    try:
-        cell = tuple(int(x) for x in text.split(","))
-    except ValueError:
-        raise UcmeslError(f"--cell must be three integers I,J,K, got {text!r}") from None
-    if len(cell) != 3 or any(not 0 <= c < n for c, n in zip(cell, grid, strict=True)):
-        raise UcmeslError(f"--cell {text!r} is outside the {'x'.join(map(str, grid))} grid")
-    return cell  # type: ignore[return-value]
+from ucmesl_cli.storage.archive_file import read_archive
 
 
 def summarize(path: Path) -> tuple[dict[str, Any], Any]:
     """The inspect-archive report of ``path`` (validated first) and the loaded data."""
-    info = check_archive(path)
-    data = load_archive(path)
+    data, info = read_archive(path)
     cfg = config_from_json(data.config_json)
     elites = list(data.archive.elites())
     labels = [skill_type(e.descriptor, e.metrics.get("mean_speed", 0.0) / cfg.robot.v_max)
@@ -72,7 +61,7 @@ def inspect_archive(
     """Summarise a skill archive: coverage, QD-score, quality, sizes, skill types."""
     report, data = summarize(archive)
     if cell is not None:
-        idx = _parse_cell(cell, tuple(report["grid"]))
+        idx = parse_cell(cell, tuple(report["grid"]))
         elite = data.archive.elite_at(idx)
         if elite is None:
             raise UcmeslError(f"cell {cell} of {archive} is empty")

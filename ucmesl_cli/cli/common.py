@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import json
+import math
+import os
 from pathlib import Path
 from typing import Annotated, Any
 
@@ -24,6 +26,9 @@ ConfigOpt = Annotated[Path | None, typer.Option(
     "--config", help="TOML file overriding any config field.")]
 JsonOpt = Annotated[bool, typer.Option("--json", help="Print one JSON object for scripts.")]
 SeedOpt = Annotated[int, typer.Option("--seed", help="Run seed.")]
+RunSeedOpt = Annotated[int | None, typer.Option(
+    "--seed", help="Run seed (default: the config's `seed`).")]
+IMAGE_SUFFIXES = (".png", ".pdf", ".svg", ".jpg", ".jpeg")
 
 
 def resolve_config(preset: str | None, config: Path | None, default: str = "paper",
@@ -56,17 +61,51 @@ def check_positive(value: int, name: str) -> int:
     return value
 
 
-def check_output(path: Path, overwrite: bool = False) -> Path:
-    """Refuse to overwrite an existing file (unless asked) or write into a missing folder."""
+def check_output(path: Path, overwrite: bool = False, *,
+                 hint: str = "pass --force to overwrite",
+                 suffixes: tuple[str, ...] | None = None) -> Path:
+    """Refuse an output that would overwrite a file (unless asked), that lies in a missing
+    or read-only folder, or whose suffix is not one of ``suffixes``."""
     if path.exists() and path.is_dir():
         raise UcmeslError(f"output path is a directory: {path}")
     if path.exists() and not overwrite:
-        raise UcmeslError(f"output file exists: {path} (pass --force to overwrite)")
-    if not path.parent.exists():
-        raise UcmeslError(f"output folder does not exist: {path.parent}")
+        raise UcmeslError(f"output file exists: {path} ({hint})")
+    parent = path.parent if str(path.parent) else Path(".")
+    if not parent.is_dir():
+        raise UcmeslError(f"output folder does not exist: {parent}")
+    if not os.access(parent, os.W_OK):
+        raise UcmeslError(f"output folder is not writable: {parent}")
+    if suffixes is not None and path.suffix.lower() not in suffixes:
+        raise UcmeslError(f"output {path} must end in one of {', '.join(suffixes)}")
     return path
+
+
+def parse_cell(text: str, grid: tuple[int, ...]) -> tuple[int, int, int]:
+    """An archive cell ``I,J,K`` inside ``grid``, or a one-line error."""
+    try:
+        cell = tuple(int(x) for x in text.split(","))
+    except ValueError:
+        raise UcmeslError(f"--cell must be three integers I,J,K, got {text!r}") from None
+    if len(cell) != 3 or any(not 0 <= c < n for c, n in zip(cell, grid, strict=True)):
+        raise UcmeslError(f"--cell {text!r} is outside the {'x'.join(map(str, grid))} grid")
+    return cell  # type: ignore[return-value]
+
+
+def _json_safe(obj: Any) -> Any:
+    """Non-finite floats become null, so the output is strict JSON."""
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    if isinstance(obj, dict):
+        return {k: _json_safe(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [_json_safe(v) for v in obj]
+    if hasattr(obj, "tolist"):
+        return _json_safe(obj.tolist())
+    if hasattr(obj, "item"):
+        return _json_safe(obj.item())
+    return obj
 
 
 def echo_json(obj: Any) -> None:
     """Print one JSON object on stdout."""
-    typer.echo(json.dumps(obj, indent=2, sort_keys=True, default=float))
+    typer.echo(json.dumps(_json_safe(obj), indent=2, sort_keys=True, allow_nan=False))

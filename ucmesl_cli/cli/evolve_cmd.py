@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import signal
 import time
 from pathlib import Path
@@ -16,7 +17,7 @@ from ucmesl_cli.cli.common import (
     ConfigOpt,
     JsonOpt,
     PresetOpt,
-    SeedOpt,
+    RunSeedOpt,
     check_output,
     check_positive,
     echo_json,
@@ -27,6 +28,7 @@ from ucmesl_cli.errors import UcmeslError
 from ucmesl_cli.layout import OBS_DIM
 from ucmesl_cli.parallel.executors import BACKENDS, make_executor
 from ucmesl_cli.qd.archive import SkillArchive
+from ucmesl_cli.qd.descriptors import descriptor_ranges, percentile_ranges
 from ucmesl_cli.qd.evaluation import GenomeEvaluator, pilot_descriptors
 from ucmesl_cli.qd.map_elites import METRIC_NAMES, MapElites
 from ucmesl_cli.storage.archive_file import (
@@ -45,9 +47,8 @@ def _ranges(norm: dict[str, Any]) -> np.ndarray:
 
 
 def _default_norm(cfg: Config) -> dict[str, Any]:
-    d = cfg.descriptor
-    return {"rho": list(d.rho_range), "eta": list(d.eta_range), "kappa": list(d.kappa_range),
-            "source": "App. A.1 defaults"}
+    return normalization_dict(descriptor_ranges(cfg.descriptor)) | {
+        "source": "App. A.1 defaults"}
 
 
 class _Stop:
@@ -77,7 +78,7 @@ def evolve(
     config: ConfigOpt = None,
     iters: Annotated[int | None, typer.Option(
         "--iters", help="Total MAP-Elites iterations (a resumed run continues up to it).")] = None,
-    seed: SeedOpt = 0,
+    seed: RunSeedOpt = None,
     output: Annotated[Path, typer.Option("-o", "--output", help="Archive file.")
                       ] = Path("skills.h5"),
     resume: Annotated[bool, typer.Option("--resume", help="Continue from the file's last "
@@ -115,6 +116,10 @@ def evolve(
     if resume:
         if not output.exists():
             raise UcmeslError(f"nothing to resume: {output} does not exist")
+        for flag, value in (("--config", config), ("--seed", seed), ("--norm", norm)):
+            if value is not None:
+                raise UcmeslError(f"{flag} cannot change a run being resumed: {output} keeps "
+                                  "the settings it was started with")
         data = load_archive(output)
         cfg = config_from_json(data.config_json)
         if preset is not None and preset != cfg.preset:
@@ -123,12 +128,15 @@ def evolve(
             raise UcmeslError(f"{output} holds a {data.loop_state.get('mode')!r} run, "
                               f"not {mode!r}")
         normalization = data.normalization
-        seed = int(data.loop_state.get("seed", seed))
+        seed = cfg.seed
         state = MapElites.state_from(data.loop_state, data.history)
         archive: SkillArchive | None = data.archive
     else:
-        check_output(output)
+        check_output(output, hint="pass --resume to continue it, or choose another -o")
         cfg = resolve_config(preset, config)
+        if seed is not None:
+            cfg = dataclasses.replace(cfg, seed=seed)
+        seed = cfg.seed
         normalization = (load_normalization(norm).as_dict() | {"source": str(norm)}
                          if norm is not None else _default_norm(cfg))
         state, archive = None, None
@@ -144,7 +152,7 @@ def evolve(
     cfg_json = cfg.to_json()
 
     def checkpoint(loop: MapElites) -> None:
-        ls = loop.loop_state() | {"seed": seed, "target_iterations": total}
+        ls = loop.loop_state() | {"target_iterations": total}
         save_archive(output, loop.archive, cfg_json, normalization, loop.state.history, ls)
 
     with make_executor(be, nw, ray_address) as executor, _Stop() as stop:
@@ -184,7 +192,7 @@ def evolve(
 def normalize(
     preset: PresetOpt = None,
     config: ConfigOpt = None,
-    seed: SeedOpt = 0,
+    seed: RunSeedOpt = None,
     output: Annotated[Path, typer.Option("-o", "--output", help="Normalisation file.")
                       ] = Path("norm.h5"),
     episodes: Annotated[int | None, typer.Option(
@@ -200,6 +208,8 @@ def normalize(
         raise UcmeslError(f"unknown --backend {backend!r}; choose one of {', '.join(BACKENDS)}")
     check_output(output, force)
     cfg = resolve_config(preset, config)
+    if seed is not None:
+        cfg = dataclasses.replace(cfg, seed=seed)
     n = cfg.descriptor.pilot_episodes if episodes is None else episodes
     check_positive(n, "--episodes")
     be = backend or cfg.compute.backend
@@ -208,10 +218,10 @@ def normalize(
     with make_executor(be, nw) as executor, Progress(console=console,
                                                       disable=json_out) as progress:
         task = progress.add_task("pilot episodes", total=n)
-        raw = pilot_descriptors(cfg, seed=seed, episodes=n, executor=executor,
+        raw = pilot_descriptors(cfg, seed=cfg.seed, episodes=n, executor=executor,
                                 progress=lambda done: progress.update(task, completed=done))
-    pct = np.percentile(raw, [1, 99], axis=0).T  # (3, 2)
-    defaults = _ranges(_default_norm(cfg))
+    pct = percentile_ranges(raw)  # (3, 2)
+    defaults = descriptor_ranges(cfg.descriptor)
     degenerate = ~(pct[:, 1] > pct[:, 0])
     if degenerate.any():
         # Too few pilot episodes saw any spread (e.g. no hazard reached): keep App. A.1 there.

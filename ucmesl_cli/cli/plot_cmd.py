@@ -7,7 +7,7 @@ from typing import Annotated
 
 import typer
 
-from ucmesl_cli.cli.common import check_output
+from ucmesl_cli.cli.common import IMAGE_SUFFIXES, check_output
 
 app = typer.Typer(help="Figures from output files.", no_args_is_help=True,
                   context_settings={"help_option_names": ["-h", "--help"]})
@@ -22,8 +22,7 @@ def archive(
 ) -> None:
     """Best elite quality over each pair of descriptor axes, and coverage / QD growth."""
     from ucmesl_cli.plots.archive import render_archive
-    from ucmesl_cli.storage.archive_file import check_archive, load_archive
+    from ucmesl_cli.storage.archive_file import read_archive
 
-    check_output(output, force)
-    check_archive(path)
-    typer.echo(str(render_archive(load_archive(path), output)))
+    check_output(output, force, suffixes=IMAGE_SUFFIXES)
+    typer.echo(str(render_archive(read_archive(path)[0], output)))

@@ -9,6 +9,7 @@ import numpy as np
 import typer
 
 from ucmesl_cli.cli.common import (
+    IMAGE_SUFFIXES,
     ConfigOpt,
     PresetOpt,
     SeedOpt,
@@ -38,7 +39,7 @@ def world(
     from ucmesl_cli.sim.generate import generate_world
 
     check_family(family)
-    check_output(output, force)
+    check_output(output, force, suffixes=IMAGE_SUFFIXES)
     cfg = resolve_config(preset, config)
     path = render_world(generate_world(family, seed, cfg), output)
     typer.echo(str(path))
@@ -75,25 +76,24 @@ def episode(
         raise UcmeslError(f"unknown --policy {policy!r}; choose random or skill")
     if policy == "skill" and archive is None:
         raise UcmeslError("--policy skill needs --archive FILE")
-    check_output(output, force)
+    check_output(output, force, suffixes=IMAGE_SUFFIXES)
     cfg = resolve_config(preset, config)
     world = generate_world(family, seed, cfg)
     if policy == "random":
         act = random_policy(cfg, seed)
     else:
-        from ucmesl_cli.cli.archive_cmd import _parse_cell
+        from ucmesl_cli.cli.common import parse_cell
         from ucmesl_cli.skills.network import NetworkBatch
-        from ucmesl_cli.storage.archive_file import check_archive, load_archive
+        from ucmesl_cli.storage.archive_file import read_archive
 
-        info = check_archive(archive)
-        data = load_archive(archive)
+        data, info = read_archive(archive)
         elites = list(data.archive.elites())
         if not elites:
             raise UcmeslError(f"{archive} holds no elites")
         if cell is None:
             elite = max(elites, key=lambda e: e.quality)
         else:
-            elite = data.archive.elite_at(_parse_cell(cell, info.grid))
+            elite = data.archive.elite_at(parse_cell(cell, info.grid))
             if elite is None:
                 raise UcmeslError(f"cell {cell} of {archive} is empty")
         net = NetworkBatch.from_genomes([elite.genome], v_max=cfg.robot.v_max,

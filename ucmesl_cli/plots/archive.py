@@ -8,6 +8,7 @@ import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
+from ucmesl_cli.plots import save_figure
 from ucmesl_cli.storage.archive_file import ArchiveData
 
 AXES = ("rho", "eta", "kappa")
@@ -53,6 +54,4 @@ def render_archive(data: ArchiveData, path: str | Path, *, dpi: int = 110) -> Pa
     ax.set_xlabel("iteration")
     ax.set_title("archive growth", fontsize=10)
     fig.suptitle(f"{len(q)} elites in {int(np.prod(grid))} cells", fontsize=12)
-    out = Path(path)
-    fig.savefig(out, dpi=dpi)
-    return out
+    return save_figure(fig, path, dpi=dpi)

@@ -14,6 +14,7 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
 from ucmesl_cli.layout import G_INDEX
+from ucmesl_cli.plots import save_figure
 from ucmesl_cli.plots.world import draw_world
 from ucmesl_cli.runtime.episode import EpisodeResults
 from ucmesl_cli.sim.world import World
@@ -88,6 +89,4 @@ def render_episode(world: World, result: EpisodeResults, path: str | Path, *, b:
     fig.suptitle(f"{world.family} seed {world.seed}: victims {m['victims']:.0f}/"
                  f"{world.n_victims}, coverage {m['S_coverage']:.2f}, collisions "
                  f"{m['collisions']:.0f}, Q {m['Q']:.2f}", fontsize=12)
-    out = Path(path)
-    fig.savefig(out, dpi=dpi)
-    return out
+    return save_figure(fig, path, dpi=dpi)

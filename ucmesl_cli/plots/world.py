@@ -16,6 +16,7 @@ from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 from matplotlib.patches import Circle, Patch, Polygon
 
+from ucmesl_cli.plots import save_figure
 from ucmesl_cli.sim.generate import swept_polygons
 from ucmesl_cli.sim.world import (
     BLOCKED_DOOR,
@@ -175,5 +176,4 @@ def render_world(world: World, path: str | Path, *, dpi: int = 120) -> Path:
     fig = Figure(figsize=figsize)
     FigureCanvasAgg(fig)
     draw_world(fig.add_subplot(1, 1, 1), world)
-    fig.savefig(path, dpi=dpi, bbox_inches="tight")
-    return path
+    return save_figure(fig, path, dpi=dpi, bbox_inches="tight")

@@ -158,7 +158,8 @@ class SkillArchive:
 
     def qd_score(self) -> float:
         """Sum of Q over filled cells (Sec. 5.2.3), without pyribs' offset."""
-        return float(np.sum(self._archive.data("objective")))
+        # Summed in cell order so a reloaded archive gives the identical float.
+        return float(np.sum(self.qualities()))
 
     def coverage(self) -> float:
         """Filled cells / total cells (Sec. 5.2.3)."""

@@ -18,6 +18,7 @@ import numpy as np
 
 from ucmesl_cli.config import Config, config_from_json
 from ucmesl_cli.parallel.executors import Executor
+from ucmesl_cli.qd.descriptors import descriptor_ranges
 from ucmesl_cli.qd.map_elites import METRIC_NAMES, Evaluation
 from ucmesl_cli.runtime.episode import random_policy, run_episodes
 from ucmesl_cli.sim.batch import Sensing
@@ -205,10 +206,10 @@ def pilot_descriptors(cfg: Config, *, seed: int, episodes: int,
     """
     cfg_json = cfg.to_json()
     b = cfg.compute.batch
-    seeds = scenario_seeds(cfg, seed, 0, episodes)
-    sensing = training_sensing(cfg, seed, 0, episodes)
-    ranges = np.array([cfg.descriptor.rho_range, cfg.descriptor.eta_range,
-                       cfg.descriptor.kappa_range])
+    # Scenarios of their own, apart from those of every evolution iteration.
+    seeds = scenario_seeds(cfg, seed, PILOT_STREAM, episodes)
+    sensing = training_sensing(cfg, seed, PILOT_STREAM, episodes)
+    ranges = descriptor_ranges(cfg.descriptor)
     chunks = [Chunk(cfg_json=cfg_json, family=cfg.map_elites.train_family,
                     scenario_seeds=seeds[lo: lo + b],
                     sensing={k: np.asarray(sensing[k])[lo: lo + b] for k in _SENSING_KEYS},

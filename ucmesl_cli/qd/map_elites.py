@@ -7,8 +7,9 @@ generator, history) is checkpointed so that a resumed run ends with the same arc
 that was never interrupted.
 
 ``mode="single"`` is the single-policy baseline: the same genomes and evaluation, but one
-population that keeps the N_p best genomes by Q (no diversity); it is stored in the same
-archive format with every genome in one cell (the best) and the population in the state.
+population that keeps the N_p best genomes by Q, parents drawn from it alone (no diversity).
+It is stored in the same archive format: the grid records every evaluated genome by its
+descriptor as usual, and the population, best first, is in the loop state.
 """
 
 from __future__ import annotations
@@ -197,12 +198,13 @@ class MapElites:
             summary = self.step()
             if on_iteration is not None:
                 on_iteration(summary)
-            stop = should_stop is not None and should_stop()
-            periodic = checkpoint_every and self.state.iteration % checkpoint_every == 0
-            if checkpoint is not None and (periodic or stop) and self.state.iteration < until:
-                checkpoint(self)
-            if stop:
+            if should_stop is not None and should_stop():
+                if checkpoint is not None:
+                    checkpoint(self)
                 return summary
+            periodic = checkpoint_every and self.state.iteration % checkpoint_every == 0
+            if checkpoint is not None and periodic and self.state.iteration < until:
+                checkpoint(self)
         self._log(summary)
         if checkpoint is not None:
             checkpoint(self)
@@ -217,7 +219,8 @@ class MapElites:
             "rng_state": s.rng.bit_generator.state,
             "innovation": s.tracker.state(),
             "population": list(s.population),
-            "population_q": [float(x) for x in s.population_q],
+            # JSON has no infinities: never-evaluated genomes are stored as null.
+            "population_q": [float(x) if np.isfinite(x) else None for x in s.population_q],
             "evaluations": int(s.evaluations),
             "robot_steps": int(s.robot_steps),
             "wall_time": float(s.wall_time),
@@ -230,7 +233,8 @@ class MapElites:
         rng = np.random.default_rng()
         rng.bit_generator.state = loop_state["rng_state"]
         pop = list(loop_state.get("population") or [])
-        q = np.asarray(loop_state.get("population_q", [-np.inf] * len(pop)), dtype=np.float64)
+        q = np.array([-np.inf if x is None else float(x)
+                      for x in loop_state.get("population_q", [None] * len(pop))])
         return LoopState(
             iteration=int(loop_state["iteration"]), rng=rng,
             tracker=InnovationTracker.from_state(loop_state["innovation"]),

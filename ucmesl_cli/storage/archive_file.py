@@ -27,11 +27,7 @@ from ucmesl_cli.qd.archive import SkillArchive
 from ucmesl_cli.qd.descriptors import DESCRIPTOR_NAMES, cell_index
 from ucmesl_cli.skills.genome import (
     CONN_DTYPE,
-    NODE_BIAS,
     NODE_DTYPE,
-    NODE_HIDDEN,
-    NODE_INPUT,
-    NODE_OUTPUT,
     Genome,
 )
 from ucmesl_cli.storage.hdf5 import (
@@ -200,58 +196,14 @@ def read_genome_tables(group: h5py.Group, where: str, p: Path) -> list[Genome]:
 
 
 def genome_structure_problem(g: Genome) -> str | None:
-    """The first structural defect of a genome, or None: ids unique, edge endpoints exist,
-    the input/output node counts match n_in/n_out, values finite, no cycle (feed-forward)."""
-    ids = g.nodes["id"]
-    if len(np.unique(ids)) != len(ids):
-        return "duplicate node ids"
-    if len(np.unique(g.conns["innovation"])) != len(g.conns):
-        return "duplicate connection innovation numbers"
-    kinds = g.nodes["kind"]
-    if np.any((kinds < NODE_INPUT) | (kinds > NODE_HIDDEN)):
-        return "unknown node kind"
-    if np.count_nonzero(kinds == NODE_INPUT) != g.n_in:
-        return f"{np.count_nonzero(kinds == NODE_INPUT)} input nodes, expected n_in={g.n_in}"
-    if np.count_nonzero(kinds == NODE_OUTPUT) != g.n_out:
-        return f"{np.count_nonzero(kinds == NODE_OUTPUT)} output nodes, expected n_out={g.n_out}"
-    if np.count_nonzero(kinds == NODE_BIAS) > 1:
-        return "more than one bias node"
-    if not (np.all(np.isfinite(g.nodes["bias"])) and np.all(np.isfinite(g.conns["weight"]))):
-        return "non-finite bias or weight"
-    src, dst = g.conns["src"], g.conns["dst"]
-    if not (np.all(np.isin(src, ids)) and np.all(np.isin(dst, ids))):
-        return "a connection refers to a node that does not exist"
-    sources = ids[(kinds == NODE_INPUT) | (kinds == NODE_BIAS)]
-    if np.any(np.isin(dst, sources)):
-        return "a connection ends at an input or bias node"
-    if _has_cycle(ids, src, dst):
-        return "connections form a cycle (networks must be feed-forward)"
+    """The first structural defect of a genome (``variation.validate_genome``), or None."""
+    from ucmesl_cli.skills.variation import validate_genome
+
+    try:
+        validate_genome(g)
+    except ValueError as exc:
+        return str(exc).splitlines()[0] if str(exc) else "invalid genome"
     return None
-
-
-def _has_cycle(ids: np.ndarray, src: np.ndarray, dst: np.ndarray) -> bool:
-    """Kahn's algorithm, one topological layer per pass, over every connection, enabled or
-    not (genome.py: no gene may close a cycle, so enabling it later stays feed-forward).
-
-    ``ids`` must be unique and every ``src``/``dst`` one of them.
-    """
-    order = np.argsort(ids, kind="stable")
-    s = order[np.searchsorted(ids[order], src)]
-    d = order[np.searchsorted(ids[order], dst)]
-    indeg = np.bincount(d, minlength=len(ids))
-    removed = np.zeros(len(ids), dtype=bool)
-    edge_live = np.ones(len(s), dtype=bool)
-    frontier = indeg == 0
-    while frontier.any():
-        removed |= frontier
-        leaving = edge_live & frontier[s]
-        edge_live &= ~leaving
-        indeg -= np.bincount(d[leaving], minlength=len(ids))
-        frontier = (indeg == 0) & ~removed
-    return not removed.all()
-
-
-# ------------------------------------------------------------------------------ archive file
 
 
 def save_archive(path: str | os.PathLike, archive: SkillArchive, cfg_json: str,
@@ -403,6 +355,7 @@ def _read_archive_open(h5: h5py.File, p: Path) -> tuple[ArchiveData, ArchiveInfo
             innovation[name] = value.item() if np.ndim(value) == 0 else value
     population = (read_genome_tables(st["population"], "/state/population", p)
                   if "population" in st else None)
+    _check_resume_state(rng_state, innovation, p)
     loop_state = {**extra, "iteration": _int_attr(st.attrs, "iteration", "/state", p),
                   "rng_state": rng_state, "innovation": innovation, "population": population}
 
@@ -428,6 +381,26 @@ def _read_archive_open(h5: h5py.File, p: Path) -> tuple[ArchiveData, ArchiveInfo
 
 
 # ------------------------------------------------------------------------- normalisation file
+
+
+def _check_resume_state(rng_state: dict[str, Any], innovation: dict[str, Any], p: Path) -> None:
+    """Refuse a loop state that ``--resume`` could not rebuild."""
+    from ucmesl_cli.skills.innovation import InnovationTracker
+
+    try:
+        np.random.default_rng().bit_generator.state = rng_state
+    except (TypeError, ValueError, KeyError) as exc:
+        raise ArchiveError(f"{p}: /state rng_state is damaged ({exc})") from None
+    if innovation:
+        try:
+            InnovationTracker.from_state(innovation)
+        except (TypeError, ValueError, KeyError) as exc:
+            raise ArchiveError(f"{p}: /state/innovation is damaged ({exc})") from None
+
+
+def read_archive(path: str | os.PathLike) -> tuple[ArchiveData, ArchiveInfo]:
+    """Validate and load an archive in one pass: its contents and its summary."""
+    return _read_archive(Path(path))
 
 
 def save_normalization(path: str | os.PathLike, percentiles: np.ndarray, cfg_json: str,
