@@ -17,6 +17,7 @@ import time
 import numba
 import numpy as np
 
+from ucmesl_cli.bench import median_seconds
 from ucmesl_cli.config import NeatConfig, RobotConfig
 from ucmesl_cli.layout import OBS_DIM
 from ucmesl_cli.skills.innovation import InnovationTracker
@@ -38,15 +39,6 @@ def typical_genomes(n: int, seed: int = 0) -> list:
             g = mutate_add_connection(g, tracker, rng, weight_std=neat.init_weight_std)
         genomes.append(g)
     return genomes
-
-
-def _median_seconds(fn, calls: int) -> float:
-    times = []
-    for _ in range(calls):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return float(np.median(times))
 
 
 def main() -> None:
@@ -71,13 +63,13 @@ def main() -> None:
         index = np.arange(n, dtype=np.int64) % 64
         for parallel in (False, True):
             batch.forward(obs, index, parallel=parallel)  # compile / load the cache
-            sec = _median_seconds(
+            sec = median_seconds(
                 lambda o=obs, i=index, p=parallel: batch.forward(o, i, parallel=p), args.calls)
             kind = "parallel" if parallel else "serial  "
             print(f"forward N={n:5d} {kind}: median {sec * 1e6:8.1f} us/call over "
                   f"{args.calls} calls, {n / sec:12,.0f} genome-steps/s")
     obs = rng.random(OBS_DIM)
-    sec = _median_seconds(lambda: forward_reference(genomes[0], obs, v_max=robot.v_max,
+    sec = median_seconds(lambda: forward_reference(genomes[0], obs, v_max=robot.v_max,
                                                     omega_max=robot.omega_max), 20)
     print(f"forward_reference: median {sec * 1e3:.2f} ms/genome-step over 20 calls")
 

@@ -15,6 +15,7 @@ import numba
 import numpy as np
 import pymunk
 
+from ucmesl_cli.bench import median_seconds
 from ucmesl_cli.config import Config
 from ucmesl_cli.sim.lidar import (
     LidarScene,
@@ -95,17 +96,6 @@ def pymunk_space(worlds: list[World], poses: np.ndarray, gap: float = 10.0
     return space, offsets
 
 
-def median_time(fn, calls: int) -> float:
-    """Median wall time of ``calls`` calls after one warm-up call."""
-    fn()
-    times = []
-    for _ in range(calls):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return float(np.median(times))
-
-
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--batch", type=int, default=64)
@@ -137,7 +127,7 @@ def main() -> None:
         line = f"cell {cs:4.2f} m:"
         for n in sorted({1, threads}):
             numba.set_num_threads(n)
-            t = median_time(lambda s=scene: cast_rays(s, poses, angles, max_range, dseg,
+            t = median_seconds(lambda s=scene: cast_rays(s, poses, angles, max_range, dseg,
                                                       dstart), args.calls)
             line += f"  {n} thread(s) {t * 1e3:6.3f} ms ({n_rays / t / 1e6:5.1f} Mrays/s)"
         numba.set_num_threads(threads)
@@ -146,13 +136,13 @@ def main() -> None:
 
     scene = LidarScene.from_worlds(worlds)
     targets = np.stack([np.stack([free_pose(w, rng)[:2] for _ in range(4)]) for w in worlds])
-    t_los = median_time(lambda: line_of_sight(scene, poses[:, :2], targets, dseg, dstart),
+    t_los = median_seconds(lambda: line_of_sight(scene, poses[:, :2], targets, dseg, dstart),
                         args.calls)
     print(f"line_of_sight B x 4 targets: {t_los * 1e6:.1f} us")
 
     space, offsets = pymunk_space(worlds, poses)
     shape_filter = pymunk.ShapeFilter(mask=0b1)
-    t_pm = median_time(lambda: cast_rays_pymunk(space, poses, angles, max_range, offsets,
+    t_pm = median_seconds(lambda: cast_rays_pymunk(space, poses, angles, max_range, offsets,
                                                 shape_filter), args.pymunk_calls)
     ref = cast_rays_pymunk(space, poses, angles, max_range, offsets, shape_filter)
     print(f"pymunk segment_query_first: {t_pm * 1e3:.1f} ms (median of {args.pymunk_calls}), "
@@ -160,7 +150,7 @@ def main() -> None:
           f"{np.abs(ranges - ref).max():.2e} m")
     for n in sorted({1, threads}):
         numba.set_num_threads(n)
-        t_k = median_time(lambda: cast_rays(scene, poses, angles, max_range, dseg, dstart),
+        t_k = median_seconds(lambda: cast_rays(scene, poses, angles, max_range, dseg, dstart),
                           args.calls)
         print(f"kernel at the default {scene.cell_size} m cell, {n} thread(s): "
               f"{t_pm / t_k:.0f}x faster than pymunk")

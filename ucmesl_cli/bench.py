@@ -11,6 +11,7 @@ import os
 import platform
 import statistics
 import time
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -23,6 +24,17 @@ from ucmesl_cli.sim.generate import generate_world
 
 COMPONENTS = ("world", "physics", "lidar", "sensors")
 ESTIMATION = ("slam", "occupancy", "semantic", "victims", "hazard_map", "features")
+
+
+def median_seconds(fn: Callable[[], Any], calls: int) -> float:
+    """Median wall time of ``calls`` calls of ``fn``, after one untimed warm-up call."""
+    fn()
+    times = []
+    for _ in range(calls):
+        t0 = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t0)
+    return float(statistics.median(times))
 
 
 def _random_actions(rng: np.random.Generator, n: int, cfg: Config) -> np.ndarray:
@@ -221,13 +233,7 @@ def bench_evolve(cfg: Config, *, iters: int, workers: int = 0, backend: str = "p
     rng = np.random.default_rng(seed)
     obs = rng.uniform(-1, 1, (64, OBS_DIM))
     idx = np.arange(64) % len(genomes)
-    net.forward(obs, idx)
-    times = []
-    for _ in range(forward_calls):
-        t0 = time.perf_counter()
-        net.forward(obs, idx)
-        times.append(time.perf_counter() - t0)
-    fwd = 64 / statistics.median(times)
+    fwd = 64 / median_seconds(lambda: net.forward(obs, idx), forward_calls)
 
     rate = statistics.median(rates)
     cores = os.cpu_count() or 1
