@@ -27,6 +27,8 @@ from typing import Any
 import numpy as np
 from ribs.archives import GridArchive
 
+from ucmesl_cli.skills.variation import selection_probabilities
+
 _RESERVED = {"solution", "objective", "measures", "threshold", "index"}
 
 
@@ -250,6 +252,4 @@ class SkillArchive:
 
 def softmax_weights(q: np.ndarray, temperature: float) -> np.ndarray:
     """softmax(Q / tau): the quality-proportional selection probabilities (Sec. 5.3)."""
-    z = np.asarray(q, dtype=np.float64) / temperature
-    z = np.exp(z - z.max())
-    return z / z.sum()
+    return selection_probabilities(q, temperature)

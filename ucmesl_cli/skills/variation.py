@@ -385,7 +385,9 @@ def crossover(a: Genome, b: Genome, fitness_a: float, fitness_b: float,
 # --- Alg. 1 line 9 ---------------------------------------------------------------------------
 
 
-def _selection_probabilities(quality: np.ndarray, temperature: float | None) -> np.ndarray:
+def selection_probabilities(quality: np.ndarray, temperature: float | None) -> np.ndarray:
+    """Parent probabilities: uniform (``temperature`` None, Alg. 1) or softmax(Q / tau)."""
+    quality = np.asarray(quality, dtype=np.float64)
     if temperature is None:
         return np.full(len(quality), 1.0 / len(quality))
     if temperature <= 0:
@@ -427,7 +429,7 @@ def reproduce(parents: list[Genome], parent_quality: Sequence[float] | np.ndarra
     if temperature is not None and not np.all(np.isfinite(quality)):
         raise ValueError("quality-proportional selection needs finite parent qualities")
     hidden_act = activation_code(cfg.activation)
-    p = _selection_probabilities(quality, temperature)
+    p = selection_probabilities(quality, temperature)
     offspring = []
     for _ in range(n_offspring):
         i = int(rng.choice(len(parents), p=p))
