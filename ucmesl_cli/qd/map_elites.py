@@ -21,6 +21,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
+from ucmesl_cli import seeds
 from ucmesl_cli.config import Config
 from ucmesl_cli.qd.archive import SkillArchive
 from ucmesl_cli.skills.genome import Genome
@@ -101,7 +102,7 @@ class MapElites:
         self.n_in = n_in
         self.archive = archive or SkillArchive.from_config(cfg, METRIC_NAMES)
         if state is None:
-            state = LoopState(rng=np.random.default_rng(np.random.SeedSequence([seed, 0xE1])))
+            state = LoopState(rng=seeds.generator(seed, seeds.EVOLUTION))
             state.tracker = InnovationTracker(n_in, 2)
             state.population = [
                 minimal_genome(n_in, 2, state.tracker, state.rng, cfg.neat.init_weight_std)

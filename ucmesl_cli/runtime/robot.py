@@ -17,6 +17,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from ucmesl_cli import seeds
 from ucmesl_cli.config import Config
 from ucmesl_cli.estimation.coverage import coverage
 from ucmesl_cli.estimation.hazard_map import HazardMap
@@ -64,7 +65,7 @@ class OnboardEstimator:
         self.n = n = sim.n
         self.blank = tuple(blank)
         worlds = sim.worlds
-        self.rng = np.random.default_rng(np.random.SeedSequence([int(seed), 0xE5]))
+        self.rng = seeds.generator(seed, seeds.ESTIMATOR)
         self.timings = dict.fromkeys(COMPONENTS, 0.0)
         starts = np.array([w.start_pose for w in worlds])
         self.slam = PoseGraphSlam(n, cfg.slam, starts, self.rng, odometry=cfg.odometry,

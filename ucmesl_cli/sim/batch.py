@@ -15,6 +15,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ucmesl_cli import seeds
 from ucmesl_cli.config import Config
 from ucmesl_cli.sim.comms import CommsProcess
 from ucmesl_cli.sim.detectors import VictimDetectors, hazard_readings
@@ -98,7 +99,7 @@ class BatchSim:
             raise ValueError("BatchSim needs at least one world")
         self.sensing = sensing
         self.dt = cfg.episode.dt
-        self.rng = np.random.default_rng(np.random.SeedSequence([int(seed), 0x5E]))
+        self.rng = seeds.generator(seed, seeds.SIMULATOR)
         self.timings: dict[str, float] = {"world": 0.0, "physics": 0.0, "lidar": 0.0,
                                           "sensors": 0.0}
         self.angles = ray_angles(cfg.lidar.n_rays, cfg.lidar.fov)

@@ -1,0 +1,49 @@
+"""Named seed streams: every random draw derives from (seed, purpose, index...).
+
+One home for the stream tags so that no two purposes share a stream by accident and a
+reader can see at once which draws a seed controls. The numeric tags are part of the
+results (changing one changes every draw of its purpose).
+
+Scenario seeds (which world is generated) come from disjoint ranges per stage (App. A.6):
+``SEED_SPAN``-wide ranges starting at ``cfg.evaluation.*_seed_base``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+SEED_SPAN = 1_000_000_000
+"""Width of each disjoint scenario-seed range (App. A.6: training, selector, evaluation)."""
+
+SIMULATOR = 0x5E
+"""Sensor noise, detectors and comms of one BatchSim."""
+ESTIMATOR = 0xE5
+"""Estimation noise of the onboard estimator (scan matching, semantic labels)."""
+RANDOM_POLICY = 0xA1
+"""The uniform random pilot policy (App. A.1)."""
+EVOLUTION = 0xE1
+"""The MAP-Elites loop's variation draws."""
+TRAINING_SENSING = 0x5E45
+"""The Sec. 5.3 sensing randomisation of an iteration's episodes."""
+PILOT = 0xA1A1A1
+"""Iteration slot of the pilot episodes' chunks (never an evolution iteration)."""
+EVALUATION = 0xE7A1
+"""Chunk seeds of evaluation missions."""
+CONTROLLER = 0xC0
+"""A controller's own draws (random elite choice, stochastic policies)."""
+
+
+def sequence(seed: int, purpose: int, *index: int) -> np.random.SeedSequence:
+    """The SeedSequence of ``purpose`` under run ``seed`` (and optional indices)."""
+    return np.random.SeedSequence([int(seed), *(int(i) for i in index), int(purpose)])
+
+
+def generator(seed: int, purpose: int, *index: int) -> np.random.Generator:
+    """A Generator on the stream ``(seed, *index, purpose)``."""
+    return np.random.default_rng(sequence(seed, purpose, *index))
+
+
+def chunk_seed(seed: int, stream: int, index: int) -> int:
+    """The seed of chunk ``index`` of ``stream`` (an iteration, or a named stage)."""
+    return int(np.random.SeedSequence([int(seed), int(stream), int(index)])
+               .generate_state(1)[0])
