@@ -363,6 +363,14 @@ class SafetyConfig:
     """Near-miss persistence in consecutive steps (App. A.3)."""
     escape_arc: float = 1.5707963267948966
     """Half-width of the escape heading search arc in rad (Sec. 5.5: +-90 deg)."""
+    escape_window: float = 0.2
+    """Half-width in rad of the sector whose minimum range scores an escape heading (ours)."""
+    energy_speed_fraction: float = 0.5
+    """Energy-saving mode caps v and omega at this fraction of the limits (ours; App. A.3)."""
+    enabled: bool = True
+    """Apply the safety layer in every mission: evaluation, selectors, baselines (Sec. 5.5)."""
+    in_evolution: bool = True
+    """Evaluate skills behind the safety layer during evolution, as they are deployed (ours)."""
 
 
 @dataclass
