@@ -1,0 +1,236 @@
+"""Chunked, seeded, backend-independent mission runs: any controller on any scenario set.
+
+Evolution, normalisation, evaluation and benchmarks all cut their episodes into
+:class:`MissionChunk` s of ``cfg.compute.batch`` episodes, in a fixed order, each seeded from
+(run seed, stream, chunk index), and map :func:`run_chunk` over them with an executor. The
+results therefore do not depend on the backend or the number of workers.
+
+A chunk ships its config as JSON, scenario seeds (worlds are regenerated in the worker,
+cheaper than shipping them) and a :class:`~ucmesl_cli.runtime.controllers.ControllerSpec`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections import OrderedDict
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from ucmesl_cli import seeds
+from ucmesl_cli.config import Config, config_from_json
+from ucmesl_cli.parallel.executors import Executor
+from ucmesl_cli.runtime.controllers import ControllerSpec, build_controller
+from ucmesl_cli.runtime.mission import Mission, run_mission
+from ucmesl_cli.sim.batch import Sensing
+from ucmesl_cli.sim.generate import generate_world
+from ucmesl_cli.sim.lidar_noise import sample_training_sensing, sensing_params
+from ucmesl_cli.sim.world import World
+
+SENSING_KEYS = ("dropout", "noise", "max_range", "fp_scale", "outage_rate")
+EPISODE_KEYS = ("rho", "eta", "kappa", "rho_norm", "eta_norm", "kappa_norm", "Q", "S_victim",
+                "S_coverage", "S_energy", "S_collision", "victims", "collisions",
+                "near_misses", "steps", "ttfv", "mean_speed", "false_confirmations",
+                "termination", "hazard", "coverage", "emergency_stop", "hazard_cap",
+                "energy_saving", "safety_overrides", "switches_per_min")
+"""Per-episode metrics every chunk returns, as (n,) float arrays."""
+
+
+@dataclass
+class ScenarioSet:
+    """Which episodes to run: one family, a world seed and sensing conditions per episode."""
+
+    family: str
+    """Environment family."""
+    seeds: list[int]
+    """Scenario seed of each episode's world."""
+    sensing: dict[str, np.ndarray | None]
+    """(n,) arrays ``SENSING_KEYS``; ``outage_rate`` None uses the Sec. 7.3 defaults."""
+    training: bool = False
+    """Worlds drawn with the training randomisation (Sec. 5.3) instead of the family's."""
+    level: str | None = None
+    """Degradation level (Sec. 7.2), None for the training randomisation."""
+
+    def __len__(self) -> int:
+        return len(self.seeds)
+
+    def subset(self, lo: int, hi: int) -> ScenarioSet:
+        """Episodes ``lo:hi``."""
+        return dataclasses.replace(self, seeds=self.seeds[lo:hi], sensing={
+            k: None if v is None else np.asarray(v)[lo:hi] for k, v in self.sensing.items()})
+
+    def take(self, index: np.ndarray) -> ScenarioSet:
+        """The episodes at ``index`` (in that order; repeats allowed)."""
+        idx = np.asarray(index, dtype=np.int64)
+        return dataclasses.replace(self, seeds=[self.seeds[i] for i in idx], sensing={
+            k: None if v is None else np.asarray(v)[idx] for k, v in self.sensing.items()})
+
+    @classmethod
+    def for_level(cls, cfg: Config, family: str, level: str, count: int, *,
+                  offset: int = 0, base: int | None = None) -> ScenarioSet:
+        """``count`` evaluation scenarios of ``family`` at Sec. 7.2 level ``level``.
+
+        Seeds start at ``base + offset`` (default base: ``cfg.evaluation.eval_seed_base``, a
+        range disjoint from training and selector training, App. A.6).
+        """
+        base = cfg.evaluation.eval_seed_base if base is None else int(base)
+        row = sensing_params(cfg, family, level)
+        sensing: dict[str, np.ndarray | None] = {
+            k: np.full(count, float(row[k])) for k in SENSING_KEYS if k != "outage_rate"}
+        sensing["outage_rate"] = None
+        return cls(family=family, seeds=[base + int(offset) + i for i in range(count)],
+                   sensing=sensing, level=level)
+
+    @classmethod
+    def for_training(cls, cfg: Config, seed: int, stream: int, count: int) -> ScenarioSet:
+        """The ``count`` training scenarios of ``stream`` (an iteration) under run ``seed``."""
+        rng = seeds.generator(seed, seeds.TRAINING_SENSING, stream)
+        sensing = sample_training_sensing(cfg, count, rng)
+        return cls(family=cfg.map_elites.train_family,
+                   seeds=training_scenario_seeds(cfg, seed, stream, count),
+                   sensing={k: np.asarray(sensing[k]) for k in SENSING_KEYS}, training=True)
+
+
+def training_scenario_seeds(cfg: Config, seed: int, stream: int, count: int,
+                            base: int | None = None) -> list[int]:
+    """``count`` scenario seeds of ``stream`` inside the training range (App. A.6)."""
+    base = cfg.evaluation.train_seed_base if base is None else base
+    start = (int(seed) * 1_000_003 + int(stream) * count) % seeds.SEED_SPAN
+    return [base + (start + e) % seeds.SEED_SPAN for e in range(count)]
+
+
+def training_world_config(cfg: Config) -> Config:
+    """``cfg`` with the training family's heat intensities drawn from the Sec. 5.3 range."""
+    name = cfg.map_elites.train_family
+    fam = dataclasses.replace(cfg.scenarios.family(name),
+                              heat_intensity=tuple(cfg.map_elites.train_heat_intensity))
+    return dataclasses.replace(cfg, scenarios=dataclasses.replace(cfg.scenarios,
+                                                                  **{name: fam}))
+
+
+def make_sensing(cfg: Config, scenarios: ScenarioSet) -> Sensing:
+    """The :class:`Sensing` of a scenario set (comms and drift from its family)."""
+    n = len(scenarios)
+    fam = cfg.scenarios.family(scenarios.family)
+    s = scenarios.sensing
+    comms = fam.comms_outages or (scenarios.training and cfg.map_elites.randomize_sensing)
+    return Sensing(dropout=np.asarray(s["dropout"], dtype=np.float64),
+                   noise=np.asarray(s["noise"], dtype=np.float64),
+                   max_range=np.asarray(s["max_range"], dtype=np.float64),
+                   fp_scale=np.asarray(s["fp_scale"], dtype=np.float64),
+                   outage_rate=(None if s.get("outage_rate") is None
+                                else np.asarray(s["outage_rate"], dtype=np.float64)),
+                   comms_enabled=np.full(n, bool(comms)),
+                   drift=np.array([fam.odometry_drift] * n, dtype=object))
+
+
+@dataclass
+class MissionChunk:
+    """One batch of episodes for one worker."""
+
+    cfg_json: str
+    """The resolved config, as JSON."""
+    scenarios: ScenarioSet
+    """The chunk's episodes."""
+    seed: int
+    """Seed of every sensor and estimation draw of this batch."""
+    controller: ControllerSpec
+    """What drives the robots."""
+    ranges: np.ndarray | None = None
+    """(3, 2) descriptor p1/p99 (None: the config's App. A.1 values)."""
+    blank: tuple[str, ...] = ()
+    """Ablation groups zeroed in o_t and g_t."""
+    safety: bool | None = None
+    """Apply the safety layer (None: ``cfg.safety.enabled``)."""
+    steps: int | None = None
+    """Episode horizon in control steps (None: ``cfg.steps_per_episode``)."""
+    record: bool = False
+    """Return the per-step trace too."""
+    extra: dict[str, Any] = field(default_factory=dict)
+    """Caller's bookkeeping, returned untouched."""
+
+
+_CONFIGS: dict[str, tuple[Config, Config]] = {}
+_WORLDS: OrderedDict[tuple[str, str, bool, int], World] = OrderedDict()
+_WORLD_CACHE = 64
+
+
+def _configs(cfg_json: str) -> tuple[Config, Config]:
+    if cfg_json not in _CONFIGS:
+        base = config_from_json(cfg_json)
+        _CONFIGS[cfg_json] = (base, training_world_config(base))
+    return _CONFIGS[cfg_json]
+
+
+def chunk_worlds(chunk: MissionChunk) -> list[World]:
+    """The chunk's worlds (cached per worker: common scenarios are generated once)."""
+    cfg, world_cfg = _configs(chunk.cfg_json)
+    sc = chunk.scenarios
+    out = []
+    for s in sc.seeds:
+        key = (chunk.cfg_json, sc.family, sc.training, int(s))
+        w = _WORLDS.get(key)
+        if w is None:
+            w = generate_world(sc.family, int(s), world_cfg if sc.training else cfg)
+            _WORLDS[key] = w
+            if len(_WORLDS) > _WORLD_CACHE:
+                _WORLDS.popitem(last=False)
+        out.append(w)
+    return out
+
+
+def run_chunk(chunk: MissionChunk) -> dict[str, Any]:
+    """Run one chunk's episodes; per-episode ``EPISODE_KEYS`` arrays and ``robot_steps``."""
+    cfg, _ = _configs(chunk.cfg_json)
+    worlds = chunk_worlds(chunk)
+    mission = Mission(cfg, worlds, make_sensing(cfg, chunk.scenarios), seed=chunk.seed,
+                      ranges=chunk.ranges, blank=chunk.blank, safety=chunk.safety,
+                      record=chunk.record)
+    controller = build_controller(chunk.controller, cfg, len(worlds), chunk.seed)
+    res = run_mission(mission, controller, steps=chunk.steps)
+    out: dict[str, Any] = {k: np.asarray(res.metrics[k], dtype=np.float64)
+                           for k in EPISODE_KEYS}
+    out["robot_steps"] = res.robot_steps
+    out["extra"] = chunk.extra
+    if chunk.record:
+        out["trace"] = res.trace
+    return out
+
+
+def make_chunks(cfg: Config, scenarios: ScenarioSet, controller: ControllerSpec, *,
+                seed: int, stream: int, cfg_json: str | None = None,
+                **options: Any) -> list[MissionChunk]:
+    """Cut ``scenarios`` into chunks of ``cfg.compute.batch`` episodes, in order.
+
+    ``controller.rows`` (if any) has one entry per scenario and is cut alongside. Chunk ``k``
+    is seeded from (``seed``, ``stream``, ``k``). ``options`` are MissionChunk fields.
+    """
+    cfg_json = cfg.to_json() if cfg_json is None else cfg_json
+    b = cfg.compute.batch
+    return [MissionChunk(cfg_json=cfg_json, scenarios=scenarios.subset(lo, lo + b),
+                         seed=seeds.chunk_seed(seed, stream, k),
+                         controller=controller.subset(lo, lo + b), **options)
+            for k, lo in enumerate(range(0, len(scenarios), b))]
+
+
+def run_chunks(executor: Executor, chunks: Sequence[MissionChunk], *,
+               progress: Callable[[int], None] | None = None) -> list[dict[str, Any]]:
+    """Results of every chunk, in order; ``progress(episodes_done)`` after each wave."""
+    if progress is None:
+        return executor.map(run_chunk, list(chunks))
+    out: list[dict[str, Any]] = []
+    wave = max(1, executor.workers)
+    done = 0
+    for start in range(0, len(chunks), wave):
+        part = executor.map(run_chunk, list(chunks[start: start + wave]))
+        out += part
+        done += sum(len(c.scenarios) for c in chunks[start: start + wave])
+        progress(done)
+    return out
+
+
+def concat(results: Sequence[dict[str, Any]]) -> dict[str, np.ndarray]:
+    """Per-episode arrays of several chunk results, joined in order."""
+    return {k: np.concatenate([r[k] for r in results]) for k in EPISODE_KEYS}

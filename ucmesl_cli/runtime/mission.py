@@ -1,0 +1,237 @@
+"""The steppable rescue mission: B episodes of simulator + onboard estimation + safety layer.
+
+A :class:`Mission` is what every stage runs (evolution, normalisation, evaluation, selectors,
+baselines): ``reset()`` gives the first ``(o_t, g_t)``, ``step(action)`` applies the safety
+layer (Sec. 5.5) to the controller's raw action as the last stage before the actuators,
+advances the world one control step and folds it into the episode metrics; ``results()``
+gives the per-episode metrics. :func:`run_mission` drives it with a
+:class:`~ucmesl_cli.runtime.controllers.Controller`.
+
+Controllers see only the robot's side: ``o_t``, ``g_t`` and :attr:`Mission.belief` (the
+onboard estimator: estimated pose, maps, the last LiDAR scan through :attr:`Mission.scan`).
+Ground truth is used only to score (metrics, victim matching).
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from ucmesl_cli.config import Config
+from ucmesl_cli.estimation.victims import match_confirmations
+from ucmesl_cli.qd.descriptors import EpisodeAccumulator
+from ucmesl_cli.runtime.robot import OnboardEstimator
+from ucmesl_cli.runtime.safety import OVERRIDES, SafetyLayer
+from ucmesl_cli.sim.batch import BatchSim, Sensing
+from ucmesl_cli.sim.frame import SensorFrame
+from ucmesl_cli.sim.world import World
+
+if TYPE_CHECKING:
+    from ucmesl_cli.runtime.controllers import Controller
+
+MATCH_RADIUS = 1.5
+"""A confirmed place counts for a true victim within this many metres (ours; Sec. 5.2.2)."""
+
+TRACE_KEYS = ("t", "true_pose", "est_pose", "g", "raw_action", "action", "trace_pp", "done",
+              "emergency_stop", "hazard_cap", "energy_saving", "h_local_hazard")
+"""Per-step trace entries (each (T, B, ...)) kept with ``record=True``."""
+
+
+@dataclass
+class EpisodeResults:
+    """Per-episode outcomes of a batch."""
+
+    metrics: dict[str, np.ndarray]
+    """(B,) arrays: raw and normalised descriptors, S_* terms, Q, victims, TTFV, ..."""
+    robot_steps: int
+    """Control steps simulated, summed over episodes (finished episodes stop counting)."""
+    timings: dict[str, float] = field(default_factory=dict)
+    """Seconds per component (simulator and estimation)."""
+    trace: dict[str, np.ndarray] | None = None
+    """Optional per-step trace (T, B, ...) for plots (``TRACE_KEYS``)."""
+    robot: OnboardEstimator | None = None
+    """The final onboard belief (kept with ``record``, for plots)."""
+
+
+@dataclass
+class Scan:
+    """The robot's latest LiDAR scan (what a controller may read besides o_t and g_t)."""
+
+    angles: np.ndarray
+    """(R,) ray angles in rad, robot frame."""
+    ranges: np.ndarray
+    """(B, R) measured ranges in m."""
+    missing: np.ndarray
+    """(B, R) bool: no return."""
+    max_range: np.ndarray
+    """(B,) LiDAR range in m."""
+
+
+class Mission:
+    """B rescue episodes stepped in lockstep, with the safety layer as the last stage.
+
+    Args:
+        cfg: resolved config.
+        worlds: B ground-truth worlds.
+        sensing: their sensing conditions.
+        seed: seed of every sensor and estimation draw of this batch.
+        ranges: (3, 2) descriptor p1/p99 (default: the config's App. A.1 values).
+        blank: ablation groups zeroed in o_t and g_t (Table 3).
+        safety: apply the safety layer (default ``cfg.safety.enabled``).
+        record: keep a per-step trace for plots.
+    """
+
+    def __init__(self, cfg: Config, worlds: Sequence[World], sensing: Sensing, *, seed: int,
+                 ranges: np.ndarray | None = None, blank: Sequence[str] = (),
+                 safety: bool | None = None, record: bool = False) -> None:
+        self.cfg = cfg
+        self.worlds = list(worlds)
+        self.sim = BatchSim(cfg, self.worlds, sensing=sensing, seed=seed)
+        self.belief = OnboardEstimator(cfg, self.sim, seed=seed, blank=blank)
+        self.n = n = self.sim.n
+        use_safety = cfg.safety.enabled if safety is None else bool(safety)
+        self.safety = (SafetyLayer(cfg.safety, cfg.robot, self.sim.angles)
+                       if use_safety else None)
+        start = np.array([w.start_pose[:2] for w in self.worlds])
+        self._acc = EpisodeAccumulator.from_config(n, cfg, ranges=ranges, start=start)
+        self.overrides = {k: np.zeros(n, dtype=np.int64) for k in OVERRIDES}
+        """Steps on which each safety override changed the action, per episode."""
+        self.switches = np.zeros(n, dtype=np.int64)
+        """Skill switches per episode, as reported by the controller (``note_switches``)."""
+        self.record = record
+        self._trace: dict[str, list[np.ndarray]] = {k: [] for k in TRACE_KEYS}
+        self.frame: SensorFrame | None = None
+        self.robot_steps = 0
+        self._t0 = 0.0
+        self.obs: np.ndarray | None = None
+        self.g: np.ndarray | None = None
+
+    # ------------------------------------------------------------------ the robot's side
+    @property
+    def done(self) -> np.ndarray:
+        """(B,) bool: the episode has ended (time up or an early termination)."""
+        return self.sim.done
+
+    @property
+    def t(self) -> float:
+        """Mission clock in s."""
+        return float(self.sim.t)
+
+    @property
+    def scan(self) -> Scan:
+        """The latest LiDAR scan as the robot measured it."""
+        f = self._frame()
+        return Scan(angles=f.lidar_angles, ranges=f.lidar_ranges, missing=f.lidar_missing,
+                    max_range=f.lidar_max_range)
+
+    def _frame(self) -> SensorFrame:
+        if self.frame is None:
+            raise RuntimeError("Mission.reset() must be called before stepping")
+        return self.frame
+
+    # ------------------------------------------------------------------ API
+    def reset(self) -> tuple[np.ndarray, np.ndarray]:
+        """Start the B episodes; the first o_t (B, OBS_DIM) and g_t (B, 8)."""
+        if self.frame is not None:
+            raise RuntimeError("a Mission runs its episodes once; build a new one")
+        self._t0 = time.perf_counter()
+        self.frame = self.sim.reset()
+        self.belief.update(self.frame, ~self.sim.done)
+        self.obs, self.g = self.belief.features(self.frame)
+        return self.obs, self.g
+
+    def safe_action(self, action: np.ndarray) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+        """The safety layer's output for raw ``action`` (B, 2) at the current step."""
+        a = np.asarray(action, dtype=np.float64).reshape(self.n, 2)
+        if self.safety is None:
+            return a, {k: np.zeros(self.n, dtype=bool) for k in OVERRIDES}
+        f = self._frame()
+        out = self.safety.apply(a, clearance=self.belief.clearance(f), ranges=f.lidar_ranges,
+                                missing=f.lidar_missing, max_range=f.lidar_max_range,
+                                hazard=self.belief.hazard, battery=f.battery)
+        return out.action, out.flags
+
+    def step(self, action: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray,
+                                                dict[str, Any]]:
+        """Apply the safety layer to ``action`` (B, 2), advance one control step.
+
+        Returns:
+            o_t (B, OBS_DIM), g_t (B, 8), done (B,) and an info dict: the safe ``action``
+            (B, 2), the override ``flags`` (B,) per kind, ``collided`` (B,), the
+            ``confirmations`` made this step as (b, x, y, t) tuples, and ``true_hazard``
+            (B,) c_haz (for rewards).
+        """
+        self._frame()
+        raw = np.asarray(action, dtype=np.float64).reshape(self.n, 2)
+        safe, flags = self.safe_action(raw)
+        active = ~self.sim.done
+        for k, hit in flags.items():
+            self.overrides[k] += hit & active
+        n_confirmed = len(self.belief.confirmed)
+        hazard_before = self.belief.hazard
+        f = self.sim.step(safe)
+        self.frame = f
+        self.belief.update(f, active)
+        self.robot_steps += int(active.sum())
+        self._acc.add(f.true_hazard, self.belief.h_local, f.true_pose[:, :2], self.sim.v,
+                      self.sim.omega, self.belief.clearance(f), f.collided, active)
+        if self.record:
+            for k, v in (("t", np.full(self.n, f.t)), ("true_pose", f.true_pose),
+                         ("est_pose", self.belief.est_pose), ("g", self.g),
+                         ("raw_action", raw), ("action", safe),
+                         ("trace_pp", self.belief.slam.trace_pp()), ("done", self.sim.done),
+                         ("h_local_hazard", hazard_before), *flags.items()):
+                self._trace[k].append(np.array(v, copy=True))
+        self.obs, self.g = self.belief.features(f)
+        new = self.belief.confirmed[n_confirmed:]
+        return self.obs, self.g, self.sim.done.copy(), {
+            "action": safe, "flags": flags, "collided": f.collided.copy(),
+            "confirmations": new, "true_hazard": f.true_hazard}
+
+    def note_switches(self, switched: np.ndarray) -> None:
+        """Count a skill switch for the episodes where ``switched`` (B,) is True."""
+        self.switches += np.asarray(switched, dtype=bool) & ~self.sim.done
+
+    def results(self) -> EpisodeResults:
+        """Per-episode metrics of the episodes so far (normally called at the end)."""
+        cfg = self.cfg
+        match = match_confirmations(self.belief.confirmed, [w.victims for w in self.worlds],
+                                    MATCH_RADIUS)
+        victim_times = [ft[np.isfinite(ft)] for ft in match.found_time]
+        metrics = self._acc.finish(victim_times, self.belief.coverage())
+        metrics["false_confirmations"] = match.n_false.astype(np.float64)
+        duration = np.maximum(np.asarray(metrics["steps"], dtype=np.float64), 1.0) * cfg.episode.dt
+        metrics["mean_speed"] = self._acc.path_length / duration
+        metrics["termination"] = self.sim.reason.astype(np.float64)
+        metrics["hazard"] = metrics["rho"].copy()
+        metrics["coverage"] = metrics["S_coverage"].copy()
+        for k, count in self.overrides.items():
+            metrics[k] = count.astype(np.float64)
+        metrics["safety_overrides"] = sum(c for c in self.overrides.values()).astype(np.float64)
+        metrics["switches_per_min"] = self.switches / (duration / 60.0)
+        timings: dict[str, Any] = {**self.sim.timings, **self.belief.timings,
+                                   "total": time.perf_counter() - self._t0}
+        trace = ({k: np.array(v) for k, v in self._trace.items() if v} if self.record else None)
+        return EpisodeResults(metrics=metrics, robot_steps=self.robot_steps, timings=timings,
+                              trace=trace, robot=self.belief if self.record else None)
+
+
+def run_mission(mission: Mission, controller: Controller,
+                steps: int | None = None) -> EpisodeResults:
+    """Run ``mission`` with ``controller`` to the end (or ``steps`` control steps)."""
+    horizon = mission.cfg.steps_per_episode if steps is None else int(steps)
+    obs, g = mission.reset()
+    controller.reset(mission)
+    for _ in range(horizon):
+        action = controller.act(obs, g, mission)
+        obs, g, done, _ = mission.step(action)
+        if done.all():
+            break
+    return mission.results()
+
+
+__all__ = ["EpisodeResults", "MATCH_RADIUS", "Mission", "Scan", "run_mission"]
