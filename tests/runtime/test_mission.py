@@ -113,3 +113,18 @@ def test_evaluation_scenarios_lie_in_the_evaluation_seed_range():
     assert all(s < CFG.evaluation.selector_seed_base for s in train.seeds)
     assert sc.sensing["noise"][0] == pytest.approx(max(CFG.degradation.high.range_noise,
                                                        CFG.scenarios.flood.lidar_noise_floor))
+
+
+def test_a_users_controller_runs_over_a_scenario_set_like_the_built_in_ones():
+    """run_controller meets the same worlds and noise as a chunk of the same spec."""
+    from ucmesl_cli.runtime.controllers import RandomController
+    from ucmesl_cli.runtime.evaluation import run_controller
+
+    sc = ScenarioSet.for_level(CFG, "rubble", "low", 2)
+    chunk = make_chunks(CFG, sc, ControllerSpec(kind="random"), seed=3, stream=11)[0]
+    built_in = run_chunk(chunk)
+    mine = run_controller(CFG, RandomController(CFG, chunk.seed), sc, seed=3, stream=11)
+    for k in ("Q", "rho", "collisions", "coverage", "steps"):
+        np.testing.assert_array_equal(mine[k], built_in[k])
+    still = run_controller(CFG, lambda obs, g: np.zeros((len(obs), 2)), sc, seed=3, stream=11)
+    assert (still["mean_speed"] < 1e-9).all() and still["coverage"].shape == (2,)

@@ -22,7 +22,12 @@ import numpy as np
 from ucmesl_cli import seeds
 from ucmesl_cli.config import Config, config_from_json
 from ucmesl_cli.parallel.executors import Executor
-from ucmesl_cli.runtime.controllers import ControllerSpec, build_controller
+from ucmesl_cli.runtime.controllers import (
+    Controller,
+    ControllerSpec,
+    FunctionController,
+    build_controller,
+)
 from ucmesl_cli.runtime.mission import Mission, run_mission
 from ucmesl_cli.sim.batch import Sensing
 from ucmesl_cli.sim.generate import generate_world
@@ -234,3 +239,40 @@ def run_chunks(executor: Executor, chunks: Sequence[MissionChunk], *,
 def concat(results: Sequence[dict[str, Any]]) -> dict[str, np.ndarray]:
     """Per-episode arrays of several chunk results, joined in order."""
     return {k: np.concatenate([r[k] for r in results]) for k in EPISODE_KEYS}
+
+
+def run_controller(cfg: Config, controller: Controller | Callable[..., np.ndarray],
+                   scenarios: ScenarioSet, *, seed: int = 0, stream: int = seeds.EVALUATION,
+                   blank: Sequence[str] = (), safety: bool | None = None,
+                   steps: int | None = None) -> dict[str, np.ndarray]:
+    """Run a user's own controller over ``scenarios`` in this process; per-episode metrics.
+
+    The episodes are cut and seeded exactly as :func:`make_chunks` does, so a controller
+    run here meets the same worlds and sensor noise as the built-in methods evaluated on the
+    same scenario set, seed and stream.
+
+    Args:
+        cfg: resolved config.
+        controller: a :class:`~ucmesl_cli.runtime.controllers.Controller`, or a function
+            ``fn(obs, g) -> (B, 2)``; it is reset at the start of every chunk.
+        scenarios: which episodes (e.g. ``ScenarioSet.for_level(cfg, "rubble", "low", 30)``).
+        seed: run seed of the chunk seeds.
+        stream: seed stream of the chunks.
+        blank: ablation groups zeroed in o_t and g_t.
+        safety: apply the safety layer (default ``cfg.safety.enabled``).
+        steps: episode horizon in control steps (default ``cfg.steps_per_episode``).
+
+    Returns:
+        ``EPISODE_KEYS`` -> (n,) arrays, in scenario order.
+    """
+    if not isinstance(controller, Controller):
+        controller = FunctionController(controller)
+    chunks = make_chunks(cfg, scenarios, ControllerSpec(kind="user"), seed=seed, stream=stream)
+    out = []
+    for chunk in chunks:
+        worlds = chunk_worlds(chunk)
+        mission = Mission(cfg, worlds, make_sensing(cfg, chunk.scenarios), seed=chunk.seed,
+                          blank=tuple(blank), safety=safety)
+        res = run_mission(mission, controller, steps=steps)
+        out.append({k: np.asarray(res.metrics[k], dtype=np.float64) for k in EPISODE_KEYS})
+    return concat(out)
