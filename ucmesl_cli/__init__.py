@@ -1,10 +1,70 @@
-"""UC-MESL: uncertainty-conditioned MAP-Elites skill library for rescue robots."""
+"""UC-MESL: uncertainty-conditioned MAP-Elites skill library for rescue robots.
 
+The Python API (``docs/api.md``) is importable from here::
+
+    from ucmesl_cli import load_archive
+    skill = load_archive("skills.h5").skill((3, 4, 2))
+    actions = skill.act(obs)  # (N, 132) -> (N, 2)
+
+The names are loaded on first use, so ``import ucmesl_cli`` (and ``ucmesl --version``) does
+not pay for numpy, h5py, pyribs or numba.
+"""
+
+from __future__ import annotations
+
+from importlib import import_module
 from importlib.metadata import PackageNotFoundError, version
+from typing import TYPE_CHECKING, Any
 
 try:
     __version__ = version("ucmesl")
 except PackageNotFoundError:  # running from a source tree without installation
     __version__ = "0.0.0+unknown"
 
-__all__ = ["__version__"]
+__all__ = [
+    "OBS_DIM",
+    "SKILL_TYPES",
+    "Archive",
+    "ArchiveInfo",
+    "Config",
+    "Elite",
+    "Skill",
+    "SkillSet",
+    "UcmeslError",
+    "__version__",
+    "check_archive",
+    "load_archive",
+    "load_config",
+]
+
+# Public name -> module that defines it (every name of ``__all__`` but ``__version__``).
+_EXPORTS: dict[str, str] = {name: "ucmesl_cli.api" for name in __all__ if name != "__version__"}
+
+if TYPE_CHECKING:
+    from ucmesl_cli.api import (
+        OBS_DIM,
+        SKILL_TYPES,
+        Archive,
+        ArchiveInfo,
+        Config,
+        Elite,
+        Skill,
+        SkillSet,
+        UcmeslError,
+        check_archive,
+        load_archive,
+        load_config,
+    )
+
+
+def __getattr__(name: str) -> Any:
+    module = _EXPORTS.get(name)
+    if module is None:
+        raise AttributeError(f"module 'ucmesl_cli' has no attribute {name!r}")
+    value = getattr(import_module(module), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(_EXPORTS))

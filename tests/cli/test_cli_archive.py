@@ -111,3 +111,27 @@ def test_plot_archive(archive_file, tmp_path, capsys):
     bad.write_text("nope")
     code, _, err = run(["plot", "archive", str(bad), "-o", str(tmp_path / "b.png")], capsys)
     assert code == 1 and err.startswith("error: ")
+
+
+def test_inspect_reads_through_the_python_api(archive_file, capsys, monkeypatch):
+    """inspect-archive loads the file with ``ucmesl_cli.api.load_archive`` and reports it."""
+    import ucmesl_cli.api as api
+
+    path, _ = archive_file
+    calls = []
+    real = api.load_archive
+
+    def spy(p):
+        calls.append(p)
+        return real(p)
+
+    monkeypatch.setattr(api, "load_archive", spy)
+    code, out, _ = run(["inspect-archive", str(path), "--json"], capsys)
+    assert code == 0 and calls == [path]
+    data = json.loads(out)
+    loaded = real(path)
+    assert data["filled"] == len(loaded) and data["qd_score"] == pytest.approx(
+        float(loaded.quality.sum()))
+    labels = loaded.skill_types()
+    assert data["skill_types"] == {t: labels.count(t) / len(labels)
+                                   for t in api.SKILL_TYPES}

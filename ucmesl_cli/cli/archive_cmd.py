@@ -1,31 +1,33 @@
-"""``ucmesl inspect-archive``: what is in a skills.h5 (the Sec. 7.5 table)."""
+"""``ucmesl inspect-archive``: what is in a skills.h5 (the Sec. 7.5 table).
+
+The command reads the archive through the Python API (:func:`ucmesl_cli.api.load_archive`),
+imported when the command runs so that ``ucmesl --version`` does not load it.
+"""
 
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Annotated, Any
+from typing import TYPE_CHECKING, Annotated, Any
 
-import numpy as np
 import typer
-from rich.console import Console
-from rich.table import Table
 
 from ucmesl_cli.cli.common import JsonOpt, echo_json, parse_cell
-from ucmesl_cli.config import config_from_json
-from ucmesl_cli.errors import UcmeslError
-from ucmesl_cli.qd.skill_types import distribution, skill_type
-from ucmesl_cli.storage.archive_file import read_archive
+
+if TYPE_CHECKING:
+    from ucmesl_cli.api import Archive
 
 
-def summarize(path: Path) -> tuple[dict[str, Any], Any]:
-    """The inspect-archive report of ``path`` (validated first) and the loaded data."""
-    data, info = read_archive(path)
-    cfg = config_from_json(data.config_json)
-    elites = list(data.archive.elites())
-    labels = [skill_type(e.descriptor, e.metrics.get("mean_speed", 0.0) / cfg.robot.v_max)
-              for e in elites]
-    grid = info.grid
-    cells = np.array([e.cell for e in elites], dtype=np.int64).reshape(-1, 3)
+def summarize(path: Path) -> tuple[dict[str, Any], Archive]:
+    """The inspect-archive report of ``path`` (validated first) and the loaded archive."""
+    import numpy as np
+
+    from ucmesl_cli.api import load_archive
+    from ucmesl_cli.qd.skill_types import distribution
+
+    archive = load_archive(path)
+    info = archive.info
+    grid = archive.grid
+    cells = archive.cells
     fill = {name: np.bincount(cells[:, d], minlength=grid[d]).tolist()
             for d, name in enumerate(("rho", "eta", "kappa"))}
     report = {
@@ -33,7 +35,7 @@ def summarize(path: Path) -> tuple[dict[str, Any], Any]:
         "format_version": info.format_version,
         "ucmesl_version": info.ucmesl_version,
         "created": info.created,
-        "mode": data.loop_state.get("mode", "map-elites"),
+        "mode": archive.mode,
         "iterations": info.iterations,
         "grid": list(grid),
         "cells": info.cells,
@@ -45,12 +47,12 @@ def summarize(path: Path) -> tuple[dict[str, Any], Any]:
         "min_q": info.min_q,
         "mean_hidden_nodes": info.mean_hidden_nodes,
         "mean_connections": info.mean_enabled_connections,
-        "skill_types": distribution(labels),
+        "skill_types": distribution(archive.skill_types()),
         "fill_per_dimension": fill,
-        "normalization": data.normalization,
+        "normalization": archive.normalization,
         "history_rows": info.history_rows,
     }
-    return report, data
+    return report, archive
 
 
 def inspect_archive(
@@ -59,12 +61,12 @@ def inspect_archive(
     json_out: JsonOpt = False,
 ) -> None:
     """Summarise a skill archive: coverage, QD-score, quality, sizes, skill types."""
-    report, data = summarize(archive)
+    from rich.console import Console
+    from rich.table import Table
+
+    report, loaded = summarize(archive)
     if cell is not None:
-        idx = parse_cell(cell, tuple(report["grid"]))
-        elite = data.archive.elite_at(idx)
-        if elite is None:
-            raise UcmeslError(f"cell {cell} of {archive} is empty")
+        elite = loaded.elite(parse_cell(cell, loaded.grid))
         g = elite.genome
         detail = {"cell": list(elite.cell), "descriptor": elite.descriptor.tolist(),
                   "quality": elite.quality, "metrics": elite.metrics,
