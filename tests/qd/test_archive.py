@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from ucmesl_cli.config import load_config
-from ucmesl_cli.qd.archive import SkillArchive, softmax_weights
+from ucmesl_cli.qd.archive import SkillArchive
 from ucmesl_cli.qd.descriptors import cell_index
 
 CFG = load_config("smoke")
@@ -91,8 +91,6 @@ def test_bad_inputs_are_refused():
         a.add(["x"], np.array([[0.2, 0.0, 0.0]]), np.array([1.0]), {"victims": np.ones(1)})
     with pytest.raises(ValueError, match="finite"):
         a.add(["x"], np.array([[0.2, 0.0, 0.0]]), np.array([np.nan]), _m(1))
-    with pytest.raises(ValueError, match="empty"):
-        a.sample_parents(3, np.random.default_rng(0))
     with pytest.raises(ValueError):
         SkillArchive(grid=GRID, metric_names=("objective",))
 
@@ -106,35 +104,16 @@ def _four_cell_archive(order) -> SkillArchive:
     return a
 
 
-def test_uniform_parent_sampling_ignores_quality():
-    a = _four_cell_archive([0, 1, 2, 3])
-    parents = a.sample_parents(40000, np.random.default_rng(11), mode="uniform")
-    freq = np.array([parents.count(f"g{i}") for i in range(4)]) / 40000
-    np.testing.assert_allclose(freq, 0.25, atol=0.015)
+def test_parent_list_is_independent_of_insertion_order():
+    """The loop draws parents from ``elites()``: flat cell order, not insertion order.
 
-
-def test_quality_parent_sampling_follows_softmax():
-    a = _four_cell_archive([0, 1, 2, 3])
-    tau = CFG.map_elites.temperature
-    parents = a.sample_parents(40000, np.random.default_rng(12), mode="quality",
-                               temperature=tau)
-    freq = np.array([parents.count(f"g{i}") for i in range(4)]) / 40000
-    p = softmax_weights(np.array([0.0, 1.0, 2.0, 4.0]), tau)
-    np.testing.assert_allclose(freq, p, atol=0.015)
-    assert freq[3] > freq[2] > freq[1] > freq[0]
-    with pytest.raises(ValueError, match="temperature"):
-        a.sample_parents(1, np.random.default_rng(0), mode="quality")
-    with pytest.raises(ValueError, match="mode"):
-        a.sample_parents(1, np.random.default_rng(0), mode="tournament")
-
-
-def test_sampling_is_seeded_and_independent_of_insertion_order():
+    Flat indices: (0,0,0) -> 0, (1,2,3) -> 99, (5,0,2) -> 402, (9,9,7) -> 799.
+    """
     a = _four_cell_archive([0, 1, 2, 3])
     b = _four_cell_archive([3, 1, 0, 2])
-    for mode in ("uniform", "quality"):
-        pa = a.sample_parents(50, np.random.default_rng(5), mode=mode, temperature=1.5)
-        pb = b.sample_parents(50, np.random.default_rng(5), mode=mode, temperature=1.5)
-        assert pa == pb
+    ea, eb = list(a.elites()), list(b.elites())
+    assert [e.genome for e in ea] == [e.genome for e in eb] == ["g0", "g1", "g3", "g2"]
+    assert [e.quality for e in ea] == [e.quality for e in eb] == [0.0, 1.0, 4.0, 2.0]
 
 
 def test_elites_iterate_in_cell_order_with_metrics():

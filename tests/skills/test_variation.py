@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import numpy as np
 import pytest
@@ -334,6 +335,90 @@ def test_reproduce_parent_selection_and_crossover():
         w = kid.conns["weight"]
         assert np.all((w == parents[0].conns["weight"]) | (w == parents[1].conns["weight"]))
         assert np.any(w == parents[0].conns["weight"]) and np.any(w == parents[1].conns["weight"])
+
+
+def _marked_parents(n: int) -> tuple[list[Genome], InnovationTracker]:
+    """n minimal genomes whose first weight is the parent's number, so a copy names it."""
+    rng = np.random.default_rng(20)
+    tracker = InnovationTracker(4, 2)
+    parents = [minimal_genome(4, 2, tracker, rng, 0.5) for _ in range(n)]
+    for i, p in enumerate(parents):
+        p.conns["weight"][0] = float(i)
+    return parents, tracker
+
+
+_COPY_ONLY = _cfg(p_weight=0.0, p_add_node=0.0, p_add_conn=0.0, p_del_conn=0.0,
+                  p_crossover=0.0)
+
+
+def _parent_counts(temperature: float | None, quality: list[float], draws: int,
+                   seed: int) -> np.ndarray:
+    parents, tracker = _marked_parents(len(quality))
+    kids = reproduce(parents, quality, draws, _COPY_ONLY, tracker, np.random.default_rng(seed),
+                     temperature=temperature)
+    return np.bincount([int(k.conns["weight"][0]) for k in kids], minlength=len(quality))
+
+
+def test_quality_parent_draw_follows_softmax_q_over_tau():
+    """Sec. 5.3: P(parent i) = exp(Q_i / tau) / sum_j exp(Q_j / tau), tau = 1.5."""
+    from scipy.stats import chisquare
+
+    q, tau, draws = [0.0, 1.0, 2.0, 4.0], 1.5, 20_000
+    weights = [math.exp(x / tau) for x in q]
+    expected = [w / sum(weights) for w in weights]
+    # by hand: exp(0, 2/3, 4/3, 8/3) = 1, 1.9477, 3.7937, 14.392, sum 21.133
+    np.testing.assert_allclose(expected, [0.04732, 0.09216, 0.17951, 0.68101], atol=5e-5)
+    counts = _parent_counts(tau, q, draws, seed=12)
+    assert chisquare(counts, np.array(expected) * draws).pvalue > 1e-3
+    # The test has the power to tell the rule apart from uniform and from softmax(Q).
+    assert chisquare(counts, np.full(4, draws / 4)).pvalue < 1e-12
+    untempered = [math.exp(x) for x in q]
+    untempered = [w / sum(untempered) for w in untempered]
+    assert chisquare(counts, np.array(untempered) * draws).pvalue < 1e-12
+
+
+def test_uniform_parent_draw_ignores_quality():
+    """Alg. 1 line 7: every filled cell is equally likely, whatever its Q."""
+    from scipy.stats import chisquare
+
+    counts = _parent_counts(None, [0.0, 1.0, 2.0, 40.0], 20_000, seed=11)
+    assert chisquare(counts, np.full(4, 5_000.0)).pvalue > 1e-3
+
+
+def test_loop_draws_parents_through_reproduce(monkeypatch):
+    """The MAP-Elites loop passes the filled cells, their Q and tau to ``reproduce``."""
+    import ucmesl_cli.qd.map_elites as me
+    from ucmesl_cli.config import load_config
+    from ucmesl_cli.qd.map_elites import METRIC_NAMES, Evaluation, MapElites
+
+    def evaluate(genomes, iteration):
+        n = len(genomes)
+        rng = np.random.default_rng(iteration)
+        return Evaluation(rng.uniform(0, 1, (n, 3)), rng.normal(size=n),
+                          {m: np.zeros(n) for m in METRIC_NAMES}, n)
+
+    seen = []
+    real = me.reproduce
+
+    def spy(parents, quality, n, cfg, tracker, rng, *, temperature=None):
+        seen.append((len(parents), np.asarray(quality, dtype=float).copy(), temperature))
+        return real(parents, quality, n, cfg, tracker, rng, temperature=temperature)
+
+    monkeypatch.setattr(me, "reproduce", spy)
+    base = load_config("smoke")
+    for selection, tau in (("quality", 1.5), ("uniform", None)):
+        seen.clear()
+        cfg = dataclasses.replace(base, map_elites=dataclasses.replace(
+            base.map_elites, parent_selection=selection, temperature=1.5))
+        loop = MapElites(cfg, evaluate, n_in=8, seed=0)
+        loop.step()
+        before = list(loop.archive.elites())
+        loop.step()
+        assert seen[0][2] is None  # the first iteration seeds from the initial population
+        n_parents, quality, temperature = seen[1]
+        assert temperature == tau
+        assert n_parents == len(before) > 1
+        np.testing.assert_array_equal(quality, [e.quality for e in before])
 
 
 def test_reproduce_rejects_bad_arguments():

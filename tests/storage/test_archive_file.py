@@ -23,6 +23,8 @@ from ucmesl_cli.skills.genome import (
     NODE_OUTPUT,
     Genome,
 )
+from ucmesl_cli.skills.innovation import InnovationTracker
+from ucmesl_cli.skills.variation import reproduce
 from ucmesl_cli.storage.archive_file import (
     ARCHIVE_VERSION,
     HISTORY_COLUMNS,
@@ -144,11 +146,14 @@ def test_round_trip_every_field(saved):
                                   state["innovation"]["conn_keys"])
     assert all(_genomes_equal(x, y)
                for x, y in zip(ls["population"], state["population"], strict=True))
-    # the reloaded archive samples exactly like the original
-    r1, r2 = np.random.default_rng(9), np.random.default_rng(9)
-    p1 = archive.sample_parents(20, r1, mode="quality", temperature=1.5)
-    p2 = data.archive.sample_parents(20, r2, mode="quality", temperature=1.5)
-    assert all(_genomes_equal(x, y) for x, y in zip(p1, p2, strict=True))
+    # the reloaded archive gives the loop's parent draws exactly like the original
+    kids = []
+    for arch in (archive, data.archive):
+        elites = list(arch.elites())
+        tracker = InnovationTracker.from_state(state["innovation"])
+        kids.append(reproduce([e.genome for e in elites], [e.quality for e in elites], 20,
+                              CFG.neat, tracker, np.random.default_rng(9), temperature=1.5))
+    assert all(_genomes_equal(x, y) for x, y in zip(*kids, strict=True))
 
 
 def test_check_archive_summarises(saved):

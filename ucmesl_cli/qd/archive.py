@@ -14,8 +14,9 @@ per cell wins, the earliest on ties -- the same outcome as inserting the batch o
 
 Two things are done here rather than by pyribs: the QD-score is the plain sum of Q over filled
 cells (Sec. 5.2.3; pyribs' ``stats.qd_score`` subtracts ``qd_score_offset`` per elite), and
-every read is ordered by cell index, so sampling does not depend on insertion history and a
-reloaded archive samples exactly like the original.
+every read is ordered by cell index, so the parent list the loop draws from (Alg. 1 line 7,
+``ucmesl_cli.skills.variation.reproduce``) does not depend on insertion history and a
+reloaded archive gives exactly the same draws as the original.
 """
 
 from __future__ import annotations
@@ -26,8 +27,6 @@ from typing import Any
 
 import numpy as np
 from ribs.archives import GridArchive
-
-from ucmesl_cli.skills.variation import selection_probabilities
 
 _RESERVED = {"solution", "objective", "measures", "threshold", "index"}
 
@@ -177,36 +176,6 @@ class SkillArchive:
             "min_q": float(q.min()) if len(q) else np.nan,
         }
 
-    def sample_parents(self, n: int, rng: np.random.Generator, mode: str = "uniform",
-                       temperature: float | None = None) -> list[Any]:
-        """Draw n parents, with replacement, from the filled cells.
-
-        Args:
-            n: number of parents.
-            rng: the generator every draw comes from.
-            mode: ``"uniform"`` over filled cells (Alg. 1 line 7) or ``"quality"``:
-                P(c) proportional to exp(Q(c) / temperature) (Sec. 5.3, PAPER-NOTES 3).
-            temperature: tau for ``"quality"`` (``cfg.map_elites.temperature``).
-
-        Returns:
-            n stored solutions.
-        """
-        if self.empty:
-            raise ValueError("cannot sample parents from an empty archive")
-        data = self._sorted()
-        k = len(data["index"])
-        if mode == "uniform":
-            rows = rng.integers(0, k, size=n)
-        elif mode == "quality":
-            if temperature is None or not temperature > 0:
-                raise ValueError(f"quality-proportional sampling needs temperature > 0, "
-                                 f"got {temperature}")
-            rows = rng.choice(k, size=n, p=softmax_weights(data["objective"], temperature))
-        else:
-            raise ValueError(f"unknown parent selection mode {mode!r}; use 'uniform' or "
-                             "'quality'")
-        return [data["solution"][r] for r in rows]
-
     def elite_at(self, cell: Sequence[int]) -> Elite | None:
         """The elite of grid cell ``cell``, or None if it is empty."""
         cell = np.asarray([cell], dtype=np.int64)
@@ -249,7 +218,3 @@ class SkillArchive:
             "genomes": list(data["solution"]),
         }
 
-
-def softmax_weights(q: np.ndarray, temperature: float) -> np.ndarray:
-    """softmax(Q / tau): the quality-proportional selection probabilities (Sec. 5.3)."""
-    return selection_probabilities(q, temperature)
