@@ -41,10 +41,17 @@ def test_presets_resolve_and_roundtrip(preset):
     assert config_from_json(cfg.to_json()) == cfg
 
 
-def test_paper_preset_keeps_paper_values():
-    cfg = load_config("paper")
-    assert cfg.map_elites.iterations == Config().map_elites.iterations
-    assert cfg.steps_per_episode == round(cfg.episode.t_max / cfg.episode.dt)
+def test_presets_change_only_their_budget():
+    """quick and smoke shrink the budget; the method's numbers stay the paper's (literals)."""
+    for preset in ("quick", "smoke"):
+        cfg = load_config(preset)
+        assert cfg.neat.p_weight == 0.8 and cfg.neat.sigma_weight == 0.02
+        assert cfg.map_elites.temperature == 1.5 and tuple(cfg.descriptor.grid) == (10, 10, 8)
+        assert tuple(cfg.quality.weights) == (5.0, 1.0, 2.0, 0.5, 3.0)
+        assert cfg.episode.dt == 0.1
+    smoke = load_config("smoke")
+    assert smoke.episode.t_max == 5.0 and smoke.steps_per_episode == 50
+    assert smoke.neat.population == 4 and smoke.map_elites.episodes_per_eval == 2
 
 
 def test_smoke_is_smaller_than_quick_is_smaller_than_paper():
