@@ -1,7 +1,8 @@
-"""The skill-type distribution of Sec. 7.5, by a documented rule on the descriptor.
+"""The skill-type distribution of Sec. 7.5, by a fixed rule on the descriptor.
 
 The paper labels archive cells qualitatively. ucmesl labels each elite from its normalised
-descriptor b = (rho, eta, kappa) and its mean speed, first match wins:
+descriptor b = (rho, eta, kappa) and its mean speed as a fraction of v_max, first match wins;
+the rule and its reasons are in ``docs/deviations.md`` ("Skill types (Sec. 7.5)"):
 
 1. ``risk_tolerant_transit``: rho >= 0.6 and mean speed >= 0.5 v_max (fast through hazard);
 2. ``frontier_seeking``: eta >= 0.6 (spends its time where the map is uncertain);
