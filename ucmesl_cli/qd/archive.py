@@ -23,10 +23,12 @@ from __future__ import annotations
 
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
-from ribs.archives import GridArchive
+
+if TYPE_CHECKING:
+    from ribs.archives import GridArchive
 
 _RESERVED = {"solution", "objective", "measures", "threshold", "index"}
 
@@ -69,6 +71,10 @@ class SkillArchive:
                                  f"other than {', '.join(sorted(_RESERVED))}")
         if len(set(self.metric_names)) != len(self.metric_names):
             raise ValueError(f"metric names must be unique, got {list(self.metric_names)}")
+        # Imported here: pyribs takes seconds to import (it loads scikit-learn), which every
+        # command that merely names this module, e.g. ``ucmesl --version``, would pay.
+        from ribs.archives import GridArchive
+
         self._archive = GridArchive(
             solution_dim=(), dims=list(self.grid), ranges=[(0.0, 1.0)] * 3, epsilon=0.0,
             solution_dtype=object, extra_fields={m: ((), np.float64) for m in self.metric_names})
