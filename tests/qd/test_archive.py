@@ -124,3 +124,15 @@ def test_elites_iterate_in_cell_order_with_metrics():
     assert set(elites[0].metrics) == set(METRICS)
     arr = a.as_arrays()
     assert arr["index"].shape == (4, 3) and arr["genomes"] == [e.genome for e in elites]
+
+
+def test_importing_the_module_does_not_load_pyribs():
+    """pyribs is imported when an archive is built, not by ``import`` (``ucmesl --version``)."""
+    import subprocess
+    import sys
+
+    code = "import sys, ucmesl_cli.qd.archive; print('ribs' in sys.modules)"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         check=True).stdout
+    assert out.strip() == "False"
+    assert _archive().ribs_archive is not None
