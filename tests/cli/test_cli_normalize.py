@@ -16,7 +16,7 @@ import h5py
 import numpy as np
 import pytest
 
-import ucmesl_cli.qd.evaluation as evaluation
+import ucmesl_cli.runtime.evaluation as runner
 from ucmesl_cli.cli.main import main
 from ucmesl_cli.storage.archive_file import load_archive
 
@@ -56,7 +56,7 @@ def test_percentiles_are_numpy_percentiles_of_the_stored_samples(norm_file):
 def test_evolve_with_norm_uses_exactly_those_ranges(norm_file, tmp_path, capsys, monkeypatch):
     with h5py.File(norm_file, "r") as f:
         pct = f["percentiles"][()]
-    real = evaluation.evaluate_chunk
+    real = runner.run_chunk
     ranges_seen = []
     episodes = defaultdict(list)  # genome bytes -> per evaluation, (E, 3) raw descriptors
 
@@ -64,12 +64,12 @@ def test_evolve_with_norm_uses_exactly_those_ranges(norm_file, tmp_path, capsys,
         out = real(chunk)
         ranges_seen.append(np.array(chunk.ranges))
         raw = np.column_stack([out["rho"], out["eta"], out["kappa"]])
-        rows = np.asarray(chunk.genome_index)
-        for local, g in enumerate(chunk.genomes):
+        rows = np.asarray(chunk.controller.rows)
+        for local, g in enumerate(chunk.controller.genomes):
             episodes[g.nodes.tobytes() + g.conns.tobytes()].append(raw[rows == local])
         return out
 
-    monkeypatch.setattr(evaluation, "evaluate_chunk", recording)
+    monkeypatch.setattr(runner, "run_chunk", recording)
     path = tmp_path / "s.h5"
     code, _, err = run(["evolve", "--preset", "smoke", "--backend", "serial", "--iters", "2",
                         "--norm", str(norm_file), "-o", str(path)], capsys)

@@ -12,7 +12,7 @@ import dataclasses
 import numpy as np
 import pytest
 
-import ucmesl_cli.qd.evaluation as evaluation
+import ucmesl_cli.runtime.evaluation as runner
 from ucmesl_cli.config import load_config
 from ucmesl_cli.qd.evaluation import GenomeEvaluator, scenario_seeds
 from ucmesl_cli.skills.innovation import InnovationTracker
@@ -45,10 +45,10 @@ def _setup(monkeypatch):
 
     def fake_chunk(chunk):
         """Episode e of genome k: Q = 100 k + e, and other keys built from (k, e)."""
-        k = np.array([number[id(chunk.genomes[i])] for i in chunk.genome_index], dtype=float)
-        e = np.array([seeds.index(s) for s in chunk.scenario_seeds], dtype=float)
+        k = np.array([number[id(chunk.controller.genomes[i])] for i in chunk.controller.rows], dtype=float)
+        e = np.array([seeds.index(s) for s in chunk.scenarios.seeds], dtype=float)
         rows_seen.extend(zip(k.astype(int).tolist(), e.astype(int).tolist(), strict=True))
-        out = {key: np.zeros(len(k)) for key in evaluation._EPISODE_KEYS}
+        out = {key: np.zeros(len(k)) for key in runner.EPISODE_KEYS}
         out["Q"] = 100.0 * k + e
         out["rho"] = k + 0.1 * e
         out["eta"] = 2.0 * k - e
@@ -63,7 +63,7 @@ def _setup(monkeypatch):
         out["robot_steps"] = 10 * len(k)
         return out
 
-    monkeypatch.setattr(evaluation, "evaluate_chunk", fake_chunk)
+    monkeypatch.setattr(runner, "run_chunk", fake_chunk)
     ev = GenomeEvaluator(cfg, seed=SEED, ranges=np.array([[0.0, 1.0]] * 3), executor=_InOrder())
     return ev, genomes, rows_seen
 
@@ -93,7 +93,7 @@ def test_each_genome_gets_the_mean_of_its_own_episodes(monkeypatch):
 def test_episode_major_order_would_be_caught(monkeypatch):
     """The crafted values separate the two orders: an episode-major reading differs."""
     ev, genomes, _ = _setup(monkeypatch)
-    per_row = np.concatenate([evaluation.evaluate_chunk(c)["Q"]
+    per_row = np.concatenate([runner.run_chunk(c)["Q"]
                               for c in ev.chunks(genomes, ITERATION)])
     right = per_row.reshape(N_GENOMES, E).mean(axis=1)
     wrong = per_row.reshape(E, N_GENOMES).mean(axis=0)
