@@ -27,18 +27,42 @@ __all__ = [
     "Archive",
     "ArchiveInfo",
     "Config",
+    "Controller",
+    "ControllerSpec",
     "Elite",
+    "EpisodeResults",
+    "FunctionController",
+    "Mission",
+    "SafetyLayer",
+    "ScenarioSet",
     "Skill",
     "SkillSet",
     "UcmeslError",
     "__version__",
     "check_archive",
+    "generate_world",
     "load_archive",
     "load_config",
+    "run_controller",
+    "run_mission",
 ]
 
+_MISSION_EXPORTS: dict[str, str] = {
+    "Controller": "ucmesl_cli.runtime.controllers",
+    "ControllerSpec": "ucmesl_cli.runtime.controllers",
+    "FunctionController": "ucmesl_cli.runtime.controllers",
+    "EpisodeResults": "ucmesl_cli.runtime.mission",
+    "Mission": "ucmesl_cli.runtime.mission",
+    "run_mission": "ucmesl_cli.runtime.mission",
+    "SafetyLayer": "ucmesl_cli.runtime.safety",
+    "ScenarioSet": "ucmesl_cli.runtime.evaluation",
+    "run_controller": "ucmesl_cli.runtime.evaluation",
+    "generate_world": "ucmesl_cli.sim.generate",
+}
+
 # Public name -> module that defines it (every name of ``__all__`` but ``__version__``).
-_EXPORTS: dict[str, str] = {name: "ucmesl_cli.api" for name in __all__ if name != "__version__"}
+_EXPORTS: dict[str, str] = {name: _MISSION_EXPORTS.get(name, "ucmesl_cli.api")
+                            for name in __all__ if name != "__version__"}
 
 if TYPE_CHECKING:
     from ucmesl_cli.api import (
@@ -55,6 +79,11 @@ if TYPE_CHECKING:
         load_archive,
         load_config,
     )
+    from ucmesl_cli.runtime.controllers import Controller, ControllerSpec, FunctionController
+    from ucmesl_cli.runtime.evaluation import ScenarioSet, run_controller
+    from ucmesl_cli.runtime.mission import EpisodeResults, Mission, run_mission
+    from ucmesl_cli.runtime.safety import SafetyLayer
+    from ucmesl_cli.sim.generate import generate_world
 
 
 def __getattr__(name: str) -> Any:
