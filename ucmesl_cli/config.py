@@ -536,6 +536,14 @@ class SelectorConfig:
     """Rule 5 hazard ceiling (Sec. 5.4.2)."""
     eta_search: float = 0.65
     """Rule 5 minimum eta (Sec. 5.4.2)."""
+    approach_rho: float = 0.25
+    """Rule 3 region: normalised rho below this (Sec. 5.4.2)."""
+    approach_eta: float = 0.35
+    """Rule 3 region: normalised eta below this (Sec. 5.4.2)."""
+    confirm_rho: float = 0.30
+    """Rule 4 region: normalised rho below this (Sec. 5.4.2)."""
+    confirm_eta: float = 0.50
+    """Rule 4 region: normalised eta below this (Sec. 5.4.2)."""
     default_descriptor: tuple[float, float, float] = (0.3, 0.5, 0.5)
     """Rule 6 b* (Sec. 5.4.2)."""
     dwell_time: float = 15.0
@@ -763,6 +771,10 @@ def validate(cfg: Config) -> Config:
          "degradation.reference_level must be a level name"),
         (cfg.maps.resolution > 0, "maps.resolution must be > 0"),
         (cfg.quality.confirm_modalities >= 1, "quality.confirm_modalities must be >= 1"),
+        (cfg.selector.dwell_time >= 0, "selector.dwell_time must be >= 0"),
+        (len(cfg.selector.default_descriptor) == 3
+         and all(0.0 <= x <= 1.0 for x in cfg.selector.default_descriptor),
+         "selector.default_descriptor must be three values in [0, 1]"),
     ]
     n, me, d = cfg.neat, cfg.map_elites, cfg.descriptor
     for name in ("p_weight", "p_add_node", "p_add_conn", "p_del_conn", "p_crossover"):

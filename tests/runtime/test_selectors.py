@@ -1,0 +1,168 @@
+"""The rule selector of Sec. 5.4.2 on crafted archives with known descriptors."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from ucmesl_cli.config import SelectorConfig
+from ucmesl_cli.errors import UcmeslError
+from ucmesl_cli.qd.archive import Elite, SkillArchive
+from ucmesl_cli.runtime.selectors import (
+    RuleSelector,
+    Selector,
+    SkillLibrary,
+    box_distance,
+    fired_rule,
+)
+
+GRID = (10, 10, 8)
+SEL = SelectorConfig()
+
+
+def elite(i, rho, eta, kappa, q, s_energy=0.3, genome=None):
+    d = np.array([rho, eta, kappa])
+    cell = tuple(int(c) for c in np.minimum(np.floor(d * GRID), np.array(GRID) - 1))
+    return Elite(cell=cell, index=i, descriptor=d, quality=q,
+                 metrics={"S_energy": s_energy, "mean_speed": 0.2}, genome=genome)
+
+
+# Seven elites; the comment says which rule each is built for.
+ELITES = [
+    elite(0, 0.05, 0.80, 0.30, q=1.0, s_energy=0.30),  # min rho (Rule 1); eta >= 0.65
+    elite(1, 0.20, 0.30, 0.20, q=2.0, s_energy=0.25),  # Rule 3 region (and Rule 4's)
+    elite(2, 0.10, 0.20, 0.75, q=0.5, s_energy=0.40),  # Rule 3 region (and Rule 4's)
+    elite(3, 0.28, 0.45, 0.50, q=3.0, s_energy=0.20),  # Rule 4 region only, best Q there
+    elite(4, 0.35, 0.55, 0.55, q=4.0, s_energy=0.10),  # in b*'s cell (3, 5, 4): Rule 6
+    elite(5, 0.60, 0.90, 0.90, q=5.0, s_energy=0.50),  # eta >= 0.65, best Q there: Rule 5
+    elite(6, 0.90, 0.10, 0.10, q=0.0, s_energy=0.05),  # min S_energy: Rule 2
+]
+
+
+def g_state(*, hazard=0.1, victim=0.1, battery=0.9, h_global=0.3):
+    g = np.zeros(8)
+    g[4], g[5], g[6], g[1] = hazard, victim, battery, h_global
+    return g
+
+
+def selector(elites=ELITES):
+    return RuleSelector(SEL, SkillLibrary.from_elites(elites, GRID))
+
+
+def test_rule_selector_satisfies_the_protocol():
+    assert isinstance(selector(), Selector)
+
+
+@pytest.mark.parametrize(("g", "rule"), [
+    (g_state(hazard=0.75), 1),
+    (g_state(battery=0.15), 2),
+    (g_state(victim=0.70), 3),
+    (g_state(victim=0.40), 4),
+    (g_state(victim=0.69), 4),
+    (g_state(h_global=0.55, hazard=0.39), 5),
+    (g_state(h_global=0.55, hazard=0.40), 6),
+    (g_state(h_global=0.54), 6),
+    (g_state(victim=0.39), 6),
+])
+def test_each_rule_fires_on_its_condition(g, rule):
+    assert fired_rule(g[None], SEL).tolist() == [rule]
+
+
+def test_rules_are_taken_in_priority_order():
+    g = np.stack([
+        g_state(hazard=0.8, battery=0.1, victim=0.9, h_global=0.9),  # 1 over 2, 3
+        g_state(hazard=0.3, battery=0.1, victim=0.9, h_global=0.9),  # 2 over 3, 5
+        g_state(hazard=0.3, victim=0.9, h_global=0.9),               # 3 over 5
+        g_state(hazard=0.3, victim=0.5, h_global=0.9),               # 4 over 5
+        g_state(hazard=0.8, victim=0.5),                             # 1 over 4
+    ])
+    assert fired_rule(g, SEL).tolist() == [1, 2, 3, 4, 1]
+
+
+def test_each_rule_picks_its_elite():
+    sel = selector()
+    assert sel.choice == {1: 0, 2: 6, 4: 3, 5: 5, 6: 4}
+    g = np.stack([g_state(hazard=0.9), g_state(battery=0.1), g_state(victim=0.5),
+                  g_state(h_global=0.9), g_state(), g_state(victim=0.8, hazard=0.9)])
+    chosen, rule = sel.select_with_rule(g, np.full(6, 4))
+    assert rule.tolist() == [1, 2, 4, 5, 6, 1]
+    assert chosen.tolist() == [0, 6, 3, 5, 4, 0]
+    np.testing.assert_array_equal(sel.select(g, np.full(6, 4)), chosen)
+
+
+def test_rule_3_takes_the_region_elite_nearest_the_running_skill():
+    sel = selector()
+    g = np.stack([g_state(victim=0.9)] * 4)
+    # From elite 4 (0.35, 0.55, 0.55): elite 1 at distance sqrt(0.2075) beats elite 2 at
+    # sqrt(0.225); from elite 5 (0.6, 0.9, 0.9): elite 2 (sqrt(0.7625)) beats 1 (sqrt(1.01));
+    # a running skill inside the region is kept.
+    assert sel.select(g, np.array([4, 5, 2, 1])).tolist() == [1, 2, 2, 1]
+    assert sel.approach.tolist() == [1, 1, 2, 1, 1, 2, 1]
+
+
+def test_rule_6_prefers_the_cell_of_b_star_over_a_nearer_descriptor():
+    """b* = (0.3, 0.5, 0.5) lies in cell (3, 5, 4); its elite wins even if a neighbour's
+    descriptor is nearer b*."""
+    elites = [elite(0, 0.29, 0.50, 0.50, q=1.0), elite(1, 0.39, 0.59, 0.61, q=0.0)]
+    assert elites[1].cell == (3, 5, 4)
+    assert selector(elites).choice[6] == 1
+
+
+def test_rule_6_falls_back_to_the_nearest_descriptor():
+    elites = [e for e in ELITES if e.index != 4]
+    # Nearest to b*: elite 3 (0.28, 0.45, 0.50) at distance sqrt(0.0029), now row 3.
+    assert selector(elites).choice[6] == 3
+
+
+def test_empty_regions_fall_back_to_the_filled_cells_nearest_the_region():
+    elites = [
+        elite(0, 0.30, 0.30, 0.5, q=1.0),  # 0.05 from Rule 3's box; on Rule 4's border
+        elite(1, 0.20, 0.50, 0.5, q=2.0),  # 0.15 from Rule 3's box; on Rule 4's border
+        elite(2, 0.80, 0.60, 0.5, q=0.0),  # 0.05 below Rule 5's eta >= 0.65
+        elite(3, 0.50, 0.60, 0.2, q=3.0),  # 0.05 below Rule 5's eta >= 0.65, better Q
+    ]
+    sel = selector(elites)
+    assert sel.approach.tolist() == [0, 0, 0, 0]
+    # Rule 4's strict region is empty; elites 0 and 1 lie on its border (distance 0): the
+    # better Q wins.
+    assert sel.choice[4] == 1
+    assert sel.choice[5] == 3
+
+
+def test_ties_go_to_the_higher_quality():
+    elites = [elite(0, 0.1, 0.5, 0.5, q=1.0, s_energy=0.2),
+              elite(1, 0.1, 0.6, 0.5, q=2.0, s_energy=0.2)]
+    sel = selector(elites)
+    assert sel.choice[1] == 1 and sel.choice[2] == 1
+
+
+def test_box_distance():
+    d = np.array([[0.1, 0.1, 0.5], [0.5, 0.1, 0.5], [0.5, 0.5, 0.5]])
+    np.testing.assert_allclose(box_distance(d, (0, 0, 0), (0.25, 0.35, 1)),
+                               [0.0, 0.25, np.hypot(0.25, 0.15)])
+
+
+def test_library_from_a_real_archive_and_through_plain_params():
+    archive = SkillArchive(grid=GRID, metric_names=("S_energy", "mean_speed"))
+    d = np.array([e.descriptor for e in ELITES])
+    archive.add([f"g{i}" for i in range(len(ELITES))], d, np.array([e.quality for e in ELITES]),
+                {"S_energy": np.array([e.metrics["S_energy"] for e in ELITES]),
+                 "mean_speed": np.full(len(ELITES), 0.2)})
+    lib = SkillLibrary.from_elites(archive.elites(), archive.grid)
+    again = SkillLibrary.from_params(lib.to_params())
+    np.testing.assert_array_equal(again.descriptors, lib.descriptors)
+    np.testing.assert_array_equal(again.metrics["S_energy"], lib.metrics["S_energy"])
+    assert RuleSelector(SEL, again).choice == RuleSelector(SEL, lib).choice
+    # archive rows are in cell order: the Rule 1 elite (min rho) is the same genome
+    assert lib.genomes[RuleSelector(SEL, lib).choice[1]] == "g0"
+
+
+def test_bad_libraries_are_refused():
+    with pytest.raises(UcmeslError, match="empty"):
+        SkillLibrary.from_elites([], GRID)
+    no_energy = [Elite(cell=(0, 0, 0), index=0, descriptor=np.zeros(3), quality=0.0,
+                       metrics={}, genome=None)]
+    with pytest.raises(UcmeslError, match="S_energy"):
+        selector(no_energy)
+    with pytest.raises(UcmeslError, match="grid"):
+        SkillLibrary.from_elites(ELITES, (2, 2, 2))
