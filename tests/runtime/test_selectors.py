@@ -5,9 +5,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from tests.runtime.skill_helpers import GRID, crafted_archive, crafted_elites, elite
 from ucmesl_cli.config import SelectorConfig
 from ucmesl_cli.errors import UcmeslError
-from ucmesl_cli.qd.archive import Elite, SkillArchive
+from ucmesl_cli.qd.archive import Elite
 from ucmesl_cli.runtime.selectors import (
     RuleSelector,
     Selector,
@@ -16,27 +17,8 @@ from ucmesl_cli.runtime.selectors import (
     fired_rule,
 )
 
-GRID = (10, 10, 8)
 SEL = SelectorConfig()
-
-
-def elite(i, rho, eta, kappa, q, s_energy=0.3, genome=None):
-    d = np.array([rho, eta, kappa])
-    cell = tuple(int(c) for c in np.minimum(np.floor(d * GRID), np.array(GRID) - 1))
-    return Elite(cell=cell, index=i, descriptor=d, quality=q,
-                 metrics={"S_energy": s_energy, "mean_speed": 0.2}, genome=genome)
-
-
-# Seven elites; the comment says which rule each is built for.
-ELITES = [
-    elite(0, 0.05, 0.80, 0.30, q=1.0, s_energy=0.30),  # min rho (Rule 1); eta >= 0.65
-    elite(1, 0.20, 0.30, 0.20, q=2.0, s_energy=0.25),  # Rule 3 region (and Rule 4's)
-    elite(2, 0.10, 0.20, 0.75, q=0.5, s_energy=0.40),  # Rule 3 region (and Rule 4's)
-    elite(3, 0.28, 0.45, 0.50, q=3.0, s_energy=0.20),  # Rule 4 region only, best Q there
-    elite(4, 0.35, 0.55, 0.55, q=4.0, s_energy=0.10),  # in b*'s cell (3, 5, 4): Rule 6
-    elite(5, 0.60, 0.90, 0.90, q=5.0, s_energy=0.50),  # eta >= 0.65, best Q there: Rule 5
-    elite(6, 0.90, 0.10, 0.10, q=0.0, s_energy=0.05),  # min S_energy: Rule 2
-]
+ELITES = crafted_elites()
 
 
 def g_state(*, hazard=0.1, victim=0.1, battery=0.9, h_global=0.3):
@@ -143,17 +125,13 @@ def test_box_distance():
 
 
 def test_library_from_a_real_archive_and_through_plain_params():
-    archive = SkillArchive(grid=GRID, metric_names=("S_energy", "mean_speed"))
-    d = np.array([e.descriptor for e in ELITES])
-    archive.add([f"g{i}" for i in range(len(ELITES))], d, np.array([e.quality for e in ELITES]),
-                {"S_energy": np.array([e.metrics["S_energy"] for e in ELITES]),
-                 "mean_speed": np.full(len(ELITES), 0.2)})
+    archive = crafted_archive([f"g{i}" for i in range(len(ELITES))])
     lib = SkillLibrary.from_elites(archive.elites(), archive.grid)
     again = SkillLibrary.from_params(lib.to_params())
     np.testing.assert_array_equal(again.descriptors, lib.descriptors)
     np.testing.assert_array_equal(again.metrics["S_energy"], lib.metrics["S_energy"])
     assert RuleSelector(SEL, again).choice == RuleSelector(SEL, lib).choice
-    # archive rows are in cell order: the Rule 1 elite (min rho) is the same genome
+    # archive rows are in cell order: the Rule 1 elite (min rho) is still genome g0
     assert lib.genomes[RuleSelector(SEL, lib).choice[1]] == "g0"
 
 
