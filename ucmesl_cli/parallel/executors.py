@@ -8,10 +8,14 @@ count, and every chunk seeds its own random draws, so all backends give the same
 from __future__ import annotations
 
 import multiprocessing as mp
+import multiprocessing.context
 import os
 import signal
-from collections.abc import Callable, Sequence
+import threading
+import time
+from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import ProcessPoolExecutor
+from contextlib import contextmanager
 from typing import Any
 
 from ucmesl_cli.errors import UcmeslError
@@ -45,24 +49,64 @@ class SerialExecutor(Executor):
         return [fn(c) for c in chunks]
 
 
+WORKER_ENV = {"NUMBA_NUM_THREADS": "1"}
+"""Environment every local worker process starts with: one process per core, so numba's own
+threads would only fight over the same cores. It has to be in place when the worker's
+interpreter starts: the worker imports numba (through the parent's main module) before any
+initializer runs, and numba refuses a changed thread count once its threads are running."""
+WATCHDOG_PERIOD = 0.5
+"""Seconds between a worker's checks that its parent is still alive."""
+
+
+@contextmanager
+def _environment(values: dict[str, str]) -> Iterator[None]:
+    previous = {k: os.environ.get(k) for k in values}
+    os.environ.update(values)
+    try:
+        yield
+    finally:
+        for k, v in previous.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+
+
+class _WorkerProcess(mp.context.SpawnProcess):
+    """A spawned process whose interpreter starts with ``WORKER_ENV``."""
+
+    def start(self) -> None:
+        with _environment(WORKER_ENV):
+            super().start()
+
+
+class _WorkerContext(mp.context.SpawnContext):
+    Process = _WorkerProcess
+
+
+def _watch_parent(parent_pid: int, period: float) -> None:
+    while True:
+        if os.getppid() != parent_pid:  # re-parented: the parent is gone (even by kill -9)
+            os._exit(1)
+        time.sleep(period)
+
+
 def _init_worker() -> None:
     # Ctrl-C reaches the whole process group: the parent checkpoints and stops, so the
     # workers must not die mid-chunk.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    # One process per core: numba's own threads would only fight over the same cores.
-    os.environ["NUMBA_NUM_THREADS"] = "1"
-    try:
-        import numba
-
-        numba.set_num_threads(1)
-    except (ImportError, ValueError):
-        pass
+    # A worker whose parent died would otherwise sit idle, holding its memory, for ever.
+    parent = mp.parent_process()
+    if parent is not None and parent.pid is not None:
+        threading.Thread(target=_watch_parent, args=(parent.pid, WATCHDOG_PERIOD),
+                         name="ucmesl-parent-watchdog", daemon=True).start()
 
 
 class ProcessExecutor(Executor):
     """A pool of ``workers`` local processes (every core by default).
 
-    Worker processes are started with ``spawn`` so that no numba thread pool is forked.
+    Worker processes are spawned (no numba thread pool is forked), start with ``WORKER_ENV``
+    and exit by themselves within a second of their parent's death.
     """
 
     def __init__(self, workers: int = 0) -> None:
@@ -71,16 +115,10 @@ class ProcessExecutor(Executor):
 
     def _ensure(self) -> ProcessPoolExecutor:
         if self._pool is None:
-            previous = os.environ.get("NUMBA_NUM_THREADS")
-            os.environ["NUMBA_NUM_THREADS"] = "1"
-            try:
-                self._pool = ProcessPoolExecutor(self.workers, mp_context=mp.get_context("spawn"),
-                                                 initializer=_init_worker)
-            finally:
-                if previous is None:
-                    os.environ.pop("NUMBA_NUM_THREADS", None)
-                else:
-                    os.environ["NUMBA_NUM_THREADS"] = previous
+            # The pool starts its processes lazily, on submit: the context makes each of them
+            # start with WORKER_ENV whenever that happens.
+            self._pool = ProcessPoolExecutor(self.workers, mp_context=_WorkerContext(),
+                                             initializer=_init_worker)
         return self._pool
 
     def map(self, fn: Callable[[Any], Any], chunks: Sequence[Any]) -> list[Any]:
