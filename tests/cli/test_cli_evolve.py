@@ -47,9 +47,6 @@ def test_evolve_refuses_to_overwrite_and_bad_options(tmp_path, capsys):
     target.write_bytes(b"precious")
     code, _, err = run(["evolve", "--preset", "smoke", "-o", str(target)], capsys)
     assert code == 1 and "exists" in err and target.read_bytes() == b"precious"
-    code, _, err = run(["evolve", "--preset", "smoke", "--resume", "-o",
-                        str(tmp_path / "none.h5")], capsys)
-    assert code == 1 and "nothing to resume" in err
     code, _, err = run(["evolve", "--preset", "smoke", "--resume", "-o", str(target)], capsys)
     assert code == 1 and err.startswith("error: ") and len(err.strip().splitlines()) == 1
     code, _, err = run(["evolve", "--mode", "diverse", "-o", str(tmp_path / "x.h5")], capsys)
@@ -148,7 +145,8 @@ def test_resume_refuses_new_settings_and_json_is_strict(tmp_path, capsys):
     assert json.loads(load_archive(path).config_json)["seed"] == 7
     code, _, err = run(["evolve", "--resume", "--seed", "8", "--iters", "2", "-o", str(path)],
                        capsys)
-    assert code == 1 and "--seed cannot change" in err
+    assert code == 1 and "--seed 7" in err and "--seed 8" in err
+    assert check_archive(path).iterations == 1
     code, out, _ = run(["inspect-archive", str(path), "--json"], capsys)
     json.loads(out, parse_constant=lambda c: pytest.fail(f"non-JSON constant {c}"))
 
@@ -157,3 +155,96 @@ def test_image_outputs_need_an_image_suffix(tmp_path, capsys):
     code, _, err = run(["render", "world", "-o", str(tmp_path / "world.xyz")], capsys)
     assert code == 1 and "must end in one of" in err
     assert not (tmp_path / "world.xyz").exists()
+
+
+PAPER_RANGES = {"rho": [0.003, 0.52], "eta": [0.041, 0.89], "kappa": [1.02, 8.74]}
+"""App. A.1's published p1/p99 percentiles."""
+
+
+def _elites(path):
+    d = load_archive(path).archive.as_arrays()
+    order = d["index"].argsort()
+    return d["index"][order], d["quality"][order]
+
+
+def test_resume_on_a_missing_file_starts_and_the_same_command_continues(tmp_path):
+    # One command for a pre-emptible job: it starts the run, and after a SIGTERM the very
+    # same command continues it to the archive an uninterrupted run gives.
+    job = tmp_path / "k.h5"
+    command = _cli("evolve", "--preset", "smoke", "--iters", "6", "--seed", "4", "--backend",
+                   "serial", "--norm", "paper", "--checkpoint-every", "1", "-o", str(job),
+                   "--resume")
+    proc = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True)
+    _wait_for_checkpoint(job, proc)
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=120)
+    assert "does not exist yet" in err and "starting a new run" in err
+    assert proc.returncode in (0, 130)
+    done = check_archive(job).iterations
+    assert 1 <= done <= 6
+    res = subprocess.run(command, capture_output=True, text=True, timeout=300)
+    assert res.returncode == 0, res.stderr
+    assert "cannot change" not in res.stderr and "does not exist" not in res.stderr
+    assert check_archive(job).iterations == 6
+
+    whole = tmp_path / "whole.h5"
+    res = subprocess.run(_cli("evolve", "--preset", "smoke", "--iters", "6", "--seed", "4",
+                              "--backend", "serial", "--norm", "paper", "-o", str(whole)),
+                         capture_output=True, text=True, timeout=300)
+    assert res.returncode == 0, res.stderr
+    (ia, qa), (ib, qb) = _elites(job), _elites(whole)
+    assert len(ia) > 0 and (ia == ib).all() and (qa == qb).all()
+
+
+def test_resume_accepts_the_stored_options_and_names_a_real_difference(tmp_path, capsys):
+    toml = tmp_path / "run.toml"
+    toml.write_text("[episode]\nt_max = 20.0\n")
+    path = tmp_path / "r.h5"
+    base = ["evolve", "--preset", "smoke", "--config", str(toml), "--seed", "3", "--backend",
+            "serial", "--norm", "paper", "-o", str(path)]
+    assert run(base + ["--iters", "1"], capsys)[0] == 0
+    code, _, err = run(base + ["--iters", "2", "--resume"], capsys)
+    assert code == 0, err
+    assert check_archive(path).iterations == 2
+    toml.write_text("[episode]\nt_max = 25.0\n")
+    code, _, err = run(base + ["--iters", "3", "--resume"], capsys)
+    assert code == 1 and "episode.t_max" in err and "20.0" in err and "25.0" in err
+    code, _, err = run(["evolve", "--resume", "--preset", "quick", "--iters", "3", "-o",
+                        str(path)], capsys)
+    assert code == 1 and "smoke" in err and "quick" in err
+    code, _, err = run(["evolve", "--resume", "--iters", "3", "--norm", str(tmp_path / "n.h5"),
+                        "-o", str(path)], capsys)
+    assert code == 1 and err.startswith("error: ")
+    assert check_archive(path).iterations == 2
+
+
+def test_evolve_normalises_with_a_pilot_unless_told_paper(tmp_path, capsys):
+    norm = tmp_path / "norm.h5"
+    code, out, _ = run(["normalize", "--preset", "smoke", "--seed", "5", "--backend", "serial",
+                        "-o", str(norm), "--json"], capsys)
+    assert code == 0
+    measured = json.loads(out)
+    pilot = tmp_path / "pilot.h5"
+    code, _, err = run(["evolve", "--preset", "smoke", "--seed", "5", "--backend", "serial",
+                        "--iters", "1", "-o", str(pilot)], capsys)
+    assert code == 0
+    assert "pilot episodes" in err
+    stored = load_archive(pilot).normalization
+    assert stored["source"].startswith("pilot")
+    for name in ("rho", "eta", "kappa"):
+        assert stored[name] == pytest.approx(measured[name], rel=1e-12, abs=0.0)
+    assert any(stored[k] != pytest.approx(v) for k, v in PAPER_RANGES.items())
+    # Resuming reuses what is stored: no second pilot.
+    code, _, err = run(["evolve", "--resume", "--backend", "serial", "--iters", "2", "-o",
+                        str(pilot)], capsys)
+    assert code == 0 and "pilot episodes" not in err
+    assert load_archive(pilot).normalization == stored
+
+    paper = tmp_path / "paper.h5"
+    code, _, err = run(["evolve", "--preset", "smoke", "--seed", "5", "--backend", "serial",
+                        "--iters", "1", "--norm", "paper", "-o", str(paper)], capsys)
+    assert code == 0 and "pilot episodes" not in err
+    stored = load_archive(paper).normalization
+    for name, value in PAPER_RANGES.items():
+        assert stored[name] == pytest.approx(value)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import json
 import signal
 import time
 from pathlib import Path
@@ -26,7 +27,7 @@ from ucmesl_cli.cli.common import (
 from ucmesl_cli.config import Config, config_from_json
 from ucmesl_cli.errors import UcmeslError
 from ucmesl_cli.layout import OBS_DIM
-from ucmesl_cli.parallel.executors import BACKENDS, make_executor
+from ucmesl_cli.parallel.executors import BACKENDS, Executor, make_executor
 from ucmesl_cli.qd.archive import SkillArchive
 from ucmesl_cli.qd.descriptors import descriptor_ranges, percentile_ranges
 from ucmesl_cli.qd.evaluation import GenomeEvaluator, pilot_descriptors
@@ -42,13 +43,96 @@ from ucmesl_cli.storage.archive_file import (
 MODES = ("map-elites", "single")
 
 
+NORM_PAPER = "paper"
+"""``--norm paper``: the published App. A.1 percentiles instead of a pilot in this simulator."""
+PAPER_SOURCE = "App. A.1 defaults"
+
+
 def _ranges(norm: dict[str, Any]) -> np.ndarray:
     return np.array([norm["rho"], norm["eta"], norm["kappa"]], dtype=np.float64)
 
 
-def _default_norm(cfg: Config) -> dict[str, Any]:
-    return normalization_dict(descriptor_ranges(cfg.descriptor)) | {
-        "source": "App. A.1 defaults"}
+def _paper_norm(cfg: Config) -> dict[str, Any]:
+    return normalization_dict(descriptor_ranges(cfg.descriptor)) | {"source": PAPER_SOURCE}
+
+
+def pilot_percentiles(cfg: Config, executor: Executor, console: Console, episodes: int, *,
+                      show_progress: bool = True) -> tuple[np.ndarray, np.ndarray]:
+    """App. A.1: ``episodes`` uniform-random-policy episodes -> descriptor p1/p99.
+
+    A descriptor that shows no spread over the pilot (e.g. no hazard was ever reached) keeps
+    its App. A.1 range, with a note on ``console``.
+
+    Returns:
+        (3, 2) percentiles of raw rho, eta, kappa, and the (episodes, 3) raw samples.
+    """
+    with Progress(console=console, disable=not show_progress) as progress:
+        task = progress.add_task("pilot episodes", total=episodes)
+        raw = pilot_descriptors(cfg, seed=cfg.seed, episodes=episodes, executor=executor,
+                                progress=lambda done: progress.update(task, completed=done))
+    pct = percentile_ranges(raw)  # (3, 2)
+    degenerate = ~(pct[:, 1] > pct[:, 0])
+    if degenerate.any():
+        names = [n for n, d in zip(("rho", "eta", "kappa"), degenerate, strict=True) if d]
+        _note(console, f"note: no spread in {', '.join(names)} over {episodes} pilot "
+              "episodes; keeping the App. A.1 range for it")
+        pct[degenerate] = descriptor_ranges(cfg.descriptor)[degenerate]
+    return pct, raw
+
+
+def _note(console: Console, text: str) -> None:
+    """One unwrapped line on stderr, for logs and scripts."""
+    console.print(text, soft_wrap=True, markup=False, highlight=False)
+
+
+def _norm_from_option(norm: str, cfg: Config) -> dict[str, Any]:
+    if norm == NORM_PAPER:
+        return _paper_norm(cfg)
+    return load_normalization(Path(norm)).as_dict() | {"source": norm}
+
+
+def _flat(obj: Any, prefix: str = "") -> dict[str, Any]:
+    if isinstance(obj, dict):
+        out: dict[str, Any] = {}
+        for k, v in obj.items():
+            out |= _flat(v, f"{prefix}{k}.")
+        return out
+    return {prefix[:-1]: obj}
+
+
+def _check_resume_options(output: Path, stored: Config, preset: str | None,
+                          config: Path | None, seed: int | None) -> None:
+    """Refuse a resume whose options really differ from the ones ``output`` was started with.
+
+    An option left out is not compared; one given must resolve to the stored value.
+    """
+    if seed is not None and seed != stored.seed:
+        raise UcmeslError(f"{output} was started with --seed {stored.seed}; --seed {seed} "
+                          "cannot change a run being resumed")
+    if preset is not None and preset != stored.preset:
+        raise UcmeslError(f"{output} was started with --preset {stored.preset}; --preset "
+                          f"{preset} cannot change a run being resumed")
+    if config is None:
+        return
+    given = dataclasses.replace(resolve_config(preset or stored.preset, config),
+                                seed=stored.seed)
+    a, b = _flat(json.loads(stored.to_json())), _flat(json.loads(given.to_json()))
+    diff = sorted(k for k in a.keys() | b.keys() if a.get(k) != b.get(k))
+    if diff:
+        shown = "; ".join(f"{k}: stored {a.get(k)!r}, given {b.get(k)!r}" for k in diff[:3])
+        more = f" (and {len(diff) - 3} more)" if len(diff) > 3 else ""
+        raise UcmeslError(f"--config {config} differs from the configuration {output} was "
+                          f"started with: {shown}{more}")
+
+
+def _check_resume_norm(output: Path, stored: dict[str, Any], given: dict[str, Any],
+                       option: str) -> None:
+    for name in ("rho", "eta", "kappa"):
+        if not np.allclose(stored[name], given[name], rtol=1e-12, atol=0.0):
+            raise UcmeslError(
+                f"{output} was started with the normalisation from "
+                f"{stored.get('source', 'unknown')!r} ({name} {stored[name]}); --norm {option} "
+                f"gives {name} {given[name]} and cannot change a run being resumed")
 
 
 class _Stop:
@@ -94,9 +178,10 @@ def evolve(
     mode: Annotated[str, typer.Option(
         "--mode", help="map-elites, or single (the single-policy NEAT baseline).")
                     ] = "map-elites",
-    norm: Annotated[Path | None, typer.Option(
-        "--norm", help="Normalisation file from `ucmesl normalize` (default: App. A.1).")
-                    ] = None,
+    norm: Annotated[str | None, typer.Option(
+        "--norm", help="Descriptor normalisation: a file from `ucmesl normalize`, or `paper` "
+        "for the published App. A.1 percentiles (default: pilot episodes of random policies "
+        "in this simulator first, stored in the archive).")] = None,
     json_out: JsonOpt = False,
 ) -> None:
     """MAP-Elites + NEAT skill discovery (Alg. 1) into a versioned HDF5 archive."""
@@ -113,21 +198,21 @@ def evolve(
     if ray_address and (backend or "") != "ray":
         raise UcmeslError("--ray-address needs --backend ray")
 
+    console = Console(stderr=True)
+    if resume and not output.exists():
+        _note(console, f"note: {output} does not exist yet; starting a new run in it")
+        resume = False
+    normalization: dict[str, Any] | None
     if resume:
-        if not output.exists():
-            raise UcmeslError(f"nothing to resume: {output} does not exist")
-        for flag, value in (("--config", config), ("--seed", seed), ("--norm", norm)):
-            if value is not None:
-                raise UcmeslError(f"{flag} cannot change a run being resumed: {output} keeps "
-                                  "the settings it was started with")
         data = load_archive(output)
         cfg = config_from_json(data.config_json)
-        if preset is not None and preset != cfg.preset:
-            raise UcmeslError(f"{output} was made with preset {cfg.preset!r}, not {preset!r}")
+        _check_resume_options(output, cfg, preset, config, seed)
         if data.loop_state.get("mode", "map-elites") != mode:
             raise UcmeslError(f"{output} holds a {data.loop_state.get('mode')!r} run, "
                               f"not {mode!r}")
         normalization = data.normalization
+        if norm is not None:
+            _check_resume_norm(output, normalization, _norm_from_option(norm, cfg), norm)
         seed = cfg.seed
         state = MapElites.state_from(data.loop_state, data.history)
         archive: SkillArchive | None = data.archive
@@ -137,8 +222,7 @@ def evolve(
         if seed is not None:
             cfg = dataclasses.replace(cfg, seed=seed)
         seed = cfg.seed
-        normalization = (load_normalization(norm).as_dict() | {"source": str(norm)}
-                         if norm is not None else _default_norm(cfg))
+        normalization = None if norm is None else _norm_from_option(norm, cfg)
         state, archive = None, None
     total = cfg.map_elites.iterations if iters is None else iters
     if resume and total < state.iteration:
@@ -148,14 +232,27 @@ def evolve(
     be = backend or cfg.compute.backend
     nw = cfg.compute.workers if workers is None else workers
 
-    console = Console(stderr=True)
     cfg_json = cfg.to_json()
 
-    def checkpoint(loop: MapElites) -> None:
-        ls = loop.loop_state() | {"target_iterations": total}
-        save_archive(output, loop.archive, cfg_json, normalization, loop.state.history, ls)
-
     with make_executor(be, nw, ray_address) as executor, _Stop() as stop:
+        if normalization is None:
+            n = cfg.descriptor.pilot_episodes
+            _note(console, f"normalisation: {n} pilot episodes of uniform random policies "
+                  "(App. A.1) in this simulator; `--norm paper` would use the published "
+                  "percentiles")
+            pct, _ = pilot_percentiles(cfg, executor, console, n, show_progress=not json_out)
+            normalization = normalization_dict(pct) | {
+                "source": f"pilot: {n} random-policy episodes, seed {cfg.seed}",
+                "episodes": n}
+            _note(console, "normalisation p1/p99: " + ", ".join(
+                f"{k} [{lo:.4g}, {hi:.4g}]" for k, (lo, hi) in zip(
+                    ("rho", "eta", "kappa"), pct, strict=True)) + f" -> stored in {output}")
+
+        def checkpoint(loop: MapElites) -> None:
+            ls = loop.loop_state() | {"target_iterations": total}
+            save_archive(output, loop.archive, cfg_json, normalization, loop.state.history,
+                         ls)
+
         evaluator = GenomeEvaluator(cfg, seed=seed, ranges=_ranges(normalization),
                                     executor=executor)
         loop = MapElites(cfg, evaluator, n_in=OBS_DIM, seed=seed, mode=mode,
@@ -215,20 +312,8 @@ def normalize(
     be = backend or cfg.compute.backend
     nw = cfg.compute.workers if workers is None else workers
     console = Console(stderr=True)
-    with make_executor(be, nw) as executor, Progress(console=console,
-                                                      disable=json_out) as progress:
-        task = progress.add_task("pilot episodes", total=n)
-        raw = pilot_descriptors(cfg, seed=cfg.seed, episodes=n, executor=executor,
-                                progress=lambda done: progress.update(task, completed=done))
-    pct = percentile_ranges(raw)  # (3, 2)
-    defaults = descriptor_ranges(cfg.descriptor)
-    degenerate = ~(pct[:, 1] > pct[:, 0])
-    if degenerate.any():
-        # Too few pilot episodes saw any spread (e.g. no hazard reached): keep App. A.1 there.
-        names = [n for n, d in zip(("rho", "eta", "kappa"), degenerate, strict=True) if d]
-        console.print(f"note: no spread in {', '.join(names)} over {n} pilot episodes; "
-                      "keeping the App. A.1 range for it")
-        pct[degenerate] = defaults[degenerate]
+    with make_executor(be, nw) as executor:
+        pct, raw = pilot_percentiles(cfg, executor, console, n, show_progress=not json_out)
     save_normalization(output, pct, cfg.to_json(), n, samples=raw)
     result = {"output": str(output), "episodes": n, **normalization_dict(pct)}
     if json_out:
