@@ -46,6 +46,8 @@ MODES = ("map-elites", "single")
 NORM_PAPER = "paper"
 """``--norm paper``: the published App. A.1 percentiles instead of a pilot in this simulator."""
 PAPER_SOURCE = "App. A.1 defaults"
+SPREAD_TOLERANCE = 1e-6
+"""A pilot p99 - p1 below this fraction of the App. A.1 range counts as no spread."""
 
 
 def _ranges(norm: dict[str, Any]) -> np.ndarray:
@@ -71,12 +73,14 @@ def pilot_percentiles(cfg: Config, executor: Executor, console: Console, episode
         raw = pilot_descriptors(cfg, seed=cfg.seed, episodes=episodes, executor=executor,
                                 progress=lambda done: progress.update(task, completed=done))
     pct = percentile_ranges(raw)  # (3, 2)
-    degenerate = ~(pct[:, 1] > pct[:, 0])
+    paper = descriptor_ranges(cfg.descriptor)
+    # "No spread" includes round-off: a p99 of 1e-10 over p1 = 0 is no range to bin into.
+    degenerate = ~(pct[:, 1] - pct[:, 0] > SPREAD_TOLERANCE * (paper[:, 1] - paper[:, 0]))
     if degenerate.any():
         names = [n for n, d in zip(("rho", "eta", "kappa"), degenerate, strict=True) if d]
         _note(console, f"note: no spread in {', '.join(names)} over {episodes} pilot "
               "episodes; keeping the App. A.1 range for it")
-        pct[degenerate] = descriptor_ranges(cfg.descriptor)[degenerate]
+        pct[degenerate] = paper[degenerate]
     return pct, raw
 
 
