@@ -1,0 +1,74 @@
+"""The shell scripts in examples/, run as a CI job would run them."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from ucmesl_cli.storage.archive_file import check_archive, load_archive
+
+EXAMPLES = Path(__file__).resolve().parents[2] / "examples"
+
+
+def _run(script: str, out: Path, **env: str) -> subprocess.CompletedProcess:
+    # The interpreter's own bin directory first: its `ucmesl` and `python3` are the ones a
+    # user with this environment activated gets.
+    path = f"{Path(sys.executable).parent}{os.pathsep}{os.environ.get('PATH', '')}"
+    return subprocess.run(["bash", str(EXAMPLES / script), str(out)], capture_output=True,
+                          text=True, timeout=900,
+                          env=os.environ | {"PATH": path, "PRESET": "smoke"} | env)
+
+
+
+def test_every_example_is_tested():
+    assert {p.name for p in EXAMPLES.glob("*.sh")} == {
+        "evolve-and-check.sh", "normalize-then-evolve.sh", "resume-after-interruption.sh"}
+
+
+@pytest.mark.slow
+def test_evolve_and_check(tmp_path):
+    res = _run("evolve-and-check.sh", tmp_path)
+    assert res.returncode == 0, res.stderr
+    assert res.stdout.startswith("ok: 3 iterations")
+    assert check_archive(tmp_path / "skills.h5").iterations == 3
+
+
+@pytest.mark.parametrize("report, message", [
+    ('{"coverage": 0.5, "filled": 4}', "lacks"),
+    ('{"coverage": 0.0, "filled": 0, "qd_score": 0, "iterations": 3, "max_q": 0, '
+     '"normalization": {}}', "empty archive"),
+])
+def test_evolve_and_check_fails_the_job_on_a_bad_report(tmp_path, report, message):
+    # A stand-in `ucmesl` whose archive report is bad: the script must fail, not pass.
+    fake = tmp_path / "bin"
+    fake.mkdir()
+    (fake / "ucmesl").write_text(
+        "#!/usr/bin/env bash\n"
+        f"if [ \"$1\" = inspect-archive ]; then echo '{report}'; fi\n")
+    (fake / "ucmesl").chmod(0o755)
+    res = _run("evolve-and-check.sh", tmp_path / "out", PATH=f"{fake}{os.pathsep}"
+               f"{Path(sys.executable).parent}{os.pathsep}{os.environ.get('PATH', '')}")
+    assert res.returncode != 0 and message in res.stderr
+    assert "ok:" not in res.stdout
+
+
+@pytest.mark.slow
+def test_normalize_then_evolve(tmp_path):
+    res = _run("normalize-then-evolve.sh", tmp_path)
+    assert res.returncode == 0, res.stderr
+    assert load_archive(tmp_path / "skills.h5").normalization["source"] == str(
+        tmp_path / "norm.h5")
+
+
+@pytest.mark.slow
+def test_resume_after_interruption(tmp_path):
+    res = _run("resume-after-interruption.sh", tmp_path, ITERS="12")
+    assert res.returncode == 0, res.stderr
+    stopped = int(res.stdout.split("stopped after ")[1].split()[0])
+    assert 1 <= stopped < 12, res.stdout + res.stderr  # really interrupted, then continued
+    assert "ok: 12 of 12 iterations" in res.stdout
+    assert check_archive(tmp_path / "skills.h5").iterations == 12
