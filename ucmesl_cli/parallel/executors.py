@@ -11,6 +11,8 @@ import multiprocessing as mp
 import multiprocessing.context
 import os
 import signal
+import subprocess
+import sys
 import threading
 import time
 from collections.abc import Callable, Iterator, Sequence
@@ -132,8 +134,59 @@ class ProcessExecutor(Executor):
             self._pool = None
 
 
+_RAY_REAPER = """
+import os, signal, sys, time
+driver, session = int(sys.argv[1]), sys.argv[2]
+while os.getppid() == driver:
+    time.sleep(0.5)
+time.sleep(2.0)  # let Ray's own processes go first
+
+
+def mentions(pid):
+    try:
+        if session in open(f"/proc/{pid}/cmdline", "rb").read().decode(errors="replace"):
+            return True
+        return any(session in os.readlink(f"/proc/{pid}/fd/{fd}")
+                   for fd in os.listdir(f"/proc/{pid}/fd"))
+    except OSError:
+        return False
+
+
+for sig in (signal.SIGTERM, signal.SIGKILL):
+    pids = [int(p) for p in os.listdir("/proc") if p.isdigit() and int(p) != os.getpid()
+            and mentions(int(p))]
+    for pid in pids:
+        try:
+            os.kill(pid, sig)
+        except OSError:
+            pass
+    if not pids:
+        break
+    time.sleep(2.0)
+"""
+"""Run beside a driver that started a local Ray instance: when the driver dies without
+shutting Ray down (kill -9), it ends the processes of that instance that Ray leaves behind
+(its dashboard and runtime-env agents), found by the session directory they hold open."""
+
+
+def _start_ray_reaper(ray: Any) -> subprocess.Popen | None:
+    if not sys.platform.startswith("linux"):
+        return None
+    try:
+        session = ray._private.worker._global_node.get_session_dir_path()
+    except AttributeError:  # pragma: no cover - a Ray without this private API
+        return None
+    return subprocess.Popen([sys.executable, "-c", _RAY_REAPER, str(os.getpid()), session],
+                            stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL, start_new_session=True)
+
+
 class RayExecutor(Executor):
-    """The same chunks as Ray tasks; a local ``ray.init`` when no address is given."""
+    """The same chunks as Ray tasks; a local ``ray.init`` when no address is given.
+
+    A local instance is shut down on :meth:`close`; on Linux a small reaper process also ends
+    it if this process is killed before it can.
+    """
 
     def __init__(self, workers: int = 0, address: str | None = None) -> None:
         try:
@@ -142,6 +195,7 @@ class RayExecutor(Executor):
             raise UcmeslError(f"the ray backend needs ray installed: {exc}") from None
         self._ray = ray
         self._owns = False
+        self._reaper: subprocess.Popen | None = None
         if not ray.is_initialized():
             kwargs: dict[str, Any] = {"include_dashboard": False, "log_to_driver": False,
                                       "runtime_env": {"env_vars": {"NUMBA_NUM_THREADS": "1"}}}
@@ -155,6 +209,8 @@ class RayExecutor(Executor):
                 raise UcmeslError(f"cannot start or reach ray"
                                   f"{' at ' + address if address else ''}: {exc}") from None
             self._owns = True
+            if not address:
+                self._reaper = _start_ray_reaper(ray)
         self.workers = int(ray.cluster_resources().get("CPU", 1))
         self._remote: dict[Callable, Any] = {}
 
@@ -168,6 +224,10 @@ class RayExecutor(Executor):
         if self._owns and self._ray.is_initialized():
             self._ray.shutdown()
             self._owns = False
+        if self._reaper is not None:
+            self._reaper.kill()
+            self._reaper.wait()
+            self._reaper = None
 
 
 def make_executor(backend: str, workers: int = 0, address: str | None = None) -> Executor:
