@@ -248,3 +248,22 @@ def test_evolve_normalises_with_a_pilot_unless_told_paper(tmp_path, capsys):
     stored = load_archive(paper).normalization
     for name, value in PAPER_RANGES.items():
         assert stored[name] == pytest.approx(value)
+
+
+def test_sigterm_during_the_pilot_stops_without_writing(tmp_path):
+    toml = tmp_path / "long-pilot.toml"
+    toml.write_text("[descriptor]\npilot_episodes = 400\n")
+    path = tmp_path / "p.h5"
+    proc = subprocess.Popen(_cli("evolve", "--preset", "smoke", "--config", str(toml),
+                                 "--backend", "serial", "-o", str(path)),
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    for line in proc.stderr:
+        if line.startswith("normalisation: 400 pilot episodes"):
+            break
+    time.sleep(1.0)
+    proc.send_signal(signal.SIGTERM)
+    err = proc.stderr.read()
+    proc.wait(timeout=120)
+    assert proc.returncode == 130, err
+    assert "stopped during the pilot episodes" in err
+    assert not path.exists()

@@ -58,20 +58,32 @@ def _paper_norm(cfg: Config) -> dict[str, Any]:
     return normalization_dict(descriptor_ranges(cfg.descriptor)) | {"source": PAPER_SOURCE}
 
 
+class _PilotStopped(Exception):
+    """Ctrl-C or SIGTERM during the pilot episodes."""
+
+
 def pilot_percentiles(cfg: Config, executor: Executor, console: Console, episodes: int, *,
-                      show_progress: bool = True) -> tuple[np.ndarray, np.ndarray]:
+                      show_progress: bool = True,
+                      should_stop=None) -> tuple[np.ndarray, np.ndarray]:
     """App. A.1: ``episodes`` uniform-random-policy episodes -> descriptor p1/p99.
 
     A descriptor that shows no spread over the pilot (e.g. no hazard was ever reached) keeps
-    its App. A.1 range, with a note on ``console``.
+    its App. A.1 range, with a note on ``console``. ``should_stop`` is polled between
+    batches; when it turns true the pilot is abandoned with ``_PilotStopped``.
 
     Returns:
         (3, 2) percentiles of raw rho, eta, kappa, and the (episodes, 3) raw samples.
     """
     with Progress(console=console, disable=not show_progress) as progress:
         task = progress.add_task("pilot episodes", total=episodes)
+
+        def done(count: int) -> None:
+            progress.update(task, completed=count)
+            if should_stop is not None and should_stop() and count < episodes:
+                raise _PilotStopped
+
         raw = pilot_descriptors(cfg, seed=cfg.seed, episodes=episodes, executor=executor,
-                                progress=lambda done: progress.update(task, completed=done))
+                                progress=done)
     pct = percentile_ranges(raw)  # (3, 2)
     paper = descriptor_ranges(cfg.descriptor)
     # "No spread" includes round-off: a p99 of 1e-10 over p1 = 0 is no range to bin into.
@@ -244,7 +256,13 @@ def evolve(
             _note(console, f"normalisation: {n} pilot episodes of uniform random policies "
                   "(App. A.1) in this simulator; `--norm paper` would use the published "
                   "percentiles")
-            pct, _ = pilot_percentiles(cfg, executor, console, n, show_progress=not json_out)
+            try:
+                pct, _ = pilot_percentiles(cfg, executor, console, n,
+                                           show_progress=not json_out,
+                                           should_stop=lambda: stop.requested)
+            except _PilotStopped:
+                _note(console, f"stopped during the pilot episodes; nothing written to {output}")
+                raise typer.Exit(130) from None
             normalization = normalization_dict(pct) | {
                 "source": f"pilot: {n} random-policy episodes, seed {cfg.seed}",
                 "episodes": n}
