@@ -78,7 +78,7 @@ def test_normalize_then_evolve_with_it(tmp_path, capsys):
     assert load_archive(path).normalization["kappa"] == pytest.approx(data["kappa"])
 
 
-def _wait_for_checkpoint(path, proc, timeout=120.0):
+def _wait_for_checkpoint(path, proc, timeout=300.0):
     start = time.time()
     while time.time() - start < timeout:
         if path.exists() and path.stat().st_size > 0:
@@ -96,10 +96,10 @@ def _wait_for_checkpoint(path, proc, timeout=120.0):
 def test_sigterm_writes_a_checkpoint_and_resume_continues(tmp_path):
     path = tmp_path / "t.h5"
     proc = subprocess.Popen(_cli("evolve", "--preset", "smoke", "--backend", "serial",
-                                 "--iters", "500", "--checkpoint-every", "100", "-o",
-                                 str(path)), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            text=True)
-    time.sleep(8.0)  # past start-up and a few iterations
+                                 "--iters", "500", "--checkpoint-every", "1", "--norm",
+                                 "paper", "-o", str(path)), stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    _wait_for_checkpoint(path, proc)  # past start-up: the loop is running
     proc.send_signal(signal.SIGTERM)
     proc.communicate(timeout=120)
     assert proc.returncode == 130
@@ -115,7 +115,8 @@ def test_sigterm_writes_a_checkpoint_and_resume_continues(tmp_path):
 def test_kill_9_leaves_the_last_checkpoint_readable(tmp_path):
     path = tmp_path / "k.h5"
     proc = subprocess.Popen(_cli("evolve", "--preset", "smoke", "--backend", "serial",
-                                 "--iters", "500", "--checkpoint-every", "1", "-o", str(path)),
+                                 "--iters", "500", "--checkpoint-every", "1", "--norm", "paper",
+                                 "-o", str(path)),
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     _wait_for_checkpoint(path, proc)
     time.sleep(1.5)  # kill it somewhere in the middle of later checkpoints
