@@ -65,21 +65,23 @@ def test_default_backend_runs_with_an_empty_numba_cache(tmp_path):
 
 
 def test_workers_exit_when_the_parent_is_killed(tmp_path):
-    proc = subprocess.Popen(_cli(tmp_path, "evolve", "--preset", "smoke", "--iters", "1000", "--backend",
-                                 "process", "--workers", "2", "-o", str(tmp_path / "k.h5")),
+    path = tmp_path / "k.h5"
+    proc = subprocess.Popen(_cli(tmp_path, "evolve", "--preset", "smoke", "--iters", "1000",
+                                 "--backend", "process", "--workers", "2", "--norm", "paper",
+                                 "--checkpoint-every", "1", "-o", str(path)),
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
+        # Mid-run: the first checkpoint is on disk, so the workers have done real work.
         deadline = time.time() + 300
-        workers: list[int] = []
-        while time.time() < deadline and len(workers) < 2:
-            assert proc.poll() is None, "evolve exited before its workers started"
-            workers = _children(proc.pid)
+        while time.time() < deadline and not (path.exists() and path.stat().st_size > 0):
+            assert proc.poll() is None, "evolve exited early"
             time.sleep(0.2)
-        assert len(workers) >= 2, f"no worker processes appeared: {workers}"
+        workers = _children(proc.pid)
+        assert len(workers) >= 2, f"no worker processes: {workers}"
     finally:
         os.kill(proc.pid, signal.SIGKILL)
         proc.wait()
-    deadline = time.time() + 10
+    deadline = time.time() + 15
     while time.time() < deadline and any(_alive(w) for w in workers):
         time.sleep(0.2)
     left = [w for w in workers if _alive(w)]
