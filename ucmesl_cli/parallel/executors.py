@@ -8,10 +8,16 @@ count, and every chunk seeds its own random draws, so all backends give the same
 from __future__ import annotations
 
 import multiprocessing as mp
+import multiprocessing.context
 import os
 import signal
-from collections.abc import Callable, Sequence
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import ProcessPoolExecutor
+from contextlib import contextmanager
 from typing import Any
 
 from ucmesl_cli.errors import UcmeslError
@@ -45,24 +51,64 @@ class SerialExecutor(Executor):
         return [fn(c) for c in chunks]
 
 
+WORKER_ENV = {"NUMBA_NUM_THREADS": "1"}
+"""Environment every local worker process starts with: one process per core, so numba's own
+threads would only fight over the same cores. It has to be in place when the worker's
+interpreter starts: the worker imports numba (through the parent's main module) before any
+initializer runs, and numba refuses a changed thread count once its threads are running."""
+WATCHDOG_PERIOD = 0.5
+"""Seconds between a worker's checks that its parent is still alive."""
+
+
+@contextmanager
+def _environment(values: dict[str, str]) -> Iterator[None]:
+    previous = {k: os.environ.get(k) for k in values}
+    os.environ.update(values)
+    try:
+        yield
+    finally:
+        for k, v in previous.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+
+
+class _WorkerProcess(mp.context.SpawnProcess):
+    """A spawned process whose interpreter starts with ``WORKER_ENV``."""
+
+    def start(self) -> None:
+        with _environment(WORKER_ENV):
+            super().start()
+
+
+class _WorkerContext(mp.context.SpawnContext):
+    Process = _WorkerProcess
+
+
+def _watch_parent(parent_pid: int, period: float) -> None:
+    while True:
+        if os.getppid() != parent_pid:  # re-parented: the parent is gone (even by kill -9)
+            os._exit(1)
+        time.sleep(period)
+
+
 def _init_worker() -> None:
     # Ctrl-C reaches the whole process group: the parent checkpoints and stops, so the
     # workers must not die mid-chunk.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    # One process per core: numba's own threads would only fight over the same cores.
-    os.environ["NUMBA_NUM_THREADS"] = "1"
-    try:
-        import numba
-
-        numba.set_num_threads(1)
-    except (ImportError, ValueError):
-        pass
+    # A worker whose parent died would otherwise sit idle, holding its memory, for ever.
+    parent = mp.parent_process()
+    if parent is not None and parent.pid is not None:
+        threading.Thread(target=_watch_parent, args=(parent.pid, WATCHDOG_PERIOD),
+                         name="ucmesl-parent-watchdog", daemon=True).start()
 
 
 class ProcessExecutor(Executor):
     """A pool of ``workers`` local processes (every core by default).
 
-    Worker processes are started with ``spawn`` so that no numba thread pool is forked.
+    Worker processes are spawned (no numba thread pool is forked), start with ``WORKER_ENV``
+    and exit by themselves within a second of their parent's death.
     """
 
     def __init__(self, workers: int = 0) -> None:
@@ -71,16 +117,10 @@ class ProcessExecutor(Executor):
 
     def _ensure(self) -> ProcessPoolExecutor:
         if self._pool is None:
-            previous = os.environ.get("NUMBA_NUM_THREADS")
-            os.environ["NUMBA_NUM_THREADS"] = "1"
-            try:
-                self._pool = ProcessPoolExecutor(self.workers, mp_context=mp.get_context("spawn"),
-                                                 initializer=_init_worker)
-            finally:
-                if previous is None:
-                    os.environ.pop("NUMBA_NUM_THREADS", None)
-                else:
-                    os.environ["NUMBA_NUM_THREADS"] = previous
+            # The pool starts its processes lazily, on submit: the context makes each of them
+            # start with WORKER_ENV whenever that happens.
+            self._pool = ProcessPoolExecutor(self.workers, mp_context=_WorkerContext(),
+                                             initializer=_init_worker)
         return self._pool
 
     def map(self, fn: Callable[[Any], Any], chunks: Sequence[Any]) -> list[Any]:
@@ -94,8 +134,59 @@ class ProcessExecutor(Executor):
             self._pool = None
 
 
+_RAY_REAPER = """
+import os, signal, sys, time
+driver, session = int(sys.argv[1]), sys.argv[2]
+while os.getppid() == driver:
+    time.sleep(0.5)
+time.sleep(2.0)  # let Ray's own processes go first
+
+
+def mentions(pid):
+    try:
+        if session in open(f"/proc/{pid}/cmdline", "rb").read().decode(errors="replace"):
+            return True
+        return any(session in os.readlink(f"/proc/{pid}/fd/{fd}")
+                   for fd in os.listdir(f"/proc/{pid}/fd"))
+    except OSError:
+        return False
+
+
+for sig in (signal.SIGTERM, signal.SIGKILL):
+    pids = [int(p) for p in os.listdir("/proc") if p.isdigit() and int(p) != os.getpid()
+            and mentions(int(p))]
+    for pid in pids:
+        try:
+            os.kill(pid, sig)
+        except OSError:
+            pass
+    if not pids:
+        break
+    time.sleep(2.0)
+"""
+"""Run beside a driver that started a local Ray instance: when the driver dies without
+shutting Ray down (kill -9), it ends the processes of that instance that Ray leaves behind
+(its dashboard and runtime-env agents), found by the session directory they hold open."""
+
+
+def _start_ray_reaper(ray: Any) -> subprocess.Popen | None:
+    if not sys.platform.startswith("linux"):
+        return None
+    try:
+        session = ray._private.worker._global_node.get_session_dir_path()
+    except AttributeError:  # pragma: no cover - a Ray without this private API
+        return None
+    return subprocess.Popen([sys.executable, "-c", _RAY_REAPER, str(os.getpid()), session],
+                            stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL, start_new_session=True)
+
+
 class RayExecutor(Executor):
-    """The same chunks as Ray tasks; a local ``ray.init`` when no address is given."""
+    """The same chunks as Ray tasks; a local ``ray.init`` when no address is given.
+
+    A local instance is shut down on :meth:`close`; on Linux a small reaper process also ends
+    it if this process is killed before it can.
+    """
 
     def __init__(self, workers: int = 0, address: str | None = None) -> None:
         try:
@@ -104,6 +195,7 @@ class RayExecutor(Executor):
             raise UcmeslError(f"the ray backend needs ray installed: {exc}") from None
         self._ray = ray
         self._owns = False
+        self._reaper: subprocess.Popen | None = None
         if not ray.is_initialized():
             kwargs: dict[str, Any] = {"include_dashboard": False, "log_to_driver": False,
                                       "runtime_env": {"env_vars": {"NUMBA_NUM_THREADS": "1"}}}
@@ -117,6 +209,8 @@ class RayExecutor(Executor):
                 raise UcmeslError(f"cannot start or reach ray"
                                   f"{' at ' + address if address else ''}: {exc}") from None
             self._owns = True
+            if not address:
+                self._reaper = _start_ray_reaper(ray)
         self.workers = int(ray.cluster_resources().get("CPU", 1))
         self._remote: dict[Callable, Any] = {}
 
@@ -130,6 +224,10 @@ class RayExecutor(Executor):
         if self._owns and self._ray.is_initialized():
             self._ray.shutdown()
             self._owns = False
+        if self._reaper is not None:
+            self._reaper.kill()
+            self._reaper.wait()
+            self._reaper = None
 
 
 def make_executor(backend: str, workers: int = 0, address: str | None = None) -> Executor:
