@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import signal
 from pathlib import Path
 from typing import Annotated, Any
 
@@ -109,3 +110,26 @@ def _json_safe(obj: Any) -> Any:
 def echo_json(obj: Any) -> None:
     """Print one JSON object on stdout."""
     typer.echo(json.dumps(_json_safe(obj), indent=2, sort_keys=True, allow_nan=False))
+
+
+class StopRequest:
+    """Turns SIGINT/SIGTERM into a request to stop at the next safe point (keeping the work
+    done); a second signal raises KeyboardInterrupt."""
+
+    def __init__(self) -> None:
+        self.requested = False
+        self._old: dict[int, Any] = {}
+
+    def __enter__(self) -> StopRequest:
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            self._old[sig] = signal.signal(sig, self._handle)
+        return self
+
+    def _handle(self, signum, frame) -> None:
+        if self.requested:  # a second Ctrl-C: leave now
+            raise KeyboardInterrupt
+        self.requested = True
+
+    def __exit__(self, *exc: object) -> None:
+        for sig, old in self._old.items():
+            signal.signal(sig, old)

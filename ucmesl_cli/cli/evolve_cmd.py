@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import dataclasses
-import signal
 import time
 from pathlib import Path
 from typing import Annotated, Any
@@ -18,6 +17,7 @@ from ucmesl_cli.cli.common import (
     JsonOpt,
     PresetOpt,
     RunSeedOpt,
+    StopRequest,
     check_output,
     check_positive,
     echo_json,
@@ -49,28 +49,6 @@ def _ranges(norm: dict[str, Any]) -> np.ndarray:
 def _default_norm(cfg: Config) -> dict[str, Any]:
     return normalization_dict(descriptor_ranges(cfg.descriptor)) | {
         "source": "App. A.1 defaults"}
-
-
-class _Stop:
-    """Turns SIGINT/SIGTERM into a request to checkpoint and stop between iterations."""
-
-    def __init__(self) -> None:
-        self.requested = False
-        self._old: dict[int, Any] = {}
-
-    def __enter__(self) -> _Stop:
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            self._old[sig] = signal.signal(sig, self._handle)
-        return self
-
-    def _handle(self, signum, frame) -> None:
-        if self.requested:  # a second Ctrl-C: leave now (the last checkpoint is on disk)
-            raise KeyboardInterrupt
-        self.requested = True
-
-    def __exit__(self, *exc: object) -> None:
-        for sig, old in self._old.items():
-            signal.signal(sig, old)
 
 
 def evolve(
@@ -155,7 +133,7 @@ def evolve(
         ls = loop.loop_state() | {"target_iterations": total}
         save_archive(output, loop.archive, cfg_json, normalization, loop.state.history, ls)
 
-    with make_executor(be, nw, ray_address) as executor, _Stop() as stop:
+    with make_executor(be, nw, ray_address) as executor, StopRequest() as stop:
         evaluator = GenomeEvaluator(cfg, seed=seed, ranges=_ranges(normalization),
                                     executor=executor)
         loop = MapElites(cfg, evaluator, n_in=OBS_DIM, seed=seed, mode=mode,
