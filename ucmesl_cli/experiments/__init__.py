@@ -1,0 +1,1 @@
+"""Evaluation experiments: methods, runs, statistics and tables (Sec. 7.6-7.8)."""

@@ -1,0 +1,167 @@
+"""Summary statistics and tests of the result tables (Tables 1-2, Sec. 7.6-7.7).
+
+Pure functions over 1-D samples (one value per evaluation episode):
+
+* :func:`summarize`: mean, sample standard deviation (ddof = 1) and a 95% percentile
+  bootstrap confidence interval of the mean (``scipy.stats.bootstrap``, fixed seed);
+* :func:`censored_ttfv`: time to first victim with "no victim found" counted as the
+  mission length (right-censored at T_max);
+* :func:`degradation_delta`: Table 2's Delta = (clean - degraded) / (clean + eps) of the mean
+  victims, with a paired bootstrap interval over scenarios;
+* :func:`compare`: the relative difference of two methods' means and a two-sided
+  Mann-Whitney U test;
+* :func:`rank_marks`: best / second-best per column, direction-aware.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass
+
+import numpy as np
+from scipy import stats
+
+from ucmesl_cli import seeds
+
+CONFIDENCE = 0.95
+"""Level of every confidence interval (ours)."""
+N_RESAMPLES = 9999
+"""Bootstrap resamples (scipy's default)."""
+BOOTSTRAP_SEED = 0
+"""Seed of the bootstrap stream: a sample always gets the same interval."""
+DELTA_EPS = 1e-6
+"""epsilon of Table 2's Delta (Sec. 7.7 leaves it open; ours)."""
+
+
+@dataclass(frozen=True)
+class Summary:
+    """Mean, spread and interval of one sample."""
+
+    n: int
+    """Finite values used."""
+    mean: float
+    std: float
+    """Sample standard deviation (ddof = 1); NaN below two values."""
+    ci: tuple[float, float]
+    """95% percentile bootstrap interval of the mean; NaN below two values."""
+
+    def to_dict(self) -> dict[str, object]:
+        d = asdict(self)
+        d["ci"] = list(self.ci)
+        return d
+
+
+def _rng() -> np.random.Generator:
+    return seeds.generator(BOOTSTRAP_SEED, seeds.BOOTSTRAP)
+
+
+def _finite(x: Sequence[float] | np.ndarray) -> np.ndarray:
+    a = np.asarray(x, dtype=np.float64).ravel()
+    return a[np.isfinite(a)]
+
+
+def bootstrap_ci(x: Sequence[float] | np.ndarray) -> tuple[float, float]:
+    """95% percentile bootstrap interval of the mean of ``x`` (NaNs dropped; fixed seed)."""
+    a = _finite(x)
+    if len(a) < 2:
+        return (float("nan"), float("nan"))
+    if np.all(a == a[0]):  # no spread: every resample has the same mean
+        return (float(a[0]), float(a[0]))
+    res = stats.bootstrap((a,), np.mean, confidence_level=CONFIDENCE, n_resamples=N_RESAMPLES,
+                          method="percentile", vectorized=True, rng=_rng())
+    return (float(res.confidence_interval.low), float(res.confidence_interval.high))
+
+
+def summarize(x: Sequence[float] | np.ndarray) -> Summary:
+    """Mean, sample std and bootstrap CI of the finite values of ``x``."""
+    a = _finite(x)
+    n = len(a)
+    return Summary(n=n, mean=float(a.mean()) if n else float("nan"),
+                   std=float(a.std(ddof=1)) if n > 1 else float("nan"), ci=bootstrap_ci(a))
+
+
+def censored_ttfv(ttfv: Sequence[float] | np.ndarray, t_max: float) -> np.ndarray:
+    """TTFV per episode with "no confirmed victim" (NaN) counted as ``t_max`` seconds."""
+    a = np.asarray(ttfv, dtype=np.float64)
+    return np.where(np.isfinite(a), np.minimum(a, t_max), float(t_max))
+
+
+def delta(clean: float, degraded: float, eps: float = DELTA_EPS) -> float:
+    """Table 2: (clean - degraded) / (clean + eps)."""
+    return (clean - degraded) / (clean + eps)
+
+
+def degradation_delta(clean: Sequence[float] | np.ndarray,
+                      degraded: Sequence[float] | np.ndarray,
+                      eps: float = DELTA_EPS) -> dict[str, object]:
+    """Delta of the means of paired samples (same scenarios clean and degraded).
+
+    Returns ``delta``, ``ci`` (paired percentile bootstrap over scenarios, fixed seed) and
+    ``n``. Delta is a ratio of means, not a mean of per-episode ratios: one episode without
+    a victim in the clean run would otherwise divide by eps.
+    """
+    c = np.asarray(clean, dtype=np.float64)
+    d = np.asarray(degraded, dtype=np.float64)
+    if c.shape != d.shape:
+        raise ValueError(f"paired samples must have one shape, got {c.shape} and {d.shape}")
+    n = len(c)
+    value = delta(float(c.mean()), float(d.mean()), eps) if n else float("nan")
+    ci = (float("nan"), float("nan"))
+    if n >= 2:
+        if np.all(c == c[0]) and np.all(d == d[0]):
+            ci = (value, value)
+        else:
+            res = stats.bootstrap(
+                (c, d), lambda a, b, axis=-1: delta(a.mean(axis=axis), b.mean(axis=axis), eps),
+                paired=True, vectorized=True, confidence_level=CONFIDENCE,
+                n_resamples=N_RESAMPLES, method="percentile", rng=_rng())
+            ci = (float(res.confidence_interval.low), float(res.confidence_interval.high))
+    return {"delta": value, "ci": list(ci), "n": n}
+
+
+def relative_difference(value: float, reference: float) -> float:
+    """(value - reference) / |reference|; NaN when the reference is 0."""
+    if reference == 0 or not np.isfinite(reference):
+        return float("nan")
+    return (value - reference) / abs(reference)
+
+
+def mann_whitney(x: Sequence[float] | np.ndarray, y: Sequence[float] | np.ndarray) -> float:
+    """Two-sided Mann-Whitney U p-value of ``x`` against ``y`` (finite values).
+
+    Two samples of one and the same constant value give p = 1 (scipy returns NaN); fewer
+    than one value on either side gives NaN.
+    """
+    a, b = _finite(x), _finite(y)
+    if not len(a) or not len(b):
+        return float("nan")
+    if np.all(a == a[0]) and np.all(b == a[0]):
+        return 1.0
+    return float(stats.mannwhitneyu(a, b, alternative="two-sided").pvalue)
+
+
+def compare(x: Sequence[float] | np.ndarray, reference: Sequence[float] | np.ndarray
+            ) -> dict[str, float]:
+    """``x`` against ``reference``: their means, relative difference and MWU p-value."""
+    mx, mr = float(np.mean(_finite(x))), float(np.mean(_finite(reference)))
+    return {"mean": mx, "reference_mean": mr, "relative_difference": relative_difference(mx, mr),
+            "p_value": mann_whitney(x, reference)}
+
+
+def rank_marks(means: Sequence[float], higher_is_better: bool) -> list[str]:
+    """``"best"``, ``"second"`` or ``""`` per entry (ties share a rank; NaN never ranks)."""
+    m = np.asarray(means, dtype=np.float64)
+    distinct = np.unique(m[np.isfinite(m)])
+    if higher_is_better:
+        distinct = distinct[::-1]
+    out = []
+    for v in m:
+        if not np.isfinite(v):
+            out.append("")
+        elif v == distinct[0]:
+            out.append("best")
+        elif len(distinct) > 1 and v == distinct[1]:
+            out.append("second")
+        else:
+            out.append("")
+    return out
