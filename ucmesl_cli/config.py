@@ -600,6 +600,9 @@ class EvaluationConfig:
     """First scenario seed of evaluation (App. A.6; ours)."""
     degradation: str = "low"
     """Degradation level of the main results (Sec. 7.6)."""
+    t_max: float = 600.0
+    """Mission length of evaluation episodes in s, whatever evolution used (Sec. 7.6:
+    T_max = 600 s); only the smoke preset shortens it."""
 
 
 @dataclass
@@ -680,7 +683,7 @@ _PRESET_OVERRIDES: dict[str, dict[str, Any]] = {
         "descriptor": {"pilot_episodes": 8},
         "selector": {"total_steps": 256, "n_steps": 64, "batch_size": 32, "n_epochs": 1},
         "baselines": {"ppo_steps": 256, "sac_steps": 128},
-        "evaluation": {"seeds": 2, "evolution_runs": 1},
+        "evaluation": {"seeds": 2, "evolution_runs": 1, "t_max": 3.0},
         "compute": {"batch": 4, "workers": 1},
     },
 }
@@ -743,6 +746,7 @@ def validate(cfg: Config) -> Config:
     checks = [
         (cfg.episode.dt > 0, "episode.dt must be > 0"),
         (cfg.episode.t_max >= cfg.episode.dt, "episode.t_max must be >= episode.dt"),
+        (cfg.evaluation.t_max >= cfg.episode.dt, "evaluation.t_max must be >= episode.dt"),
         (cfg.episode.physics_substeps >= 1, "episode.physics_substeps must be >= 1"),
         (cfg.robot.v_max > 0 and cfg.robot.omega_max > 0, "robot limits must be > 0"),
         (cfg.lidar.n_rays >= 1, "lidar.n_rays must be >= 1"),

@@ -31,6 +31,10 @@ EVALUATION = 0xE7A1
 """Chunk seeds of evaluation missions."""
 CONTROLLER = 0xC0
 """A controller's own draws (random elite choice, stochastic policies)."""
+RANDOM_ELITE = 0xE7E1
+"""Which archive elite each evaluation episode of the random-elite method runs."""
+BOOTSTRAP = 0xB007
+"""Resampling of the bootstrap confidence intervals of the result tables."""
 
 
 def sequence(seed: int, purpose: int, *index: int) -> np.random.SeedSequence:
