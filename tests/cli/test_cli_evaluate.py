@@ -1,0 +1,241 @@
+"""``ucmesl evaluate`` end to end at the smoke preset, on small hand-made archives."""
+
+from __future__ import annotations
+
+import hashlib
+import importlib.util
+import json
+
+import numpy as np
+import pytest
+
+from ucmesl_cli.cli import evaluate_cmd
+from ucmesl_cli.cli.main import main
+from ucmesl_cli.config import load_config
+from ucmesl_cli.layout import OBS_DIM
+from ucmesl_cli.qd.archive import SkillArchive
+from ucmesl_cli.qd.map_elites import METRIC_NAMES
+from ucmesl_cli.runtime.evaluation import EPISODE_KEYS
+from ucmesl_cli.skills.innovation import InnovationTracker
+from ucmesl_cli.skills.variation import minimal_genome
+from ucmesl_cli.storage.archive_file import empty_history, save_archive, save_normalization
+from ucmesl_cli.storage.results_file import load_results
+
+T_MAX = 1.0
+EVAL_BASE = load_config("smoke").evaluation.eval_seed_base
+
+
+def _has_frontier_pid() -> bool:
+    try:
+        return importlib.util.find_spec("ucmesl_cli.baselines.frontier_pid") is not None
+    except ModuleNotFoundError:
+        return False
+
+
+def _save(path, mode: str, n: int = 5) -> None:
+    cfg = load_config("smoke")
+    rng = np.random.default_rng(0 if mode == "map-elites" else 1)
+    tracker = InnovationTracker(OBS_DIM, 2)
+    genomes = [minimal_genome(OBS_DIM, 2, tracker, rng, 0.5) for _ in range(n)]
+    archive = SkillArchive.from_config(cfg, METRIC_NAMES)
+    archive.add(genomes, rng.uniform(0, 1, (n, 3)), np.arange(n, dtype=float),
+                {k: np.zeros(n) for k in METRIC_NAMES})
+    loop = {"iteration": 1, "rng_state": rng.bit_generator.state,
+            "innovation": tracker.state(), "population": genomes[:2], "mode": mode}
+    save_archive(path, archive, cfg.to_json(),
+                 {"rho": [0.003, 0.52], "eta": [0.041, 0.89], "kappa": [1.02, 8.74]},
+                 empty_history(), loop)
+
+
+@pytest.fixture(scope="module")
+def models(tmp_path_factory):
+    d = tmp_path_factory.mktemp("models")
+    _save(d / "skills.h5", "map-elites")
+    _save(d / "single.h5", "single")
+    (d / "short.toml").write_text(f"[evaluation]\nt_max = {T_MAX}\n")
+    return d
+
+
+def run(args, capsys):
+    code = main(args)
+    out = capsys.readouterr()
+    return code, out.out, out.err
+
+
+def evaluate(models, out, *extra):
+    return ["evaluate", "--preset", "smoke", "--config", str(models / "short.toml"),
+            "--archive", str(models / "skills.h5"), "--backend", "serial",
+            "--families", "rubble", "-o", str(out), *extra]
+
+
+def _censored(ttfv):
+    return np.where(np.isnan(ttfv), T_MAX, ttfv)
+
+
+@pytest.mark.parametrize("methods", [
+    "best-elite,random-elite",
+    pytest.param("frontier-pid,best-elite", marks=pytest.mark.skipif(
+        not _has_frontier_pid(), reason="the Frontier+PID controller module is not installed")),
+])
+def test_evaluate_json_matches_the_rows(models, tmp_path, capsys, methods):
+    out = tmp_path / "results.h5"
+    code, stdout, _ = run(evaluate(models, out, "--methods", methods, "--seeds", "3",
+                                   "--json"), capsys)
+    assert code == 0
+    data = json.loads(stdout)
+    names = methods.split(",")
+    assert [r["method"] for r in data["results"]] == names
+    assert data["missing"] == [] and data["t_max"] == T_MAX
+    res = load_results(out)
+    rows = res.rows
+    assert len(res) == 3 * len(names)
+    for entry in data["results"]:
+        m = rows["method"] == entry["method"]
+        assert entry["family"] == "rubble" and entry["degradation"] == "low"
+        assert entry["n"] == m.sum() == 3
+        for metric in ("victims", "hazard", "coverage", "collisions", "near_misses",
+                       "false_confirmations"):
+            assert entry[metric]["mean"] == pytest.approx(rows[metric][m].mean())
+            assert entry[metric]["std"] == pytest.approx(rows[metric][m].std(ddof=1))
+            lo, hi = entry[metric]["ci"]
+            assert lo <= entry[metric]["mean"] <= hi
+        assert entry["ttfv"]["mean"] == pytest.approx(_censored(rows["ttfv"][m]).mean())
+    # common random numbers: every method on the same scenarios and chunk seeds
+    first = rows["method"] == names[0]
+    for name in names[1:]:
+        other = rows["method"] == name
+        assert rows["seed"][other].tolist() == rows["seed"][first].tolist()
+        assert rows["chunk_seed"][other].tolist() == rows["chunk_seed"][first].tolist()
+    assert rows["seed"][first].tolist() == [EVAL_BASE, EVAL_BASE + 1, EVAL_BASE + 2]
+    assert set(EPISODE_KEYS) <= set(rows)
+    sha = hashlib.sha256((models / "skills.h5").read_bytes()).hexdigest()
+    assert res.meta["models"]["archive"]["sha256"] == sha == data["models"]["archive"]["sha256"]
+    assert res.meta["complete"] is True
+
+
+def test_degradation_all_robustness(models, tmp_path, capsys):
+    out = tmp_path / "results.h5"
+    code, stdout, _ = run(evaluate(models, out, "--methods", "best-elite", "--seeds", "2",
+                                   "--degradation", "all", "--json"), capsys)
+    assert code == 0
+    data = json.loads(stdout)
+    assert [r["degradation"] for r in data["results"]] == ["none", "low", "medium", "high"]
+    rows = load_results(out).rows
+    clean = rows["victims"][rows["degradation"] == "none"].mean()
+    assert [r["degradation"] for r in data["robustness"]] == ["low", "medium", "high"]
+    for r in data["robustness"]:
+        deg = rows["victims"][rows["degradation"] == r["degradation"]].mean()
+        assert r["method"] == "best-elite" and r["family"] == "rubble"
+        assert r["delta"] == pytest.approx((clean - deg) / (clean + 1e-6))
+    # clean and degraded runs meet the same worlds
+    for level in ("low", "medium", "high"):
+        assert (rows["seed"][rows["degradation"] == level].tolist()
+                == rows["seed"][rows["degradation"] == "none"].tolist())
+
+
+def test_missing_models_listed_by_default(models, tmp_path, capsys):
+    out = tmp_path / "results.h5"
+    code, stdout, err = run(evaluate(models, out, "--seeds", "1", "--json"), capsys)
+    assert code == 0
+    data = json.loads(stdout)
+    missing = {m["method"] for m in data["missing"]}
+    assert "single-neat" in missing and "note: single-neat not evaluated" in err
+    assert ("frontier-pid" in missing) == (not _has_frontier_pid())
+    assert {"best-elite", "random-elite"} <= set(data["methods"])
+    assert set(load_results(out).meta["missing"]) == missing
+    # comparisons need a single-policy baseline; with single-neat given there is one
+    code, stdout, _ = run(evaluate(models, tmp_path / "b.h5", "--seeds", "2", "--methods",
+                                   "single-neat,best-elite", "--single",
+                                   str(models / "single.h5"), "--json"), capsys)
+    assert code == 0
+    comps = json.loads(stdout)["comparisons"]
+    assert {c["reference"] for c in comps} == {"single-neat"}
+    assert {c["metric"] for c in comps} == {"victims", "ttfv", "hazard", "collisions"}
+
+
+@pytest.mark.parametrize(("args", "message"), [
+    (["--methods", "single-neat"], "single-neat needs --single"),
+    (["--methods", "best-elite,telepathy"], "unknown method 'telepathy'"),
+    (["--families", "moon"], "unknown family 'moon'"),
+    (["--degradation", "extreme"], "unknown degradation level 'extreme'"),
+])
+def test_bad_requests_are_one_line_errors(models, tmp_path, capsys, args, message):
+    code, _, err = run(evaluate(models, tmp_path / "r.h5", *args), capsys)
+    assert code != 0
+    assert err.startswith("error:") and message in err and err.count("\n") == 1
+    assert not (tmp_path / "r.h5").exists()
+
+
+def test_missing_explicit_archive_and_foreign_archive(models, tmp_path, capsys):
+    base = evaluate(models, tmp_path / "r.h5", "--methods", "best-elite")
+    i = base.index("--archive")
+    code, _, err = run(base[:i + 1] + [str(tmp_path / "none.h5")] + base[i + 2:], capsys)
+    assert code == 1 and "best-elite needs --archive" in err
+    norm = tmp_path / "norm.h5"
+    save_normalization(norm, np.array([[0, 1], [0, 1], [1, 2]], dtype=float), "{}", 3)
+    code, _, err = run(base[:i + 1] + [str(norm)] + base[i + 2:], capsys)
+    assert code == 1 and "ucmesl-normalization" in err and err.count("\n") == 1
+    code, _, err = run(base[:i + 1] + [str(models / "single.h5")] + base[i + 2:], capsys)
+    assert code == 1 and "not a MAP-Elites skill archive" in err
+
+
+def test_refuses_existing_output_and_is_deterministic(models, tmp_path, capsys):
+    out = tmp_path / "results.h5"
+    out.write_bytes(b"precious")
+    args = evaluate(models, out, "--methods", "random-elite", "--seeds", "2")
+    code, _, err = run(args, capsys)
+    assert code == 1 and "exists" in err and out.read_bytes() == b"precious"
+    assert run(args + ["--force"], capsys)[0] == 0
+    first = load_results(out).rows
+    assert run(args + ["--force"], capsys)[0] == 0
+    again = load_results(out).rows
+    for key in ("seed", "chunk_seed", *EPISODE_KEYS):
+        np.testing.assert_array_equal(first[key], again[key])
+    code, _, _ = run(args[:-1] + ["2", "--seed-offset", "7", "--force"], capsys)
+    assert code == 0
+    shifted = load_results(out).rows
+    assert shifted["seed"].tolist() == [EVAL_BASE + 7, EVAL_BASE + 8]
+    assert not np.array_equal(shifted["chunk_seed"], first["chunk_seed"])
+
+
+def test_table_and_trace(models, tmp_path, capsys):
+    out = tmp_path / "results.h5"
+    code, stdout, _ = run(evaluate(models, out, "--methods", "best-elite,random-elite",
+                                   "--seeds", "2", "--trace"), capsys)
+    assert code == 0
+    assert "Rubble, degradation 'low'" in stdout and "Best" in stdout and "Random" in stdout
+    assert "T_max = 1 s" in stdout
+    res = load_results(out)
+    assert len(res.traces) == len(res)
+    for trace, steps in zip(res.traces, res.rows["steps"], strict=True):
+        assert trace["true_pose"].shape == (int(steps), 3)
+        assert trace["action"].dtype == np.float32
+
+
+class _StopAfterFirstWave:
+    """A stop request that arrives while the first wave of chunks runs."""
+
+    def __init__(self) -> None:
+        self.checks = 0
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        return None
+
+    @property
+    def requested(self) -> bool:
+        self.checks += 1
+        return self.checks > 1
+
+
+def test_stop_keeps_finished_groups(models, tmp_path, capsys, monkeypatch):
+    monkeypatch.setattr(evaluate_cmd, "StopRequest", _StopAfterFirstWave)
+    out = tmp_path / "results.h5"
+    code, _, err = run(evaluate(models, out, "--methods", "best-elite,random-elite",
+                                "--seeds", "2"), capsys)
+    assert code == 130 and "stopped: 1 finished" in err
+    res = load_results(out)
+    assert set(res.rows["method"].tolist()) == {"best-elite"} and len(res) == 2
+    assert res.meta["complete"] is False

@@ -1,0 +1,138 @@
+"""``ucmesl evaluate``: every method on the same evaluation scenarios (Tables 1-2, Sec. 7.6-7.7)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+from rich.console import Console
+from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+
+from ucmesl_cli.cli.common import (
+    ConfigOpt,
+    JsonOpt,
+    PresetOpt,
+    StopRequest,
+    check_output,
+    check_positive,
+    echo_json,
+    resolve_config,
+)
+from ucmesl_cli.config import DEGRADATION_LEVELS, FAMILIES, config_from_json
+from ucmesl_cli.errors import UcmeslError
+from ucmesl_cli.experiments.evaluate import (
+    EvaluationPlan,
+    check_selection,
+    report,
+    results_meta,
+    run_evaluation,
+    summarize_results,
+)
+from ucmesl_cli.experiments.methods import METHODS, resolve_methods
+from ucmesl_cli.experiments.tables import comparison_table, table1, table2
+from ucmesl_cli.parallel.executors import BACKENDS, make_executor
+from ucmesl_cli.storage.results_file import save_results
+
+
+def _split(text: str | None) -> list[str] | None:
+    return None if text is None else [t.strip() for t in text.split(",") if t.strip()]
+
+
+def evaluate(
+    archive: Annotated[Path, typer.Option("--archive", help="MAP-Elites skill archive.")
+                       ] = Path("skills.h5"),
+    single: Annotated[Path | None, typer.Option(
+        "--single", help="Archive of an `evolve --mode single` run (the Single NEAT method).")
+                      ] = None,
+    methods: Annotated[str | None, typer.Option(
+        "--methods", help=f"Comma-separated methods (default: all of {', '.join(METHODS)}; "
+        "those without a model file are listed as missing).")] = None,
+    families: Annotated[str | None, typer.Option(
+        "--families", help=f"Comma-separated families (default: {','.join(FAMILIES)}).")
+                        ] = None,
+    degradation: Annotated[str | None, typer.Option(
+        "--degradation", help=f"{'|'.join(DEGRADATION_LEVELS)}|all (default: "
+        "evaluation.degradation; all adds the Table 2 robustness values).")] = None,
+    seeds: Annotated[int | None, typer.Option(
+        "--seeds", help="Scenarios per family and level (default: evaluation.seeds).")] = None,
+    seed_offset: Annotated[int, typer.Option(
+        "--seed-offset", help="Start K scenario seeds into the evaluation range.")] = 0,
+    preset: PresetOpt = None,
+    config: ConfigOpt = None,
+    backend: Annotated[str | None, typer.Option("--backend", help="serial, process or ray.")
+                       ] = None,
+    workers: Annotated[int | None, typer.Option(
+        "--workers", help="Worker processes (0: every core).")] = None,
+    trace: Annotated[bool, typer.Option("--trace", help="Store per-step traces too.")] = False,
+    force: Annotated[bool, typer.Option("--force", help="Overwrite the output.")] = False,
+    output: Annotated[Path, typer.Option("-o", "--output", help="Results file.")
+                      ] = Path("results.h5"),
+    json_out: JsonOpt = False,
+) -> None:
+    """Evaluate the methods on the evaluation scenarios; Table 1 (and Table 2) statistics.
+
+    Without --preset/--config the preset is the one the archive was evolved with.
+    """
+    if backend is not None and backend not in BACKENDS:
+        raise UcmeslError(f"unknown --backend {backend!r}; choose one of {', '.join(BACKENDS)}")
+    if workers is not None and workers < 0:
+        raise UcmeslError(f"--workers must be >= 0, got {workers}")
+    if seed_offset < 0:
+        raise UcmeslError(f"--seed-offset must be >= 0, got {seed_offset}")
+    fams = check_selection(_split(families) or list(FAMILIES), FAMILIES, "family")
+    method_list = _split(methods)
+    if method_list is not None:
+        method_list = check_selection(method_list, tuple(METHODS), "method")
+    if degradation is not None and degradation != "all":
+        check_selection([degradation], (*DEGRADATION_LEVELS, "all"), "degradation level")
+    check_output(output, force)
+    resolved = resolve_methods(method_list, {"archive": archive, "single": single})
+
+    if preset is None and config is None and resolved.models:
+        preset = config_from_json(next(iter(resolved.models.values())).config_json).preset
+    cfg = resolve_config(preset, config)
+    levels = (list(DEGRADATION_LEVELS) if degradation == "all"
+              else [degradation or cfg.evaluation.degradation])
+    n = cfg.evaluation.seeds if seeds is None else check_positive(seeds, "--seeds")
+    plan = EvaluationPlan(cfg=cfg, resolved=resolved, families=fams, levels=levels,
+                          episodes=n, seed_offset=seed_offset, trace=trace)
+    console = Console(stderr=True)
+    for method, reason in resolved.missing.items():
+        console.print(f"note: {method} not evaluated: {reason}", soft_wrap=True)
+
+    total = n * len(fams) * len(levels) * len(plan.methods)
+    be = backend or cfg.compute.backend
+    nw = cfg.compute.workers if workers is None else workers
+    columns = (TextColumn("[bold]evaluate"), BarColumn(), TextColumn("{task.completed}/"
+               "{task.total} episodes"), TimeElapsedColumn(), TimeRemainingColumn())
+    with (make_executor(be, nw) as executor, StopRequest() as stop,
+          Progress(*columns, console=console, disable=json_out) as progress):
+        task = progress.add_task("evaluate", total=total)
+        run = run_evaluation(plan, executor,
+                             progress=lambda done: progress.update(task, completed=done),
+                             should_stop=lambda: stop.requested)
+    meta = results_meta(plan, run)
+    summary = summarize_results(run.rows, plan.t_max, plan.methods)
+    if run.groups:
+        save_results(output, run.rows, cfg.to_json(), meta, run.traces)
+    if json_out:
+        echo_json(report(meta, summary) | {"output": str(output) if run.groups else None})
+    else:
+        out = Console()
+        for level in levels:
+            if any(r["degradation"] == level for r in summary["results"]):
+                for table in table1(summary["results"], level, plan.t_max):
+                    out.print(table)
+        if summary["robustness"]:
+            out.print(table2(summary["robustness"]))
+        for level in levels:
+            if any(c["degradation"] == level for c in summary["comparisons"]):
+                out.print(comparison_table(summary["comparisons"], level))
+        if run.groups:
+            console.print(f"{len(run.rows['method'])} episodes -> {output}")
+    if not run.complete:
+        where = f"written to {output}" if run.groups else "nothing written"
+        console.print(f"stopped: {len(run.groups)} finished (method, family, level) groups "
+                      f"{where}", soft_wrap=True)
+        raise typer.Exit(130)

@@ -1,0 +1,327 @@
+"""Evaluation runs of Tables 1 and 2 (Sec. 7.6-7.7): every method on the same scenarios.
+
+Seed scheme (common random numbers, documented in ``docs/results-format.md``): the group of
+episodes of family ``f`` (index ``i`` in ``FAMILIES``) at level ``l`` (index ``j`` in
+``DEGRADATION_LEVELS``) with ``--seed-offset K`` uses
+
+* the scenario seeds ``eval_seed_base + K + e``, e = 0..n-1 (:meth:`ScenarioSet.for_level`,
+  the evaluation range, disjoint from training and selector training): the same worlds at
+  every level, so clean and degraded runs pair up;
+* the chunk seeds of :func:`make_chunks` under the group seed
+  ``SeedSequence([run seed, i, j, K, EVALUATION])``, the same for every method.
+
+So every method meets the same worlds and the same sensor, detector and estimator noise
+draws per chunk; a group's numbers do not depend on which other families, levels or methods
+run beside it. Episodes last ``evaluation.t_max`` (T_max = 600 s except at smoke).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from ucmesl_cli import seeds
+from ucmesl_cli.config import DEGRADATION_LEVELS, FAMILIES, Config
+from ucmesl_cli.errors import UcmeslError
+from ucmesl_cli.experiments import statistics as st
+from ucmesl_cli.experiments.methods import METHODS, GroupContext, Resolved
+from ucmesl_cli.parallel.executors import Executor
+from ucmesl_cli.runtime.evaluation import (
+    EPISODE_KEYS,
+    MissionChunk,
+    ScenarioSet,
+    make_chunks,
+    run_chunks,
+)
+
+METRICS = ("victims", "ttfv", "hazard", "coverage", "collisions", "near_misses",
+           "false_confirmations", "safety_overrides", "switches_per_min")
+"""Per-method summaries of the results (TTFV censored at T_max, see :func:`metric_values`)."""
+HIGHER_IS_BETTER = {"victims": True, "coverage": True, "ttfv": False, "hazard": False,
+                    "collisions": False, "near_misses": False, "false_confirmations": False,
+                    "safety_overrides": False}
+"""Direction of the ranked metrics (switches per minute has none)."""
+COMPARED = ("victims", "ttfv", "hazard", "collisions")
+"""Metrics tested against the best single-policy baseline."""
+TEST_NAME = "mann-whitney-u (two-sided)"
+TRACE_KEYS = ("true_pose", "est_pose", "g", "action", "h_local_hazard", "emergency_stop",
+              "hazard_cap", "energy_saving")
+"""Per-step trace entries kept with ``--trace`` (float32 / bool, one row per control step)."""
+
+
+def evaluation_config(cfg: Config) -> Config:
+    """``cfg`` with the episode length of evaluation missions (``evaluation.t_max``)."""
+    return dataclasses.replace(cfg, episode=dataclasses.replace(cfg.episode,
+                                                                t_max=cfg.evaluation.t_max))
+
+
+def group_seed(cfg: Config, family: str, level: str, offset: int) -> int:
+    """The seed every method's chunks of one (family, level) group derive from."""
+    idx = (FAMILIES.index(family), DEGRADATION_LEVELS.index(level), int(offset))
+    return int(seeds.sequence(cfg.seed, seeds.EVALUATION, *idx).generate_state(1)[0])
+
+
+@dataclass
+class EvaluationPlan:
+    """Which methods run on which groups."""
+
+    cfg: Config
+    resolved: Resolved
+    families: list[str]
+    levels: list[str]
+    episodes: int
+    """Episodes (scenario seeds) per group."""
+    seed_offset: int = 0
+    trace: bool = False
+
+    @property
+    def methods(self) -> list[str]:
+        return self.resolved.methods
+
+    @property
+    def t_max(self) -> float:
+        return float(self.cfg.evaluation.t_max)
+
+
+@dataclass
+class EvaluationRun:
+    """Per-episode rows of the finished groups (row order: family, level, method, episode)."""
+
+    rows: dict[str, np.ndarray]
+    """``method``, ``family``, ``degradation`` (str arrays), ``seed``, ``episode``,
+    ``chunk_seed`` and every ``EPISODE_KEYS`` entry."""
+    traces: list[dict[str, np.ndarray]] | None = None
+    """One per row (``--trace``): ``TRACE_KEYS`` arrays of shape (steps, ...)."""
+    complete: bool = True
+    """Every planned group finished."""
+    groups: list[tuple[str, str, str]] = field(default_factory=list)
+    """Finished (method, family, level) groups."""
+
+
+def _group_chunks(plan: EvaluationPlan, eval_cfg: Config, cfg_json: str
+                  ) -> list[tuple[tuple[str, str, str], list[MissionChunk]]]:
+    out = []
+    for family in plan.families:
+        for level in plan.levels:
+            scen = ScenarioSet.for_level(eval_cfg, family, level, plan.episodes,
+                                         offset=plan.seed_offset)
+            stream = (FAMILIES.index(family), DEGRADATION_LEVELS.index(level), plan.seed_offset)
+            gseed = group_seed(plan.cfg, family, level, plan.seed_offset)
+            for method in plan.methods:
+                ctx = GroupContext(cfg=eval_cfg, family=family, level=level, n=len(scen),
+                                   stream=stream, models=plan.resolved.models)
+                spec = METHODS[method].build(ctx)
+                chunks = make_chunks(eval_cfg, scen, spec, seed=gseed, stream=seeds.EVALUATION,
+                                     cfg_json=cfg_json, record=plan.trace)
+                out.append(((method, family, level), chunks))
+    return out
+
+
+def _trace_rows(trace: dict[str, np.ndarray], steps: np.ndarray) -> list[dict[str, np.ndarray]]:
+    rows = []
+    for b, n in enumerate(steps):
+        t = int(min(max(n, 1), len(trace["t"])))
+        rows.append({k: (trace[k][:t, b] if trace[k].dtype == bool
+                         else trace[k][:t, b].astype(np.float32))
+                     for k in TRACE_KEYS if k in trace})
+    return rows
+
+
+def run_evaluation(plan: EvaluationPlan, executor: Executor, *,
+                   progress: Callable[[int], None] | None = None,
+                   should_stop: Callable[[], bool] | None = None) -> EvaluationRun:
+    """Run every (method, family, level) group of ``plan``.
+
+    Chunks run in waves of ``executor.workers``; ``progress(episodes_done)`` after each
+    wave. When ``should_stop()`` turns true, the run ends after the current wave and keeps
+    the groups whose chunks all finished.
+    """
+    eval_cfg = evaluation_config(plan.cfg)
+    cfg_json = eval_cfg.to_json()
+    groups = _group_chunks(plan, eval_cfg, cfg_json)
+    flat = [(g, k, c) for g, (_, chunks) in enumerate(groups) for k, c in enumerate(chunks)]
+    results: dict[tuple[int, int], dict[str, Any]] = {}
+    wave = max(1, executor.workers)
+    done = 0
+    stopped = False
+    for start in range(0, len(flat), wave):
+        if should_stop is not None and should_stop():
+            stopped = True
+            break
+        part = flat[start: start + wave]
+        out = run_chunks(executor, [c for _, _, c in part])
+        for (g, k, _), r in zip(part, out, strict=True):
+            results[(g, k)] = r
+        done += sum(len(c.scenarios) for _, _, c in part)
+        if progress is not None:
+            progress(done)
+    columns: dict[str, list[Any]] = {k: [] for k in ("method", "family", "degradation", "seed",
+                                                     "episode", "chunk_seed", *EPISODE_KEYS)}
+    traces: list[dict[str, np.ndarray]] | None = [] if plan.trace else None
+    finished = []
+    for g, ((method, family, level), chunks) in enumerate(groups):
+        if not all((g, k) in results for k in range(len(chunks))):
+            continue
+        finished.append((method, family, level))
+        episode = 0
+        for k, chunk in enumerate(chunks):
+            r = results[(g, k)]
+            n = len(chunk.scenarios)
+            columns["method"] += [method] * n
+            columns["family"] += [family] * n
+            columns["degradation"] += [level] * n
+            columns["seed"] += list(chunk.scenarios.seeds)
+            columns["episode"] += list(range(episode, episode + n))
+            columns["chunk_seed"] += [chunk.seed] * n
+            for key in EPISODE_KEYS:
+                columns[key] += list(np.asarray(r[key], dtype=np.float64))
+            if traces is not None:
+                traces += _trace_rows(r["trace"], np.asarray(r["steps"]))
+            episode += n
+    rows = {k: (np.array(v, dtype=object) if k in ("method", "family", "degradation")
+                else np.array(v, dtype=np.int64) if k in ("seed", "episode", "chunk_seed")
+                else np.array(v, dtype=np.float64)) for k, v in columns.items()}
+    return EvaluationRun(rows=rows, traces=traces, complete=not stopped and
+                         len(finished) == len(groups), groups=finished)
+
+
+# ------------------------------------------------------------------------------- summaries
+
+
+def metric_values(rows: dict[str, np.ndarray], mask: np.ndarray, metric: str,
+                  t_max: float) -> np.ndarray:
+    """Per-episode values of ``metric`` for the rows in ``mask``.
+
+    TTFV is censored at ``t_max``: an episode without a confirmed victim counts as T_max.
+    """
+    values = np.asarray(rows[metric], dtype=np.float64)[mask]
+    return st.censored_ttfv(values, t_max) if metric == "ttfv" else values
+
+
+def _mask(rows: dict[str, np.ndarray], **where: str) -> np.ndarray:
+    m = np.ones(len(rows["method"]), dtype=bool)
+    for key, value in where.items():
+        if value != "all":
+            m &= rows[key] == value
+    return m
+
+
+def _present(rows: dict[str, np.ndarray], key: str, order: list[str] | tuple[str, ...]
+             ) -> list[str]:
+    seen = set(rows[key].tolist())
+    return [v for v in order if v in seen]
+
+
+def summarize_results(rows: dict[str, np.ndarray], t_max: float,
+                      methods: list[str] | None = None) -> dict[str, Any]:
+    """``results``, ``robustness`` and ``comparisons`` of the per-episode rows.
+
+    * ``results``: one entry per (method, family, level): ``n``, each of ``METRICS`` as
+      ``{mean, std, ci}``, and ``found_fraction`` (episodes with a confirmed victim) beside
+      the censored TTFV;
+    * ``robustness``: Table 2's Delta of victims per (method, family, level != none), when
+      ``none`` ran;
+    * ``comparisons``: every method against the best single-policy baseline of its
+      (family, level), and over all families pooled (family ``"all"``), on ``COMPARED``.
+    """
+    methods = _present(rows, "method", methods or list(METHODS))
+    families = _present(rows, "family", FAMILIES)
+    levels = _present(rows, "degradation", DEGRADATION_LEVELS)
+    results = []
+    for family in families:
+        for level in levels:
+            for method in methods:
+                m = _mask(rows, method=method, family=family, degradation=level)
+                if not m.any():
+                    continue
+                entry: dict[str, Any] = {"method": method, "family": family,
+                                         "degradation": level, "n": int(m.sum())}
+                for metric in METRICS:
+                    entry[metric] = st.summarize(
+                        metric_values(rows, m, metric, t_max)).to_dict()
+                entry["found_fraction"] = float(np.mean(np.isfinite(rows["ttfv"][m])))
+                results.append(entry)
+    robustness = []
+    if "none" in levels:
+        for family in families:
+            for level in (lv for lv in levels if lv != "none"):
+                for method in methods:
+                    clean = _paired(rows, method, family, "none")
+                    degraded = _paired(rows, method, family, level)
+                    if clean is None or degraded is None:
+                        continue
+                    common = sorted(set(clean) & set(degraded))
+                    d = st.degradation_delta([clean[s] for s in common],
+                                             [degraded[s] for s in common])
+                    robustness.append({"method": method, "family": family,
+                                       "degradation": level, **d})
+    comparisons = []
+    for level in levels:
+        for family in [*families, "all"] if len(families) > 1 else families:
+            comparisons += _comparisons(rows, methods, family, level, t_max)
+    return {"results": results, "robustness": robustness, "comparisons": comparisons}
+
+
+def _paired(rows: dict[str, np.ndarray], method: str, family: str, level: str
+            ) -> dict[int, float] | None:
+    m = _mask(rows, method=method, family=family, degradation=level)
+    if not m.any():
+        return None
+    return dict(zip(rows["seed"][m].tolist(), rows["victims"][m].tolist(), strict=True))
+
+
+def _comparisons(rows: dict[str, np.ndarray], methods: list[str], family: str, level: str,
+                 t_max: float) -> list[dict[str, Any]]:
+    masks = {m: _mask(rows, method=m, family=family, degradation=level) for m in methods}
+    masks = {m: k for m, k in masks.items() if k.any()}
+    baselines = [m for m in masks if METHODS[m].single_policy]
+    if not baselines:
+        return []
+    means = [float(np.mean(rows["victims"][masks[b]])) for b in baselines]
+    reference = baselines[int(np.argmax(means))]  # the first listed wins a tie
+    out = []
+    for method, mask in masks.items():
+        if method == reference:
+            continue
+        for metric in COMPARED:
+            c = st.compare(metric_values(rows, mask, metric, t_max),
+                           metric_values(rows, masks[reference], metric, t_max))
+            out.append({"method": method, "reference": reference, "family": family,
+                        "degradation": level, "metric": metric, "test": TEST_NAME, **c})
+    return out
+
+
+def check_selection(values: list[str], choices: tuple[str, ...], what: str) -> list[str]:
+    """``values`` if every one is in ``choices`` (duplicates dropped), else a one-line error."""
+    for v in values:
+        if v not in choices:
+            raise UcmeslError(f"unknown {what} {v!r}; choose from {', '.join(choices)}")
+    if not values:
+        raise UcmeslError(f"no {what} given")
+    return list(dict.fromkeys(values))
+
+
+TTFV_CENSORING = "an episode without a confirmed victim counts as TTFV = t_max"
+
+
+def results_meta(plan: EvaluationPlan, run: EvaluationRun) -> dict[str, Any]:
+    """The ``meta`` of a results file (see ``ResultsData.meta``)."""
+    return {"methods": list(plan.methods), "missing": dict(plan.resolved.missing),
+            "models": plan.resolved.identities, "families": list(plan.families),
+            "levels": list(plan.levels), "episodes": int(plan.episodes),
+            "seed_offset": int(plan.seed_offset), "t_max": plan.t_max,
+            "complete": bool(run.complete), "ttfv_censoring": TTFV_CENSORING}
+
+
+def report(meta: dict[str, Any], summary: dict[str, Any]) -> dict[str, Any]:
+    """The ``--json`` object of an evaluation from its results meta and summary."""
+    return {**summary, "missing": [{"method": m, "reason": r}
+                                   for m, r in meta["missing"].items()],
+            "methods": meta["methods"], "families": meta["families"], "levels": meta["levels"],
+            "episodes": meta["episodes"], "seed_offset": meta["seed_offset"],
+            "t_max": meta["t_max"], "models": meta["models"], "complete": meta["complete"],
+            "ttfv_censoring": meta["ttfv_censoring"], "test": TEST_NAME}

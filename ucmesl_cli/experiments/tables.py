@@ -1,0 +1,117 @@
+"""Rich renderings of the result summaries: Table 1, Table 2 and the baseline comparison."""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+from rich import box
+from rich.table import Table
+
+from ucmesl_cli.experiments.evaluate import COMPARED, HIGHER_IS_BETTER
+from ucmesl_cli.experiments.methods import METHODS
+from ucmesl_cli.experiments.statistics import rank_marks
+
+TABLE1 = (("victims", "Victims ↑", "{:.2f}"), ("ttfv", "TTFV (s) ↓", "{:.1f}"),
+          ("hazard", "Hazard ↓", "{:.3f}"), ("coverage", "Cov. ↑", "{:.3f}"),
+          ("collisions", "Coll. ↓", "{:.2f}"))
+"""Table 1 columns: metric, header, number format."""
+TTFV_NOTE = ("TTFV counts an episode without a confirmed victim as T_max = {t_max:g} s; "
+             "'found' is the fraction of episodes with one.")
+
+
+def _num(fmt: str, x: float | None) -> str:
+    return "–" if x is None or not math.isfinite(x) else fmt.format(x)
+
+
+def _style(text: str, mark: str) -> str:
+    return {"best": f"[bold]{text}[/bold]", "second": f"[underline]{text}[/underline]"}.get(
+        mark, text)
+
+
+def table1(results: list[dict[str, Any]], level: str, t_max: float) -> list[Table]:
+    """Table 1 at one degradation level, one table per family: a row per method with
+    mean ± std over the 95% bootstrap CI; best bold, second underlined, direction-aware."""
+    tables = []
+    families = list(dict.fromkeys(r["family"] for r in results if r["degradation"] == level))
+    for family in families:
+        rows = [r for r in results if r["family"] == family and r["degradation"] == level]
+        table = Table(title=f"{family.capitalize()}, degradation {level!r}: mean ± std "
+                            f"[95% bootstrap CI], n = {rows[0]['n']}",
+                      caption=TTFV_NOTE.format(t_max=t_max), box=box.SIMPLE_HEAD,
+                      padding=(0, 1))
+        table.add_column("Method")
+        for _, header, _ in TABLE1:
+            table.add_column(header, justify="right")
+        table.add_column("found", justify="right")
+        marks = {m: rank_marks([r[m]["mean"] for r in rows], HIGHER_IS_BETTER[m])
+                 for m, _, _ in TABLE1}
+        for i, r in enumerate(rows):
+            cells = []
+            for m, _, fmt in TABLE1:
+                s = r[m]
+                text = f"{_num(fmt, s['mean'])} ± {_num(fmt, s['std'])}"
+                ci = f"[{_num(fmt, s['ci'][0])}, {_num(fmt, s['ci'][1])}]"
+                cells.append(_style(text, marks[m][i]) + "\n" + ci)
+            table.add_row(METHODS[r["method"]].label, *cells, f"{r['found_fraction']:.0%}")
+        tables.append(table)
+    return tables
+
+
+def table2(robustness: list[dict[str, Any]]) -> Table:
+    """Table 2: Delta of victims per level (rows) and method (columns), per family; lower is
+    more robust, best bold."""
+    methods = list(dict.fromkeys(r["method"] for r in robustness))
+    table = Table(title="Robustness: Δ = (clean − degraded) / (clean + ε) of victims "
+                        "(lower is more robust; [95% paired bootstrap CI])",
+                  box=box.SIMPLE_HEAD, padding=(0, 1))
+    table.add_column("Scenario")
+    table.add_column("Degradation")
+    for m in methods:
+        table.add_column(METHODS[m].label, justify="right")
+    families = list(dict.fromkeys(r["family"] for r in robustness))
+    for family in families:
+        levels = list(dict.fromkeys(r["degradation"] for r in robustness
+                                    if r["family"] == family))
+        for i, level in enumerate(levels):
+            by = {r["method"]: r for r in robustness
+                  if r["family"] == family and r["degradation"] == level}
+            marks = rank_marks([by[m]["delta"] if m in by else math.nan for m in methods],
+                               higher_is_better=False)
+            cells = []
+            for m, mark in zip(methods, marks, strict=True):
+                if m not in by:
+                    cells.append("–")
+                    continue
+                d = by[m]
+                text = _style(_num("{:.3f}", d["delta"]), "best" if mark == "best" else "")
+                cells.append(f"{text}\n[{_num('{:.3f}', d['ci'][0])}, "
+                             f"{_num('{:.3f}', d['ci'][1])}]")
+            table.add_row(family.capitalize() if i == 0 else "", level.capitalize(), *cells)
+    return table
+
+
+def comparison_table(comparisons: list[dict[str, Any]], level: str) -> Table:
+    """Relative difference to the best single-policy baseline and the two-sided
+    Mann-Whitney U p-value, per family (and all families pooled)."""
+    table = Table(title=f"Against the best single-policy baseline, degradation {level!r} "
+                        "(relative difference of means; two-sided Mann-Whitney U p)",
+                  box=box.SIMPLE_HEAD, padding=(0, 1))
+    for header in ("Scenario", "Method", "vs", *(m for m in COMPARED)):
+        table.add_column(header, justify="right" if header in COMPARED else "left")
+    rows = [c for c in comparisons if c["degradation"] == level]
+    keys = list(dict.fromkeys((c["family"], c["method"]) for c in rows))
+    for family, method in keys:
+        by = {c["metric"]: c for c in rows if c["family"] == family and c["method"] == method}
+        cells = []
+        for metric in COMPARED:
+            c = by.get(metric)
+            if c is None:
+                cells.append("–")
+                continue
+            rel = c["relative_difference"]
+            rel_text = "–" if not math.isfinite(rel) else f"{rel:+.1%}"
+            cells.append(f"{rel_text}\np={_num('{:.2g}', c['p_value'])}")
+        ref = next(iter(by.values()))["reference"]
+        table.add_row(family.capitalize(), method, ref, *cells)
+    return table
