@@ -177,6 +177,10 @@ def test_missing_explicit_archive_and_foreign_archive(models, tmp_path, capsys):
     assert code == 1 and "ucmesl-normalization" in err and err.count("\n") == 1
     code, _, err = run(base[:i + 1] + [str(models / "single.h5")] + base[i + 2:], capsys)
     assert code == 1 and "not a MAP-Elites skill archive" in err
+    before = (models / "skills.h5").read_bytes()
+    code, _, err = run(base + ["-o", str(models / "skills.h5"), "--force"], capsys)
+    assert code == 1 and "is the model file" in err
+    assert (models / "skills.h5").read_bytes() == before
 
 
 def test_refuses_existing_output_and_is_deterministic(models, tmp_path, capsys):

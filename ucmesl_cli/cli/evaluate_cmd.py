@@ -87,10 +87,14 @@ def evaluate(
     if degradation is not None and degradation != "all":
         check_selection([degradation], (*DEGRADATION_LEVELS, "all"), "degradation level")
     check_output(output, force)
+    for model in (archive, single):
+        if model is not None and output.exists() and model.exists() and output.samefile(model):
+            raise UcmeslError(f"-o {output} is the model file {model}; choose another output")
     resolved = resolve_methods(method_list, {"archive": archive, "single": single})
 
     if preset is None and config is None and resolved.models:
-        preset = config_from_json(next(iter(resolved.models.values())).config_json).preset
+        source = resolved.models.get("archive") or next(iter(resolved.models.values()))
+        preset = config_from_json(source.config_json).preset
     cfg = resolve_config(preset, config)
     levels = (list(DEGRADATION_LEVELS) if degradation == "all"
               else [degradation or cfg.evaluation.degradation])
