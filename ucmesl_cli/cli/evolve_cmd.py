@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import signal
 import time
 from pathlib import Path
 from typing import Annotated, Any
@@ -19,6 +18,7 @@ from ucmesl_cli.cli.common import (
     JsonOpt,
     PresetOpt,
     RunSeedOpt,
+    StopRequest,
     check_output,
     check_positive,
     echo_json,
@@ -151,28 +151,6 @@ def _check_resume_norm(output: Path, stored: dict[str, Any], given: dict[str, An
                 f"gives {name} {given[name]} and cannot change a run being resumed")
 
 
-class _Stop:
-    """Turns SIGINT/SIGTERM into a request to checkpoint and stop between iterations."""
-
-    def __init__(self) -> None:
-        self.requested = False
-        self._old: dict[int, Any] = {}
-
-    def __enter__(self) -> _Stop:
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            self._old[sig] = signal.signal(sig, self._handle)
-        return self
-
-    def _handle(self, signum, frame) -> None:
-        if self.requested:  # a second Ctrl-C: leave now (the last checkpoint is on disk)
-            raise KeyboardInterrupt
-        self.requested = True
-
-    def __exit__(self, *exc: object) -> None:
-        for sig, old in self._old.items():
-            signal.signal(sig, old)
-
-
 def evolve(
     preset: PresetOpt = None,
     config: ConfigOpt = None,
@@ -250,7 +228,7 @@ def evolve(
 
     cfg_json = cfg.to_json()
 
-    with make_executor(be, nw, ray_address) as executor, _Stop() as stop:
+    with make_executor(be, nw, ray_address) as executor, StopRequest() as stop:
         if normalization is None:
             n = cfg.descriptor.pilot_episodes
             _note(console, f"normalisation: {n} pilot episodes of uniform random policies "
