@@ -582,6 +582,24 @@ class BaselineConfig:
     """SAC MLP (Sec. 7.4)."""
     sac_steps: int = 15_000_000
     """SAC training steps (Sec. 7.4)."""
+    n_envs: int = 8
+    """Sub-missions stepped side by side during training (ours)."""
+    learning_rate: float = 3e-4
+    """Adam learning rate of PPO and SAC (ours: the Stable-Baselines3 default; Sec. 7.4 gives none)."""
+    ppo_n_steps: int = 2048
+    """PPO rollout length per sub-mission (ours: the Stable-Baselines3 default)."""
+    ppo_batch_size: int = 64
+    """PPO mini-batch size (ours: the Stable-Baselines3 default)."""
+    ppo_n_epochs: int = 10
+    """PPO epochs per update (ours: the Stable-Baselines3 default)."""
+    sac_buffer_size: int = 1_000_000
+    """SAC replay buffer size in transitions (ours: the Stable-Baselines3 default)."""
+    sac_batch_size: int = 256
+    """SAC mini-batch size (ours: the Stable-Baselines3 default)."""
+    sac_learning_starts: int = 100
+    """SAC steps of random actions before learning (ours: the Stable-Baselines3 default)."""
+    checkpoint_every: int = 100_000
+    """Write the policy file every this many environment steps (ours)."""
 
 
 @dataclass
@@ -668,7 +686,8 @@ _PRESET_OVERRIDES: dict[str, dict[str, Any]] = {
                        "checkpoint_every": 20},
         "descriptor": {"pilot_episodes": 64},
         "selector": {"total_steps": 20_000},
-        "baselines": {"ppo_steps": 20_000, "sac_steps": 10_000},
+        "baselines": {"ppo_steps": 20_000, "sac_steps": 10_000, "n_envs": 4, "ppo_n_steps": 256,
+                      "sac_buffer_size": 20_000, "checkpoint_every": 2_048},
         "evaluation": {"seeds": 4, "evolution_runs": 1},
         "compute": {"batch": 32},
     },
@@ -679,7 +698,9 @@ _PRESET_OVERRIDES: dict[str, dict[str, Any]] = {
                        "checkpoint_every": 1},
         "descriptor": {"pilot_episodes": 8},
         "selector": {"total_steps": 256, "n_steps": 64, "batch_size": 32, "n_epochs": 1},
-        "baselines": {"ppo_steps": 256, "sac_steps": 128},
+        "baselines": {"ppo_steps": 256, "sac_steps": 128, "n_envs": 2, "ppo_n_steps": 32,
+                      "ppo_batch_size": 32, "ppo_n_epochs": 1, "sac_buffer_size": 1_000,
+                      "sac_batch_size": 32, "sac_learning_starts": 32, "checkpoint_every": 64},
         "evaluation": {"seeds": 2, "evolution_runs": 1},
         "compute": {"batch": 4, "workers": 1},
     },
@@ -763,6 +784,17 @@ def validate(cfg: Config) -> Config:
          "degradation.reference_level must be a level name"),
         (cfg.maps.resolution > 0, "maps.resolution must be > 0"),
         (cfg.quality.confirm_modalities >= 1, "quality.confirm_modalities must be >= 1"),
+    ]
+    bl = cfg.baselines
+    for name in ("ppo_steps", "sac_steps", "n_envs", "ppo_n_steps", "ppo_batch_size",
+                 "ppo_n_epochs", "sac_buffer_size", "sac_batch_size", "checkpoint_every"):
+        checks.append((getattr(bl, name) >= 1, f"baselines.{name} must be >= 1"))
+    checks += [
+        (bl.learning_rate > 0, "baselines.learning_rate must be > 0"),
+        (bl.sac_learning_starts >= 0, "baselines.sac_learning_starts must be >= 0"),
+        (bool(bl.ppo_hidden) and bool(bl.sac_hidden)
+         and all(h >= 1 for h in (*bl.ppo_hidden, *bl.sac_hidden)),
+         "baselines.ppo_hidden and sac_hidden must be non-empty, every entry >= 1"),
     ]
     n, me, d = cfg.neat, cfg.map_elites, cfg.descriptor
     for name in ("p_weight", "p_add_node", "p_add_conn", "p_del_conn", "p_crossover"):

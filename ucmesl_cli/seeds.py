@@ -31,6 +31,11 @@ EVALUATION = 0xE7A1
 """Chunk seeds of evaluation missions."""
 CONTROLLER = 0xC0
 """A controller's own draws (random elite choice, stochastic policies)."""
+RL_SCENARIOS = 0x7A1
+"""End-to-end RL training: each sub-mission's scenarios (family, world seed inside the training
+range, sensing) and mission seeds, one generator per sub-mission."""
+RL_TRAINING = 0x7A2
+"""End-to-end RL training: the learner's own draws (network init, exploration noise)."""
 
 
 def sequence(seed: int, purpose: int, *index: int) -> np.random.SeedSequence:
