@@ -137,6 +137,8 @@ CONTROLLERS: dict[str, str | Callable[[ControllerSpec, Config, int, int], Contro
     "driver": "ucmesl_cli.runtime.reference:driver_controller",
     "explorer": "ucmesl_cli.runtime.reference:explorer_controller",
     "frontier-pid": "ucmesl_cli.baselines.frontier_pid:frontier_pid_controller",
+    "ppo": "ucmesl_cli.baselines.rl:rl_controller",
+    "sac": "ucmesl_cli.baselines.rl:rl_controller",
 }
 """kind -> factory ``(spec, cfg, n, seed) -> Controller`` (or ``"module:name"`` of one)."""
 

@@ -1,0 +1,1 @@
+"""Baseline methods (Sec. 7.4)."""
