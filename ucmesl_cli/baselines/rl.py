@@ -228,7 +228,7 @@ def train(algo: str, cfg: Config, *, output: str | os.PathLike, steps: int | Non
         output: the policy file, rewritten atomically at every checkpoint and at the end.
         steps: total environment steps (default: the config's budget; a resumed run
             continues up to it).
-        n_envs: sub-missions K (default ``cfg.baselines.n_envs``).
+        n_envs: sub-missions K (default ``cfg.baselines.n_envs``, or the resumed run's).
         resume: continue the run stored in ``output`` (weights, optimizers, step count;
             SAC starts with an empty replay buffer and refills it for ``sac_learning_starts``
             steps before learning again).
@@ -263,7 +263,8 @@ def train(algo: str, cfg: Config, *, output: str | os.PathLike, steps: int | Non
         if steps is None:
             steps = data.target_steps
     target = budget(algo, cfg) if steps is None else int(steps)
-    k = cfg.baselines.n_envs if n_envs is None else int(n_envs)
+    k = int(train_state.get("n_envs", cfg.baselines.n_envs)) if n_envs is None else int(n_envs)
+    train_state["n_envs"] = k
     every = cfg.baselines.checkpoint_every if checkpoint_every is None else int(checkpoint_every)
     seed = int(train_state.get("seed", cfg.seed))
     train_state["seed"] = seed
