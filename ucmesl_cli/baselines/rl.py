@@ -87,6 +87,19 @@ def make_model(algo: str, cfg: Config, env: Any, *, seed: int) -> BaseAlgorithm:
                           **hyperparameters(algo, cfg))
 
 
+def single_threaded() -> None:
+    """Run torch and numba on one thread each, process-wide.
+
+    A sub-mission steps a batch of one: numba's parallel kernels gain nothing there and their
+    spinning threads fight over the cores (on 2 shared cores a batch-1 step is ~14x slower
+    with them); the networks are small enough for one torch thread.
+    """
+    torch.set_num_threads(1)
+    import numba
+
+    numba.set_num_threads(1)
+
+
 def learner_seed(seed: int, segment: int) -> int:
     """The SB3 seed (network init, exploration) of training segment ``segment``."""
     return int(seeds.sequence(seed, seeds.RL_TRAINING, segment).generate_state(1)[0])
@@ -239,7 +252,7 @@ def train(algo: str, cfg: Config, *, output: str | os.PathLike, steps: int | Non
         on_progress: called with training stats now and then.
         should_stop: polled every step; True checkpoints and stops.
 
-    Torch runs on one thread (set here, process-wide).
+    Torch and numba run on one thread (:func:`single_threaded`, process-wide).
 
     Returns:
         A summary: steps, target, episodes, mean reward and victims, steps/s, wall time,
@@ -247,7 +260,7 @@ def train(algo: str, cfg: Config, *, output: str | os.PathLike, steps: int | Non
     """
     if algo not in ALGOS:
         raise UcmeslError(f"unknown algorithm {algo!r}; choose one of {', '.join(ALGOS)}")
-    torch.set_num_threads(1)  # small MLPs: the simulator dominates, more threads only contend
+    single_threaded()
     out = Path(output)
     history: dict[str, list[float]] = {c: [] for c in HISTORY_COLUMNS}
     train_state: dict[str, Any] = {"segment": 0, "wall_time": 0.0}
@@ -453,11 +466,11 @@ def rl_controller(spec: ControllerSpec, cfg: Config, n: int, seed: int) -> Polic
         raise ArchiveError(f"{path}: no such file") from None
     key = (str(p), st.st_mtime_ns, st.st_size, trust, spec.kind)
     if key not in _POLICIES:
-        torch.set_num_threads(1)  # one evaluation worker per core
+        single_threaded()  # one evaluation worker per core
         _POLICIES[key] = load_policy(p, trust=trust, algo=spec.kind)
     return PolicyController(_POLICIES[key])
 
 
 __all__ = ["ALGOS", "LoadedPolicy", "PolicyController", "TrainingHooks", "budget",
            "hyperparameters", "learner_seed", "load_policy", "make_model", "policy_data",
-           "restore_training", "rl_controller", "train"]
+           "restore_training", "rl_controller", "single_threaded", "train"]

@@ -29,7 +29,10 @@ Two forms share one backing, :class:`IndependentMissions`:
 The backing runs K independent Missions of batch 1: a Mission cannot yet reset one slot of
 a batch, so each sub-mission is its own Mission (correct semantics, less batching). Only
 :class:`IndependentMissions` knows this; a backing over one batched Mission with per-slot
-resets can replace it without touching the two environment classes.
+resets can replace it without touching the two environment classes. A batch of one gains
+nothing from numba's parallel kernels: run with one numba thread
+(``ucmesl_cli.baselines.rl.single_threaded()``, as training does), which is much faster on a
+shared machine.
 """
 
 from __future__ import annotations
