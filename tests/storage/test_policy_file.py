@@ -22,6 +22,7 @@ from ucmesl_cli.baselines.rl import (
 from ucmesl_cli.envs.rescue_nav import RescueNavVec
 from ucmesl_cli.layout import OBS_DIM
 from ucmesl_cli.runtime.controllers import ControllerSpec, build_controller
+from ucmesl_cli.runtime.evaluation import ScenarioSet, make_chunks, run_chunk
 from ucmesl_cli.storage.hdf5 import ArchiveError
 from ucmesl_cli.storage.policy_file import load_policy_file, save_policy
 
@@ -180,3 +181,14 @@ def test_controller_kinds_act_deterministically(smoke_cfg, tmp_path):
     np.testing.assert_array_equal(ctrl.act(obs, np.zeros((16, 8)), None), act)
     with pytest.raises(Exception, match="holds a sac policy, not ppo"):
         rl_controller(ControllerSpec(kind="ppo", params={"path": str(path)}), smoke_cfg, 1, 0)
+
+
+def test_policy_runs_as_an_evaluation_controller(smoke_cfg, tmp_path):
+    path = tmp_path / "ppo.h5"
+    _save(_model("ppo", smoke_cfg, seed=2), "ppo", smoke_cfg, path)
+    scenarios = ScenarioSet.for_level(smoke_cfg, "rubble", "low", 2)
+    spec = ControllerSpec(kind="ppo", params={"path": str(path)})
+    (chunk,) = make_chunks(smoke_cfg, scenarios, spec, seed=0, stream=1)
+    out = run_chunk(chunk)
+    assert out["steps"].shape == (2,) and (out["steps"] > 0).all()
+    assert out["robot_steps"] == int(out["steps"].sum())

@@ -276,6 +276,9 @@ def train(algo: str, cfg: Config, *, output: str | os.PathLike, steps: int | Non
         if steps is None:
             steps = data.target_steps
     target = budget(algo, cfg) if steps is None else int(steps)
+    if data is not None and target < data.num_timesteps:
+        raise UcmeslError(f"--steps {target} is below the {data.num_timesteps} steps already "
+                          f"in {out}")
     k = int(train_state.get("n_envs", cfg.baselines.n_envs)) if n_envs is None else int(n_envs)
     train_state["n_envs"] = k
     every = cfg.baselines.checkpoint_every if checkpoint_every is None else int(checkpoint_every)
