@@ -40,9 +40,9 @@ def test_ppo_trains_checkpoints_and_resumes(tmp_path, capsys):
     assert data.algo == "ppo" and data.num_timesteps == 32
     assert data.optimizers["policy.optimizer"]["state"]  # one PPO update happened
     first = data.weights
-    code, stdout, _ = run(["train-baseline", "ppo", "--steps", "64", "--resume", "-o",
-                           str(out), "--json"], capsys)
-    assert code == 0 and json.loads(stdout)["timesteps"] == 64
+    code, _, err = run(["train-baseline", "ppo", "--steps", "64", "--resume", "-o", str(out)],
+                       capsys)
+    assert code == 0 and "done: 64/64 steps" in err and str(out.name) in err
     data = load_policy_file(out)
     assert data.num_timesteps == 64 and data.train_state["segment"] == 1
     assert list(data.history["timesteps"]) == [32.0, 64.0]
