@@ -147,7 +147,8 @@ def save_policy(path: str | os.PathLike, data: PolicyData) -> Path:
 def refuse_sb3_zip(path: str | os.PathLike, trust: bool) -> None:
     """Refuse a Stable-Baselines3 zip unless the user trusts it (its pickles can run code).
 
-    Only the zip directory is read (no member is unpickled) to recognise the file.
+    Call it before opening any member: callers recognise a zip with :func:`is_zip`, which
+    reads only the zip directory.
     """
     p = Path(path)
     if not trust:
