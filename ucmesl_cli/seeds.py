@@ -35,6 +35,11 @@ RANDOM_ELITE = 0xE7E1
 """Which archive elite each evaluation episode of the random-elite method runs."""
 BOOTSTRAP = 0xB007
 """Resampling of the bootstrap confidence intervals of the result tables."""
+RL_SCENARIOS = 0x7A1
+"""End-to-end RL training: each sub-mission's scenarios (family, world seed inside the training
+range, sensing) and mission seeds, one generator per sub-mission."""
+RL_TRAINING = 0x7A2
+"""End-to-end RL training: the learner's own draws (network init, exploration noise)."""
 
 
 def sequence(seed: int, purpose: int, *index: int) -> np.random.SeedSequence:

@@ -25,6 +25,7 @@ from ucmesl_cli.cli import (
     evolve_cmd,
     plot_cmd,
     render,
+    train_cmd,
 )
 from ucmesl_cli.errors import UcmeslError
 
@@ -47,6 +48,7 @@ app.command("normalize")(evolve_cmd.normalize)
 app.command("evolve")(evolve_cmd.evolve)
 app.command("inspect-archive")(archive_cmd.inspect_archive)
 app.command("evaluate")(evaluate_cmd.evaluate)
+app.command("train-baseline")(train_cmd.train_baseline)
 
 
 def _version(value: bool) -> None:
