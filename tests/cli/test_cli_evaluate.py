@@ -74,6 +74,7 @@ def _censored(ttfv):
 
 @pytest.mark.parametrize("methods", [
     "best-elite,random-elite",
+    "rule,best-elite",
     pytest.param("frontier-pid,best-elite", marks=pytest.mark.skipif(
         not _has_frontier_pid(), reason="the Frontier+PID controller module is not installed")),
 ])
@@ -141,7 +142,8 @@ def test_missing_models_listed_by_default(models, tmp_path, capsys):
     missing = {m["method"] for m in data["missing"]}
     assert "single-neat" in missing and "note: single-neat not evaluated" in err
     assert ("frontier-pid" in missing) == (not _has_frontier_pid())
-    assert {"best-elite", "random-elite"} <= set(data["methods"])
+    assert {"ppo", "sac"} <= missing and "note: ppo not evaluated: needs --ppo" in err
+    assert {"best-elite", "random-elite", "rule"} <= set(data["methods"])
     assert set(load_results(out).meta["missing"]) == missing
     # comparisons need a single-policy baseline; with single-neat given there is one
     code, stdout, _ = run(evaluate(models, tmp_path / "b.h5", "--seeds", "2", "--methods",
@@ -243,3 +245,25 @@ def test_stop_keeps_finished_groups(models, tmp_path, capsys, monkeypatch):
     res = load_results(out)
     assert set(res.rows["method"].tolist()) == {"best-elite"} and len(res) == 2
     assert res.meta["complete"] is False
+
+
+def test_ppo_policy_is_evaluated_beside_the_skills(models, tmp_path, capsys):
+    """A policy of `train-baseline ppo` runs through the same harness (deterministic)."""
+    policy = tmp_path / "ppo.h5"
+    code, _, err = run(["train-baseline", "ppo", "--preset", "smoke", "--steps", "64",
+                        "-o", str(policy)], capsys)
+    assert code == 0, err
+    out = tmp_path / "results.h5"
+    code, stdout, err = run(evaluate(models, out, "--methods", "ppo,best-elite", "--ppo",
+                                     str(policy), "--seeds", "2", "--json"), capsys)
+    assert code == 0, err
+    assert "deterministically" in err
+    data = json.loads(stdout)
+    assert [r["method"] for r in data["results"]] == ["ppo", "best-elite"]
+    rows = load_results(out).rows
+    assert (rows["method"] == "ppo").sum() == 2
+    assert load_results(out).meta["models"]["ppo"]["sha256"] == hashlib.sha256(
+        policy.read_bytes()).hexdigest()
+    code, _, err = run(evaluate(models, tmp_path / "x.h5", "--methods", "sac", "--sac",
+                                str(models / "skills.h5")), capsys)
+    assert code == 1 and err.startswith("error:") and len(err.strip().splitlines()) == 1

@@ -45,6 +45,10 @@ def evaluate(
     single: Annotated[Path | None, typer.Option(
         "--single", help="Archive of an `evolve --mode single` run (the Single NEAT method).")
                       ] = None,
+    ppo: Annotated[Path | None, typer.Option(
+        "--ppo", help="Policy file of `train-baseline ppo` (the PPO method).")] = None,
+    sac: Annotated[Path | None, typer.Option(
+        "--sac", help="Policy file of `train-baseline sac` (the SAC method).")] = None,
     methods: Annotated[str | None, typer.Option(
         "--methods", help=f"Comma-separated methods (default: all of {', '.join(METHODS)}; "
         "those without a model file are listed as missing).")] = None,
@@ -87,13 +91,14 @@ def evaluate(
     if degradation is not None and degradation != "all":
         check_selection([degradation], (*DEGRADATION_LEVELS, "all"), "degradation level")
     check_output(output, force)
-    for model in (archive, single):
+    for model in (archive, single, ppo, sac):
         if model is not None and output.exists() and model.exists() and output.samefile(model):
             raise UcmeslError(f"-o {output} is the model file {model}; choose another output")
-    resolved = resolve_methods(method_list, {"archive": archive, "single": single})
+    resolved = resolve_methods(method_list, {"archive": archive, "single": single,
+                                             "ppo": ppo, "sac": sac})
 
-    if preset is None and config is None and resolved.models:
-        source = resolved.models.get("archive") or next(iter(resolved.models.values()))
+    source = resolved.models.get("archive") or resolved.models.get("single")
+    if preset is None and config is None and source is not None:
         preset = config_from_json(source.config_json).preset
     cfg = resolve_config(preset, config)
     levels = (list(DEGRADATION_LEVELS) if degradation == "all"
@@ -104,6 +109,8 @@ def evaluate(
     console = Console(stderr=True)
     for method, reason in resolved.missing.items():
         console.print(f"note: {method} not evaluated: {reason}", soft_wrap=True)
+    if {"ppo", "sac"} & set(resolved.methods):
+        console.print("note: PPO/SAC act deterministically (the policy's mean action)")
 
     total = n * len(fams) * len(levels) * len(plan.methods)
     be = backend or cfg.compute.backend

@@ -100,9 +100,20 @@ def _check_inputs(path: Path, genomes: list[Any]) -> None:
                           f"o_t has {OBS_DIM}")
 
 
+def _policy_model(algo: str) -> Callable[[Path], dict[str, str]]:
+    def load(path: Path) -> dict[str, str]:
+        from ucmesl_cli.baselines.rl import load_policy
+
+        load_policy(path, algo=algo)  # validates: format, algorithm, observation layout
+        return {"path": str(Path(path).resolve())}
+    return load
+
+
 MODEL_FILES: dict[str, ModelFile] = {
     "archive": ModelFile("--archive", "a MAP-Elites skill archive", _archive_model),
     "single": ModelFile("--single", "a `evolve --mode single` archive", _single_model),
+    "ppo": ModelFile("--ppo", "a `train-baseline ppo` policy file", _policy_model("ppo")),
+    "sac": ModelFile("--sac", "a `train-baseline sac` policy file", _policy_model("sac")),
 }
 """Model-file key -> option and loader."""
 
@@ -130,15 +141,31 @@ def _random_elite(ctx: GroupContext) -> ControllerSpec:
                           rows=rng.integers(0, len(genomes), ctx.n).astype(np.int64))
 
 
+def _rule(ctx: GroupContext) -> ControllerSpec:
+    from ucmesl_cli.runtime.switching import rule_spec
+
+    return rule_spec(ctx.models["archive"])
+
+
+def _policy(kind: str) -> Callable[[GroupContext], ControllerSpec]:
+    def build(ctx: GroupContext) -> ControllerSpec:
+        # Deterministic actions (the policy's mean) at evaluation.
+        return ControllerSpec(kind=kind, params={"path": ctx.models[kind]["path"]})
+    return build
+
+
 def _single_neat(ctx: GroupContext) -> ControllerSpec:
     best = ctx.models["single"].loop_state["population"][0]  # stored best first
     return ControllerSpec(kind="skills", genomes=[best], rows=np.zeros(ctx.n, dtype=np.int64))
 
 
 METHODS: dict[str, Method] = {
-    "frontier-pid": Method("Frontier+PID", "frontier-pid", _frontier_pid, single_policy=True),
+    "rule": Method("UC-MESL (rule)", "rule", _rule, model="archive"),
     "single-neat": Method("Single NEAT", "skills", _single_neat, model="single",
                           single_policy=True),
+    "frontier-pid": Method("Frontier+PID", "frontier-pid", _frontier_pid, single_policy=True),
+    "ppo": Method("PPO", "ppo", _policy("ppo"), model="ppo", single_policy=True),
+    "sac": Method("SAC", "sac", _policy("sac"), model="sac", single_policy=True),
     "best-elite": Method("Best elite", "skills", _best_elite, model="archive"),
     "random-elite": Method("Random elite", "skills", _random_elite, model="archive"),
 }
