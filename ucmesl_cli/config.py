@@ -576,6 +576,21 @@ class SelectorConfig:
     """Selector reward per collision (Sec. 5.4.3)."""
     reward_hazard: float = -0.01
     """Selector hazard reward per step times c_haz (Sec. 5.4.3)."""
+    decision_period: float = 4.5
+    """Learned selector: seconds of control one decision (one environment step) holds its
+    skill; tau_dwell (1 - p_stay), so sticky decisions hold a skill for tau_dwell on
+    average (ours)."""
+    mask_rho: float = 0.30
+    """Action mask: while h_t >= h_crit only elites with normalised rho below this may be
+    chosen (the Rule 4 bound; ours)."""
+    mask_energy_quantile: float = 0.5
+    """Action mask: while b_t <= b_min only elites with S_energy at or below this quantile of
+    the archive's S_energy may be chosen (ours)."""
+    n_envs: int = 8
+    """Learned selector: parallel training episodes (the rollout of ``n_steps`` is split
+    over them; ours)."""
+    checkpoint_every: int = 20_480
+    """Learned selector: environment steps between checkpoints into the archive (ours)."""
 
 
 @dataclass
@@ -675,7 +690,8 @@ _PRESET_OVERRIDES: dict[str, dict[str, Any]] = {
         "map_elites": {"iterations": 200, "episodes_per_eval": 2, "log_every": 10,
                        "checkpoint_every": 20},
         "descriptor": {"pilot_episodes": 64},
-        "selector": {"total_steps": 20_000},
+        "selector": {"total_steps": 4096, "n_steps": 512, "batch_size": 128,
+                     "n_envs": 4, "checkpoint_every": 1024},
         "baselines": {"ppo_steps": 20_000, "sac_steps": 10_000},
         "evaluation": {"seeds": 4, "evolution_runs": 1},
         "compute": {"batch": 32},
@@ -686,7 +702,8 @@ _PRESET_OVERRIDES: dict[str, dict[str, Any]] = {
         "map_elites": {"iterations": 3, "episodes_per_eval": 2, "log_every": 1,
                        "checkpoint_every": 1},
         "descriptor": {"pilot_episodes": 8},
-        "selector": {"total_steps": 256, "n_steps": 64, "batch_size": 32, "n_epochs": 1},
+        "selector": {"total_steps": 64, "n_steps": 16, "batch_size": 8, "n_epochs": 1,
+                     "decision_period": 0.2, "n_envs": 2, "checkpoint_every": 32},
         "baselines": {"ppo_steps": 256, "sac_steps": 128},
         "evaluation": {"seeds": 2, "evolution_runs": 1},
         "compute": {"batch": 4, "workers": 1},
@@ -772,6 +789,16 @@ def validate(cfg: Config) -> Config:
         (cfg.maps.resolution > 0, "maps.resolution must be > 0"),
         (cfg.quality.confirm_modalities >= 1, "quality.confirm_modalities must be >= 1"),
         (cfg.selector.dwell_time >= 0, "selector.dwell_time must be >= 0"),
+        (0.0 <= cfg.selector.p_stay < 1.0, "selector.p_stay must be in [0, 1)"),
+        (cfg.selector.decision_period >= cfg.episode.dt,
+         "selector.decision_period must be >= episode.dt"),
+        (0.0 <= cfg.selector.mask_energy_quantile <= 1.0,
+         "selector.mask_energy_quantile must be in [0, 1]"),
+        (min(cfg.selector.n_envs, cfg.selector.n_steps, cfg.selector.batch_size,
+             cfg.selector.n_epochs, cfg.selector.checkpoint_every) >= 1,
+         "selector.n_envs, n_steps, batch_size, n_epochs and checkpoint_every must be >= 1"),
+        (len(cfg.selector.hidden) >= 1 and all(h >= 1 for h in cfg.selector.hidden),
+         "selector.hidden must be one or more positive layer sizes"),
         (len(cfg.selector.default_descriptor) == 3
          and all(0.0 <= x <= 1.0 for x in cfg.selector.default_descriptor),
          "selector.default_descriptor must be three values in [0, 1]"),

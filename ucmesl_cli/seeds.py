@@ -31,6 +31,12 @@ EVALUATION = 0xE7A1
 """Chunk seeds of evaluation missions."""
 CONTROLLER = 0xC0
 """A controller's own draws (random elite choice, stochastic policies)."""
+SELECTOR_TRAINING = 0x5E1EC7
+"""Learned-selector training: scenario and mission seeds of each training episode."""
+SELECTOR_SENSING = 0x5E1E5E
+"""Learned-selector training: the Sec. 5.3 sensing draws of each training episode."""
+SELECTOR_STICKY = 0x571C
+"""Learned-selector training: the sticky-action coin (p_stay)."""
 
 
 def sequence(seed: int, purpose: int, *index: int) -> np.random.SeedSequence:

@@ -17,7 +17,15 @@ except ImportError:  # pragma: no cover - older typer uses click itself
     _typer_click = click.exceptions
 
 from ucmesl_cli import __version__
-from ucmesl_cli.cli import archive_cmd, bench, config_cmd, evolve_cmd, plot_cmd, render
+from ucmesl_cli.cli import (
+    archive_cmd,
+    bench,
+    config_cmd,
+    evolve_cmd,
+    plot_cmd,
+    render,
+    selector_cmd,
+)
 from ucmesl_cli.errors import UcmeslError
 
 CONTEXT = {"help_option_names": ["-h", "--help"]}
@@ -38,6 +46,7 @@ app.add_typer(plot_cmd.app, name="plot")
 app.command("normalize")(evolve_cmd.normalize)
 app.command("evolve")(evolve_cmd.evolve)
 app.command("inspect-archive")(archive_cmd.inspect_archive)
+app.command("train-selector")(selector_cmd.train_selector)
 
 
 def _version(value: bool) -> None:

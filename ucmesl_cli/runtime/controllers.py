@@ -138,6 +138,7 @@ CONTROLLERS: dict[str, str | Callable[[ControllerSpec, Config, int, int], Contro
     "explorer": "ucmesl_cli.runtime.reference:explorer_controller",
     "frontier-pid": "ucmesl_cli.baselines.frontier_pid:frontier_pid_controller",
     "rule": "ucmesl_cli.runtime.switching:rule_controller",
+    "learned": "ucmesl_cli.runtime.learned_selector:learned_controller",
 }
 """kind -> factory ``(spec, cfg, n, seed) -> Controller`` (or ``"module:name"`` of one)."""
 

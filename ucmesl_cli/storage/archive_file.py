@@ -1,4 +1,4 @@
-"""The skill-archive file (``ucmesl-archive`` v1) and the normalisation file
+"""The skill-archive file (``ucmesl-archive`` v2) and the normalisation file
 (``ucmesl-normalization`` v1). The layout is documented in ``docs/archive-format.md``.
 
 An archive file holds everything needed to use the skills or to resume evolution: the elites
@@ -6,6 +6,9 @@ An archive file holds everything needed to use the skills or to resume evolution
 descriptor normalisation, the history of Alg. 1 line 19, and the loop state (iteration, the
 numpy generator state, the innovation tracker, optionally the current population). There are
 no pickles: every value is a numeric dataset or a JSON string attribute.
+
+Version 2 adds the optional ``/selector`` group of a learned selector trained on the file's
+elites (``storage/selector_file.py``); version-1 files (no selector) load unchanged.
 
 :func:`check_archive` is the one validator every command that reads an archive goes
 through; :func:`load_archive` runs the same checks.
@@ -40,7 +43,10 @@ from ucmesl_cli.storage.hdf5 import (
 )
 
 ARCHIVE_FORMAT = "ucmesl-archive"
-ARCHIVE_VERSION = 1
+ARCHIVE_VERSION = 2
+"""Written by this ucmesl; every version from 1 up to it is read (v2: optional /selector)."""
+SELECTOR_GROUP = "selector"
+"""The learned selector's group (``storage/selector_file.py``)."""
 NORMALIZATION_FORMAT = "ucmesl-normalization"
 NORMALIZATION_VERSION = 1
 
@@ -208,8 +214,8 @@ def genome_structure_problem(g: Genome) -> str | None:
 
 def save_archive(path: str | os.PathLike, archive: SkillArchive, cfg_json: str,
                  normalization: dict[str, Any], history: dict[str, np.ndarray],
-                 loop_state: dict[str, Any]) -> Path:
-    """Write ``archive`` and the loop's state to ``path`` atomically (format v1).
+                 loop_state: dict[str, Any], *, keep_selector: bool = True) -> Path:
+    """Write ``archive`` and the loop's state to ``path`` atomically (format v2).
 
     Args:
         path: the target ``.h5`` file; replaced only once the new file is complete.
@@ -222,6 +228,9 @@ def save_archive(path: str | os.PathLike, archive: SkillArchive, cfg_json: str,
         loop_state: ``iteration`` (int), ``rng_state`` (numpy ``bit_generator.state``),
             optional ``innovation`` (dict of numeric arrays or scalars), optional
             ``population`` (list of Genomes); any other JSON-ready keys are kept.
+        keep_selector: carry over the ``/selector`` group of the file being replaced (an
+            ``evolve --resume`` checkpoint keeps a trained selector; if the elites changed,
+            loading the selector then refuses it as stale).
 
     Returns:
         The path written.
@@ -263,8 +272,23 @@ def save_archive(path: str | os.PathLike, archive: SkillArchive, cfg_json: str,
             _create(inn, name, data=np.asarray(value))
         if population is not None:
             write_genome_tables(st.create_group("population"), list(population))
+        if keep_selector:
+            _carry_group(Path(path), h5, SELECTOR_GROUP)
 
     return atomic_write(path, writer)
+
+
+def _carry_group(source: Path, h5: h5py.File, name: str) -> None:
+    """Copy group ``name`` of an existing archive file into ``h5`` (nothing if unreadable)."""
+    if not source.is_file():
+        return
+    try:
+        with h5py.File(source, "r") as old:
+            if (attr_value(old.attrs.get("format")) == ARCHIVE_FORMAT and name in old
+                    and isinstance(old[name], h5py.Group)):
+                old.copy(old[name], h5, name=name)
+    except OSError:
+        return
 
 
 def load_archive(path: str | os.PathLike) -> ArchiveData:
