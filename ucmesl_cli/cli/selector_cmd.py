@@ -36,8 +36,8 @@ def train_selector(
     preset: PresetOpt = None,
     config: ConfigOpt = None,
     steps: Annotated[int | None, typer.Option(
-        "--steps", help="Total environment steps (selector decisions); default "
-                        "selector.total_steps.")] = None,
+        "--steps", help="Total environment steps (selector decisions), rounded up to whole "
+                        "rollouts; default selector.total_steps.")] = None,
     seed: RunSeedOpt = None,
     resume: Annotated[bool, typer.Option(
         "--resume", help="Continue the selector stored in the archive.")] = False,

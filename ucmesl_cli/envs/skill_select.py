@@ -185,20 +185,30 @@ class SelectorEpisodes:
         dist = np.linalg.norm(d - d[action], axis=1)
         return int(np.flatnonzero(mask)[np.argmin(dist[mask])])
 
-    def step_slot(self, i: int, action: int) -> tuple[np.ndarray, float, bool, bool,
-                                                      dict[str, Any]]:
-        """One decision of slot ``i``: (g, reward, terminated, truncated, info)."""
+    def decide(self, i: int, action: int) -> tuple[int, dict[str, Any]]:
+        """The elite slot ``i`` runs for its next decision when the policy sends ``action``.
+
+        With probability ``p_stay`` (one draw of the sticky coin per decision) the current
+        elite is kept, unless the mask forbids it now; otherwise ``action``, or the allowed
+        elite nearest to it if the mask forbids ``action``.
+        """
         ep = self._slot(i)
-        if ep.mission.done.all():
-            raise RuntimeError("the episode has ended: reset the slot first")
         action = int(action)
         if not 0 <= action < self.k:
             raise ValueError(f"action {action} outside the {self.k} elites")
         mask = self.action_mask(i)
         stay = bool(self.rng.random() < self.p_stay) and bool(mask[ep.skill])
         chosen = ep.skill if stay else self.allowed(action, mask)
-        info: dict[str, Any] = {"requested": action, "sticky": stay,
-                                "masked_request": not stay and not mask[action]}
+        return chosen, {"requested": action, "sticky": stay,
+                        "masked_request": not stay and not mask[action]}
+
+    def step_slot(self, i: int, action: int) -> tuple[np.ndarray, float, bool, bool,
+                                                      dict[str, Any]]:
+        """One decision of slot ``i``: (g, reward, terminated, truncated, info)."""
+        ep = self._slot(i)
+        if ep.mission.done.all():
+            raise RuntimeError("the episode has ended: reset the slot first")
+        chosen, info = self.decide(i, action)
         ep.mission.note_switches(np.array([chosen != ep.skill]))
         ep.skill = chosen
         w_victim, w_collision, w_hazard = self.rewards
