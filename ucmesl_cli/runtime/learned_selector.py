@@ -337,8 +337,13 @@ def train_selector(cfg: Config, data: ArchiveData, *, steps: int, seed: int,
     # a resumed segment draws fresh episodes: its env seed depends on the steps already done
     env = SkillSelectVecEnv(cfg, library, sc.n_envs, seed=int(seed) + done_before,
                             ranges=archive_ranges(data))
-    threads = torch.get_num_threads()
+    # batch-1 missions in one process: numba's and torch's thread pools would only spin
+    # against each other on shared cores (docs/performance.md, "Threads")
+    import numba
+
+    threads, numba_threads = torch.get_num_threads(), numba.get_num_threads()
     torch.set_num_threads(1)
+    numba.set_num_threads(1)
     t0 = time.perf_counter()
     history = {k: list(np.asarray(previous.history.get(k, []), dtype=np.float64))
                for k in HISTORY_COLUMNS} if previous else {k: [] for k in HISTORY_COLUMNS}
@@ -421,6 +426,7 @@ def train_selector(cfg: Config, data: ArchiveData, *, steps: int, seed: int,
         return final
     finally:
         torch.set_num_threads(threads)
+        numba.set_num_threads(numba_threads)
         env.close()
 
 
