@@ -45,7 +45,12 @@ def train_selector(
         "--force", help="Replace a selector the archive already holds.")] = False,
     json_out: JsonOpt = False,
 ) -> None:
-    """Train the learned selector (MaskablePPO over the archive's frozen elites)."""
+    """Train the learned selector (MaskablePPO over the archive's frozen elites).
+
+    Without --preset or --config the archive's own config is used. Checkpoints and the
+    result are written into the archive file; Ctrl-C stops at the next step with a
+    checkpoint (exit 130), --resume continues it.
+    """
     from ucmesl_cli.runtime.learned_selector import parameter_count
     from ucmesl_cli.runtime.learned_selector import train_selector as train
 
