@@ -201,3 +201,15 @@ def test_hazard_mask_follows_g():
     m = episodes.mask(g)
     assert m[0].all() and m[2].all()
     np.testing.assert_array_equal(m[1], np.array(ROWS)[:, 0] < 0.30)
+
+
+def test_the_registered_env_trains_with_maskable_ppo(archive):
+    from sb3_contrib import MaskablePPO
+
+    env = gym.make(ENV_ID, archive=str(archive), cfg=short_config(t_max=0.6))
+    model = MaskablePPO("MlpPolicy", env, n_steps=8, batch_size=8, n_epochs=1, seed=0,
+                        device="cpu")
+    model.learn(total_timesteps=8)
+    assert model.num_timesteps == 8
+    action, _ = model.predict(env.reset(seed=0)[0], action_masks=env.unwrapped.action_masks())
+    assert 0 <= int(action) < len(ROWS)
