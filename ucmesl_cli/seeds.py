@@ -40,6 +40,12 @@ RL_SCENARIOS = 0x7A1
 range, sensing) and mission seeds, one generator per sub-mission."""
 RL_TRAINING = 0x7A2
 """End-to-end RL training: the learner's own draws (network init, exploration noise)."""
+SELECTOR_TRAINING = 0x5E1EC7
+"""Learned-selector training: scenario and mission seeds of each training episode."""
+SELECTOR_SENSING = 0x5E1E5E
+"""Learned-selector training: the Sec. 5.3 sensing draws of each training episode."""
+SELECTOR_STICKY = 0x571C
+"""Learned-selector training: the sticky-action coin (p_stay)."""
 
 
 def sequence(seed: int, purpose: int, *index: int) -> np.random.SeedSequence:

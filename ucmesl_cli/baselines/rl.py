@@ -39,6 +39,7 @@ from ucmesl_cli.config import Config, config_from_json
 from ucmesl_cli.envs.rescue_nav import RescueNavVec, action_space, observation_space, to_velocity
 from ucmesl_cli.errors import UcmeslError
 from ucmesl_cli.layout import OBS_DIM
+from ucmesl_cli.parallel.threads import single_threaded
 from ucmesl_cli.storage.hdf5 import ArchiveError
 from ucmesl_cli.storage.policy_file import (
     HISTORY_COLUMNS,
@@ -85,19 +86,6 @@ def make_model(algo: str, cfg: Config, env: Any, *, seed: int) -> BaseAlgorithm:
     """A fresh SB3 ``algo`` model on ``env`` with the paper's network (CPU)."""
     return _CLASSES[algo]("MlpPolicy", env, seed=int(seed), device="cpu", verbose=0,
                           **hyperparameters(algo, cfg))
-
-
-def single_threaded() -> None:
-    """Run torch and numba on one thread each, process-wide.
-
-    A sub-mission steps a batch of one: numba's parallel kernels gain nothing there and their
-    spinning threads fight over the cores (on 2 shared cores a batch-1 step is ~14x slower
-    with them); the networks are small enough for one torch thread.
-    """
-    torch.set_num_threads(1)
-    import numba
-
-    numba.set_num_threads(1)
 
 
 def learner_seed(seed: int, segment: int) -> int:

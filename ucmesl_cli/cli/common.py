@@ -107,6 +107,11 @@ def _json_safe(obj: Any) -> Any:
     return obj
 
 
+def fmt_number(x: float | None, spec: str) -> str:
+    """``x`` formatted with ``spec``, or ``-`` for a missing or non-finite value."""
+    return "-" if x is None or not math.isfinite(x) else format(x, spec)
+
+
 def echo_json(obj: Any) -> None:
     """Print one JSON object on stdout."""
     typer.echo(json.dumps(_json_safe(obj), indent=2, sort_keys=True, allow_nan=False))

@@ -25,6 +25,7 @@ from ucmesl_cli.cli import (
     evolve_cmd,
     plot_cmd,
     render,
+    selector_cmd,
     train_cmd,
 )
 from ucmesl_cli.errors import UcmeslError
@@ -49,6 +50,7 @@ app.command("evolve")(evolve_cmd.evolve)
 app.command("inspect-archive")(archive_cmd.inspect_archive)
 app.command("evaluate")(evaluate_cmd.evaluate)
 app.command("train-baseline")(train_cmd.train_baseline)
+app.command("train-selector")(selector_cmd.train_selector)
 
 
 def _version(value: bool) -> None:

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import dataclasses
-import math
 from pathlib import Path
 from typing import Annotated, Any
 
@@ -20,15 +19,13 @@ from ucmesl_cli.cli.common import (
     check_output,
     check_positive,
     echo_json,
+    fmt_number,
     resolve_config,
 )
 from ucmesl_cli.errors import UcmeslError
 
 ALGOS = ("ppo", "sac")
 
-
-def _fmt(x: float, spec: str) -> str:
-    return "-" if x is None or not math.isfinite(x) else format(x, spec)
 
 
 def train_baseline(
@@ -104,8 +101,8 @@ def train_baseline(
 
         def on_progress(s: dict[str, Any]) -> None:
             progress.update(task, completed=s["timesteps"], info=(
-                f"reward {_fmt(s['mean_reward'], '.2f')}  victims "
-                f"{_fmt(s['mean_victims'], '.2f')}  {s['episodes']} episodes  "
+                f"reward {fmt_number(s['mean_reward'], '.2f')}  victims "
+                f"{fmt_number(s['mean_victims'], '.2f')}  {s['episodes']} episodes  "
                 f"{s['steps_per_s']:,.1f} steps/s"))
 
         summary = train(algo, cfg, output=output, steps=steps, n_envs=envs, resume=resume,
@@ -119,8 +116,8 @@ def train_baseline(
         status = "stopped (checkpoint written)" if summary["interrupted"] else "done"
         console.print(f"{status}: {summary['timesteps']:,}/{summary['target_steps']:,} steps, "
                       f"{summary['episodes']} episodes, mean reward "
-                      f"{_fmt(summary['mean_reward'], '.2f')}, victims "
-                      f"{_fmt(summary['mean_victims'], '.2f')}, "
+                      f"{fmt_number(summary['mean_reward'], '.2f')}, victims "
+                      f"{fmt_number(summary['mean_victims'], '.2f')}, "
                       f"{summary['steps_per_s']:,.1f} steps/s -> {output}")
     if summary["interrupted"]:
         raise typer.Exit(130)

@@ -140,6 +140,7 @@ CONTROLLERS: dict[str, str | Callable[[ControllerSpec, Config, int, int], Contro
     "rule": "ucmesl_cli.runtime.switching:rule_controller",
     "ppo": "ucmesl_cli.baselines.rl:rl_controller",
     "sac": "ucmesl_cli.baselines.rl:rl_controller",
+    "learned": "ucmesl_cli.runtime.learned_selector:learned_controller",
 }
 """kind -> factory ``(spec, cfg, n, seed) -> Controller`` (or ``"module:name"`` of one)."""
 
