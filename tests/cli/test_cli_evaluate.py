@@ -267,3 +267,28 @@ def test_ppo_policy_is_evaluated_beside_the_skills(models, tmp_path, capsys):
     code, _, err = run(evaluate(models, tmp_path / "x.h5", "--methods", "sac", "--sac",
                                 str(models / "skills.h5")), capsys)
     assert code == 1 and err.startswith("error:") and len(err.strip().splitlines()) == 1
+
+
+def test_learned_selector_runs_once_trained_and_a_stale_one_is_refused(models, tmp_path,
+                                                                        capsys):
+    import shutil
+
+    archive = tmp_path / "skills.h5"
+    shutil.copy(models / "skills.h5", archive)
+    out = tmp_path / "r.h5"
+    base = ["evaluate", "--preset", "smoke", "--config", str(models / "short.toml"),
+            "--archive", str(archive), "--backend", "serial", "--families", "rubble",
+            "--seeds", "2"]
+    code, stdout, err = run([*base, "-o", str(out), "--json"], capsys)
+    assert code == 0
+    missing = {m["method"]: m["reason"] for m in json.loads(stdout)["missing"]}
+    assert "trained selector" in missing["learned"]
+    code, _, err = run([*base, "--methods", "learned", "-o", str(tmp_path / "x.h5")], capsys)
+    assert code == 1 and "trained selector" in err and not (tmp_path / "x.h5").exists()
+
+    code, _, err = run(["train-selector", str(archive), "--preset", "smoke"], capsys)
+    assert code == 0, err
+    code, stdout, err = run([*base, "--methods", "learned,rule", "-o", str(tmp_path / "l.h5"),
+                             "--json"], capsys)
+    assert code == 0, err
+    assert [r["method"] for r in json.loads(stdout)["results"]] == ["learned", "rule"]

@@ -35,7 +35,14 @@ class ModelFile:
     what: str
     """What it holds, for messages."""
     load: Callable[[Path], Any]
-    """Read and validate the file; a one-line UcmeslError if it is unusable."""
+    """Read and validate the file; a one-line UcmeslError if it is unusable, ModelUnavailable
+    if it is fine but lacks what the method needs."""
+    path_of: str | None = None
+    """The model key whose path this model is read from (None: its own)."""
+
+
+class ModelUnavailable(UcmeslError):
+    """A valid model file that lacks what a method needs (e.g. no trained selector)."""
 
 
 @dataclass(frozen=True)
@@ -109,8 +116,23 @@ def _policy_model(algo: str) -> Callable[[Path], dict[str, str]]:
     return load
 
 
+def _selector_model(path: Path) -> tuple[ArchiveData, Any]:
+    from ucmesl_cli.storage.selector_file import StaleSelectorError, load_selector, read_selector
+
+    if read_selector(path) is None:
+        raise ModelUnavailable(f"needs a trained selector in {path} "
+                               f"(`ucmesl train-selector {path}`)")
+    data = _archive_model(path)
+    try:
+        return data, load_selector(path, data)
+    except StaleSelectorError as exc:
+        raise ModelUnavailable(str(exc)) from None
+
+
 MODEL_FILES: dict[str, ModelFile] = {
     "archive": ModelFile("--archive", "a MAP-Elites skill archive", _archive_model),
+    "selector": ModelFile("--archive", "a skill archive with a trained selector",
+                          _selector_model, path_of="archive"),
     "single": ModelFile("--single", "a `evolve --mode single` archive", _single_model),
     "ppo": ModelFile("--ppo", "a `train-baseline ppo` policy file", _policy_model("ppo")),
     "sac": ModelFile("--sac", "a `train-baseline sac` policy file", _policy_model("sac")),
@@ -141,6 +163,13 @@ def _random_elite(ctx: GroupContext) -> ControllerSpec:
                           rows=rng.integers(0, len(genomes), ctx.n).astype(np.int64))
 
 
+def _learned(ctx: GroupContext) -> ControllerSpec:
+    from ucmesl_cli.runtime.learned_selector import learned_spec
+
+    data, model = ctx.models["selector"]
+    return learned_spec(data, model)
+
+
 def _rule(ctx: GroupContext) -> ControllerSpec:
     from ucmesl_cli.runtime.switching import rule_spec
 
@@ -160,6 +189,7 @@ def _single_neat(ctx: GroupContext) -> ControllerSpec:
 
 
 METHODS: dict[str, Method] = {
+    "learned": Method("UC-MESL (learned)", "learned", _learned, model="selector"),
     "rule": Method("UC-MESL (rule)", "rule", _rule, model="archive"),
     "single-neat": Method("Single NEAT", "skills", _single_neat, model="single",
                           single_policy=True),
@@ -235,14 +265,19 @@ def resolve_methods(requested: list[str] | None, paths: dict[str, Path | None]) 
         problem = unavailable_code(name)
         if problem is None and m.model is not None and m.model not in models:
             mf = MODEL_FILES[m.model]
-            path = paths.get(m.model)
+            path = paths.get(mf.path_of or m.model)
             if path is None:
                 problem = f"needs {mf.option} ({mf.what})"
             elif not Path(path).exists():
                 problem = f"needs {mf.option}: {path} not found"
             else:
-                models[m.model] = mf.load(Path(path))
-                identities[m.model] = {"path": str(path), "sha256": sha256_file(Path(path))}
+                try:
+                    models[m.model] = mf.load(Path(path))
+                except ModelUnavailable as exc:
+                    problem = str(exc)
+                else:
+                    identities[m.model] = {"path": str(path),
+                                           "sha256": sha256_file(Path(path))}
         if problem is not None:
             if explicit:
                 raise UcmeslError(f"method {name} {problem}")
