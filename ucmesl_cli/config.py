@@ -71,7 +71,8 @@ class EpisodeConfig:
     stuck_radius: float = 0.25
     """Stuck means moving less than this many metres over stuck_time (ours)."""
     hazard_budget: float = 60.0
-    """Safety budget: terminate when the integral of c_haz dt exceeds this, in s (ours; Sec. 5.3)."""
+    """Safety budget: terminate when the integral of the harmful part of c_haz (heat, gas,
+    unstable ground; not water) over time exceeds this, in s (ours; Sec. 5.3)."""
 
 
 @dataclass
@@ -118,6 +119,9 @@ class FamilyConfig:
     """Fraction of the indoor area under collapsed roof debris (Sec. 7.1: urban; ours)."""
     terrain_roughness: float = 0.0
     """Irregular terrain: std of the speed factor from surface-normal variation (Sec. 7.1; ours)."""
+    distractors: tuple[int, int] = (2, 4)
+    """Detector distractors per modality, inclusive range: the sources of false positives
+    (warm debris, settling rubble, human-shaped clutter, decaying matter; ours, Sec. 4.4)."""
 
 
 def _rubble() -> FamilyConfig:
@@ -133,7 +137,7 @@ def _flood() -> FamilyConfig:
         name="flood", size=(50.0, 10.0), n_rooms=(3, 6), n_victims=(1, 3), n_hazards=(0, 2),
         n_dynamic=(0, 0), comms_outages=False, lidar_max_range=4.0, lidar_noise_floor=0.12,
         odometry_drift="high", heat_pockets=(0, 0), plume_sources=(0, 2),
-        water_depth=(0.0, 0.3), reflective_fraction=0.15)
+        water_depth=(0.0, 0.3), reflective_fraction=0.15, distractors=(2, 4))
 
 
 def _urban() -> FamilyConfig:
@@ -141,7 +145,7 @@ def _urban() -> FamilyConfig:
         name="urban", size=(30.0, 30.0), n_rooms=(4, 10), n_victims=(1, 5), n_hazards=(0, 4),
         n_dynamic=(0, 3), comms_outages=True, lidar_max_range=8.0, odometry_drift="moderate",
         rubble_per_room=(0, 2), heat_pockets=(0, 2), plume_sources=(0, 2),
-        roof_collapse_fraction=0.15, terrain_roughness=0.1)
+        roof_collapse_fraction=0.15, terrain_roughness=0.1, distractors=(3, 6))
 
 
 @dataclass
@@ -252,7 +256,10 @@ class DetectorConfig:
     acoustic_tp: float = 0.70
     """Acoustic true-positive rate at zero range (ours)."""
     acoustic_range: float = 8.0
-    """Acoustic range in m; walls attenuate by half each (ours)."""
+    """Acoustic range in m (ours)."""
+    acoustic_occluded: float = 0.1
+    """Factor on the acoustic detection probability without line of sight: a wall in between
+    attenuates strongly (ours; Sec. 4.4)."""
     visual_tp: float = 0.78
     """Visual true-positive rate beta_vis under 5 m in clean air (Sec. 4.4)."""
     visual_range: float = 5.0
@@ -264,7 +271,7 @@ class DetectorConfig:
     co2_fp: float = 0.05
     """CO2 false-positive rate (ours)."""
     co2_diffusion: float = 1.5
-    """Length scale of a victim's CO2 plume in m (ours)."""
+    """Length scale of a victim's CO2 plume in m, along free paths (ours; ``sim.geodesic``)."""
     bearing_noise: float = 0.1
     """Std of a detection's bearing in rad (ours)."""
     range_noise_frac: float = 0.1
@@ -299,12 +306,13 @@ class OdometryConfig:
 class HazardConfig:
     """Hazard fields h(p, t) in [0, 1] (Sec. 3.1, 4.5)."""
 
-    heat_radius: tuple[float, float] = (1.0, 2.5)
-    """Radius (std) of a heat pocket in m (ours)."""
-    gas_diffusion: float = 0.02
+    heat_radius: tuple[float, float] = (2.5, 4.0)
+    """Radius (std) of a heat pocket in m (ours: broad enough that h_t, a 2 m mean, reaches
+    Rule 1's 0.75 inside a strong pocket; PAPER-NOTES 12)."""
+    gas_diffusion: float = 0.005
     """Plume spread growth in m^2/s (ours; Sec. 3.1 "hazard diffusion")."""
-    gas_radius0: float = 1.0
-    """Initial plume std in m (ours)."""
+    gas_radius0: float = 2.0
+    """Initial plume std in m (ours; broad for the same reason as heat_radius)."""
     gas_peak: tuple[float, float] = (0.5, 1.0)
     """Peak concentration of a plume source (ours)."""
     water_hazard_depth: float = 0.3
@@ -506,6 +514,10 @@ class MapElitesConfig:
     """Outage-rate range during training in 1/s (Sec. 5.3)."""
     train_heat_intensity: tuple[float, float] = (0.0, 0.8)
     """Heat intensity range during training (Sec. 5.3)."""
+    train_plume_sources: tuple[int, int] = (0, 2)
+    """Toxic plume sources per training world, inclusive range (Sec. 5.3: "0-2 toxic plumes")."""
+    train_water_depth: tuple[float, float] = (0.0, 0.3)
+    """Water depth range of the training worlds in m (Sec. 5.3: "0-0.3 m water")."""
     train_family: str = "rubble"
     """Family used for training episodes (ours: Sec. 5.3 randomises rubble-style layouts)."""
 
@@ -771,7 +783,8 @@ def validate(cfg: Config) -> Config:
     for name in ("rho_range", "eta_range", "kappa_range"):
         lo, hi = getattr(d, name)
         checks.append((hi > lo, f"descriptor.{name} must have p99 > p1"))
-    for name in ("train_dropout", "train_noise", "train_outage_rate", "train_heat_intensity"):
+    for name in ("train_dropout", "train_noise", "train_outage_rate", "train_heat_intensity",
+                 "train_plume_sources", "train_water_depth"):
         lo, hi = getattr(me, name)
         checks.append((0 <= lo <= hi, f"map_elites.{name} must be 0 <= lo <= hi"))
     for fam in FAMILIES:

@@ -9,7 +9,6 @@ import pytest
 
 from ucmesl_cli.config import DetectorConfig, HazardConfig
 from ucmesl_cli.sim.detectors import (
-    THERMAL_FOV,
     VictimDetectors,
     co2_range,
     hazard_readings,
@@ -29,6 +28,7 @@ from ucmesl_cli.sim.frame import (
     MOD_VISUAL,
 )
 from ucmesl_cli.sim.hazards import HazardField
+from ucmesl_cli.sim.raster import rasterize_polygons
 from ucmesl_cli.sim.world import World, box
 
 SMOKE_LOSS = 0.6
@@ -36,16 +36,21 @@ NO_FP = {"thermal_fp": 0.0, "acoustic_fp": 0.0, "visual_fp": 0.0, "co2_fp": 0.0}
 
 
 def make_world(victims=(), signature=None, smoke=0.0, heat=None, plumes=None, depth=0.0,
-               size=(20.0, 20.0), res=0.25) -> World:
-    """A walled empty arena with victims (V, 2) and uniform smoke and water depth."""
+               size=(20.0, 20.0), res=0.25, distractors=None, inner=()) -> World:
+    """A walled arena with victims (V, 2), distractors (K, 3), inner walls, uniform smoke and
+    water depth; every cell off the inner walls is free."""
     w, h = size
     walls = [box(0, 0, w, 0.1), box(0, h - 0.1, w, h), box(0, 0, 0.1, h), box(w - 0.1, 0, w, h)]
     victims = np.asarray(victims, dtype=float).reshape(-1, 2)
     sig = np.ones((len(victims), 3)) if signature is None else np.asarray(signature, float)
     grid = (int(round(h / res)), int(round(w / res)))
+    walls += list(inner)
+    free = ~rasterize_polygons(list(inner), (int(round(h / 0.1)), int(round(w / 0.1))), 0.1)
     return World(
         family="rubble", seed=0, size=size, obstacles=walls,
-        obstacle_kind=np.zeros(4, dtype=int), obstacle_reflective=np.zeros(4, dtype=bool),
+        obstacle_kind=np.zeros(len(walls), dtype=int),
+        obstacle_reflective=np.zeros(len(walls), dtype=bool), free_mask=free,
+        distractors=np.zeros((0, 3)) if distractors is None else np.asarray(distractors, float),
         start_pose=np.array([1.0, 1.0, 0.0]), victims=victims, victim_signature=sig,
         rooms=np.zeros((0, 4)), doorways=np.zeros((0, 4)),
         heat_pockets=np.zeros((0, 4)) if heat is None else np.asarray(heat, float),
@@ -77,17 +82,21 @@ def no_fp(**extra) -> DetectorConfig:
     return dataclasses.replace(DetectorConfig(), **{**NO_FP, **extra})
 
 
-def test_false_positive_rate_per_modality_scales_with_fp_scale():
+def test_false_positives_come_from_distractors_at_the_modality_rate_times_fp_scale():
     cfg = DetectorConfig()
     n, decisions = 40, 400
-    worlds = [make_world(victims=[[19.0, 19.0]], signature=[[0.0, 0.0, 0.0]])] * n
+    # One distractor of each modality 2 m ahead of the robot (acoustic and CO2 at 1 m).
+    dis = [[4.0, 2.0, MOD_THERMAL], [2.0, 3.0, MOD_ACOUSTIC], [4.0, 2.2, MOD_VISUAL],
+           [3.0, 2.0, MOD_CO2]]
+    worlds = [make_world(victims=[[19.0, 19.0]], signature=[[0.0, 0.0, 0.0]],
+                         distractors=dis)] * n
     scale = np.repeat([0.5, 2.0], n // 2)
     det = VictimDetectors(worlds, cfg, HazardConfig(), scale, SMOKE_LOSS,
                           np.random.default_rng(0))
     poses = np.tile([2.0, 2.0, 0.0], (n, 1))
-    rows = run_decisions(det, poses, np.zeros((n, 1), bool), decisions)
+    rows = run_decisions(det, poses, np.ones((n, 5), bool), decisions)
     assert np.all(rows[:, DET_VICTIM] == -1)
-    fp = {MOD_THERMAL: cfg.thermal_fp, MOD_ACOUSTIC: cfg.acoustic_fp,
+    fp = {MOD_THERMAL: cfg.thermal_fp, MOD_ACOUSTIC: cfg.acoustic_fp * (1 - 1 / cfg.acoustic_range),
           MOD_VISUAL: cfg.visual_fp, MOD_CO2: cfg.co2_fp}
     for mod, base in fp.items():
         for s in (0.5, 2.0):
@@ -96,10 +105,24 @@ def test_false_positive_rate_per_modality_scales_with_fp_scale():
             p = min(base * s, 1.0)
             assert rate(sub, mod, trials) == pytest.approx(p, abs=binomial_tol(p, trials))
     thermal = rows[rows[:, DET_MODALITY] == MOD_THERMAL]
-    # Bearings inside the thermal FOV (plus measurement noise) and ranges inside reach.
-    assert np.all(np.abs(thermal[:, DET_BEARING]) < THERMAL_FOV / 2 + 5 * cfg.bearing_noise)
-    assert np.all(thermal[:, DET_RANGE] < cfg.thermal_range * (1 + 5 * cfg.range_noise_frac))
+    # Measured at the distractor, with the detections' own noise.
+    assert np.abs(np.median(thermal[:, DET_RANGE]) - 2.0) < 0.1
+    assert np.abs(np.median(thermal[:, DET_BEARING])) < 0.05
     assert np.all((rows[:, DET_CONFIDENCE] >= 0) & (rows[:, DET_CONFIDENCE] <= 1))
+    # Without sight of them, thermal, visual and CO2 distractors fool nothing.
+    hidden = run_decisions(det, poses, np.zeros((n, 5), bool), 100)
+    assert set(hidden[:, DET_MODALITY].astype(int).tolist()) <= {MOD_ACOUSTIC}
+
+
+def test_no_false_positive_without_distractors():
+    cfg = dataclasses.replace(DetectorConfig(), thermal_fp=1.0, acoustic_fp=1.0, visual_fp=1.0,
+                              co2_fp=1.0)
+    n = 10
+    worlds = [make_world(victims=[[19.0, 19.0]], signature=[[0.0, 0.0, 0.0]])] * n
+    det = VictimDetectors(worlds, cfg, HazardConfig(), np.ones(n), SMOKE_LOSS,
+                          np.random.default_rng(0))
+    rows = run_decisions(det, np.tile([2.0, 2.0, 0.0], (n, 1)), np.ones((n, 1), bool), 50)
+    assert len(rows) == 0
 
 
 def visual_rate(distance: float, los: bool = True, heading: float = 0.0, smoke: float = 0.0,
@@ -151,7 +174,7 @@ def test_thermal_needs_temperature_elevation_and_line_of_sight():
     assert rate(blocked, MOD_THERMAL, n * 50) == 0.0
 
 
-def test_acoustic_is_omnidirectional_halved_without_los_and_falls_with_range():
+def test_acoustic_is_omnidirectional_attenuated_by_walls_and_falls_with_range():
     cfg = no_fp()
     n, decisions = 20, 300
     trials = n * decisions
@@ -167,7 +190,8 @@ def test_acoustic_is_omnidirectional_halved_without_los_and_falls_with_range():
     near, near_wall = acoustic(2.0, True), acoustic(2.0, False)  # victim behind the robot
     expected = cfg.acoustic_tp * (1 - 2.0 / cfg.acoustic_range)
     assert near == pytest.approx(expected, abs=binomial_tol(expected, trials))
-    assert near_wall == pytest.approx(expected / 2, abs=binomial_tol(expected / 2, trials))
+    occluded = expected * cfg.acoustic_occluded
+    assert near_wall == pytest.approx(occluded, abs=binomial_tol(occluded, trials))
     assert acoustic(6.0, True) < near
     assert acoustic(cfg.acoustic_range + 0.5, True) == 0.0
 
@@ -189,6 +213,22 @@ def test_co2_points_at_the_strongest_source():
     assert co2_range(cfg) > 1.0
 
 
+def test_co2_spreads_through_free_space_not_through_walls():
+    cfg = no_fp()
+    n = 10
+    # A wall between robot and victim, 1 m away in a straight line; the way round is long.
+    wall = box(9.9, 0.0, 10.1, 19.0)
+    world = make_world(victims=[[10.6, 5.0]], signature=[[0, 0, 1.0]], inner=[wall])
+    det = VictimDetectors([world] * n, cfg, HazardConfig(), np.ones(n), SMOKE_LOSS,
+                          np.random.default_rng(4))
+    behind = run_decisions(det, np.tile([9.6, 5.0, 0.0], (n, 1)), np.zeros((n, 1), bool), 50)
+    assert not np.any(behind[:, DET_MODALITY] == MOD_CO2)
+    det._next = -np.inf
+    same_room = run_decisions(det, np.tile([11.6, 5.0, 0.0], (n, 1)), np.zeros((n, 1), bool),
+                              50)
+    assert np.count_nonzero(same_room[:, DET_MODALITY] == MOD_CO2) == n * 50
+
+
 def test_measured_range_noise():
     cfg = no_fp()
     n = 20
@@ -203,10 +243,11 @@ def test_measured_range_noise():
 
 def test_decisions_happen_at_the_configured_rate():
     cfg = dataclasses.replace(DetectorConfig(), thermal_fp=1.0)
-    det = VictimDetectors([make_world(victims=[[15, 15]])] * 3, cfg, HazardConfig(), np.ones(3),
+    world = make_world(victims=[[15, 15]], distractors=[[4.0, 2.0, MOD_THERMAL]])
+    det = VictimDetectors([world] * 3, cfg, HazardConfig(), np.ones(3),
                           SMOKE_LOSS, np.random.default_rng(6))
     poses = np.tile([2.0, 2.0, 0.0], (3, 1))
-    outputs = [det.detect(poses, 0.1 * k, np.zeros((3, 1), bool), np.ones(3, bool))
+    outputs = [det.detect(poses, 0.1 * k, np.array([[False, True]] * 3), np.ones(3, bool))
                for k in range(1, 101)]
     nonempty = [k for k, out in enumerate(outputs, start=1) if len(out)]
     assert len(nonempty) == round(10.0 * cfg.rate_hz)
@@ -282,10 +323,11 @@ def test_confidence_depends_only_on_modality_and_measured_range():
     cfg = dataclasses.replace(DetectorConfig(), thermal_fp=0.5, acoustic_fp=0.5, visual_fp=0.5,
                               co2_fp=0.5)
     n = 10
-    world = make_world(victims=[[6.0, 10.0]])
+    world = make_world(victims=[[6.0, 10.0]], distractors=[[7.0, 10.5, MOD_THERMAL],
+                                                           [5.0, 12.0, MOD_ACOUSTIC]])
     det = VictimDetectors([world] * n, cfg, HazardConfig(), np.ones(n), SMOKE_LOSS,
                           np.random.default_rng(10))
-    rows = run_decisions(det, np.tile([5.0, 10.0, 0.0], (n, 1)), np.ones((n, 1), bool), 50)
+    rows = run_decisions(det, np.tile([5.0, 10.0, 0.0], (n, 1)), np.ones((n, 3), bool), 50)
     assert np.any(rows[:, DET_VICTIM] == -1) and np.any(rows[:, DET_VICTIM] == 0)
     np.testing.assert_array_equal(
         rows[:, DET_CONFIDENCE], det.confidence(rows[:, DET_MODALITY], rows[:, DET_RANGE]))

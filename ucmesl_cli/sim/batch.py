@@ -112,10 +112,7 @@ class BatchSim:
         self.detectors = VictimDetectors(self.worlds, cfg.detectors, cfg.hazards,
                                          sensing.fp_scale, cfg.degradation.smoke_visual_loss,
                                          self.rng)
-        vmax = max(w.n_victims for w in self.worlds)
-        self._victims = np.full((self.n, vmax, 2), np.nan)
-        for b, w in enumerate(self.worlds):
-            self._victims[b, : w.n_victims] = w.victims
+        self._targets = self.detectors.targets()
         self._has_dynamic = any(w.dynamic for w in self.worlds)
         self._water = PackedGrids.from_worlds(self.worlds, "water_depth")
         self._terrain = PackedGrids.from_worlds(self.worlds, "terrain")
@@ -213,7 +210,7 @@ class BatchSim:
         else:
             dseg, dstart = np.zeros((0, 4)), np.zeros(self.n + 1, dtype=np.int64)
         self._dynamic = (dseg, dstart)
-        hazard = self.hazards.cost(self.pose[:, :2], self.t)
+        hazard, harm = self.hazards.cost_and_harm(self.pose[:, :2], self.t)
         t1 = time.perf_counter()
         if self.lidar_backend == "kernel":
             true_ranges, reflective = cast_rays(self.scene, self.pose, self.angles,
@@ -229,8 +226,9 @@ class BatchSim:
             self.sensing.noise, self.rng, cfg.lidar)
         odom, gyro = self.odometry.measure(true_delta, water, self.dt)
         comms = self.comms.step(self.dt if self.steps else 0.0)
-        if self.detectors.due(self.t):
-            los = line_of_sight(self.scene, self.pose[:, :2], self._victims, dseg, dstart)
+        decided = self.detectors.due(self.t)
+        if decided:
+            los = line_of_sight(self.scene, self.pose[:, :2], self._targets, dseg, dstart)
             detections = self.detectors.detect(self.pose, self.t, los, ~self.done)
         else:
             detections = np.zeros((0, DET_COLUMNS))
@@ -241,7 +239,8 @@ class BatchSim:
         self.timings["lidar"] += t2 - t1
         self.timings["sensors"] += t3 - t2
 
-        self.hazard_integral += hazard * self.dt * (~self.done)
+        # The safety budget counts only what harms the robot (water slows, it does not burn).
+        self.hazard_integral += harm * self.dt * (~self.done)
         self._terminate(collided)
         battery = np.clip(1.0 - self.energy_used / cfg.robot.battery_capacity, 0.0, 1.0)
         return SensorFrame(
@@ -249,7 +248,8 @@ class BatchSim:
             lidar_max_range=self.sensing.max_range, odom_delta=odom, gyro=gyro,
             detections=detections, thermal_points=thermal, gas=gas, water=water_reading,
             comms=comms, battery=battery, collided=collided, done=self.done.copy(),
-            true_pose=self.pose.copy(), true_hazard=hazard, true_lidar=true_ranges)
+            true_pose=self.pose.copy(), true_hazard=hazard, true_lidar=true_ranges,
+            detector_decided=bool(decided))
 
     def _terminate(self, collided: np.ndarray) -> None:
         """Sec. 5.3 early terminations, plus T_max (Eq. 8) and an empty battery (Eq. 7)."""

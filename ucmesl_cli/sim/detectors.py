@@ -2,19 +2,25 @@
 
 Victim detectors decide at the first call and then once per ``1 / rate_hz`` s, every
 modality at the same instant. Per modality and episode, each victim in reach is detected with
-the modality's true-positive probability, and one false positive occurs with probability
-``fp * fp_scale[b]`` (Sec. 4.4, 7.2) at a uniform bearing in the modality's field of view and
-a uniform range within reach:
+the modality's true-positive probability:
 
 * thermal: line of sight, inside the 90 deg camera FOV, within ``thermal_range``, and the
   victim's elevation ``signature * victim_temp_delta`` above ``thermal_delta_t``;
-* acoustic: omnidirectional, ``acoustic_tp * signature * (1 - d / acoustic_range)``, halved
-  without line of sight (a wall in between);
+* acoustic: omnidirectional, ``acoustic_tp * signature * (1 - d / acoustic_range)``, times
+  ``acoustic_occluded`` without line of sight (a wall in between);
 * visual: line of sight, FOV, ``d < visual_range``, ``visual_tp * (1 - smoke_loss * s)``
   with ``s`` the mean smoke density at the robot and the victim;
-* CO2: the summed concentration ``signature * exp(-d^2 / (2 L^2))`` of all victims at the
-  robot plus ``gas_noise`` above ``co2_threshold``; the detection points at the strongest
-  source.
+* CO2: the summed concentration ``signature * exp(-g^2 / (2 L^2))`` of all victims at the
+  robot plus ``gas_noise`` above ``co2_threshold``, with ``g`` the free-path (geodesic)
+  distance (``sim.geodesic``): the gas fills the rooms it is in, not the ones behind walls;
+  the detection points at the strongest source.
+
+False positives come from the world's distractors (``World.distractors``: warm debris,
+settling rubble, human-shaped clutter, decaying matter), each fooling one modality: a
+distractor in that modality's reach (the same geometry as for a victim, the CO2 reach
+``co2_range`` with line of sight) fires with probability ``fp * fp_scale[b]`` (Sec. 4.4, 7.2),
+times the acoustic range and wall factors. Two-modality confirmation (Sec. 5.2.2) therefore
+rarely fires on clutter: distractors of different modalities lie apart.
 
 Every detection carries a measured range (``range_noise_frac``) and bearing (``bearing_noise``).
 Its confidence is the modality's nominal detection probability at the measured range, the
@@ -26,6 +32,7 @@ from __future__ import annotations
 import numpy as np
 
 from ucmesl_cli.config import DetectorConfig, HazardConfig
+from ucmesl_cli.sim import geodesic
 from ucmesl_cli.sim.frame import (
     DET_BATCH,
     DET_BEARING,
@@ -48,11 +55,12 @@ THERMAL_FOV = np.pi / 2
 VISUAL_FOV = np.pi / 2
 """Horizontal field of view of the RGB-D human detector in rad (ours)."""
 
-THERMAL_BEARINGS = 4
+THERMAL_BEARINGS = 6
 """Bearings of the thermal hazard sample points across the thermal FOV (ours)."""
 
-THERMAL_RANGES = 4
-"""Ranges of the thermal hazard sample points up to ``thermal_map_range`` (ours)."""
+THERMAL_RANGES = 8
+"""Ranges of the thermal hazard sample points up to ``thermal_map_range`` (ours: every 0.5 m
+at 4 m, so that the map's 0.25 m cells near the robot get readings)."""
 
 _TIME_EPS = 1e-6
 
@@ -107,6 +115,17 @@ class VictimDetectors:
         self._thermal_ok = signature[:, :, 0] * hazards_cfg.victim_temp_delta > cfg.thermal_delta_t
         self._acoustic_sig = signature[:, :, 1]
         self._co2_sig = signature[:, :, 2]
+        self._paths = [w.victim_paths() if w.n_victims else None for w in worlds]
+        k = max([len(w.distractors) for w in worlds] + [1])
+        self.distractors = np.full((n, k, 2), np.nan)
+        """(B, K, 2) distractor positions, NaN-padded."""
+        self._dis_mod = np.zeros((n, k), dtype=np.int64)
+        self._dis_valid = np.zeros((n, k), dtype=bool)
+        for b, w in enumerate(worlds):
+            d = len(w.distractors)
+            self.distractors[b, :d] = w.distractors[:, :2]
+            self._dis_mod[b, :d] = w.distractors[:, 2].astype(np.int64)
+            self._dis_valid[b, :d] = True
         self._smoke = PackedGrids.from_worlds(worlds, "smoke")
         bidx = np.repeat(np.arange(n), v)
         self._smoke_victim = self._smoke.lookup(
@@ -135,6 +154,10 @@ class VictimDetectors:
         computes line of sight only then)."""
         return t + _TIME_EPS >= self._next
 
+    def targets(self) -> np.ndarray:
+        """(B, V + K, 2) victims then distractors: the points :meth:`detect` needs sight of."""
+        return np.concatenate([self.victims, self.distractors], axis=1)
+
     def detect(self, poses: np.ndarray, t: float, los: np.ndarray,
                active: np.ndarray) -> np.ndarray:
         """Detections of this control step.
@@ -142,7 +165,9 @@ class VictimDetectors:
         Args:
             poses: (B, 3) true robot poses x, y, theta.
             t: mission time in s.
-            los: (B, V) bool, line of sight from robot to victim (padding ignored).
+            los: (B, V) or (B, V + K) bool, line of sight from the robot to each victim and
+                then each distractor (:meth:`targets`; padding ignored; distractors without
+                it are taken as occluded).
             active: (B,) bool, episodes still running.
 
         Returns:
@@ -155,13 +180,44 @@ class VictimDetectors:
         poses = np.asarray(poses, dtype=np.float64)
         los = np.asarray(los, dtype=bool)
         active = np.asarray(active, dtype=bool)
-        v = self.victims.shape[1]
-        if poses.shape != (self.n, 3) or los.shape != (self.n, v) or active.shape != (self.n,):
-            raise ValueError(f"poses, los, active must be ({self.n}, 3), ({self.n}, {v}), "
+        v, k = self.victims.shape[1], self.distractors.shape[1]
+        if los.shape == (self.n, v):
+            los = np.concatenate([los, np.zeros((self.n, k), dtype=bool)], axis=1)
+        if poses.shape != (self.n, 3) or los.shape != (self.n, v + k) or active.shape != (self.n,):
+            raise ValueError(f"poses, los, active must be ({self.n}, 3), ({self.n}, {v + k}), "
                              f"({self.n},); got {poses.shape}, {los.shape}, {active.shape}")
-        return self._decide(poses, los & self._valid, active)
+        return self._decide(poses, los[:, :v] & self._valid, active,
+                            los[:, v:] & self._dis_valid)
 
-    def _decide(self, poses: np.ndarray, los: np.ndarray, active: np.ndarray) -> np.ndarray:
+    def _path_distance(self, poses: np.ndarray) -> np.ndarray:
+        """(B, V) free-path distance from each robot to each victim (inf if none)."""
+        out = np.full(self.victims.shape[:2], np.inf)
+        for b, paths in enumerate(self._paths):
+            if paths is not None:
+                out[b, : self.n_victims[b]] = geodesic.lookup(paths[0], paths[1], poses[b:b + 1, :2])[0]
+        return out
+
+    def _false_positives(self, poses: np.ndarray, los: np.ndarray,
+                         active: np.ndarray) -> tuple[np.ndarray, ...]:
+        """Distractor firings: episode, modality, true range and bearing of each."""
+        c = self.cfg
+        rel = self.distractors - poses[:, None, :2]
+        with np.errstate(invalid="ignore"):
+            dist = np.where(self._dis_valid, np.hypot(rel[..., 0], rel[..., 1]), np.inf)
+            bearing = _wrap(np.arctan2(rel[..., 1], rel[..., 0]) - poses[:, None, 2])
+        mod = self._dis_mod
+        in_fov = np.abs(bearing) <= self._fov[mod] / 2
+        reach = dist < self._reach[mod]
+        p = self._fp[mod] * self.fp_scale[:, None]
+        acoustic = np.clip(1.0 - dist / c.acoustic_range, 0.0, 1.0) * np.where(
+            los, 1.0, c.acoustic_occluded)
+        seen = np.where(mod == MOD_ACOUSTIC, acoustic, (los & in_fov & reach).astype(float))
+        hit = (self._rng.random(dist.shape) < p * seen) & active[:, None] & self._dis_valid
+        fb, fk = np.nonzero(hit)
+        return fb, mod[fb, fk], dist[fb, fk], bearing[fb, fk]
+
+    def _decide(self, poses: np.ndarray, los: np.ndarray, active: np.ndarray,
+                dis_los: np.ndarray | None = None) -> np.ndarray:
         c, rng = self.cfg, self._rng
         v = self.victims.shape[1]
         rel = self.victims - poses[:, None, :2]
@@ -177,28 +233,28 @@ class VictimDetectors:
                 & (dist < c.thermal_range))
             p[..., MOD_ACOUSTIC] = (c.acoustic_tp * self._acoustic_sig
                                     * np.clip(1.0 - dist / c.acoustic_range, 0.0, 1.0)
-                                    * np.where(los, 1.0, 0.5))
+                                    * np.where(los, 1.0, c.acoustic_occluded))
             p[..., MOD_VISUAL] = (c.visual_tp * np.clip(1.0 - self.smoke_loss * smoke, 0.0, 1.0)
                                   * (los & (np.abs(bearing) <= VISUAL_FOV / 2)
                                      & (dist < c.visual_range)))
-            conc = self._co2_sig * np.exp(-(dist ** 2) / (2.0 * c.co2_diffusion ** 2))
+            path = self._path_distance(poses)
+            conc = self._co2_sig * np.exp(-(path ** 2) / (2.0 * c.co2_diffusion ** 2))
         hit = (rng.random((self.n, v, 3)) < p) & active[:, None, None]
         tb, tv, tm = np.nonzero(hit)
         reading = conc.sum(axis=1) + c.gas_noise * rng.standard_normal(self.n)
         co2_b = np.flatnonzero((reading > c.co2_threshold) & active & (self.n_victims > 0))
         co2_v = np.argmax(conc[co2_b], axis=1) if v else np.zeros(0, dtype=np.int64)
-        fp_hit = (rng.random((self.n, 4)) < self._fp * self.fp_scale[:, None]) & active[:, None]
-        fb, fm = np.nonzero(fp_hit)
+        if dis_los is None:
+            dis_los = np.zeros(self.distractors.shape[:2], dtype=bool)
+        fb, fm, f_range, f_bearing = self._false_positives(poses, dis_los, active)
         n_true, n_fp = tb.size + co2_b.size, fb.size
         rows = np.empty((n_true + n_fp, DET_COLUMNS))
         rows[:, DET_BATCH] = np.concatenate([tb, co2_b, fb])
         rows[:, DET_MODALITY] = np.concatenate([tm, np.full(co2_b.size, MOD_CO2), fm])
         rows[:, DET_VICTIM] = np.concatenate([tv, co2_v, np.full(n_fp, -1)])
-        u = rng.random((n_fp, 2))
-        rows[:, DET_RANGE] = np.concatenate([dist[tb, tv], dist[co2_b, co2_v],
-                                             u[:, 0] * self._reach[fm]])
+        rows[:, DET_RANGE] = np.concatenate([dist[tb, tv], dist[co2_b, co2_v], f_range])
         rows[:, DET_BEARING] = np.concatenate([bearing[tb, tv], bearing[co2_b, co2_v],
-                                               (u[:, 1] - 0.5) * self._fov[fm]])
+                                               f_bearing])
         z = rng.standard_normal((rows.shape[0], 2))
         # True and false detections get the same measurement noise.
         rows[:, DET_RANGE] = np.maximum(rows[:, DET_RANGE] * (1.0 + c.range_noise_frac * z[:, 0]),

@@ -68,3 +68,6 @@ class SensorFrame:
     """(B,) ground-truth c_haz(s_t) at the robot."""
     true_lidar: np.ndarray
     """(B, R) noiseless ranges (for tests and the reference benchmark)."""
+    detector_decided: bool = False
+    """Whether the victim detectors made a decision this step: an empty ``detections`` then
+    means that nothing was detected (negative evidence, Sec. 4.4)."""

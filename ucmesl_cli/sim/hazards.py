@@ -283,6 +283,15 @@ class HazardField:
         """Composite c_haz at the B robots' positions: (B, 2) -> (B,) in [0, 1]."""
         return composite(self._batch(pos, t)[:, :4])
 
+    def cost_and_harm(self, pos: np.ndarray, t: float) -> tuple[np.ndarray, np.ndarray]:
+        """c_haz and its harmful part (heat, gas, unstable: not water) at the B robots.
+
+        Water slows the robot and makes its wheels slip (Sec. 7.1) and counts in c_haz, but it
+        does not damage it: only the harmful part draws on the safety budget (ours).
+        """
+        comp = self._batch(pos, t)[:, :4]
+        return composite(comp), composite(comp[:, [HEAT, GAS, UNSTABLE]])
+
     def water_depth(self, pos: np.ndarray) -> np.ndarray:
         """Water depth in m at the B robots' positions: (B, 2) -> (B,)."""
         return self._batch(pos, 0.0)[:, 4]

@@ -125,6 +125,20 @@ class World:
     """Cell size of ``free_mask`` in m (the map resolution, Sec. 4.1)."""
     free_mask: np.ndarray = field(default_factory=lambda: np.zeros((1, 1), dtype=bool))
     """(ny, nx) bool: ground-truth free cells reachable from the start (the set F, Sec. 5.2.2)."""
+    distractors: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    """(K, 3) x, y, modality (``sim.frame.MOD_*``): clutter that fools one victim detector
+    (warm debris, settling rubble, human-shaped clutter, decaying matter; Sec. 4.4, 7.2)."""
+    _victim_paths: tuple | None = field(default=None, repr=False, compare=False)
+
+    def victim_paths(self) -> tuple[np.ndarray, float]:
+        """(V, cy, cx) free-path distances from each victim (``sim.geodesic``), cell size.
+
+        Computed on first use and kept with the world (worlds are reused across batches).
+        """
+        if self._victim_paths is None:
+            from ucmesl_cli.sim.geodesic import geodesic_distance
+            self._victim_paths = geodesic_distance(self.free_mask, self.free_res, self.victims)
+        return self._victim_paths
 
     @property
     def n_victims(self) -> int:

@@ -18,11 +18,18 @@ import numpy as np
 
 from ucmesl_cli.config import FAMILIES, Config, ConfigError
 from ucmesl_cli.sim.generate import flood, rubble, urban
-from ucmesl_cli.sim.generate._common import check_reachability, polygon_centroid, swept_polygons
+from ucmesl_cli.sim.generate._common import (
+    check_reachability,
+    place_distractors,
+    polygon_centroid,
+    swept_polygons,
+)
 from ucmesl_cli.sim.world import BLOCKED_DOOR, DEBRIS, RUBBLE, World
 
 MAX_REDRAWS = 20
 """Candidate worlds drawn before the last one is repaired (ours)."""
+DISTRACTOR_STREAM = 0xD15
+"""Seed stream of the distractor placement, apart from the layout's (ours)."""
 
 _GENERATORS = {"rubble": rubble.generate, "flood": flood.generate, "urban": urban.generate}
 
@@ -57,8 +64,13 @@ def generate_world(family: str, seed: int, cfg: Config) -> World:
         reach = check_reachability(world, res, half_width)
         if reach.ok:
             world.free_mask, world.free_res = reach.free_mask, res
-            return world
-    return _repair(world, res, half_width)
+            break
+    else:
+        world = _repair(world, res, half_width)
+    # Distractors go on the final free space, from a stream of their own.
+    rng = np.random.default_rng(np.random.SeedSequence([int(seed), DISTRACTOR_STREAM]))
+    world.distractors = place_distractors(rng, world, fam.distractors)
+    return world
 
 
 def _remove_obstacles(world: World, drop: np.ndarray) -> None:

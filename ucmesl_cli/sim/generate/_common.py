@@ -632,6 +632,18 @@ def terrain_field(rng: np.random.Generator, shape: tuple[int, int], roughness: f
     return np.clip(1.0 - np.abs(n), 0.5, 1.0)
 
 
+def water_depth_field(rng: np.random.Generator, shape: tuple[int, int], boxes: np.ndarray,
+                      depth: tuple[float, float], correlation: float) -> np.ndarray:
+    """(ny, nx) water depth over ``boxes`` on the FIELD_RES grid, a smooth field rescaled to
+    span ``depth`` inside them; zero elsewhere."""
+    wet = rasterize_polygons([box(*b) for b in boxes], shape, FIELD_RES)
+    u = smooth_noise(rng, shape, correlation / FIELD_RES)
+    if not wet.any():
+        return np.zeros(shape)
+    lo, hi = u[wet].min(), u[wet].max()
+    return np.where(wet, depth[0] + (depth[1] - depth[0]) * (u - lo) / max(hi - lo, 1e-12), 0.0)
+
+
 def box_sampler(boxes: np.ndarray, inset: float):
     """``sampler(rng, n) -> (n, 2)`` uniform over ``boxes`` shrunk by ``inset``, by area."""
     lo = boxes[:, :2] + inset
@@ -654,3 +666,49 @@ def doorway_array(doorways: list[Doorway]) -> np.ndarray:
 def victim_signatures(rng: np.random.Generator, n: int) -> np.ndarray:
     """(n, 3) thermal, acoustic, CO2 strengths."""
     return rng.uniform(*VICTIM_SIGNATURE, (n, 3))
+
+
+DISTRACTOR_SEPARATION = 4.0
+"""Least distance in m between distractors of different modalities, so that two of them rarely
+make a two-modality cluster within the confirmation radius (ours; Sec. 5.2.2)."""
+DISTRACTOR_VICTIM_GAP = 3.0
+"""Least distance in m from a distractor to a victim (ours)."""
+DISTRACTOR_START_GAP = 2.0
+"""Least distance in m from a distractor to the start (ours)."""
+
+
+def place_distractors(rng: np.random.Generator, world: World,
+                      per_modality: tuple[int, int]) -> np.ndarray:
+    """Clutter that fools one victim detector each, on the world's free cells (Sec. 4.4).
+
+    Each modality gets ``per_modality`` (inclusive range) distractors: warm debris (thermal),
+    settling rubble (acoustic), human-shaped clutter (visual), decaying matter (CO2). A
+    distractor keeps ``DISTRACTOR_SEPARATION`` from those of other modalities, and its gaps to
+    the victims and the start; one that finds no such cell is dropped.
+
+    Returns:
+        (K, 3) x, y, modality.
+    """
+    free = np.argwhere(world.free_mask)
+    if free.size == 0:
+        return np.zeros((0, 3))
+    res = world.free_res
+    out: list[list[float]] = []
+    victims = world.victims.reshape(-1, 2)
+    for modality in range(4):
+        n = int(rng.integers(per_modality[0], per_modality[1] + 1))
+        for _ in range(n):
+            cells = free[rng.integers(0, len(free), size=PLACE_TRIES)]
+            pts = (cells[:, ::-1] + rng.random((PLACE_TRIES, 2))) * res
+            ok = np.linalg.norm(pts - world.start_pose[:2], axis=1) >= DISTRACTOR_START_GAP
+            if len(victims):
+                d = np.linalg.norm(pts[:, None] - victims[None], axis=-1).min(axis=1)
+                ok &= d >= DISTRACTOR_VICTIM_GAP
+            other = np.array([p[:2] for p in out if p[2] != modality]).reshape(-1, 2)
+            if len(other):
+                d = np.linalg.norm(pts[:, None] - other[None], axis=-1).min(axis=1)
+                ok &= d >= DISTRACTOR_SEPARATION
+            pick = np.flatnonzero(ok)
+            if len(pick):
+                out.append([*pts[pick[0]], float(modality)])
+    return np.array(out).reshape(-1, 3)

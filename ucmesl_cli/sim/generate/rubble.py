@@ -37,6 +37,7 @@ from ucmesl_cli.sim.generate._common import (
     terrain_field,
     victim_signatures,
     wall_polygons,
+    water_depth_field,
 )
 from ucmesl_cli.sim.world import BLOCKED_DOOR, RUBBLE, WALL, World
 
@@ -48,6 +49,9 @@ RUBBLE_DUST = (1.0, 0.15)
 """Sigma in m and amplitude of the dust blob around each rubble pile (ours)."""
 PLAN_TRIES = 50
 """Partitions drawn before giving up on a room count (ours)."""
+WATER_CORRELATION = 2.0
+"""Correlation length in m of standing water, when the family has any (ours; training worlds
+of Sec. 5.3 add 0-0.3 m)."""
 
 
 def generate(rng: np.random.Generator, seed: int, fam: FamilyConfig, cfg: Config) -> World:
@@ -146,12 +150,16 @@ def generate(rng: np.random.Generator, seed: int, fam: FamilyConfig, cfg: Config
     dust = np.column_stack([centroids, np.full((len(piles), 2), RUBBLE_DUST)])
     smoke = blob_field(shape, FIELD_RES, np.vstack([hazard_smoke_blobs(heat, unstable, plumes),
                                                     dust]))
+    terrain = terrain_field(rng, shape, fam.terrain_roughness)
+    # Drawn last, and only with water configured, so that dry layouts stay as they were.
+    water = (water_depth_field(rng, shape, rooms, fam.water_depth, WATER_CORRELATION)
+             if fam.water_depth[1] > 0 else np.zeros(shape))
     return World(
         family=fam.name, seed=seed, size=(width, height), obstacles=obstacles,
         obstacle_kind=kinds, obstacle_reflective=np.zeros(len(obstacles), dtype=bool),
         start_pose=start, victims=np.array(victims).reshape(-1, 2),
         victim_signature=victim_signatures(rng, len(victims)), rooms=rooms,
         doorways=doorway_array(doors), heat_pockets=heat, unstable_zones=unstable, plumes=plumes,
-        water_res=FIELD_RES, water_depth=np.zeros(shape),
-        terrain=terrain_field(rng, shape, fam.terrain_roughness), smoke=np.clip(smoke, 0.0, 1.0),
+        water_res=FIELD_RES, water_depth=water,
+        terrain=terrain, smoke=np.clip(smoke, 0.0, 1.0),
         landmarks=np.vstack([jambs, centroids]), free_res=cfg.maps.resolution)
