@@ -15,8 +15,10 @@ from ucmesl_cli.layout import G_DIM, G_INDEX, OBS_DIM, OBS_GROUPS, OBS_SLICES
 LIDAR_SECTORS = OBS_SLICES["lidar_range"].stop - OBS_SLICES["lidar_range"].start
 R_MAX_NORM = 10.0
 """r_max normalising every LiDAR feature, whatever the family's range (Sec. 5.1)."""
-TRACE_SCALE = 0.5
-"""Tr(Sigma_pp) in m^2 mapped to 0.5 by tr / (tr + scale) (ours; Sec. 5.4.1 normalisation)."""
+TRACE_RANGE = (0.005, 1.0)
+"""Tr(Sigma_pp) in m^2 mapped to 0 and 1 on a log scale (ours; Sec. 5.4.1 normalisation):
+chosen from the measured spread of Tr(Sigma_pp) across families and degradation levels
+(``benchmarks/probe_mission.py``, ``docs/observation.md``)."""
 
 
 def lidar_features(ranges: np.ndarray, missing: np.ndarray,
@@ -43,9 +45,14 @@ def lidar_features(ranges: np.ndarray, missing: np.ndarray,
 
 
 def normalise_trace(trace: np.ndarray) -> np.ndarray:
-    """Map Tr(Sigma_pp) >= 0 into [0, 1)."""
-    t = np.maximum(np.asarray(trace, dtype=np.float64), 0.0)
-    return t / (t + TRACE_SCALE)
+    """Map Tr(Sigma_pp) >= 0 into [0, 1]: log10 between the ends of ``TRACE_RANGE``, clipped.
+
+    Pose uncertainty spans orders of magnitude (a clean rubble run to a drifting flood run),
+    so a log scale keeps both ends apart.
+    """
+    lo, hi = TRACE_RANGE
+    t = np.maximum(np.asarray(trace, dtype=np.float64), lo)
+    return np.clip(np.log(t / lo) / np.log(hi / lo), 0.0, 1.0)
 
 
 def build_observation(*, ranges: np.ndarray, missing: np.ndarray, odometry: np.ndarray,

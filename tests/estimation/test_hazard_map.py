@@ -86,6 +86,8 @@ def test_local_hazard_matches_hand_computed_mean():
     hm.thermal[1, 20:24, 20:24] = 1.0      # the 1 m block [5, 6] x [5, 6]
     hm.gas[1, 20:24, 22:26] = 0.5          # overlaps the block's right half
     hm.water[2] = 1.0
+    # Every cell observed (the mean runs over observed cells only).
+    hm._thermal_n[:] = 1
     pos = np.array([[5.5, 5.5], [5.5, 5.5], [0.2, 0.2]])
     h = hm.local_hazard(pos)
     radius = cfg.maps.hazard_radius
@@ -116,3 +118,13 @@ def test_composite_is_noisy_or_of_layers():
     w = cfg.hazards.water_hazard_weight
     assert hm.composite()[0, 0, 0] == pytest.approx(1 - 0.5 * 0.6 * (1 - w))
     assert hm.composite()[0, 1, 1] == 0.0
+
+
+def test_local_hazard_averages_observed_cells_only():
+    cfg = Config()
+    hm = HazardMap(2, (10.0, 10.0), cfg)
+    hm.thermal[:, 20:24, 20:24] = 0.8
+    hm._thermal_n[0, 20:24, 20:24] = 1     # episode 0 read the block, episode 1 read nothing
+    h = hm.local_hazard(np.array([[5.5, 5.5], [5.5, 5.5]]))
+    assert h[0] == pytest.approx(0.8)
+    assert h[1] == 0.0

@@ -35,26 +35,27 @@ def test_candidates_form_a_grid_around_the_robot():
 
 
 def test_ig_is_larger_towards_unknown_space():
-    grid = half_mapped()
-    pose = np.array([[5.0, 5.0, 0.0]])
+    grid = half_mapped(known_below_x=8.0)
+    pose = np.array([[6.0, 5.0, 0.0]])
     ig, cand = information_gain(grid, pose, 4.0)
     assert ig.shape == (1, 25) and cand.shape == (1, 25, 2)
-    east = ig[0, cand[0, :, 0] > 5.5]
-    west = ig[0, cand[0, :, 0] < 4.5]
+    east = ig[0, (cand[0, :, 0] > 7.0) & (cand[0, :, 0] < 8.0)]
+    west = ig[0, cand[0, :, 0] < 5.0]
+    assert np.isfinite(east).all() and np.isfinite(west).all()
     assert east.min() > west.max()
-    # A fully mapped map offers almost nothing; an empty one the most.
+    # Viewpoints must be believed free: none in the unknown half.
+    assert np.isneginf(ig[0, cand[0, :, 0] > 8.0]).all()
+    # A fully mapped map offers almost nothing.
     mapped = half_mapped(known_below_x=10.0)
-    empty = OccupancyGrid(1, [(100, 100)], MapConfig())
     ig_mapped = information_gain(mapped, pose, 4.0)[0]
-    ig_empty = information_gain(empty, pose, 4.0)[0]
-    assert ig_mapped.max() < 0.05 * ig_empty.min()
+    assert ig_mapped.max() < 0.05 * ig.max()
 
 
 def test_ig_rays_stop_at_believed_walls():
     pose = np.array([[5.0, 5.0, 0.0]])
-    open_map = half_mapped()
-    walled = half_mapped()
-    walled.logodds[0, :, 52:54] = LOGODDS_CLAMP  # a wall at x = 5.2 m, before the unknown half
+    open_map = half_mapped(known_below_x=6.0)
+    walled = half_mapped(known_below_x=6.0)
+    walled.logodds[0, :, 56:58] = LOGODDS_CLAMP  # a wall at x = 5.6 m, before the unknown half
     walled.recompute(0)
     ig_open = information_gain(open_map, pose, 4.0)[0]
     ig_wall = information_gain(walled, pose, 4.0)[0]
@@ -104,6 +105,15 @@ def test_nearest_frontier_prefers_the_closer_one():
     assert targets[0] == pytest.approx([5.05, 3.65])
 
 
+def test_search_mode_without_a_free_viewpoint_heads_for_the_nearest_frontier():
+    grid = half_mapped(known_below_x=5.0)
+    grid.logodds[0, :, :15] = 0.0  # unknown west of 1.5 m too
+    grid.recompute(0)
+    # Every candidate around a robot at x = 8 m is in unknown space.
+    d = goal_direction(grid, np.array([[8.0, 5.0, 0.0]]), np.array([True]), max_range=4.0)
+    np.testing.assert_allclose(d, [[-1.0, 0.0]], atol=0.05)
+
+
 def test_no_frontier_gives_zeros():
     grid = OccupancyGrid(2, [(60, 60)] * 2, MapConfig())
     grid.logodds[1] = -LOGODDS_CLAMP
@@ -114,8 +124,8 @@ def test_no_frontier_gives_zeros():
 
 
 def test_search_mode_points_to_the_most_informative_candidate():
-    grid = half_mapped(n=2)
-    poses = np.array([[5.0, 5.0, 0.0], [5.0, 5.0, np.pi]])
+    grid = half_mapped(n=2, known_below_x=8.0)
+    poses = np.array([[6.0, 5.0, 0.0], [6.0, 5.0, np.pi]])
     d = goal_direction(grid, poses, np.array([True, True]), max_range=4.0)
     assert d[0, 0] > 0.5  # east is ahead for the first robot
     assert d[1, 0] < -0.5  # and behind the second

@@ -90,8 +90,10 @@ def test_landmarks_keep_estimate_near_truth():
             err.append(np.hypot(e[:, 0], e[:, 1]))
             stat.append(np.einsum("bi,bij,bj->b", e, np.linalg.inv(cov), e))
         final[name], nees[name] = err[-1], np.mean(stat[100:])
-    assert final["landmarks"].mean() < 0.6
-    assert final["landmarks"].mean() < 0.5 * final["none"].mean()
+    # Blind scans also degrade the landmark front end (fewer, noisier, sometimes
+    # mis-associated observations), but landmarks still bound the drift.
+    assert np.median(final["landmarks"]) < 0.6
+    assert final["landmarks"].mean() < 0.7 * final["none"].mean()
     # The covariance is consistent with the error it claims (NEES near 3 for 3 dof).
     assert 1.0 < nees["landmarks"] < 6.0 and 1.0 < nees["none"] < 6.0
 
@@ -165,3 +167,27 @@ def test_bad_inputs_raise():
         PoseGraphSlam(2, SlamConfig(), np.zeros((3, 3)), np.random.default_rng(0))
     with pytest.raises(ValueError, match="drift"):
         PoseGraphSlam(1, SlamConfig(), np.zeros((1, 3)), np.random.default_rng(0), drift="x")
+
+
+def test_landmark_observations_degrade_with_scan_quality():
+    # Doorway-like pairs of jambs 1 m apart, which a poor scan can confuse.
+    lm = np.array([[x, y] for x in (1.0, 3.0, 5.0) for y in (-0.5, 0.5)])
+    n = 200
+    out = {}
+    for q in (1.0, 0.1):
+        slam = PoseGraphSlam(n, SlamConfig(), np.zeros((n, 3)), np.random.default_rng(0),
+                             landmarks=[lm] * n)
+        obs = slam._landmark_measurements(np.arange(n), np.full(n, 10), np.zeros((n, 3)),
+                                          np.ones((n, len(lm)), dtype=bool), np.full(n, q))
+        rows = [(i, j, r) for i, o in enumerate(obs) for j, _, r, _ in o]
+        true = {j: float(np.hypot(*lm[j])) for j in range(len(lm))}
+        err = np.array([r - true[j] for _, j, r in rows])
+        # The nearest landmarks come first; confusing a pair member shows in the bearing.
+        bearing_err = np.array([b - np.arctan2(*lm[j][::-1]) for i, o in enumerate(obs)
+                                for j, b, _, _ in o])
+        out[q] = (len(rows), np.mean(np.abs(bearing_err) > 0.15), np.std(err))
+    count_hi, wrong_hi, sigma_hi = out[1.0]
+    count_lo, wrong_lo, sigma_lo = out[0.1]
+    assert count_lo < 0.75 * count_hi          # missed detections
+    assert wrong_hi == 0.0 and wrong_lo > 0.05  # mis-associations only on degraded scans
+    assert sigma_lo > 1.5 * sigma_hi           # noisier observations

@@ -12,7 +12,9 @@ Three layers per episode on a ``HAZARD_RES`` m grid, all in [0, 1]:
 The composite combines the layers with the noisy-or ``1 - prod(1 - h)`` of the simulator's
 c_haz (``ucmesl_cli.sim.hazards``), water weighted by ``water_hazard_weight``; unstable zones
 have no sensor and are absent. Unobserved cells are 0. h_t is the mean of H_haz over the
-cells whose centres lie within ``hazard_radius``.
+*observed* cells (any layer has a reading) whose centres lie within ``hazard_radius``, 0 when
+none is: cells the sensors have not reached yet say nothing about the hazard, and averaging
+them in as zeros would dilute h_t below Rule 1's threshold in any pocket (PAPER-NOTES 12).
 Batch on axis 0; grids follow the ``ucmesl_cli.sim.world`` convention.
 """
 
@@ -129,9 +131,10 @@ def _splat_water(layer, count, shapes, res, poses, level, radius, memory,
 
 
 @njit(cache=True)
-def _disk_mean(thermal, gas, water, water_weight, shapes, res, positions,
+def _disk_mean(thermal, gas, water, water_weight, observed, shapes, res, positions,
                radius):  # pragma: no cover
-    """(B,) mean of the noisy-or of thermal, gas and w * water over cells within radius."""
+    """(B,) mean of the noisy-or of thermal, gas and w * water over observed cells within
+    radius."""
     n = positions.shape[0]
     out = np.zeros(n)
     for b in range(n):
@@ -143,7 +146,7 @@ def _disk_mean(thermal, gas, water, water_weight, shapes, res, positions,
             for ix in range(max(int(np.floor((x - radius) / res)), 0),
                             min(int((x + radius) / res) + 1, shapes[b, 1])):
                 cx = (ix + 0.5) * res
-                if (cx - x) ** 2 + (cy - y) ** 2 > radius * radius:
+                if (cx - x) ** 2 + (cy - y) ** 2 > radius * radius or not observed[b, iy, ix]:
                     continue
                 total += 1.0 - ((1.0 - thermal[b, iy, ix]) * (1.0 - gas[b, iy, ix])
                                 * (1.0 - water_weight * water[b, iy, ix]))
@@ -175,6 +178,7 @@ class HazardMap:
         self.water = np.zeros((n, ny, nx))
         """(B, ny, nx) water depth / water_hazard_depth, in [0, 1]."""
         self._thermal_n = np.zeros((n, ny, nx), dtype=np.int64)
+        self._gas_seen = np.zeros((n, ny, nx), dtype=bool)
         self._water_n = np.zeros((n, ny, nx), dtype=np.int64)
         self.hazard_radius = cfg.maps.hazard_radius
         self.water_depth = cfg.hazards.water_hazard_depth
@@ -254,6 +258,7 @@ class HazardMap:
             return
         s = self.samples[b, :self.n_samples[b]]
         self._dirty[b] = False
+        self._gas_seen[b, iy0:iy1 + 1, ix0:ix1 + 1] = True
         window = self.gas[b, iy0:iy1 + 1, ix0:ix1 + 1]
         d = np.hypot(s[:, 0] - pose[0], s[:, 1] - pose[1])
         s = s[np.argsort(d)[:KRIGE_MAX_SAMPLES]]
@@ -273,5 +278,9 @@ class HazardMap:
     def local_hazard(self, est_positions: np.ndarray) -> np.ndarray:
         """(B,) h_t: mean H_haz over cells within ``hazard_radius`` of each position (Sec. 4.5)."""
         pos = np.ascontiguousarray(np.asarray(est_positions)[:, :2], dtype=np.float64)
-        return _disk_mean(self.thermal, self.gas, self.water, self.water_weight, self.shapes,
-                          self.res, pos, self.hazard_radius)
+        return _disk_mean(self.thermal, self.gas, self.water, self.water_weight,
+                          self.observed(), self.shapes, self.res, pos, self.hazard_radius)
+
+    def observed(self) -> np.ndarray:
+        """(B, ny, nx) bool: cells with a thermal or water reading, or inside a kriged window."""
+        return (self._thermal_n > 0) | (self._water_n > 0) | self._gas_seen

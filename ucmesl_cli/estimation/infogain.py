@@ -7,7 +7,9 @@ up to the sensor range. Each cell i a ray sees adds
     H(p_i) - E[H(p'_i)],  E[H(p'_i)] = p_i H(l_i + l_occ) + (1 - p_i) H(l_i + l_free)   (Sec. 5.4.4)
 
 (the expected entropy after one observation with the occupancy filter's own inverse sensor
-model). Candidates off the map or in believed-occupied cells (p > known_hi) score -inf.
+model). Only candidates on believed-free cells (p < known_lo) score: a viewpoint must be one
+the robot can stand on, so unknown rock behind a wall never draws it (ours); the others score
+-inf, and a robot with no scoring candidate falls back to the nearest frontier.
 
 For speed the rays walk the 4 x 4-cell blocks whose summed gain the occupancy kernel keeps up
 to date (``OccupancyGrid.block_gain``): a block crossed adds a quarter of its sum (a ray
@@ -189,6 +191,15 @@ def information_gain(occ: OccupancyGrid, poses: np.ndarray, max_range: np.ndarra
     rng_b = np.broadcast_to(np.asarray(max_range, dtype=np.float64), (n,)).copy()
     _ig_kernel(occ.logodds, occ.block_gain, occ.block_occ, occ.shapes, cand, rng_b, active,
                int(n_rays), occ.res, GAIN_BLOCK, occ.l_hi, ig)
+    # A viewpoint must lie in believed-free space.
+    ix = np.floor(cand[..., 0] / occ.res).astype(np.int64)
+    iy = np.floor(cand[..., 1] / occ.res).astype(np.int64)
+    inside = ((ix >= 0) & (iy >= 0) & (ix < occ.shapes[:, None, 1])
+              & (iy < occ.shapes[:, None, 0]))
+    rows = np.broadcast_to(np.arange(n)[:, None], ix.shape)
+    lv = occ.logodds[rows, np.clip(iy, 0, occ.logodds.shape[1] - 1),
+                     np.clip(ix, 0, occ.logodds.shape[2] - 1)]
+    ig[~inside | (lv >= occ.l_lo)] = -np.inf
     return ig, cand
 
 
@@ -275,7 +286,8 @@ def goal_direction(occ: OccupancyGrid, poses: np.ndarray, search_mode: np.ndarra
         t, ok = best_candidate(ig, candidates, poses)
         targets[search_mode] = t[search_mode]
         valid[search_mode] = ok[search_mode]
-    rest = ~search_mode
+    # Search-mode robots with no scoring viewpoint head for the nearest frontier instead.
+    rest = ~search_mode | ~valid
     if rest.any():
         t, ok = nearest_frontier(occ, poses, radius=radius, active=rest)
         targets[rest] = t[rest]

@@ -216,7 +216,8 @@ class OccupancyGrid:
     """
 
     def __init__(self, n: int, shapes: list[tuple[int, int]], cfg: MapConfig, *,
-                 free_masks: list[np.ndarray] | None = None) -> None:
+                 free_masks: list[np.ndarray] | None = None,
+                 observable: list[np.ndarray] | None = None) -> None:
         if len(shapes) != n:
             raise ValueError(f"got {len(shapes)} shapes for n={n} episodes; pass one per episode")
         if free_masks is not None and len(free_masks) != n:
@@ -253,6 +254,19 @@ class OccupancyGrid:
         self._mask_ids: list[int | None] = [None] * n
         for b in range(n):
             self.reset(b, free_mask=None if free_masks is None else free_masks[b])
+        self.observable: np.ndarray | None = None
+        """(B, NY, NX) bool cells that H_global averages over (all cells when None)."""
+        self._h_cache: tuple[bytes, np.ndarray] | None = None
+        if observable is not None:
+            if len(observable) != n:
+                raise ValueError(f"got {len(observable)} observable masks for n={n} episodes")
+            self.observable = np.zeros(self.logodds.shape, dtype=bool)
+            for b, m in enumerate(observable):
+                ny, nx = (int(v) for v in self.shapes[b])
+                if m.shape != (ny, nx):
+                    raise ValueError(f"observable mask {b} has shape {m.shape}, grid is "
+                                     f"{(ny, nx)}")
+                self.observable[b, :ny, :nx] = m
 
     def reset(self, b: int, shape: tuple[int, int] | None = None,
               free_mask: np.ndarray | None = None) -> None:
@@ -355,8 +369,19 @@ class OccupancyGrid:
         return prob(self.logodds).astype(np.float32)
 
     def entropy_global(self) -> np.ndarray:
-        """(B,) mean cell entropy over each episode's map, in bits (Eq. 14)."""
-        return self.h_sum / (self.shapes[:, 0] * self.shapes[:, 1])
+        """(B,) mean cell entropy over each episode's map, in bits (Eq. 14).
+
+        With ``observable`` masks the mean runs over those cells only: solid rock that no
+        sensor can ever see would keep H_global high however well the robot explores.
+        """
+        if self.observable is None:
+            return self.h_sum / (self.shapes[:, 0] * self.shapes[:, 1])
+        key = self.scan_id.tobytes()
+        if self._h_cache is None or self._h_cache[0] != key:
+            obs = self.observable
+            total = np.where(obs, self.cell_h, 0.0).sum(axis=(1, 2), dtype=np.float64)
+            self._h_cache = (key, total / np.maximum(obs.sum(axis=(1, 2)), 1))
+        return self._h_cache[1].copy()
 
     def entropy_local(self, positions: np.ndarray, radius: float) -> np.ndarray:
         """(B,) mean cell entropy over the map cells whose centre is within ``radius`` (Eq. 13).

@@ -120,8 +120,8 @@ def _uniform(seed, counter):
 
 @njit(cache=True, parallel=True)
 def _observe_kernel(counts, cost_grid, truth, cshapes, stamp, fshapes, scan_id, factor, res_c,
-                    poses, cum_conf, seeds, active, vision_range, half_fov, f_lut, s_lut,
-                    prior, inv_log2c, max_count, cost, h_sum):
+                    poses, true_poses, cum_conf, seeds, active, vision_range, half_fov, f_lut,
+                    s_lut, prior, inv_log2c, max_count, cost, h_sum):
     n_b = poses.shape[0]
     n_c = counts.shape[3]
     prior_total = prior * n_c
@@ -138,6 +138,12 @@ def _observe_kernel(counts, cost_grid, truth, cshapes, stamp, fshapes, scan_id, 
         cy = poses[b, 1] / res_c
         hx = math.cos(poses[b, 2])
         hy = math.sin(poses[b, 2])
+        # The detector labels what is really there: a cell seen at a robot-frame offset from
+        # the estimated pose lies at that offset from the true pose.
+        dth = true_poses[b, 2] - poses[b, 2]
+        rc_, rs_ = math.cos(dth), math.sin(dth)
+        tcx = true_poses[b, 0] / res_c
+        tcy = true_poses[b, 1] / res_c
         dh = 0.0
         # Bounding box of the view sector: apex, both edge ends, and the axis extremes
         # that fall inside the FOV.
@@ -186,8 +192,12 @@ def _observe_kernel(counts, cost_grid, truth, cshapes, stamp, fshapes, scan_id, 
                     e += (prior + k) * cost[c]
                 if n >= max_count:
                     continue
+                tx = int(math.floor(tcx + rc_ * dx - rs_ * dy))
+                ty = int(math.floor(tcy + rs_ * dx + rc_ * dy))
+                if tx < 0 or ty < 0 or tx >= nx or ty >= ny:
+                    continue
                 u = _uniform(seeds[b], jy * nx + jx)
-                row = truth[b, jy, jx]
+                row = truth[b, ty, tx]
                 label = n_c - 1
                 for c in range(n_c):
                     if u < cum_conf[b, row, c]:
@@ -313,7 +323,8 @@ class SemanticMap:
         self.h_sum[b] = float(ny * nx)
 
     def observe(self, poses: np.ndarray, occ: OccupancyGrid, confusion: np.ndarray,
-                rng: np.random.Generator, active: np.ndarray | None = None) -> None:
+                rng: np.random.Generator, active: np.ndarray | None = None,
+                true_poses: np.ndarray | None = None) -> None:
         """Add one simulated detector label to every cell seen on the latest scan (Sec. 4.1).
 
         Call right after ``occ.integrate`` with the same ``active``: "seen" means a LiDAR ray of
@@ -326,6 +337,10 @@ class SemanticMap:
             confusion: (C, C) or (B, C, C) row-stochastic confusion (:func:`confusion_matrix`).
             rng: source of one seed per episode; the labels follow from it.
             active: (B,) bool episodes to update (default: all).
+            true_poses: (B, 3) true poses: the label of a cell seen at some offset from the
+                estimated pose is the true class at that offset from the true pose (the
+                detector sees the world, the map is drawn where the robot believes it is).
+                Default: the estimated poses (no drift).
         """
         if occ.n != self.n or abs(occ.res * self.factor - self.res) > 1e-12:
             raise ValueError("occ must hold the same episodes at resolution res / SEM_FACTOR")
@@ -337,7 +352,9 @@ class SemanticMap:
         seeds = rng.integers(0, 2 ** 63, size=self.n, dtype=np.int64).view(np.uint64)
         _observe_kernel(self.counts, self.cost_grid, self.truth, self.shapes, occ.stamp,
                         occ.shapes, occ.scan_id, self.factor, self.res,
-                        np.ascontiguousarray(poses, dtype=np.float64), cum, seeds, active,
+                        np.ascontiguousarray(poses, dtype=np.float64),
+                        np.ascontiguousarray(poses if true_poses is None else true_poses,
+                                             dtype=np.float64), cum, seeds, active,
                         self.vision_range, 0.5 * self.fov, self._f_lut, self._s_lut,
                         self.prior, 1.0 / math.log2(n_c), SEM_MAX_COUNT, self.class_cost,
                         self.h_sum)

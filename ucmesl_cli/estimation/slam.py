@@ -59,9 +59,26 @@ SCAN_MIN_QUALITY = 0.05
 SCAN_NOISE_REF = 0.1
 """Range-noise sigma in m that halves the scan quality in :func:`scan_quality` (ours)."""
 LANDMARK_BEARING_SIGMA = 0.02
-"""Bearing sigma of a landmark observation in rad (ours)."""
+"""Bearing sigma of a landmark observation at perfect scan quality in rad (ours); divided by
+the square root of the scan quality, so it grows with the sensing degradation."""
 LANDMARK_RANGE_SIGMA = 0.05
-"""Range sigma of a landmark observation in m (ours)."""
+"""Range sigma of a landmark observation at perfect scan quality in m (ours; same scaling)."""
+LANDMARK_QUALITY_FLOOR = 0.25
+"""Scan quality below which the landmark sigmas stop growing (ours: at most twice the clean
+sigmas; a doorway jamb stays recognisable in a poor scan)."""
+LANDMARK_DETECTION = (0.5, 1.0)
+"""Probability that a landmark in view is detected, at scan quality 0 and 1 (ours; linear
+in between: features are found less often in a degraded scan)."""
+LANDMARK_MISASSOCIATION = 0.3
+"""A landmark observation is attributed to a look-alike (another landmark within
+``LANDMARK_CONFUSION_RADIUS``) with probability this times (1 - scan quality) (ours: data
+association is imperfect, worse on degraded scans)."""
+LANDMARK_CONFUSION_RADIUS = 1.5
+"""Landmarks closer than this to each other in m can be confused (the two jambs of a doorway,
+neighbouring debris corners; ours)."""
+LANDMARK_HUBER = 1.345
+"""Huber threshold (in sigmas) of the robust landmark factors, which bound the pull of a
+mis-associated observation (ours; the usual 95%-efficiency constant)."""
 LOOP_RECOGNITION = 0.8
 """Place-recognition probability at perfect scan quality, per keyframe in range (ours)."""
 LOOP_SIGMA = np.array([0.03, 0.03, 0.01])
@@ -387,8 +404,7 @@ class PoseGraphSlam:
             pose = gtsam.Pose2(*start_poses[b])
             self._graph[b].add(gtsam.PriorFactorPose2(X(0), pose, prior))
             self._values[b].insert(X(0), pose)
-        self._lm_noise = gtsam.noiseModel.Diagonal.Sigmas(
-            np.array([LANDMARK_BEARING_SIGMA, LANDMARK_RANGE_SIGMA]))
+        self._huber = gtsam.noiseModel.mEstimator.Huber.Create(LANDMARK_HUBER)
 
     def step(self, odom_delta: np.ndarray, gyro: np.ndarray, dt: float,
              scan_quality: np.ndarray, true_pose: np.ndarray,
@@ -462,7 +478,7 @@ class PoseGraphSlam:
                  & (kf - self.last_loop[rows] >= LOOP_COOLDOWN)
                  & (self.rng.random(k) < LOOP_RECOGNITION * q))
         eps_loop = self.rng.standard_normal((k, 3))
-        lm_obs = self._landmark_measurements(rows, kf, true_now, landmark_visible)
+        lm_obs = self._landmark_measurements(rows, kf, true_now, landmark_visible, q)
         between, pose2 = gtsam.BetweenFactorPose2, gtsam.Pose2
         sigmas = gtsam.noiseModel.Diagonal.Sigmas
         z_o_l, z_s_l, kf_l = z_o.tolist(), z_s.tolist(), kf.tolist()
@@ -474,9 +490,12 @@ class PoseGraphSlam:
                 graph.add(between(key - 1, key, pose2(*z_s_l[i]), sigmas(sig_s[i])))
             p = self.kf_pose[b].tolist()
             values.insert(key, pose2(*p))
-            for j, bearing, rng_meas in lm_obs[i]:
+            for j, bearing, rng_meas, scale in lm_obs[i]:
+                noise = gtsam.noiseModel.Robust.Create(
+                    self._huber, sigmas(np.array([LANDMARK_BEARING_SIGMA * scale,
+                                                  LANDMARK_RANGE_SIGMA * scale])))
                 graph.add(gtsam.BearingRangeFactor2D(key, L(j), gtsam.Rot2(bearing), rng_meas,
-                                                     self._lm_noise))
+                                                     noise))
                 if not self.lm_seen[b, j]:
                     values.insert(L(j), np.array([p[0] + rng_meas * np.cos(p[2] + bearing),
                                                   p[1] + rng_meas * np.sin(p[2] + bearing)]))
@@ -499,9 +518,17 @@ class PoseGraphSlam:
 
     def _landmark_measurements(self, rows: np.ndarray, kf: np.ndarray, true_now: np.ndarray,
                                landmark_visible: np.ndarray | Callable | None,
-                               ) -> list[list[tuple[int, float, float]]]:
-        """Noisy (landmark, bearing, range) of visible landmarks in range, per row."""
-        out: list[list[tuple[int, float, float]]] = [[] for _ in range(rows.size)]
+                               q: np.ndarray | None = None,
+                               ) -> list[list[tuple[int, float, float, float]]]:
+        """Noisy (landmark, bearing, range, sigma scale) of visible landmarks in range, per row.
+
+        The front end degrades with the scan quality q (Sec. 4.3, 7.2): a landmark in view is
+        detected with a probability rising linearly over ``LANDMARK_DETECTION``, its sigmas
+        scale with 1 / sqrt(max(q, LANDMARK_QUALITY_FLOOR)), and with probability ``LANDMARK_MISASSOCIATION * (1 - q)`` it is
+        associated with a look-alike within ``LANDMARK_CONFUSION_RADIUS``.
+        """
+        out: list[list[tuple[int, float, float, float]]] = [[] for _ in range(rows.size)]
+        q = np.ones(rows.size) if q is None else np.clip(q, SCAN_MIN_QUALITY, 1.0)
         n_lm = self.landmarks.shape[1]
         if landmark_visible is None or n_lm == 0:
             return out
@@ -528,11 +555,23 @@ class PoseGraphSlam:
         if ii.size == 0:
             return out
         eps = self.rng.standard_normal((ii.size, 2))
-        bearing = bearing + LANDMARK_BEARING_SIGMA * eps[:, 0]
-        rng_meas = rng_true + LANDMARK_RANGE_SIGMA * eps[:, 1]
-        for i, j, br, rg in zip(ii.tolist(), jj.tolist(), bearing.tolist(), rng_meas.tolist(),
-                                strict=True):
-            out[i].append((j, br, rg))
+        u = self.rng.random((ii.size, 3))
+        scale = 1.0 / np.sqrt(np.maximum(q[ii], LANDMARK_QUALITY_FLOOR))
+        bearing = bearing + LANDMARK_BEARING_SIGMA * scale * eps[:, 0]
+        rng_meas = rng_true + LANDMARK_RANGE_SIGMA * scale * eps[:, 1]
+        lo, hi = LANDMARK_DETECTION
+        detected = u[:, 0] < lo + (hi - lo) * q[ii]
+        wrong = u[:, 1] < LANDMARK_MISASSOCIATION * (1.0 - q[ii])
+        for k, (i, j, br, rg) in enumerate(zip(ii.tolist(), jj.tolist(), bearing.tolist(),
+                                               rng_meas.tolist(), strict=True)):
+            if not detected[k]:
+                continue
+            if wrong[k]:
+                d = np.hypot(*(lm[i] - lm[i, j]).T)
+                others = np.flatnonzero(cand[i] & (d > 0) & (d <= LANDMARK_CONFUSION_RADIUS))
+                if others.size:
+                    j = int(others[int(u[k, 2] * others.size)])
+            out[i].append((j, br, rg, float(scale[k])))
         return out
 
     def _optimise(self, b: int, k: int) -> None:

@@ -194,6 +194,32 @@ class VictimLikelihood:
         self.fp[[MOD_THERMAL, MOD_ACOUSTIC, MOD_VISUAL, MOD_CO2]] = (
             det.thermal_fp, det.acoustic_fp, det.visual_fp, det.co2_fp)
         self.bearing_noise, self.range_noise_frac = det.bearing_noise, det.range_noise_frac
+        self._suppressed: list[tuple[int, float, float, float]] = []
+
+    def suppress(self, b: int, x: float, y: float, radius: float) -> None:
+        """Hold v_i at the lower clip within ``radius`` of a confirmed place of episode ``b``.
+
+        A confirmed victim is reported: its place should stop drawing the robot (Sec. 5.4.2
+        Rules 3-4), so later detections of it are not fused there (ours).
+        """
+        self._suppressed.append((int(b), float(x), float(y), float(radius)))
+        self._apply_suppression({int(b)})
+
+    def _apply_suppression(self, episodes: set[int]) -> None:
+        for b, x, y, r in self._suppressed:
+            if b not in episodes:
+                continue
+            ny, nx = self.shapes[b]
+            x0, x1 = max(int((x - r) / self.res), 0), min(int((x + r) / self.res) + 1, nx)
+            y0, y1 = max(int((y - r) / self.res), 0), min(int((y + r) / self.res) + 1, ny)
+            if x1 <= x0 or y1 <= y0:
+                continue
+            cx = (np.arange(x0, x1) + 0.5) * self.res - x
+            cy = (np.arange(y0, y1) + 0.5) * self.res - y
+            inside = cx[None, :] ** 2 + cy[:, None] ** 2 <= r * r
+            lo_v = 1.0 / (1.0 + np.exp(-self.lo))
+            self.log_odds[b, y0:y1, x0:x1][inside] = self.lo
+            self.v[b, y0:y1, x0:x1][inside] = lo_v
 
     def likelihood_ratio(self, modality: np.ndarray, tp: np.ndarray,
                          fp_scale: np.ndarray | float = 1.0) -> np.ndarray:
@@ -237,11 +263,13 @@ class VictimLikelihood:
         sig_c = np.sqrt(np.maximum(self.bearing_noise * r, floor) ** 2 + extra)
         _fuse_detections(self.log_odds, self.v, self.shapes, self.res, b, pos[:, 0], pos[:, 1],
                          np.cos(ang), np.sin(ang), sig_a, sig_c, gain, self.lo, self.hi)
+        if self._suppressed:
+            self._apply_suppression(set(b.tolist()))
 
     def observe_empty(self, est_poses: np.ndarray, rows: np.ndarray, modality: int,
                       radius: float, fov: float = 2 * np.pi,
                       fp_scale: np.ndarray | float = 1.0) -> None:
-        """Weak negative evidence: ``modality`` decided and saw nothing (optional; ours).
+        """Weak negative evidence: ``modality`` decided and saw nothing (ours).
 
         Cells within ``radius`` and ``fov`` of each pose in ``rows`` get the no-detection
         ratio (1 - TP) / (1 - FP) raised to NEGATIVE_WEIGHT; occlusion is ignored, which the

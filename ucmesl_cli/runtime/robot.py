@@ -16,6 +16,7 @@ import time
 from collections.abc import Sequence
 
 import numpy as np
+from scipy import ndimage
 
 from ucmesl_cli.config import Config
 from ucmesl_cli.estimation.coverage import coverage
@@ -32,10 +33,30 @@ from ucmesl_cli.features import (
     odometry_history,
 )
 from ucmesl_cli.sim.batch import BatchSim
-from ucmesl_cli.sim.frame import SensorFrame
+from ucmesl_cli.sim.detectors import THERMAL_FOV, VISUAL_FOV, co2_range
+from ucmesl_cli.sim.frame import (
+    DET_BATCH,
+    DET_MODALITY,
+    MOD_ACOUSTIC,
+    MOD_CO2,
+    MOD_THERMAL,
+    MOD_VISUAL,
+    SensorFrame,
+)
 from ucmesl_cli.sim.lidar import line_of_sight
 
 COMPONENTS = ("slam", "occupancy", "semantic", "victims", "hazard_map", "features")
+
+
+OBSERVABLE_MARGIN = 0.5
+"""Cells within this many metres of reachable free space count in H_global (ours): the walls
+and obstacle faces the robot can see, not the rock behind them."""
+
+
+def observable_cells(free_mask: np.ndarray, res: float,
+                     margin: float = OBSERVABLE_MARGIN) -> np.ndarray:
+    """(ny, nx) bool: reachable free cells and those within ``margin`` of them."""
+    return ndimage.distance_transform_edt(~free_mask) * res <= margin
 
 
 def footprint_distance(angles: np.ndarray, length: float, width: float) -> np.ndarray:
@@ -72,7 +93,9 @@ class OnboardEstimator:
                                   landmarks=[w.landmarks for w in worlds])
         shapes = [w.free_mask.shape for w in worlds]
         self.free_masks = [w.free_mask for w in worlds]
-        self.occ = OccupancyGrid(n, shapes, cfg.maps, free_masks=self.free_masks)
+        self.occ = OccupancyGrid(n, shapes, cfg.maps, free_masks=self.free_masks,
+                                 observable=[observable_cells(m, cfg.maps.resolution)
+                                             for m in self.free_masks])
         sem_res = cfg.maps.resolution * SEM_FACTOR
         self.sem = SemanticMap(n, shapes, cfg.maps,
                                truths=[semantic_truth(w, sem_res) for w in worlds],
@@ -83,6 +106,12 @@ class OnboardEstimator:
         sizes = np.array([w.size for w in worlds])
         self.victims = VictimLikelihood(n, sizes, cfg)
         self.confirm = VictimConfirmation(n, cfg.quality)
+        det = cfg.detectors
+        # What each modality would have seen had a victim been there: range and FOV.
+        self._footprints = ((MOD_THERMAL, det.thermal_range, THERMAL_FOV),
+                            (MOD_ACOUSTIC, det.acoustic_range, 2 * np.pi),
+                            (MOD_VISUAL, det.visual_range, VISUAL_FOV),
+                            (MOD_CO2, co2_range(det), 2 * np.pi))
         self.hazmap = HazardMap(n, sizes, cfg)
         self.confirmed: list[tuple[int, float, float, float]] = []
         self.est_pose = starts.copy()
@@ -125,15 +154,21 @@ class OnboardEstimator:
             self.occ.integrate(est, frame.lidar_angles, frame.lidar_ranges, frame.lidar_missing,
                                frame.lidar_max_range, active, ray_stride=cfg.maps.ray_stride)
             t2 = time.perf_counter()
-            self.sem.observe(est, self.occ, self.confusion, self.rng, active)
+            self.sem.observe(est, self.occ, self.confusion, self.rng, active,
+                             true_poses=frame.true_pose)
             self._map_version += 1
         else:
             t2 = time.perf_counter()
         t3 = time.perf_counter()
+        if frame.detector_decided:
+            self._negative_evidence(est, frame.detections, active)
         if len(frame.detections):
             self.victims.update(est, frame.detections, self.sim.sensing.fp_scale,
                                 pos_var=self.slam.trace_pp() / 2.0)
-            self.confirmed += self.confirm.update(est, frame.detections, frame.t)
+            new = self.confirm.update(est, frame.detections, frame.t)
+            for b, x, y, _ in new:
+                self.victims.suppress(b, x, y, cfg.quality.confirm_radius)
+            self.confirmed += new
             self._map_version += 1
         t4 = time.perf_counter()
         self.hazmap.update(est, frame.thermal_points, frame.gas, frame.water, frame.t, active)
@@ -155,11 +190,31 @@ class OnboardEstimator:
         t["victims"] += t4 - t3
         t["hazard_map"] += t5 - t4
 
+    def _negative_evidence(self, est: np.ndarray, detections: np.ndarray,
+                           active: np.ndarray) -> None:
+        """A modality that decided and detected nothing lowers v_i in its footprint (Sec. 4.4)."""
+        scale = self.sim.sensing.fp_scale
+        for modality, radius, fov in self._footprints:
+            hit = np.zeros(self.n, dtype=bool)
+            sel = detections[:, DET_MODALITY].astype(np.int64) == modality
+            hit[detections[sel, DET_BATCH].astype(np.int64)] = True
+            rows = np.flatnonzero(active & ~hit)
+            if rows.size:
+                self.victims.observe_empty(est, rows, modality, radius, fov,
+                                           fp_scale=scale[rows])
+        self._map_version += 1
+
     # ------------------------------------------------------------------ features
     def clearance(self, frame: SensorFrame) -> np.ndarray:
-        """(B,) minimum LiDAR clearance from the footprint over valid rays (Sec. 5.5)."""
-        ranges = np.where(frame.lidar_missing, np.inf, frame.lidar_ranges)
-        return (ranges - self._clearance_offset).min(axis=1)
+        """(B,) LiDAR clearance from the footprint (Sec. 5.5, App. A.3 near misses).
+
+        The clearance is the least over adjacent ray pairs of the larger of the two rays'
+        clearances: an obstacle must show on two neighbouring rays, so that a single spurious
+        short return (dust, droplets; ``sim.lidar_noise``) cannot stop the robot or count as a
+        near miss. A missing ray sees nothing.
+        """
+        c = np.where(frame.lidar_missing, np.inf, frame.lidar_ranges) - self._clearance_offset
+        return np.maximum(c[:, 1:], c[:, :-1]).min(axis=1)
 
     def _victim_block(self, est: np.ndarray) -> np.ndarray:
         """(B, 4) v_max, local mean and the robot-frame bearing to the peak, at this pose."""
