@@ -54,10 +54,12 @@ class Chunk:
 
 
 def training_world_config(cfg: Config) -> Config:
-    """``cfg`` with the training family's heat intensities drawn from the Sec. 5.3 range."""
-    name = cfg.map_elites.train_family
+    """``cfg`` with the training family's heat, plumes and water from the Sec. 5.3 ranges."""
+    name, me = cfg.map_elites.train_family, cfg.map_elites
     fam = dataclasses.replace(cfg.scenarios.family(name),
-                              heat_intensity=tuple(cfg.map_elites.train_heat_intensity))
+                              heat_intensity=tuple(me.train_heat_intensity),
+                              plume_sources=tuple(me.train_plume_sources),
+                              water_depth=tuple(me.train_water_depth))
     return dataclasses.replace(cfg, scenarios=dataclasses.replace(cfg.scenarios,
                                                                   **{name: fam}))
 
