@@ -1,0 +1,1 @@
+"""System tests: the simulated mission scored with the reference controllers."""

@@ -1,0 +1,118 @@
+"""The simulated mission scores what controllers do (calibration, docs/deviations.md).
+
+Each test runs the real episode engine with a reference controller
+(``ucmesl_cli.runtime.reference``) and pins one calibrated behaviour.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from tests.system.conftest import mission_config, open_room
+from ucmesl_cli.layout import G_INDEX
+from ucmesl_cli.runtime.episode import run_episodes
+from ucmesl_cli.runtime.reference import driver_policy, explorer_policy, spin_policy
+from ucmesl_cli.runtime.robot import OnboardEstimator
+from ucmesl_cli.sim.batch import HAZARD, BatchSim, Sensing
+from ucmesl_cli.sim.frame import DET_COLUMNS, DET_CONFIDENCE, DET_MODALITY, DET_RANGE, MOD_THERMAL
+from ucmesl_cli.sim.generate import generate_world
+
+
+def recording(policy, key: str):
+    """``policy`` that also keeps the per-step g_t entry ``key`` of the live episodes."""
+    seen: list[np.ndarray] = []
+
+    def act(obs, g, frame):
+        seen.append(np.where(frame.done, np.nan, g[:, G_INDEX[key]]))
+        return policy(obs, g, frame)
+    return act, seen
+
+
+def test_a_robot_that_stays_put_confirms_nothing():
+    # Victims are in other rooms; clutter fools one modality at a time (Sec. 5.2.2).
+    cfg = mission_config(120.0)
+    worlds = [generate_world("rubble", 2_000_000_000 + i, cfg) for i in range(4)]
+    res = run_episodes(cfg, worlds, Sensing.for_level(cfg, worlds, "high"), spin_policy(),
+                       seed=7)
+    assert res.metrics["false_confirmations"].sum() == 0
+    assert res.metrics["victims"].sum() == 0
+
+
+def test_near_misses_do_not_depend_on_the_sensing_level_in_open_space():
+    # Nothing within 4 m: a near miss could only come from LiDAR noise.
+    cfg = mission_config(30.0)
+    worlds = [open_room(cfg) for _ in range(4)]
+    counts = {}
+    for level in ("none", "high"):
+        res = run_episodes(cfg, worlds, Sensing.for_level(cfg, worlds, level), spin_policy(),
+                           seed=3)
+        counts[level] = res.metrics["near_misses"]
+    assert counts["none"].sum() == 0
+    assert counts["high"].sum() == 0
+
+
+def test_flood_episodes_do_not_end_on_water_alone():
+    # A budget scaled to the short horizon: water depth alone would use it up.
+    cfg = mission_config(100.0, episode={"hazard_budget": 15.0, "stuck_time": 30.0})
+    worlds = [generate_world("flood", 2_000_000_000 + i, cfg) for i in range(4)]
+    res = run_episodes(cfg, worlds, Sensing.for_level(cfg, worlds, "low"), driver_policy(),
+                       seed=5)
+    assert (res.metrics["termination"] == HAZARD).sum() <= 1
+
+
+def test_h_t_reaches_h_crit_in_a_strong_heat_pocket():
+    cfg = mission_config(40.0)
+    radius = float(np.mean(cfg.hazards.heat_radius))
+    peak = cfg.scenarios.rubble.heat_intensity[1]
+    world = open_room(cfg, width=14.0, height=14.0, start=(7.0, 7.0, 0.0),
+                      heat_pockets=[[7.0, 7.0, radius, peak]])
+    policy, h = recording(spin_policy(), "hazard")
+    run_episodes(cfg, [world], Sensing.for_level(cfg, [world], "none"), policy, seed=1)
+    assert np.nanmax(np.array(h)) >= cfg.selector.h_crit
+
+
+def test_victim_likelihood_falls_without_detections():
+    cfg = mission_config(20.0)
+    world = open_room(cfg)
+    sim = BatchSim(cfg, [world], sensing=Sensing.for_level(cfg, [world], "low"), seed=0)
+    robot = OnboardEstimator(cfg, sim, seed=0)
+    frame = sim.reset()
+    robot.update(frame, ~sim.done)
+    # One thermal detection 2 m ahead raises v there.
+    det = np.zeros((1, DET_COLUMNS))
+    det[0, DET_MODALITY], det[0, DET_RANGE], det[0, DET_CONFIDENCE] = MOD_THERMAL, 2.0, 0.85
+    robot.victims.update(robot.est_pose, det)
+    before = robot.victims.v_max(robot.est_pose, radius=3.0)[0]
+    for _ in range(100):
+        frame = sim.step(np.zeros((1, 2)))
+        robot.update(frame, ~sim.done)
+    after = robot.victims.v_max(robot.est_pose, radius=3.0)[0]
+    assert before > 2 * cfg.maps.victim_prior
+    assert after < 0.5 * before
+
+
+def test_pose_uncertainty_feature_spans_its_range_and_rises_with_degradation():
+    cfg = mission_config(60.0, episode={"stuck_time": 30.0})
+    worlds = [generate_world(f, 2_000_000_000 + i, cfg) for f in ("rubble", "flood")
+              for i in range(3)]
+    final = {}
+    for level in ("none", "high"):
+        policy, tr = recording(driver_policy(), "pose_trace")
+        run_episodes(cfg, worlds, Sensing.for_level(cfg, worlds, level), policy, seed=2)
+        final[level] = np.nanmax(np.array(tr), axis=0)
+    assert final["high"].mean() > final["none"].mean()
+    assert final["high"][3:].mean() - final["none"][:3].mean() > 0.3
+
+
+@pytest.mark.slow
+def test_an_explorer_brings_h_global_under_the_search_threshold():
+    cfg = mission_config(600.0, episode={"stuck_time": 30.0})
+    worlds = [generate_world(f, 2_000_000_000 + i, cfg) for f in ("rubble", "flood", "urban")
+              for i in range(2)]
+    policy, h = recording(explorer_policy(), "h_global")
+    run_episodes(cfg, worlds, Sensing.for_level(cfg, worlds, "low"), policy, seed=4)
+    lowest = np.nanmin(np.array(h), axis=0)
+    fam = np.array([w.family for w in worlds])
+    for f in ("rubble", "flood", "urban"):
+        assert lowest[fam == f].min() < cfg.selector.h_search, f

@@ -1,0 +1,95 @@
+"""Reference controllers: simple, fixed policies that probe what the simulated mission scores.
+
+Each function returns a :data:`~ucmesl_cli.runtime.episode.Policy` that reads only the skill
+observation o_t and the mission state g_t (never the frame's ground truth), so a score it
+earns is one a skill could earn too. They are the yardsticks of ``benchmarks/probe_mission.py``
+and of the system tests:
+
+* ``still_policy``: never moves.
+* ``spin_policy``: turns in place at a fixed rate.
+* ``driver_policy``: drives at a fixed speed and turns away from the nearer side of the LiDAR
+  scan (o_t ``lidar_range`` sectors), slowing and turning on the spot near an obstacle.
+* ``explorer_policy``: the driver, steering toward o_t's goal direction (the frontier / IG
+  target of Sec. 5.4.4) whenever the way ahead is open.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ucmesl_cli.features import R_MAX_NORM
+from ucmesl_cli.layout import OBS_SLICES
+from ucmesl_cli.sim.frame import SensorFrame
+
+_SECTORS = OBS_SLICES["lidar_range"]
+_GOAL = OBS_SLICES["goal"]
+
+
+def still_policy():
+    """A robot that stays put: (0, 0) every step."""
+    def act(obs: np.ndarray, g: np.ndarray, frame: SensorFrame) -> np.ndarray:
+        return np.zeros((obs.shape[0], 2))
+    return act
+
+
+def spin_policy(omega: float = 0.5):
+    """A robot that turns in place at ``omega`` rad/s."""
+    def act(obs: np.ndarray, g: np.ndarray, frame: SensorFrame) -> np.ndarray:
+        return np.column_stack([np.zeros(obs.shape[0]), np.full(obs.shape[0], float(omega))])
+    return act
+
+
+def _avoid(obs: np.ndarray, speed: float, omega: float,
+           near: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Speed, turn rate and "way ahead is open" of the wall-avoiding driver.
+
+    The sectors run right to left across the FOV; the driver turns away from the side whose
+    near return is closer, and turns on the spot when the central third is within ``near``
+    metres. Each third's distance is its second-nearest sector, so that one spurious short
+    return does not steer it.
+    """
+    rng = obs[:, _SECTORS] * R_MAX_NORM
+    s = rng.shape[1]
+    thirds = np.sort(rng.reshape(rng.shape[0], 3, s // 3), axis=2)[:, :, 1]
+    d_right, d_centre, d_left = thirds[:, 0], thirds[:, 1], thirds[:, 2]
+    turn = np.where(d_left < d_right, -omega, omega)
+    blocked = d_centre < near
+    side_close = np.minimum(d_left, d_right) < 0.5 * near
+    v = np.where(blocked, 0.0, speed)
+    w = np.where(blocked | side_close, turn, 0.0)
+    return v, w, ~blocked & ~side_close
+
+
+def driver_policy(speed: float = 0.4, omega: float = 0.8, near: float = 1.0):
+    """Drive at ``speed`` m/s; turn at ``omega`` away from the nearer side of the scan."""
+    def act(obs: np.ndarray, g: np.ndarray, frame: SensorFrame) -> np.ndarray:
+        v, w, _ = _avoid(obs, speed, omega, near)
+        return np.column_stack([v, w])
+    return act
+
+
+def explorer_policy(speed: float = 0.4, omega: float = 0.8, near: float = 1.0,
+                    gain: float = 1.5):
+    """The driver, steering toward o_t's goal direction where the way ahead is open.
+
+    The goal entries are (cos, sin) of the robot-frame bearing to the frontier / IG target
+    (zero when there is none); the turn rate is ``gain`` times that bearing, capped at
+    ``omega``.
+    """
+    def act(obs: np.ndarray, g: np.ndarray, frame: SensorFrame) -> np.ndarray:
+        v, w, free = _avoid(obs, speed, omega, near)
+        goal = obs[:, _GOAL]
+        has_goal = np.hypot(goal[:, 0], goal[:, 1]) > 0.5
+        bearing = np.arctan2(goal[:, 1], goal[:, 0])
+        steer = np.clip(gain * bearing, -omega, omega)
+        use = free & has_goal
+        w = np.where(use, steer, w)
+        # Turn toward a goal behind before driving on.
+        v = np.where(use & (np.abs(bearing) > np.pi / 2), 0.0, v)
+        return np.column_stack([v, w])
+    return act
+
+
+REFERENCE_POLICIES = {"still": still_policy, "spin": spin_policy, "driver": driver_policy,
+                      "explorer": explorer_policy}
+"""Name -> factory of each reference controller."""
