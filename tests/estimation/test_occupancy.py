@@ -231,3 +231,16 @@ def test_probability_and_known_mask(cfg):
     assert known.shape == (40, 50)
     assert known.sum() == 21
     assert grid.occupied_mask(0).sum() == 1
+
+
+def test_h_global_with_observable_cells_ignores_the_rest(cfg):
+    observable = np.zeros((50, 50), dtype=bool)
+    observable[:, :10] = True
+    grid = OccupancyGrid(2, [(50, 50)] * 2, cfg, observable=[observable, np.ones((50, 50), bool)])
+    for b in range(2):
+        grid.logodds[b, :, :10] = -LOGODDS_CLAMP  # the observable part mapped free
+        grid.recompute(b)
+    h = grid.entropy_global()
+    known = float(entropy_from_logodds(-LOGODDS_CLAMP))
+    assert h[0] == pytest.approx(known, abs=1e-4)  # only the mapped, observable cells count
+    assert h[1] == pytest.approx(0.2 * known + 0.8, abs=1e-4)  # the whole map

@@ -162,3 +162,17 @@ def test_match_confirmations_counts_found_false_and_duplicates():
 def test_bad_sizes_raise():
     with pytest.raises(ValueError, match="sizes"):
         VictimLikelihood(2, np.ones((3, 2)), Config())
+
+
+def test_a_suppressed_place_stays_at_the_lower_clip():
+    cfg = Config()
+    vl = VictimLikelihood(1, (10.0, 10.0), cfg)
+    pose = np.array([[5.0, 5.0, 0.0]])
+    vl.suppress(0, 7.0, 5.0, 1.0)
+    for _ in range(3):
+        vl.update(pose, np.array([_det(0, MOD_THERMAL, 2.0, 0.0)]))
+    lo = cfg.maps.victim_clip[0]
+    assert vl.v_max(np.array([[7.0, 5.0]]), radius=0.9)[0] == pytest.approx(lo)
+    # Elsewhere detections still raise v.
+    vl.update(pose, np.array([_det(0, MOD_THERMAL, 2.0, np.pi / 2)]))
+    assert vl.v_max(np.array([[5.0, 7.0]]), radius=0.5)[0] > cfg.maps.victim_prior

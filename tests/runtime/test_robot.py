@@ -103,3 +103,25 @@ def test_run_episodes_metrics_and_determinism():
     # The estimate starts at the true start and stays near it over a short episode.
     err = np.hypot(*(a.trace["est_pose"][-1, :, :2] - a.trace["true_pose"][-1, :, :2]).T)
     assert np.all(err < 1.0)
+
+
+def test_clearance_ignores_a_few_spurious_rays_but_sees_an_obstacle():
+    cfg = _cfg()
+    world = generate_world("rubble", 11, cfg)
+    sim = BatchSim(cfg, [world], sensing=Sensing.for_level(cfg, [world], "none"), seed=0)
+    robot = OnboardEstimator(cfg, sim, seed=0)
+    frame = sim.reset()
+    n = frame.lidar_ranges.shape[1]
+    open_scan = np.full((1, n), 5.0)
+    frame.lidar_missing = np.zeros((1, n), dtype=bool)
+    frame.lidar_ranges = open_scan.copy()
+    frame.lidar_ranges[0, [10, 40, 41, 90, 92]] = 0.05  # scattered spurious short returns
+    assert robot.clearance(frame)[0] > 4.0
+    # An obstacle 0.5 m ahead across 15 deg is real.
+    frame.lidar_ranges = open_scan.copy()
+    ahead = np.abs(frame.lidar_angles) < np.radians(7.5)
+    frame.lidar_ranges[0, ahead] = 0.5
+    assert robot.clearance(frame)[0] == pytest.approx(0.5 - cfg.robot.length / 2, abs=0.01)
+    # Missing rays see nothing.
+    frame.lidar_missing[0, ahead] = True
+    assert robot.clearance(frame)[0] > 4.0

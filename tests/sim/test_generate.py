@@ -324,3 +324,31 @@ def test_repair_removes_the_rubble_that_encloses_a_victim():
     fixed = _repair(world, 0.1, HALF_WIDTH)
     assert _reachable(fixed, 0.1)[1].all()
     assert (fixed.obstacle_kind == WALL).sum() == 4 and len(fixed.obstacles) > 4
+
+
+@pytest.mark.parametrize("family", FAMILIES)
+def test_distractors_on_free_cells_apart_from_victims_and_other_modalities(worlds, cfg, family):
+    from ucmesl_cli.sim.generate._common import DISTRACTOR_SEPARATION, DISTRACTOR_VICTIM_GAP
+    for w in worlds[family]:
+        d = w.distractors
+        assert d.shape[1] == 3 and len(d) >= 1
+        cells = (d[:, :2] / w.free_res).astype(int)
+        assert w.free_mask[cells[:, 1], cells[:, 0]].all()
+        gap = np.linalg.norm(d[:, None, :2] - w.victims[None], axis=-1)
+        assert gap.min() >= DISTRACTOR_VICTIM_GAP
+        apart = np.linalg.norm(d[:, None, :2] - d[None, :, :2], axis=-1)
+        other = d[:, None, 2] != d[None, :, 2]
+        assert (apart[other] >= DISTRACTOR_SEPARATION).all()
+
+
+def test_rubble_gets_water_only_when_configured(cfg):
+    import dataclasses
+    dry = generate_world("rubble", 3, cfg)
+    wet_cfg = dataclasses.replace(cfg, scenarios=dataclasses.replace(
+        cfg.scenarios, rubble=dataclasses.replace(cfg.scenarios.rubble, water_depth=(0.0, 0.3))))
+    wet = generate_world("rubble", 3, wet_cfg)
+    assert dry.water_depth.max() == 0.0
+    assert wet.water_depth.max() == pytest.approx(0.3)
+    # The layout is the same: water is drawn last.
+    assert len(dry.obstacles) == len(wet.obstacles)
+    np.testing.assert_array_equal(dry.victims, wet.victims)

@@ -185,3 +185,14 @@ def test_bad_shapes_raise(cfg):
         field.evaluate(np.array([2]), np.zeros((1, 2)), 0.0)
     with pytest.raises(ValueError, match="radii"):
         HazardField.from_worlds([make_world(heat=[[1, 1, 0.0, 0.5]])], cfg)
+
+
+def test_harm_leaves_out_water_but_keeps_heat(cfg):
+    depth = np.full((80, 80), 0.3)
+    world = make_world(water=depth, heat=[[15.0, 15.0, 2.0, 0.8]])
+    field = HazardField.from_worlds([world, world], cfg)
+    pos = np.array([[5.0, 5.0], [15.0, 15.0]])  # water only; water and the pocket's centre
+    cost, harm = field.cost_and_harm(pos, 0.0)
+    np.testing.assert_allclose(cost, field.cost(pos, 0.0))
+    assert cost[0] == pytest.approx(cfg.water_hazard_weight) and harm[0] < 1e-9
+    assert harm[1] == pytest.approx(0.8)

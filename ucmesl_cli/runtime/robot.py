@@ -48,6 +48,8 @@ from ucmesl_cli.sim.lidar import line_of_sight
 COMPONENTS = ("slam", "occupancy", "semantic", "victims", "hazard_map", "features")
 
 
+CLEARANCE_WINDOW = 9
+"""Rays in the median window of :meth:`OnboardEstimator.clearance` (ours: 9 deg)."""
 OBSERVABLE_MARGIN = 0.5
 """Cells within this many metres of reachable free space count in H_global (ours): the walls
 and obstacle faces the robot can see, not the rock behind them."""
@@ -208,13 +210,17 @@ class OnboardEstimator:
     def clearance(self, frame: SensorFrame) -> np.ndarray:
         """(B,) LiDAR clearance from the footprint (Sec. 5.5, App. A.3 near misses).
 
-        The clearance is the least over adjacent ray pairs of the larger of the two rays'
-        clearances: an obstacle must show on two neighbouring rays, so that a single spurious
-        short return (dust, droplets; ``sim.lidar_noise``) cannot stop the robot or count as a
-        near miss. A missing ray sees nothing.
+        Each ray's clearance is replaced by the median over it and its neighbours
+        (``CLEARANCE_WINDOW`` rays, 1 deg apart), then the least is taken: an obstacle must
+        show on most rays of a few-degree window, so that spurious short returns (dust,
+        droplets; ``sim.lidar_noise``) and range noise cannot stop the robot or count as near
+        misses, while any obstacle wider than a few centimetres still does. A missing ray sees
+        nothing.
         """
         c = np.where(frame.lidar_missing, np.inf, frame.lidar_ranges) - self._clearance_offset
-        return np.maximum(c[:, 1:], c[:, :-1]).min(axis=1)
+        k = CLEARANCE_WINDOW
+        windows = np.lib.stride_tricks.sliding_window_view(c, k, axis=1)
+        return np.median(windows, axis=2).min(axis=1)
 
     def _victim_block(self, est: np.ndarray) -> np.ndarray:
         """(B, 4) v_max, local mean and the robot-frame bearing to the peak, at this pose."""
