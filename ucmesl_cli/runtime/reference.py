@@ -39,22 +39,28 @@ def spin_policy(omega: float = 0.5):
     return act
 
 
-def _avoid(obs: np.ndarray, speed: float, omega: float,
-           near: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _avoid(obs: np.ndarray, speed: float, omega: float, near: float,
+           memory: dict) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Speed, turn rate and "way ahead is open" of the wall-avoiding driver.
 
     The sectors run right to left across the FOV; the driver turns away from the side whose
     near return is closer, and turns on the spot when the central third is within ``near``
-    metres. Each third's distance is its second-nearest sector, so that one spurious short
-    return does not steer it.
+    metres, keeping the direction it chose until the way is open again (so that it does not
+    dither in a corner). Each third's distance is its second-nearest sector, so that one
+    spurious short return does not steer it.
     """
     rng = obs[:, _SECTORS] * R_MAX_NORM
-    s = rng.shape[1]
-    thirds = np.sort(rng.reshape(rng.shape[0], 3, s // 3), axis=2)[:, :, 1]
+    n, s = rng.shape
+    thirds = np.sort(rng.reshape(n, 3, s // 3), axis=2)[:, :, 1]
     d_right, d_centre, d_left = thirds[:, 0], thirds[:, 1], thirds[:, 2]
-    turn = np.where(d_left < d_right, -omega, omega)
+    away = np.where(d_left < d_right, -omega, omega)
     blocked = d_centre < near
     side_close = np.minimum(d_left, d_right) < 0.5 * near
+    last = memory.get("turn")
+    if last is None or last.shape != (n,):
+        last = np.zeros(n)
+    turn = np.where(blocked & (last != 0), last, away)
+    memory["turn"] = np.where(blocked, turn, 0.0)
     v = np.where(blocked, 0.0, speed)
     w = np.where(blocked | side_close, turn, 0.0)
     return v, w, ~blocked & ~side_close
@@ -62,8 +68,10 @@ def _avoid(obs: np.ndarray, speed: float, omega: float,
 
 def driver_policy(speed: float = 0.4, omega: float = 0.8, near: float = 1.0):
     """Drive at ``speed`` m/s; turn at ``omega`` away from the nearer side of the scan."""
+    memory: dict = {}
+
     def act(obs: np.ndarray, g: np.ndarray, frame: SensorFrame) -> np.ndarray:
-        v, w, _ = _avoid(obs, speed, omega, near)
+        v, w, _ = _avoid(obs, speed, omega, near, memory)
         return np.column_stack([v, w])
     return act
 
@@ -73,19 +81,19 @@ def explorer_policy(speed: float = 0.4, omega: float = 0.8, near: float = 1.0,
     """The driver, steering toward o_t's goal direction where the way ahead is open.
 
     The goal entries are (cos, sin) of the robot-frame bearing to the frontier / IG target
-    (zero when there is none); the turn rate is ``gain`` times that bearing, capped at
-    ``omega``.
+    (zero when there is none); while the way ahead is open the turn rate is ``gain`` times
+    that bearing, capped at ``omega``, and the robot keeps moving, so a goal behind it is
+    reached by an arc.
     """
+    memory: dict = {}
+
     def act(obs: np.ndarray, g: np.ndarray, frame: SensorFrame) -> np.ndarray:
-        v, w, free = _avoid(obs, speed, omega, near)
+        v, w, free = _avoid(obs, speed, omega, near, memory)
         goal = obs[:, _GOAL]
         has_goal = np.hypot(goal[:, 0], goal[:, 1]) > 0.5
         bearing = np.arctan2(goal[:, 1], goal[:, 0])
         steer = np.clip(gain * bearing, -omega, omega)
-        use = free & has_goal
-        w = np.where(use, steer, w)
-        # Turn toward a goal behind before driving on.
-        v = np.where(use & (np.abs(bearing) > np.pi / 2), 0.0, v)
+        w = np.where(free & has_goal, steer, w)
         return np.column_stack([v, w])
     return act
 
