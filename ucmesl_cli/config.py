@@ -70,9 +70,10 @@ class EpisodeConfig:
     """Terminate when the robot has been stuck longer than this, in s (Sec. 5.3)."""
     stuck_radius: float = 0.25
     """Stuck means moving less than this many metres over stuck_time (ours)."""
-    hazard_budget: float = 60.0
+    hazard_budget: float = 120.0
     """Safety budget: terminate when the integral of the harmful part of c_haz (heat, gas,
-    unstable ground; not water) over time exceeds this, in s (ours; Sec. 5.3)."""
+    unstable ground; not water) over time exceeds this, in s (ours; Sec. 5.3): a mean of 0.2
+    over T_max, above Table 1's mean hazards of 0.06-0.14 (PAPER-NOTES 13)."""
 
 
 @dataclass
