@@ -101,7 +101,7 @@ def test_resume_continues_and_a_stale_selector_is_refused(tmp_path, capsys):
 
 
 def test_ctrl_c_keeps_a_checkpoint_and_exits_130(tmp_path, capsys, monkeypatch):
-    class StopSoon(selector_cmd._Stop):
+    class StopSoon(selector_cmd.StopRequest):
         """Behaves as if Ctrl-C arrived once training is under way."""
 
         polls = 0
@@ -115,7 +115,7 @@ def test_ctrl_c_keeps_a_checkpoint_and_exits_130(tmp_path, capsys, monkeypatch):
         def requested(self, value):
             pass
 
-    monkeypatch.setattr(selector_cmd, "_Stop", StopSoon)
+    monkeypatch.setattr(selector_cmd, "StopRequest", StopSoon)
     path = save_crafted(tmp_path / "skills.h5", genomes=GENOMES)
     rc, out, err = run(capsys, path, "--preset", "smoke", "--json")
     assert rc == 130, err
