@@ -116,3 +116,18 @@ def test_an_explorer_brings_h_global_under_the_search_threshold():
     fam = np.array([w.family for w in worlds])
     for f in ("rubble", "flood", "urban"):
         assert lowest[fam == f].min() < cfg.selector.h_search, f
+
+
+def test_reference_controllers_run_through_the_chunk_runner():
+    """The registered kinds are the reference policies: a still robot never moves."""
+    from ucmesl_cli.config import load_config
+    from ucmesl_cli.runtime.controllers import ControllerSpec
+    from ucmesl_cli.runtime.evaluation import ScenarioSet, make_chunks, run_chunk
+
+    cfg = load_config("smoke")
+    sc = ScenarioSet.for_level(cfg, "rubble", "low", 2)
+    still = run_chunk(make_chunks(cfg, sc, ControllerSpec(kind="still"), seed=0, stream=0)[0])
+    spin = run_chunk(make_chunks(cfg, sc, ControllerSpec(kind="spin", params={"omega": 0.8}),
+                                 seed=0, stream=0)[0])
+    assert (still["mean_speed"] < 1e-9).all()
+    assert (spin["mean_speed"] < 1e-9).all() and (spin["S_energy"] > still["S_energy"]).all()
