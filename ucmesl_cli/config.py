@@ -571,8 +571,61 @@ class SelectorConfig:
 
 
 @dataclass
+class FrontierPIDConfig:
+    """Frontier exploration + PID baseline (Sec. 7.4; every value ours, the paper gives none)."""
+
+    min_cluster: int = 6
+    """Frontier clusters (8-connected) with fewer cells are dropped as map noise (ours)."""
+    inflation_margin: float = 0.1
+    """Clearance beyond the robot's half width below which a cell is impassable to the planner,
+    in m; cells closer than the half width plus the safety layer's d_min are passable only at
+    a high cost, since there the safety layer stops the robot (ours)."""
+    soft_radius: float = 0.9
+    """Cells closer than this to an obstacle cost extra, pulling paths to mid-corridor (ours)."""
+    soft_weight: float = 4.0
+    """Extra cost per metre at the hard inflation edge, falling linearly to 0 at soft_radius
+    (ours)."""
+    replan_every: int = 10
+    """Control steps between replans of one episode (1 s; staggered over the batch) (ours)."""
+    goal_tolerance: float = 0.5
+    """The frontier goal counts as reached within this distance, in m (ours)."""
+    blacklist_radius: float = 0.8
+    """Frontier cells this close to a blacklisted goal are skipped, in m (ours)."""
+    stall_time: float = 8.0
+    """Blacklist the goal when the robot gained less than stall_progress on it for this long, s
+    (ours)."""
+    stall_progress: float = 0.3
+    """Progress toward the goal that resets the stall clock, in m (ours)."""
+    lookahead: float = 0.8
+    """Distance along the path of the point the heading controller aims at, in m (ours)."""
+    kp: float = 1.6
+    """Heading PID proportional gain, rad/s per rad (ours)."""
+    ki: float = 0.05
+    """Heading PID integral gain, rad/s per rad s (ours)."""
+    kd: float = 0.15
+    """Heading PID derivative gain, rad/s per rad/s (ours)."""
+    integral_limit: float = 1.0
+    """Anti-windup bound on the heading-error integral, rad s (ours)."""
+    turn_in_place: float = 1.0
+    """Heading error above which the robot turns on the spot (v = 0), rad (ours)."""
+    slow_distance: float = 1.2
+    """Forward clearance (from the footprint) below which the speed ramps down, m (ours)."""
+    stop_distance: float = 0.3
+    """Forward clearance at which the forward speed reaches zero, m (ours)."""
+    front_sector: float = 0.5
+    """Half-width of the forward sector for that clearance, rad (ours)."""
+    look_turn: float = 6.5
+    """Seconds of rotating in place to look around when no frontier remains (ours)."""
+    visit_cell: float = 1.0
+    """Cell size of the last-visit map used to wander when no frontier remains, m (ours)."""
+
+
+@dataclass
 class BaselineConfig:
     """Baselines (Sec. 7.4)."""
+
+    frontier: FrontierPIDConfig = field(default_factory=FrontierPIDConfig)
+    """Frontier exploration + PID (Sec. 7.4)."""
 
     ppo_hidden: tuple[int, ...] = (256, 256, 256)
     """PPO end-to-end MLP (Sec. 7.4)."""
