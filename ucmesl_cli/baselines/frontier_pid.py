@@ -88,6 +88,13 @@ RECOVER_MAX = 10.0
 MAX_RECOVERIES = 2
 """Recoveries on the way to one goal before that goal is given up (ours)."""
 
+STOP_PERSIST = 8
+"""Net safety-stopped steps that start a recovery (ours)."""
+
+CLEAR_STEPS = 3
+"""Unstopped steps in a row that end the recovery turn (ours)."""
+"""Recoveries on the way to one goal before that goal is given up (ours)."""
+
 UNSTICK_DISTANCE = 0.5
 UNSTICK_TIME = 15.0
 """A robot that stayed within UNSTICK_DISTANCE m for UNSTICK_TIME s gives up its goal, well
@@ -130,6 +137,10 @@ class _Track:
     drive_t: float = math.nan
     """When the recovery's straight drive began (NaN: still turning)."""
     recoveries: int = 0
+    stops: int = 0
+    """Recent safety stops (+1 per stopped step, -1 per free one)."""
+    clear_steps: int = 0
+    """Consecutive unstopped steps during the recovery turn."""
     """Recoveries since the current goal was chosen."""
     anchor: np.ndarray | None = None
     """Estimated position the robot must move away from to count as not stuck."""
@@ -243,16 +254,15 @@ class FrontierPID:
         straight out for ``RECOVER_DRIVE`` seconds, then replans from there.
         """
         d_min = self.d_min
+        stopped = clear < d_min
+        tr.stops = tr.stops + 1 if stopped else max(tr.stops - 1, 0)
+        if stopped:
+            # Turn the way the safety layer's escape turn goes (Eq. 18), never against it.
+            tr.turn = self._escape_sign(mission, b)
         if tr.mode != RECOVER:
-            if clear >= d_min:
+            # Single stops come and go with LiDAR noise; only a persistent one needs this.
+            if tr.stops < STOP_PERSIST:
                 return
-            scan = mission.scan
-            r = np.where(scan.missing[b], np.inf, scan.ranges[b])
-            heading = escape_heading(scan.ranges[b:b + 1], scan.missing[b:b + 1], scan.angles,
-                                     scan.max_range[b:b + 1], self.cfg.safety.escape_arc,
-                                     self.cfg.safety.escape_window)[0]
-            if abs(heading) <= self.cfg.safety.escape_window:
-                heading = -scan.angles[int(np.argmin(r))]
             tr.resume = tr.mode if tr.mode in (EXPLORE, WANDER) else EXPLORE
             tr.recoveries += 1
             if tr.recoveries > MAX_RECOVERIES:
@@ -261,18 +271,30 @@ class FrontierPID:
                 self._give_up(b, tr, t)
                 tr.resume = EXPLORE
             self._set_mode(b, tr, RECOVER, t)
-            tr.turn = 1.0 if heading >= 0.0 else -1.0
-            tr.drive_t = math.nan
+            tr.drive_t, tr.stops, tr.clear_steps = math.nan, 0, 0
             return
         if t - tr.mode_t > RECOVER_MAX:
             self._end_recovery(b, tr, t)
             self._give_up(b, tr, t)
         elif math.isnan(tr.drive_t):
-            if clear >= d_min + RECOVER_CLEAR:
-                tr.drive_t = t
-        elif (t - tr.drive_t >= RECOVER_DRIVE or clear < d_min
-              or front < self.p.stop_distance):
+            tr.clear_steps = 0 if stopped else tr.clear_steps + 1
+            if tr.clear_steps >= CLEAR_STEPS:
+                tr.drive_t, tr.stops = t, 0
+        elif tr.stops >= STOP_PERSIST // 2:
+            tr.drive_t, tr.clear_steps = math.nan, 0
+        elif t - tr.drive_t >= RECOVER_DRIVE or front < self.p.stop_distance:
             self._end_recovery(b, tr, t)
+
+    def _escape_sign(self, mission: Mission, b: int) -> float:
+        """+1 (left) or -1 (right): the side of the safety layer's escape heading."""
+        scan, sc = mission.scan, self.cfg.safety
+        heading = escape_heading(scan.ranges[b:b + 1], scan.missing[b:b + 1], scan.angles,
+                                 scan.max_range[b:b + 1], sc.escape_arc, sc.escape_window)[0]
+        if abs(heading) <= sc.escape_window:
+            # Straight ahead is most open: the safety layer turns away from the nearest return.
+            r = np.where(scan.missing[b], np.inf, scan.ranges[b])
+            heading = -scan.angles[int(np.argmin(r))]
+        return 1.0 if heading >= 0.0 else -1.0
 
     def _unstick(self, b: int, tr: _Track, pose: np.ndarray, t: float) -> None:
         """Give up the goal when the robot has not moved ``UNSTICK_DISTANCE`` in a while."""
