@@ -72,10 +72,11 @@ def main() -> None:
         chunks += part
         owner += [fam] * len(part)
     t0 = time.perf_counter()
-    executor = make_executor("process", args.workers)
-    results = run_chunks(executor, chunks,
-                         progress=lambda n: print(f"  {n} episodes done, "
-                                                  f"{time.perf_counter() - t0:.0f} s", flush=True))
+    with make_executor("process", args.workers) as executor:
+        results = run_chunks(executor, chunks,
+                             progress=lambda n: print(f"  {n} episodes done, "
+                                                      f"{time.perf_counter() - t0:.0f} s",
+                                                      flush=True))
     wall = time.perf_counter() - t0
     steps = sum(r["robot_steps"] for r in results)
     print(f"\n{len(chunks)} chunks, {steps} robot-steps in {wall:.0f} s "

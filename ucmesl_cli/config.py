@@ -578,8 +578,11 @@ class FrontierPIDConfig:
     """Frontier clusters (8-connected) with fewer cells are dropped as map noise (ours)."""
     inflation_margin: float = 0.1
     """Clearance beyond the robot's half width below which a cell is impassable to the planner,
-    in m; cells closer than the half width plus the safety layer's d_min are passable only at
-    a high cost, since there the safety layer stops the robot (ours)."""
+    in m (ours)."""
+    penalty_radius: float = 0.4
+    """Cells whose centre is closer than this to an obstacle (m) are passable only at a high
+    cost and never goals: there the safety layer (d_min = 0.2 m from the 0.4 m wide footprint)
+    stops the robot (ours)."""
     soft_radius: float = 0.9
     """Cells closer than this to an obstacle cost extra, pulling paths to mid-corridor (ours)."""
     soft_weight: float = 4.0

@@ -76,9 +76,6 @@ CHECK_AHEAD = 30
 WANDER_MIN = 1.0
 """Wander goals are at least this far from the robot, in m (ours)."""
 
-RECOVER_CLEAR = 0.05
-"""Recovery turns until the clearance is this much above the safety layer's d_min, m (ours)."""
-
 RECOVER_DRIVE = 1.0
 """Seconds of driving straight out after the recovery turn (ours)."""
 
@@ -172,6 +169,8 @@ class FrontierPID:
         """Seconds spent in goal selection and path planning."""
         self.plans = 0
         """Number of replans."""
+        self.heading_error = np.zeros(n)
+        """(B,) the heading error (rad) the PID acted on at the last step."""
 
     # ------------------------------------------------------------------ protocol
     def reset(self, mission: Mission) -> None:
@@ -233,6 +232,7 @@ class FrontierPID:
                 error[b] = wrap(math.atan2(ly - est[b, 1], lx - est[b, 0]) - est[b, 2])
                 drive[b] = True
         self.steps += 1
+        self.heading_error = error
         return self._command(error, drive, spin, creep, front, active)
 
     # ------------------------------------------------------------------ control
@@ -446,7 +446,7 @@ class FrontierPID:
         s0 = (start[0] - y0, start[1] - x0)
         cost = cost_grid(free, occupied, unknown, self.res,
                          hard_radius=self.half_width + p.inflation_margin,
-                         penalty_radius=self.half_width + self.d_min,
+                         penalty_radius=p.penalty_radius,
                          soft_radius=p.soft_radius, soft_weight=p.soft_weight, start=s0)
         frontier, _ = frontier_cells(free, unknown, min_cluster=p.min_cluster)
         if tr.blacklist:
