@@ -7,7 +7,9 @@ executor), and prints mean +- std of each metric with the paper's values. TTFV i
 over the episodes that confirmed a victim; the share that confirmed none is printed too.
 
 Run: ``python benchmarks/frontier_pid_table.py [--seeds 30] [--workers 2] [--batch 10]``
-(``--json out.json`` also writes the per-episode arrays).
+(``--json out.json`` also writes the per-episode arrays). ``--cost 32`` instead times the
+controller alone on one batch of 32 episodes per family (ms per control step of the whole
+batch, beside the mission's own step time), over ``--cost-steps`` steps.
 """
 
 from __future__ import annotations
@@ -49,6 +51,33 @@ def summarise(m: dict[str, np.ndarray]) -> dict[str, tuple[float, float]]:
     return out
 
 
+def controller_cost(cfg, n: int, steps: int, level: str) -> None:
+    """Time ``act`` and ``Mission.step`` on one batch of ``n`` episodes per family."""
+    from ucmesl_cli.baselines.frontier_pid import FrontierPID
+    from ucmesl_cli.runtime.evaluation import make_sensing
+    from ucmesl_cli.runtime.mission import Mission
+    from ucmesl_cli.sim.generate import generate_world
+
+    for fam in FAMILIES:
+        sc = ScenarioSet.for_level(cfg, fam, level, n)
+        worlds = [generate_world(fam, s, cfg) for s in sc.seeds]
+        mission = Mission(cfg, worlds, make_sensing(cfg, sc), seed=0)
+        ctrl = FrontierPID(cfg, n)
+        obs, g = mission.reset()
+        ctrl.reset(mission)
+        t_act = t_step = 0.0
+        for _ in range(steps):
+            t0 = time.perf_counter()
+            action = ctrl.act(obs, g, mission)
+            t1 = time.perf_counter()
+            obs, g, _, _ = mission.step(action)
+            t_act += t1 - t0
+            t_step += time.perf_counter() - t1
+        print(f"{fam}: B={n}, {steps} steps: controller {t_act / steps * 1e3:.2f} ms/step "
+              f"(planning {ctrl.plan_time / steps * 1e3:.2f}, {ctrl.plans / steps:.1f} "
+              f"replans/step), mission step {t_step / steps * 1e3:.2f} ms/step")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", type=int, default=30, help="evaluation scenarios per family")
@@ -58,11 +87,16 @@ def main() -> None:
     ap.add_argument("--t-max", type=float, default=None, help="episode length in s")
     ap.add_argument("--families", default=",".join(FAMILIES))
     ap.add_argument("--json", default=None, help="write per-episode metrics here")
+    ap.add_argument("--cost", type=int, default=0, help="time the controller at this B")
+    ap.add_argument("--cost-steps", type=int, default=600)
     args = ap.parse_args()
     over: dict = {"compute": {"batch": args.batch}}
     if args.t_max is not None:
         over["episode"] = {"t_max": args.t_max}
     cfg = load_config("paper", overrides=over)
+    if args.cost:
+        controller_cost(cfg, args.cost, args.cost_steps, args.level)
+        return
     families = args.families.split(",")
     chunks, owner = [], []
     for fam in families:

@@ -1,0 +1,1 @@
+"""Baseline controllers of Sec. 7.4 (Frontier+PID)."""

@@ -17,6 +17,10 @@ grid) and its latest LiDAR scan, never the world's ground truth:
    law that slows for large heading errors (turning on the spot above ``turn_in_place``)
    and for small forward LiDAR clearance, within the platform's ``v_max`` and ``omega_max``.
 
+The robot cannot reverse, and the safety layer holds v = 0 while anything in the forward
+scan is within d_min; after a persistent stop the controller turns the way the safety
+layer's escape heading points until the scan is clear, drives straight out, and replans.
+
 It uses no semantics (victim likelihood, hazards), as in the paper; the mission's safety
 layer still has the last word on every action. When no reachable frontier remains, the
 robot turns on the spot for ``look_turn`` seconds to look around, then drives to the
