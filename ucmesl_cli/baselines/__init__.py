@@ -1,1 +1,1 @@
-"""Baseline methods (Sec. 7.4)."""
+"""Baselines of Sec. 7.4: Frontier+PID (``frontier_pid``) and end-to-end PPO/SAC (``rl``)."""
