@@ -54,12 +54,15 @@ def test_safety_layer_cannot_be_bypassed_by_the_controller():
     obs, g = m.reset()
     seen_stop = False
     for _ in range(CFG.steps_per_episode):
-        clearance = m.belief.clearance(m.frame)
+        from ucmesl_cli.runtime.safety import forward_gap
+
+        gap = forward_gap(m.belief.filtered_ranges(m.frame), m.sim.angles, 0.6, 0.4,
+                          CFG.safety.d_min)
         hazard = m.belief.hazard.copy()
         obs, g, done, info = m.step(np.tile([[5.0, 3.0]], (3, 1)))
         a = info["action"]
         assert (a[:, 0] <= 0.5 + 1e-12).all() and (np.abs(a[:, 1]) <= 1.0 + 1e-12).all()
-        stop = clearance < CFG.safety.d_min
+        stop = gap < CFG.safety.d_min
         assert (a[stop, 0] == 0.0).all()
         hot = (hazard >= CFG.safety.h_scale) & ~stop
         assert (a[hot, 0] <= 0.5 * (1 - hazard[hot]) + 1e-12).all()

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from ucmesl_cli.config import load_config
-from ucmesl_cli.runtime.safety import SafetyLayer, escape_heading
+from ucmesl_cli.runtime.safety import SafetyLayer, escape_heading, forward_gap
 from ucmesl_cli.sim.lidar import ray_angles
 
 CFG = load_config("paper")
@@ -21,13 +21,21 @@ def scan(n: int, value: float = 5.0) -> tuple[np.ndarray, np.ndarray]:
     return np.full((n, 180), value), np.zeros((n, 180), dtype=bool)
 
 
-def apply(action, *, clearance=1.0, hazard=0.0, battery=1.0, ranges=None, missing=None):
+def apply(action, *, hazard=0.0, battery=1.0, ranges=None, missing=None, safety=None):
     a = np.atleast_2d(np.asarray(action, dtype=float))
     n = a.shape[0]
     r, m = scan(n) if ranges is None else (ranges, missing)
-    return layer().apply(a, clearance=np.full(n, clearance), ranges=r, missing=m,
-                         max_range=np.full(n, 10.0), hazard=np.full(n, hazard),
-                         battery=np.full(n, battery))
+    return (safety or layer()).apply(a, ranges=np.where(m, np.inf, r),
+                                     max_range=np.full(n, 10.0), hazard=np.full(n, hazard),
+                                     battery=np.full(n, battery))
+
+
+def wall_ahead(gap: float) -> tuple[np.ndarray, np.ndarray]:
+    """A scan of a wall across the heading, ``gap`` metres from the front bumper (0.3 m)."""
+    d = 0.3 + gap
+    with np.errstate(divide="ignore"):
+        r = np.where(np.cos(ANGLES) > 1e-9, d / np.cos(ANGLES), np.inf)
+    return np.minimum(r, 6.0)[None, :], np.zeros((1, 180), dtype=bool)
 
 
 def test_nothing_changes_in_open_safe_conditions():
@@ -37,28 +45,62 @@ def test_nothing_changes_in_open_safe_conditions():
 
 
 def test_emergency_stop_under_d_min_turns_toward_the_open_side():
-    ranges, missing = scan(1, 0.3)
-    ranges[0, ANGLES > np.deg2rad(40)] = 6.0  # open to the left (positive angles)
-    out = apply([[0.5, -1.0]], clearance=0.15, ranges=ranges, missing=missing)
+    ranges, missing = wall_ahead(0.15)
+    ranges[0, ANGLES > np.deg2rad(40)] = 6.0  # a gap to the left (positive angles)
+    out = apply([[0.5, -1.0]], ranges=ranges, missing=missing)
     v, w = out.action[0]
     assert v == 0.0
-    assert 0.0 < w <= 0.8  # Eq. 18 escape turn, capped at omega_esc,max
+    assert w == pytest.approx(0.8)  # Eq. 18 escape turn at omega_esc,max
     assert out.flags["emergency_stop"][0]
-    ranges, missing = scan(1, 0.3)
-    ranges[0, ANGLES < np.deg2rad(-40)] = 6.0  # open to the right
-    out = apply([[0.5, 1.0]], clearance=0.15, ranges=ranges, missing=missing)
-    assert out.action[0, 0] == 0.0 and -0.8 <= out.action[0, 1] < 0.0
+    ranges, missing = wall_ahead(0.15)
+    ranges[0, ANGLES < np.deg2rad(-40)] = 6.0  # a gap to the right
+    out = apply([[0.5, 1.0]], ranges=ranges, missing=missing)
+    assert out.action[0, 0] == 0.0 and out.action[0, 1] == pytest.approx(-0.8)
+
+
+def test_the_escape_direction_is_kept_while_the_stop_lasts():
+    """Noise may flip the most open side; the turn chosen at the stop's start holds."""
+    safety = layer()
+    ranges, missing = wall_ahead(0.15)
+    ranges[0, ANGLES > np.deg2rad(40)] = 6.0
+    first = apply([[0.5, 0.0]], ranges=ranges, missing=missing, safety=safety)
+    ranges, missing = wall_ahead(0.15)
+    ranges[0, ANGLES < np.deg2rad(-40)] = 6.5  # now the right looks (slightly) better
+    second = apply([[0.5, 0.0]], ranges=ranges, missing=missing, safety=safety)
+    assert first.action[0, 1] > 0 and second.action[0, 1] > 0
+    free = apply([[0.5, 0.0]], safety=safety)  # the stop ends: the commitment is dropped
+    assert free.action[0, 0] == 0.5
+    third = apply([[0.5, 0.0]], ranges=ranges, missing=missing, safety=safety)
+    assert third.action[0, 1] < 0
+
+
+def test_a_wall_beside_the_robot_does_not_stop_it():
+    """Only returns inside the swept corridor (widened by d_min) block forward motion."""
+    r = np.full((1, 180), 6.0)
+    side = np.abs(np.sin(ANGLES)) > 0.5
+    r[0, side] = np.minimum(6.0, 0.45 / np.abs(np.sin(ANGLES[side])))  # walls 0.45 m to the sides
+    out = apply([[0.4, 0.0]], ranges=r, missing=np.zeros_like(r, dtype=bool))
+    assert out.action[0, 0] == 0.4 and not out.flags["emergency_stop"][0]
+
+
+def test_forward_gap_measures_from_the_front_bumper():
+    ranges, _ = wall_ahead(0.5)
+    assert forward_gap(ranges, ANGLES, 0.6, 0.4, 0.2)[0] == pytest.approx(0.5, abs=1e-9)
+    assert np.isinf(forward_gap(np.full((1, 180), np.inf), ANGLES, 0.6, 0.4, 0.2)[0])
 
 
 def test_emergency_stop_with_open_front_turns_away_from_the_nearest_return():
     ranges, missing = scan(1, 6.0)
-    ranges[0, np.argmin(np.abs(ANGLES - np.deg2rad(85)))] = 0.25  # something close on the left
-    out = apply([[0.3, 0.0]], clearance=0.1, ranges=ranges, missing=missing)
+    # one post just ahead, left of the centre line but inside the corridor
+    post = np.argmin(np.abs(ANGLES - np.arctan2(0.25, 0.4)))
+    ranges[0, post] = np.hypot(0.25, 0.4)
+    out = apply([[0.3, 0.0]], ranges=ranges, missing=missing)
     assert out.action[0, 0] == 0.0 and out.action[0, 1] < 0.0
 
 
-def test_clearance_at_d_min_does_not_stop():
-    out = apply([[0.4, 0.0]], clearance=CFG.safety.d_min)
+def test_a_gap_of_d_min_does_not_stop():
+    ranges, missing = wall_ahead(CFG.safety.d_min + 1e-6)
+    out = apply([[0.4, 0.0]], ranges=ranges, missing=missing)
     assert out.action[0, 0] == 0.4 and not out.flags["emergency_stop"][0]
 
 
@@ -91,9 +133,9 @@ def test_raw_actions_outside_the_limits_are_clipped_first():
 
 
 def test_batch_rows_are_independent():
-    ranges, missing = scan(3)
-    out = layer().apply(np.array([[0.5, 0.0]] * 3), clearance=np.array([1.0, 0.1, 1.0]),
-                        ranges=ranges, missing=missing, max_range=np.full(3, 10.0),
+    ranges, _ = scan(3)
+    ranges[1] = wall_ahead(0.1)[0][0]
+    out = layer().apply(np.array([[0.5, 0.0]] * 3), ranges=ranges, max_range=np.full(3, 10.0),
                         hazard=np.array([0.0, 0.0, 0.8]), battery=np.ones(3))
     assert out.action[0, 0] == 0.5
     assert out.action[1, 0] == 0.0

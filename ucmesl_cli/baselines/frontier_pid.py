@@ -257,8 +257,7 @@ class FrontierPID:
         the robot turns the way the escape heading points until the scan is clear, drives
         straight out for ``RECOVER_DRIVE`` seconds, then replans from there.
         """
-        d_min = self.d_min
-        stopped = clear < d_min
+        stopped = self._stopped(mission, b, clear)
         tr.stops = tr.stops + 1 if stopped else max(tr.stops - 1, 0)
         if stopped:
             # Turn the way the safety layer's escape turn goes (Eq. 18), never against it.
@@ -289,8 +288,19 @@ class FrontierPID:
         elif t - tr.drive_t >= RECOVER_DRIVE or front < self.p.stop_distance:
             self._end_recovery(b, tr, t)
 
+    def _stopped(self, mission: Mission, b: int, clear: float) -> bool:
+        """Whether the safety layer stopped the robot on the last step."""
+        flags = getattr(mission, "flags", None)
+        if flags is None or getattr(mission, "safety", None) is None:
+            return clear < self.d_min
+        return bool(flags["emergency_stop"][b])
+
     def _escape_sign(self, mission: Mission, b: int) -> float:
         """+1 (left) or -1 (right): the side of the safety layer's escape heading."""
+        safety = getattr(mission, "safety", None)
+        committed = None if safety is None else safety.escape_direction
+        if committed is not None and committed[b] != 0.0:
+            return float(committed[b])
         scan, sc = mission.scan, self.cfg.safety
         heading = escape_heading(scan.ranges[b:b + 1], scan.missing[b:b + 1], scan.angles,
                                  scan.max_range[b:b + 1], sc.escape_arc, sc.escape_window)[0]

@@ -109,6 +109,8 @@ class Mission:
         self._t0 = 0.0
         self.obs: np.ndarray | None = None
         self.g: np.ndarray | None = None
+        self.flags: dict[str, np.ndarray] | None = None
+        """The safety overrides of the last step, (B,) bool per kind (None before one)."""
 
     # ------------------------------------------------------------------ the robot's side
     @property
@@ -150,9 +152,9 @@ class Mission:
         if self.safety is None:
             return a, {k: np.zeros(self.n, dtype=bool) for k in OVERRIDES}
         f = self._frame()
-        out = self.safety.apply(a, clearance=self.belief.clearance(f), ranges=f.lidar_ranges,
-                                missing=f.lidar_missing, max_range=f.lidar_max_range,
-                                hazard=self.belief.hazard, battery=f.battery)
+        out = self.safety.apply(a, ranges=self.belief.filtered_ranges(f),
+                                max_range=f.lidar_max_range, hazard=self.belief.hazard,
+                                battery=f.battery)
         return out.action, out.flags
 
     def step(self, action: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray,
@@ -168,6 +170,7 @@ class Mission:
         self._frame()
         raw = np.asarray(action, dtype=np.float64).reshape(self.n, 2)
         safe, flags = self.safe_action(raw)
+        self.flags = flags
         active = ~self.sim.done
         for k, hit in flags.items():
             self.overrides[k] += hit & active

@@ -208,20 +208,25 @@ class OnboardEstimator:
         self._map_version += 1
 
     # ------------------------------------------------------------------ features
-    def clearance(self, frame: SensorFrame) -> np.ndarray:
-        """(B,) LiDAR clearance from the footprint (Sec. 5.5, App. A.3 near misses).
+    def filtered_ranges(self, frame: SensorFrame) -> np.ndarray:
+        """(B, R) each ray's range replaced by the median over it and its neighbours.
 
-        Each ray's clearance is replaced by the median over it and its neighbours
-        (``CLEARANCE_WINDOW`` rays, 1 deg apart), then the least is taken: an obstacle must
+        ``CLEARANCE_WINDOW`` rays, 1 deg apart (edge rays repeat the edge): an obstacle must
         show on most rays of a few-degree window, so that spurious short returns (dust,
         droplets; ``sim.lidar_noise``) and range noise cannot stop the robot or count as near
         misses, while any obstacle wider than a few centimetres still does. A missing ray sees
-        nothing.
+        nothing (inf).
         """
-        c = np.where(frame.lidar_missing, np.inf, frame.lidar_ranges) - self._clearance_offset
-        k = CLEARANCE_WINDOW
-        windows = np.lib.stride_tricks.sliding_window_view(c, k, axis=1)
-        return np.median(windows, axis=2).min(axis=1)
+        r = np.where(frame.lidar_missing, np.inf, frame.lidar_ranges)
+        h = CLEARANCE_WINDOW // 2
+        padded = np.pad(r, ((0, 0), (h, h)), mode="edge")
+        windows = np.lib.stride_tricks.sliding_window_view(padded, CLEARANCE_WINDOW, axis=1)
+        return np.median(windows, axis=2)
+
+    def clearance(self, frame: SensorFrame) -> np.ndarray:
+        """(B,) LiDAR clearance from the footprint over the whole scan (App. A.3 near misses):
+        the least of :meth:`filtered_ranges` minus the footprint distance along each ray."""
+        return (self.filtered_ranges(frame) - self._clearance_offset).min(axis=1)
 
     def _victim_block(self, est: np.ndarray) -> np.ndarray:
         """(B, 4) v_max, local mean and the robot-frame bearing to the peak, at this pose."""
