@@ -149,7 +149,8 @@ def _documented_tables() -> dict[str, list[str]]:
 def test_every_documented_name_is_written(loop_file):
     tables = _documented_tables()
     assert set(tables) == {"/", "/elites", "/genomes", "/history", "/state",
-                           "/state/innovation", "NODE_DTYPE", "CONN_DTYPE"}
+                           "/state/innovation", "/selector", "NODE_DTYPE", "CONN_DTYPE"}
+    tables.pop("/selector")  # written only by train-selector: test_selector_names_are_written
     with h5py.File(loop_file, "r") as f:
         assert tables.pop("NODE_DTYPE") == list(f["genomes/nodes"].dtype.names)
         assert tables.pop("CONN_DTYPE") == list(f["genomes/conns"].dtype.names)
@@ -160,3 +161,32 @@ def test_every_documented_name_is_written(loop_file):
         assert "next_node_id" in f["state/innovation"] and "next_node" not in f[
             "state/innovation"]
         assert json.loads(f["elites"].attrs["metric_names"]) == list(METRIC_NAMES)
+
+
+def test_selector_names_are_written(loop_file, tmp_path):
+    """Every name of the documented /selector table is in a file with a trained selector."""
+    import shutil
+
+    from ucmesl_cli.storage.archive_file import load_archive
+    from ucmesl_cli.storage.selector_file import SelectorModel, elite_ids, write_selector
+
+    path = tmp_path / "with-selector.h5"
+    shutil.copy(loop_file, path)
+    data = load_archive(path)
+    rng = np.random.default_rng(0)
+    sizes = (8, 64, 64, len(data.archive))
+    weights = {}
+    for name, a, b in zip(("pi.0", "pi.1", "head"), sizes[:-1], sizes[1:], strict=True):
+        weights[f"{name}.weight"] = rng.normal(size=(b, a))
+        weights[f"{name}.bias"] = rng.normal(size=b)
+    write_selector(path, SelectorModel(
+        weights=weights, hidden=(64, 64), config_json=data.config_json,
+        elite_ids=elite_ids(data), trained_steps=1, target_steps=2, seed=0,
+        policy_state={"w": np.ones(2)}, optimizer_state={"0/exp_avg": np.ones(2)},
+        optimizer_groups="[]", extra={}))
+    names = _documented_tables()["/selector"]
+    assert names
+    with h5py.File(path, "r") as f:
+        g = f["selector"]
+        for name in names:
+            assert name in g or name in g.attrs, f"/selector: {name} is documented, not written"
