@@ -318,8 +318,9 @@ class HazardConfig:
     """Peak concentration of a plume source (ours)."""
     water_hazard_depth: float = 0.3
     """Water depth that counts as c_haz = 1 (ours; Sec. 5.3 "0-0.3 m")."""
-    water_hazard_weight: float = 0.5
-    """Weight of water in the composite hazard (ours)."""
+    water_hazard_weight: float = 0.15
+    """Weight of water in the composite hazard (ours: calibrated so Frontier+PID's mean flood
+    c_haz lands near Table 1, docs/calibration.md)."""
     unstable_radius: tuple[float, float] = (1.0, 2.0)
     """Radius of an unstable zone in m (ours)."""
     unstable_intensity: float = 0.7

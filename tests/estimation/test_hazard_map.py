@@ -99,7 +99,8 @@ def test_local_hazard_matches_hand_computed_mean():
     # Near the corner only the in-arena cells count; water enters with its weight.
     assert h[2] == pytest.approx(cfg.hazards.water_hazard_weight)
     comp = hm.composite()
-    assert comp[1, 21, 21] == 1.0 and comp[2, 0, 0] == cfg.hazards.water_hazard_weight
+    assert comp[1, 21, 21] == 1.0
+    assert comp[2, 0, 0] == pytest.approx(cfg.hazards.water_hazard_weight, abs=1e-12)
 
 
 def test_water_reading_is_normalised_by_hazard_depth():
