@@ -53,8 +53,9 @@ def probe(controller: str, level: str, worlds: list, cfg, seed: int) -> dict:
         return inner(obs, g, frame)
 
     t0 = time.perf_counter()
+    # The probes measure the world and the maps, so the safety layer stays out of the way.
     res = run_episodes(cfg, worlds, Sensing.for_level(cfg, worlds, level), policy, seed=seed,
-                       record=True)
+                       record=True, safety=False)
     m = res.metrics
     robot = res.robot
     return {

@@ -111,7 +111,11 @@ def test_an_explorer_brings_h_global_under_the_search_threshold():
     worlds = [generate_world(f, 2_000_000_000 + i, cfg) for f in ("rubble", "flood", "urban")
               for i in range(2)]
     policy, h = recording(explorer_policy(), "h_global")
-    run_episodes(cfg, worlds, Sensing.for_level(cfg, worlds, "low"), policy, seed=4)
+    # What is pinned is the map: can exploring bring H_global down? The safety layer is off, as
+    # in the calibration probes; behind it this simple explorer, which steers at its goal
+    # whatever is in the way, stalls in clutter (docs/calibration.md).
+    run_episodes(cfg, worlds, Sensing.for_level(cfg, worlds, "low"), policy, seed=4,
+                 safety=False)
     lowest = np.nanmin(np.array(h), axis=0)
     fam = np.array([w.family for w in worlds])
     for f in ("rubble", "flood", "urban"):
