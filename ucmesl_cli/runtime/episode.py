@@ -11,9 +11,8 @@ from collections.abc import Callable, Sequence
 
 import numpy as np
 
-from ucmesl_cli import seeds
 from ucmesl_cli.config import Config
-from ucmesl_cli.runtime.controllers import FunctionController
+from ucmesl_cli.runtime.controllers import FunctionController, RandomController
 from ucmesl_cli.runtime.mission import MATCH_RADIUS, EpisodeResults, Mission, run_mission
 from ucmesl_cli.sim.batch import Sensing
 from ucmesl_cli.sim.frame import SensorFrame
@@ -27,13 +26,11 @@ The frame is the robot's latest SensorFrame; a policy must read only its sensed 
 
 
 def random_policy(cfg: Config, seed: int) -> Policy:
-    """Uniform random actions (the pilot policy of App. A.1)."""
-    rng = seeds.generator(seed, seeds.RANDOM_POLICY)
+    """Uniform random actions (the pilot policy of App. A.1), as a policy function."""
+    controller = RandomController(cfg, seed)
 
     def act(obs: np.ndarray, g: np.ndarray, frame: SensorFrame) -> np.ndarray:
-        n = obs.shape[0]
-        return np.column_stack([rng.uniform(0.0, cfg.robot.v_max, n),
-                                rng.uniform(-cfg.robot.omega_max, cfg.robot.omega_max, n)])
+        return controller.act(obs, g, None)
     return act
 
 
