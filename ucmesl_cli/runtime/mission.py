@@ -109,6 +109,9 @@ class Mission:
         self._t0 = 0.0
         self.obs: np.ndarray | None = None
         self.g: np.ndarray | None = None
+        self._filtered: np.ndarray | None = None
+        """The de-noised ranges of ``frame`` (computed once; the safety layer and the
+        near-miss clearance both read them)."""
         self.flags: dict[str, np.ndarray] | None = None
         """The safety overrides of the last step, (B,) bool per kind (None before one)."""
 
@@ -143,6 +146,7 @@ class Mission:
         self._t0 = time.perf_counter()
         self.frame = self.sim.reset()
         self.belief.update(self.frame, ~self.sim.done)
+        self._filtered = self.belief.filtered_ranges(self.frame)
         self.obs, self.g = self.belief.features(self.frame)
         return self.obs, self.g
 
@@ -152,7 +156,7 @@ class Mission:
         if self.safety is None:
             return a, {k: np.zeros(self.n, dtype=bool) for k in OVERRIDES}
         f = self._frame()
-        out = self.safety.apply(a, ranges=self.belief.filtered_ranges(f),
+        out = self.safety.apply(a, ranges=self._filtered,
                                 max_range=f.lidar_max_range, hazard=self.belief.hazard,
                                 battery=f.battery)
         return out.action, out.flags
@@ -179,9 +183,11 @@ class Mission:
         f = self.sim.step(safe)
         self.frame = f
         self.belief.update(f, active)
+        self._filtered = self.belief.filtered_ranges(f)
         self.robot_steps += int(active.sum())
         self._acc.add(f.true_hazard, self.belief.h_local, f.true_pose[:, :2], self.sim.v,
-                      self.sim.omega, self.belief.clearance(f), f.collided, active)
+                      self.sim.omega, self.belief.clearance(f, self._filtered), f.collided,
+                      active)
         if self.record:
             for k, v in (("t", np.full(self.n, f.t)), ("true_pose", f.true_pose),
                          ("est_pose", self.belief.est_pose), ("g", self.g),

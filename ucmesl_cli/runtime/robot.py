@@ -223,10 +223,12 @@ class OnboardEstimator:
         windows = np.lib.stride_tricks.sliding_window_view(padded, CLEARANCE_WINDOW, axis=1)
         return np.median(windows, axis=2)
 
-    def clearance(self, frame: SensorFrame) -> np.ndarray:
+    def clearance(self, frame: SensorFrame, filtered: np.ndarray | None = None) -> np.ndarray:
         """(B,) LiDAR clearance from the footprint over the whole scan (App. A.3 near misses):
-        the least of :meth:`filtered_ranges` minus the footprint distance along each ray."""
-        return (self.filtered_ranges(frame) - self._clearance_offset).min(axis=1)
+        the least of :meth:`filtered_ranges` (or ``filtered``, already computed for ``frame``)
+        minus the footprint distance along each ray."""
+        r = self.filtered_ranges(frame) if filtered is None else filtered
+        return (r - self._clearance_offset).min(axis=1)
 
     def _victim_block(self, est: np.ndarray) -> np.ndarray:
         """(B, 4) v_max, local mean and the robot-frame bearing to the peak, at this pose."""
