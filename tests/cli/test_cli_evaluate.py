@@ -292,3 +292,37 @@ def test_learned_selector_runs_once_trained_and_a_stale_one_is_refused(models, t
                              "--json"], capsys)
     assert code == 0, err
     assert [r["method"] for r in json.loads(stdout)["results"]] == ["learned", "rule"]
+
+
+def test_switching_columns_are_stored_and_reported(models, tmp_path, capsys):
+    """Sec. 7.9: the rule method's switches and co-occurrence per episode; NaN for a fixed
+    skill; the pooled fraction in the JSON matches the stored rows."""
+    out = tmp_path / "results.h5"
+    toml = tmp_path / "switchy.toml"  # a short dwell, so the rules get to switch
+    toml.write_text("[evaluation]\nt_max = 2.0\n[selector]\ndwell_time = 0.2\n")
+    args = evaluate(models, out, "--methods", "rule,best-elite", "--seeds", "2", "--json")
+    args[args.index(str(models / "short.toml"))] = str(toml)
+    code, stdout, _ = run(args, capsys)
+    assert code == 0
+    data = json.loads(stdout)
+    rows = load_results(out).rows
+    rule, best = rows["method"] == "rule", rows["method"] == "best-elite"
+    assert np.isfinite(rows["switches"][rule]).all()
+    minutes = rows["steps"][rule] * load_config("smoke").episode.dt / 60.0
+    np.testing.assert_allclose(rows["switches"][rule], rows["switches_per_min"][rule] * minutes)
+    assert np.isnan(rows["switches"][best]).all()
+    assert np.isnan(rows["switch_cooccurrence"][best]).all()
+    entry = {r["method"]: r for r in data["results"]}
+    assert entry["rule"]["switching"] is True and entry["best-elite"]["switching"] is False
+    n, f = rows["switches"][rule], rows["switch_cooccurrence"][rule]
+    ok = n > 0
+    pooled = entry["rule"]["switch_cooccurrence_pooled"]
+    if ok.any():
+        assert pooled == pytest.approx((n[ok] * f[ok]).sum() / n[ok].sum())
+    else:
+        assert pooled is None  # NaN is written as null
+    assert entry["rule"]["switch_cooccurrence"]["n"] == int(ok.sum())
+    assert entry["best-elite"]["switch_cooccurrence"]["n"] == 0
+    code, stdout, _ = run(evaluate(models, tmp_path / "r2.h5", "--methods", "rule",
+                                   "--seeds", "1"), capsys)
+    assert code == 0 and "Switching (Sec. 7.9)" in stdout

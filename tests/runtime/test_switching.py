@@ -17,7 +17,7 @@ from tests.runtime.skill_helpers import (
 from ucmesl_cli.config import load_config
 from ucmesl_cli.errors import UcmeslError
 from ucmesl_cli.layout import OBS_DIM
-from ucmesl_cli.runtime.controllers import CONTROLLERS, build_controller
+from ucmesl_cli.runtime.controllers import CONTROLLERS, ControllerSpec, build_controller
 from ucmesl_cli.runtime.evaluation import EPISODE_KEYS, ScenarioSet, make_chunks, run_chunk
 from ucmesl_cli.runtime.mission import Mission, run_mission
 from ucmesl_cli.runtime.switching import SwitchingController, rule_spec, switching_analysis
@@ -278,3 +278,63 @@ def test_rule_switching_mission_end_to_end():
     np.testing.assert_array_equal(tr["skill"][q], expected[q])
     hold = ~q & tr["active"]
     np.testing.assert_array_equal(tr["skill"][hold], prev[hold])
+
+
+class Scripted:
+    """A selector whose answer at its n-th call is row n of a (steps, B) table."""
+
+    def __init__(self, table):
+        self.table = np.asarray(table)
+        self.calls = 0
+
+    def reset(self, n):
+        self.calls = 0
+
+    def select(self, g, current):
+        out = self.table[self.calls].copy()
+        self.calls += 1
+        return out
+
+
+def test_episode_metrics_give_each_episodes_cooccurrence():
+    """dt = 0.1 s, so the change test looks 50 steps back and the window is +-20 steps.
+
+    ``schedule``: robot 0's v_max jumps 0.1 -> 0.9 at step 10, a change on steps 10-59
+    (against the value at step 0, then against 0.9); it switches at step 5 (the change at
+    10 is 5 steps away) and at 100 (the last change, 59, is 41 steps away): 1 of 2. Robot
+    1's h_t is 0.8 on steps 30-39, a change there; its switch at 35 co-occurs: 1 of 1.
+    Robot 2 never switches: NaN.
+    """
+    steps = 120
+    table = np.zeros((steps, 3), dtype=np.int64)
+    table[5:100, 0], table[100:, 0] = 1, 2
+    table[35:, 1] = 3
+    default = SwitchingController(CFG, ELITES).default
+    table[:, 2] = default
+    table[:5, 0] = default
+    table[:35, 1] = default
+    assert default not in (1, 2, 3)
+    c = SwitchingController(CFG, ELITES, Scripted(table), dwell=False)
+    _, clock = drive(c, steps)
+    assert clock.switches.tolist() == [2, 1, 0]
+    m = c.episode_metrics()
+    assert m["switches"].tolist() == [2, 1, 0]
+    np.testing.assert_allclose(m["switch_cooccurrence"][:2], [0.5, 1.0])
+    assert np.isnan(m["switch_cooccurrence"][2])
+    c.reset(Clock(3))  # a new batch starts with nothing recorded
+    assert c.episode_metrics()["switches"].tolist() == [0, 0, 0]
+
+
+def test_chunks_return_the_switching_figures_nan_for_a_fixed_skill():
+    cfg = load_config("smoke", overrides={"selector": {"dwell_time": 0.5}})
+    archive = crafted_archive(GENOMES)
+    sc = ScenarioSet.for_level(cfg, "rubble", "low", 2)
+    out = run_chunk(make_chunks(cfg, sc, rule_spec(archive), seed=0, stream=1)[0])
+    minutes = out["steps"] * cfg.episode.dt / 60.0
+    np.testing.assert_allclose(out["switches"], out["switches_per_min"] * minutes)
+    has = out["switches"] > 0
+    assert np.isnan(out["switch_cooccurrence"][~has]).all()
+    assert ((out["switch_cooccurrence"][has] >= 0) & (out["switch_cooccurrence"][has] <= 1)).all()
+    fixed = ControllerSpec(kind="skills", genomes=GENOMES[:1], rows=np.zeros(2, dtype=np.int64))
+    out = run_chunk(make_chunks(cfg, sc, fixed, seed=0, stream=1)[0])
+    assert np.isnan(out["switches"]).all() and np.isnan(out["switch_cooccurrence"]).all()

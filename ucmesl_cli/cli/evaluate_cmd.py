@@ -30,7 +30,7 @@ from ucmesl_cli.experiments.evaluate import (
     summarize_results,
 )
 from ucmesl_cli.experiments.methods import METHODS, resolve_methods
-from ucmesl_cli.experiments.tables import comparison_table, table1, table2
+from ucmesl_cli.experiments.tables import comparison_table, switching_table, table1, table2
 from ucmesl_cli.parallel.executors import BACKENDS, make_executor
 from ucmesl_cli.storage.results_file import save_results
 
@@ -135,6 +135,9 @@ def evaluate(
             if any(r["degradation"] == level for r in summary["results"]):
                 for table in table1(summary["results"], level, plan.t_max):
                     out.print(table)
+        switching = switching_table(summary["results"])
+        if switching is not None:
+            out.print(switching)
         if summary["robustness"]:
             out.print(table2(summary["robustness"]))
         for level in levels:

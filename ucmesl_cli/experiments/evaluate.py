@@ -30,8 +30,10 @@ from ucmesl_cli.errors import UcmeslError
 from ucmesl_cli.experiments import statistics as st
 from ucmesl_cli.experiments.methods import METHODS, GroupContext, Resolved
 from ucmesl_cli.parallel.executors import Executor
+from ucmesl_cli.runtime.controllers import ControllerSpec
 from ucmesl_cli.runtime.evaluation import (
     EPISODE_KEYS,
+    SWITCHING_KEYS,
     MissionChunk,
     ScenarioSet,
     make_chunks,
@@ -39,8 +41,10 @@ from ucmesl_cli.runtime.evaluation import (
 )
 
 METRICS = ("victims", "ttfv", "hazard", "coverage", "collisions", "near_misses",
-           "false_confirmations", "safety_overrides", "switches_per_min")
-"""Per-method summaries of the results (TTFV censored at T_max, see :func:`metric_values`)."""
+           "false_confirmations", "safety_overrides", "switches_per_min",
+           "switch_cooccurrence")
+"""Per-method summaries of the results (TTFV censored at T_max, see :func:`metric_values`;
+``switch_cooccurrence`` over the episodes with a switch)."""
 HIGHER_IS_BETTER = {"victims": True, "coverage": True, "ttfv": False, "hazard": False,
                     "collisions": False, "near_misses": False, "false_confirmations": False,
                     "safety_overrides": False}
@@ -65,6 +69,11 @@ def group_seed(cfg: Config, family: str, level: str, offset: int) -> int:
     return int(seeds.sequence(cfg.seed, seeds.EVALUATION, *idx).generate_state(1)[0])
 
 
+GroupBuilder = Callable[[GroupContext], tuple[ControllerSpec, dict[str, Any]]]
+"""A row of a plan: the controller of a group's episodes and further ``MissionChunk`` options
+(e.g. ``blank``)."""
+
+
 @dataclass
 class EvaluationPlan:
     """Which methods run on which groups."""
@@ -77,10 +86,18 @@ class EvaluationPlan:
     """Episodes (scenario seeds) per group."""
     seed_offset: int = 0
     trace: bool = False
+    builders: dict[str, GroupBuilder] | None = None
+    """Row name -> builder, in table order (None: ``resolved.methods`` from ``METHODS``)."""
 
     @property
     def methods(self) -> list[str]:
-        return self.resolved.methods
+        return list(self.builders) if self.builders is not None else self.resolved.methods
+
+    def build(self, name: str, ctx: GroupContext) -> tuple[ControllerSpec, dict[str, Any]]:
+        """Controller spec and chunk options of row ``name`` for one group."""
+        if self.builders is not None:
+            return self.builders[name](ctx)
+        return METHODS[name].build(ctx), {}
 
     @property
     def t_max(self) -> float:
@@ -114,9 +131,9 @@ def _group_chunks(plan: EvaluationPlan, eval_cfg: Config, cfg_json: str
             for method in plan.methods:
                 ctx = GroupContext(cfg=eval_cfg, family=family, level=level, n=len(scen),
                                    stream=stream, models=plan.resolved.models)
-                spec = METHODS[method].build(ctx)
+                spec, options = plan.build(method, ctx)
                 chunks = make_chunks(eval_cfg, scen, spec, seed=gseed, stream=seeds.EVALUATION,
-                                     cfg_json=cfg_json, record=plan.trace)
+                                     cfg_json=cfg_json, record=plan.trace, **options)
                 out.append(((method, family, level), chunks))
     return out
 
@@ -160,7 +177,8 @@ def run_evaluation(plan: EvaluationPlan, executor: Executor, *,
         if progress is not None:
             progress(done)
     columns: dict[str, list[Any]] = {k: [] for k in ("method", "family", "degradation", "seed",
-                                                     "episode", "chunk_seed", *EPISODE_KEYS)}
+                                                     "episode", "chunk_seed", *EPISODE_KEYS,
+                                                     *SWITCHING_KEYS)}
     traces: list[dict[str, np.ndarray]] | None = [] if plan.trace else None
     finished = []
     for g, ((method, family, level), chunks) in enumerate(groups):
@@ -177,7 +195,7 @@ def run_evaluation(plan: EvaluationPlan, executor: Executor, *,
             columns["seed"] += list(chunk.scenarios.seeds)
             columns["episode"] += list(range(episode, episode + n))
             columns["chunk_seed"] += [chunk.seed] * n
-            for key in EPISODE_KEYS:
+            for key in (*EPISODE_KEYS, *SWITCHING_KEYS):
                 columns[key] += list(np.asarray(r[key], dtype=np.float64))
             if traces is not None:
                 traces += _trace_rows(r["trace"], np.asarray(r["steps"]))
@@ -197,9 +215,24 @@ def metric_values(rows: dict[str, np.ndarray], mask: np.ndarray, metric: str,
     """Per-episode values of ``metric`` for the rows in ``mask``.
 
     TTFV is censored at ``t_max``: an episode without a confirmed victim counts as T_max.
+    An optional column (``SWITCHING_KEYS``) the rows lack reads as NaN.
     """
+    if metric not in rows and metric in SWITCHING_KEYS:
+        return np.full(int(np.count_nonzero(mask)), np.nan)
     values = np.asarray(rows[metric], dtype=np.float64)[mask]
     return st.censored_ttfv(values, t_max) if metric == "ttfv" else values
+
+
+def pooled_cooccurrence(rows: dict[str, np.ndarray], mask: np.ndarray) -> float:
+    """Sec. 7.9 over all switches of the rows in ``mask``: co-occurring switches / switches
+    (NaN without a switch, or for rows of a file without the switching columns)."""
+    if "switches" not in rows or "switch_cooccurrence" not in rows:
+        return float("nan")
+    n = np.asarray(rows["switches"], dtype=np.float64)[mask]
+    f = np.asarray(rows["switch_cooccurrence"], dtype=np.float64)[mask]
+    ok = np.isfinite(n) & np.isfinite(f) & (n > 0)
+    total = float(n[ok].sum())
+    return float((n[ok] * f[ok]).sum() / total) if total > 0 else float("nan")
 
 
 def _mask(rows: dict[str, np.ndarray], **where: str) -> np.ndarray:
@@ -217,7 +250,8 @@ def _present(rows: dict[str, np.ndarray], key: str, order: list[str] | tuple[str
 
 
 def summarize_results(rows: dict[str, np.ndarray], t_max: float,
-                      methods: list[str] | None = None) -> dict[str, Any]:
+                      methods: list[str] | None = None, *,
+                      reference: str | None = None) -> dict[str, Any]:
     """``results``, ``robustness`` and ``comparisons`` of the per-episode rows.
 
     * ``results``: one entry per (method, family, level): ``n``, each of ``METRICS`` as
@@ -226,7 +260,12 @@ def summarize_results(rows: dict[str, np.ndarray], t_max: float,
     * ``robustness``: Table 2's Delta of victims per (method, family, level != none), when
       ``none`` ran;
     * ``comparisons``: every method against the best single-policy baseline of its
-      (family, level), and over all families pooled (family ``"all"``), on ``COMPARED``.
+      (family, level), and over all families pooled (family ``"all"``), on ``COMPARED``;
+      against the row ``reference`` instead when one is named (the ablation table).
+
+    ``results`` entries also hold ``switching`` (the method switches skills) and
+    ``switch_cooccurrence_pooled``, the Sec. 7.9 fraction over all switches of the group
+    (:func:`pooled_cooccurrence`).
     """
     methods = _present(rows, "method", methods or list(METHODS))
     families = _present(rows, "family", FAMILIES)
@@ -244,6 +283,9 @@ def summarize_results(rows: dict[str, np.ndarray], t_max: float,
                     entry[metric] = st.summarize(
                         metric_values(rows, m, metric, t_max)).to_dict()
                 entry["found_fraction"] = float(np.mean(np.isfinite(rows["ttfv"][m])))
+                entry["switching"] = bool("switches" in rows
+                                          and np.isfinite(rows["switches"][m]).any())
+                entry["switch_cooccurrence_pooled"] = pooled_cooccurrence(rows, m)
                 results.append(entry)
     robustness = []
     if "none" in levels:
@@ -262,7 +304,7 @@ def summarize_results(rows: dict[str, np.ndarray], t_max: float,
     comparisons = []
     for level in levels:
         for family in [*families, "all"] if len(families) > 1 else families:
-            comparisons += _comparisons(rows, methods, family, level, t_max)
+            comparisons += _comparisons(rows, methods, family, level, t_max, reference)
     return {"results": results, "robustness": robustness, "comparisons": comparisons}
 
 
@@ -275,14 +317,18 @@ def _paired(rows: dict[str, np.ndarray], method: str, family: str, level: str
 
 
 def _comparisons(rows: dict[str, np.ndarray], methods: list[str], family: str, level: str,
-                 t_max: float) -> list[dict[str, Any]]:
+                 t_max: float, reference: str | None = None) -> list[dict[str, Any]]:
     masks = {m: _mask(rows, method=m, family=family, degradation=level) for m in methods}
     masks = {m: k for m, k in masks.items() if k.any()}
-    baselines = [m for m in masks if METHODS[m].single_policy]
-    if not baselines:
-        return []
-    means = [float(np.mean(rows["victims"][masks[b]])) for b in baselines]
-    reference = baselines[int(np.argmax(means))]  # the first listed wins a tie
+    if reference is not None:
+        if reference not in masks:
+            return []
+    else:
+        baselines = [m for m in masks if m in METHODS and METHODS[m].single_policy]
+        if not baselines:
+            return []
+        means = [float(np.mean(rows["victims"][masks[b]])) for b in baselines]
+        reference = baselines[int(np.argmax(means))]  # the first listed wins a tie
     out = []
     for method, mask in masks.items():
         if method == reference:

@@ -29,14 +29,27 @@ def _style(text: str, mark: str) -> str:
         mark, text)
 
 
-def table1(results: list[dict[str, Any]], level: str, t_max: float) -> list[Table]:
+def _label(method: str, labels: dict[str, str] | None) -> str:
+    if labels is not None and method in labels:
+        return labels[method]
+    return METHODS[method].label if method in METHODS else method
+
+
+def table1(results: list[dict[str, Any]], level: str, t_max: float, *,
+           labels: dict[str, str] | None = None, title: str | None = None,
+           underline: str | None = None) -> list[Table]:
     """Table 1 at one degradation level, one table per family: a row per method with
-    mean ± std over the 95% bootstrap CI; best bold, second underlined, direction-aware."""
+    mean ± std over the 95% bootstrap CI; best bold, second underlined, direction-aware.
+
+    ``labels`` names the rows (default: the ``METHODS`` labels); ``title`` prefixes the
+    title; ``underline`` is a row whose name is underlined (Table 3's full UC-MESL) instead
+    of the second-best marks."""
     tables = []
     families = list(dict.fromkeys(r["family"] for r in results if r["degradation"] == level))
     for family in families:
         rows = [r for r in results if r["family"] == family and r["degradation"] == level]
-        table = Table(title=f"{family.capitalize()}, degradation {level!r}: mean ± std "
+        table = Table(title=f"{title + ': ' if title else ''}{family.capitalize()}, "
+                            f"degradation {level!r}: mean ± std "
                             f"[95% bootstrap CI], n = {rows[0]['n']}",
                       caption=TTFV_NOTE.format(t_max=t_max), box=box.SIMPLE_HEAD,
                       padding=(0, 1))
@@ -46,6 +59,8 @@ def table1(results: list[dict[str, Any]], level: str, t_max: float) -> list[Tabl
         table.add_column("found", justify="right")
         marks = {m: rank_marks([r[m]["mean"] for r in rows], HIGHER_IS_BETTER[m])
                  for m, _, _ in TABLE1}
+        if underline is not None:
+            marks = {m: [k if k == "best" else "" for k in v] for m, v in marks.items()}
         for i, r in enumerate(rows):
             cells = []
             for m, _, fmt in TABLE1:
@@ -53,9 +68,37 @@ def table1(results: list[dict[str, Any]], level: str, t_max: float) -> list[Tabl
                 text = f"{_num(fmt, s['mean'])} ± {_num(fmt, s['std'])}"
                 ci = f"[{_num(fmt, s['ci'][0])}, {_num(fmt, s['ci'][1])}]"
                 cells.append(_style(text, marks[m][i]) + "\n" + ci)
-            table.add_row(METHODS[r["method"]].label, *cells, f"{r['found_fraction']:.0%}")
+            name = _label(r["method"], labels)
+            if r["method"] == underline:
+                name = f"[underline]{name}[/underline]"
+            table.add_row(name, *cells, f"{r['found_fraction']:.0%}")
         tables.append(table)
     return tables
+
+
+def switching_table(results: list[dict[str, Any]], *,
+                    labels: dict[str, str] | None = None) -> Table | None:
+    """Sec. 7.9 for the rows that switch skills: switches per minute and the share of
+    switches that co-occur with a > 10% change of h_t, v_t^max or H_global (mean ± std over
+    the episodes with a switch, and pooled over all switches); None if no row switches."""
+    rows = [r for r in results if r.get("switching")]
+    if not rows:
+        return None
+    table = Table(title="Switching (Sec. 7.9): switches per minute; share of switches "
+                        "co-occurring with a > 10% change of h_t, v_max or H_global",
+                  box=box.SIMPLE_HEAD, padding=(0, 1))
+    for header in ("Scenario", "Degradation", "Method", "switches/min", "co-occurring",
+                   "pooled", "episodes"):
+        table.add_column(header, justify="left" if header in ("Scenario", "Degradation",
+                                                              "Method") else "right")
+    for r in rows:
+        spm, co = r["switches_per_min"], r["switch_cooccurrence"]
+        table.add_row(r["family"].capitalize(), r["degradation"], _label(r["method"], labels),
+                      f"{_num('{:.2f}', spm['mean'])} ± {_num('{:.2f}', spm['std'])}",
+                      f"{_num('{:.0%}', co['mean'])} ± {_num('{:.0%}', co['std'])}",
+                      _num("{:.0%}", r.get("switch_cooccurrence_pooled")),
+                      f"{co['n']}/{r['n']}")
+    return table
 
 
 def table2(robustness: list[dict[str, Any]]) -> Table:
@@ -91,10 +134,12 @@ def table2(robustness: list[dict[str, Any]]) -> Table:
     return table
 
 
-def comparison_table(comparisons: list[dict[str, Any]], level: str) -> Table:
-    """Relative difference to the best single-policy baseline and the two-sided
-    Mann-Whitney U p-value, per family (and all families pooled)."""
-    table = Table(title=f"Against the best single-policy baseline, degradation {level!r} "
+def comparison_table(comparisons: list[dict[str, Any]], level: str, *,
+                     against: str = "the best single-policy baseline") -> Table:
+    """Relative difference to the best single-policy baseline (or the row named by
+    ``against``) and the two-sided Mann-Whitney U p-value, per family (and all families
+    pooled)."""
+    table = Table(title=f"Against {against}, degradation {level!r} "
                         "(relative difference of means; two-sided Mann-Whitney U p)",
                   box=box.SIMPLE_HEAD, padding=(0, 1))
     for header in ("Scenario", "Method", "vs", *(m for m in COMPARED)):

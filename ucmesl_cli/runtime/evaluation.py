@@ -41,6 +41,9 @@ EPISODE_KEYS = ("rho", "eta", "kappa", "rho_norm", "eta_norm", "kappa_norm", "Q"
                 "termination", "hazard", "coverage", "emergency_stop", "hazard_cap",
                 "energy_saving", "safety_overrides", "switches_per_min")
 """Per-episode metrics every chunk returns, as (n,) float arrays."""
+SWITCHING_KEYS = ("switches", "switch_cooccurrence")
+"""Per-episode Sec. 7.9 figures a chunk also returns: from the controller's
+``episode_metrics()`` when it has one (the switching controllers), NaN otherwise."""
 
 
 @dataclass
@@ -199,11 +202,20 @@ def run_chunk(chunk: MissionChunk) -> dict[str, Any]:
     res = run_mission(mission, controller, steps=chunk.steps)
     out: dict[str, Any] = {k: np.asarray(res.metrics[k], dtype=np.float64)
                            for k in EPISODE_KEYS}
+    out.update(controller_metrics(controller, len(worlds)))
     out["robot_steps"] = res.robot_steps
     out["extra"] = chunk.extra
     if chunk.record:
         out["trace"] = res.trace
     return out
+
+
+def controller_metrics(controller: Controller, n: int) -> dict[str, np.ndarray]:
+    """``SWITCHING_KEYS`` -> (n,) from ``controller.episode_metrics()`` (NaN where absent)."""
+    fn = getattr(controller, "episode_metrics", None)
+    got = fn() if callable(fn) else {}
+    return {k: np.asarray(got[k], dtype=np.float64) if k in got else np.full(n, np.nan)
+            for k in SWITCHING_KEYS}
 
 
 def make_chunks(cfg: Config, scenarios: ScenarioSet, controller: ControllerSpec, *,

@@ -81,11 +81,14 @@ class SwitchingController:
         self.default = default_elite(library, cfg.selector)
         """Alg. 2 line 2: k_0, the Rule 6 default skill (for any selector)."""
         self.keep_trace = bool(trace)
+        self.dt = float(cfg.episode.dt)
         self.current = np.zeros(0, dtype=np.int64)
         """(B,) elite index each robot runs."""
         self.t_switch = np.zeros(0, dtype=np.float64)
         """(B,) mission time of each robot's last switch (Alg. 2 line 3)."""
         self._trace: dict[str, list[np.ndarray]] = {}
+        self._signals: dict[str, list[np.ndarray]] = {}
+        """What :meth:`episode_metrics` needs, kept on every step (a few (B,) rows)."""
 
     def reset(self, mission: Mission) -> None:
         n = mission.n
@@ -93,6 +96,7 @@ class SwitchingController:
         self.t_switch = np.full(n, mission.t, dtype=np.float64)
         self.selector.reset(n)
         self._trace = {}
+        self._signals = {}
 
     def act(self, obs: np.ndarray, g: np.ndarray, mission: Mission) -> np.ndarray:
         g = np.asarray(g, dtype=np.float64)
@@ -111,8 +115,14 @@ class SwitchingController:
         self.t_switch = np.where(switched, now, self.t_switch)
         self.current = chosen
         mission.note_switches(switched)
+        active = ~mission.done
+        row = {"active": active, "switched": switched & active}
+        for name in CHANGE_SIGNALS:
+            row[name] = g[:, G_INDEX[name]]
+        for k, v in row.items():
+            self._signals.setdefault(k, []).append(np.array(v, copy=True))
         if self.keep_trace:
-            self._record(now, g, query, switched, ~mission.done)
+            self._record(now, g, query, switched, active)
         return self.net.forward(obs, self.current)  # line 19
 
     def _record(self, now: float, g: np.ndarray, query: np.ndarray, switched: np.ndarray,
@@ -136,6 +146,20 @@ class SwitchingController:
         if not self.keep_trace:
             raise UcmeslError("this controller keeps no trace: build it with trace=True")
         return {k: np.stack(v) for k, v in self._trace.items()}
+
+    def episode_metrics(self) -> dict[str, np.ndarray]:
+        """Sec. 7.9 figures of the episodes run since :meth:`reset`, (B,) each.
+
+        ``switches`` (count) and ``switch_cooccurrence``, the fraction of the episode's
+        switches that co-occur with a context change (:func:`switching_analysis`; NaN for an
+        episode without a switch). The chunk runner merges them into the episode metrics.
+        """
+        n = len(self.current)
+        if not self._signals:
+            return {"switches": np.zeros(n), "switch_cooccurrence": np.full(n, np.nan)}
+        signals = {k: np.stack(v) for k, v in self._signals.items()}
+        a = switching_analysis(signals, self.dt)
+        return {"switches": a["switches"], "switch_cooccurrence": a["fraction"]}
 
 
 def switching_analysis(trace: dict[str, np.ndarray], dt: float, *,

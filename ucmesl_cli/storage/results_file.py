@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import os
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -17,7 +18,7 @@ import h5py
 import numpy as np
 
 from ucmesl_cli.config import DEGRADATION_LEVELS, FAMILIES
-from ucmesl_cli.runtime.evaluation import EPISODE_KEYS
+from ucmesl_cli.runtime.evaluation import EPISODE_KEYS, SWITCHING_KEYS
 from ucmesl_cli.storage.hdf5 import (
     ArchiveError,
     atomic_write,
@@ -33,6 +34,9 @@ STRING_COLUMNS = ("method", "family", "degradation")
 INT_COLUMNS = ("seed", "episode", "chunk_seed")
 COLUMNS = (*STRING_COLUMNS, *INT_COLUMNS, *EPISODE_KEYS)
 """Required columns of ``/episodes``."""
+OPTIONAL_COLUMNS = SWITCHING_KEYS
+"""Float columns written when the rows have them and read as NaN when a file lacks them
+(files written before the Sec. 7.9 columns were added): an additive change of v1."""
 _META_KEYS = ("methods", "missing", "models", "families", "levels", "episodes", "seed_offset",
               "t_max", "complete", "ttfv_censoring")
 
@@ -66,16 +70,18 @@ def _create(group: h5py.Group, name: str, data: np.ndarray) -> None:
 
 
 def save_results(path: str | os.PathLike, rows: dict[str, np.ndarray], cfg_json: str,
-                 meta: dict[str, Any], traces: list[dict[str, np.ndarray]] | None = None
-                 ) -> Path:
+                 meta: dict[str, Any], traces: list[dict[str, np.ndarray]] | None = None,
+                 *, extra: Callable[[h5py.File], None] | None = None) -> Path:
     """Write the results atomically (``ucmesl-results`` v1).
 
     Args:
         path: the target file.
-        rows: every ``COLUMNS`` entry as an (E,) array.
+        rows: every ``COLUMNS`` entry as an (E,) array (and any ``OPTIONAL_COLUMNS``).
         cfg_json: the producing config as JSON.
-        meta: every key of ``ResultsData.meta`` (JSON-ready).
+        meta: every key of ``ResultsData.meta`` (JSON-ready); further keys are stored as
+            JSON root attributes too and read back into ``meta``.
         traces: None, or one dict of (steps, ...) arrays per row.
+        extra: writes further groups into the new file (``ucmesl ablate``'s ``/selectors``).
     """
     missing = [c for c in COLUMNS if c not in rows]
     if missing:
@@ -89,18 +95,28 @@ def save_results(path: str | os.PathLike, rows: dict[str, np.ndarray], cfg_json:
     if lacking:
         raise ValueError(f"results meta lacks {', '.join(lacking)}")
 
+    optional = [c for c in OPTIONAL_COLUMNS if c in rows]
+    if any(len(rows[c]) != n for c in optional):
+        raise ValueError("results columns must have one length")
+
     def writer(h5: h5py.File) -> None:
         write_header(h5, RESULTS_FORMAT, RESULTS_VERSION, cfg_json,
                      {k: json.dumps(meta[k], sort_keys=True) for k in _META_KEYS})
+        others = sorted(k for k in meta if k not in _META_KEYS)
+        h5.attrs["meta_extra"] = json.dumps(others)
+        for k in others:
+            h5.attrs[f"meta_{k}"] = json.dumps(meta[k], sort_keys=True)
         ep = h5.create_group("episodes")
-        ep.attrs["columns"] = json.dumps(list(COLUMNS))
+        ep.attrs["columns"] = json.dumps([*COLUMNS, *optional])
         for c in STRING_COLUMNS:
             _create(ep, c, np.array([str(v).encode() for v in rows[c]], dtype="S32")
                     if n else np.zeros(0, dtype="S32"))
         for c in INT_COLUMNS:
             _create(ep, c, np.asarray(rows[c], dtype=np.int64))
-        for c in EPISODE_KEYS:
+        for c in (*EPISODE_KEYS, *optional):
             _create(ep, c, np.asarray(rows[c], dtype=np.float64))
+        if extra is not None:
+            extra(h5)
         if traces is not None:
             tr = h5.create_group("traces")
             keys = sorted({k for t in traces for k in t})
@@ -137,6 +153,8 @@ def _read(h5: h5py.File, p: Path) -> ResultsData:
         if key not in h5.attrs:
             raise ArchiveError(f"{p}: missing root attribute {key!r}")
         meta[key] = json.loads(attr_value(h5.attrs[key]))
+    for key in json.loads(attr_value(h5.attrs.get("meta_extra", "[]"))):
+        meta[key] = json.loads(attr_value(h5.attrs[f"meta_{key}"]))
     ep = h5["episodes"]
     rows: dict[str, np.ndarray] = {}
     for c in COLUMNS:
@@ -152,6 +170,14 @@ def _read(h5: h5py.File, p: Path) -> ResultsData:
         elif not np.issubdtype(arr.dtype, np.number):
             raise ArchiveError(f"{p}: /episodes/{c} is not numeric")
         rows[c] = arr
+    for c in OPTIONAL_COLUMNS:
+        if c in ep:
+            arr = ep[c][()]
+            if arr.ndim != 1 or not np.issubdtype(arr.dtype, np.number):
+                raise ArchiveError(f"{p}: /episodes/{c} is not a numeric column")
+            rows[c] = arr
+        else:
+            rows[c] = np.full(len(rows["method"]), np.nan)
     n = len(rows["method"])
     if any(len(v) != n for v in rows.values()):
         raise ArchiveError(f"{p}: /episodes columns differ in length")
