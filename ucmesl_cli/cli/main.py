@@ -18,6 +18,7 @@ except ImportError:  # pragma: no cover - older typer uses click itself
 
 from ucmesl_cli import __version__
 from ucmesl_cli.cli import (
+    ablate_cmd,
     archive_cmd,
     bench,
     config_cmd,
@@ -51,6 +52,7 @@ app.command("inspect-archive")(archive_cmd.inspect_archive)
 app.command("evaluate")(evaluate_cmd.evaluate)
 app.command("train-baseline")(train_cmd.train_baseline)
 app.command("train-selector")(selector_cmd.train_selector)
+app.command("ablate")(ablate_cmd.ablate)
 
 
 def _version(value: bool) -> None:

@@ -111,10 +111,12 @@ class SelectorEpisodes:
         n: number of episodes side by side.
         seed: run seed of scenarios and the sticky coin.
         ranges: (3, 2) descriptor p1/p99 for the missions' metrics.
+        blank: ablation groups zeroed in o_t and g_t (Table 3): the selector and the mask
+            see the blanked g_t, the skills the blanked o_t.
     """
 
     def __init__(self, cfg: Config, library: SkillLibrary, n: int, seed: int,
-                 ranges: np.ndarray | None = None) -> None:
+                 ranges: np.ndarray | None = None, blank: tuple[str, ...] = ()) -> None:
         if library.genomes is None:
             raise UcmeslError("selector training needs the elites' genomes")
         if library.grid is None:
@@ -125,6 +127,7 @@ class SelectorEpisodes:
         self.n = int(n)
         self.k = len(library)
         self.ranges = ranges
+        self.blank = tuple(blank)
         sc = cfg.selector
         self.net = NetworkBatch.from_genomes(library.genomes, v_max=cfg.robot.v_max,
                                              omega_max=cfg.robot.omega_max)
@@ -157,7 +160,7 @@ class SelectorEpisodes:
                              controller=ControllerSpec(kind="learned"))
         worlds = chunk_worlds(chunk)
         mission = Mission(self.cfg, worlds, make_sensing(self.cfg, scenario),
-                          seed=mission_seed, ranges=self.ranges)
+                          seed=mission_seed, ranges=self.ranges, blank=self.blank)
         obs, g = mission.reset()
         self.slots[i] = _Episode(mission=mission, victims=[w.victims for w in worlds],
                                  obs=obs, g=g, skill=self.default, t0=time.perf_counter())
@@ -322,8 +325,8 @@ class SkillSelectVecEnv(VecEnv):
     """
 
     def __init__(self, cfg: Config, library: SkillLibrary, n: int, *, seed: int = 0,
-                 ranges: np.ndarray | None = None) -> None:
-        self.episodes = SelectorEpisodes(cfg, library, n, seed, ranges)
+                 ranges: np.ndarray | None = None, blank: tuple[str, ...] = ()) -> None:
+        self.episodes = SelectorEpisodes(cfg, library, n, seed, ranges, blank)
         self.render_mode = None
         obs_space, act_space = _spaces(len(library))
         super().__init__(n, obs_space, act_space)

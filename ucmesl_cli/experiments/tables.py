@@ -135,7 +135,8 @@ def table2(robustness: list[dict[str, Any]]) -> Table:
 
 
 def comparison_table(comparisons: list[dict[str, Any]], level: str, *,
-                     against: str = "the best single-policy baseline") -> Table:
+                     against: str = "the best single-policy baseline",
+                     labels: dict[str, str] | None = None) -> Table:
     """Relative difference to the best single-policy baseline (or the row named by
     ``against``) and the two-sided Mann-Whitney U p-value, per family (and all families
     pooled)."""
@@ -158,5 +159,7 @@ def comparison_table(comparisons: list[dict[str, Any]], level: str, *,
             rel_text = "–" if not math.isfinite(rel) else f"{rel:+.1%}"
             cells.append(f"{rel_text}\np={_num('{:.2g}', c['p_value'])}")
         ref = next(iter(by.values()))["reference"]
+        if labels is not None:
+            method, ref = _label(method, labels), _label(ref, labels)
         table.add_row(family.capitalize(), method, ref, *cells)
     return table

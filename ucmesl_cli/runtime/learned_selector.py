@@ -302,7 +302,8 @@ def train_selector(cfg: Config, data: ArchiveData, *, steps: int, seed: int,
                    previous: SelectorModel | None = None,
                    checkpoint: Callable[[SelectorModel], None] | None = None,
                    on_progress: Callable[[dict[str, Any]], None] | None = None,
-                   should_stop: Callable[[], bool] | None = None) -> SelectorModel:
+                   should_stop: Callable[[], bool] | None = None,
+                   blank: tuple[str, ...] = ()) -> SelectorModel:
     """Train the learned selector on the archive's frozen elites with MaskablePPO.
 
     Args:
@@ -320,6 +321,9 @@ def train_selector(cfg: Config, data: ArchiveData, *, steps: int, seed: int,
             ends) and ``steps_per_s``.
         should_stop: polled every step; True stops training (the model so far is returned
             and checkpointed).
+        blank: ablation groups zeroed in o_t and g_t during training (Table 3's "w/o
+            semantics" / "w/o uncertainty inputs" selectors); recorded as
+            ``extra["blank"]``.
 
     Returns:
         The trained :class:`~ucmesl_cli.storage.selector_file.SelectorModel`.
@@ -336,7 +340,7 @@ def train_selector(cfg: Config, data: ArchiveData, *, steps: int, seed: int,
     done_before = 0 if previous is None else int(previous.trained_steps)
     # a resumed segment draws fresh episodes: its env seed depends on the steps already done
     env = SkillSelectVecEnv(cfg, library, sc.n_envs, seed=int(seed) + done_before,
-                            ranges=archive_ranges(data))
+                            ranges=archive_ranges(data), blank=tuple(blank))
     # batch-1 missions in one process: numba's and torch's thread pools would only spin
     # against each other on shared cores (docs/performance.md, "Threads")
     threads = single_threaded()
@@ -366,7 +370,7 @@ def train_selector(cfg: Config, data: ArchiveData, *, steps: int, seed: int,
                        "parameters": parameter_count(len(library), tuple(sc.hidden)),
                        "control_steps": int(env.control_steps)
                        + int(previous.extra.get("control_steps", 0) if previous else 0),
-                       "n_envs": sc.n_envs})
+                       "n_envs": sc.n_envs, "blank": list(blank)})
 
         class Callback(BaseCallback):
             def __init__(self) -> None:
