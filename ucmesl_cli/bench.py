@@ -18,6 +18,7 @@ import numpy as np
 
 from ucmesl_cli import __version__
 from ucmesl_cli.config import Config
+from ucmesl_cli.errors import UcmeslError
 from ucmesl_cli.parallel.executors import ProcessExecutor
 from ucmesl_cli.sim.batch import BatchSim, Sensing
 from ucmesl_cli.sim.generate import generate_world
@@ -267,5 +268,164 @@ def bench_evolve(cfg: Config, *, iters: int, workers: int = 0, backend: str = "p
         "forward_genome_steps_per_s": fwd,
         "forward_rows": 64,
         "projection_full_length_episodes": projections,
+        "ucmesl_version": __version__,
+    }
+
+
+# ----------------------------------------------------------------------- runtime latency
+
+PAPER_SELECTOR_MS = 0.5
+"""Sec. 7.11: skill selection from g_t "requires < 0.5 ms"."""
+PAPER_SKILL_MS = 1.2
+"""Sec. 7.11: a NEAT skill forward pass "requires ~1.2 ms per timestep"."""
+GENERATED_ELITES = 460
+"""Elites of the generated archive: the paper's K ~ 460 filled cells (Sec. 5.4.3)."""
+
+
+def latency_ms(fn: Callable[[int], Any], calls: int, warmup: int) -> dict[str, float]:
+    """Median and 99th percentile of ``calls`` timed calls ``fn(i)``, in ms, after
+    ``warmup`` untimed ones (compilation, caches)."""
+    for i in range(warmup):
+        fn(i)
+    times = np.empty(calls)
+    for i in range(calls):
+        t0 = time.perf_counter_ns()
+        fn(i)
+        times[i] = time.perf_counter_ns() - t0
+    return {"median": float(np.median(times) / 1e6), "p99": float(np.percentile(times, 99) / 1e6),
+            "calls": int(calls)}
+
+
+def generated_library(cfg: Config, k: int = GENERATED_ELITES, seed: int = 0) -> Any:
+    """A :class:`~ucmesl_cli.runtime.selectors.SkillLibrary` of ``k`` random genomes of
+    realistic size: fully connected o_t -> (v, omega) starts ((OBS_DIM + 1) x 2 = 266
+    genes, as many as the quick archive's elites carry on average; Sec. 7.5 reports 118.7)
+    with random weights, in distinct random cells."""
+    from ucmesl_cli.layout import OBS_DIM
+    from ucmesl_cli.runtime.selectors import SkillLibrary
+    from ucmesl_cli.skills.innovation import InnovationTracker
+    from ucmesl_cli.skills.variation import minimal_genome
+
+    rng = np.random.default_rng(seed)
+    tracker = InnovationTracker(OBS_DIM, 2)
+    grid = np.asarray(cfg.descriptor.grid)
+    k = min(int(k), int(np.prod(grid)))
+    flat = rng.choice(int(np.prod(grid)), size=k, replace=False)
+    cells = np.stack(np.unravel_index(flat, grid), axis=1)
+    return SkillLibrary(cells=cells, descriptors=(cells + rng.uniform(0, 1, (k, 3))) / grid,
+                        quality=rng.normal(0, 1, k),
+                        metrics={"S_energy": rng.uniform(0.05, 0.5, k)}, grid=tuple(grid),
+                        genomes=[minimal_genome(OBS_DIM, 2, tracker, rng, 1.0)
+                                 for _ in range(k)])
+
+
+def _random_selector_weights(k: int, hidden: tuple[int, ...], rng: np.random.Generator) -> Any:
+    from ucmesl_cli.layout import G_DIM
+    from ucmesl_cli.runtime.learned_selector import SelectorWeights
+
+    sizes = (G_DIM, *hidden, k)
+    return SelectorWeights([(rng.normal(0, 1 / np.sqrt(a), (b, a)), np.zeros(b))
+                            for a, b in zip(sizes[:-1], sizes[1:], strict=True)])
+
+
+def bench_runtime(cfg: Config, *, archive: str | os.PathLike | None = None, batches: tuple[int, ...] | None = None,
+                  calls: int = 2000, warmup: int = 200, seed: int = 0) -> dict[str, Any]:
+    """Per-step latency of what Alg. 2 runs on every control step (Sec. 7.11).
+
+    (a) the selector decision, ``selector.select(g_t, current)`` as
+    :class:`~ucmesl_cli.runtime.switching.SwitchingController` calls it, for the rule
+    selector and the learned selector; (b) the skill forward pass, the compiled
+    ``NetworkBatch.forward`` over every elite of the archive (each robot on its own skill).
+    Each at batch 1 (one robot) and at ``batches`` (default: ``cfg.compute.batch``), numba
+    on one thread as in the worker processes. Inputs cycle through a pool of random g_t,
+    skills and o_t so that every rule path is taken.
+
+    Args:
+        cfg: resolved config (selector thresholds, speed limits).
+        archive: an archive file (None: a generated archive of ``GENERATED_ELITES`` random
+            genomes, :func:`generated_library`); its trained selector, if it has a fitting
+            one, gives the learned selector's weights (else random ones of the same shape).
+        batches: robots per call besides 1.
+        calls: timed calls per measurement.
+        warmup: untimed calls before them.
+        seed: seed of the inputs (and of the generated archive).
+    """
+    from ucmesl_cli.layout import G_DIM, OBS_DIM
+    from ucmesl_cli.parallel.threads import restore_threads, single_threaded
+    from ucmesl_cli.runtime.learned_selector import LearnedSelector, SelectorWeights
+    from ucmesl_cli.runtime.selectors import RuleSelector, SkillLibrary
+    from ucmesl_cli.skills.network import NetworkBatch
+
+    rng = np.random.default_rng(seed)
+    learned_source = "random weights"
+    weights = None
+    if archive is None:
+        library = generated_library(cfg, seed=seed)
+        source = (f"generated: {len(library)} random genomes of "
+                  f"{len(library.genomes[0].conns)} connections")
+    else:
+        from ucmesl_cli.storage.archive_file import load_archive
+        from ucmesl_cli.storage.selector_file import (
+            StaleSelectorError,
+            load_selector,
+            read_selector,
+        )
+
+        data = load_archive(archive)
+        if not len(data.archive):
+            raise UcmeslError(f"{archive}: the archive holds no elites")
+        library = SkillLibrary.from_elites(data.archive.elites(), data.archive.grid)
+        source = str(archive)
+        if read_selector(archive) is not None:
+            try:
+                model = load_selector(archive, data)
+            except StaleSelectorError:  # timed with random weights of the same shape
+                model = None
+            if model is not None:
+                weights = SelectorWeights.from_named(model.weights, tuple(model.hidden))
+                learned_source = "the archive's trained selector"
+    if weights is None:
+        weights = _random_selector_weights(len(library), tuple(cfg.selector.hidden), rng)
+    selectors = {"rule": RuleSelector(cfg.selector, library),
+                 "learned": LearnedSelector(cfg.selector, library, weights)}
+    net = NetworkBatch.from_genomes(library.genomes, v_max=cfg.robot.v_max,
+                                    omega_max=cfg.robot.omega_max)
+    sizes = tuple(dict.fromkeys((1, *(batches or (cfg.compute.batch,)))))
+    pool = 64
+    threads = single_threaded()
+    per_batch = []
+    try:
+        for b in sizes:
+            gs = rng.uniform(0, 1, (pool, b, G_DIM))
+            cur = rng.integers(0, len(library), (pool, b))
+            obs = rng.uniform(-1, 1, (pool, b, OBS_DIM))
+            entry: dict[str, Any] = {"batch": int(b), "selector_ms": {}}
+            for name, sel in selectors.items():
+                sel.reset(b)
+                entry["selector_ms"][name] = latency_ms(
+                    lambda i, s=sel, g=gs, k=cur: s.select(g[i % pool], k[i % pool]),
+                    calls, warmup)
+            entry["skill_ms"] = latency_ms(
+                lambda i, o=obs, k=cur: net.forward(o[i % pool], k[i % pool]), calls, warmup)
+            per_batch.append(entry)
+    finally:
+        restore_threads(threads)
+    one = per_batch[0]
+    return {
+        "benchmark": "runtime",
+        "selector_ms": {"median": one["selector_ms"]["learned"]["median"],
+                        "p99": one["selector_ms"]["learned"]["p99"],
+                        "rule": one["selector_ms"]["rule"],
+                        "learned": one["selector_ms"]["learned"]},
+        "skill_ms": {"median": one["skill_ms"]["median"], "p99": one["skill_ms"]["p99"]},
+        "batches": per_batch,
+        "paper_ms": {"selector": PAPER_SELECTOR_MS, "skill": PAPER_SKILL_MS},
+        "archive": source,
+        "learned_weights": learned_source,
+        "elites": len(library),
+        "connections_mean": float(np.mean([len(g.conns) for g in library.genomes])),
+        "calls": int(calls),
+        "warmup": int(warmup),
+        "cpu": platform.processor() or platform.machine(),
         "ucmesl_version": __version__,
     }

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Annotated
 
 import typer
@@ -113,3 +114,49 @@ def evolve(
     for name, p in result["projection_full_length_episodes"].items():
         console.print(f"{name} budget: {p['hours_here']:.2f} h here, "
                       f"{p['hours_32_cores']:.2f} h on 32 cores")
+
+
+@app.command("runtime")
+def runtime(
+    archive: Annotated[Path | None, typer.Option(
+        "--archive", help="Skill archive (default: a generated one of random genomes).")
+                       ] = None,
+    batch: Annotated[int | None, typer.Option(
+        "--batch", help="Robots per call besides 1 (default: compute.batch).")] = None,
+    calls: Annotated[int, typer.Option("--calls", help="Timed calls per measurement.")
+                     ] = 2000,
+    preset: PresetOpt = None,
+    config: ConfigOpt = None,
+    seed: SeedOpt = 0,
+    json_out: JsonOpt = False,
+) -> None:
+    """Per-step latency of the selector decision and the skill forward pass (Sec. 7.11)."""
+    from ucmesl_cli.bench import bench_runtime
+
+    if batch is not None:
+        check_positive(batch, "--batch")
+    check_positive(calls, "--calls")
+    if archive is not None and not archive.exists():
+        raise UcmeslError(f"no such file: {archive}")
+    cfg = resolve_config(preset, config)
+    result = bench_runtime(cfg, archive=archive, batches=None if batch is None else (batch,),
+                           calls=calls, seed=seed)
+    if json_out:
+        echo_json(result)
+        return
+    console = Console()
+    if archive is None:
+        console.print(f"archive: {result['archive']} (no --archive given)")
+    else:
+        console.print(f"archive: {result['archive']}, {result['elites']} elites, "
+                      f"{result['connections_mean']:.0f} connections on average")
+    console.print(f"learned selector: {result['learned_weights']}")
+    table = Table(title=f"bench runtime: ms per control step, median / p99 of {calls} calls")
+    for header in ("robots", "rule selector", "learned selector", "skill forward"):
+        table.add_column(header, justify="right")
+    for e in result["batches"]:
+        cells = [e["selector_ms"]["rule"], e["selector_ms"]["learned"], e["skill_ms"]]
+        table.add_row(str(e["batch"]), *(f"{c['median']:.4f} / {c['p99']:.4f}" for c in cells))
+    table.add_row("paper", f"< {result['paper_ms']['selector']}",
+                  f"< {result['paper_ms']['selector']}", f"~ {result['paper_ms']['skill']}")
+    console.print(table)
