@@ -427,5 +427,16 @@ def bench_runtime(cfg: Config, *, archive: str | os.PathLike | None = None, batc
         "calls": int(calls),
         "warmup": int(warmup),
         "cpu": platform.processor() or platform.machine(),
+        "blas_threads": _blas_threads(),
         "ucmesl_version": __version__,
     }
+
+
+def _blas_threads() -> int | None:
+    """Threads of numpy's BLAS in this process (the learned selector's matrix products)."""
+    try:
+        from threadpoolctl import threadpool_info
+    except ImportError:  # pragma: no cover - installed with scipy and pyribs
+        return None
+    counts = [i["num_threads"] for i in threadpool_info() if i.get("user_api") == "blas"]
+    return max(counts) if counts else None
