@@ -95,3 +95,28 @@ def test_inconsistent_contents(tmp_path):
     bad = save_results(tmp_path / "b.h5", rows, "{}", META)
     with pytest.raises(ArchiveError, match="moon"):
         load_results(bad)
+
+
+def test_switching_columns_and_extra_meta_round_trip(tmp_path):
+    rows = _rows()
+    rows["switches"] = np.array([3.0, 0.0, np.nan, np.nan])
+    rows["switch_cooccurrence"] = np.array([2 / 3, np.nan, np.nan, np.nan])
+    meta = {**META, "kind": "ablation", "reference": "full"}
+    data = load_results(save_results(tmp_path / "r.h5", rows, "{}", meta))
+    np.testing.assert_array_equal(data.rows["switches"], rows["switches"])
+    np.testing.assert_array_equal(data.rows["switch_cooccurrence"],
+                                  rows["switch_cooccurrence"])
+    assert data.meta == meta
+    with h5py.File(tmp_path / "r.h5", "r") as h5:
+        assert "switch_cooccurrence" in h5["episodes"].attrs["columns"]
+
+
+def test_a_file_without_the_switching_columns_reads_them_as_nan(tmp_path):
+    """Files written before the Sec. 7.9 columns: the same version, NaN columns."""
+    path = save_results(tmp_path / "r.h5", _rows(), "{}", META)
+    with h5py.File(path, "r") as h5:
+        assert "switches" not in h5["episodes"]
+    data = load_results(path)
+    assert np.isnan(data.rows["switches"]).all() and len(data.rows["switches"]) == 4
+    assert np.isnan(data.rows["switch_cooccurrence"]).all()
+    assert data.header["format_version"] == 1
