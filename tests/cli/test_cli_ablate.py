@@ -135,6 +135,14 @@ def test_a_new_variant_trains_only_its_own_selector(made, tmp_path, capsys, monk
         np.testing.assert_array_equal(data.rows["victims"][data.rows["method"] == v],
                                       old["victims"][old["method"] == v])
     assert data.rows["method"].tolist()[-2:] == ["no-dwell"] * 2
+    # the variant not asked for this time stays in the file
+    assert data.meta["methods"] == ["full", "no-semantics", "no-uncertainty", "fixed-best",
+                                    "no-dwell"]
+    np.testing.assert_array_equal(data.rows["hazard"][data.rows["method"] == "fixed-best"],
+                                  old["hazard"][old["method"] == "fixed-best"])
+    report = json.loads(out)
+    assert [r["variant"] for r in report["results"]] == ["full", "no-semantics",
+                                                         "no-uncertainty", "no-dwell"]
 
 
 def test_foreign_outputs_are_refused_untouched(made, tmp_path, capsys):
@@ -155,6 +163,11 @@ def test_foreign_outputs_are_refused_untouched(made, tmp_path, capsys):
     # made with another archive
     rc, _, err = run(capsys, args(other, made["toml"], copy))
     assert rc == 1 and "another archive" in err
+    # other scenarios would drop its rows
+    more = args(made["archive"], made["toml"], copy)
+    more[more.index("--seeds") + 1] = "3"
+    rc, _, err = run(capsys, more)
+    assert rc == 1 and "holds the ablation of rubble at low, 2 seeds" in err
     assert copy.read_bytes() == before
     # an evaluate output is not an ablation output
     res = tmp_path / "results.h5"

@@ -127,7 +127,11 @@ def ablate(
     identity = {"path": str(archive), "sha256": sha}
     plan = ab.ablation_plan(cfg, data, identity, names, selectors, family=family,
                             level=degradation, episodes=n, seed_offset=seed_offset)
-    kept = ab.reusable_rows(old_rows, old_meta, plan) if old_rows else _empty_rows()
+    kept = old_rows if old_rows and len(old_rows["method"]) else _empty_rows()
+    if len(kept["method"]):
+        mismatch = ab.group_mismatch(old_meta, plan)
+        if mismatch:  # its rows would be lost: refuse, leave the file alone
+            raise UcmeslError(f"-o {output} {mismatch}; choose another -o")
     done = [v for v in names if (kept["method"] == v).any()]
     if done:
         console.print(f"note: reusing the finished rows of {', '.join(done)} from {output}",
@@ -140,7 +144,10 @@ def ablate(
         return out
 
     def write(rows: dict[str, Any], complete: bool) -> None:
-        save_ablation(output, rows, cfg_json, ab.ablation_meta(plan, names, complete, sources),
+        # the file keeps every variant it holds, also those this run did not ask for
+        present = set(rows["method"].tolist()) | set(names)
+        held = [v for v in ab.VARIANTS if v in present]
+        save_ablation(output, rows, cfg_json, ab.ablation_meta(plan, held, complete, sources),
                       cache_of())
 
     todo = [v for v in names if v not in done]
@@ -182,12 +189,12 @@ def ablate(
                                      should_stop=lambda: stop.requested)
     plan = ab.ablation_plan(cfg, data, identity, names, selectors, family=family,
                             level=degradation, episodes=n, seed_offset=seed_offset)
-    rows = ab.merge_rows(kept, run.rows, names) if run is not None else kept
-    finished = list(dict.fromkeys(rows["method"].tolist()))
+    rows = ab.merge_rows(kept, run.rows, list(ab.VARIANTS)) if run is not None else kept
+    finished = [v for v in names if (rows["method"] == v).any()]
     complete = not stop.requested and set(finished) == set(names)
     if len(rows["method"]) or cache_of():
         write(rows, complete)
-    summary = ab.summarize_ablation(rows, plan.t_max, names) if len(rows["method"]) else {
+    summary = ab.summarize_ablation(rows, plan.t_max, names) if finished else {
         "results": [], "comparisons": []}
     if json_out:
         echo_json({**ab.as_variants(summary), "variants": names, "family": family,

@@ -257,16 +257,19 @@ def ablation_meta(plan: EvaluationPlan, variants: list[str], complete: bool,
             "selectors": {k: {"origin": s.origin, "note": s.note} for k, s in sources.items()}}
 
 
-def reusable_rows(rows: dict[str, np.ndarray], meta: dict[str, Any], plan: EvaluationPlan
-                  ) -> dict[str, np.ndarray]:
-    """The rows of an earlier run of the same group (family, level, episodes, seed offset)
-    that can stand in this run's table; empty if the group differs."""
-    same = (meta.get("families") == plan.families and meta.get("levels") == plan.levels
-            and meta.get("episodes") == plan.episodes
-            and meta.get("seed_offset") == plan.seed_offset)
-    keep = np.isin(rows["method"], plan.methods) if same else np.zeros(len(rows["method"]),
-                                                                         dtype=bool)
-    return {k: np.asarray(v)[keep] for k, v in rows.items()}
+def group_mismatch(meta: dict[str, Any], plan: EvaluationPlan) -> str | None:
+    """How an earlier run's group (family, level, episodes, seed offset) differs from the
+    plan's, or None if it is the same (its rows can then stand in this run's table)."""
+    old = (meta.get("families"), meta.get("levels"), meta.get("episodes"),
+           meta.get("seed_offset"))
+    new = (plan.families, plan.levels, plan.episodes, plan.seed_offset)
+    if old == new:
+        return None
+
+    def text(g: tuple) -> str:
+        fams, levels, n, k = g
+        return f"{'/'.join(fams or [])} at {'/'.join(levels or [])}, {n} seeds from offset {k}"
+    return f"holds the ablation of {text(old)}, this run is {text(new)}"
 
 
 def merge_rows(old: dict[str, np.ndarray], new: dict[str, np.ndarray], order: list[str]
@@ -308,5 +311,5 @@ def as_variants(summary: dict[str, Any]) -> dict[str, Any]:
 
 __all__ = ["LABELS", "REFERENCE", "SELECTOR_INPUTS", "VARIANTS", "SelectorSource", "Variant",
            "ablation_meta", "as_variants", "ablation_plan", "builders", "find_selectors", "merge_rows",
-           "needed_selectors", "reusable_rows", "selector_problem", "summarize_ablation",
+           "needed_selectors", "group_mismatch", "selector_problem", "summarize_ablation",
            "train_variant_selector", "with_reference"]
