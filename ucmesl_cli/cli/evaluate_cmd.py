@@ -7,7 +7,6 @@ from typing import Annotated
 
 import typer
 from rich.console import Console
-from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
 from ucmesl_cli.cli.common import (
     ConfigOpt,
@@ -21,18 +20,8 @@ from ucmesl_cli.cli.common import (
 )
 from ucmesl_cli.config import DEGRADATION_LEVELS, FAMILIES, config_from_json
 from ucmesl_cli.errors import UcmeslError
-from ucmesl_cli.experiments.evaluate import (
-    EvaluationPlan,
-    check_selection,
-    report,
-    results_meta,
-    run_evaluation,
-    summarize_results,
-)
 from ucmesl_cli.experiments.methods import METHODS, resolve_methods
-from ucmesl_cli.experiments.tables import comparison_table, table1, table2
-from ucmesl_cli.parallel.executors import BACKENDS, make_executor
-from ucmesl_cli.storage.results_file import save_results
+from ucmesl_cli.parallel.executors import BACKENDS
 
 
 def _split(text: str | None) -> list[str] | None:
@@ -78,6 +67,26 @@ def evaluate(
 
     Without --preset/--config the preset is the one the archive was evolved with.
     """
+    from rich.progress import (
+        BarColumn,
+        Progress,
+        TextColumn,
+        TimeElapsedColumn,
+        TimeRemainingColumn,
+    )
+
+    from ucmesl_cli.experiments.evaluate import (
+        EvaluationPlan,
+        check_selection,
+        report,
+        results_meta,
+        run_evaluation,
+        summarize_results,
+    )
+    from ucmesl_cli.experiments.tables import comparison_table, table1, table2
+    from ucmesl_cli.parallel.executors import make_executor
+    from ucmesl_cli.storage.results_file import save_results
+
     if backend is not None and backend not in BACKENDS:
         raise UcmeslError(f"unknown --backend {backend!r}; choose one of {', '.join(BACKENDS)}")
     if workers is not None and workers < 0:

@@ -6,12 +6,10 @@ import dataclasses
 import json
 import time
 from pathlib import Path
-from typing import Annotated, Any
+from typing import TYPE_CHECKING, Annotated, Any
 
-import numpy as np
 import typer
 from rich.console import Console
-from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
 from ucmesl_cli.cli.common import (
     ConfigOpt,
@@ -26,19 +24,12 @@ from ucmesl_cli.cli.common import (
 )
 from ucmesl_cli.config import Config, config_from_json
 from ucmesl_cli.errors import UcmeslError
-from ucmesl_cli.layout import OBS_DIM
-from ucmesl_cli.parallel.executors import BACKENDS, Executor, make_executor
-from ucmesl_cli.qd.archive import SkillArchive
-from ucmesl_cli.qd.descriptors import descriptor_ranges, percentile_ranges
-from ucmesl_cli.qd.evaluation import GenomeEvaluator, pilot_descriptors
-from ucmesl_cli.qd.map_elites import METRIC_NAMES, MapElites
-from ucmesl_cli.storage.archive_file import (
-    load_archive,
-    load_normalization,
-    normalization_dict,
-    save_archive,
-    save_normalization,
-)
+from ucmesl_cli.parallel.executors import BACKENDS
+
+if TYPE_CHECKING:  # the numerical stack loads when a command runs, not with ``--help``
+    import numpy as np
+
+    from ucmesl_cli.parallel.executors import Executor
 
 MODES = ("map-elites", "single")
 
@@ -51,10 +42,15 @@ SPREAD_TOLERANCE = 1e-6
 
 
 def _ranges(norm: dict[str, Any]) -> np.ndarray:
+    import numpy as np
+
     return np.array([norm["rho"], norm["eta"], norm["kappa"]], dtype=np.float64)
 
 
 def _paper_norm(cfg: Config) -> dict[str, Any]:
+    from ucmesl_cli.qd.descriptors import descriptor_ranges
+    from ucmesl_cli.storage.archive_file import normalization_dict
+
     return normalization_dict(descriptor_ranges(cfg.descriptor)) | {"source": PAPER_SOURCE}
 
 
@@ -74,6 +70,11 @@ def pilot_percentiles(cfg: Config, executor: Executor, console: Console, episode
     Returns:
         (3, 2) percentiles of raw rho, eta, kappa, and the (episodes, 3) raw samples.
     """
+    from rich.progress import Progress
+
+    from ucmesl_cli.qd.descriptors import descriptor_ranges, percentile_ranges
+    from ucmesl_cli.qd.evaluation import pilot_descriptors
+
     with Progress(console=console, disable=not show_progress) as progress:
         task = progress.add_task("pilot episodes", total=episodes)
 
@@ -102,6 +103,8 @@ def _note(console: Console, text: str) -> None:
 
 
 def _norm_from_option(norm: str, cfg: Config) -> dict[str, Any]:
+    from ucmesl_cli.storage.archive_file import load_normalization
+
     if norm == NORM_PAPER:
         return _paper_norm(cfg)
     return load_normalization(Path(norm)).as_dict() | {"source": norm}
@@ -143,6 +146,8 @@ def _check_resume_options(output: Path, stored: Config, preset: str | None,
 
 def _check_resume_norm(output: Path, stored: dict[str, Any], given: dict[str, Any],
                        option: str) -> None:
+    import numpy as np
+
     for name in ("rho", "eta", "kappa"):
         if not np.allclose(stored[name], given[name], rtol=1e-12, atol=0.0):
             raise UcmeslError(
@@ -179,6 +184,21 @@ def evolve(
     json_out: JsonOpt = False,
 ) -> None:
     """MAP-Elites + NEAT skill discovery (Alg. 1) into a versioned HDF5 archive."""
+    from rich.progress import (
+        BarColumn,
+        Progress,
+        TextColumn,
+        TimeElapsedColumn,
+        TimeRemainingColumn,
+    )
+
+    from ucmesl_cli.layout import OBS_DIM
+    from ucmesl_cli.parallel.executors import make_executor
+    from ucmesl_cli.qd.archive import SkillArchive
+    from ucmesl_cli.qd.evaluation import GenomeEvaluator
+    from ucmesl_cli.qd.map_elites import MapElites
+    from ucmesl_cli.storage.archive_file import load_archive, normalization_dict, save_archive
+
     if mode not in MODES:
         raise UcmeslError(f"unknown --mode {mode!r}; choose one of {', '.join(MODES)}")
     if backend is not None and backend not in BACKENDS:
@@ -248,7 +268,7 @@ def evolve(
                 f"{k} [{lo:.4g}, {hi:.4g}]" for k, (lo, hi) in zip(
                     ("rho", "eta", "kappa"), pct, strict=True)) + f" -> stored in {output}")
 
-        def checkpoint(loop: MapElites) -> None:
+        def checkpoint(loop) -> None:
             ls = loop.loop_state() | {"target_iterations": total}
             save_archive(output, loop.archive, cfg_json, normalization, loop.state.history,
                          ls)
@@ -301,6 +321,9 @@ def normalize(
     json_out: JsonOpt = False,
 ) -> None:
     """Pilot episodes of uniform random policies -> descriptor p1/p99 (App. A.1)."""
+    from ucmesl_cli.parallel.executors import make_executor
+    from ucmesl_cli.storage.archive_file import normalization_dict, save_normalization
+
     if backend is not None and backend not in BACKENDS:
         raise UcmeslError(f"unknown --backend {backend!r}; choose one of {', '.join(BACKENDS)}")
     check_output(output, force)
@@ -324,4 +347,4 @@ def normalize(
         console.print(f"-> {output}")
 
 
-__all__ = ["evolve", "normalize", "METRIC_NAMES"]
+__all__ = ["evolve", "normalize"]

@@ -16,24 +16,64 @@ try:  # recent typer releases vendor their own click
 except ImportError:  # pragma: no cover - older typer uses click itself
     _typer_click = click.exceptions
 
+from importlib import import_module
+
+from typer.core import TyperGroup
+from typer.main import get_command_from_info, get_group_from_info
+from typer.models import CommandInfo, TyperInfo
+
 from ucmesl_cli import __version__
-from ucmesl_cli.cli import (
-    archive_cmd,
-    bench,
-    config_cmd,
-    evaluate_cmd,
-    evolve_cmd,
-    plot_cmd,
-    render,
-    selector_cmd,
-    train_cmd,
-)
 from ucmesl_cli.errors import UcmeslError
 
 CONTEXT = {"help_option_names": ["-h", "--help"]}
 
+COMMANDS: dict[str, tuple[str, str]] = {
+    "normalize": ("ucmesl_cli.cli.evolve_cmd", "normalize"),
+    "evolve": ("ucmesl_cli.cli.evolve_cmd", "evolve"),
+    "inspect-archive": ("ucmesl_cli.cli.archive_cmd", "inspect_archive"),
+    "evaluate": ("ucmesl_cli.cli.evaluate_cmd", "evaluate"),
+    "train-baseline": ("ucmesl_cli.cli.train_cmd", "train_baseline"),
+    "train-selector": ("ucmesl_cli.cli.selector_cmd", "train_selector"),
+    "config": ("ucmesl_cli.cli.config_cmd", "app"),
+    "bench": ("ucmesl_cli.cli.bench", "app"),
+    "render": ("ucmesl_cli.cli.render", "app"),
+    "plot": ("ucmesl_cli.cli.plot_cmd", "app"),
+}
+"""Subcommand -> (module, attribute): a command function or a ``typer.Typer`` group.
+
+A command's module is imported only when the command is looked up (to run it, or for a
+``--help`` that lists it), so ``ucmesl --version`` loads none of the numerical stack."""
+
+
+class LazyGroup(TyperGroup):
+    """The root group: builds each subcommand from :data:`COMMANDS` on first lookup, the
+    same way ``app.command`` / ``app.add_typer`` would have built it at start."""
+
+    def list_commands(self, ctx: click.Context) -> list[str]:
+        return [*self.commands, *(n for n in COMMANDS if n not in self.commands)]
+
+    def get_command(self, ctx: click.Context, cmd_name: str) -> click.Command | None:
+        if cmd_name not in self.commands and cmd_name in COMMANDS:
+            self.commands[cmd_name] = _build(cmd_name)
+        return self.commands.get(cmd_name)
+
+
+def _build(name: str) -> click.Command:
+    module, attr = COMMANDS[name]
+    obj = getattr(import_module(module), attr)
+    if isinstance(obj, typer.Typer):
+        return get_group_from_info(TyperInfo(obj, name=name),
+                                   pretty_exceptions_short=app.pretty_exceptions_short,
+                                   suggest_commands=app.suggest_commands,
+                                   rich_markup_mode=app.rich_markup_mode)
+    return get_command_from_info(CommandInfo(name=name, callback=obj),
+                                 pretty_exceptions_short=app.pretty_exceptions_short,
+                                 rich_markup_mode=app.rich_markup_mode)
+
+
 app = typer.Typer(
     name="ucmesl",
+    cls=LazyGroup,
     help="UC-MESL: a MAP-Elites library of NEAT rescue-navigation skills and its selectors.",
     context_settings=CONTEXT,
     no_args_is_help=True,
@@ -41,16 +81,6 @@ app = typer.Typer(
     pretty_exceptions_enable=False,
     rich_markup_mode=None,
 )
-app.add_typer(config_cmd.app, name="config")
-app.add_typer(bench.app, name="bench")
-app.add_typer(render.app, name="render")
-app.add_typer(plot_cmd.app, name="plot")
-app.command("normalize")(evolve_cmd.normalize)
-app.command("evolve")(evolve_cmd.evolve)
-app.command("inspect-archive")(archive_cmd.inspect_archive)
-app.command("evaluate")(evaluate_cmd.evaluate)
-app.command("train-baseline")(train_cmd.train_baseline)
-app.command("train-selector")(selector_cmd.train_selector)
 
 
 def _version(value: bool) -> None:
