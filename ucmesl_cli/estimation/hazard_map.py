@@ -131,10 +131,11 @@ def _splat_water(layer, count, shapes, res, poses, level, radius, memory,
 
 
 @njit(cache=True)
-def _disk_mean(thermal, gas, water, water_weight, observed, shapes, res, positions,
-               radius):  # pragma: no cover
+def _disk_mean(thermal, gas, water, water_weight, thermal_n, water_n, gas_seen, shapes, res,
+               positions, radius):  # pragma: no cover
     """(B,) mean of the noisy-or of thermal, gas and w * water over observed cells within
-    radius."""
+    radius (observed: a thermal or water reading, or inside a kriged window; see
+    :meth:`HazardMap.observed`), reading only the cells of the disc."""
     n = positions.shape[0]
     out = np.zeros(n)
     for b in range(n):
@@ -146,7 +147,9 @@ def _disk_mean(thermal, gas, water, water_weight, observed, shapes, res, positio
             for ix in range(max(int(np.floor((x - radius) / res)), 0),
                             min(int((x + radius) / res) + 1, shapes[b, 1])):
                 cx = (ix + 0.5) * res
-                if (cx - x) ** 2 + (cy - y) ** 2 > radius * radius or not observed[b, iy, ix]:
+                if (cx - x) ** 2 + (cy - y) ** 2 > radius * radius or not (
+                        thermal_n[b, iy, ix] > 0 or water_n[b, iy, ix] > 0
+                        or gas_seen[b, iy, ix]):
                     continue
                 total += 1.0 - ((1.0 - thermal[b, iy, ix]) * (1.0 - gas[b, iy, ix])
                                 * (1.0 - water_weight * water[b, iy, ix]))
@@ -279,7 +282,8 @@ class HazardMap:
         """(B,) h_t: mean H_haz over cells within ``hazard_radius`` of each position (Sec. 4.5)."""
         pos = np.ascontiguousarray(np.asarray(est_positions)[:, :2], dtype=np.float64)
         return _disk_mean(self.thermal, self.gas, self.water, self.water_weight,
-                          self.observed(), self.shapes, self.res, pos, self.hazard_radius)
+                          self._thermal_n, self._water_n, self._gas_seen, self.shapes, self.res,
+                          pos, self.hazard_radius)
 
     def observed(self) -> np.ndarray:
         """(B, ny, nx) bool: cells with a thermal or water reading, or inside a kriged window."""

@@ -45,6 +45,9 @@ KERNEL_MAX = 4.0
 """... but never farther than this many metres (ours; bounds the cost of far detections)."""
 NEGATIVE_WEIGHT = 0.1
 """Exponent tempering the no-detection likelihood ratio in :meth:`observe_empty` (ours)."""
+FOV_MARGIN = 1e-9
+"""Bearing-cosine band around a FOV edge inside which the exact arctan2 test decides; far
+wider than the rounding of either test, so both always agree outside it."""
 
 
 def detection_positions(est_poses: np.ndarray, detections: np.ndarray) -> np.ndarray:
@@ -108,22 +111,37 @@ def _fuse_detections(log_odds, v, shapes, res, b_idx, px, py, ux, uy, sig_a, sig
 @njit(cache=True)
 def _observe_empty(log_odds, v, shapes, res, rows, poses, radius, half_fov, delta,
                    lo, hi):  # pragma: no cover
-    """Add ``delta`` (< 0) to the log odds of cells within radius and FOV of each row's pose."""
+    """Add ``delta`` (< 0) to the log odds of cells within radius and FOV of each row's pose.
+
+    The FOV test is the wrapped bearing ``|rel| <= half_fov``; a full circle passes every
+    cell (``|rel| <= pi`` always), and a cell whose bearing cosine is clear of the FOV edge's
+    by ``FOV_MARGIN`` is decided by it, so only cells near the edge pay for ``arctan2``.
+    """
+    full = half_fov >= np.pi
+    cos_edge = np.cos(half_fov)
     for k in range(rows.shape[0]):
         b = rows[k]
         ny, nx = shapes[b, 0], shapes[b, 1]
         x, y, th = poses[b, 0], poses[b, 1], poses[b, 2]
+        cth, sth = np.cos(th), np.sin(th)
         x0, x1 = max(int((x - radius) / res), 0), min(int((x + radius) / res), nx - 1)
         y0, y1 = max(int((y - radius) / res), 0), min(int((y + radius) / res), ny - 1)
         for iy in range(y0, y1 + 1):
             dy = (iy + 0.5) * res - y
             for ix in range(x0, x1 + 1):
                 dx = (ix + 0.5) * res - x
-                if dx * dx + dy * dy > radius * radius:
+                d2 = dx * dx + dy * dy
+                if d2 > radius * radius:
                     continue
-                rel = (np.arctan2(dy, dx) - th + np.pi) % (2.0 * np.pi) - np.pi
-                if abs(rel) > half_fov:
-                    continue
+                if not full:
+                    # d2 == 0: the bearing is arctan2(0, 0) = 0, decided exactly below.
+                    c = (dx * cth + dy * sth) / np.sqrt(d2) if d2 > 0.0 else cos_edge
+                    if c < cos_edge - FOV_MARGIN:
+                        continue
+                    if c <= cos_edge + FOV_MARGIN:
+                        rel = (np.arctan2(dy, dx) - th + np.pi) % (2.0 * np.pi) - np.pi
+                        if abs(rel) > half_fov:
+                            continue
                 lv = min(max(log_odds[b, iy, ix] + delta, lo), hi)
                 log_odds[b, iy, ix] = lv
                 v[b, iy, ix] = 1.0 / (1.0 + np.exp(-lv))

@@ -1,0 +1,102 @@
+"""The per-step estimation kernels give bit for bit what a plain numpy formulation gives.
+
+Each reference below is written from the docstring's definition, cell by cell in numpy, not
+with the kernel; the kernels are then free to skip work (bounding boxes, cheap pre-tests) but
+not to change a single bit of the result.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from ucmesl_cli.estimation import hazard_map as hm
+from ucmesl_cli.estimation import victims as vm
+
+
+def _centres(ny: int, nx: int, res: float) -> tuple[np.ndarray, np.ndarray]:
+    ys, xs = np.meshgrid((np.arange(ny) + 0.5) * res, (np.arange(nx) + 0.5) * res,
+                         indexing="ij")
+    return xs, ys
+
+
+def _observe_empty_reference(log_odds, v, shapes, res, rows, poses, radius, half_fov, delta,
+                             lo, hi):
+    for b in rows:
+        ny, nx = shapes[b]
+        x, y, th = poses[b]
+        xs, ys = _centres(ny, nx, res)
+        dx, dy = xs - x, ys - y
+        # Same bounding box as the definition: cells whose index lies in [x - r, x + r] / res.
+        ix = np.arange(nx)[None, :]
+        iy = np.arange(ny)[:, None]
+        box = ((ix >= max(int((x - radius) / res), 0)) & (ix <= min(int((x + radius) / res),
+                                                                       nx - 1))
+               & (iy >= max(int((y - radius) / res), 0))
+               & (iy <= min(int((y + radius) / res), ny - 1)))
+        rel = (np.arctan2(dy, dx) - th + np.pi) % (2.0 * np.pi) - np.pi
+        sel = box & (dx * dx + dy * dy <= radius * radius) & (np.abs(rel) <= half_fov)
+        lv = np.minimum(np.maximum(log_odds[b, :ny, :nx] + delta, lo), hi)
+        log_odds[b, :ny, :nx] = np.where(sel, lv, log_odds[b, :ny, :nx])
+        # libm's exp, as the compiled kernel calls it (numpy's own exp may differ in the last
+        # bit).
+        for iy_, ix_ in zip(*np.nonzero(sel), strict=True):
+            v[b, iy_, ix_] = 1.0 / (1.0 + math.exp(-lv[iy_, ix_]))
+
+
+@pytest.mark.parametrize("fov", [2 * np.pi, np.deg2rad(60.0), np.deg2rad(90.0), np.pi,
+                                 np.deg2rad(1.0)])
+def test_observe_empty_matches_the_cellwise_definition(fov):
+    rng = np.random.default_rng(7)
+    n, ny, nx, res = 12, 60, 50, 0.25
+    shapes = np.array([[ny, nx]] * (n - 2) + [[40, 30], [ny, 20]], dtype=np.int64)
+    lo, hi = -6.0, 6.0
+    log_odds = rng.uniform(-3, 3, (n, ny, nx))
+    v = 1.0 / (1.0 + np.exp(-log_odds))
+    poses = np.column_stack([rng.uniform(0, nx * res, n), rng.uniform(0, ny * res, n),
+                             rng.uniform(-20, 20, n)])
+    # Poses exactly on a cell centre and headings exactly along a grid axis or diagonal
+    # put cells on the FOV edge and at distance 0, where the two tests must still agree.
+    poses[0] = [(10 + 0.5) * res, (12 + 0.5) * res, 0.0]
+    poses[1] = [(20 + 0.5) * res, (30 + 0.5) * res, np.pi / 4]
+    poses[2] = [(5 + 0.5) * res, (5 + 0.5) * res, fov / 2]
+    rows = np.array([0, 1, 2, 3, 5, 6, 8, 10, 11], dtype=np.int64)
+    args = (shapes, res, rows, poses, 4.0, 0.5 * fov, -0.7, lo, hi)
+    lo_k, v_k = log_odds.copy(), v.copy()
+    lo_r, v_r = log_odds.copy(), v.copy()
+    vm._observe_empty(lo_k, v_k, *args)
+    _observe_empty_reference(lo_r, v_r, *args)
+    assert (lo_k != log_odds).any()
+    assert lo_k.tobytes() == lo_r.tobytes()
+    assert v_k.tobytes() == v_r.tobytes()
+
+
+def test_local_hazard_matches_the_cellwise_definition():
+    rng = np.random.default_rng(3)
+    n, ny, nx, res, radius, w = 6, 40, 30, 0.5, 2.0, 0.6
+    shapes = np.array([[ny, nx]] * (n - 1) + [[20, 25]], dtype=np.int64)
+    thermal, gas, water = (rng.uniform(0, 1, (n, ny, nx)) for _ in range(3))
+    thermal_n = rng.integers(0, 2, (n, ny, nx)) * rng.integers(0, 3, (n, ny, nx))
+    water_n = (rng.uniform(size=(n, ny, nx)) < 0.2).astype(np.int64)
+    gas_seen = rng.uniform(size=(n, ny, nx)) < 0.3
+    pos = np.column_stack([rng.uniform(-1, nx * res + 1, n), rng.uniform(-1, ny * res + 1, n)])
+    pos[0] = [(3 + 0.5) * res, (4 + 0.5) * res]
+    got = hm._disk_mean(thermal, gas, water, w, thermal_n, water_n, gas_seen, shapes, res,
+                        pos, radius)
+    want = np.zeros(n)
+    for b in range(n):
+        sy, sx = shapes[b]
+        xs, ys = _centres(sy, sx, res)
+        sel = (((xs - pos[b, 0]) ** 2 + (ys - pos[b, 1]) ** 2 <= radius * radius)
+               & ((thermal_n[b, :sy, :sx] > 0) | (water_n[b, :sy, :sx] > 0)
+                  | gas_seen[b, :sy, :sx]))
+        h = 1.0 - ((1.0 - thermal[b, :sy, :sx]) * (1.0 - gas[b, :sy, :sx])
+                   * (1.0 - w * water[b, :sy, :sx]))
+        total = 0.0
+        for val in h[sel]:  # the kernel's left-to-right, row-major sum
+            total += val
+        want[b] = total / sel.sum() if sel.any() else 0.0
+    assert got.tobytes() == want.tobytes()
+    assert (got > 0).sum() >= n - 1
