@@ -87,6 +87,14 @@ def _forward_serial(obs, genome_index, node_offset, node_act, node_bias, edge_pt
                      edge_weight, out_local, v_max, omega_max, scratch, out)
 
 
+@njit(cache=True)
+def _index_in_range(genome_index, n_genomes):  # pragma: no cover
+    for i in range(genome_index.shape[0]):
+        if genome_index[i] < 0 or genome_index[i] >= n_genomes:
+            return False
+    return True
+
+
 def _levels(genome: Genome) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Depth level of every node over enabled edges, and enabled edges as node positions."""
     ids = genome.nodes["id"]
@@ -144,6 +152,7 @@ class NetworkBatch:
         self.omega_max = float(omega_max)
         self.n_genomes = len(node_offset) - 1
         self.max_nodes = int(np.diff(node_offset).max()) if self.n_genomes else 0
+        self._scratch = np.empty((0, self.max_nodes), dtype=np.float64)
 
     @classmethod
     def from_genomes(cls, genomes: list[Genome], *, v_max: float,
@@ -215,13 +224,17 @@ class NetworkBatch:
         genome_index = np.ascontiguousarray(genome_index, dtype=np.int64)
         if obs.ndim != 2 or obs.shape[1] != self.n_in:
             raise ValueError(f"obs must be (N, {self.n_in}), got {obs.shape}")
-        if genome_index.shape != (obs.shape[0],):
-            raise ValueError(f"genome_index must be ({obs.shape[0]},), got {genome_index.shape}")
-        if len(genome_index) and (genome_index.min() < 0 or
-                                  genome_index.max() >= self.n_genomes):
+        n = obs.shape[0]
+        if genome_index.shape != (n,):
+            raise ValueError(f"genome_index must be ({n},), got {genome_index.shape}")
+        if not _index_in_range(genome_index, self.n_genomes):
             raise ValueError(f"genome_index must lie in [0, {self.n_genomes})")
-        scratch = np.empty((obs.shape[0], self.max_nodes), dtype=np.float64)
-        out = np.empty((obs.shape[0], N_ACTIONS), dtype=np.float64)
+        # Node values are scratch (every entry a row reads is written first in that call):
+        # one buffer is kept and grown, not allocated per call.
+        if self._scratch.shape[0] < n:
+            self._scratch = np.empty((n, self.max_nodes), dtype=np.float64)
+        scratch = self._scratch
+        out = np.empty((n, N_ACTIONS), dtype=np.float64)
         if parallel is None:
             parallel = obs.shape[0] >= PARALLEL_MIN_ROWS
         kernel = _forward_parallel if parallel else _forward_serial
