@@ -100,3 +100,41 @@ def test_local_hazard_matches_the_cellwise_definition():
         want[b] = total / sel.sum() if sel.any() else 0.0
     assert got.tobytes() == want.tobytes()
     assert (got > 0).sum() >= n - 1
+
+
+@pytest.mark.parametrize("shape", [(64, 200, 150), (3, 7, 5), (4, 91, 97), (2, 300, 400),
+                                   (1, 8192, 1), (3, 1, 20_001)])
+def test_entropy_global_sums_as_numpy_does(shape):
+    from ucmesl_cli.estimation.occupancy import _masked_sums
+
+    rng = np.random.default_rng(sum(shape))
+    values = rng.random(shape, dtype=np.float32)
+    mask = rng.random(shape) < 0.8
+    mask[0, 0] = False
+    totals, counts = np.empty(shape[0]), np.empty(shape[0], dtype=np.int64)
+    _masked_sums(values, mask, np.getbufsize(), totals, counts)
+    want = np.where(mask, values, 0.0).sum(axis=(1, 2), dtype=np.float64)
+    assert totals.tobytes() == want.tobytes()
+    assert counts.tolist() == mask.sum(axis=(1, 2)).tolist()
+
+
+def test_entropy_global_is_the_observable_mean_of_cell_entropy():
+    from ucmesl_cli.config import MapConfig
+    from ucmesl_cli.estimation.occupancy import OccupancyGrid
+
+    rng = np.random.default_rng(5)
+    shapes = [(120, 90), (80, 100)]
+    free = [rng.random(s) < 0.7 for s in shapes]
+    observable = [rng.random(s) < 0.9 for s in shapes]
+    grid = OccupancyGrid(2, shapes, MapConfig(), free_masks=free, observable=observable)
+    poses = np.array([[4.0, 5.0, 0.3], [3.0, 2.0, -1.0]])
+    angles = np.linspace(-np.pi / 2, np.pi / 2, 180)
+    ranges = rng.uniform(0.5, 6.0, (2, 180))
+    grid.integrate(poses, angles, ranges, np.zeros((2, 180), dtype=bool), np.array([8.0, 8.0]),
+                   np.ones(2, dtype=bool))
+    got = grid.entropy_global()
+    for b, (ny, nx) in enumerate(shapes):
+        h = grid.cell_h[b, :ny, :nx]
+        want = np.where(observable[b], h, 0.0).sum(dtype=np.float64) / observable[b].sum()
+        assert got[b] == pytest.approx(want, rel=1e-12)
+    assert (got < 1.0).all()

@@ -162,6 +162,108 @@ def _integrate_kernel(logodds_, cell_h, stamp, free, block_gain, block_occ, shap
         n_known_free[b] += dkf
 
 
+@njit(cache=True)
+def _pairwise_leaf(a, lo, n):  # pragma: no cover
+    """numpy's pairwise_sum for n <= 128 terms: plain below 8, else eight partial sums."""
+    if n < 8:
+        res = 0.0
+        for i in range(lo, lo + n):
+            res += a[i]
+        return res
+    r0, r1, r2, r3 = a[lo], a[lo + 1], a[lo + 2], a[lo + 3]
+    r4, r5, r6, r7 = a[lo + 4], a[lo + 5], a[lo + 6], a[lo + 7]
+    i = 8
+    m = n - n % 8
+    while i < m:
+        j = lo + i
+        r0 += a[j]
+        r1 += a[j + 1]
+        r2 += a[j + 2]
+        r3 += a[j + 3]
+        r4 += a[j + 4]
+        r5 += a[j + 5]
+        r6 += a[j + 6]
+        r7 += a[j + 7]
+        i += 8
+    res = ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))
+    while i < n:
+        res += a[lo + i]
+        i += 1
+    return res
+
+
+@njit(cache=True)
+def _pairwise(a, n, stack_lo, stack_n, stack_stage, stack_left):  # pragma: no cover
+    """numpy's pairwise summation of a[:n] (``pairwise_sum`` in its loops): above 128 terms
+    the sum of the two halves (the first a multiple of 8 long), each summed the same way.
+
+    The recursion runs on the explicit stacks (numba's cache does not keep recursive
+    functions reliably).
+    """
+    if n <= 128:
+        return _pairwise_leaf(a, 0, n)
+    sp = 0
+    stack_lo[0], stack_n[0], stack_stage[0] = 0, n, 0
+    ret = 0.0
+    while True:
+        lo, m = stack_lo[sp], stack_n[sp]
+        if m > 128:  # descend into the left half
+            h = m // 2
+            h -= h % 8
+            stack_stage[sp] = 1
+            sp += 1
+            stack_lo[sp], stack_n[sp], stack_stage[sp] = lo, h, 0
+            continue
+        ret = _pairwise_leaf(a, lo, m)
+        sp -= 1
+        while sp >= 0:
+            if stack_stage[sp] == 1:  # left half done: keep it, descend into the right
+                stack_left[sp] = ret
+                stack_stage[sp] = 2
+                h = stack_n[sp] // 2
+                h -= h % 8
+                lo, m = stack_lo[sp] + h, stack_n[sp] - h
+                sp += 1
+                stack_lo[sp], stack_n[sp], stack_stage[sp] = lo, m, 0
+                break
+            ret = stack_left[sp] + ret  # both halves done
+            sp -= 1
+        if sp < 0:
+            return ret
+
+
+@njit(cache=True)
+def _masked_sums(values, mask, bufsize, totals, counts):  # pragma: no cover
+    """Per episode b: the float64 sum of ``values[b]`` over ``mask[b]`` and the mask's count.
+
+    The sum is the one ``np.where(mask, values, 0.0).sum(axis=(1, 2), dtype=np.float64)``
+    gives, bit for bit: numpy casts each row in buffers of ``bufsize`` elements and adds each
+    buffer's pairwise sum to the row's total; this does the same in one pass, without the
+    (B, NY, NX) temporaries. Both arrays must be C-contiguous.
+    """
+    nb, ny, nx = values.shape
+    m = ny * nx
+    flat_v = values.reshape(nb * m)
+    flat_m = mask.reshape(nb * m)
+    buf = np.empty(bufsize)
+    depth = 64
+    stack_lo, stack_n = np.empty(depth, np.int64), np.empty(depth, np.int64)
+    stack_stage, stack_left = np.empty(depth, np.int64), np.empty(depth)
+    for b in range(nb):
+        acc = 0.0
+        cnt = 0
+        for c0 in range(0, m, bufsize):
+            n = min(bufsize, m - c0)
+            base = b * m + c0
+            for i in range(n):
+                on = flat_m[base + i]
+                buf[i] = np.float64(flat_v[base + i]) if on else 0.0
+                cnt += on
+            acc += _pairwise(buf, n, stack_lo, stack_n, stack_stage, stack_left)
+        totals[b] = acc
+        counts[b] = cnt
+
+
 @njit(cache=True, parallel=True)
 def _disc_mean_kernel(grid, shapes, positions, res, radius, out):
     n_b = positions.shape[0]
@@ -378,9 +480,11 @@ class OccupancyGrid:
             return self.h_sum / (self.shapes[:, 0] * self.shapes[:, 1])
         key = self.scan_id.tobytes()
         if self._h_cache is None or self._h_cache[0] != key:
-            obs = self.observable
-            total = np.where(obs, self.cell_h, 0.0).sum(axis=(1, 2), dtype=np.float64)
-            self._h_cache = (key, total / np.maximum(obs.sum(axis=(1, 2)), 1))
+            total = np.empty(self.n, dtype=np.float64)
+            count = np.empty(self.n, dtype=np.int64)
+            _masked_sums(np.ascontiguousarray(self.cell_h),
+                         np.ascontiguousarray(self.observable), np.getbufsize(), total, count)
+            self._h_cache = (key, total / np.maximum(count, 1))
         return self._h_cache[1].copy()
 
     def entropy_local(self, positions: np.ndarray, radius: float) -> np.ndarray:
