@@ -9,6 +9,7 @@ from __future__ import annotations
 from collections.abc import Iterable
 
 import numpy as np
+from numba import njit
 
 from ucmesl_cli.layout import G_DIM, G_INDEX, OBS_DIM, OBS_GROUPS, OBS_SLICES
 
@@ -37,11 +38,39 @@ def lidar_features(ranges: np.ndarray, missing: np.ndarray,
     b, r = ranges.shape
     if r % sectors:
         raise ValueError(f"{r} rays do not pool into {sectors} equal sectors")
-    valid = np.where(missing, np.inf, ranges).reshape(b, sectors, r // sectors)
-    near = valid.min(axis=2)
-    all_missing = np.isinf(near)
-    rng = np.clip(np.where(all_missing, R_MAX_NORM, near) / R_MAX_NORM, 0.0, 1.0)
-    return rng, all_missing.astype(np.float64)
+    near = np.empty((b, sectors))
+    all_missing = np.empty((b, sectors))
+    _pool_sectors(np.ascontiguousarray(ranges, dtype=np.float64),
+                  np.ascontiguousarray(missing, dtype=np.bool_), near, all_missing)
+    return near, all_missing
+
+
+@njit(cache=True)
+def _pool_sectors(ranges, missing, near_out, missing_out):  # pragma: no cover
+    """:func:`lidar_features` in one pass, with numpy's semantics: the sector minimum over
+    non-missing rays (inf if none; NaN propagates), inf -> 1 and flagged, then
+    np.clip's maximum/minimum (``a >= b or isnan(a) ? a : b``)."""
+    b, r = ranges.shape
+    sectors = near_out.shape[1]
+    width = r // sectors
+    for i in range(b):
+        for s in range(sectors):
+            near = np.inf
+            for k in range(s * width, (s + 1) * width):
+                if not missing[i, k]:
+                    v = ranges[i, k]
+                    if not v >= near:  # v < near, or v is NaN
+                        near = v
+                        if np.isnan(v):
+                            break
+            if np.isinf(near):
+                missing_out[i, s] = 1.0
+                x = R_MAX_NORM / R_MAX_NORM
+            else:
+                missing_out[i, s] = 0.0
+                x = near / R_MAX_NORM
+            x = x if (x >= 0.0 or np.isnan(x)) else 0.0
+            near_out[i, s] = x if (x <= 1.0 or np.isnan(x)) else 1.0
 
 
 def normalise_trace(trace: np.ndarray) -> np.ndarray:
