@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Annotated, Any
+from typing import TYPE_CHECKING, Annotated, Any
 
 import typer
 from rich.console import Console
@@ -22,20 +22,19 @@ from ucmesl_cli.cli.common import (
 )
 from ucmesl_cli.config import config_from_json
 from ucmesl_cli.errors import UcmeslError
-from ucmesl_cli.experiments import ablation as ab
-from ucmesl_cli.experiments.evaluate import TEST_NAME, check_selection, run_evaluation
-from ucmesl_cli.experiments.methods import MODEL_FILES, sha256_file
-from ucmesl_cli.experiments.tables import comparison_table, switching_table, table1
-from ucmesl_cli.parallel.executors import BACKENDS, make_executor
-from ucmesl_cli.storage.ablation_file import load_ablation, save_ablation
-from ucmesl_cli.storage.hdf5 import ArchiveError
-from ucmesl_cli.storage.selector_file import SelectorModel
+from ucmesl_cli.experiments.names import ABLATION_VARIANTS
+from ucmesl_cli.parallel.executors import BACKENDS
 
+if TYPE_CHECKING:
+    from ucmesl_cli.storage.selector_file import SelectorModel
 
 def _cached(output: Path, archive: Path, sha: str, cfg_json: str
             ) -> tuple[dict[str, Any], dict[str, Any], dict[str, SelectorModel]]:
     """Rows, meta and selectors of an earlier run into ``output``; a one-line error if the
     file is not one made from this archive with this config (the file is left alone)."""
+    from ucmesl_cli.storage.ablation_file import load_ablation
+    from ucmesl_cli.storage.hdf5 import ArchiveError
+
     if not output.exists():
         return {}, {}, {}
     if output.is_dir():
@@ -69,7 +68,7 @@ def ablate(
         "--seed-offset", help="Start K scenario seeds into the evaluation range.")] = 0,
     variants: Annotated[str | None, typer.Option(
         "--variants", help=f"Comma-separated variants beside full UC-MESL (default: all of "
-        f"{', '.join(ab.VARIANTS)}).")] = None,
+        f"{', '.join(ABLATION_VARIANTS)}).")] = None,
     preset: PresetOpt = None,
     config: ConfigOpt = None,
     backend: Annotated[str | None, typer.Option("--backend", help="serial, process or ray.")
@@ -89,6 +88,13 @@ def ablate(
     Without --preset/--config the preset is the one the archive was evolved with. Ctrl-C
     keeps the selectors trained so far and the finished variants (exit 130).
     """
+    from ucmesl_cli.experiments import ablation as ab
+    from ucmesl_cli.experiments.evaluate import TEST_NAME, check_selection, run_evaluation
+    from ucmesl_cli.experiments.methods import MODEL_FILES, sha256_file
+    from ucmesl_cli.experiments.tables import comparison_table, switching_table, table1
+    from ucmesl_cli.parallel.executors import make_executor
+    from ucmesl_cli.storage.ablation_file import save_ablation
+
     if backend is not None and backend not in BACKENDS:
         raise UcmeslError(f"unknown --backend {backend!r}; choose one of {', '.join(BACKENDS)}")
     if workers is not None and workers < 0:

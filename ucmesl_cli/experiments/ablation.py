@@ -37,6 +37,7 @@ from ucmesl_cli.experiments.evaluate import (
     summarize_results,
 )
 from ucmesl_cli.experiments.methods import METHODS, GroupContext, Resolved
+from ucmesl_cli.experiments.names import ABLATION_VARIANTS
 from ucmesl_cli.runtime.controllers import ControllerSpec
 from ucmesl_cli.runtime.learned_selector import learned_spec, train_selector
 from ucmesl_cli.storage.archive_file import ArchiveData
@@ -101,6 +102,7 @@ VARIANTS: dict[str, Variant] = {
     "no-dwell": Variant("No dwell hysteresis", _learned("full", dwell=False), selector="full"),
 }
 """Variant name -> Variant, in Table 3 order."""
+assert tuple(VARIANTS) == ABLATION_VARIANTS, "experiments.names lists the variants"
 
 LABELS = {name: v.label for name, v in VARIANTS.items()}
 
