@@ -51,9 +51,11 @@ class SerialExecutor(Executor):
         return [fn(c) for c in chunks]
 
 
-WORKER_ENV = {"NUMBA_NUM_THREADS": "1"}
-"""Environment every local worker process starts with: one process per core, so numba's own
-threads would only fight over the same cores. It has to be in place when the worker's
+WORKER_ENV = {"NUMBA_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1",
+              "MKL_NUM_THREADS": "1"}
+"""Environment every local worker process starts with: one process per core, so numba's and
+the BLAS library's own threads would only fight over the same cores (a spinning BLAS pool
+made the learned selector's p99 decision time 30-44 ms instead of ~4 ms, docs/performance.md). It has to be in place when the worker's
 interpreter starts: the worker imports numba (through the parent's main module) before any
 initializer runs, and numba refuses a changed thread count once its threads are running."""
 WATCHDOG_PERIOD = 0.5
