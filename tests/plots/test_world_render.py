@@ -55,3 +55,23 @@ def test_draw_world_into_given_axes_titles_family_seed_and_counts(cfg):
 def test_render_world_other_formats(tmp_path, cfg):
     out = render_world(generate_world("flood", 1, cfg), tmp_path / "flood.svg")
     assert out.read_text(encoding="utf-8").lstrip().startswith("<?xml")
+
+
+def test_draw_world_marks_each_distractor_with_a_legend_entry_per_modality(cfg):
+    world = generate_world("urban", 5, cfg)
+    assert len(world.distractors)
+    fig = Figure()
+    FigureCanvasAgg(fig)
+    ax = fig.add_subplot(1, 1, 1)
+    draw_world(ax, world)
+    labels = [t.get_text() for t in ax.get_legend().get_texts()]
+    mods = set(world.distractors[:, 2].astype(int).tolist())
+    names = {0: "thermal", 1: "acoustic", 2: "visual", 3: "CO2"}
+    for m, name in names.items():
+        assert any(f"({name} distractor)" in lab for lab in labels) == (m in mods)
+    # Every distractor is drawn at its own position.
+    drawn = np.vstack([c.get_offsets() for c in ax.collections
+                       if c.get_facecolor().shape[0] and np.allclose(
+                           c.get_facecolor()[0][:3], [0x17 / 255, 0xbe / 255, 0xcf / 255])])
+    assert sorted(map(tuple, np.round(drawn, 6))) == sorted(
+        map(tuple, np.round(world.distractors[:, :2], 6)))

@@ -17,6 +17,7 @@ from matplotlib.lines import Line2D
 from matplotlib.patches import Circle, Patch, Polygon
 
 from ucmesl_cli.plots import save_figure
+from ucmesl_cli.sim.frame import MOD_ACOUSTIC, MOD_CO2, MOD_THERMAL, MOD_VISUAL
 from ucmesl_cli.sim.generate import swept_polygons
 from ucmesl_cli.sim.world import (
     BLOCKED_DOOR,
@@ -38,6 +39,14 @@ _KIND_STYLE = {
 _VICTIM = "#e0119d"
 _PLUME = "#7d3c98"
 _DYNAMIC = "#1f77b4"
+_DISTRACTOR_STYLE = {
+    MOD_THERMAL: ("o", "warm debris (thermal distractor)"),
+    MOD_ACOUSTIC: ("^", "settling rubble (acoustic distractor)"),
+    MOD_VISUAL: ("D", "human-shaped clutter (visual distractor)"),
+    MOD_CO2: ("v", "decaying matter (CO2 distractor)"),
+}
+"""Marker and legend label of each modality's distractors (``World.distractors``)."""
+_DISTRACTOR = "#17becf"
 
 
 def _grid(ax: Axes, world: World, values: np.ndarray, cmap: str, vmax: float, alpha: float,
@@ -129,6 +138,15 @@ def draw_world(ax: Axes, world: World, *, legend: bool = True) -> None:
                    c=_PLUME, edgecolors="white", linewidths=0.6, zorder=7)
         handles.append(Line2D([], [], marker="P", color="none", markerfacecolor=_PLUME,
                               label="toxic plume source"))
+    dis = np.asarray(world.distractors).reshape(-1, 3)
+    for modality, (marker, label) in _DISTRACTOR_STYLE.items():
+        sel = dis[dis[:, 2].astype(np.int64) == modality]
+        if len(sel):
+            ax.scatter(sel[:, 0], sel[:, 1], marker=marker, s=45, c=_DISTRACTOR,
+                       edgecolors="black", linewidths=0.6, zorder=8)
+            handles.append(Line2D([], [], marker=marker, color="none",
+                                  markerfacecolor=_DISTRACTOR, markeredgecolor="black",
+                                  label=label))
     if world.n_victims:
         ax.scatter(world.victims[:, 0], world.victims[:, 1], marker="*", s=220, c=_VICTIM,
                    edgecolors="black", linewidths=0.8, zorder=9)
