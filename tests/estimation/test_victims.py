@@ -96,6 +96,29 @@ def test_observe_empty_lowers_cells_in_view_only():
     assert behind == prior
 
 
+def test_observe_empty_with_a_scan_stops_at_the_returns():
+    cfg = Config()
+    prior = cfg.maps.victim_prior
+    angles = (np.arange(180) + 0.5) * (np.pi / 180) - np.pi / 2
+    ranges = np.full((1, 180), 1.5)  # an obstacle 1.5 m ahead across the whole scan
+    pose = np.array([[5.0, 5.0, 0.0]])
+    seen = {}
+    for occluded in (0.0, 0.8):
+        vl = VictimLikelihood(1, (10.0, 10.0), cfg)
+        vl.observe_empty(pose, np.array([0]), MOD_ACOUSTIC, radius=3.0, scan=(angles, ranges),
+                         occluded_tp=occluded)
+        seen[occluded] = vl.log_odds[0, 20, [24, 28, 12]]  # x = 6.1, 7.1 (behind), 3.1 (back)
+    lo = np.log(prior / (1 - prior))
+    ahead, behind, back = lo - seen[0.0]
+    assert ahead > 0 and behind == 0 and back == 0
+    ahead_o, behind_o, back_o = lo - seen[0.8]
+    assert ahead_o == pytest.approx(ahead)
+    assert 0 < behind_o < ahead and back_o == pytest.approx(behind_o)
+    with pytest.raises(ValueError):
+        VictimLikelihood(1, (10.0, 10.0), cfg).observe_empty(
+            pose, np.array([0]), MOD_ACOUSTIC, radius=3.0, scan=(angles, ranges[:, :10]))
+
+
 def test_detection_positions_use_estimated_pose():
     poses = np.array([[1.0, 2.0, np.pi / 2]])
     pos = detection_positions(poses, np.array([_det(0, MOD_THERMAL, 2.0, -np.pi / 2)]))

@@ -16,11 +16,14 @@ def mission_config(t_max: float, **overrides) -> Config:
 
 
 def open_room(cfg: Config, *, width: float = 10.0, height: float = 10.0, start=(5.0, 5.0, 0.0),
-              victims=None, heat_pockets=None, family: str = "rubble") -> World:
-    """A closed empty room, ready for the simulator and the onboard estimator."""
+              victims=None, heat_pockets=None, family: str = "rubble",
+              walls=()) -> World:
+    """A closed room, empty but for ``walls`` ((x0, y0, x1, y1) boxes), ready for the
+    simulator and the onboard estimator."""
     t = 0.15
     obstacles = [box(0, 0, width, t), box(0, height - t, width, height),
                  box(0, 0, t, height), box(width - t, 0, width, height)]
+    obstacles += [box(*w) for w in walls]
     v = np.zeros((0, 2)) if victims is None else np.asarray(victims, dtype=np.float64)
     empty = np.zeros((0, 4))
     res = 0.25

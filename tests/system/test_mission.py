@@ -135,3 +135,26 @@ def test_reference_controllers_run_through_the_chunk_runner():
                                  seed=0, stream=0)[0])
     assert (still["mean_speed"] < 1e-9).all()
     assert (spin["mean_speed"] < 1e-9).all() and (spin["S_energy"] > still["S_energy"]).all()
+
+
+def test_negative_evidence_does_not_cross_a_wall():
+    # A wall 1.5 m ahead of a robot that never detects anything: the cells in front of it lose
+    # victim likelihood, the cells behind it (as far away as the thermal and visual ranges
+    # reach) keep nearly all of theirs: only the acoustic sensor hears through walls, weakly.
+    cfg = mission_config(20.0)
+    world = open_room(cfg, width=12.0, height=10.0, start=(4.0, 5.0, 0.0),
+                      walls=[(5.5, 0.15, 5.7, 9.85)])
+    sim = BatchSim(cfg, [world], sensing=Sensing.for_level(cfg, [world], "none"), seed=0)
+    robot = OnboardEstimator(cfg, sim, seed=0)
+    frame = sim.reset()
+    robot.update(frame, ~sim.done)
+    for _ in range(100):
+        frame = sim.step(np.zeros((1, 2)))
+        robot.update(frame, ~sim.done)
+    prior = np.log(cfg.maps.victim_prior / (1 - cfg.maps.victim_prior))
+    res = robot.victims.res
+    drop = {name: prior - robot.victims.log_odds[0, int(5.0 / res), int(x / res)]
+            for name, x in (("front", 5.0), ("behind", 6.5), ("farther", 8.0))}
+    assert drop["front"] > 0.3
+    assert 0.0 <= drop["behind"] < 0.2 * drop["front"]
+    assert 0.0 <= drop["farther"] < 0.2 * drop["front"]

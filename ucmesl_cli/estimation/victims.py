@@ -106,9 +106,16 @@ def _fuse_detections(log_odds, v, shapes, res, b_idx, px, py, ux, uy, sig_a, sig
 
 
 @njit(cache=True)
-def _observe_empty(log_odds, v, shapes, res, rows, poses, radius, half_fov, delta,
-                   lo, hi):  # pragma: no cover
-    """Add ``delta`` (< 0) to the log odds of cells within radius and FOV of each row's pose."""
+def _observe_empty(log_odds, v, shapes, res, rows, poses, radius, half_fov, delta, delta_occ,
+                   ranges, a0, da, margin, lo, hi):  # pragma: no cover
+    """Add ``delta`` (< 0) to the log odds of cells within radius and FOV of each row's pose.
+
+    With a scan (``ranges`` of shape (B, R), rays at ``a0 + k da`` in the robot frame), a cell
+    gets ``delta`` only if it lies within ``margin`` beyond the range of the ray nearest its
+    bearing, else ``delta_occ`` (0: no evidence where nothing could be seen); with an empty
+    ``ranges`` every cell gets ``delta``.
+    """
+    n_rays = ranges.shape[1]
     for k in range(rows.shape[0]):
         b = rows[k]
         ny, nx = shapes[b, 0], shapes[b, 1]
@@ -119,12 +126,20 @@ def _observe_empty(log_odds, v, shapes, res, rows, poses, radius, half_fov, delt
             dy = (iy + 0.5) * res - y
             for ix in range(x0, x1 + 1):
                 dx = (ix + 0.5) * res - x
-                if dx * dx + dy * dy > radius * radius:
+                d_sq = dx * dx + dy * dy
+                if d_sq > radius * radius:
                     continue
                 rel = (np.arctan2(dy, dx) - th + np.pi) % (2.0 * np.pi) - np.pi
                 if abs(rel) > half_fov:
                     continue
-                lv = min(max(log_odds[b, iy, ix] + delta, lo), hi)
+                step = delta
+                if n_rays > 0 and ranges.shape[0] > 0:
+                    ray = int(np.floor((rel - a0) / da + 0.5))
+                    if ray < 0 or ray >= n_rays or np.sqrt(d_sq) > ranges[b, ray] + margin:
+                        step = delta_occ
+                if step == 0.0:
+                    continue
+                lv = min(max(log_odds[b, iy, ix] + step, lo), hi)
                 log_odds[b, iy, ix] = lv
                 v[b, iy, ix] = 1.0 / (1.0 + np.exp(-lv))
 
@@ -268,22 +283,47 @@ class VictimLikelihood:
 
     def observe_empty(self, est_poses: np.ndarray, rows: np.ndarray, modality: int,
                       radius: float, fov: float = 2 * np.pi,
-                      fp_scale: np.ndarray | float = 1.0) -> None:
+                      fp_scale: np.ndarray | float = 1.0,
+                      scan: tuple[np.ndarray, np.ndarray] | None = None,
+                      occluded_tp: float = 0.0) -> None:
         """Weak negative evidence: ``modality`` decided and saw nothing (ours).
 
         Cells within ``radius`` and ``fov`` of each pose in ``rows`` get the no-detection
-        ratio (1 - TP) / (1 - FP) raised to NEGATIVE_WEIGHT; occlusion is ignored, which the
-        small exponent accounts for. Call it before :meth:`update` of the same step.
+        ratio (1 - TP) / (1 - FP) raised to NEGATIVE_WEIGHT. With ``scan`` only the cells the
+        robot could see get it: those no farther than the range of the LiDAR ray nearest
+        their bearing (plus one cell); a cell behind an obstacle or outside the scan's field
+        of view gets the ratio with ``occluded_tp`` times TP instead (0: no evidence; the
+        acoustic sensor, which hears through walls at a fraction of its rate, passes that
+        fraction). Call it before :meth:`update` of the same step.
+
+        Args:
+            scan: optional (R,) ray angles in the robot frame (evenly spaced, increasing) and
+                (B, R) ranges in m (a ray without a return reads its max range).
+            occluded_tp: factor on TP for cells the scan does not show.
         """
         rows = np.asarray(rows, dtype=np.int64)
         if rows.size == 0:
             return
         fp = float(np.clip(self.fp[modality] * np.mean(fp_scale), 0.0, 0.99))
-        ratio = (1.0 - self.tp[modality]) / (1.0 - fp)
-        delta = NEGATIVE_WEIGHT * float(np.log(min(max(ratio, 1e-6), 1.0)))
+
+        def step(tp: float) -> float:
+            ratio = (1.0 - tp) / (1.0 - fp)
+            return NEGATIVE_WEIGHT * float(np.log(min(max(ratio, 1e-6), 1.0)))
+
+        delta = step(self.tp[modality])
+        if scan is None:
+            angles, ranges, a0, da = np.zeros(0), np.zeros((0, 0)), 0.0, 1.0
+            delta_occ = delta
+        else:
+            angles = np.asarray(scan[0], dtype=np.float64)
+            ranges = np.ascontiguousarray(scan[1], dtype=np.float64)
+            if ranges.shape != (self.n, angles.size) or angles.size < 2:
+                raise ValueError(f"scan ranges must be ({self.n}, R) for R >= 2 angles")
+            a0, da = float(angles[0]), float(angles[1] - angles[0])
+            delta_occ = step(self.tp[modality] * occluded_tp) if occluded_tp > 0 else 0.0
         _observe_empty(self.log_odds, self.v, self.shapes, self.res, rows,
                        np.asarray(est_poses, dtype=np.float64), float(radius), 0.5 * fov,
-                       delta, self.lo, self.hi)
+                       delta, delta_occ, ranges, a0, da, self.res, self.lo, self.hi)
 
     def local_stats(self, positions: np.ndarray, radius: float | None = None) -> np.ndarray:
         """(B, 4) v_max, local mean, peak x, peak y within ``radius`` (default local_radius)."""

@@ -164,7 +164,7 @@ class OnboardEstimator:
             t2 = time.perf_counter()
         t3 = time.perf_counter()
         if frame.detector_decided:
-            self._negative_evidence(est, frame.detections, active)
+            self._negative_evidence(est, frame, active)
         if len(frame.detections):
             self.victims.update(est, frame.detections, self.sim.sensing.fp_scale,
                                 pos_var=self.slam.trace_pp() / 2.0)
@@ -193,18 +193,24 @@ class OnboardEstimator:
         t["victims"] += t4 - t3
         t["hazard_map"] += t5 - t4
 
-    def _negative_evidence(self, est: np.ndarray, detections: np.ndarray,
+    def _negative_evidence(self, est: np.ndarray, frame: SensorFrame,
                            active: np.ndarray) -> None:
-        """A modality that decided and detected nothing lowers v_i in its footprint (Sec. 4.4)."""
+        """A modality that decided and detected nothing lowers v_i in its footprint (Sec. 4.4),
+        where the de-noised scan shows that it could have seen (the acoustic sensor, which hears
+        through walls at ``acoustic_occluded`` of its rate, at that rate behind them)."""
         scale = self.sim.sensing.fp_scale
+        detections = frame.detections
+        ranges = np.minimum(self.filtered_ranges(frame), frame.lidar_max_range[:, None])
+        scan = (frame.lidar_angles, ranges)
         for modality, radius, fov in self._footprints:
             hit = np.zeros(self.n, dtype=bool)
             sel = detections[:, DET_MODALITY].astype(np.int64) == modality
             hit[detections[sel, DET_BATCH].astype(np.int64)] = True
             rows = np.flatnonzero(active & ~hit)
             if rows.size:
+                occluded = self.cfg.detectors.acoustic_occluded if modality == MOD_ACOUSTIC else 0.0
                 self.victims.observe_empty(est, rows, modality, radius, fov,
-                                           fp_scale=scale[rows])
+                                           fp_scale=scale[rows], scan=scan, occluded_tp=occluded)
         self._map_version += 1
 
     # ------------------------------------------------------------------ features
