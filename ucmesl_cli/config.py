@@ -108,6 +108,10 @@ class FamilyConfig:
     """Heat pockets, inclusive range (Sec. 7.1: up to 2 in rubble)."""
     heat_intensity: tuple[float, float] = (0.4, 0.9)
     """Peak c_haz of a heat pocket (Sec. 7.1)."""
+    heat_radius: tuple[float, float] = (2.5, 4.0)
+    """Radius (std) range of a heat pocket in m (ours: broad enough that h_t, a 2 m mean,
+    reaches Rule 1's 0.75 inside a strong pocket, PAPER-NOTES 12; per family, since the same
+    pocket covers a third of the 15 x 20 m rubble arena and a tenth of the urban block)."""
     unstable_zones: tuple[int, int] = (0, 0)
     """Unstable (structural) zones, inclusive range (Sec. 7.1: 0-1 in rubble)."""
     plume_sources: tuple[int, int] = (0, 0)
@@ -130,7 +134,7 @@ def _rubble() -> FamilyConfig:
         name="rubble", size=(15.0, 20.0), n_rooms=(3, 8), n_victims=(1, 4), n_hazards=(0, 3),
         n_dynamic=(0, 0), comms_outages=False, lidar_max_range=10.0, odometry_drift="moderate",
         doorway_block_fraction=0.2, rubble_per_room=(2, 5), heat_pockets=(0, 2),
-        heat_intensity=(0.4, 0.9), unstable_zones=(0, 1))
+        heat_intensity=(0.4, 0.9), heat_radius=(2.0, 3.0), unstable_zones=(0, 1))
 
 
 def _flood() -> FamilyConfig:
@@ -307,13 +311,10 @@ class OdometryConfig:
 class HazardConfig:
     """Hazard fields h(p, t) in [0, 1] (Sec. 3.1, 4.5)."""
 
-    heat_radius: tuple[float, float] = (2.5, 4.0)
-    """Radius (std) of a heat pocket in m (ours: broad enough that h_t, a 2 m mean, reaches
-    Rule 1's 0.75 inside a strong pocket; PAPER-NOTES 12)."""
     gas_diffusion: float = 0.005
     """Plume spread growth in m^2/s (ours; Sec. 3.1 "hazard diffusion")."""
     gas_radius0: float = 2.0
-    """Initial plume std in m (ours; broad for the same reason as heat_radius)."""
+    """Initial plume std in m (ours; broad for the same reason as a family's heat_radius)."""
     gas_peak: tuple[float, float] = (0.5, 1.0)
     """Peak concentration of a plume source (ours)."""
     water_hazard_depth: float = 0.3

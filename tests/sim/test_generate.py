@@ -163,7 +163,7 @@ def test_hazard_counts_and_ranges(worlds, cfg, family):
         assert fam.plume_sources[0] <= n_plume <= fam.plume_sources[1]
         if n_heat:
             r, c = world.heat_pockets[:, 2], world.heat_pockets[:, 3]
-            assert ((r >= hz.heat_radius[0]) & (r <= hz.heat_radius[1])).all()
+            assert ((r >= fam.heat_radius[0]) & (r <= fam.heat_radius[1])).all()
             assert ((c >= fam.heat_intensity[0]) & (c <= fam.heat_intensity[1])).all()
         if n_plume:
             peak, release = world.plumes[:, 2], world.plumes[:, 3]

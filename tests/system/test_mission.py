@@ -63,7 +63,8 @@ def test_flood_episodes_do_not_end_on_water_alone():
 
 def test_h_t_reaches_h_crit_in_a_strong_heat_pocket():
     cfg = mission_config(40.0)
-    radius = float(np.mean(cfg.hazards.heat_radius))
+    # The broadest and hottest pocket of the rubble family.
+    radius = cfg.scenarios.rubble.heat_radius[1]
     peak = cfg.scenarios.rubble.heat_intensity[1]
     world = open_room(cfg, width=14.0, height=14.0, start=(7.0, 7.0, 0.0),
                       heat_pockets=[[7.0, 7.0, radius, peak]])

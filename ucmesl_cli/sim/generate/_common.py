@@ -521,7 +521,7 @@ def place_hazards(rng: np.random.Generator, fam: FamilyConfig, hz: HazardConfig,
 
     heat, unstable, plumes = [], [], []
     for _ in range(n_heat):
-        r = rng.uniform(*hz.heat_radius)
+        r = rng.uniform(*fam.heat_radius)
         heat.append([*spot(r + HAZARD_START_GAP), r, rng.uniform(*fam.heat_intensity)])
     for _ in range(n_unstable):
         r = rng.uniform(*hz.unstable_radius)

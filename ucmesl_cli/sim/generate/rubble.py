@@ -49,6 +49,9 @@ RUBBLE_DUST = (1.0, 0.15)
 """Sigma in m and amplitude of the dust blob around each rubble pile (ours)."""
 PLAN_TRIES = 50
 """Partitions drawn before giving up on a room count (ours)."""
+VICTIM_START_GAP = 6.0
+"""Least straight-line distance in m from the start to a victim, while rooms allow (ours: the
+robot enters the structure; a victim is not the next thing in view)."""
 WATER_CORRELATION = 2.0
 """Correlation length in m of standing water, when the family has any (ours; training worlds
 of Sec. 5.3 add 0-0.3 m)."""
@@ -118,14 +121,25 @@ def generate(rng: np.random.Generator, seed: int, fam: FamilyConfig, cfg: Config
     # Victims in distinct reachable rooms, the start room only when no other is left.
     others = [int(r) for r in reachable if r != start_room]
     pool = others if len(others) >= n_victims else [int(r) for r in reachable]
-    victims = []
-    for r in rng.permutation(pool):
-        if len(victims) == n_victims:
-            break
-        xy = place(rng, rooms[r], 0.2, keepout, inset=t / 2 + VICTIM_WALL_GAP)
-        if xy is not None:
-            victims.append(xy)
-            keepout.add(xy, VICTIM_CLEARANCE)
+    # Places far enough from the start first; nearer ones only in rooms that have none.
+    victims, used = [], set()
+    for gap in (VICTIM_START_GAP, 0.0):
+        for r in rng.permutation(pool):
+            if len(victims) == n_victims:
+                break
+            if int(r) in used:
+                continue
+            keep = keepout
+            if gap > 0:
+                keep = KeepOut()
+                keep.centres = np.vstack([keepout.centres, start_xy[None]])
+                keep.radii = np.append(keepout.radii, gap)
+                keep.relaxed = np.append(keepout.relaxed, gap)
+            xy = place(rng, rooms[r], 0.2, keep, inset=t / 2 + VICTIM_WALL_GAP)
+            if xy is not None:
+                victims.append(xy)
+                used.add(int(r))
+                keepout.add(xy, VICTIM_CLEARANCE)
 
     piles: list[np.ndarray] = []
     lo, hi = fam.rubble_per_room
