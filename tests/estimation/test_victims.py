@@ -11,6 +11,7 @@ from ucmesl_cli.estimation.victims import (
     VictimLikelihood,
     detection_positions,
     match_confirmations,
+    relocate,
 )
 from ucmesl_cli.sim.frame import DET_COLUMNS, MOD_ACOUSTIC, MOD_THERMAL, MOD_VISUAL
 
@@ -117,6 +118,16 @@ def test_observe_empty_with_a_scan_stops_at_the_returns():
     with pytest.raises(ValueError):
         VictimLikelihood(1, (10.0, 10.0), cfg).observe_empty(
             pose, np.array([0]), MOD_ACOUSTIC, radius=3.0, scan=(angles, ranges[:, :10]))
+
+
+def test_relocate_keeps_the_place_relative_to_the_robot():
+    est = np.array([[1.0, 2.0, 0.0], [0.0, 0.0, 0.0]])
+    true = np.array([[4.0, 6.0, np.pi / 2], [0.0, 0.0, 0.0]])
+    out = relocate([(0, 3.0, 2.0, 7.0), (1, -1.0, 0.5, 8.0)], est, true)
+    # 2 m ahead of the estimated pose -> 2 m ahead of the true pose, which faces +y.
+    assert out[0][0] == 0 and out[0][3] == 7.0
+    np.testing.assert_allclose(out[0][1:3], [4.0, 8.0], atol=1e-12)
+    np.testing.assert_allclose(out[1][1:3], [-1.0, 0.5], atol=1e-12)  # no error, no move
 
 
 def test_detection_positions_use_estimated_pose():

@@ -159,3 +159,31 @@ def test_negative_evidence_does_not_cross_a_wall():
     assert drop["front"] > 0.3
     assert 0.0 <= drop["behind"] < 0.2 * drop["front"]
     assert 0.0 <= drop["farther"] < 0.2 * drop["front"]
+
+
+def test_a_real_victim_confirmed_through_a_drifting_map_is_found_not_false():
+    # The robot's pose estimate is 2.5 m off (a stand-in for the drift of a long flood or
+    # urban mission) while it watches a victim 2.5 m ahead: the place in its map lands 2.5 m
+    # from the victim, the place relative to the robot does not. The metrics count the victim
+    # as found, not as a false confirmation.
+    from ucmesl_cli.estimation.victims import match_confirmations
+    from ucmesl_cli.runtime.controllers import FunctionController
+    from ucmesl_cli.runtime.mission import MATCH_RADIUS, Mission, run_mission
+
+    n = 3
+    cfg = mission_config(20.0)
+    worlds = [open_room(cfg, start=(3.0, 5.0, 0.0), victims=[[5.5, 5.0]]) for _ in range(n)]
+    mission = Mission(cfg, worlds, Sensing.for_level(cfg, worlds, "none"), seed=4)
+    slam_step = mission.belief.slam.step
+
+    def drifted_step(*args, **kwargs):
+        est, *rest = slam_step(*args, **kwargs)
+        return (est + np.array([0.0, 2.5, 0.0]), *rest)
+
+    mission.belief.slam.step = drifted_step
+    res = run_mission(mission, FunctionController(lambda obs, g: np.zeros((n, 2))))
+    in_map = match_confirmations(mission.belief.confirmed, [w.victims for w in worlds],
+                                 MATCH_RADIUS)
+    assert (in_map.n_false >= 1).all()  # the map places are off
+    assert (res.metrics["victims"] == 1).all()
+    assert (res.metrics["false_confirmations"] == 0).all()

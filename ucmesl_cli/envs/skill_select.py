@@ -221,7 +221,7 @@ class SelectorEpisodes:
             steps += 1
             if out["confirmations"]:
                 found = int(np.isfinite(match_confirmations(
-                    ep.mission.belief.confirmed, ep.victims, MATCH_RADIUS).found_time[0]).sum())
+                    ep.mission.scored, ep.victims, MATCH_RADIUS).found_time[0]).sum())
                 victims += found - ep.found
                 ep.found = found
             collisions += int(out["collided"][0])

@@ -401,6 +401,30 @@ class VictimConfirmation:
         return new
 
 
+def relocate(confirmed: Sequence[tuple[int, float, float, float]], est_poses: np.ndarray,
+             true_poses: np.ndarray) -> list[tuple[int, float, float, float]]:
+    """Confirmed places moved from the robot's map to the world, for scoring only.
+
+    A place is kept where the robot's sensors put it relative to the robot: its offset from
+    the estimated pose it was confirmed at, in that pose's frame, is applied to the true pose
+    of the same step. The robot's map error then does not turn the confirmation of a real
+    victim into a false one (the error shows in the pose trace and the maps instead).
+
+    Args:
+        confirmed: (b, x, y, t) places in the map frame, confirmed at this step.
+        est_poses: (B, 3) estimated poses of this step.
+        true_poses: (B, 3) true poses of this step.
+    """
+    out = []
+    for b, x, y, t in confirmed:
+        ex, ey, eth = est_poses[b]
+        tx, ty, tth = true_poses[b]
+        c, s = np.cos(tth - eth), np.sin(tth - eth)
+        dx, dy = x - ex, y - ey
+        out.append((b, float(tx + c * dx - s * dy), float(ty + s * dx + c * dy), t))
+    return out
+
+
 @dataclass
 class ConfirmationMatch:
     """Ground-truth scoring of confirmed places (metrics and Q only)."""
@@ -422,7 +446,8 @@ def match_confirmations(confirmed: Sequence[tuple[int, float, float, float]],
     within ``radius`` it is a false confirmation.
 
     Args:
-        confirmed: (b, x, y, t) tuples, as returned by :meth:`VictimConfirmation.update`.
+        confirmed: (b, x, y, t) tuples, as returned by :meth:`VictimConfirmation.update` (the
+            metrics pass them through :func:`relocate` first).
         true_victims: per episode, the (V_b, 2) true victim positions (``World.victims``).
         radius: match radius in m.
     """

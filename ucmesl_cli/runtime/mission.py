@@ -22,7 +22,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from ucmesl_cli.config import Config
-from ucmesl_cli.estimation.victims import match_confirmations
+from ucmesl_cli.estimation.victims import match_confirmations, relocate
 from ucmesl_cli.qd.descriptors import EpisodeAccumulator
 from ucmesl_cli.runtime.robot import OnboardEstimator
 from ucmesl_cli.runtime.safety import OVERRIDES, SafetyLayer
@@ -101,6 +101,9 @@ class Mission:
         self.overrides = {k: np.zeros(n, dtype=np.int64) for k in OVERRIDES}
         """Steps on which each safety override changed the action, per episode."""
         self.switches = np.zeros(n, dtype=np.int64)
+        self.scored: list[tuple[int, float, float, float]] = []
+        """Confirmed places moved to the world by the true pose (``victims.relocate``): what
+        the metrics and rewards match against the true victims."""
         """Skill switches per episode, as reported by the controller (``note_switches``)."""
         self.record = record
         self._trace: dict[str, list[np.ndarray]] = {k: [] for k in TRACE_KEYS}
@@ -146,6 +149,7 @@ class Mission:
         self._t0 = time.perf_counter()
         self.frame = self.sim.reset()
         self.belief.update(self.frame, ~self.sim.done)
+        self.scored = relocate(self.belief.confirmed, self.belief.est_pose, self.frame.true_pose)
         self._filtered = self.belief.filtered_ranges(self.frame)
         self.obs, self.g = self.belief.features(self.frame)
         return self.obs, self.g
@@ -183,6 +187,8 @@ class Mission:
         f = self.sim.step(safe)
         self.frame = f
         self.belief.update(f, active)
+        new = relocate(self.belief.confirmed[n_confirmed:], self.belief.est_pose, f.true_pose)
+        self.scored += new
         self._filtered = self.belief.filtered_ranges(f)
         self.robot_steps += int(active.sum())
         self._acc.add(f.true_hazard, self.belief.h_local, f.true_pose[:, :2], self.sim.v,
@@ -196,7 +202,6 @@ class Mission:
                          ("h_local_hazard", hazard_before), *flags.items()):
                 self._trace[k].append(np.array(v, copy=True))
         self.obs, self.g = self.belief.features(f)
-        new = self.belief.confirmed[n_confirmed:]
         return self.obs, self.g, self.sim.done.copy(), {
             "action": safe, "flags": flags, "collided": f.collided.copy(),
             "confirmations": new, "true_hazard": f.true_hazard}
@@ -208,7 +213,7 @@ class Mission:
     def results(self) -> EpisodeResults:
         """Per-episode metrics of the episodes so far (normally called at the end)."""
         cfg = self.cfg
-        match = match_confirmations(self.belief.confirmed, [w.victims for w in self.worlds],
+        match = match_confirmations(self.scored, [w.victims for w in self.worlds],
                                     MATCH_RADIUS)
         victim_times = [ft[np.isfinite(ft)] for ft in match.found_time]
         metrics = self._acc.finish(victim_times, self.belief.coverage())
