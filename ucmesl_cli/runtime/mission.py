@@ -101,10 +101,10 @@ class Mission:
         self.overrides = {k: np.zeros(n, dtype=np.int64) for k in OVERRIDES}
         """Steps on which each safety override changed the action, per episode."""
         self.switches = np.zeros(n, dtype=np.int64)
+        """Skill switches per episode, as reported by the controller (``note_switches``)."""
         self.scored: list[tuple[int, float, float, float]] = []
         """Confirmed places moved to the world by the true pose (``victims.relocate``): what
         the metrics and rewards match against the true victims."""
-        """Skill switches per episode, as reported by the controller (``note_switches``)."""
         self.record = record
         self._trace: dict[str, list[np.ndarray]] = {k: [] for k in TRACE_KEYS}
         self.frame: SensorFrame | None = None

@@ -3,7 +3,7 @@
 A multi-room floor plan by binary space partition of the arena; rooms joined by doorways on
 a random spanning tree of shared walls plus a few extra; a fraction of the doorways sealed
 by rubble, never cutting off a room that holds a victim; rubble piles in every room; victims
-in distinct rooms; heat pockets and an unstable zone.
+in distinct rooms, away from the start; heat pockets and an unstable zone.
 """
 
 from __future__ import annotations
