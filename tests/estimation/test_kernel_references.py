@@ -66,7 +66,9 @@ def test_observe_empty_matches_the_cellwise_definition(fov):
     args = (shapes, res, rows, poses, 4.0, 0.5 * fov, -0.7, lo, hi)
     lo_k, v_k = log_odds.copy(), v.copy()
     lo_r, v_r = log_odds.copy(), v.copy()
-    vm._observe_empty(lo_k, v_k, *args)
+    # No scan (an empty ``ranges``): every cell in radius and FOV gets ``delta``.
+    no_scan = (0.0, np.zeros((0, 0)), 0.0, 1.0, 0.0)
+    vm._observe_empty(lo_k, v_k, *args[:7], *no_scan, lo, hi)
     _observe_empty_reference(lo_r, v_r, *args)
     assert (lo_k != log_odds).any()
     assert lo_k.tobytes() == lo_r.tobytes()

@@ -63,7 +63,8 @@ def test_flood_episodes_do_not_end_on_water_alone():
 
 def test_h_t_reaches_h_crit_in_a_strong_heat_pocket():
     cfg = mission_config(40.0)
-    radius = float(np.mean(cfg.hazards.heat_radius))
+    # The broadest and hottest pocket of the rubble family.
+    radius = cfg.scenarios.rubble.heat_radius[1]
     peak = cfg.scenarios.rubble.heat_intensity[1]
     world = open_room(cfg, width=14.0, height=14.0, start=(7.0, 7.0, 0.0),
                       heat_pockets=[[7.0, 7.0, radius, peak]])
@@ -135,3 +136,54 @@ def test_reference_controllers_run_through_the_chunk_runner():
                                  seed=0, stream=0)[0])
     assert (still["mean_speed"] < 1e-9).all()
     assert (spin["mean_speed"] < 1e-9).all() and (spin["S_energy"] > still["S_energy"]).all()
+
+
+def test_negative_evidence_does_not_cross_a_wall():
+    # A wall 1.5 m ahead of a robot that never detects anything: the cells in front of it lose
+    # victim likelihood, the cells behind it (as far away as the thermal and visual ranges
+    # reach) keep nearly all of theirs: only the acoustic sensor hears through walls, weakly.
+    cfg = mission_config(20.0)
+    world = open_room(cfg, width=12.0, height=10.0, start=(4.0, 5.0, 0.0),
+                      walls=[(5.5, 0.15, 5.7, 9.85)])
+    sim = BatchSim(cfg, [world], sensing=Sensing.for_level(cfg, [world], "none"), seed=0)
+    robot = OnboardEstimator(cfg, sim, seed=0)
+    frame = sim.reset()
+    robot.update(frame, ~sim.done)
+    for _ in range(100):
+        frame = sim.step(np.zeros((1, 2)))
+        robot.update(frame, ~sim.done)
+    prior = np.log(cfg.maps.victim_prior / (1 - cfg.maps.victim_prior))
+    res = robot.victims.res
+    drop = {name: prior - robot.victims.log_odds[0, int(5.0 / res), int(x / res)]
+            for name, x in (("front", 5.0), ("behind", 6.5), ("farther", 8.0))}
+    assert drop["front"] > 0.3
+    assert 0.0 <= drop["behind"] < 0.2 * drop["front"]
+    assert 0.0 <= drop["farther"] < 0.2 * drop["front"]
+
+
+def test_a_real_victim_confirmed_through_a_drifting_map_is_found_not_false():
+    # The robot's pose estimate is 2.5 m off (a stand-in for the drift of a long flood or
+    # urban mission) while it watches a victim 2.5 m ahead: the place in its map lands 2.5 m
+    # from the victim, the place relative to the robot does not. The metrics count the victim
+    # as found, not as a false confirmation.
+    from ucmesl_cli.estimation.victims import match_confirmations
+    from ucmesl_cli.runtime.controllers import FunctionController
+    from ucmesl_cli.runtime.mission import MATCH_RADIUS, Mission, run_mission
+
+    n = 3
+    cfg = mission_config(20.0)
+    worlds = [open_room(cfg, start=(3.0, 5.0, 0.0), victims=[[5.5, 5.0]]) for _ in range(n)]
+    mission = Mission(cfg, worlds, Sensing.for_level(cfg, worlds, "none"), seed=4)
+    slam_step = mission.belief.slam.step
+
+    def drifted_step(*args, **kwargs):
+        est, *rest = slam_step(*args, **kwargs)
+        return (est + np.array([0.0, 2.5, 0.0]), *rest)
+
+    mission.belief.slam.step = drifted_step
+    res = run_mission(mission, FunctionController(lambda obs, g: np.zeros((n, 2))))
+    in_map = match_confirmations(mission.belief.confirmed, [w.victims for w in worlds],
+                                 MATCH_RADIUS)
+    assert (in_map.n_false >= 1).all()  # the map places are off
+    assert (res.metrics["victims"] == 1).all()
+    assert (res.metrics["false_confirmations"] == 0).all()

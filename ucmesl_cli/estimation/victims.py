@@ -45,9 +45,6 @@ KERNEL_MAX = 4.0
 """... but never farther than this many metres (ours; bounds the cost of far detections)."""
 NEGATIVE_WEIGHT = 0.1
 """Exponent tempering the no-detection likelihood ratio in :meth:`observe_empty` (ours)."""
-FOV_MARGIN = 1e-9
-"""Bearing-cosine band around a FOV edge inside which the exact arctan2 test decides; far
-wider than the rounding of either test, so both always agree outside it."""
 
 
 def detection_positions(est_poses: np.ndarray, detections: np.ndarray) -> np.ndarray:
@@ -109,40 +106,40 @@ def _fuse_detections(log_odds, v, shapes, res, b_idx, px, py, ux, uy, sig_a, sig
 
 
 @njit(cache=True)
-def _observe_empty(log_odds, v, shapes, res, rows, poses, radius, half_fov, delta,
-                   lo, hi):  # pragma: no cover
+def _observe_empty(log_odds, v, shapes, res, rows, poses, radius, half_fov, delta, delta_occ,
+                   ranges, a0, da, margin, lo, hi):  # pragma: no cover
     """Add ``delta`` (< 0) to the log odds of cells within radius and FOV of each row's pose.
 
-    The FOV test is the wrapped bearing ``|rel| <= half_fov``; a full circle passes every
-    cell (``|rel| <= pi`` always), and a cell whose bearing cosine is clear of the FOV edge's
-    by ``FOV_MARGIN`` is decided by it, so only cells near the edge pay for ``arctan2``.
+    With a scan (``ranges`` of shape (B, R), rays at ``a0 + k da`` in the robot frame), a cell
+    gets ``delta`` only if it lies within ``margin`` beyond the range of the ray nearest its
+    bearing, else ``delta_occ`` (0: no evidence where nothing could be seen); with an empty
+    ``ranges`` every cell gets ``delta``.
     """
-    full = half_fov >= np.pi
-    cos_edge = np.cos(half_fov)
+    n_rays = ranges.shape[1]
     for k in range(rows.shape[0]):
         b = rows[k]
         ny, nx = shapes[b, 0], shapes[b, 1]
         x, y, th = poses[b, 0], poses[b, 1], poses[b, 2]
-        cth, sth = np.cos(th), np.sin(th)
         x0, x1 = max(int((x - radius) / res), 0), min(int((x + radius) / res), nx - 1)
         y0, y1 = max(int((y - radius) / res), 0), min(int((y + radius) / res), ny - 1)
         for iy in range(y0, y1 + 1):
             dy = (iy + 0.5) * res - y
             for ix in range(x0, x1 + 1):
                 dx = (ix + 0.5) * res - x
-                d2 = dx * dx + dy * dy
-                if d2 > radius * radius:
+                d_sq = dx * dx + dy * dy
+                if d_sq > radius * radius:
                     continue
-                if not full:
-                    # d2 == 0: the bearing is arctan2(0, 0) = 0, decided exactly below.
-                    c = (dx * cth + dy * sth) / np.sqrt(d2) if d2 > 0.0 else cos_edge
-                    if c < cos_edge - FOV_MARGIN:
-                        continue
-                    if c <= cos_edge + FOV_MARGIN:
-                        rel = (np.arctan2(dy, dx) - th + np.pi) % (2.0 * np.pi) - np.pi
-                        if abs(rel) > half_fov:
-                            continue
-                lv = min(max(log_odds[b, iy, ix] + delta, lo), hi)
+                rel = (np.arctan2(dy, dx) - th + np.pi) % (2.0 * np.pi) - np.pi
+                if abs(rel) > half_fov:
+                    continue
+                step = delta
+                if n_rays > 0 and ranges.shape[0] > 0:
+                    ray = int(np.floor((rel - a0) / da + 0.5))
+                    if ray < 0 or ray >= n_rays or np.sqrt(d_sq) > ranges[b, ray] + margin:
+                        step = delta_occ
+                if step == 0.0:
+                    continue
+                lv = min(max(log_odds[b, iy, ix] + step, lo), hi)
                 log_odds[b, iy, ix] = lv
                 v[b, iy, ix] = 1.0 / (1.0 + np.exp(-lv))
 
@@ -286,22 +283,47 @@ class VictimLikelihood:
 
     def observe_empty(self, est_poses: np.ndarray, rows: np.ndarray, modality: int,
                       radius: float, fov: float = 2 * np.pi,
-                      fp_scale: np.ndarray | float = 1.0) -> None:
+                      fp_scale: np.ndarray | float = 1.0,
+                      scan: tuple[np.ndarray, np.ndarray] | None = None,
+                      occluded_tp: float = 0.0) -> None:
         """Weak negative evidence: ``modality`` decided and saw nothing (ours).
 
         Cells within ``radius`` and ``fov`` of each pose in ``rows`` get the no-detection
-        ratio (1 - TP) / (1 - FP) raised to NEGATIVE_WEIGHT; occlusion is ignored, which the
-        small exponent accounts for. Call it before :meth:`update` of the same step.
+        ratio (1 - TP) / (1 - FP) raised to NEGATIVE_WEIGHT. With ``scan`` only the cells the
+        robot could see get it: those no farther than the range of the LiDAR ray nearest
+        their bearing (plus one cell); a cell behind an obstacle or outside the scan's field
+        of view gets the ratio with ``occluded_tp`` times TP instead (0: no evidence; the
+        acoustic sensor, which hears through walls at a fraction of its rate, passes that
+        fraction). Call it before :meth:`update` of the same step.
+
+        Args:
+            scan: optional (R,) ray angles in the robot frame (evenly spaced, increasing) and
+                (B, R) ranges in m (a ray without a return reads its max range).
+            occluded_tp: factor on TP for cells the scan does not show.
         """
         rows = np.asarray(rows, dtype=np.int64)
         if rows.size == 0:
             return
         fp = float(np.clip(self.fp[modality] * np.mean(fp_scale), 0.0, 0.99))
-        ratio = (1.0 - self.tp[modality]) / (1.0 - fp)
-        delta = NEGATIVE_WEIGHT * float(np.log(min(max(ratio, 1e-6), 1.0)))
+
+        def step(tp: float) -> float:
+            ratio = (1.0 - tp) / (1.0 - fp)
+            return NEGATIVE_WEIGHT * float(np.log(min(max(ratio, 1e-6), 1.0)))
+
+        delta = step(self.tp[modality])
+        if scan is None:
+            angles, ranges, a0, da = np.zeros(0), np.zeros((0, 0)), 0.0, 1.0
+            delta_occ = delta
+        else:
+            angles = np.asarray(scan[0], dtype=np.float64)
+            ranges = np.ascontiguousarray(scan[1], dtype=np.float64)
+            if ranges.shape != (self.n, angles.size) or angles.size < 2:
+                raise ValueError(f"scan ranges must be ({self.n}, R) for R >= 2 angles")
+            a0, da = float(angles[0]), float(angles[1] - angles[0])
+            delta_occ = step(self.tp[modality] * occluded_tp) if occluded_tp > 0 else 0.0
         _observe_empty(self.log_odds, self.v, self.shapes, self.res, rows,
                        np.asarray(est_poses, dtype=np.float64), float(radius), 0.5 * fov,
-                       delta, self.lo, self.hi)
+                       delta, delta_occ, ranges, a0, da, self.res, self.lo, self.hi)
 
     def local_stats(self, positions: np.ndarray, radius: float | None = None) -> np.ndarray:
         """(B, 4) v_max, local mean, peak x, peak y within ``radius`` (default local_radius)."""
@@ -379,6 +401,30 @@ class VictimConfirmation:
         return new
 
 
+def relocate(confirmed: Sequence[tuple[int, float, float, float]], est_poses: np.ndarray,
+             true_poses: np.ndarray) -> list[tuple[int, float, float, float]]:
+    """Confirmed places moved from the robot's map to the world, for scoring only.
+
+    A place is kept where the robot's sensors put it relative to the robot: its offset from
+    the estimated pose it was confirmed at, in that pose's frame, is applied to the true pose
+    of the same step. The robot's map error then does not turn the confirmation of a real
+    victim into a false one (the error shows in the pose trace and the maps instead).
+
+    Args:
+        confirmed: (b, x, y, t) places in the map frame, confirmed at this step.
+        est_poses: (B, 3) estimated poses of this step.
+        true_poses: (B, 3) true poses of this step.
+    """
+    out = []
+    for b, x, y, t in confirmed:
+        ex, ey, eth = est_poses[b]
+        tx, ty, tth = true_poses[b]
+        c, s = np.cos(tth - eth), np.sin(tth - eth)
+        dx, dy = x - ex, y - ey
+        out.append((b, float(tx + c * dx - s * dy), float(ty + s * dx + c * dy), t))
+    return out
+
+
 @dataclass
 class ConfirmationMatch:
     """Ground-truth scoring of confirmed places (metrics and Q only)."""
@@ -400,7 +446,8 @@ def match_confirmations(confirmed: Sequence[tuple[int, float, float, float]],
     within ``radius`` it is a false confirmation.
 
     Args:
-        confirmed: (b, x, y, t) tuples, as returned by :meth:`VictimConfirmation.update`.
+        confirmed: (b, x, y, t) tuples, as returned by :meth:`VictimConfirmation.update` (the
+            metrics pass them through :func:`relocate` first).
         true_victims: per episode, the (V_b, 2) true victim positions (``World.victims``).
         radius: match radius in m.
     """
