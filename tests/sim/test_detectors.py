@@ -223,7 +223,7 @@ def test_co2_spreads_through_free_space_not_through_walls():
                           np.random.default_rng(4))
     behind = run_decisions(det, np.tile([9.6, 5.0, 0.0], (n, 1)), np.zeros((n, 1), bool), 50)
     assert not np.any(behind[:, DET_MODALITY] == MOD_CO2)
-    det._next = -np.inf
+    det.restart(np.arange(det.n))
     same_room = run_decisions(det, np.tile([11.6, 5.0, 0.0], (n, 1)), np.zeros((n, 1), bool),
                               50)
     assert np.count_nonzero(same_room[:, DET_MODALITY] == MOD_CO2) == n * 50
@@ -271,7 +271,7 @@ def test_inactive_episodes_and_padding():
         assert np.all(sub[:, DET_VICTIM] < det.n_victims[b])
         assert np.any(sub[:, DET_VICTIM] >= 0)
     with pytest.raises(ValueError, match="los"):
-        det._next = -np.inf
+        det.restart(np.arange(det.n))
         det.detect(np.zeros((3, 3)), 100.0, np.ones((3, 2), bool), active)
 
 

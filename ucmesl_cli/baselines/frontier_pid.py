@@ -198,7 +198,7 @@ class FrontierPID:
 
     def act(self, obs: np.ndarray, g: np.ndarray, mission: Mission) -> np.ndarray:
         """(B, 2) raw (v, omega) for the current step."""
-        t = mission.t
+        clock = np.broadcast_to(np.asarray(mission.t, dtype=np.float64), (self.n,))
         est = np.asarray(mission.belief.est_pose, dtype=np.float64)
         front, clear = self._clearances(mission)
         active = ~np.asarray(mission.done, dtype=bool)
@@ -208,6 +208,7 @@ class FrontierPID:
         creep = np.zeros(self.n, dtype=bool)
         logodds = mission.belief.occ.logodds
         for b in np.flatnonzero(active):
+            t = float(clock[b])
             tr = self.tracks[b]
             self._visit(tr, est[b], t)
             self._unstick(b, tr, est[b], t)

@@ -198,7 +198,8 @@ class HazardMap:
         """Kriging solves so far (for profiling)."""
 
     def update(self, est_poses: np.ndarray, thermal_points: np.ndarray, gas: np.ndarray,
-               water: np.ndarray, t: float, active: np.ndarray | None = None) -> None:
+               water: np.ndarray, t: float | np.ndarray,
+               active: np.ndarray | None = None) -> None:
         """Integrate one step of hazard readings at the estimated poses.
 
         Args:
@@ -206,7 +207,7 @@ class HazardMap:
             thermal_points: (B, M, 3) robot-frame x, y, heat in [0, 1]; NaN rows are unseen.
             gas: (B,) gas reading at the robot in [0, 1].
             water: (B,) water depth at the robot in m.
-            t: mission time in s.
+            t: time in s, one for all or (B,) per episode clock.
             active: (B,) bool; inactive episodes are left untouched.
         """
         n = self.n
@@ -220,10 +221,11 @@ class HazardMap:
         _splat_water(self.water, self._water_n, self.shapes, self.res, poses, level,
                      WATER_RADIUS, THERMAL_MEMORY, active)
         self._sample_gas(poses, np.asarray(gas, dtype=np.float64), active)
-        due = active & self._dirty & (t - self._last_krige >= KRIGE_PERIOD)
+        clock = np.broadcast_to(np.asarray(t, dtype=np.float64), (self.n,))
+        due = active & self._dirty & (clock - self._last_krige >= KRIGE_PERIOD)
         for b in np.flatnonzero(due):
             self._krige(int(b), poses[b])
-            self._last_krige[b] = t
+            self._last_krige[b] = clock[b]
 
     def _sample_gas(self, poses: np.ndarray, gas: np.ndarray, active: np.ndarray) -> None:
         """Keep a sample every GAS_SAMPLE_SPACING m travelled (bounded set, oldest dropped)."""

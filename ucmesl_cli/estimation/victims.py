@@ -336,16 +336,19 @@ class VictimConfirmation:
         """Per episode, every confirmed place (x, y, t)."""
 
     def update(self, est_poses: np.ndarray, detections: np.ndarray,
-               t: float) -> list[tuple[int, float, float, float]]:
-        """Add one step's detections; return the places newly confirmed as (b, x, y, t)."""
+               t: float | np.ndarray) -> list[tuple[int, float, float, float]]:
+        """Add one step's detections at time ``t`` (one for all or (B,) per episode clock);
+        return the places newly confirmed as (b, x, y, t)."""
         if len(detections) == 0:
             return []
+        clock = np.broadcast_to(np.asarray(t, dtype=np.float64), (self.n,)).tolist()
         det = np.asarray(detections, dtype=np.float64)
         pos = detection_positions(est_poses, det)
         cfg, r2 = self.cfg, self.cfg.confirm_radius ** 2
         new = []
         for (x, y), b, m in zip(pos.tolist(), det[:, DET_BATCH].astype(int).tolist(),
                                 det[:, DET_MODALITY].astype(int).tolist(), strict=True):
+            t = clock[b]
             recent = [d for d in self._recent[b] if t - d[3] <= cfg.confirm_window]
             recent.append((x, y, m, t))
             near = [d for d in recent if (d[0] - x) ** 2 + (d[1] - y) ** 2 <= r2]

@@ -122,9 +122,9 @@ class Mission:
         return self.sim.done
 
     @property
-    def t(self) -> float:
-        """Mission clock in s."""
-        return float(self.sim.t)
+    def t(self) -> np.ndarray:
+        """(B,) each episode's own clock in s."""
+        return self.sim.t.copy()
 
     @property
     def scan(self) -> Scan:
@@ -189,7 +189,7 @@ class Mission:
                       self.sim.omega, self.belief.clearance(f, self._filtered), f.collided,
                       active)
         if self.record:
-            for k, v in (("t", np.full(self.n, f.t)), ("true_pose", f.true_pose),
+            for k, v in (("t", f.t), ("true_pose", f.true_pose),
                          ("est_pose", self.belief.est_pose), ("g", self.g),
                          ("raw_action", raw), ("action", safe),
                          ("trace_pp", self.belief.slam.trace_pp()), ("done", self.sim.done),

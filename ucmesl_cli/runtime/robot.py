@@ -163,8 +163,9 @@ class OnboardEstimator:
         else:
             t2 = time.perf_counter()
         t3 = time.perf_counter()
-        if frame.detector_decided:
-            self._negative_evidence(est, frame.detections, active)
+        decided = frame.detector_decided
+        if decided is not None and (decided & active).any():
+            self._negative_evidence(est, frame.detections, active & decided)
         if len(frame.detections):
             self.victims.update(est, frame.detections, self.sim.sensing.fp_scale,
                                 pos_var=self.slam.trace_pp() / 2.0)

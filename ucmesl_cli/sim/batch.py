@@ -9,6 +9,7 @@ vectorised body API); rays, noise and detectors run as array or numba code over 
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -58,6 +59,38 @@ class Sensing:
     drift: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=object))
     """(B,) odometry drift model names."""
 
+    def __len__(self) -> int:
+        return int(self.dropout.shape[0])
+
+    def take(self, rows: np.ndarray) -> Sensing:
+        """The conditions of episodes ``rows`` (in that order)."""
+        idx = np.asarray(rows, dtype=np.int64)
+        return Sensing(dropout=self.dropout[idx], noise=self.noise[idx],
+                       max_range=self.max_range[idx], fp_scale=self.fp_scale[idx],
+                       outage_rate=None if self.outage_rate is None else self.outage_rate[idx],
+                       comms_enabled=self.comms_enabled[idx], drift=self.drift[idx])
+
+    def put(self, rows: np.ndarray, other: Sensing) -> None:
+        """Overwrite episodes ``rows`` with ``other``'s conditions (one per row).
+
+        A per-episode outage rate of NaN means the Sec. 7.3 defaults, so a batch can mix
+        episodes with and without rates.
+        """
+        idx = np.asarray(rows, dtype=np.int64)
+        if len(other) != idx.size:
+            raise ValueError(f"got sensing for {len(other)} episodes, {idx.size} rows")
+        for name in ("dropout", "noise", "max_range", "fp_scale", "comms_enabled", "drift"):
+            getattr(self, name)[idx] = getattr(other, name)
+        if other.outage_rate is not None or self.outage_rate is not None:
+            if self.outage_rate is None:
+                self.outage_rate = np.full(len(self), np.nan)
+            self.outage_rate[idx] = (np.nan if other.outage_rate is None
+                                     else np.asarray(other.outage_rate, dtype=np.float64))
+
+    def copy(self) -> Sensing:
+        """An independent copy (``put`` then leaves the original alone)."""
+        return self.take(np.arange(len(self)))
+
     @classmethod
     def for_level(cls, cfg: Config, worlds: Sequence[World], level: str) -> Sensing:
         """The Sec. 7.2 row ``level`` applied to each world's family baseline."""
@@ -97,45 +130,80 @@ class BatchSim:
         self.n = len(self.worlds)
         if self.n == 0:
             raise ValueError("BatchSim needs at least one world")
-        self.sensing = sensing
+        self.sensing = sensing.copy()
         self.dt = cfg.episode.dt
         self.rng = seeds.generator(seed, seeds.SIMULATOR)
         self.timings: dict[str, float] = {"world": 0.0, "physics": 0.0, "lidar": 0.0,
                                           "sensors": 0.0}
         self.angles = ray_angles(cfg.lidar.n_rays, cfg.lidar.fov)
-        self.scene = LidarScene.from_worlds(self.worlds)
-        self.hazards = HazardField.from_worlds(self.worlds, cfg.hazards)
         self.physics = BatchPhysics(self.worlds, robot=cfg.robot,
                                     substeps=cfg.episode.physics_substeps)
-        self.comms = CommsProcess(self.n, cfg.comms, sensing.comms_enabled, self.rng,
-                                  outage_rate=sensing.outage_rate)
-        self.odometry = Odometry(self.n, sensing.drift, cfg.odometry, self.rng)
+        self.comms = CommsProcess(self.n, cfg.comms, self.sensing.comms_enabled, self.rng,
+                                  outage_rate=self.sensing.outage_rate)
+        self.odometry = Odometry(self.n, self.sensing.drift, cfg.odometry, self.rng)
+        self.detectors: VictimDetectors | None = None
+        self._pack()
+        self._rows = np.arange(self.n)
+        self._alloc_state()
+        self._state_reset(self._rows)
+        self.steps = 0
+        self.frame: SensorFrame | None = None
+        """The latest frame (None before :meth:`reset`)."""
+
+    def _pack(self) -> None:
+        """(Re)build the packed per-world structures from ``self.worlds``."""
+        cfg = self.cfg
+        self.scene = LidarScene.from_worlds(self.worlds)
+        self.hazards = HazardField.from_worlds(self.worlds, cfg.hazards)
+        old = self.detectors
         self.detectors = VictimDetectors(self.worlds, cfg.detectors, cfg.hazards,
-                                         sensing.fp_scale, cfg.degradation.smoke_visual_loss,
-                                         self.rng)
+                                         self.sensing.fp_scale,
+                                         cfg.degradation.smoke_visual_loss, self.rng)
+        if old is not None:
+            self.detectors._next[:] = old._next
         self._targets = self.detectors.targets()
         self._has_dynamic = any(w.dynamic for w in self.worlds)
         self._water = PackedGrids.from_worlds(self.worlds, "water_depth")
         self._terrain = PackedGrids.from_worlds(self.worlds, "terrain")
-        self._rows = np.arange(self.n)
-        self._state_reset()
+        n_lm = max(len(w.landmarks) for w in self.worlds)
+        self._landmarks = np.full((self.n, n_lm, 2), np.nan)
+        for b, w in enumerate(self.worlds):
+            self._landmarks[b, :len(w.landmarks)] = w.landmarks
 
     # ------------------------------------------------------------------ state
-    def _state_reset(self) -> None:
+    def _alloc_state(self) -> None:
         n = self.n
-        self.t = 0.0
-        self.steps = 0
-        self.pose = self.physics.poses()
+        self.t = np.zeros(n)
+        """(B,) each episode's own time in s since its start."""
+        self.slot_steps = np.zeros(n, dtype=np.int64)
+        """(B,) control steps of each episode so far."""
+        self.pose = np.zeros((n, 3))
         self.energy_used = np.zeros(n)
         self.hazard_integral = np.zeros(n)
         self.collisions = np.zeros(n, dtype=np.int64)
         self._recent_collisions = np.full((n, self.cfg.episode.max_collisions), -np.inf)
-        self._anchor = self.pose[:, :2].copy()
+        self._anchor = np.zeros((n, 2))
         self._anchor_t = np.zeros(n)
         self.done = np.zeros(n, dtype=bool)
         self.reason = np.zeros(n, dtype=np.int64)
         self.v = np.zeros(n)
         self.omega = np.zeros(n)
+
+    def _state_reset(self, rows: np.ndarray) -> None:
+        """Episode state of ``rows`` at t = 0 (the robots at their start poses)."""
+        self.t[rows] = 0.0
+        self.slot_steps[rows] = 0
+        self.pose[rows] = self.physics.poses()[rows]
+        self.energy_used[rows] = 0.0
+        self.hazard_integral[rows] = 0.0
+        self.collisions[rows] = 0
+        self._recent_collisions[rows] = -np.inf
+        self._anchor[rows] = self.pose[rows, :2]
+        self._anchor_t[rows] = 0.0
+        self.done[rows] = False
+        self.reason[rows] = RUNNING
+        self.v[rows] = 0.0
+        self.omega[rows] = 0.0
 
     def _site(self, grids: PackedGrids, pos: np.ndarray) -> np.ndarray:
         """Nearest-cell value of a per-episode grid at each robot's position."""
@@ -143,12 +211,70 @@ class BatchSim:
 
     # ------------------------------------------------------------------ API
     def reset(self) -> SensorFrame:
-        """The sensor frame at t = 0 (no motion yet); a BatchSim runs its episodes once."""
-        if self.steps:
-            raise RuntimeError("BatchSim.reset() is the t = 0 frame; build a new BatchSim "
-                               "for new episodes")
+        """The sensor frame at t = 0 (no motion yet); a BatchSim is reset once, then single
+        episodes start again with :meth:`reset_slots`."""
+        if self.steps or self.frame is not None:
+            raise RuntimeError("BatchSim.reset() is the t = 0 frame of the whole batch; use "
+                               "reset_slots() to start episodes again")
+        everyone = np.ones(self.n, dtype=bool)
         return self._sense(np.zeros(self.n, dtype=bool), np.zeros((self.n, 3)),
-                           self._site(self._water, self.pose[:, :2]))
+                           self._site(self._water, self.pose[:, :2]), everyone)
+
+    def reset_slots(self, rows: Sequence[int] | np.ndarray, worlds: Sequence[World],
+                    sensing_rows: Sensing) -> SensorFrame:
+        """Start new episodes in the slots ``rows``: new worlds and sensing conditions.
+
+        The packed structures are rebuilt, the robots of ``rows`` are put at their new start
+        poses at rest, and their clocks, odometry biases, comms state, detector timing,
+        battery, collision and termination state start from zero. The other episodes keep
+        their state, poses and clocks.
+
+        Args:
+            rows: slot indices (distinct).
+            worlds: one new World per row.
+            sensing_rows: the sensing conditions of the new episodes, one per row.
+
+        Returns:
+            A full frame: the rows of ``rows`` are their t = 0 readings, every other row is
+            the previous frame's.
+        """
+        idx = np.asarray(rows, dtype=np.int64).reshape(-1)
+        if self.frame is None:
+            raise RuntimeError("BatchSim.reset() must come before reset_slots()")
+        if idx.size != len(worlds) or len(sensing_rows) != idx.size:
+            raise ValueError(f"reset_slots needs one world and one sensing row per slot; got "
+                             f"{idx.size} rows, {len(worlds)} worlds, {len(sensing_rows)} "
+                             "sensing rows")
+        if np.unique(idx).size != idx.size or idx.min(initial=0) < 0 or \
+                idx.max(initial=0) >= self.n:
+            raise ValueError(f"rows must be distinct slots in [0, {self.n})")
+        if idx.size == 0:
+            return self.frame
+        for b, w in zip(idx.tolist(), worlds, strict=True):
+            self.worlds[b] = w
+        self.sensing.put(idx, sensing_rows)
+        self.physics.reset_rows(idx, worlds)
+        self._pack()
+        self.detectors.restart(idx)
+        self.comms.reset_rows(idx, sensing_rows.comms_enabled,
+                              None if sensing_rows.outage_rate is None
+                              else self._outage_rows(sensing_rows.outage_rate))
+        self.odometry.reset_rows(idx, sensing_rows.drift)
+        self._state_reset(idx)
+        fresh = np.zeros(self.n, dtype=bool)
+        fresh[idx] = True
+        return self._sense(np.zeros(self.n, dtype=bool), np.zeros((self.n, 3)),
+                           self._site(self._water, self.pose[:, :2]), fresh)
+
+    def _outage_rows(self, rate: np.ndarray) -> np.ndarray | None:
+        """Per-row outage rates with NaN (Sec. 7.3 defaults) replaced by the config's."""
+        rate = np.asarray(rate, dtype=np.float64)
+        if np.isnan(rate).any():
+            from ucmesl_cli.sim.comms import default_outage_rate
+            fill = (self.cfg.comms.outage_rate if self.cfg.comms.outage_rate is not None
+                    else default_outage_rate(self.cfg.comms))
+            rate = np.where(np.isnan(rate), fill, rate)
+        return rate
 
     def step(self, action: np.ndarray) -> SensorFrame:
         """Advance every episode by one control step.
@@ -187,6 +313,7 @@ class BatchSim:
         self.pose = new_pose
         self.v, self.omega = v, omega
         self.t += self.dt
+        self.slot_steps += 1
         self.steps += 1
 
         # Eq. 6/7: battery drain from the commanded action.
@@ -195,15 +322,18 @@ class BatchSim:
         collided = began & ~self.done
         self.collisions += collided
         # The wheels slipped in the water they drove through during this step.
-        return self._sense(collided, true_delta, water)
+        return self._sense(collided, true_delta, water, np.ones(self.n, dtype=bool))
 
     def current_dynamic_segments(self) -> tuple[np.ndarray, np.ndarray]:
         """The dynamic obstacle edges and offsets of the latest frame (for line of sight)."""
         return self._dynamic
 
     # ------------------------------------------------------------------ sensing
-    def _sense(self, collided: np.ndarray, true_delta: np.ndarray,
-               water: np.ndarray) -> SensorFrame:
+    def _sense(self, collided: np.ndarray, true_delta: np.ndarray, water: np.ndarray,
+               rows: np.ndarray) -> SensorFrame:
+        """The frame after a step (``rows`` all True) or after a slot reset (``rows`` the
+        fresh slots: only they are sensed and change state; the other rows of the returned
+        frame are the previous frame's)."""
         cfg = self.cfg
         t0 = time.perf_counter()
         if self._has_dynamic:
@@ -226,44 +356,66 @@ class BatchSim:
             true_ranges, reflective, self.sensing.max_range, self.sensing.dropout,
             self.sensing.noise, self.rng, cfg.lidar)
         odom, gyro = self.odometry.measure(true_delta, water, self.dt)
-        comms = self.comms.step(self.dt if self.steps else 0.0)
-        decided = self.detectors.due(self.t)
-        if decided:
+        # An episode's comms advance by a control period except at its own t = 0 frame.
+        comms = self.comms.step(np.where(rows & (self.slot_steps > 0), self.dt, 0.0))
+        decided = self.detectors.due(self.t) & rows
+        if decided.any():
             los = line_of_sight(self.scene, self.pose[:, :2], self._targets, dseg, dstart)
-            detections = self.detectors.detect(self.pose, self.t, los, ~self.done)
+            detections = self.detectors.detect(self.pose, self.t, los, ~self.done, rows=rows)
         else:
             detections = np.zeros((0, DET_COLUMNS))
         thermal, gas, water_reading = hazard_readings(
             self.hazards, self.pose, self.t, true_ranges, self.angles, cfg.detectors, self.rng)
+        landmarks = self._landmark_sight(dseg, dstart)
         t3 = time.perf_counter()
         self.timings["world"] += t1 - t0
         self.timings["lidar"] += t2 - t1
         self.timings["sensors"] += t3 - t2
 
         # The safety budget counts only what harms the robot (water slows, it does not burn).
-        self.hazard_integral += harm * self.dt * (~self.done)
-        self._terminate(collided)
+        self.hazard_integral += harm * self.dt * (~self.done & rows)
+        self._terminate(collided, rows)
         battery = np.clip(1.0 - self.energy_used / cfg.robot.battery_capacity, 0.0, 1.0)
-        return SensorFrame(
-            t=self.t, lidar_angles=self.angles, lidar_ranges=ranges, lidar_missing=missing,
-            lidar_max_range=self.sensing.max_range, odom_delta=odom, gyro=gyro,
-            detections=detections, thermal_points=thermal, gas=gas, water=water_reading,
-            comms=comms, battery=battery, collided=collided, done=self.done.copy(),
-            true_pose=self.pose.copy(), true_hazard=hazard, true_lidar=true_ranges,
-            detector_decided=bool(decided))
+        frame = SensorFrame(
+            t=self.t.copy(), lidar_angles=self.angles, lidar_ranges=ranges,
+            lidar_missing=missing, lidar_max_range=self.sensing.max_range.copy(),
+            odom_delta=odom, gyro=gyro, detections=detections, thermal_points=thermal, gas=gas,
+            water=water_reading, comms=comms, battery=battery, collided=collided,
+            done=self.done.copy(), true_pose=self.pose.copy(), true_hazard=hazard,
+            true_lidar=true_ranges, detector_decided=decided, landmark_visible=landmarks)
+        if not rows.all():
+            frame = _merge_frames(self.frame, frame, rows)
+        self.frame = frame
+        return frame
 
-    def _terminate(self, collided: np.ndarray) -> None:
-        """Sec. 5.3 early terminations, plus T_max (Eq. 8) and an empty battery (Eq. 7)."""
+    def _landmark_sight(self, dseg: np.ndarray, dstart: np.ndarray) -> np.ndarray:
+        """(B, L) landmark detector: each landmark within ``slam.landmark_range`` of the robot
+        and in its line of sight (the place-recognition front end SLAM stands in for)."""
+        lm = self._landmarks
+        if lm.shape[1] == 0:
+            return np.zeros(lm.shape[:2], dtype=bool)
+        with np.errstate(invalid="ignore"):
+            near = (np.hypot(lm[..., 0] - self.pose[:, :1], lm[..., 1] - self.pose[:, 1:2])
+                    <= self.cfg.slam.landmark_range)
+        if not near.any():
+            return near
+        targets = np.where(near[..., None], lm, np.nan)
+        return np.asarray(line_of_sight(self.scene, self.pose[:, :2], targets, dseg, dstart),
+                          dtype=bool) & near
+
+    def _terminate(self, collided: np.ndarray, rows: np.ndarray) -> None:
+        """Sec. 5.3 early terminations, plus T_max (Eq. 8) and an empty battery (Eq. 7), of
+        the episodes ``rows``, each on its own clock."""
         ep = self.cfg.episode
-        live = ~self.done
+        live = ~self.done & rows
         if collided.any():
             idx = np.flatnonzero(collided)
             self._recent_collisions[idx] = np.roll(self._recent_collisions[idx], -1, axis=1)
-            self._recent_collisions[idx, -1] = self.t
+            self._recent_collisions[idx, -1] = self.t[idx]
         too_many = (self.t - self._recent_collisions[:, 0]) <= ep.collision_window
-        moved = np.hypot(*(self.pose[:, :2] - self._anchor).T) > ep.stuck_radius
+        moved = (np.hypot(*(self.pose[:, :2] - self._anchor).T) > ep.stuck_radius) & rows
         self._anchor[moved] = self.pose[moved, :2]
-        self._anchor_t[moved] = self.t
+        self._anchor_t[moved] = self.t[moved]
         stuck = (self.t - self._anchor_t) > ep.stuck_time
         checks = (
             (self.t >= ep.t_max - 1e-9, TIME_UP),
@@ -277,3 +429,28 @@ class BatchSim:
             self.reason[hit] = code
             self.done |= hit
             live &= ~hit
+
+
+def _merge_frames(old: SensorFrame | None, new: SensorFrame, rows: np.ndarray) -> SensorFrame:
+    """``new``'s per-episode fields at ``rows`` and ``old``'s elsewhere."""
+    if old is None:
+        return new
+    out = {}
+    for f in dataclasses.fields(SensorFrame):
+        a, b = getattr(old, f.name), getattr(new, f.name)
+        if f.name == "lidar_angles":
+            out[f.name] = b
+        elif f.name == "detections":
+            # Only the sensed rows decide (``VictimDetectors.detect(rows=...)``).
+            out[f.name] = b
+        elif f.name == "landmark_visible":
+            width = max(a.shape[1], b.shape[1])
+            m = np.zeros((len(rows), width), dtype=bool)
+            m[~rows, :a.shape[1]] = a[~rows]
+            m[rows, :b.shape[1]] = b[rows]
+            out[f.name] = m
+        else:
+            m = np.array(a, copy=True)
+            m[rows] = b[rows]
+            out[f.name] = m
+    return SensorFrame(**out)

@@ -95,22 +95,49 @@ class CommsProcess:
             never = rate == 0
             self._mu_avail = np.where(never, 0.0, _available_mu(cfg, np.where(never, 1.0, rate)))
         self._static = ~enabled | never
-        self._outage, self._remaining = self._stationary_start()
+        self._outage = np.zeros(n, dtype=bool)
+        self._remaining = np.full(n, np.inf)
+        self._stationary_start(np.arange(n))
 
-    def _stationary_start(self) -> tuple[np.ndarray, np.ndarray]:
+    def _stationary_start(self, idx: np.ndarray) -> None:
+        """Draw the initial state of episodes ``idx`` from the stationary regime."""
         c = self.cfg
+        k = idx.size
         mean_out = _lognormal_mean(c.outage_mu, c.outage_sigma)
-        mean_avail = _lognormal_mean(self._mu_avail, c.available_sigma)
-        p_out = np.where(self._static, 0.0, mean_out / (mean_out + mean_avail))
-        outage = self._rng.random(self.n) < p_out
-        mu = np.where(outage, c.outage_mu, self._mu_avail)
+        mean_avail = _lognormal_mean(self._mu_avail[idx], c.available_sigma)
+        static = self._static[idx]
+        p_out = np.where(static, 0.0, mean_out / (mean_out + mean_avail))
+        outage = self._rng.random(k) < p_out
+        mu = np.where(outage, c.outage_mu, self._mu_avail[idx])
         sigma = np.where(outage, c.outage_sigma, c.available_sigma)
         # Residual life = U * (length-biased period); LogNormal(mu, s) length-biased is
         # LogNormal(mu + s^2, s).
-        biased = np.exp(mu + sigma * sigma + sigma * self._rng.standard_normal(self.n))
-        remaining = self._rng.random(self.n) * biased
-        remaining[self._static] = np.inf
-        return outage, remaining
+        biased = np.exp(mu + sigma * sigma + sigma * self._rng.standard_normal(k))
+        remaining = self._rng.random(k) * biased
+        remaining[static] = np.inf
+        self._outage[idx] = outage
+        self._remaining[idx] = remaining
+
+    def reset_rows(self, rows: np.ndarray, enabled: np.ndarray,
+                   outage_rate: np.ndarray | None = None) -> None:
+        """Episodes ``rows`` start again (new ``enabled`` flags and rates, as in ``__init__``,
+        one per row); the other episodes are untouched."""
+        rows = np.asarray(rows, dtype=np.int64)
+        c = self.cfg
+        if outage_rate is None and c.outage_rate is not None:
+            outage_rate = np.full(rows.size, c.outage_rate)
+        if outage_rate is None:
+            self._mu_avail[rows] = c.available_mu
+            never = np.zeros(rows.size, dtype=bool)
+        else:
+            rate = np.asarray(outage_rate, dtype=np.float64).reshape(rows.size)
+            if np.any(rate < 0) or not np.all(np.isfinite(rate)):
+                raise ValueError("outage_rate must be finite and >= 0")
+            never = rate == 0
+            self._mu_avail[rows] = np.where(never, 0.0,
+                                            _available_mu(c, np.where(never, 1.0, rate)))
+        self._static[rows] = ~np.asarray(enabled, dtype=bool).reshape(rows.size) | never
+        self._stationary_start(rows)
 
     def _draw(self, outage: np.ndarray, idx: np.ndarray) -> np.ndarray:
         """Fresh period lengths for episodes ``idx`` entering state ``outage[idx]``."""
@@ -125,8 +152,9 @@ class CommsProcess:
         """(n,) float c_t in {0, 1} of the current state."""
         return (~self._outage).astype(np.float64)
 
-    def step(self, dt: float) -> np.ndarray:
-        """Advance by ``dt`` s; returns (n,) float c_t in {0, 1} at the end of the step."""
+    def step(self, dt: float | np.ndarray) -> np.ndarray:
+        """Advance by ``dt`` s (one for all or (n,) per episode; 0 leaves an episode as it
+        is); returns (n,) float c_t in {0, 1} at the end of the step."""
         self._remaining -= dt
         expired = self._remaining <= 0.0
         while expired.any():

@@ -135,7 +135,8 @@ class VictimDetectors:
         self._reach = np.array([cfg.thermal_range, cfg.acoustic_range, cfg.visual_range,
                                 co2_range(cfg)])
         self.period = 1.0 / cfg.rate_hz
-        self._next = -np.inf  # the first call decides, then every period after it
+        # Each episode decides at its first call, then every period after it.
+        self._next = np.full(n, -np.inf)
 
     def confidence(self, modality: np.ndarray, measured_range: np.ndarray) -> np.ndarray:
         """Nominal detection probability of ``modality`` (N,) at ``measured_range`` (N,)."""
@@ -149,34 +150,45 @@ class VictimDetectors:
         ])
         return table[modality.astype(np.int64), np.arange(r.size)]
 
-    def due(self, t: float) -> bool:
-        """Whether a call to :meth:`detect` at time ``t`` makes a decision (so that the caller
-        computes line of sight only then)."""
-        return t + _TIME_EPS >= self._next
+    def due(self, t: float | np.ndarray) -> np.ndarray:
+        """(B,) bool: whether a call to :meth:`detect` at time ``t`` (one for all or (B,) per
+        episode clock) decides for each episode (so that the caller computes line of sight
+        only then)."""
+        return np.asarray(t, dtype=np.float64) + _TIME_EPS >= self._next
+
+    def restart(self, rows: np.ndarray) -> None:
+        """Episodes ``rows`` start again: they decide at their next call."""
+        self._next[np.asarray(rows, dtype=np.int64)] = -np.inf
 
     def targets(self) -> np.ndarray:
         """(B, V + K, 2) victims then distractors: the points :meth:`detect` needs sight of."""
         return np.concatenate([self.victims, self.distractors], axis=1)
 
-    def detect(self, poses: np.ndarray, t: float, los: np.ndarray,
-               active: np.ndarray) -> np.ndarray:
+    def detect(self, poses: np.ndarray, t: float | np.ndarray, los: np.ndarray,
+               active: np.ndarray, rows: np.ndarray | None = None) -> np.ndarray:
         """Detections of this control step.
 
         Args:
             poses: (B, 3) true robot poses x, y, theta.
-            t: mission time in s.
+            t: time in s, one for all or (B,) per episode clock.
             los: (B, V) or (B, V + K) bool, line of sight from the robot to each victim and
                 then each distractor (:meth:`targets`; padding ignored; distractors without
                 it are taken as occluded).
             active: (B,) bool, episodes still running.
+            rows: (B,) bool, the episodes sensed by this call (default all); the others
+                neither decide nor move their decision times.
 
         Returns:
-            (N, DET_COLUMNS) rows sorted by episode then modality; (0, DET_COLUMNS) between
-            decisions.
+            (N, DET_COLUMNS) rows sorted by episode then modality; (0, DET_COLUMNS) when no
+            episode decides.
         """
-        if not self.due(t):
+        due = self.due(t)
+        if rows is not None:
+            due = due & np.asarray(rows, dtype=bool)
+        if not due.any():
             return np.zeros((0, DET_COLUMNS))
-        self._next = t + self.period
+        clock = np.broadcast_to(np.asarray(t, dtype=np.float64), (self.n,))
+        self._next[due] = clock[due] + self.period
         poses = np.asarray(poses, dtype=np.float64)
         los = np.asarray(los, dtype=bool)
         active = np.asarray(active, dtype=bool)
@@ -186,6 +198,7 @@ class VictimDetectors:
         if poses.shape != (self.n, 3) or los.shape != (self.n, v + k) or active.shape != (self.n,):
             raise ValueError(f"poses, los, active must be ({self.n}, 3), ({self.n}, {v + k}), "
                              f"({self.n},); got {poses.shape}, {los.shape}, {active.shape}")
+        active = active & due
         return self._decide(poses, los[:, :v] & self._valid, active,
                             los[:, v:] & self._dis_valid)
 
@@ -292,7 +305,8 @@ def _thermal_geometry(cfg: DetectorConfig,
     return _GEOMETRY_CACHE[key]
 
 
-def hazard_readings(field: HazardField, poses: np.ndarray, t: float, lidar_true: np.ndarray,
+def hazard_readings(field: HazardField, poses: np.ndarray, t: float | np.ndarray,
+                    lidar_true: np.ndarray,
                     angles: np.ndarray, cfg: DetectorConfig,
                     rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Thermal hazard samples, gas and water readings of B robots (Sec. 4.5).
@@ -300,7 +314,7 @@ def hazard_readings(field: HazardField, poses: np.ndarray, t: float, lidar_true:
     Args:
         field: the batch's hazard field.
         poses: (B, 3) true robot poses.
-        t: mission time in s.
+        t: time in s, one for all or (B,) per episode.
         lidar_true: (B, R) noiseless LiDAR ranges (inf for no hit): a thermal sample farther
             than the nearest ray's range is occluded.
         angles: (R,) ray angles relative to the heading.

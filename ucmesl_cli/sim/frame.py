@@ -32,8 +32,9 @@ DET_COLUMNS = 6
 class SensorFrame:
     """One control step of sensor output for B episodes."""
 
-    t: float
-    """Mission time in s after this step."""
+    t: np.ndarray
+    """(B,) each episode's own time in s after this step (episodes of a batch may have
+    started at different steps, ``BatchSim.reset_slots``)."""
     lidar_angles: np.ndarray
     """(R,) ray angles in rad relative to the heading."""
     lidar_ranges: np.ndarray
@@ -68,6 +69,11 @@ class SensorFrame:
     """(B,) ground-truth c_haz(s_t) at the robot."""
     true_lidar: np.ndarray
     """(B, R) noiseless ranges (for tests and the reference benchmark)."""
-    detector_decided: bool = False
-    """Whether the victim detectors made a decision this step: an empty ``detections`` then
-    means that nothing was detected (negative evidence, Sec. 4.4)."""
+    detector_decided: np.ndarray | None = None
+    """(B,) bool: whether each episode's victim detectors made a decision this step: no
+    detection of a deciding episode means that nothing was detected (negative evidence,
+    Sec. 4.4). None: no decision."""
+    landmark_visible: np.ndarray | None = None
+    """(B, L) bool: the place-recognition front end sees landmark l of the episode's world
+    (within ``slam.landmark_range`` and in line of sight); L is the batch's largest
+    landmark count. None: no landmark seen."""

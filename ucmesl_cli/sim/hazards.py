@@ -95,9 +95,10 @@ _NEGLIGIBLE = 40.0
 def _points_kernel(heat: np.ndarray, n_heat: np.ndarray, unstable: np.ndarray,
                    n_unstable: np.ndarray, plumes: np.ndarray, n_plumes: np.ndarray,
                    water: np.ndarray, water_res: np.ndarray, water_shape: np.ndarray,
-                   params: np.ndarray, t: float, bidx: np.ndarray,
+                   params: np.ndarray, t: np.ndarray, bidx: np.ndarray,
                    points: np.ndarray) -> np.ndarray:
-    """(N, 5): heat, gas, water, unstable components and the raw depth at points of bidx."""
+    """(N, 5): heat, gas, water, unstable components and the raw depth at points of bidx;
+    ``t`` (B,) is each episode's own clock."""
     r0_sq = params[0] * params[0]
     diffusion, water_depth_ref, water_weight, edge = params[1], params[2], params[3], params[4]
     out = np.empty((bidx.shape[0], 5))
@@ -117,7 +118,7 @@ def _points_kernel(heat: np.ndarray, n_heat: np.ndarray, unstable: np.ndarray,
         out[i, 0] = 1.0 - keep
         keep = 1.0
         for k in range(n_plumes[b]):
-            age = t - plumes[b, k, 3]
+            age = t[b] - plumes[b, k, 3]
             if age < 0.0:
                 continue
             # Sec. 3.1 hazard diffusion: sigma^2 grows linearly, mass r0^2 * peak conserved.
@@ -220,16 +221,24 @@ class HazardField:
                 self._n_plumes, self._water.values, self._water.res, self._water.shape,
                 self._params)
 
-    def _kernel(self, bidx: np.ndarray, points: np.ndarray, t: float) -> np.ndarray:
-        return _points_kernel(*self._sources(), float(t), bidx, points)
+    def clock(self, t: float | np.ndarray) -> np.ndarray:
+        """(B,) episode times from one mission time or a (B,) array of per-episode times."""
+        arr = np.asarray(t, dtype=np.float64)
+        if arr.ndim and arr.shape != (self.n,):
+            raise ValueError(f"t must be a scalar or have shape ({self.n},), got {arr.shape}")
+        return np.ascontiguousarray(np.broadcast_to(arr, (self.n,)))
 
-    def evaluate_local(self, poses: np.ndarray, local: np.ndarray, t: float) -> np.ndarray:
+    def _kernel(self, bidx: np.ndarray, points: np.ndarray, t: float | np.ndarray) -> np.ndarray:
+        return _points_kernel(*self._sources(), self.clock(t), bidx, points)
+
+    def evaluate_local(self, poses: np.ndarray, local: np.ndarray,
+                       t: float | np.ndarray) -> np.ndarray:
         """Components at the same robot-frame points around each of the B robots.
 
         Args:
             poses: (B, 3) robot poses x, y, theta.
             local: (M, 2) points in the robot frame (x forward, y left).
-            t: mission time in s.
+            t: time in s, one for all or (B,) per episode.
 
         Returns:
             (B, M, 5): the four :data:`HAZARD_COMPONENTS`, then the water depth in m.
@@ -241,13 +250,13 @@ class HazardField:
         bidx, world = _local_to_world(poses, local)
         return self._kernel(bidx, world, t).reshape(self.n, local.shape[0], 5)
 
-    def evaluate(self, bidx: np.ndarray, points: np.ndarray, t: float) -> np.ndarray:
+    def evaluate(self, bidx: np.ndarray, points: np.ndarray, t: float | np.ndarray) -> np.ndarray:
         """Components at arbitrary (episode, point) pairs.
 
         Args:
             bidx: (N,) episode index of each point.
             points: (N, 2) world positions in m.
-            t: mission time in s.
+            t: time in s, one for all or (B,) per episode.
 
         Returns:
             (N, 5): the four :data:`HAZARD_COMPONENTS` in [0, 1], then the water depth in m.
@@ -260,18 +269,18 @@ class HazardField:
             raise ValueError(f"episode indices must be in [0, {self.n})")
         return self._kernel(bidx, points, t)
 
-    def _batch(self, pos: np.ndarray, t: float) -> np.ndarray:
+    def _batch(self, pos: np.ndarray, t: float | np.ndarray) -> np.ndarray:
         pos = np.ascontiguousarray(pos, dtype=np.float64)
         if pos.shape != (self.n, 2):
             raise ValueError(f"pos must have shape ({self.n}, 2), got {pos.shape}")
         return self._kernel(self._all, pos, t)
 
-    def components(self, pos: np.ndarray, t: float) -> dict[str, np.ndarray]:
+    def components(self, pos: np.ndarray, t: float | np.ndarray) -> dict[str, np.ndarray]:
         """Each component at the B robots' positions.
 
         Args:
             pos: (B, 2) positions in m, one per episode.
-            t: mission time in s.
+            t: time in s, one for all or (B,) per episode.
 
         Returns:
             ``{"heat", "gas", "water", "unstable"}`` -> (B,) in [0, 1].
@@ -279,11 +288,12 @@ class HazardField:
         out = self._batch(pos, t)
         return {name: out[:, k] for k, name in enumerate(HAZARD_COMPONENTS)}
 
-    def cost(self, pos: np.ndarray, t: float) -> np.ndarray:
+    def cost(self, pos: np.ndarray, t: float | np.ndarray) -> np.ndarray:
         """Composite c_haz at the B robots' positions: (B, 2) -> (B,) in [0, 1]."""
         return composite(self._batch(pos, t)[:, :4])
 
-    def cost_and_harm(self, pos: np.ndarray, t: float) -> tuple[np.ndarray, np.ndarray]:
+    def cost_and_harm(self, pos: np.ndarray,
+                      t: float | np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """c_haz and its harmful part (heat, gas, unstable: not water) at the B robots.
 
         Water slows the robot and makes its wheels slip (Sec. 7.1) and counts in c_haz, but it
@@ -296,13 +306,14 @@ class HazardField:
         """Water depth in m at the B robots' positions: (B, 2) -> (B,)."""
         return self._batch(pos, 0.0)[:, 4]
 
-    def components_at(self, b: int, points: np.ndarray, t: float) -> dict[str, np.ndarray]:
+    def components_at(self, b: int, points: np.ndarray,
+                      t: float | np.ndarray) -> dict[str, np.ndarray]:
         """Each component at (N, 2) points of episode ``b`` -> dict of (N,)."""
         points = np.asarray(points, dtype=np.float64).reshape(-1, 2)
         out = self.evaluate(np.full(points.shape[0], b, dtype=np.int64), points, t)
         return {name: out[:, k] for k, name in enumerate(HAZARD_COMPONENTS)}
 
-    def cost_at(self, b: int, points: np.ndarray, t: float) -> np.ndarray:
+    def cost_at(self, b: int, points: np.ndarray, t: float | np.ndarray) -> np.ndarray:
         """Composite c_haz at (N, 2) points of episode ``b`` -> (N,) in [0, 1]."""
         points = np.asarray(points, dtype=np.float64).reshape(-1, 2)
         out = self.evaluate(np.full(points.shape[0], b, dtype=np.int64), points, t)

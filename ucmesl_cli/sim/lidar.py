@@ -152,6 +152,8 @@ class _DynamicPack:
     """(V,) index of the next vertex of the same polygon."""
     dstart: np.ndarray
     """(B+1,) edge offsets per world."""
+    world: np.ndarray
+    """(J,) world of each obstacle."""
 
 
 _DYNAMIC_CACHE: dict[tuple, _DynamicPack] = {}
@@ -181,15 +183,17 @@ def _pack_dynamic(worlds: Sequence[World]) -> _DynamicPack:
         verts=(np.vstack([o.vertices for o in obstacles]) if obstacles
                else np.zeros((0, 2))).astype(np.float64),
         owner=owner, nxt=first[owner] + (local + 1) % np.maximum(n_verts[owner], 1),
-        dstart=np.concatenate([[0], np.cumsum(per_world)]).astype(np.int64))
+        dstart=np.concatenate([[0], np.cumsum(per_world)]).astype(np.int64),
+        world=np.repeat(np.arange(len(worlds)), [len(w.dynamic) for w in worlds]))
     if len(_DYNAMIC_CACHE) >= _DYNAMIC_CACHE_SIZE:
         _DYNAMIC_CACHE.pop(next(iter(_DYNAMIC_CACHE)))
     _DYNAMIC_CACHE[key] = pack
     return pack
 
 
-def dynamic_segments(worlds: Sequence[World], t: float) -> tuple[np.ndarray, np.ndarray]:
-    """World-frame edges of all dynamic obstacles at time ``t``.
+def dynamic_segments(worlds: Sequence[World],
+                     t: float | np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """World-frame edges of all dynamic obstacles at time ``t`` (each world's own clock).
 
     Poses follow :func:`ucmesl_cli.sim.world.dynamic_pose`, vectorised over all obstacles;
     the packed obstacle tables are cached per set of obstacle objects, which are treated as
@@ -197,7 +201,7 @@ def dynamic_segments(worlds: Sequence[World], t: float) -> tuple[np.ndarray, np.
 
     Args:
         worlds: B worlds.
-        t: mission time in s.
+        t: time in s, one for all or (B,) per world.
 
     Returns:
         dseg: (Sd, 4) x0, y0, x1, y1, world b at dstart[b]:dstart[b+1].
@@ -206,8 +210,11 @@ def dynamic_segments(worlds: Sequence[World], t: float) -> tuple[np.ndarray, np.
     pk = _pack_dynamic(worlds)
     if len(pk.obstacles) == 0:
         return np.zeros((0, 4)), pk.dstart
+    clock = np.asarray(t, dtype=np.float64)
+    if clock.ndim:
+        clock = clock.reshape(len(worlds))[pk.world]
     pose = dynamic_poses(pk.is_door, pk.anchor, pk.amplitude, pk.period, pk.phase,
-                         pk.direction, t)
+                         pk.direction, clock)
     x, y, th = pose[:, 0], pose[:, 1], pose[:, 2]
     c, s = np.cos(th)[pk.owner], np.sin(th)[pk.owner]
     vx, vy = pk.verts[:, 0], pk.verts[:, 1]

@@ -77,12 +77,24 @@ class Odometry:
         self.n = n
         self.cfg = cfg
         self._rng = rng
-        self._trans = np.array([cfg.moderate_trans, cfg.high_trans])[codes]
-        self._rot = np.array([cfg.moderate_rot, cfg.high_rot])[codes]
-        z = rng.standard_normal((n, 3))
-        self.scale_bias = SCALE_BIAS_FRACTION * self._trans * z[:, 0]
-        self.rot_bias = self._rot * z[:, 1]
-        self.gyro_bias = cfg.gyro_bias * z[:, 2]
+        self._trans = np.zeros(n)
+        self._rot = np.zeros(n)
+        self.scale_bias = np.zeros(n)
+        self.rot_bias = np.zeros(n)
+        self.gyro_bias = np.zeros(n)
+        self.reset_rows(np.arange(n), codes)
+
+    def reset_rows(self, rows: np.ndarray, drift: np.ndarray | list) -> None:
+        """New episodes in ``rows`` with drift models ``drift`` (one per row): fresh biases."""
+        rows = np.asarray(rows, dtype=np.int64)
+        codes = drift_codes(drift).reshape(rows.size)
+        cfg = self.cfg
+        self._trans[rows] = np.array([cfg.moderate_trans, cfg.high_trans])[codes]
+        self._rot[rows] = np.array([cfg.moderate_rot, cfg.high_rot])[codes]
+        z = self._rng.standard_normal((rows.size, 3))
+        self.scale_bias[rows] = SCALE_BIAS_FRACTION * self._trans[rows] * z[:, 0]
+        self.rot_bias[rows] = self._rot[rows] * z[:, 1]
+        self.gyro_bias[rows] = cfg.gyro_bias * z[:, 2]
 
     def measure(self, true_delta: np.ndarray, water_depth: np.ndarray,
                 dt: float) -> tuple[np.ndarray, np.ndarray]:

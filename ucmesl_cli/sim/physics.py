@@ -56,71 +56,112 @@ class BatchPhysics:
         self.robot_cfg = robot
         self.substeps = int(substeps)
         self.offsets = world_offsets(worlds)
+        n = self.n
+        self._cell = np.array([max(wd.size[0] for wd in worlds),
+                               max(wd.size[1] for wd in worlds)], dtype=np.float64)
+        self._spill_x = 0.0
         self.space = pymunk.Space()
         self.space.gravity = (0.0, 0.0)
         self.space.collision_slop = 0.005
-        self._build_static()
-        self._build_dynamic()
-        self._build_robots()
-        self.contacts = np.zeros(self.n, dtype=np.int64)
-        self._began = np.zeros(self.n, dtype=bool)
+        self._static_shapes: list[list[pymunk.Shape]] = [[] for _ in range(n)]
+        self._dyn: list[tuple[int, object, pymunk.Body]] = []
+        self.bodies: list[pymunk.Body] = [None] * n  # type: ignore[list-item]
+        self._shape_episode: dict[pymunk.Shape, int] = {}
+        for b in range(n):
+            self._build_static(b)
+        for b in range(n):
+            self._build_dynamic(b)
+        self._pack_dynamic()
+        for b in range(n):
+            self._build_robot(b)
+        self.contacts = np.zeros(n, dtype=np.int64)
+        self._began = np.zeros(n, dtype=bool)
         self.space.on_collision(ROBOT_CT, OBSTACLE_CT, begin=self._on_begin,
                                 separate=self._on_separate)
 
     # ----------------------------------------------------------------- construction
-    def _build_static(self) -> None:
+    def _build_static(self, b: int) -> None:
         body = self.space.static_body
         shapes = []
-        for b, world in enumerate(self.worlds):
-            off = self.offsets[b]
-            for poly in world.obstacles:
-                s = pymunk.Poly(body, [tuple(v) for v in poly + off])
-                s.collision_type = OBSTACLE_CT
-                s.filter = OBSTACLE_FILTER
-                s.friction = 0.6
-                shapes.append(s)
-        self.space.add(*shapes)
+        off = self.offsets[b]
+        for poly in self.worlds[b].obstacles:
+            s = pymunk.Poly(body, [tuple(v) for v in poly + off])
+            s.collision_type = OBSTACLE_CT
+            s.filter = OBSTACLE_FILTER
+            s.friction = 0.6
+            shapes.append(s)
+        if shapes:
+            self.space.add(*shapes)
+        self._static_shapes[b] = shapes
 
-    def _build_dynamic(self) -> None:
-        self._dyn: list[tuple[int, object, pymunk.Body]] = []
-        obstacles = [(b, o) for b, w in enumerate(self.worlds) for o in w.dynamic]
+    def _build_dynamic(self, b: int) -> None:
+        for obs in self.worlds[b].dynamic:
+            body = pymunk.Body(body_type=pymunk.Body.KINEMATIC)
+            pose = dynamic_pose(obs, 0.0)
+            body.position = tuple(pose[:2] + self.offsets[b])
+            body.angle = float(pose[2])
+            s = pymunk.Poly(body, [tuple(v) for v in obs.vertices])
+            s.collision_type = OBSTACLE_CT
+            s.filter = OBSTACLE_FILTER
+            self.space.add(body, s)
+            self._dyn.append((b, obs, body))
+
+    def _pack_dynamic(self) -> None:
+        """Flat schedule parameters of every dynamic obstacle, in ``_dyn`` order."""
+        obstacles = [(b, o) for b, o, _ in self._dyn]
         self._dyn_params = (
             np.array([o.kind == DYN_DOOR for _, o in obstacles], dtype=bool),
             np.array([o.anchor for _, o in obstacles], dtype=np.float64).reshape(-1, 3),
             *(np.array([getattr(o, k) for _, o in obstacles], dtype=np.float64)
               for k in ("amplitude", "period", "phase", "direction")))
-        self._dyn_offset = (self.offsets[[b for b, _ in obstacles]] if obstacles
-                            else np.zeros((0, 2)))
-        for b, world in enumerate(self.worlds):
-            for obs in world.dynamic:
-                body = pymunk.Body(body_type=pymunk.Body.KINEMATIC)
-                pose = dynamic_pose(obs, 0.0)
-                body.position = tuple(pose[:2] + self.offsets[b])
-                body.angle = float(pose[2])
-                s = pymunk.Poly(body, [tuple(v) for v in obs.vertices])
-                s.collision_type = OBSTACLE_CT
-                s.filter = OBSTACLE_FILTER
-                self.space.add(body, s)
-                self._dyn.append((b, obs, body))
+        self._dyn_owner = np.array([b for b, _ in obstacles], dtype=np.int64)
 
-    def _build_robots(self) -> None:
+    def _build_robot(self, b: int) -> None:
         r = self.robot_cfg
         hl, hw = r.length / 2.0, r.width / 2.0
         verts = [(-hl, -hw), (hl, -hw), (hl, hw), (-hl, hw)]
         moment = pymunk.moment_for_poly(r.mass, verts)
-        self.bodies: list[pymunk.Body] = []
-        self._shape_episode: dict[pymunk.Shape, int] = {}
-        for b, world in enumerate(self.worlds):
-            body = pymunk.Body(r.mass, moment)
-            body.position = tuple(world.start_pose[:2] + self.offsets[b])
-            body.angle = float(world.start_pose[2])
-            s = pymunk.Poly(body, verts)
-            s.collision_type = ROBOT_CT
-            s.filter = ROBOT_FILTER
-            s.friction = 0.6
-            self.space.add(body, s)
-            self.bodies.append(body)
-            self._shape_episode[s] = b
+        world = self.worlds[b]
+        body = pymunk.Body(r.mass, moment)
+        body.position = tuple(world.start_pose[:2] + self.offsets[b])
+        body.angle = float(world.start_pose[2])
+        s = pymunk.Poly(body, verts)
+        s.collision_type = ROBOT_CT
+        s.filter = ROBOT_FILTER
+        s.friction = 0.6
+        self.space.add(body, s)
+        self.bodies[b] = body
+        self._shape_episode[s] = b
+
+    def reset_rows(self, rows: Sequence[int], worlds: Sequence[World]) -> None:
+        """Replace the worlds of episodes ``rows`` by ``worlds`` (one per row) and put their
+        robots at the new start poses, at rest; the other episodes are untouched.
+
+        A new world keeps its episode's place in the shared space if it fits there, else it
+        goes to a free place below the grid of the others.
+        """
+        for b, world in zip((int(r) for r in rows), worlds, strict=True):
+            robot = self.bodies[b]
+            shapes = list(robot.shapes)
+            self.space.remove(robot, *shapes)
+            for s in shapes:
+                self._shape_episode.pop(s, None)
+            if self._static_shapes[b]:
+                self.space.remove(*self._static_shapes[b])
+            for _, _, body in [d for d in self._dyn if d[0] == b]:
+                self.space.remove(body, *body.shapes)
+            self._dyn = [d for d in self._dyn if d[0] != b]
+            size = np.asarray(world.size, dtype=np.float64)
+            if np.any(size > self._cell):
+                self.offsets[b] = (self._spill_x, -(size[1] + _GAP))
+                self._spill_x += size[0] + _GAP
+            self.worlds[b] = world
+            self._build_static(b)
+            self._build_dynamic(b)
+            self._build_robot(b)
+            self.contacts[b] = 0
+            self._began[b] = False
+        self._pack_dynamic()
 
     # ----------------------------------------------------------------- callbacks
     def _episode_of(self, arbiter: pymunk.Arbiter) -> int:
@@ -151,22 +192,26 @@ class BatchPhysics:
         out[:, :2] -= self.offsets
         return out
 
-    def step(self, v: np.ndarray, omega: np.ndarray, t: float, dt: float) -> np.ndarray:
+    def step(self, v: np.ndarray, omega: np.ndarray, t: float | np.ndarray,
+             dt: float) -> np.ndarray:
         """Drive every robot with (v, omega) for ``dt`` seconds starting at time ``t``.
 
         Args:
             v: (B,) effective forward speed in m/s (after water drag and terrain).
             omega: (B,) yaw rate in rad/s.
-            t: mission time at the start of the step.
+            t: time at the start of the step, one for all or (B,) per episode clock.
             dt: control period.
 
         Returns:
             (B,) bool: a collision began during this step.
         """
         if self._dyn:
-            p0 = dynamic_poses(*self._dyn_params, t)
-            rate = (dynamic_poses(*self._dyn_params, t + dt) - p0) / dt
-            p0[:, :2] += self._dyn_offset
+            clock = np.asarray(t, dtype=np.float64)
+            if clock.ndim:
+                clock = clock.reshape(self.n)[self._dyn_owner]
+            p0 = dynamic_poses(*self._dyn_params, clock)
+            rate = (dynamic_poses(*self._dyn_params, clock + dt) - p0) / dt
+            p0[:, :2] += self.offsets[self._dyn_owner]
             for k, (_, _, body) in enumerate(self._dyn):
                 body.position = (p0[k, 0], p0[k, 1])
                 body.angle = p0[k, 2]
