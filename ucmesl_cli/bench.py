@@ -70,9 +70,10 @@ def _run_sim(cfg: Config, family: str, batch: int, steps: int, level: str, seed:
     sim = make_sim(cfg, family, batch, level=level, seed=seed, lidar_backend=lidar_backend)
     robot = None
     if full:
-        from ucmesl_cli.runtime.robot import OnboardEstimator
+        from ucmesl_cli.runtime.robot import OnboardEstimator, episode_specs
 
-        robot = OnboardEstimator(cfg, sim, seed=seed)
+        robot = OnboardEstimator(cfg, episode_specs(cfg, sim.worlds, sim.sensing), sim.angles,
+                             seed=seed)
     rng = np.random.default_rng(seed)
     active = np.ones(batch, dtype=bool)
 

@@ -10,7 +10,7 @@ import pytest
 from ucmesl_cli.config import load_config
 from ucmesl_cli.layout import G_DIM, OBS_DIM, OBS_SLICES
 from ucmesl_cli.runtime.episode import random_policy, run_episodes
-from ucmesl_cli.runtime.robot import OnboardEstimator, footprint_distance
+from ucmesl_cli.runtime.robot import OnboardEstimator, episode_specs, footprint_distance
 from ucmesl_cli.sim.batch import BatchSim, Sensing
 from ucmesl_cli.sim.generate import generate_world
 from ucmesl_cli.sim.raster import rasterize_polygons
@@ -23,7 +23,8 @@ def _cfg(t_max: float = 20.0):
 
 def _drive(cfg, worlds, level, steps, seed=0):
     sim = BatchSim(cfg, worlds, sensing=Sensing.for_level(cfg, worlds, level), seed=seed)
-    robot = OnboardEstimator(cfg, sim, seed=seed)
+    robot = OnboardEstimator(cfg, episode_specs(cfg, sim.worlds, sim.sensing), sim.angles,
+                             seed=seed)
     policy = random_policy(cfg, seed)
     frame = sim.reset()
     robot.update(frame, ~sim.done)
@@ -109,7 +110,8 @@ def test_clearance_ignores_a_few_spurious_rays_but_sees_an_obstacle():
     cfg = _cfg()
     world = generate_world("rubble", 11, cfg)
     sim = BatchSim(cfg, [world], sensing=Sensing.for_level(cfg, [world], "none"), seed=0)
-    robot = OnboardEstimator(cfg, sim, seed=0)
+    robot = OnboardEstimator(cfg, episode_specs(cfg, sim.worlds, sim.sensing), sim.angles,
+                             seed=0)
     frame = sim.reset()
     n = frame.lidar_ranges.shape[1]
     open_scan = np.full((1, n), 5.0)

@@ -13,7 +13,7 @@ from tests.system.conftest import mission_config, open_room
 from ucmesl_cli.layout import G_INDEX
 from ucmesl_cli.runtime.episode import run_episodes
 from ucmesl_cli.runtime.reference import driver_policy, explorer_policy, spin_policy
-from ucmesl_cli.runtime.robot import OnboardEstimator
+from ucmesl_cli.runtime.robot import OnboardEstimator, episode_specs
 from ucmesl_cli.sim.batch import HAZARD, BatchSim, Sensing
 from ucmesl_cli.sim.frame import DET_COLUMNS, DET_CONFIDENCE, DET_MODALITY, DET_RANGE, MOD_THERMAL
 from ucmesl_cli.sim.generate import generate_world
@@ -76,7 +76,8 @@ def test_victim_likelihood_falls_without_detections():
     cfg = mission_config(20.0)
     world = open_room(cfg)
     sim = BatchSim(cfg, [world], sensing=Sensing.for_level(cfg, [world], "low"), seed=0)
-    robot = OnboardEstimator(cfg, sim, seed=0)
+    robot = OnboardEstimator(cfg, episode_specs(cfg, sim.worlds, sim.sensing), sim.angles,
+                             seed=0)
     frame = sim.reset()
     robot.update(frame, ~sim.done)
     # One thermal detection 2 m ahead raises v there.

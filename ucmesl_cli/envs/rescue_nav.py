@@ -230,7 +230,7 @@ class IndependentMissions:
         """Outcome of sub-mission ``i``'s episode so far."""
         mission, rew = self.missions[i], self.rewards[i]
         assert mission is not None
-        return {"victims": int(rew.victims[0]), "coverage": float(mission.belief.coverage()[0]),
+        return {"victims": int(rew.victims[0]), "coverage": float(mission.coverage()[0]),
                 "termination": REASON_NAMES[int(mission.sim.reason[0])],
                 "family": self.scenarios[i].family if self.scenarios[i] else None}
 

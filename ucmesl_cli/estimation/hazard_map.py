@@ -27,7 +27,7 @@ from numba import njit
 from pykrige.ok import OrdinaryKriging
 
 from ucmesl_cli.config import Config
-from ucmesl_cli.estimation.victims import grid_shapes
+from ucmesl_cli.estimation.victims import grid_shapes, grow_rows
 
 HAZARD_RES = 0.25
 """Cell size of the hazard layers in m (ours; the occupancy grid is 0.1 m)."""
@@ -196,6 +196,22 @@ class HazardMap:
         self._dirty = np.zeros(n, dtype=bool)
         self.krige_calls = 0
         """Kriging solves so far (for profiling)."""
+
+    def reset_rows(self, rows: np.ndarray, sizes: np.ndarray) -> None:
+        """Episodes ``rows`` start again with empty layers in arenas of ``sizes`` (per row)."""
+        rows = np.asarray(rows, dtype=np.int64)
+        self.shapes[rows] = grid_shapes(rows.size, sizes, self.res)
+        ny, nx = (int(v) for v in self.shapes.max(axis=0))
+        for name in ("thermal", "gas", "water", "_thermal_n", "_gas_seen", "_water_n"):
+            grid = grow_rows(getattr(self, name), ny, nx)
+            grid[rows] = 0
+            setattr(self, name, grid)
+        self.samples[rows] = 0.0
+        self.n_samples[rows] = 0
+        self._next[rows] = 0
+        self._last_sample[rows] = np.inf
+        self._last_krige[rows] = -KRIGE_PERIOD * rows / max(self.n, 1)
+        self._dirty[rows] = False
 
     def update(self, est_poses: np.ndarray, thermal_points: np.ndarray, gas: np.ndarray,
                water: np.ndarray, t: float | np.ndarray,

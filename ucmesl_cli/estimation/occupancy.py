@@ -292,7 +292,37 @@ class OccupancyGrid:
             self.free[b, :ny, :nx] = free_mask
             self._mask_ids[b] = id(free_mask)
         self.n_free[b] = int(self.free[b].sum())
+        self._h_cache = None
         self.recompute(b)
+
+    def set_free_mask(self, b: int, free_mask: np.ndarray) -> None:
+        """Keep the scoring counter ``n_known_free`` of episode ``b`` against ``free_mask``
+        (ground truth for coverage, never read by the map itself); recounted from now on."""
+        ny, nx = (int(v) for v in self.shapes[b])
+        if free_mask.shape != (ny, nx):
+            raise ValueError(f"free mask of episode {b} has shape {free_mask.shape}, grid is "
+                             f"{(ny, nx)}")
+        self.free[b] = False
+        self.free[b, :ny, :nx] = free_mask
+        self._mask_ids[b] = id(free_mask)
+        self.n_free[b] = int(self.free[b].sum())
+        self.n_known_free[b] = int((self.known_mask(b) & free_mask).sum())
+        self.has_free_masks = all(i is not None for i in self._mask_ids)
+
+    def set_observable(self, b: int, mask: np.ndarray) -> None:
+        """The cells of episode ``b`` that H_global averages over (its grid's shape)."""
+        ny, nx = (int(v) for v in self.shapes[b])
+        if mask.shape != (ny, nx):
+            raise ValueError(f"observable mask {b} has shape {mask.shape}, grid is {(ny, nx)}")
+        if self.observable is None:
+            self.observable = np.ones(self.logodds.shape, dtype=bool)
+            for k in range(self.n):
+                ky, kx = (int(v) for v in self.shapes[k])
+                self.observable[k, ky:, :] = False
+                self.observable[k, :, kx:] = False
+        self.observable[b] = False
+        self.observable[b, :ny, :nx] = mask
+        self._h_cache = None
 
     def _grow(self, ny: int, nx: int) -> None:
         def pad(a: np.ndarray) -> np.ndarray:
@@ -301,6 +331,8 @@ class OccupancyGrid:
             return out
         self.logodds, self.cell_h = pad(self.logodds), pad(self.cell_h)
         self.stamp, self.free = pad(self.stamp), pad(self.free)
+        if getattr(self, "observable", None) is not None:
+            self.observable = pad(self.observable)
         by, bx = -(-ny // GAIN_BLOCK), -(-nx // GAIN_BLOCK)
         gain = np.zeros((self.n, by, bx), dtype=np.float32)
         occ = np.zeros((self.n, by, bx), dtype=np.int16)

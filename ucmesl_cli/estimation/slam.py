@@ -406,6 +406,55 @@ class PoseGraphSlam:
             self._values[b].insert(X(0), pose)
         self._huber = gtsam.noiseModel.mEstimator.Huber.Create(LANDMARK_HUBER)
 
+    def reset_rows(self, rows: np.ndarray, start_poses: np.ndarray, drift: Sequence[str],
+                   landmarks: Sequence[np.ndarray], odometry: OdometryConfig | None = None
+                   ) -> None:
+        """Episodes ``rows`` start again: new start poses, drift models and landmark sets
+        (one per row) and an empty pose graph with only the start prior."""
+        rows = np.asarray(rows, dtype=np.int64)
+        start_poses = np.asarray(start_poses, dtype=np.float64).reshape(rows.size, 3)
+        odo = odometry or OdometryConfig()
+        drifts = [str(d) for d in drift]
+        if len(drifts) != rows.size or any(d not in ("moderate", "high") for d in drifts):
+            raise ValueError("drift must be 'moderate' or 'high', one per row")
+        self.k_t[rows] = [getattr(odo, f"{d}_trans") for d in drifts]
+        self.k_r[rows] = [getattr(odo, f"{d}_rot") for d in drifts]
+        n_lm = max([self.landmarks.shape[1]] + [len(a) for a in landmarks])
+        if n_lm > self.landmarks.shape[1]:
+            extra = n_lm - self.landmarks.shape[1]
+            self.landmarks = np.concatenate(
+                [self.landmarks, np.full((self.n, extra, 2), np.nan)], axis=1)
+            self.lm_seen = np.concatenate(
+                [self.lm_seen, np.zeros((self.n, extra), dtype=bool)], axis=1)
+            self._lm_last = np.concatenate(
+                [self._lm_last, np.full((self.n, extra), -LANDMARK_REOBSERVE, dtype=np.int64)],
+                axis=1)
+        prior = gtsam.noiseModel.Diagonal.Sigmas(PRIOR_SIGMA)
+        for i, b in enumerate(rows.tolist()):
+            self.landmarks[b] = np.nan
+            self.landmarks[b, :len(landmarks[i])] = landmarks[i]
+            self._isam[b] = gtsam.ISAM2(gtsam.ISAM2Params())
+            self._graph[b] = gtsam.NonlinearFactorGraph()
+            self._values[b] = gtsam.Values()
+            pose = gtsam.Pose2(*start_poses[i])
+            self._graph[b].add(gtsam.PriorFactorPose2(X(0), pose, prior))
+            self._values[b].insert(X(0), pose)
+        self.lm_seen[rows] = False
+        self._lm_last[rows] = -LANDMARK_REOBSERVE
+        self.kf_pose[rows] = start_poses
+        self.kf_cov[rows] = np.diag(PRIOR_SIGMA ** 2)
+        self.rel[rows] = 0.0
+        self.rel_cov[rows] = 0.0
+        self.est_pose[rows] = start_poses
+        self.cov[rows] = self.kf_cov[rows]
+        self.kf_count[rows] = 1
+        self._kf_true[rows] = 0.0
+        self._kf_true[rows, 0] = start_poses
+        self.pending[rows] = 1
+        self.last_loop[rows] = -LOOP_COOLDOWN
+        self.loop_closures[rows] = 0
+        self.optimisations[rows] = 0
+
     def step(self, odom_delta: np.ndarray, gyro: np.ndarray, dt: float,
              scan_quality: np.ndarray, true_pose: np.ndarray,
              landmark_visible: np.ndarray | Callable[[np.ndarray], np.ndarray] | None = None,

@@ -161,6 +161,16 @@ def _local_stats(v, shapes, res, positions, radius, prior):  # pragma: no cover
     return out
 
 
+def grow_rows(a: np.ndarray, ny: int, nx: int, fill: float = 0.0) -> np.ndarray:
+    """(B, NY, NX, ...) padded grids enlarged to at least (ny, nx), new cells ``fill``."""
+    if ny <= a.shape[1] and nx <= a.shape[2]:
+        return a
+    out = np.full((a.shape[0], max(ny, a.shape[1]), max(nx, a.shape[2]), *a.shape[3:]), fill,
+                  dtype=a.dtype)
+    out[:, :a.shape[1], :a.shape[2]] = a
+    return out
+
+
 class VictimLikelihood:
     """Per-episode victim-likelihood grids v_i (Sec. 4.4); batch on axis 0.
 
@@ -195,6 +205,19 @@ class VictimLikelihood:
             det.thermal_fp, det.acoustic_fp, det.visual_fp, det.co2_fp)
         self.bearing_noise, self.range_noise_frac = det.bearing_noise, det.range_noise_frac
         self._suppressed: list[tuple[int, float, float, float]] = []
+
+    def reset_rows(self, rows: np.ndarray, sizes: np.ndarray) -> None:
+        """Episodes ``rows`` start again in arenas of ``sizes`` (one (W, H) per row)."""
+        rows = np.asarray(rows, dtype=np.int64)
+        self.shapes[rows] = grid_shapes(rows.size, sizes, self.res)
+        ny, nx = self.shapes.max(axis=0)
+        prior_lo = np.log(self.prior / (1 - self.prior))
+        self.log_odds = grow_rows(self.log_odds, ny, nx, prior_lo)
+        self.v = grow_rows(self.v, ny, nx, self.prior)
+        self.log_odds[rows] = prior_lo
+        self.v[rows] = self.prior
+        gone = set(rows.tolist())
+        self._suppressed = [s for s in self._suppressed if s[0] not in gone]
 
     def suppress(self, b: int, x: float, y: float, radius: float) -> None:
         """Hold v_i at the lower clip within ``radius`` of a confirmed place of episode ``b``.
@@ -334,6 +357,12 @@ class VictimConfirmation:
         self._recent: list[list[tuple[float, float, int, float]]] = [[] for _ in range(n)]
         self.confirmed: list[list[tuple[float, float, float]]] = [[] for _ in range(n)]
         """Per episode, every confirmed place (x, y, t)."""
+
+    def reset_rows(self, rows: np.ndarray) -> None:
+        """Forget the detections and confirmed places of episodes ``rows``."""
+        for b in np.asarray(rows, dtype=np.int64).tolist():
+            self._recent[b] = []
+            self.confirmed[b] = []
 
     def update(self, est_poses: np.ndarray, detections: np.ndarray,
                t: float | np.ndarray) -> list[tuple[int, float, float, float]]:

@@ -22,9 +22,10 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from ucmesl_cli.config import Config
+from ucmesl_cli.estimation.coverage import coverage
 from ucmesl_cli.estimation.victims import match_confirmations
 from ucmesl_cli.qd.descriptors import EpisodeAccumulator
-from ucmesl_cli.runtime.robot import OnboardEstimator
+from ucmesl_cli.runtime.robot import OnboardEstimator, episode_specs
 from ucmesl_cli.runtime.safety import OVERRIDES, SafetyLayer
 from ucmesl_cli.sim.batch import BatchSim, Sensing
 from ucmesl_cli.sim.frame import SensorFrame
@@ -91,8 +92,11 @@ class Mission:
         self.cfg = cfg
         self.worlds = list(worlds)
         self.sim = BatchSim(cfg, self.worlds, sensing=sensing, seed=seed)
-        self.belief = OnboardEstimator(cfg, self.sim, seed=seed, blank=blank)
+        self.belief = OnboardEstimator(cfg, episode_specs(cfg, self.worlds, sensing),
+                                       self.sim.angles, seed=seed, blank=blank)
         self.n = n = self.sim.n
+        self._ranges = ranges
+        self._attach_scoring(np.arange(n))
         use_safety = cfg.safety.enabled if safety is None else bool(safety)
         self.safety = (SafetyLayer(cfg.safety, cfg.robot, self.sim.angles)
                        if use_safety else None)
@@ -114,6 +118,12 @@ class Mission:
         near-miss clearance both read them)."""
         self.flags: dict[str, np.ndarray] | None = None
         """The safety overrides of the last step, (B,) bool per kind (None before one)."""
+
+    def _attach_scoring(self, rows: np.ndarray) -> None:
+        """Let the occupancy grid keep the coverage counters of ``rows`` against the true
+        free space (scoring only: the estimator itself never reads it)."""
+        for b in np.asarray(rows, dtype=np.int64).tolist():
+            self.belief.occ.set_free_mask(b, self.worlds[b].free_mask)
 
     # ------------------------------------------------------------------ the robot's side
     @property
@@ -205,13 +215,17 @@ class Mission:
         """Count a skill switch for the episodes where ``switched`` (B,) is True."""
         self.switches += np.asarray(switched, dtype=bool) & ~self.sim.done
 
+    def coverage(self) -> np.ndarray:
+        """(B,) S_coverage (Sec. 5.2.2): the share of the true free cells the belief knows."""
+        return coverage(self.belief.occ, [w.free_mask for w in self.worlds])
+
     def results(self) -> EpisodeResults:
         """Per-episode metrics of the episodes so far (normally called at the end)."""
         cfg = self.cfg
         match = match_confirmations(self.belief.confirmed, [w.victims for w in self.worlds],
                                     MATCH_RADIUS)
         victim_times = [ft[np.isfinite(ft)] for ft in match.found_time]
-        metrics = self._acc.finish(victim_times, self.belief.coverage())
+        metrics = self._acc.finish(victim_times, self.coverage())
         metrics["false_confirmations"] = match.n_false.astype(np.float64)
         duration = np.maximum(np.asarray(metrics["steps"], dtype=np.float64), 1.0) * cfg.episode.dt
         metrics["mean_speed"] = self._acc.path_length / duration

@@ -5,22 +5,27 @@ belief: a gtsam pose graph (Sec. 4.3), occupancy and semantic maps integrated at
 *estimated* pose (Sec. 4.1-4.2), victim likelihood and confirmations (Sec. 4.4, 5.2.2), the
 hazard map (Sec. 4.5), and from those the skill observation o_t and mission state g_t.
 
-Ground truth enters only where the simulator stands in for a sensor pipeline it does not run
-(scan matching, landmark and place recognition, the semantic detector's true class): each
-such input is turned into a noisy measurement inside the estimation module.
+The estimator never sees the simulator. It reads the :class:`SensorFrame` each step and, per
+episode, an :class:`EpisodeSpec`: the mission knowledge a deployed robot is given (map
+extent, start pose, its sensors' configuration) plus one :class:`MissionPrior` bundling the
+stand-ins for pipelines the simulator does not run (the semantic detector's true class, the
+landmark positions that place recognition would match, the free space that defines which
+cells H_global averages over). Each such input is turned into a noisy measurement inside
+the estimation module. Scoring against ground truth (coverage of the true free space,
+victim matching) is the Mission's business.
 """
 
 from __future__ import annotations
 
 import time
 from collections.abc import Sequence
+from dataclasses import dataclass
 
 import numpy as np
 from scipy import ndimage
 
 from ucmesl_cli import seeds
 from ucmesl_cli.config import Config
-from ucmesl_cli.estimation.coverage import coverage
 from ucmesl_cli.estimation.hazard_map import HazardMap
 from ucmesl_cli.estimation.infogain import goal_direction, information_gain
 from ucmesl_cli.estimation.occupancy import OccupancyGrid
@@ -33,7 +38,6 @@ from ucmesl_cli.features import (
     build_observation,
     odometry_history,
 )
-from ucmesl_cli.sim.batch import BatchSim
 from ucmesl_cli.sim.detectors import THERMAL_FOV, VISUAL_FOV, co2_range
 from ucmesl_cli.sim.frame import (
     DET_BATCH,
@@ -44,7 +48,7 @@ from ucmesl_cli.sim.frame import (
     MOD_VISUAL,
     SensorFrame,
 )
-from ucmesl_cli.sim.lidar import line_of_sight
+from ucmesl_cli.sim.world import World
 
 COMPONENTS = ("slam", "occupancy", "semantic", "victims", "hazard_map", "features")
 
@@ -71,42 +75,104 @@ def footprint_distance(angles: np.ndarray, length: float, width: float) -> np.nd
                           np.where(s > 0, (width / 2) / s, np.inf))
 
 
+@dataclass(frozen=True)
+class MissionPrior:
+    """Stand-ins for perception pipelines the simulator does not run, for one episode.
+
+    A real robot would get these from its own front ends (a semantic segmenter, a place
+    recogniser, a traversability analysis); here they come from the world and are only ever
+    read through noisy measurement models (``docs/deviations.md``).
+    """
+
+    semantic_truth: np.ndarray
+    """(ny, nx) int8 true class raster at the semantic resolution (the segmenter's input)."""
+    landmarks: np.ndarray
+    """(L, 2) landmark positions in m (what place recognition would match against)."""
+    observable: np.ndarray
+    """(ny, nx) bool occupancy cells H_global averages over (free space and its faces)."""
+
+
+@dataclass(frozen=True)
+class EpisodeSpec:
+    """What the robot is told about one episode before it starts."""
+
+    size: tuple[float, float]
+    """Map extent (W, H) in m (the search area the mission is given)."""
+    start_pose: np.ndarray
+    """(3,) start pose x, y, theta (where the robot is deployed)."""
+    grid_shape: tuple[int, int]
+    """(ny, nx) occupancy grid of the map extent."""
+    lidar_max_range: float
+    """The LiDAR's rated range in m."""
+    lidar_noise: float
+    """The LiDAR range noise sigma in m the robot is configured with."""
+    fp_scale: float
+    """Factor on the detectors' nominal false-positive rates the robot is configured with."""
+    drift: str
+    """The odometry drift model (``"moderate"`` or ``"high"``) of the platform."""
+    prior: MissionPrior
+    """Stand-ins for the pipelines we do not simulate."""
+
+    @classmethod
+    def from_world(cls, cfg: Config, world: World, *, lidar_max_range: float,
+                   lidar_noise: float, fp_scale: float, drift: str) -> EpisodeSpec:
+        """The spec of an episode in ``world`` with the given sensor configuration."""
+        res = cfg.maps.resolution
+        return cls(size=(float(world.size[0]), float(world.size[1])),
+                   start_pose=np.asarray(world.start_pose, dtype=np.float64).copy(),
+                   grid_shape=tuple(int(v) for v in world.free_mask.shape),
+                   lidar_max_range=float(lidar_max_range), lidar_noise=float(lidar_noise),
+                   fp_scale=float(fp_scale), drift=str(drift),
+                   prior=MissionPrior(semantic_truth=semantic_truth(world, res * SEM_FACTOR),
+                                      landmarks=np.asarray(world.landmarks, dtype=np.float64),
+                                      observable=observable_cells(world.free_mask, res)))
+
+
+def episode_specs(cfg: Config, worlds: Sequence[World], sensing) -> list[EpisodeSpec]:
+    """One :class:`EpisodeSpec` per world, with the sensor configuration of ``sensing``
+    (a :class:`~ucmesl_cli.sim.batch.Sensing` with one row per world)."""
+    return [EpisodeSpec.from_world(cfg, w, lidar_max_range=float(sensing.max_range[i]),
+                                   lidar_noise=float(sensing.noise[i]),
+                                   fp_scale=float(sensing.fp_scale[i]),
+                                   drift=str(sensing.drift[i]))
+            for i, w in enumerate(worlds)]
+
+
 class OnboardEstimator:
-    """Everything the robot knows, for the B episodes of ``sim``.
+    """Everything the robot knows, for B episodes.
 
     Args:
         cfg: resolved config.
-        sim: the simulator whose frames will be fed in (for world sizes and sensing).
+        specs: one :class:`EpisodeSpec` per episode.
+        angles: (R,) LiDAR ray angles in rad, robot frame.
         seed: seed of the estimation noise (scan matching, semantic labels).
         blank: ablation groups to zero in o_t and g_t (``layout.OBS_GROUPS``).
     """
 
-    def __init__(self, cfg: Config, sim: BatchSim, *, seed: int,
-                 blank: Sequence[str] = ()) -> None:
+    def __init__(self, cfg: Config, specs: Sequence[EpisodeSpec], angles: np.ndarray, *,
+                 seed: int, blank: Sequence[str] = ()) -> None:
+        specs = list(specs)
+        if not specs:
+            raise ValueError("OnboardEstimator needs at least one episode")
         self.cfg = cfg
-        self.sim = sim
-        self.n = n = sim.n
+        self.n = n = len(specs)
+        self.specs = specs
         self.blank = tuple(blank)
-        worlds = sim.worlds
+        self.angles = np.asarray(angles, dtype=np.float64)
         self.rng = seeds.generator(seed, seeds.ESTIMATOR)
         self.timings = dict.fromkeys(COMPONENTS, 0.0)
-        starts = np.array([w.start_pose for w in worlds])
+        self._configure(specs)
+        starts = np.array([sp.start_pose for sp in specs])
         self.slam = PoseGraphSlam(n, cfg.slam, starts, self.rng, odometry=cfg.odometry,
-                                  drift=[str(d) for d in sim.sensing.drift],
-                                  landmarks=[w.landmarks for w in worlds])
-        shapes = [w.free_mask.shape for w in worlds]
-        self.free_masks = [w.free_mask for w in worlds]
-        self.occ = OccupancyGrid(n, shapes, cfg.maps, free_masks=self.free_masks,
-                                 observable=[observable_cells(m, cfg.maps.resolution)
-                                             for m in self.free_masks])
-        sem_res = cfg.maps.resolution * SEM_FACTOR
+                                  drift=[sp.drift for sp in specs],
+                                  landmarks=[sp.prior.landmarks for sp in specs])
+        shapes = [sp.grid_shape for sp in specs]
+        self.occ = OccupancyGrid(n, shapes, cfg.maps,
+                                 observable=[sp.prior.observable for sp in specs])
         self.sem = SemanticMap(n, shapes, cfg.maps,
-                               truths=[semantic_truth(w, sem_res) for w in worlds],
+                               truths=[sp.prior.semantic_truth for sp in specs],
                                vision_range=cfg.detectors.visual_range)
-        level_fp = (sim.sensing.fp_scale
-                    * cfg.degradation.level(cfg.degradation.reference_level).victim_fp_rate)
-        self.confusion = np.stack([confusion_matrix(float(f)) for f in level_fp])
-        sizes = np.array([w.size for w in worlds])
+        sizes = np.array([sp.size for sp in specs])
         self.victims = VictimLikelihood(n, sizes, cfg)
         self.confirm = VictimConfirmation(n, cfg.quality)
         det = cfg.detectors
@@ -121,7 +187,9 @@ class OnboardEstimator:
         self.v_hist = np.zeros((n, 3))
         self.w_hist = np.zeros((n, 3))
         self.steps = 0
-        self._clearance_offset = footprint_distance(sim.angles, cfg.robot.length,
+        self.slot_steps = np.zeros(n, dtype=np.int64)
+        """(B,) updates of each episode since it started (maps update on its own cadence)."""
+        self._clearance_offset = footprint_distance(self.angles, cfg.robot.length,
                                                     cfg.robot.width)
         self._goal_angle = np.full(n, np.nan)
         self._ig: tuple[np.ndarray, np.ndarray] | None = None
@@ -130,34 +198,114 @@ class OnboardEstimator:
         self._cached_version = -1
         self._victim_stats = np.zeros((n, 4))
         self.h_local = np.ones(n)
+        self.hazard = np.zeros(n)
         self._last_water = np.zeros(n)
 
+    def _configure(self, specs: Sequence[EpisodeSpec], rows: np.ndarray | None = None) -> None:
+        """The per-episode sensor configuration of ``specs`` (all rows, or ``rows``)."""
+        cfg = self.cfg
+        noise = np.array([sp.lidar_noise for sp in specs], dtype=np.float64)
+        max_range = np.array([sp.lidar_max_range for sp in specs], dtype=np.float64)
+        fp = np.array([sp.fp_scale for sp in specs], dtype=np.float64)
+        level_fp = fp * cfg.degradation.level(cfg.degradation.reference_level).victim_fp_rate
+        confusion = np.stack([confusion_matrix(float(f)) for f in level_fp])
+        if rows is None:
+            self.lidar_noise, self.max_range, self.fp_scale = noise, max_range, fp
+            self.confusion = confusion
+        else:
+            self.lidar_noise[rows], self.max_range[rows], self.fp_scale[rows] = (
+                noise, max_range, fp)
+            self.confusion[rows] = confusion
+
+    def reset_slots(self, rows: Sequence[int] | np.ndarray, specs: Sequence[EpisodeSpec],
+                    frame: SensorFrame | None = None) -> None:
+        """Start new episodes in ``rows`` (one spec per row): empty pose graphs, maps,
+        victim and hazard beliefs, histories and caches; the other rows are untouched.
+
+        With ``frame`` (whose ``rows`` are the new episodes' t = 0 readings, as
+        ``BatchSim.reset_slots`` returns), it is integrated for those rows at once
+        (:meth:`start_slots`).
+        """
+        idx = np.asarray(rows, dtype=np.int64).reshape(-1)
+        specs = list(specs)
+        if idx.size != len(specs):
+            raise ValueError(f"got {len(specs)} specs for {idx.size} rows")
+        if idx.size == 0:
+            return
+        for b, sp in zip(idx.tolist(), specs, strict=True):
+            self.specs[b] = sp
+        self._configure(specs, idx)
+        starts = np.array([sp.start_pose for sp in specs])
+        self.slam.reset_rows(idx, starts, [sp.drift for sp in specs],
+                             [sp.prior.landmarks for sp in specs], odometry=self.cfg.odometry)
+        for b, sp in zip(idx.tolist(), specs, strict=True):
+            self.occ.reset(b, shape=sp.grid_shape)
+            self.occ.set_observable(b, sp.prior.observable)
+            self.sem.reset(b, shape=sp.grid_shape, truth=sp.prior.semantic_truth)
+        sizes = np.array([sp.size for sp in specs])
+        self.victims.reset_rows(idx, sizes)
+        self.confirm.reset_rows(idx)
+        self.hazmap.reset_rows(idx, sizes)
+        gone = set(idx.tolist())
+        self.confirmed = [c for c in self.confirmed if c[0] not in gone]
+        self.est_pose[idx] = starts
+        self.v_hist[idx] = 0.0
+        self.w_hist[idx] = 0.0
+        self.slot_steps[idx] = 0
+        self._goal_angle[idx] = np.nan
+        if self._ig is not None:
+            # No viewpoint of the old world is a goal; the next IG refresh scores the new one.
+            self._ig[0][idx] = -np.inf
+        self._victim_stats[idx] = 0.0
+        self.h_local[idx] = 1.0
+        self.hazard[idx] = 0.0
+        self._last_water[idx] = 0.0
+        self._map_version += 1
+        if frame is not None:
+            fresh = np.zeros(self.n, dtype=bool)
+            fresh[idx] = True
+            self.start_slots(frame, fresh)
+
+    def start_slots(self, frame: SensorFrame, fresh: np.ndarray) -> None:
+        """Integrate the t = 0 frame of the episodes just started in the ``fresh`` (B,) rows
+        (as :meth:`update` does with the first frame of a batch); it is not a time step for
+        the other rows."""
+        self._update(frame, np.asarray(fresh, dtype=bool), advance=False)
+
     # ------------------------------------------------------------------ update
-    def _landmark_visible(self, frame: SensorFrame):
-        """Line of sight from the true pose to (B, L, 2) landmark targets, for SLAM."""
-        def visible(targets: np.ndarray) -> np.ndarray:
-            return line_of_sight(self.sim.scene, frame.true_pose[:, :2], targets,
-                                 *self.sim.current_dynamic_segments())
-        return visible
+    def _landmarks_seen(self, frame: SensorFrame) -> np.ndarray | None:
+        """(B, L) the frame's landmark sightings, padded to the SLAM's landmark count."""
+        seen = frame.landmark_visible
+        if seen is None:
+            return None
+        width = self.slam.landmarks.shape[1]
+        out = np.zeros((self.n, width), dtype=bool)
+        k = min(width, seen.shape[1])
+        out[:, :k] = seen[:, :k]
+        return out
 
     def update(self, frame: SensorFrame, active: np.ndarray) -> None:
         """Feed one SensorFrame (Alg. 2 lines 5-9) for the episodes still ``active``."""
+        self._update(frame, np.asarray(active, dtype=bool), advance=True)
+
+    def _update(self, frame: SensorFrame, active: np.ndarray, *, advance: bool) -> None:
         cfg, t = self.cfg, self.timings
         t0 = time.perf_counter()
-        quality = scan_quality(frame.lidar_missing.mean(axis=1), self.sim.sensing.noise)
+        quality = scan_quality(frame.lidar_missing.mean(axis=1), self.lidar_noise)
         # The odometry of this step slipped in the water read before it (Sec. 7.1).
-        water_before = self._last_water if self.steps else frame.water
+        water_before = np.where(self.slot_steps > 0, self._last_water, frame.water)
         est, _ = self.slam.step(frame.odom_delta, frame.gyro, cfg.episode.dt, quality,
-                                frame.true_pose, landmark_visible=self._landmark_visible(frame),
+                                frame.true_pose, landmark_visible=self._landmarks_seen(frame),
                                 active=active, water=water_before)
-        self._last_water = frame.water
+        self._last_water = np.where(active, frame.water, self._last_water)
         self.est_pose = est
         t1 = time.perf_counter()
-        if self.steps % cfg.maps.map_update_every == 0:
+        mapping = active & (self.slot_steps % cfg.maps.map_update_every == 0)
+        if mapping.any():
             self.occ.integrate(est, frame.lidar_angles, frame.lidar_ranges, frame.lidar_missing,
-                               frame.lidar_max_range, active, ray_stride=cfg.maps.ray_stride)
+                               frame.lidar_max_range, mapping, ray_stride=cfg.maps.ray_stride)
             t2 = time.perf_counter()
-            self.sem.observe(est, self.occ, self.confusion, self.rng, active,
+            self.sem.observe(est, self.occ, self.confusion, self.rng, mapping,
                              true_poses=frame.true_pose)
             self._map_version += 1
         else:
@@ -167,7 +315,7 @@ class OnboardEstimator:
         if decided is not None and (decided & active).any():
             self._negative_evidence(est, frame.detections, active & decided)
         if len(frame.detections):
-            self.victims.update(est, frame.detections, self.sim.sensing.fp_scale,
+            self.victims.update(est, frame.detections, self.fp_scale,
                                 pos_var=self.slam.trace_pp() / 2.0)
             new = self.confirm.update(est, frame.detections, frame.t)
             for b, x, y, _ in new:
@@ -185,9 +333,13 @@ class OnboardEstimator:
         # Odometry-derived speeds for the o_t history (Sec. 5.1).
         dt = cfg.episode.dt
         v = np.hypot(frame.odom_delta[:, 0], frame.odom_delta[:, 1]) / dt
-        self.v_hist = np.column_stack([v, self.v_hist[:, :2]])
-        self.w_hist = np.column_stack([frame.gyro, self.w_hist[:, :2]])
-        self.steps += 1
+        live = active[:, None]
+        self.v_hist = np.where(live, np.column_stack([v, self.v_hist[:, :2]]), self.v_hist)
+        self.w_hist = np.where(live, np.column_stack([frame.gyro, self.w_hist[:, :2]]),
+                               self.w_hist)
+        self.slot_steps[active] += 1
+        if advance:
+            self.steps += 1
         t["slam"] += t1 - t0
         t["occupancy"] += t2 - t1
         t["semantic"] += t3 - t2
@@ -197,7 +349,7 @@ class OnboardEstimator:
     def _negative_evidence(self, est: np.ndarray, detections: np.ndarray,
                            active: np.ndarray) -> None:
         """A modality that decided and detected nothing lowers v_i in its footprint (Sec. 4.4)."""
-        scale = self.sim.sensing.fp_scale
+        scale = self.fp_scale
         for modality, radius, fov in self._footprints:
             hit = np.zeros(self.n, dtype=bool)
             sel = detections[:, DET_MODALITY].astype(np.int64) == modality
@@ -239,16 +391,15 @@ class OnboardEstimator:
         out[stats[:, 0] <= self.victims.prior * (1 + 1e-9), 2:] = 0.0
         return out
 
-    def _goal(self, h_global: np.ndarray, v_max: np.ndarray) -> np.ndarray:
+    def _goal(self, h_global: np.ndarray, v_max: np.ndarray, done: np.ndarray) -> np.ndarray:
         """Robot-frame goal direction (Sec. 5.1, 5.4.4), refreshed at map updates."""
         cfg, est = self.cfg, self.est_pose
         search = h_global >= cfg.selector.h_search
         if self._ig is None or (self.steps - 1) % cfg.maps.infogain_every == 0:
             # Only episodes in search mode aim at the IG argmax (Sec. 5.4.4).
-            wanted = search & ~self.sim.done
+            wanted = search & ~done
             if self._ig is None or wanted.any():
-                self._ig = information_gain(self.occ, est, self.sim.sensing.max_range,
-                                            active=wanted)
+                self._ig = information_gain(self.occ, est, self.max_range, active=wanted)
         if self._ig is not None and (self.steps - 1) % cfg.maps.map_update_every == 0:
             g = goal_direction(self.occ, est, search, ig=self._ig[0], candidates=self._ig[1])
             ok = np.hypot(g[:, 0], g[:, 1]) > 0
@@ -275,7 +426,7 @@ class OnboardEstimator:
             semantic_patch=self.sem.patch(est), h_local=self.h_local, h_global=h_global,
             trace=trace, h_sem=h_sem, v_max=vic[:, 0], v_mean=vic[:, 1],
             v_direction=vic[:, 2:4], battery=frame.battery, comms=frame.comms,
-            goal=self._goal(h_global, vic[:, 0]))
+            goal=self._goal(h_global, vic[:, 0], frame.done))
         g = build_mission_state(h_local=self.h_local, h_global=h_global, h_sem=h_sem,
                                 trace=trace, hazard=self.hazard, v_max=vic[:, 0],
                                 battery=frame.battery, comms=frame.comms)
@@ -283,7 +434,3 @@ class OnboardEstimator:
             blank_groups(obs, g, self.blank)
         self.timings["features"] += time.perf_counter() - t0
         return obs, g
-
-    def coverage(self) -> np.ndarray:
-        """(B,) S_coverage (Sec. 5.2.2) of the current occupancy belief."""
-        return coverage(self.occ, self.free_masks)
