@@ -246,6 +246,17 @@ class EpisodeAccumulator:
                    near_miss_beta=cfg.quality.near_miss_beta, weights=cfg.quality.weights,
                    ranges=ranges, start=start)
 
+    def assign_rows(self, rows: np.ndarray, fresh: EpisodeAccumulator) -> None:
+        """Episodes ``rows`` start again with ``fresh``'s state (an accumulator of
+        ``len(rows)`` episodes, e.g. new ones from :meth:`from_config`)."""
+        rows = np.asarray(rows, dtype=np.int64).reshape(-1)
+        if fresh.n != rows.size:
+            raise ValueError(f"fresh accumulator has {fresh.n} episodes for {rows.size} rows")
+        for name, value in vars(self).items():
+            if (isinstance(value, np.ndarray) and value.ndim and value.shape[0] == self.n
+                    and name != "ranges"):
+                value[rows] = getattr(fresh, name)
+
     def add(self, c_haz: np.ndarray, h_local: np.ndarray, pos: np.ndarray, v: np.ndarray,
             omega: np.ndarray, min_clearance: np.ndarray, collided: np.ndarray,
             active: np.ndarray) -> None:

@@ -215,12 +215,61 @@ class Mission:
         """Count a skill switch for the episodes where ``switched`` (B,) is True."""
         self.switches += np.asarray(switched, dtype=bool) & ~self.sim.done
 
+    def reset_slots(self, rows: Sequence[int] | np.ndarray, worlds: Sequence[World],
+                    sensing_rows: Sensing) -> tuple[np.ndarray, np.ndarray]:
+        """Start new episodes in the slots ``rows`` (one world and sensing row each).
+
+        The simulator, the onboard estimator, the safety layer's committed turns, the
+        episode metrics, override and switch counts of those rows start from zero; the
+        other rows go on untouched. Collect a finished slot's metrics with
+        :meth:`results` (``rows``) first. Not available with ``record`` (the trace is one
+        episode per slot).
+
+        Returns:
+            The new episodes' first o_t (k, OBS_DIM) and g_t (k, 8), in ``rows`` order.
+        """
+        self._frame()
+        if self.record:
+            raise RuntimeError("a recording Mission keeps one episode per slot; "
+                               "reset_slots is not available with record=True")
+        idx = np.asarray(rows, dtype=np.int64).reshape(-1)
+        worlds = list(worlds)
+        frame = self.sim.reset_slots(idx, worlds, sensing_rows)
+        for b, w in zip(idx.tolist(), worlds, strict=True):
+            self.worlds[b] = w
+        self.belief.reset_slots(idx, episode_specs(self.cfg, worlds, sensing_rows))
+        self._attach_scoring(idx)
+        fresh = np.zeros(self.n, dtype=bool)
+        fresh[idx] = True
+        self.belief.start_slots(frame, fresh)
+        self.frame = frame
+        self._filtered = self.belief.filtered_ranges(frame)
+        obs, g = self.belief.features(frame)
+        self.obs[idx], self.g[idx] = obs[idx], g[idx]
+        start = np.array([w.start_pose[:2] for w in worlds]).reshape(idx.size, 2)
+        self._acc.assign_rows(idx, EpisodeAccumulator.from_config(
+            idx.size, self.cfg, ranges=self._ranges, start=start))
+        for count in self.overrides.values():
+            count[idx] = 0
+        self.switches[idx] = 0
+        if self.safety is not None:
+            self.safety.reset(idx)
+        if self.flags is not None:
+            for hit in self.flags.values():
+                hit[idx] = False
+        return self.obs[idx].copy(), self.g[idx].copy()
+
     def coverage(self) -> np.ndarray:
         """(B,) S_coverage (Sec. 5.2.2): the share of the true free cells the belief knows."""
         return coverage(self.belief.occ, [w.free_mask for w in self.worlds])
 
-    def results(self) -> EpisodeResults:
-        """Per-episode metrics of the episodes so far (normally called at the end)."""
+    def results(self, rows: Sequence[int] | np.ndarray | None = None) -> EpisodeResults:
+        """Per-episode metrics of the episodes so far (normally called at the end).
+
+        Args:
+            rows: only these slots' episodes (e.g. finished ones about to be reset), in
+                this order; ``robot_steps`` then counts their steps only.
+        """
         cfg = self.cfg
         match = match_confirmations(self.belief.confirmed, [w.victims for w in self.worlds],
                                     MATCH_RADIUS)
@@ -238,6 +287,11 @@ class Mission:
         metrics["switches_per_min"] = self.switches / (duration / 60.0)
         timings: dict[str, Any] = {**self.sim.timings, **self.belief.timings,
                                    "total": time.perf_counter() - self._t0}
+        if rows is not None:
+            idx = np.asarray(rows, dtype=np.int64).reshape(-1)
+            metrics = {k: np.asarray(v)[idx].copy() for k, v in metrics.items()}
+            return EpisodeResults(metrics=metrics, robot_steps=int(metrics["steps"].sum()),
+                                  timings=timings)
         trace = ({k: np.array(v) for k, v in self._trace.items() if v} if self.record else None)
         return EpisodeResults(metrics=metrics, robot_steps=self.robot_steps, timings=timings,
                               trace=trace, robot=self.belief if self.record else None)

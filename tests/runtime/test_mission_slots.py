@@ -1,0 +1,98 @@
+"""Mission.reset_slots: a finished slot's results are collected, a new episode starts there."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from ucmesl_cli.config import load_config
+from ucmesl_cli.runtime.mission import Mission
+from ucmesl_cli.sim.batch import Sensing
+from ucmesl_cli.sim.generate import generate_world
+
+CFG = load_config("smoke", overrides={"episode": {"t_max": 60.0}})
+
+
+def _actions(steps, n, seed=0):
+    rng = np.random.default_rng(seed)
+    a = np.empty((steps, n, 2))
+    a[..., 0] = rng.uniform(0.1, 0.5, (steps, n))
+    a[..., 1] = rng.uniform(-0.6, 0.6, (steps, n))
+    return a
+
+
+def _mission(worlds, level="none", seed=2):
+    return Mission(CFG, worlds, Sensing.for_level(CFG, worlds, level), seed=seed,
+                   safety=False)
+
+
+def test_mission_slot_reset_mid_batch():
+    """The reset row starts at t = 0 at its new start pose with empty metrics; under fixed
+    open-loop actions (no safety layer, which reads the noisy scan) the other rows' true
+    trajectories are bit-identical to a run without the reset. Their sensor noise is not:
+    the batch shares one generator and the new episode draws from it."""
+    worlds = [generate_world("rubble", s, CFG) for s in range(3)]
+    new = generate_world("urban", 34, CFG)
+    before, after = 30, 40
+    acts = _actions(before + after, 3, seed=9)
+    ref = _mission(worlds)
+    ref.reset()
+    ref_poses = []
+    for a in acts:
+        ref.step(a)
+        ref_poses.append(ref.frame.true_pose.copy())
+
+    m = _mission(worlds)
+    m.reset()
+    for a in acts[:before]:
+        m.step(a)
+    full = m.results()
+    popped = m.results([1])
+    for k, v in popped.metrics.items():
+        np.testing.assert_array_equal(v, np.asarray(full.metrics[k])[[1]], err_msg=k)
+    assert popped.robot_steps == before
+    obs, g = m.reset_slots([1], [new], Sensing.for_level(CFG, [new], "none"))
+    assert obs.shape == (1, m.obs.shape[1]) and g.shape == (1, 8)
+    np.testing.assert_array_equal(obs[0], m.obs[1])
+    assert m.t[1] == 0.0 and m.t[0] == pytest.approx(before * CFG.episode.dt)
+    np.testing.assert_array_equal(m.frame.true_pose[1], new.start_pose)
+    # The t = 0 frame dead-reckons zero motion through the gyro noise.
+    np.testing.assert_allclose(m.belief.est_pose[1], new.start_pose, atol=1e-6)
+    assert m.worlds[1] is new and not m.done[1]
+    fresh = m.results([1]).metrics
+    assert fresh["steps"][0] == 0 and fresh["victims"][0] == 0
+    assert fresh["collisions"][0] == 0 and fresh["false_confirmations"][0] == 0
+    # Only the first scan is in the new map: most of the new world is still unknown.
+    assert fresh["S_coverage"][0] < 0.2
+    for a, want in zip(acts[before:], ref_poses[before:], strict=True):
+        m.step(a)
+        np.testing.assert_array_equal(m.frame.true_pose[[0, 2]], want[[0, 2]])
+    end = m.results().metrics
+    assert end["steps"][1] == after and end["steps"][0] == before + after
+
+
+def test_a_reset_slot_drives_like_a_fresh_mission_of_one():
+    worlds = [generate_world("rubble", s, CFG) for s in range(2)]
+    new = generate_world("rubble", 11, CFG)
+    acts = _actions(50, 2, seed=5)
+    m = _mission(worlds)
+    m.reset()
+    for a in acts[:15]:
+        m.step(a)
+    m.reset_slots([0], [new], Sensing.for_level(CFG, [new], "none"))
+    solo = _mission([new])
+    solo.reset()
+    for a in acts[15:]:
+        m.step(a)
+        solo.step(a[:1])
+        np.testing.assert_allclose(m.frame.true_pose[0], solo.frame.true_pose[0], atol=1e-9)
+        assert m.t[0] == solo.t[0]
+    assert m.results([0]).metrics["steps"][0] == solo.results().metrics["steps"][0]
+
+
+def test_reset_slots_is_refused_while_recording():
+    worlds = [generate_world("rubble", 0, CFG)]
+    m = Mission(CFG, worlds, Sensing.for_level(CFG, worlds, "none"), seed=0, record=True)
+    m.reset()
+    with pytest.raises(RuntimeError):
+        m.reset_slots([0], worlds, Sensing.for_level(CFG, worlds, "none"))
