@@ -96,3 +96,30 @@ def test_reset_slots_is_refused_while_recording():
     m.reset()
     with pytest.raises(RuntimeError):
         m.reset_slots([0], worlds, Sensing.for_level(CFG, worlds, "none"))
+
+
+@pytest.mark.slow
+def test_run_chunk_keeps_the_batch_full_in_episode_order():
+    """Five episodes on two slots: each episode's outcome matches the same episode run with a
+    slot of its own (a robot standing still: only sensor noise differs), in chunk order,
+    and the same seed gives the same numbers."""
+    from ucmesl_cli.runtime.controllers import ControllerSpec
+    from ucmesl_cli.runtime.evaluation import EPISODE_KEYS, ScenarioSet, make_chunks, run_chunk
+
+    cfg = load_config("smoke", overrides={"episode": {"t_max": 4.0}})
+    scen = ScenarioSet.for_level(cfg, "urban", "low", 5)
+    spec = ControllerSpec(kind="still")
+    plain = make_chunks(cfg, scen, spec, seed=3, stream=0)
+    assert len(plain) == 2  # the smoke batch is 4
+    base = {k: np.concatenate([run_chunk(c)[k] for c in plain]) for k in EPISODE_KEYS}
+    chunk = make_chunks(cfg, scen, spec, seed=3, stream=0, chunk_size=5, slots=2)[0]
+    full = run_chunk(chunk)
+    again = run_chunk(chunk)
+    for k in EPISODE_KEYS:
+        assert full[k].shape == (5,)
+        np.testing.assert_array_equal(full[k], again[k], err_msg=k)
+    np.testing.assert_array_equal(full["steps"], base["steps"])
+    np.testing.assert_array_equal(full["termination"], base["termination"])
+    assert full["robot_steps"] == int(base["steps"].sum())
+    assert np.ptp(base["coverage"]) > 0.05
+    np.testing.assert_allclose(full["coverage"], base["coverage"], atol=0.02)

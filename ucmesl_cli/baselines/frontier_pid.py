@@ -182,19 +182,28 @@ class FrontierPID:
         if mission.n != self.n:
             raise ValueError(f"controller built for {self.n} episodes, mission has {mission.n}")
         occ = mission.belief.occ
-        cell = self.p.visit_cell
         self.res = occ.res
         self.l_lo, self.l_hi = occ.l_lo, occ.l_hi
-        self.tracks = []
-        for b in range(self.n):
-            ny, nx = (int(v) for v in occ.shapes[b])
-            shape = (max(1, math.ceil(ny * self.res / cell)), max(1, math.ceil(nx * self.res / cell)))
-            self.tracks.append(_Track(visits=np.full(shape, -np.inf)))
+        self.tracks = [self._fresh_track(occ, b) for b in range(self.n)]
         self._offset = footprint_distance(mission.scan.angles, self.cfg.robot.length,
                                           self.cfg.robot.width)
         self.steps = 0
         self.integral[:] = 0.0
         self.prev_error[:] = np.nan
+
+    def _fresh_track(self, occ, b: int) -> _Track:
+        cell = self.p.visit_cell
+        ny, nx = (int(v) for v in occ.shapes[b])
+        shape = (max(1, math.ceil(ny * self.res / cell)), max(1, math.ceil(nx * self.res / cell)))
+        return _Track(visits=np.full(shape, -np.inf))
+
+    def reset_slots(self, mission: Mission, rows: np.ndarray) -> None:
+        """Forget the plans of the slots ``rows``, where new episodes have just started."""
+        for b in np.asarray(rows, dtype=np.int64).tolist():
+            self.tracks[b] = self._fresh_track(mission.belief.occ, b)
+            self.integral[b] = 0.0
+            self.prev_error[b] = np.nan
+            self.heading_error[b] = 0.0
 
     def act(self, obs: np.ndarray, g: np.ndarray, mission: Mission) -> np.ndarray:
         """(B, 2) raw (v, omega) for the current step."""

@@ -2,7 +2,8 @@
 
 A :class:`Controller` has ``reset(mission)`` (called once after ``Mission.reset``) and
 ``act(obs, g, mission) -> (B, 2)`` raw (v, omega); the mission's safety layer has the last
-word. A user's own controller is any object with these two methods, or a plain function
+word. A controller that also has ``reset_slots(mission, rows)`` (called after
+``Mission.reset_slots``) can drive a mission whose slots take new episodes as others end. A user's own controller is any object with these two methods, or a plain function
 ``fn(obs, g) -> (B, 2)`` wrapped in :class:`FunctionController`.
 
 Work is shipped to worker processes as a :class:`ControllerSpec` (a kind name, plain
@@ -52,6 +53,9 @@ class FunctionController:
     def reset(self, mission: Mission) -> None:
         return None
 
+    def reset_slots(self, mission: Mission, rows: np.ndarray) -> None:
+        return None
+
     def act(self, obs: np.ndarray, g: np.ndarray, mission: Mission) -> np.ndarray:
         if self.pass_mission:
             return np.asarray(self.fn(obs, g, mission), dtype=np.float64)
@@ -67,6 +71,9 @@ class RandomController:
         self.rng = seeds.generator(seed, seeds.RANDOM_POLICY)
 
     def reset(self, mission: Mission) -> None:
+        return None
+
+    def reset_slots(self, mission: Mission, rows: np.ndarray) -> None:
         return None
 
     def act(self, obs: np.ndarray, g: np.ndarray, mission: Mission) -> np.ndarray:

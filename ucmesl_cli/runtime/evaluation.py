@@ -155,6 +155,10 @@ class MissionChunk:
     """Episode horizon in control steps (None: ``cfg.steps_per_episode``)."""
     record: bool = False
     """Return the per-step trace too."""
+    slots: int | None = None
+    """Run the episodes on min(episodes, slots) slots (None: ``cfg.compute.batch``), a
+    finished slot taking the next pending episode. Needs a controller with ``reset_slots``,
+    no per-episode genomes and no ``record``; otherwise every episode gets its own slot."""
     extra: dict[str, Any] = field(default_factory=dict)
     """Caller's bookkeeping, returned untouched."""
 
@@ -189,9 +193,18 @@ def chunk_worlds(chunk: MissionChunk) -> list[World]:
 
 
 def run_chunk(chunk: MissionChunk) -> dict[str, Any]:
-    """Run one chunk's episodes; per-episode ``EPISODE_KEYS`` arrays and ``robot_steps``."""
+    """Run one chunk's episodes; per-episode ``EPISODE_KEYS`` arrays and ``robot_steps``,
+    in the chunk's episode order."""
     cfg, _ = _configs(chunk.cfg_json)
     worlds = chunk_worlds(chunk)
+    n = len(worlds)
+    slots = max(1, min(int(cfg.compute.batch if chunk.slots is None else chunk.slots), n))
+    if slots < n and not chunk.record:
+        controller = build_controller(chunk.controller.subset(0, slots), cfg, slots, chunk.seed)
+        if hasattr(controller, "reset_slots") and not len(chunk.controller.rows):
+            out = _run_refilled(chunk, cfg, worlds, slots, controller)
+            out["extra"] = chunk.extra
+            return out
     mission = Mission(cfg, worlds, make_sensing(cfg, chunk.scenarios), seed=chunk.seed,
                       ranges=chunk.ranges, blank=chunk.blank, safety=chunk.safety,
                       record=chunk.record)
@@ -206,16 +219,62 @@ def run_chunk(chunk: MissionChunk) -> dict[str, Any]:
     return out
 
 
+def _run_refilled(chunk: MissionChunk, cfg: Config, worlds: list[World], slots: int,
+                  controller: Controller) -> dict[str, Any]:
+    """The chunk's episodes on ``slots`` slots: when episodes end, their slots take the next
+    pending episodes (lowest slot first, episodes in chunk order)."""
+    n = len(worlds)
+    sensing = make_sensing(cfg, chunk.scenarios)
+    mission = Mission(cfg, worlds[:slots], sensing.take(np.arange(slots)), seed=chunk.seed,
+                      ranges=chunk.ranges, blank=chunk.blank, safety=chunk.safety)
+    horizon = cfg.steps_per_episode if chunk.steps is None else int(chunk.steps)
+    episode = np.arange(slots)
+    """Episode index each slot runs."""
+    metrics: dict[str, np.ndarray] = {k: np.full(n, np.nan) for k in EPISODE_KEYS}
+    robot_steps = 0
+    pending = slots
+    obs, g = mission.reset()
+    controller.reset(mission)
+    live = np.ones(slots, dtype=bool)
+    while live.any():
+        ended = live & (mission.done | (mission.sim.slot_steps >= horizon))
+        if ended.any():
+            rows = np.flatnonzero(ended)
+            res = mission.results(rows)
+            for k in EPISODE_KEYS:
+                metrics[k][episode[rows]] = res.metrics[k]
+            robot_steps += res.robot_steps
+            take = rows[:max(0, n - pending)]
+            if take.size:
+                new = np.arange(pending, pending + take.size)
+                pending += take.size
+                o, gg = mission.reset_slots(take, [worlds[e] for e in new], sensing.take(new))
+                obs[take], g[take] = o, gg
+                episode[take] = new
+                controller.reset_slots(mission, take)
+            live[rows[take.size:]] = False
+            if not live.any():
+                break
+        obs, g, _, _ = mission.step(controller.act(obs, g, mission))
+    out: dict[str, Any] = dict(metrics)
+    out["robot_steps"] = robot_steps
+    return out
+
+
 def make_chunks(cfg: Config, scenarios: ScenarioSet, controller: ControllerSpec, *,
                 seed: int, stream: int, cfg_json: str | None = None,
-                **options: Any) -> list[MissionChunk]:
-    """Cut ``scenarios`` into chunks of ``cfg.compute.batch`` episodes, in order.
+                chunk_size: int | None = None, **options: Any) -> list[MissionChunk]:
+    """Cut ``scenarios`` into chunks of ``chunk_size`` (default ``cfg.compute.batch``)
+    episodes, in order.
 
     ``controller.rows`` (if any) has one entry per scenario and is cut alongside. Chunk ``k``
-    is seeded from (``seed``, ``stream``, ``k``). ``options`` are MissionChunk fields.
+    is seeded from (``seed``, ``stream``, ``k``). ``options`` are MissionChunk fields (e.g.
+    ``slots=cfg.compute.batch`` with a larger ``chunk_size`` keeps the batch full).
     """
     cfg_json = cfg.to_json() if cfg_json is None else cfg_json
-    b = cfg.compute.batch
+    b = cfg.compute.batch if chunk_size is None else int(chunk_size)
+    if b < 1:
+        raise ValueError(f"chunk_size must be >= 1, got {b}")
     return [MissionChunk(cfg_json=cfg_json, scenarios=scenarios.subset(lo, lo + b),
                          seed=seeds.chunk_seed(seed, stream, k),
                          controller=controller.subset(lo, lo + b), **options)
