@@ -129,3 +129,19 @@ def test_a_larger_world_gets_its_own_place_in_the_physics_space():
     for _ in range(20):
         s = solo.step(np.array([[0.3, 0.2]]))
     np.testing.assert_allclose(f.true_pose[0], s.true_pose[0], atol=1e-9)
+
+
+def test_the_frame_reports_the_landmarks_in_range_and_in_sight():
+    from ucmesl_cli.sim.lidar import line_of_sight_reference
+
+    worlds = [generate_world("rubble", s, CFG) for s in (0, 1, 2)]
+    seen = _sim(worlds).reset().landmark_visible()
+    assert seen.shape == (3, max(len(w.landmarks) for w in worlds))
+    reach = CFG.slam.landmark_range
+    for b, w in enumerate(worlds):
+        k = len(w.landmarks)
+        d = np.hypot(*(w.landmarks - w.start_pose[:2]).T)
+        assert not seen[b, :k][d > reach].any() and not seen[b, k:].any()
+        want = line_of_sight_reference(w, w.start_pose[:2], w.landmarks[d <= reach], t=0.0)
+        np.testing.assert_array_equal(seen[b, :k][d <= reach], want)
+    assert seen.any()

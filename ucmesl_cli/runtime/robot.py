@@ -273,16 +273,21 @@ class OnboardEstimator:
         self._update(frame, np.asarray(fresh, dtype=bool), advance=False)
 
     # ------------------------------------------------------------------ update
-    def _landmarks_seen(self, frame: SensorFrame) -> np.ndarray | None:
-        """(B, L) the frame's landmark sightings, padded to the SLAM's landmark count."""
+    def _landmarks_seen(self, frame: SensorFrame):
+        """The frame's landmark sightings for SLAM, read only when it asks (keyframes):
+        a callable giving (B, L) padded to the SLAM's landmark count, or None."""
         seen = frame.landmark_visible
         if seen is None:
             return None
-        width = self.slam.landmarks.shape[1]
-        out = np.zeros((self.n, width), dtype=bool)
-        k = min(width, seen.shape[1])
-        out[:, :k] = seen[:, :k]
-        return out
+
+        def visible(targets: np.ndarray) -> np.ndarray:
+            width = self.slam.landmarks.shape[1]
+            got = seen()
+            out = np.zeros((self.n, width), dtype=bool)
+            k = min(width, got.shape[1])
+            out[:, :k] = got[:, :k]
+            return out
+        return visible
 
     def update(self, frame: SensorFrame, active: np.ndarray) -> None:
         """Feed one SensorFrame (Alg. 2 lines 5-9) for the episodes still ``active``."""

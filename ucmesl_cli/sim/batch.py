@@ -13,6 +13,7 @@ import dataclasses
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from functools import partial
 
 import numpy as np
 
@@ -20,7 +21,7 @@ from ucmesl_cli import seeds
 from ucmesl_cli.config import Config
 from ucmesl_cli.sim.comms import CommsProcess
 from ucmesl_cli.sim.detectors import VictimDetectors, hazard_readings
-from ucmesl_cli.sim.frame import DET_COLUMNS, SensorFrame
+from ucmesl_cli.sim.frame import DET_COLUMNS, LazyReading, SensorFrame
 from ucmesl_cli.sim.hazards import HazardField, PackedGrids
 from ucmesl_cli.sim.lidar import (
     LidarScene,
@@ -366,7 +367,9 @@ class BatchSim:
             detections = np.zeros((0, DET_COLUMNS))
         thermal, gas, water_reading = hazard_readings(
             self.hazards, self.pose, self.t, true_ranges, self.angles, cfg.detectors, self.rng)
-        landmarks = self._landmark_sight(dseg, dstart)
+        landmarks = LazyReading(partial(_landmark_sight, self.scene, self._landmarks,
+                                        self.pose.copy(), dseg, dstart,
+                                        self.cfg.slam.landmark_range))
         t3 = time.perf_counter()
         self.timings["world"] += t1 - t0
         self.timings["lidar"] += t2 - t1
@@ -387,21 +390,6 @@ class BatchSim:
             frame = _merge_frames(self.frame, frame, rows)
         self.frame = frame
         return frame
-
-    def _landmark_sight(self, dseg: np.ndarray, dstart: np.ndarray) -> np.ndarray:
-        """(B, L) landmark detector: each landmark within ``slam.landmark_range`` of the robot
-        and in its line of sight (the place-recognition front end SLAM stands in for)."""
-        lm = self._landmarks
-        if lm.shape[1] == 0:
-            return np.zeros(lm.shape[:2], dtype=bool)
-        with np.errstate(invalid="ignore"):
-            near = (np.hypot(lm[..., 0] - self.pose[:, :1], lm[..., 1] - self.pose[:, 1:2])
-                    <= self.cfg.slam.landmark_range)
-        if not near.any():
-            return near
-        targets = np.where(near[..., None], lm, np.nan)
-        return np.asarray(line_of_sight(self.scene, self.pose[:, :2], targets, dseg, dstart),
-                          dtype=bool) & near
 
     def _terminate(self, collided: np.ndarray, rows: np.ndarray) -> None:
         """Sec. 5.3 early terminations, plus T_max (Eq. 8) and an empty battery (Eq. 7), of
@@ -431,6 +419,32 @@ class BatchSim:
             live &= ~hit
 
 
+def _landmark_sight(scene: LidarScene, landmarks: np.ndarray, pose: np.ndarray,
+                    dseg: np.ndarray, dstart: np.ndarray, reach: float) -> np.ndarray:
+    """(B, L) landmark detector: each landmark within ``reach`` of the robot and in its line
+    of sight (the place-recognition front end SLAM stands in for)."""
+    if landmarks.shape[1] == 0:
+        return np.zeros(landmarks.shape[:2], dtype=bool)
+    with np.errstate(invalid="ignore"):
+        near = (np.hypot(landmarks[..., 0] - pose[:, :1], landmarks[..., 1] - pose[:, 1:2])
+                <= reach)
+    if not near.any():
+        return near
+    targets = np.where(near[..., None], landmarks, np.nan)
+    return np.asarray(line_of_sight(scene, pose[:, :2], targets, dseg, dstart),
+                      dtype=bool) & near
+
+
+def _merge_sight(a: LazyReading | None, b: LazyReading | None,
+                 rows: np.ndarray) -> np.ndarray:
+    old = a() if a is not None else np.zeros((len(rows), 0), dtype=bool)
+    new = b() if b is not None else np.zeros((len(rows), 0), dtype=bool)
+    m = np.zeros((len(rows), max(old.shape[1], new.shape[1])), dtype=bool)
+    m[~rows, :old.shape[1]] = old[~rows]
+    m[rows, :new.shape[1]] = new[rows]
+    return m
+
+
 def _merge_frames(old: SensorFrame | None, new: SensorFrame, rows: np.ndarray) -> SensorFrame:
     """``new``'s per-episode fields at ``rows`` and ``old``'s elsewhere."""
     if old is None:
@@ -440,15 +454,15 @@ def _merge_frames(old: SensorFrame | None, new: SensorFrame, rows: np.ndarray) -
         a, b = getattr(old, f.name), getattr(new, f.name)
         if f.name == "lidar_angles":
             out[f.name] = b
+        elif f.name == "detector_decided" and a is None:
+            m = np.zeros(len(rows), dtype=bool)
+            m[rows] = b[rows]
+            out[f.name] = m
         elif f.name == "detections":
             # Only the sensed rows decide (``VictimDetectors.detect(rows=...)``).
             out[f.name] = b
         elif f.name == "landmark_visible":
-            width = max(a.shape[1], b.shape[1])
-            m = np.zeros((len(rows), width), dtype=bool)
-            m[~rows, :a.shape[1]] = a[~rows]
-            m[rows, :b.shape[1]] = b[rows]
-            out[f.name] = m
+            out[f.name] = LazyReading(partial(_merge_sight, a, b, rows.copy()))
         else:
             m = np.array(a, copy=True)
             m[rows] = b[rows]

@@ -7,6 +7,7 @@ Batch on axis 0 (B episodes); R LiDAR rays.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -26,6 +27,22 @@ DET_BEARING = 3     # measured bearing in rad, robot frame
 DET_CONFIDENCE = 4  # detector confidence in [0, 1]
 DET_VICTIM = 5      # ground truth: victim index, or -1 for a false positive (metrics only)
 DET_COLUMNS = 6
+
+
+class LazyReading:
+    """A sensor reading computed on first use from the frame's own state, then kept (for
+    front ends the estimator consults only on some steps, e.g. place recognition at
+    keyframes)."""
+
+    def __init__(self, compute: Callable[[], np.ndarray]) -> None:
+        self._compute: Callable[[], np.ndarray] | None = compute
+        self._value: np.ndarray | None = None
+
+    def __call__(self) -> np.ndarray:
+        if self._compute is not None:
+            self._value = np.asarray(self._compute())
+            self._compute = None
+        return self._value  # type: ignore[return-value]
 
 
 @dataclass
@@ -73,7 +90,7 @@ class SensorFrame:
     """(B,) bool: whether each episode's victim detectors made a decision this step: no
     detection of a deciding episode means that nothing was detected (negative evidence,
     Sec. 4.4). None: no decision."""
-    landmark_visible: np.ndarray | None = None
-    """(B, L) bool: the place-recognition front end sees landmark l of the episode's world
-    (within ``slam.landmark_range`` and in line of sight); L is the batch's largest
-    landmark count. None: no landmark seen."""
+    landmark_visible: LazyReading | None = None
+    """Called, (B, L) bool: the place-recognition front end sees landmark l of the episode's
+    world (within ``slam.landmark_range`` and in line of sight from this frame's pose); L is
+    the batch's largest landmark count. Computed on first call. None: no landmark seen."""
