@@ -27,7 +27,7 @@ from numba import njit
 from pykrige.ok import OrdinaryKriging
 
 from ucmesl_cli.config import Config
-from ucmesl_cli.estimation.victims import grid_shapes
+from ucmesl_cli.estimation.victims import grid_shapes, grow_rows
 
 HAZARD_RES = 0.25
 """Cell size of the hazard layers in m (ours; the occupancy grid is 0.1 m)."""
@@ -200,8 +200,25 @@ class HazardMap:
         self.krige_calls = 0
         """Kriging solves so far (for profiling)."""
 
+    def reset_rows(self, rows: np.ndarray, sizes: np.ndarray) -> None:
+        """Episodes ``rows`` start again with empty layers in arenas of ``sizes`` (per row)."""
+        rows = np.asarray(rows, dtype=np.int64)
+        self.shapes[rows] = grid_shapes(rows.size, sizes, self.res)
+        ny, nx = (int(v) for v in self.shapes.max(axis=0))
+        for name in ("thermal", "gas", "water", "_thermal_n", "_gas_seen", "_water_n"):
+            grid = grow_rows(getattr(self, name), ny, nx)
+            grid[rows] = 0
+            setattr(self, name, grid)
+        self.samples[rows] = 0.0
+        self.n_samples[rows] = 0
+        self._next[rows] = 0
+        self._last_sample[rows] = np.inf
+        self._last_krige[rows] = -KRIGE_PERIOD * rows / max(self.n, 1)
+        self._dirty[rows] = False
+
     def update(self, est_poses: np.ndarray, thermal_points: np.ndarray, gas: np.ndarray,
-               water: np.ndarray, t: float, active: np.ndarray | None = None) -> None:
+               water: np.ndarray, t: float | np.ndarray,
+               active: np.ndarray | None = None) -> None:
         """Integrate one step of hazard readings at the estimated poses.
 
         Args:
@@ -209,7 +226,7 @@ class HazardMap:
             thermal_points: (B, M, 3) robot-frame x, y, heat in [0, 1]; NaN rows are unseen.
             gas: (B,) gas reading at the robot in [0, 1].
             water: (B,) water depth at the robot in m.
-            t: mission time in s.
+            t: time in s, one for all or (B,) per episode clock.
             active: (B,) bool; inactive episodes are left untouched.
         """
         n = self.n
@@ -223,10 +240,11 @@ class HazardMap:
         _splat_water(self.water, self._water_n, self.shapes, self.res, poses, level,
                      WATER_RADIUS, THERMAL_MEMORY, active)
         self._sample_gas(poses, np.asarray(gas, dtype=np.float64), active)
-        due = active & self._dirty & (t - self._last_krige >= KRIGE_PERIOD)
+        clock = np.broadcast_to(np.asarray(t, dtype=np.float64), (self.n,))
+        due = active & self._dirty & (clock - self._last_krige >= KRIGE_PERIOD)
         for b in np.flatnonzero(due):
             self._krige(int(b), poses[b])
-            self._last_krige[b] = t
+            self._last_krige[b] = clock[b]
 
     def _sample_gas(self, poses: np.ndarray, gas: np.ndarray, active: np.ndarray) -> None:
         """Keep a sample every GAS_SAMPLE_SPACING m travelled (bounded set, oldest dropped)."""

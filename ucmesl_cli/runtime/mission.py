@@ -22,9 +22,10 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from ucmesl_cli.config import Config
+from ucmesl_cli.estimation.coverage import coverage
 from ucmesl_cli.estimation.victims import match_confirmations, relocate
 from ucmesl_cli.qd.descriptors import EpisodeAccumulator
-from ucmesl_cli.runtime.robot import OnboardEstimator
+from ucmesl_cli.runtime.robot import OnboardEstimator, episode_specs
 from ucmesl_cli.runtime.safety import OVERRIDES, SafetyLayer
 from ucmesl_cli.sim.batch import BatchSim, Sensing
 from ucmesl_cli.sim.frame import SensorFrame
@@ -91,8 +92,11 @@ class Mission:
         self.cfg = cfg
         self.worlds = list(worlds)
         self.sim = BatchSim(cfg, self.worlds, sensing=sensing, seed=seed)
-        self.belief = OnboardEstimator(cfg, self.sim, seed=seed, blank=blank)
+        self.belief = OnboardEstimator(cfg, episode_specs(cfg, self.worlds, sensing),
+                                       self.sim.angles, seed=seed, blank=blank)
         self.n = n = self.sim.n
+        self._ranges = ranges
+        self._attach_scoring(np.arange(n))
         use_safety = cfg.safety.enabled if safety is None else bool(safety)
         self.safety = (SafetyLayer(cfg.safety, cfg.robot, self.sim.angles)
                        if use_safety else None)
@@ -118,6 +122,12 @@ class Mission:
         self.flags: dict[str, np.ndarray] | None = None
         """The safety overrides of the last step, (B,) bool per kind (None before one)."""
 
+    def _attach_scoring(self, rows: np.ndarray) -> None:
+        """Let the occupancy grid keep the coverage counters of ``rows`` against the true
+        free space (scoring only: the estimator itself never reads it)."""
+        for b in np.asarray(rows, dtype=np.int64).tolist():
+            self.belief.occ.set_free_mask(b, self.worlds[b].free_mask)
+
     # ------------------------------------------------------------------ the robot's side
     @property
     def done(self) -> np.ndarray:
@@ -125,9 +135,9 @@ class Mission:
         return self.sim.done
 
     @property
-    def t(self) -> float:
-        """Mission clock in s."""
-        return float(self.sim.t)
+    def t(self) -> np.ndarray:
+        """(B,) each episode's own clock in s."""
+        return self.sim.t.copy()
 
     @property
     def scan(self) -> Scan:
@@ -195,7 +205,7 @@ class Mission:
                       self.sim.omega, self.belief.clearance(f, self._filtered), f.collided,
                       active)
         if self.record:
-            for k, v in (("t", np.full(self.n, f.t)), ("true_pose", f.true_pose),
+            for k, v in (("t", f.t), ("true_pose", f.true_pose),
                          ("est_pose", self.belief.est_pose), ("g", self.g),
                          ("raw_action", raw), ("action", safe),
                          ("trace_pp", self.belief.slam.trace_pp()), ("done", self.sim.done),
@@ -210,13 +220,71 @@ class Mission:
         """Count a skill switch for the episodes where ``switched`` (B,) is True."""
         self.switches += np.asarray(switched, dtype=bool) & ~self.sim.done
 
-    def results(self) -> EpisodeResults:
-        """Per-episode metrics of the episodes so far (normally called at the end)."""
+    def reset_slots(self, rows: Sequence[int] | np.ndarray, worlds: Sequence[World],
+                    sensing_rows: Sensing) -> tuple[np.ndarray, np.ndarray]:
+        """Start new episodes in the slots ``rows`` (one world and sensing row each).
+
+        The simulator, the onboard estimator, the safety layer's committed turns, the
+        episode metrics, override and switch counts of those rows start from zero; the
+        other rows go on untouched. Collect a finished slot's metrics with
+        :meth:`results` (``rows``) first. Not available with ``record`` (the trace is one
+        episode per slot).
+
+        Returns:
+            The new episodes' first o_t (k, OBS_DIM) and g_t (k, 8), in ``rows`` order.
+        """
+        self._frame()
+        if self.record:
+            raise RuntimeError("a recording Mission keeps one episode per slot; "
+                               "reset_slots is not available with record=True")
+        idx = np.asarray(rows, dtype=np.int64).reshape(-1)
+        worlds = list(worlds)
+        frame = self.sim.reset_slots(idx, worlds, sensing_rows)
+        for b, w in zip(idx.tolist(), worlds, strict=True):
+            self.worlds[b] = w
+        self.belief.reset_slots(idx, episode_specs(self.cfg, worlds, sensing_rows))
+        self._attach_scoring(idx)
+        gone = set(idx.tolist())
+        self.scored = [c for c in self.scored if c[0] not in gone]
+        fresh = np.zeros(self.n, dtype=bool)
+        fresh[idx] = True
+        n_confirmed = len(self.belief.confirmed)
+        self.belief.start_slots(frame, fresh)
+        self.scored += relocate(self.belief.confirmed[n_confirmed:], self.belief.est_pose,
+                                frame.true_pose)
+        self.frame = frame
+        self._filtered = self.belief.filtered_ranges(frame)
+        obs, g = self.belief.features(frame)
+        self.obs[idx], self.g[idx] = obs[idx], g[idx]
+        start = np.array([w.start_pose[:2] for w in worlds]).reshape(idx.size, 2)
+        self._acc.assign_rows(idx, EpisodeAccumulator.from_config(
+            idx.size, self.cfg, ranges=self._ranges, start=start))
+        for count in self.overrides.values():
+            count[idx] = 0
+        self.switches[idx] = 0
+        if self.safety is not None:
+            self.safety.reset(idx)
+        if self.flags is not None:
+            for hit in self.flags.values():
+                hit[idx] = False
+        return self.obs[idx].copy(), self.g[idx].copy()
+
+    def coverage(self) -> np.ndarray:
+        """(B,) S_coverage (Sec. 5.2.2): the share of the true free cells the belief knows."""
+        return coverage(self.belief.occ, [w.free_mask for w in self.worlds])
+
+    def results(self, rows: Sequence[int] | np.ndarray | None = None) -> EpisodeResults:
+        """Per-episode metrics of the episodes so far (normally called at the end).
+
+        Args:
+            rows: only these slots' episodes (e.g. finished ones about to be reset), in
+                this order; ``robot_steps`` then counts their steps only.
+        """
         cfg = self.cfg
         match = match_confirmations(self.scored, [w.victims for w in self.worlds],
                                     MATCH_RADIUS)
         victim_times = [ft[np.isfinite(ft)] for ft in match.found_time]
-        metrics = self._acc.finish(victim_times, self.belief.coverage())
+        metrics = self._acc.finish(victim_times, self.coverage())
         metrics["false_confirmations"] = match.n_false.astype(np.float64)
         duration = np.maximum(np.asarray(metrics["steps"], dtype=np.float64), 1.0) * cfg.episode.dt
         metrics["mean_speed"] = self._acc.path_length / duration
@@ -229,6 +297,11 @@ class Mission:
         metrics["switches_per_min"] = self.switches / (duration / 60.0)
         timings: dict[str, Any] = {**self.sim.timings, **self.belief.timings,
                                    "total": time.perf_counter() - self._t0}
+        if rows is not None:
+            idx = np.asarray(rows, dtype=np.int64).reshape(-1)
+            metrics = {k: np.asarray(v)[idx].copy() for k, v in metrics.items()}
+            return EpisodeResults(metrics=metrics, robot_steps=int(metrics["steps"].sum()),
+                                  timings=timings)
         trace = ({k: np.array(v) for k, v in self._trace.items() if v} if self.record else None)
         return EpisodeResults(metrics=metrics, robot_steps=self.robot_steps, timings=timings,
                               trace=trace, robot=self.belief if self.record else None)

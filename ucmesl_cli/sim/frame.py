@@ -7,6 +7,7 @@ Batch on axis 0 (B episodes); R LiDAR rays.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -28,12 +29,29 @@ DET_VICTIM = 5      # ground truth: victim index, or -1 for a false positive (me
 DET_COLUMNS = 6
 
 
+class LazyReading:
+    """A sensor reading computed on first use from the frame's own state, then kept (for
+    front ends the estimator consults only on some steps, e.g. place recognition at
+    keyframes)."""
+
+    def __init__(self, compute: Callable[[], np.ndarray]) -> None:
+        self._compute: Callable[[], np.ndarray] | None = compute
+        self._value: np.ndarray | None = None
+
+    def __call__(self) -> np.ndarray:
+        if self._compute is not None:
+            self._value = np.asarray(self._compute())
+            self._compute = None
+        return self._value  # type: ignore[return-value]
+
+
 @dataclass
 class SensorFrame:
     """One control step of sensor output for B episodes."""
 
-    t: float
-    """Mission time in s after this step."""
+    t: np.ndarray
+    """(B,) each episode's own time in s after this step (episodes of a batch may have
+    started at different steps, ``BatchSim.reset_slots``)."""
     lidar_angles: np.ndarray
     """(R,) ray angles in rad relative to the heading."""
     lidar_ranges: np.ndarray
@@ -68,6 +86,11 @@ class SensorFrame:
     """(B,) ground-truth c_haz(s_t) at the robot."""
     true_lidar: np.ndarray
     """(B, R) noiseless ranges (for tests and the reference benchmark)."""
-    detector_decided: bool = False
-    """Whether the victim detectors made a decision this step: an empty ``detections`` then
-    means that nothing was detected (negative evidence, Sec. 4.4)."""
+    detector_decided: np.ndarray | None = None
+    """(B,) bool: whether each episode's victim detectors made a decision this step: no
+    detection of a deciding episode means that nothing was detected (negative evidence,
+    Sec. 4.4). None: no decision."""
+    landmark_visible: LazyReading | None = None
+    """Called, (B, L) bool: the place-recognition front end sees landmark l of the episode's
+    world (within ``slam.landmark_range`` and in line of sight from this frame's pose); L is
+    the batch's largest landmark count. Computed on first call. None: no landmark seen."""
