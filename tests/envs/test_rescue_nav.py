@@ -63,20 +63,49 @@ def test_vector_env_steps_and_resets_each_sub_mission(short_cfg):
     venv = RescueNavVec(short_cfg, 2, seed=3)
     obs = venv.reset()
     assert obs.shape == (2, OBS_DIM) and obs.dtype == np.float32
-    first = [m for m in venv.missions]
+    mission = venv.mission
+    assert mission.n == 2  # one batched Mission, a slot per sub-mission
+    first = list(venv._backing.scenarios)
     for step in range(1, 11):
         obs, rewards, dones, infos = venv.step(np.zeros((2, 2), dtype=np.float32))
         assert rewards.shape == (2,) and np.isfinite(rewards).all()
         assert dones.all() == (step == 10) and dones.any() == (step == 10)
+    assert venv.mission is mission  # slots restart inside the running Mission
     for i, info in enumerate(infos):
         assert info["TimeLimit.truncated"] is True
         assert info["terminal_observation"].shape == (OBS_DIM,)
         assert info["victims"] >= 0 and info["termination"] == "time_up"
-        assert venv.missions[i] is not first[i]  # a fresh episode was started
-        assert venv.missions[i].t == 0.0
+        assert venv._backing.scenarios[i] != first[i]  # a fresh episode was started
+    np.testing.assert_array_equal(mission.t, 0.0)
+    assert not mission.done.any()
     # the new episodes run on
     _, _, dones, _ = venv.step(np.zeros((2, 2), dtype=np.float32))
     assert not dones.any()
+
+
+def test_restarting_one_slot_leaves_the_other_running(short_cfg):
+    venv = RescueNavVec(short_cfg, 2, seed=4)
+    venv.reset()
+    for _ in range(4):
+        venv.step(np.zeros((2, 2), dtype=np.float32))
+    backing = venv._backing
+    pose_before = backing.mission.sim.pose[1].copy()
+    backing.reward.returns[:] = [1.5, 2.5]
+    new = ScenarioSampler.for_slot(short_cfg, 99, 0).draw()
+    obs = backing.start([0], [new])
+    assert obs.shape == (1, OBS_DIM)
+    mission = backing.mission
+    np.testing.assert_allclose(mission.t, [0.0, 0.4])
+    np.testing.assert_array_equal(mission.sim.pose[1], pose_before)
+    assert mission.worlds[0].seed == new.world_seed
+    np.testing.assert_array_equal(mission.sim.pose[0], mission.worlds[0].start_pose)
+    assert backing.reward.returns.tolist() == [0.0, 2.5]
+    # slot 1 reaches T_max six steps later, slot 0 runs on
+    for step in range(1, 7):
+        _, _, dones, infos = venv.step(np.zeros((2, 2), dtype=np.float32))
+        assert dones.tolist() == [False, step == 6]
+    assert infos[1]["termination"] == "time_up"
+    np.testing.assert_allclose(mission.t, [0.6, 0.0])
 
 
 def test_scenarios_randomise_families_and_stay_in_training_range(smoke_cfg):

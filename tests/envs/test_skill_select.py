@@ -213,3 +213,50 @@ def test_the_registered_env_trains_with_maskable_ppo(archive):
     assert model.num_timesteps == 8
     action, _ = model.predict(env.reset(seed=0)[0], action_masks=env.unwrapped.action_masks())
     assert 0 <= int(action) < len(ROWS)
+
+
+def test_vector_env_slots_share_one_batched_mission_and_restart_alone():
+    cfg = short_config(t_max=2.0, p_stay=0.0, h_crit=2.0, b_min=-1.0, decision_period=0.3)
+    venv = SkillSelectVecEnv(cfg, LIBRARY, 2, seed=0)
+    venv.reset()
+    episodes = venv.episodes
+    mission = episodes.mission
+    assert mission.n == 2
+    spy = Spy(episodes.net)
+    episodes.net = spy
+    venv.step(np.array([1, 2]))
+    assert spy.rows == [1, 2] * 3  # one batched forward pass per control step
+    np.testing.assert_allclose(mission.t, [0.3, 0.3])
+    g = episodes.reset_slots(np.array([1]))
+    assert g.shape == (1, 8)
+    assert episodes.mission is mission and episodes.next_episode.tolist() == [1, 2]
+    np.testing.assert_allclose(mission.t, [0.3, 0.0])
+    assert episodes.slots[1].skill == episodes.default and episodes.slots[0].skill == 1
+
+
+def test_a_slot_whose_skill_is_masked_is_preempted_while_the_other_decides_on():
+    cfg = short_config(t_max=2.0, p_stay=0.0, h_crit=2.0, b_min=-1.0, decision_period=1.0)
+    episodes = SelectorEpisodes(cfg, LIBRARY, 2, seed=1)
+    episodes.reset_all()
+
+    class MaskSlot0:
+        """Forbids elite 3 for slot 0 from the 4th call on."""
+
+        def __init__(self, mask):
+            self.mask, self.calls = mask, 0
+
+        def __call__(self, g):
+            self.calls += 1
+            out = self.mask(g)
+            if self.calls >= 4 and len(out) == 2:
+                out[0, 3] = False
+            return out
+
+    episodes.mask = MaskSlot0(episodes.mask)
+    spy = Spy(episodes.net)
+    episodes.net = spy
+    _, _, _, _, infos = episodes.step_all(np.array([3, 3]))
+    assert infos[0]["control_steps"] == 2 and infos[0]["preempted"]
+    assert infos[1]["control_steps"] == 10 and not infos[1]["preempted"]
+    slot0 = spy.rows[0::2]
+    assert slot0[:2] == [3, 3] and 3 not in slot0[2:] and len(slot0) == 10

@@ -19,20 +19,20 @@ disjoint from selector training and evaluation, App. A.6), heat intensities from
 range, and the Sec. 5.3 sensing randomisation (dropout, range noise raised to the family's
 floor, FP scale, comms outages) for that family; comms outages are on in every family.
 
-Two forms share one backing, :class:`IndependentMissions`:
+Two forms share one backing, :class:`BatchedMissions`:
 
 * :class:`RescueNav`, a gymnasium ``Env`` (one episode at a time), registered as
   ``ucmesl/RescueNav-v0``;
 * :class:`RescueNavVec`, a Stable-Baselines3 ``VecEnv`` of K sub-missions that reset on
   their own when their episode ends.
 
-The backing runs K independent Missions of batch 1: a Mission cannot yet reset one slot of
-a batch, so each sub-mission is its own Mission (correct semantics, less batching). Only
-:class:`IndependentMissions` knows this; a backing over one batched Mission with per-slot
-resets can replace it without touching the two environment classes. A batch of one gains
-nothing from numba's parallel kernels: run with one numba thread
-(``ucmesl_cli.baselines.rl.single_threaded()``, as training does), which is much faster on a
-shared machine.
+The K sub-missions are the K slots of one batched Mission: every control step is one batched
+simulator, estimator and safety-layer step for all of them, and a slot whose episode ended
+starts its next scenario with ``Mission.reset_slots`` while the others go on. The sensor
+noise of the batch comes from one generator seeded at the run's start (``reset``), so a
+slot's noise draws depend on the other slots: a run is reproducible for its seed and its K,
+not slot by slot. On 2 shared cores, run with one numba thread
+(``ucmesl_cli.baselines.rl.single_threaded()``, as training does).
 """
 
 from __future__ import annotations
@@ -52,10 +52,11 @@ from ucmesl_cli.layout import OBS_DIM
 from ucmesl_cli.runtime.evaluation import ScenarioSet, make_sensing
 from ucmesl_cli.runtime.mission import MATCH_RADIUS, Mission
 from ucmesl_cli.runtime.reward import MissionReward
-from ucmesl_cli.sim.batch import REASON_NAMES, RUNNING, TIME_UP
+from ucmesl_cli.sim.batch import REASON_NAMES, RUNNING, TIME_UP, Sensing
 from ucmesl_cli.sim.comms import default_outage_rate
 from ucmesl_cli.sim.generate import generate_world
 from ucmesl_cli.sim.lidar_noise import TRAIN_FP_LEVELS, sensing_params
+from ucmesl_cli.sim.world import World
 
 ENV_ID = "ucmesl/RescueNav-v0"
 """The registered gymnasium id."""
@@ -158,10 +159,14 @@ class ScenarioSampler:
                         mission_seed=int(rng.integers(2**31 - 1)))
 
 
-class IndependentMissions:
-    """K sub-missions, each a Mission of batch 1 with its own Eq. 1-6 reward.
+class BatchedMissions:
+    """K sub-missions as the K slots of one batched Mission, each with its own episodes.
 
-    The one place that knows how sub-missions are backed (see the module docstring).
+    The one place that knows how sub-missions are backed (see the module docstring). All
+    slots step together (one batched simulator, estimator and safety layer); a slot whose
+    episode ended is restarted on its own with :meth:`Mission.reset_slots`, so the batch
+    stays full. :meth:`start_all` builds a new Mission (the seeded start of a run or of
+    ``reset(seed=...)``); :meth:`start` restarts single slots inside the running one.
 
     Args:
         cfg: resolved config.
@@ -177,24 +182,57 @@ class IndependentMissions:
         self.n = int(n)
         self.safety = safety
         self.blank = tuple(blank)
-        self.missions: list[Mission | None] = [None] * self.n
-        self.rewards = [MissionReward(cfg.reward, MATCH_RADIUS) for _ in range(self.n)]
+        self.mission: Mission | None = None
+        self.reward = MissionReward(cfg.reward, MATCH_RADIUS)
         self.scenarios: list[Scenario | None] = [None] * self.n
+        self._obs = np.zeros((self.n, OBS_DIM), dtype=np.float32)
 
-    def start(self, i: int, scenario: Scenario) -> np.ndarray:
-        """Begin a new episode in sub-mission ``i``; its first o_t (OBS_DIM,) float32."""
+    def _episodes(self, scenarios: Sequence[Scenario]) -> tuple[list[World], Sensing]:
+        """The worlds and sensing rows of ``scenarios``."""
         cfg = self.cfg
-        world = generate_world(scenario.family, scenario.world_seed, self.world_cfg)
-        sc = ScenarioSet(family=scenario.family, seeds=[scenario.world_seed],
-                         sensing={k: np.array([scenario.sensing[k]]) for k in SENSING_FIELDS},
-                         training=True)
-        mission = Mission(cfg, [world], make_sensing(cfg, sc), seed=scenario.mission_seed,
+        worlds = [generate_world(s.family, s.world_seed, self.world_cfg) for s in scenarios]
+        rows = [make_sensing(cfg, ScenarioSet(
+            family=s.family, seeds=[s.world_seed],
+            sensing={k: np.array([s.sensing[k]]) for k in SENSING_FIELDS}, training=True))
+            for s in scenarios]
+        sensing = rows[0].take(np.zeros(len(rows), dtype=np.int64))
+        for i, row in enumerate(rows[1:], start=1):
+            sensing.put(np.array([i]), row)
+        return worlds, sensing
+
+    def start_all(self, scenarios: Sequence[Scenario]) -> np.ndarray:
+        """A new Mission with one episode per slot; the first o_t (K, OBS_DIM) float32.
+
+        Its sensor and estimation noise is seeded by the first scenario's mission seed.
+        """
+        if len(scenarios) != self.n:
+            raise ValueError(f"start_all needs {self.n} scenarios, got {len(scenarios)}")
+        worlds, sensing = self._episodes(scenarios)
+        mission = Mission(self.cfg, worlds, sensing, seed=scenarios[0].mission_seed,
                           safety=self.safety, blank=self.blank)
         obs, _ = mission.reset()
-        self.rewards[i].reset(mission)
-        self.missions[i] = mission
-        self.scenarios[i] = scenario
-        return _obs(obs[0])
+        self.reward.reset(mission)
+        self.mission = mission
+        self.scenarios = list(scenarios)
+        self._obs = _obs(obs)
+        return self._obs.copy()
+
+    def start(self, rows: Sequence[int], scenarios: Sequence[Scenario]) -> np.ndarray:
+        """Begin a new episode in each slot of ``rows``; their first o_t (k, OBS_DIM)."""
+        mission = self._running()
+        idx = np.asarray(rows, dtype=np.int64).reshape(-1)
+        worlds, sensing = self._episodes(scenarios)
+        obs, _ = mission.reset_slots(idx, worlds, sensing)
+        self.reward.reset_rows(mission, idx)
+        for i, s in zip(idx.tolist(), scenarios, strict=True):
+            self.scenarios[i] = s
+        self._obs[idx] = _obs(obs)
+        return self._obs[idx].copy()
+
+    def _running(self) -> Mission:
+        if self.mission is None:
+            raise RuntimeError("the sub-missions were not started")
+        return self.mission
 
     def step(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray,
                                                   list[dict[str, Any]]]:
@@ -204,35 +242,37 @@ class IndependentMissions:
             o_t (K, OBS_DIM) float32, reward (K,), termination reason (K,) int
             (``RUNNING`` while the episode goes on; codes of ``sim.batch``), and per
             sub-mission an info dict (the reward terms; at the end also ``victims``,
-            ``coverage`` and ``termination``).
+            ``coverage`` and ``termination``). Every slot must be running: restart the
+            finished ones with :meth:`start` first.
         """
-        obs = np.zeros((self.n, OBS_DIM), dtype=np.float32)
-        reward = np.zeros(self.n)
-        reason = np.zeros(self.n, dtype=np.int64)
+        mission = self._running()
+        if mission.done.any():
+            ended = np.flatnonzero(mission.done).tolist()
+            raise RuntimeError(f"sub-missions {ended} have ended; start new episodes")
+        active = np.ones(self.n, dtype=bool)
+        o, _, done, info = mission.step(np.asarray(actions, dtype=np.float64).reshape(self.n, 2))
+        r, terms = self.reward.step(mission, info, active)
+        self._obs = _obs(o)
+        reason = np.where(done, mission.sim.reason, RUNNING).astype(np.int64)
         infos: list[dict[str, Any]] = []
-        for i, mission in enumerate(self.missions):
-            if mission is None:
-                raise RuntimeError(f"sub-mission {i} was not started")
-            if mission.done[0]:
-                raise RuntimeError(f"sub-mission {i} has ended; start a new episode")
-            o, _, done, info = mission.step(actions[i: i + 1])
-            r, terms = self.rewards[i].step(mission, info, np.ones(1, dtype=bool))
-            obs[i] = _obs(o[0])
-            reward[i] = r[0]
-            out: dict[str, Any] = {"reward_terms": {k: float(v[0]) for k, v in terms.items()}}
-            if done[0]:
-                reason[i] = int(mission.sim.reason[0])
+        for i in range(self.n):
+            out: dict[str, Any] = {"reward_terms": {k: float(v[i]) for k, v in terms.items()}}
+            if done[i]:
                 out.update(self.episode_info(i))
             infos.append(out)
-        return obs, reward, reason, infos
+        return self._obs.copy(), r.copy(), reason, infos
 
     def episode_info(self, i: int) -> dict[str, Any]:
         """Outcome of sub-mission ``i``'s episode so far."""
-        mission, rew = self.missions[i], self.rewards[i]
-        assert mission is not None
-        return {"victims": int(rew.victims[0]), "coverage": float(mission.coverage()[0]),
-                "termination": REASON_NAMES[int(mission.sim.reason[0])],
-                "family": self.scenarios[i].family if self.scenarios[i] else None}
+        mission = self._running()
+        scenario = self.scenarios[i]
+        return {"victims": int(self.reward.victims[i]),
+                "coverage": float(mission.coverage()[i]),
+                "termination": REASON_NAMES[int(mission.sim.reason[i])],
+                "family": scenario.family if scenario else None}
+
+    def close(self) -> None:
+        self.mission = None
 
 
 def _obs(o: np.ndarray) -> np.ndarray:
@@ -276,14 +316,14 @@ class RescueNav(gym.Env):
         self.action_space = action_space()
         self.index = int(index)
         self._seed = self.cfg.seed if seed is None else int(seed)
-        self._backing = IndependentMissions(self.cfg, 1, safety=safety, blank=blank)
+        self._backing = BatchedMissions(self.cfg, 1, safety=safety, blank=blank)
         self._sampler: ScenarioSampler | None = None
         self._ended = True
 
     @property
     def mission(self) -> Mission | None:
-        """The running Mission (None before the first reset)."""
-        return self._backing.missions[0]
+        """The running Mission (batch 1; None before the first reset)."""
+        return self._backing.mission
 
     def reset(self, *, seed: int | None = None,
               options: dict[str, Any] | None = None) -> tuple[np.ndarray, dict[str, Any]]:
@@ -292,9 +332,9 @@ class RescueNav(gym.Env):
             base = self._seed if seed is None else int(seed)
             self._sampler = ScenarioSampler.for_slot(self.cfg, base, self.index)
         scenario = self._sampler.draw()
-        obs = self._backing.start(0, scenario)
+        obs = self._backing.start_all([scenario])
         self._ended = False
-        return obs, {"family": scenario.family, "world_seed": scenario.world_seed}
+        return obs[0], {"family": scenario.family, "world_seed": scenario.world_seed}
 
     def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         if self._ended:
@@ -305,6 +345,9 @@ class RescueNav(gym.Env):
         terminated, truncated = _split(int(reason[0]))
         self._ended = terminated or truncated
         return obs[0], float(reward[0]), terminated, truncated, infos[0]
+
+    def close(self) -> None:
+        self._backing.close()
 
 
 class RescueNavVec(VecEnv):
@@ -332,7 +375,7 @@ class RescueNavVec(VecEnv):
         self.cfg = cfg
         self.run_seed = cfg.seed if seed is None else int(seed)
         self.segment = int(segment)
-        self._backing = IndependentMissions(cfg, n_envs, safety=safety, blank=blank)
+        self._backing = BatchedMissions(cfg, n_envs, safety=safety, blank=blank)
         self._samplers = [ScenarioSampler.for_slot(cfg, self.run_seed, i, self.segment)
                           for i in range(n_envs)]
         self._actions: np.ndarray | None = None
@@ -343,8 +386,7 @@ class RescueNavVec(VecEnv):
                 self._samplers[i] = ScenarioSampler.for_slot(self.cfg, int(s), i, self.segment)
         self._reset_seeds()
         self._reset_options()
-        return np.stack([self._backing.start(i, self._samplers[i].draw())
-                         for i in range(self.num_envs)])
+        return self._backing.start_all([s.draw() for s in self._samplers])
 
     def step_async(self, actions: np.ndarray) -> None:
         self._actions = np.asarray(actions)
@@ -357,15 +399,18 @@ class RescueNavVec(VecEnv):
         self._actions = None
         obs, reward, reason, infos = self._backing.step(raw)
         dones = reason != RUNNING
-        for i in np.flatnonzero(dones):
+        ended = np.flatnonzero(dones)
+        for i in ended:
             terminated, truncated = _split(int(reason[i]))
             infos[i]["terminal_observation"] = obs[i].copy()
             infos[i]["TimeLimit.truncated"] = truncated and not terminated
-            obs[i] = self._backing.start(int(i), self._samplers[i].draw())
+        if ended.size:
+            # The finished slots start their next scenarios together, in slot order.
+            obs[ended] = self._backing.start(ended, [self._samplers[i].draw() for i in ended])
         return obs, reward.astype(np.float32), dones, infos
 
     def close(self) -> None:
-        self._backing.missions = [None] * self.num_envs
+        self._backing.close()
 
     def get_attr(self, attr_name: str, indices: VecEnvIndices = None) -> list[Any]:
         return [getattr(self, attr_name) for _ in self._get_indices(indices)]
@@ -383,11 +428,11 @@ class RescueNavVec(VecEnv):
         return [False for _ in self._get_indices(indices)]
 
     @property
-    def missions(self) -> list[Mission | None]:
-        """The running sub-missions."""
-        return self._backing.missions
+    def mission(self) -> Mission | None:
+        """The batched Mission whose slots are the sub-missions (None before reset)."""
+        return self._backing.mission
 
 
-__all__ = ["ENV_ID", "IndependentMissions", "RescueNav", "RescueNavVec", "Scenario",
+__all__ = ["BatchedMissions", "ENV_ID", "RescueNav", "RescueNavVec", "Scenario",
            "ScenarioSampler", "action_space", "observation_space", "rl_world_config",
            "sample_sensing", "to_velocity"]

@@ -31,9 +31,9 @@ worlds of the training family with the Sec. 5.3 sensing randomisation, one scena
 :class:`SkillSelect` is the single (gymnasium) environment, registered as
 ``ucmesl/SkillSelect-v0``; :class:`SkillSelectVecEnv` is the vector form for SB3 (with
 ``env_method("action_masks")`` for MaskablePPO). Both sit on :class:`SelectorEpisodes`, a
-small internal interface over n episodes. Its backing is n independent Missions of batch 1,
-each reset on its own when its episode ends (the Mission has no per-slot reset yet); the
-interface lets it later be swapped for one batched Mission.
+small internal interface over n episodes, the n slots of one batched Mission: every decision
+is one batched step of all of them, and a finished slot starts its next episode with
+``Mission.reset_slots`` while the others go on.
 """
 
 from __future__ import annotations
@@ -58,8 +58,9 @@ from ucmesl_cli.runtime.evaluation import MissionChunk, ScenarioSet, chunk_world
 from ucmesl_cli.runtime.learned_selector import SafetyMask
 from ucmesl_cli.runtime.mission import MATCH_RADIUS, Mission
 from ucmesl_cli.runtime.selectors import SkillLibrary, default_elite
-from ucmesl_cli.sim.batch import TIME_UP
+from ucmesl_cli.sim.batch import TIME_UP, Sensing
 from ucmesl_cli.sim.lidar_noise import sample_training_sensing
+from ucmesl_cli.sim.world import World
 from ucmesl_cli.skills.network import NetworkBatch
 
 ENV_ID = "ucmesl/SkillSelect-v0"
@@ -89,12 +90,8 @@ def archive_ranges(data: Any) -> np.ndarray | None:
 
 @dataclasses.dataclass
 class _Episode:
-    """One running training episode (a Mission of batch 1)."""
+    """The selector's side of one slot's running training episode."""
 
-    mission: Mission
-    victims: list[np.ndarray]
-    obs: np.ndarray
-    g: np.ndarray
     skill: int
     found: int = 0
     reward: float = 0.0
@@ -103,7 +100,16 @@ class _Episode:
 
 
 class SelectorEpisodes:
-    """n independent selector-training episodes stepped one decision at a time.
+    """n selector-training episodes, the n slots of one batched Mission, stepped one
+    decision at a time.
+
+    Every slot decides at the same moments: one decision is ``hold`` control steps of the
+    whole batch (one batched simulator, estimator, skill forward pass and safety layer). A
+    slot whose running elite becomes masked during the decision ends its decision there
+    (the reward and ``control_steps`` it reports stop; with n = 1 the step returns at once)
+    and, while the other slots finish theirs, is driven by the allowed elite nearest to it,
+    as Rule 1 preemption would (``info["preempted"]``). A slot whose episode ends stands still
+    until the step returns; the caller then restarts it (:meth:`reset_slots`).
 
     Args:
         cfg: resolved config.
@@ -111,10 +117,12 @@ class SelectorEpisodes:
         n: number of episodes side by side.
         seed: run seed of scenarios and the sticky coin.
         ranges: (3, 2) descriptor p1/p99 for the missions' metrics.
+        blank: ablation groups zeroed in o_t and g_t (Table 3): the selector and the mask
+            see the blanked g_t, the skills the blanked o_t.
     """
 
     def __init__(self, cfg: Config, library: SkillLibrary, n: int, seed: int,
-                 ranges: np.ndarray | None = None) -> None:
+                 ranges: np.ndarray | None = None, blank: tuple[str, ...] = ()) -> None:
         if library.genomes is None:
             raise UcmeslError("selector training needs the elites' genomes")
         if library.grid is None:
@@ -125,6 +133,7 @@ class SelectorEpisodes:
         self.n = int(n)
         self.k = len(library)
         self.ranges = ranges
+        self.blank = tuple(blank)
         sc = cfg.selector
         self.net = NetworkBatch.from_genomes(library.genomes, v_max=cfg.robot.v_max,
                                              omega_max=cfg.robot.omega_max)
@@ -139,7 +148,10 @@ class SelectorEpisodes:
         self.control_steps = 0
         """Control steps simulated so far (all slots)."""
         self.episodes_done = 0
+        self.mission: Mission | None = None
         self.slots: list[_Episode | None] = [None] * self.n
+        self.obs = np.zeros((self.n, 0))
+        self.g = np.zeros((self.n, G_DIM))
         self.reseed(seed)
 
     def reseed(self, seed: int) -> None:
@@ -148,34 +160,90 @@ class SelectorEpisodes:
         self.rng = seeds.generator(self.seed, seeds.SELECTOR_STICKY)
         self.next_episode = np.zeros(self.n, dtype=np.int64)
 
+    def _next_scenarios(self, rows: np.ndarray) -> tuple[list[World], Sensing, int]:
+        """The next episode's world and sensing of each slot of ``rows``, and the mission
+        seed of the first."""
+        worlds: list[World] = []
+        sensing: Sensing | None = None
+        first_seed = 0
+        for j, i in enumerate(rows.tolist()):
+            scenario, mission_seed = selector_scenario(self.cfg, self.seed, i,
+                                                       int(self.next_episode[i]))
+            self.next_episode[i] += 1
+            chunk = MissionChunk(cfg_json=self.cfg_json, scenarios=scenario, seed=mission_seed,
+                                 controller=ControllerSpec(kind="learned"))
+            worlds += chunk_worlds(chunk)
+            row = make_sensing(self.cfg, scenario)
+            if sensing is None:
+                sensing, first_seed = row.take(np.zeros(rows.size, dtype=np.int64)), mission_seed
+            else:
+                sensing.put(np.array([j]), row)
+        assert sensing is not None
+        return worlds, sensing, first_seed
+
+    def reset_all(self) -> np.ndarray:
+        """A new Mission with every slot's next episode; the first g_t (n, 8) float32.
+
+        The batch's sensor noise is seeded by slot 0's scenario, so ``reseed`` followed by
+        ``reset_all`` repeats the episodes exactly.
+        """
+        worlds, sensing, mission_seed = self._next_scenarios(np.arange(self.n))
+        self.mission = Mission(self.cfg, worlds, sensing, seed=mission_seed,
+                               ranges=self.ranges, blank=self.blank)
+        self.obs, self.g = self.mission.reset()
+        now = time.perf_counter()
+        self.slots = [_Episode(skill=self.default, t0=now) for _ in range(self.n)]
+        return self.observations()
+
+    def reset_slots(self, rows: np.ndarray) -> np.ndarray:
+        """Start the next episode of each slot of ``rows`` inside the running Mission; their
+        first g_t (k, 8)."""
+        mission = self._running()
+        idx = np.asarray(rows, dtype=np.int64).reshape(-1)
+        worlds, sensing, _ = self._next_scenarios(idx)
+        obs, g = mission.reset_slots(idx, worlds, sensing)
+        self.obs[idx], self.g[idx] = obs, g
+        now = time.perf_counter()
+        for i in idx.tolist():
+            self.slots[i] = _Episode(skill=self.default, t0=now)
+        return self.observations()[idx]
+
     def reset_slot(self, i: int) -> np.ndarray:
-        """Start slot ``i``'s next episode; its first g_t (8,)."""
-        scenario, mission_seed = selector_scenario(self.cfg, self.seed, i,
-                                                   int(self.next_episode[i]))
-        self.next_episode[i] += 1
-        chunk = MissionChunk(cfg_json=self.cfg_json, scenarios=scenario, seed=mission_seed,
-                             controller=ControllerSpec(kind="learned"))
-        worlds = chunk_worlds(chunk)
-        mission = Mission(self.cfg, worlds, make_sensing(self.cfg, scenario),
-                          seed=mission_seed, ranges=self.ranges)
-        obs, g = mission.reset()
-        self.slots[i] = _Episode(mission=mission, victims=[w.victims for w in worlds],
-                                 obs=obs, g=g, skill=self.default, t0=time.perf_counter())
-        return self.observation(i)
+        """Start slot ``i``'s next episode; its first g_t (8,). With one slot (the single
+        environment) this builds a new Mission, so a seeded reset repeats its episode."""
+        if self.n == 1 or self.mission is None:
+            return self.reset_all()[i]
+        return self.reset_slots(np.array([i]))[0]
+
+    def observations(self) -> np.ndarray:
+        """g_t of every slot as float32 in [0, 1], (n, 8)."""
+        return np.clip(self.g, 0.0, 1.0).astype(np.float32)
 
     def observation(self, i: int) -> np.ndarray:
         """g_t of slot ``i`` as float32 in [0, 1]."""
-        return np.clip(self._slot(i).g[0], 0.0, 1.0).astype(np.float32)
+        self._slot(i)
+        return self.observations()[i]
+
+    def _running(self) -> Mission:
+        if self.mission is None:
+            raise RuntimeError("reset() must be called before step()")
+        return self.mission
 
     def _slot(self, i: int) -> _Episode:
         ep = self.slots[i]
-        if ep is None:
+        if ep is None or self.mission is None:
             raise RuntimeError("reset() must be called before step()")
         return ep
 
     def action_mask(self, i: int) -> np.ndarray:
         """(K,) bool: the elites slot ``i`` may choose now."""
-        return self.mask(self._slot(i).g)[0]
+        self._slot(i)
+        return self.mask(self.g[i: i + 1])[0]
+
+    def action_masks(self) -> np.ndarray:
+        """(n, K) bool: the elites each slot may choose now."""
+        self._running()
+        return self.mask(self.g)
 
     def allowed(self, action: int, mask: np.ndarray) -> int:
         """``action`` if the mask allows it, else the allowed elite nearest in descriptor."""
@@ -204,47 +272,86 @@ class SelectorEpisodes:
 
     def step_slot(self, i: int, action: int) -> tuple[np.ndarray, float, bool, bool,
                                                       dict[str, Any]]:
-        """One decision of slot ``i``: (g, reward, terminated, truncated, info)."""
-        ep = self._slot(i)
-        if ep.mission.done.all():
+        """One decision of slot ``i`` (one slot only): (g, reward, terminated, truncated,
+        info)."""
+        if self.n != 1:
+            raise RuntimeError("step_slot steps a single episode; use step_all for n slots")
+        g, reward, terminated, truncated, infos = self.step_all(np.array([action]))
+        return g[0], float(reward[0]), bool(terminated[0]), bool(truncated[0]), infos[0]
+
+    def step_all(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray,
+                                                      np.ndarray, list[dict[str, Any]]]:
+        """One decision of every slot: g (n, 8), reward (n,), terminated (n,), truncated
+        (n,) and one info dict per slot. Every slot's episode must be running."""
+        mission = self._running()
+        if mission.done.any():
             raise RuntimeError("the episode has ended: reset the slot first")
-        chosen, info = self.decide(i, action)
-        ep.mission.note_switches(np.array([chosen != ep.skill]))
-        ep.skill = chosen
+        acts = np.asarray(actions, dtype=np.int64).reshape(self.n)
+        n = self.n
+        infos: list[dict[str, Any]] = []
+        chosen = np.zeros(n, dtype=np.int64)
+        for i in range(n):
+            c, info = self.decide(i, int(acts[i]))
+            chosen[i] = c
+            infos.append(info)
+        switched = np.array([c != ep.skill for c, ep in zip(chosen, self.slots, strict=True)])
+        mission.note_switches(switched)
+        for c, ep in zip(chosen, self.slots, strict=True):
+            ep.skill = int(c)
         w_victim, w_collision, w_hazard = self.rewards
-        reward, victims, collisions, hazard, steps = 0.0, 0, 0, 0.0, 0
-        rows = np.array([chosen])
-        done = False
+        victims = np.zeros(n, dtype=np.int64)
+        collisions = np.zeros(n, dtype=np.int64)
+        hazard = np.zeros(n)
+        steps = np.zeros(n, dtype=np.int64)
+        deciding = np.ones(n, dtype=bool)
+        driving = chosen.copy()
+        preempted = np.zeros(n, dtype=bool)
+        found_before = np.array([ep.found for ep in self.slots], dtype=np.int64)
         for _ in range(self.hold):
-            action2 = self.net.forward(ep.obs, rows)
-            ep.obs, ep.g, d, out = ep.mission.step(action2)
-            steps += 1
+            action2 = self.net.forward(self.obs, driving)
+            active = ~mission.done
+            self.obs, self.g, done, out = mission.step(action2)
+            self.control_steps += int(active.sum())
+            steps += deciding
             if out["confirmations"]:
-                found = int(np.isfinite(match_confirmations(
-                    ep.mission.belief.confirmed, ep.victims, MATCH_RADIUS).found_time[0]).sum())
-                victims += found - ep.found
-                ep.found = found
-            collisions += int(out["collided"][0])
-            hazard += float(out["true_hazard"][0])
-            done = bool(d[0])
-            if done or not self.mask(ep.g)[0, chosen]:
+                match = match_confirmations(mission.belief.confirmed,
+                                            [w.victims for w in mission.worlds], MATCH_RADIUS)
+                found = np.array([int(np.isfinite(ft).sum()) for ft in match.found_time])
+                gained = np.where(deciding, found - found_before, 0)
+                victims += gained
+                found_before = np.where(deciding, found, found_before)
+            collisions += out["collided"] & deciding
+            hazard += np.where(deciding, out["true_hazard"], 0.0)
+            mask = self.mask(self.g)
+            masked = ~mask[np.arange(n), driving]
+            ended = deciding & (done | masked)
+            deciding &= ~ended
+            if not deciding.any():
                 break
-        self.control_steps += steps
+            # A slot whose elite became masked is driven by the nearest allowed one.
+            for i in np.flatnonzero(masked & ~done):
+                driving[i] = self.allowed(int(driving[i]), mask[i])
+                preempted[i] = True
+        done = mission.done
         reward = w_victim * victims + w_collision * collisions + w_hazard * hazard
-        ep.reward += reward
-        ep.decisions += 1
-        reason = int(ep.mission.sim.reason[0])
-        terminated = done and reason not in (TIME_UP, 0)
-        truncated = done and not terminated
-        info.update(skill=chosen, victims=victims, collisions=collisions, hazard=hazard,
-                    control_steps=steps)
-        if done:
-            self.episodes_done += 1
-            info["episode"] = {"r": ep.reward, "l": ep.decisions,
-                               "t": time.perf_counter() - ep.t0, "victims": ep.found}
-        return self.observation(i), float(reward), terminated, truncated, info
+        reason = mission.sim.reason
+        terminated = done & ~np.isin(reason, (TIME_UP, 0))
+        truncated = done & ~terminated
+        for i, (ep, info) in enumerate(zip(self.slots, infos, strict=True)):
+            ep.found = int(found_before[i])
+            ep.reward += float(reward[i])
+            ep.decisions += 1
+            info.update(skill=int(chosen[i]), victims=int(victims[i]),
+                        collisions=int(collisions[i]), hazard=float(hazard[i]),
+                        control_steps=int(steps[i]), preempted=bool(preempted[i]))
+            if done[i]:
+                self.episodes_done += 1
+                info["episode"] = {"r": ep.reward, "l": ep.decisions,
+                                   "t": time.perf_counter() - ep.t0, "victims": ep.found}
+        return self.observations(), reward.astype(np.float64), terminated, truncated, infos
 
     def close(self) -> None:
+        self.mission = None
         self.slots = [None] * self.n
 
 
@@ -322,8 +429,8 @@ class SkillSelectVecEnv(VecEnv):
     """
 
     def __init__(self, cfg: Config, library: SkillLibrary, n: int, *, seed: int = 0,
-                 ranges: np.ndarray | None = None) -> None:
-        self.episodes = SelectorEpisodes(cfg, library, n, seed, ranges)
+                 ranges: np.ndarray | None = None, blank: tuple[str, ...] = ()) -> None:
+        self.episodes = SelectorEpisodes(cfg, library, n, seed, ranges, blank)
         self.render_mode = None
         obs_space, act_space = _spaces(len(library))
         super().__init__(n, obs_space, act_space)
@@ -341,7 +448,7 @@ class SkillSelectVecEnv(VecEnv):
         if self._seeds[0] is not None:
             self.episodes.reseed(int(self._seeds[0]))
         self._reset_seeds()
-        return np.stack([self.episodes.reset_slot(i) for i in range(self.num_envs)])
+        return self.episodes.reset_all()
 
     def step_async(self, actions: np.ndarray) -> None:
         self._actions = np.asarray(actions, dtype=np.int64).reshape(self.num_envs)
@@ -349,24 +456,20 @@ class SkillSelectVecEnv(VecEnv):
     def step_wait(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[dict[str, Any]]]:
         if self._actions is None:
             raise RuntimeError("step_async must come before step_wait")
-        obs, rewards, dones, infos = [], [], [], []
-        for i, a in enumerate(self._actions):
-            o, r, term, trunc, info = self.episodes.step_slot(i, int(a))
-            if term or trunc:
-                info["terminal_observation"] = o
-                info["TimeLimit.truncated"] = trunc and not term
-                o = self.episodes.reset_slot(i)
-            obs.append(o)
-            rewards.append(r)
-            dones.append(term or trunc)
-            infos.append(info)
+        obs, rewards, term, trunc, infos = self.episodes.step_all(self._actions)
         self._actions = None
-        return (np.stack(obs), np.asarray(rewards, dtype=np.float32),
-                np.asarray(dones, dtype=bool), infos)
+        dones = term | trunc
+        ended = np.flatnonzero(dones)
+        for i in ended:
+            infos[i]["terminal_observation"] = obs[i].copy()
+            infos[i]["TimeLimit.truncated"] = bool(trunc[i] and not term[i])
+        if ended.size:
+            obs[ended] = self.episodes.reset_slots(ended)
+        return obs, rewards.astype(np.float32), dones.astype(bool), infos
 
     def action_masks(self) -> np.ndarray:
         """(n, K) masks of every episode."""
-        return np.stack([self.episodes.action_mask(i) for i in range(self.num_envs)])
+        return self.episodes.action_masks()
 
     def close(self) -> None:
         self.episodes.close()

@@ -98,13 +98,26 @@ class MissionReward:
         self._true_victims: list[np.ndarray] = []
 
     def reset(self, mission: Mission) -> None:
-        """Start counting from the mission's current (first) step."""
+        """Start counting from the mission's current (first) step, in every slot."""
         self.explored = explored_free_cells(mission.belief.occ)
         self.victims = np.zeros(mission.n, dtype=np.int64)
         self.returns = np.zeros(mission.n)
         self._confirmed = []
         self._true_victims = [np.asarray(w.victims, dtype=np.float64).reshape(-1, 2)
                               for w in mission.worlds]
+
+    def reset_rows(self, mission: Mission, rows: np.ndarray) -> None:
+        """Start counting anew in the slots ``rows`` (just restarted by
+        ``Mission.reset_slots``); the other slots' counts go on."""
+        idx = np.asarray(rows, dtype=np.int64).reshape(-1)
+        gone = set(idx.tolist())
+        self.explored[idx] = explored_free_cells(mission.belief.occ)[idx]
+        self.victims[idx] = 0
+        self.returns[idx] = 0.0
+        self._confirmed = [c for c in self._confirmed if c[0] not in gone]
+        for b in idx.tolist():
+            self._true_victims[b] = np.asarray(mission.worlds[b].victims,
+                                               dtype=np.float64).reshape(-1, 2)
 
     def _new_victims(self, confirmations: list[tuple[int, float, float, float]]) -> np.ndarray:
         if not confirmations:
