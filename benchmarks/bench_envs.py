@@ -25,39 +25,38 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args()
 
-    from ucmesl_cli.parallel.threads import single_threaded
     from ucmesl_cli.config import load_config
+    from ucmesl_cli.parallel.threads import single_threaded
 
     cfg = load_config(args.preset)
     rng = np.random.default_rng(args.seed)
     single_threaded()
-    if True:
-        if args.archive:
-            from ucmesl_cli.envs.skill_select import SkillSelectVecEnv, archive_ranges
-            from ucmesl_cli.runtime.selectors import SkillLibrary
-            from ucmesl_cli.storage.archive_file import load_archive
+    if args.archive:
+        from ucmesl_cli.envs.skill_select import SkillSelectVecEnv, archive_ranges
+        from ucmesl_cli.runtime.selectors import SkillLibrary
+        from ucmesl_cli.storage.archive_file import load_archive
 
-            data = load_archive(args.archive)
-            lib = SkillLibrary.from_elites(data.archive.elites(), data.archive.grid)
-            env = SkillSelectVecEnv(cfg, lib, args.envs, seed=args.seed,
-                                    ranges=archive_ranges(data))
+        data = load_archive(args.archive)
+        lib = SkillLibrary.from_elites(data.archive.elites(), data.archive.grid)
+        env = SkillSelectVecEnv(cfg, lib, args.envs, seed=args.seed,
+                                ranges=archive_ranges(data))
 
-            def act():
-                return np.array([rng.choice(np.flatnonzero(m)) for m in env.action_masks()])
-        else:
-            from ucmesl_cli.envs.rescue_nav import RescueNavVec
+        def act():
+            return np.array([rng.choice(np.flatnonzero(m)) for m in env.action_masks()])
+    else:
+        from ucmesl_cli.envs.rescue_nav import RescueNavVec
 
-            env = RescueNavVec(cfg, args.envs, seed=args.seed)
+        env = RescueNavVec(cfg, args.envs, seed=args.seed)
 
-            def act():
-                return rng.uniform(-1, 1, size=(args.envs, 2)).astype(np.float32)
-        env.reset()
-        t0 = time.perf_counter()
-        dones = 0
-        for _ in range(args.steps):
-            _, _, d, _ = env.step(act())
-            dones += int(d.sum())
-        wall = time.perf_counter() - t0
+        def act():
+            return rng.uniform(-1, 1, size=(args.envs, 2)).astype(np.float32)
+    env.reset()
+    t0 = time.perf_counter()
+    dones = 0
+    for _ in range(args.steps):
+        _, _, d, _ = env.step(act())
+        dones += int(d.sum())
+    wall = time.perf_counter() - t0
     out = {"env": "skill-select" if args.archive else "rescue-nav", "envs": args.envs,
            "steps": args.steps, "wall_s": wall,
            "env_steps_per_s": args.steps * args.envs / wall, "episodes_ended": dones}

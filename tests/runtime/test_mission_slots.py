@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from tests.sim.helpers import open_loop_actions
 from ucmesl_cli.config import load_config
 from ucmesl_cli.runtime.mission import Mission
 from ucmesl_cli.sim.batch import Sensing
@@ -14,11 +15,7 @@ CFG = load_config("smoke", overrides={"episode": {"t_max": 60.0}})
 
 
 def _actions(steps, n, seed=0):
-    rng = np.random.default_rng(seed)
-    a = np.empty((steps, n, 2))
-    a[..., 0] = rng.uniform(0.1, 0.5, (steps, n))
-    a[..., 1] = rng.uniform(-0.6, 0.6, (steps, n))
-    return a
+    return open_loop_actions(steps, n, seed, v=(0.1, 0.5), omega=(-0.6, 0.6))
 
 
 def _mission(worlds, level="none", seed=2):

@@ -8,6 +8,7 @@ import inspect
 import numpy as np
 
 import ucmesl_cli.runtime.robot as robot_module
+from tests.sim.helpers import open_loop_actions
 from ucmesl_cli.config import load_config
 from ucmesl_cli.runtime.robot import EpisodeSpec, OnboardEstimator, episode_specs
 from ucmesl_cli.sim.batch import BatchSim, Sensing
@@ -17,11 +18,7 @@ CFG = load_config("smoke", overrides={"episode": {"t_max": 60.0}})
 
 
 def _actions(steps, n, seed=0):
-    rng = np.random.default_rng(seed)
-    a = np.empty((steps, n, 2))
-    a[..., 0] = rng.uniform(0.1, 0.5, (steps, n))
-    a[..., 1] = rng.uniform(-0.6, 0.6, (steps, n))
-    return a
+    return open_loop_actions(steps, n, seed, v=(0.1, 0.5), omega=(-0.6, 0.6))
 
 
 def test_the_estimator_module_does_not_know_the_simulator():

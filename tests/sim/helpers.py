@@ -28,3 +28,13 @@ def walled_room(width: float = 10.0, height: float = 10.0, start=(5.0, 5.0, 0.0)
         doorways=empty, heat_pockets=empty, unstable_zones=empty, plumes=empty,
         water_res=res, water_depth=np.zeros(shape), terrain=np.ones(shape),
         smoke=np.zeros(shape))
+
+
+def open_loop_actions(steps: int, n: int, seed: int = 0, v: tuple[float, float] = (0.1, 0.5),
+                      omega: tuple[float, float] = (-0.6, 0.6)) -> np.ndarray:
+    """(steps, n, 2) random (v, omega) commands, uniform in the given ranges."""
+    rng = np.random.default_rng(seed)
+    a = np.empty((steps, n, 2))
+    a[..., 0] = rng.uniform(*v, (steps, n))
+    a[..., 1] = rng.uniform(*omega, (steps, n))
+    return a

@@ -7,6 +7,7 @@ import dataclasses
 import numpy as np
 import pytest
 
+from tests.sim.helpers import open_loop_actions
 from ucmesl_cli.config import load_config
 from ucmesl_cli.sim.batch import BatchSim, Sensing
 from ucmesl_cli.sim.generate import generate_world
@@ -25,11 +26,7 @@ def _plume_world(seed=34, release=1.5):
 
 
 def _actions(steps, n, seed=0):
-    rng = np.random.default_rng(seed)
-    a = np.empty((steps, n, 2))
-    a[..., 0] = rng.uniform(0.0, 0.5, (steps, n))
-    a[..., 1] = rng.uniform(-0.8, 0.8, (steps, n))
-    return a
+    return open_loop_actions(steps, n, seed, v=(0.0, 0.5), omega=(-0.8, 0.8))
 
 
 def _sim(worlds, seed=3):

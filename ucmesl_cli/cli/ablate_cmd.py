@@ -10,10 +10,13 @@ from rich.console import Console
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
 from ucmesl_cli.cli.common import (
+    BackendOpt,
     ConfigOpt,
     JsonOpt,
     PresetOpt,
+    SeedOffsetOpt,
     StopRequest,
+    WorkersOpt,
     check_family,
     check_level,
     check_positive,
@@ -64,17 +67,14 @@ def ablate(
         "--degradation", help="none, low, medium or high.")] = "low",
     seeds: Annotated[int | None, typer.Option(
         "--seeds", help="Evaluation scenarios (default: evaluation.seeds).")] = None,
-    seed_offset: Annotated[int, typer.Option(
-        "--seed-offset", help="Start K scenario seeds into the evaluation range.")] = 0,
+    seed_offset: SeedOffsetOpt = 0,
     variants: Annotated[str | None, typer.Option(
         "--variants", help=f"Comma-separated variants beside full UC-MESL (default: all of "
         f"{', '.join(ABLATION_VARIANTS)}).")] = None,
     preset: PresetOpt = None,
     config: ConfigOpt = None,
-    backend: Annotated[str | None, typer.Option("--backend", help="serial, process or ray.")
-                       ] = None,
-    workers: Annotated[int | None, typer.Option(
-        "--workers", help="Worker processes (0: every core).")] = None,
+    backend: BackendOpt = None,
+    workers: WorkersOpt = None,
     output: Annotated[Path, typer.Option(
         "-o", "--output", help="Results file; an earlier output of the same command is "
         "resumed (its trained selectors and finished variants are reused).")

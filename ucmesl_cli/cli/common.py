@@ -26,6 +26,11 @@ PresetOpt = Annotated[str | None, typer.Option(
 ConfigOpt = Annotated[Path | None, typer.Option(
     "--config", help="TOML file overriding any config field.")]
 JsonOpt = Annotated[bool, typer.Option("--json", help="Print one JSON object for scripts.")]
+BackendOpt = Annotated[str | None, typer.Option("--backend", help="serial, process or ray.")]
+WorkersOpt = Annotated[int | None, typer.Option(
+    "--workers", help="Worker processes (0: every core).")]
+SeedOffsetOpt = Annotated[int, typer.Option(
+    "--seed-offset", help="Start K scenario seeds into the evaluation range.")]
 SeedOpt = Annotated[int, typer.Option("--seed", help="Run seed.")]
 RunSeedOpt = Annotated[int | None, typer.Option(
     "--seed", help="Run seed (default: the config's `seed`).")]

@@ -9,10 +9,13 @@ import typer
 from rich.console import Console
 
 from ucmesl_cli.cli.common import (
+    BackendOpt,
     ConfigOpt,
     JsonOpt,
     PresetOpt,
+    SeedOffsetOpt,
     StopRequest,
+    WorkersOpt,
     check_output,
     check_positive,
     echo_json,
@@ -49,14 +52,11 @@ def evaluate(
         "evaluation.degradation; all adds the Table 2 robustness values).")] = None,
     seeds: Annotated[int | None, typer.Option(
         "--seeds", help="Scenarios per family and level (default: evaluation.seeds).")] = None,
-    seed_offset: Annotated[int, typer.Option(
-        "--seed-offset", help="Start K scenario seeds into the evaluation range.")] = 0,
+    seed_offset: SeedOffsetOpt = 0,
     preset: PresetOpt = None,
     config: ConfigOpt = None,
-    backend: Annotated[str | None, typer.Option("--backend", help="serial, process or ray.")
-                       ] = None,
-    workers: Annotated[int | None, typer.Option(
-        "--workers", help="Worker processes (0: every core).")] = None,
+    backend: BackendOpt = None,
+    workers: WorkersOpt = None,
     trace: Annotated[bool, typer.Option("--trace", help="Store per-step traces too.")] = False,
     force: Annotated[bool, typer.Option("--force", help="Overwrite the output.")] = False,
     output: Annotated[Path, typer.Option("-o", "--output", help="Results file.")
