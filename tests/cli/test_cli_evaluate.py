@@ -5,6 +5,7 @@ from __future__ import annotations
 import hashlib
 import importlib.util
 import json
+import math
 
 import numpy as np
 import pytest
@@ -127,7 +128,10 @@ def test_degradation_all_robustness(models, tmp_path, capsys):
     for r in data["robustness"]:
         deg = rows["victims"][rows["degradation"] == r["degradation"]].mean()
         assert r["method"] == "best-elite" and r["family"] == "rubble"
-        assert r["delta"] == pytest.approx((clean - deg) / (clean + 1e-6))
+        if clean == 0:  # nothing to lose: undefined, not -deg / eps
+            assert r["delta"] is None or math.isnan(r["delta"])
+        else:
+            assert r["delta"] == pytest.approx((clean - deg) / (clean + 1e-6))
     # clean and degraded runs meet the same worlds
     for level in ("low", "medium", "high"):
         assert (rows["seed"][rows["degradation"] == level].tolist()

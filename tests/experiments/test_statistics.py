@@ -90,3 +90,11 @@ def test_rank_marks_direction_and_ties():
     assert st.rank_marks([1.0, 3.0, 2.0], False) == ["best", "", "second"]
     assert st.rank_marks([2.0, 2.0, 1.0], True) == ["best", "best", "second"]
     assert st.rank_marks([5.0], True) == ["best"]
+
+
+def test_degradation_delta_is_undefined_when_the_clean_run_found_nothing():
+    d = st.degradation_delta([0.0, 0.0, 0.0], [1.0, 0.0, 2.0])
+    assert np.isnan(d["delta"]) and all(np.isnan(d["ci"])) and d["n"] == 3
+    # a single clean victim is enough to define it: (1/3 - 1) / (1/3)
+    d = st.degradation_delta([1.0, 0.0, 0.0], [1.0, 1.0, 1.0])
+    assert d["delta"] == pytest.approx(-2.0, rel=1e-5)

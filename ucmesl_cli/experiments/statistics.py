@@ -98,14 +98,18 @@ def degradation_delta(clean: Sequence[float] | np.ndarray,
 
     Returns ``delta``, ``ci`` (paired percentile bootstrap over scenarios, fixed seed) and
     ``n``. Delta is a ratio of means, not a mean of per-episode ratios: one episode without
-    a victim in the clean run would otherwise divide by eps.
+    a victim in the clean run would otherwise divide by eps. When no clean episode found a
+    victim (a clean mean of 0) there is nothing to lose: Delta and its interval are NaN
+    (undefined), not -degraded / eps.
     """
     c = np.asarray(clean, dtype=np.float64)
     d = np.asarray(degraded, dtype=np.float64)
     if c.shape != d.shape:
         raise ValueError(f"paired samples must have one shape, got {c.shape} and {d.shape}")
     n = len(c)
-    value = delta(float(c.mean()), float(d.mean()), eps) if n else float("nan")
+    if n == 0 or float(c.mean()) == 0.0:
+        return {"delta": float("nan"), "ci": [float("nan"), float("nan")], "n": n}
+    value = delta(float(c.mean()), float(d.mean()), eps)
     ci = (float("nan"), float("nan"))
     if n >= 2:
         if np.all(c == c[0]) and np.all(d == d[0]):
