@@ -142,3 +142,18 @@ def test_the_frame_reports_the_landmarks_in_range_and_in_sight():
         want = line_of_sight_reference(w, w.start_pose[:2], w.landmarks[d <= reach], t=0.0)
         np.testing.assert_array_equal(seen[b, :k][d <= reach], want)
     assert seen.any()
+
+
+def test_sensing_concat_keeps_each_part_in_order():
+    cfg = CFG
+    worlds = [generate_world(f, 5, cfg) for f in ("rubble", "flood", "urban")]
+    levels = ("none", "low", "high")
+    parts = [Sensing.for_level(cfg, [w], lv) for w, lv in zip(worlds, levels, strict=True)]
+    both = Sensing.concat(parts)
+    assert len(both) == 3
+    for i, p in enumerate(parts):
+        one = both.take(np.array([i]))
+        for name in ("dropout", "noise", "max_range", "fp_scale", "comms_enabled", "drift"):
+            assert getattr(one, name).tolist() == getattr(p, name).tolist()
+    with pytest.raises(ValueError):
+        Sensing.concat([])

@@ -195,10 +195,7 @@ class BatchedMissions:
             family=s.family, seeds=[s.world_seed],
             sensing={k: np.array([s.sensing[k]]) for k in SENSING_FIELDS}, training=True))
             for s in scenarios]
-        sensing = rows[0].take(np.zeros(len(rows), dtype=np.int64))
-        for i, row in enumerate(rows[1:], start=1):
-            sensing.put(np.array([i]), row)
-        return worlds, sensing
+        return worlds, Sensing.concat(rows)
 
     def start_all(self, scenarios: Sequence[Scenario]) -> np.ndarray:
         """A new Mission with one episode per slot; the first o_t (K, OBS_DIM) float32.
@@ -255,19 +252,22 @@ class BatchedMissions:
         self._obs = _obs(o)
         reason = np.where(done, mission.sim.reason, RUNNING).astype(np.int64)
         infos: list[dict[str, Any]] = []
+        coverage = mission.coverage() if done.any() else None
         for i in range(self.n):
             out: dict[str, Any] = {"reward_terms": {k: float(v[i]) for k, v in terms.items()}}
             if done[i]:
-                out.update(self.episode_info(i))
+                out.update(self.episode_info(i, coverage))
             infos.append(out)
         return self._obs.copy(), r.copy(), reason, infos
 
-    def episode_info(self, i: int) -> dict[str, Any]:
-        """Outcome of sub-mission ``i``'s episode so far."""
+    def episode_info(self, i: int, coverage: np.ndarray | None = None) -> dict[str, Any]:
+        """Outcome of sub-mission ``i``'s episode so far (``coverage``: the Mission's
+        (K,) coverage of this step, if already computed)."""
         mission = self._running()
         scenario = self.scenarios[i]
+        cov = mission.coverage() if coverage is None else coverage
         return {"victims": int(self.reward.victims[i]),
-                "coverage": float(mission.coverage()[i]),
+                "coverage": float(cov[i]),
                 "termination": REASON_NAMES[int(mission.sim.reason[i])],
                 "family": scenario.family if scenario else None}
 

@@ -164,22 +164,18 @@ class SelectorEpisodes:
         """The next episode's world and sensing of each slot of ``rows``, and the mission
         seed of the first."""
         worlds: list[World] = []
-        sensing: Sensing | None = None
-        first_seed = 0
-        for j, i in enumerate(rows.tolist()):
+        parts: list[Sensing] = []
+        mission_seeds: list[int] = []
+        for i in rows.tolist():
             scenario, mission_seed = selector_scenario(self.cfg, self.seed, i,
                                                        int(self.next_episode[i]))
             self.next_episode[i] += 1
             chunk = MissionChunk(cfg_json=self.cfg_json, scenarios=scenario, seed=mission_seed,
                                  controller=ControllerSpec(kind="learned"))
             worlds += chunk_worlds(chunk)
-            row = make_sensing(self.cfg, scenario)
-            if sensing is None:
-                sensing, first_seed = row.take(np.zeros(rows.size, dtype=np.int64)), mission_seed
-            else:
-                sensing.put(np.array([j]), row)
-        assert sensing is not None
-        return worlds, sensing, first_seed
+            parts.append(make_sensing(self.cfg, scenario))
+            mission_seeds.append(mission_seed)
+        return worlds, Sensing.concat(parts), mission_seeds[0]
 
     def reset_all(self) -> np.ndarray:
         """A new Mission with every slot's next episode; the first g_t (n, 8) float32.

@@ -88,6 +88,19 @@ class Sensing:
             self.outage_rate[idx] = (np.nan if other.outage_rate is None
                                      else np.asarray(other.outage_rate, dtype=np.float64))
 
+    @classmethod
+    def concat(cls, parts: Sequence[Sensing]) -> Sensing:
+        """One Sensing of the episodes of ``parts``, in order."""
+        if not parts:
+            raise ValueError("Sensing.concat needs at least one part")
+        sizes = [len(p) for p in parts]
+        out = parts[0].take(np.zeros(sum(sizes), dtype=np.int64))
+        start = 0
+        for part, size in zip(parts, sizes, strict=True):
+            out.put(np.arange(start, start + size), part)
+            start += size
+        return out
+
     def copy(self) -> Sensing:
         """An independent copy (``put`` then leaves the original alone)."""
         return self.take(np.arange(len(self)))
