@@ -19,7 +19,7 @@ import numpy as np
 
 from ucmesl_cli.bench import _no_early_termination, _random_actions, make_sim
 from ucmesl_cli.config import load_config
-from ucmesl_cli.runtime.robot import OnboardEstimator
+from ucmesl_cli.runtime.robot import OnboardEstimator, episode_specs
 
 
 def _update(h, *arrays: np.ndarray) -> None:
@@ -29,10 +29,12 @@ def _update(h, *arrays: np.ndarray) -> None:
         h.update(a.tobytes())
 
 
-def digest(family: str, batch: int, steps: int, seed: int, level: str) -> dict[str, str]:
-    cfg = _no_early_termination(load_config("quick"))
+def digest(family: str, batch: int, steps: int, seed: int, level: str,
+           preset: str = "quick") -> dict[str, str]:
+    cfg = _no_early_termination(load_config(preset))
     sim = make_sim(cfg, family, batch, level=level, seed=seed)
-    robot = OnboardEstimator(cfg, sim, seed=seed)
+    robot = OnboardEstimator(cfg, episode_specs(cfg, sim.worlds, sim.sensing), sim.angles,
+                             seed=seed)
     rng = np.random.default_rng(seed)
     active = np.ones(batch, dtype=bool)
     h_feat, h_pose = hashlib.sha256(), hashlib.sha256()
@@ -56,8 +58,9 @@ def main() -> None:
     p.add_argument("--steps", type=int, default=120)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--levels", default="low,high")
+    p.add_argument("--preset", default="quick")
     args = p.parse_args()
-    out = {f"{fam}/{lvl}": digest(fam, args.batch, args.steps, args.seed, lvl)
+    out = {f"{fam}/{lvl}": digest(fam, args.batch, args.steps, args.seed, lvl, args.preset)
            for fam in ("rubble", "flood", "urban") for lvl in args.levels.split(",")}
     print(json.dumps(out, indent=1, sort_keys=True))
 
