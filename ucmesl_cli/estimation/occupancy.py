@@ -264,6 +264,69 @@ def _masked_sums(values, mask, bufsize, totals, counts):  # pragma: no cover
         counts[b] = cnt
 
 
+@njit(cache=True)
+def _chunk_sums(values, mask, bufsize, sums, counts, dirty, totals,
+                totals_count):  # pragma: no cover
+    """:func:`_masked_sums` with each buffer's pairwise sum and count kept in ``sums`` and
+    ``counts`` (B, chunks): only the chunks flagged in ``dirty`` are summed again (their flags
+    are cleared), and each row's total adds the chunk sums in the same order, so the totals
+    are the same bits as a full :func:`_masked_sums`.
+    """
+    nb, ny, nx = values.shape
+    m = ny * nx
+    flat_v = values.reshape(nb * m)
+    flat_m = mask.reshape(nb * m)
+    buf = np.empty(bufsize)
+    depth = 64
+    stack_lo, stack_n = np.empty(depth, np.int64), np.empty(depth, np.int64)
+    stack_stage, stack_left = np.empty(depth, np.int64), np.empty(depth)
+    n_chunks = sums.shape[1]
+    for b in range(nb):
+        acc = 0.0
+        cnt = 0
+        for c in range(n_chunks):
+            if dirty[b, c]:
+                c0 = c * bufsize
+                n = min(bufsize, m - c0)
+                base = b * m + c0
+                k = 0
+                for i in range(n):
+                    on = flat_m[base + i]
+                    buf[i] = np.float64(flat_v[base + i]) if on else 0.0
+                    k += on
+                sums[b, c] = _pairwise(buf, n, stack_lo, stack_n, stack_stage, stack_left)
+                counts[b, c] = k
+                dirty[b, c] = False
+            acc += sums[b, c]
+            cnt += counts[b, c]
+        totals[b] = acc
+        totals_count[b] = cnt
+
+
+@njit(cache=True)
+def _mark_scanned(dirty, active, poses, max_range, res, ny, nx, bufsize):  # pragma: no cover
+    """Flag the chunks (runs of ``bufsize`` cells of the flattened (NY, NX) grid) holding any
+    row a scan of ``max_range`` from each active pose can reach, with two rows to spare."""
+    n_chunks = dirty.shape[1]
+    for b in range(poses.shape[0]):
+        if not active[b]:
+            continue
+        py = poses[b, 1] / res
+        reach = max_range[b] / res
+        if not (py == py and reach == reach):  # NaN pose or range: everything
+            for c in range(n_chunks):
+                dirty[b, c] = True
+            continue
+        reach = min(reach, 2.0 * ny)
+        py = min(max(py, -2.0 * ny), 2.0 * ny)
+        y0 = max(int(math.floor(py - reach)) - 2, 0)
+        y1 = max(int(math.floor(py + reach)) + 2, 0)
+        c0 = (y0 * nx) // bufsize
+        c1 = min(((y1 + 1) * nx - 1) // bufsize, n_chunks - 1)
+        for c in range(c0, c1 + 1):
+            dirty[b, c] = True
+
+
 @njit(cache=True, parallel=True)
 def _disc_mean_kernel(grid, shapes, positions, res, radius, out):
     n_b = positions.shape[0]
@@ -359,6 +422,8 @@ class OccupancyGrid:
         self.observable: np.ndarray | None = None
         """(B, NY, NX) bool cells that H_global averages over (all cells when None)."""
         self._h_cache: tuple[bytes, np.ndarray] | None = None
+        self._chunks: tuple[int, tuple[int, ...], np.ndarray, np.ndarray, np.ndarray] | None = None
+        """Per-buffer sums behind H_global: (bufsize, grid shape, sums, counts, dirty)."""
         if observable is not None:
             if len(observable) != n:
                 raise ValueError(f"got {len(observable)} observable masks for n={n} episodes")
@@ -395,6 +460,7 @@ class OccupancyGrid:
             self._mask_ids[b] = id(free_mask)
         self.n_free[b] = int(self.free[b].sum())
         self._h_cache = None
+        self._chunks = None
         self.recompute(b)
 
     def set_free_mask(self, b: int, free_mask: np.ndarray) -> None:
@@ -425,6 +491,7 @@ class OccupancyGrid:
         self.observable[b] = False
         self.observable[b, :ny, :nx] = mask
         self._h_cache = None
+        self._chunks = None
 
     def _grow(self, ny: int, nx: int) -> None:
         def pad(a: np.ndarray) -> np.ndarray:
@@ -473,6 +540,12 @@ class OccupancyGrid:
             active, int(ray_stride), self.scan_id, self.res, self.l_occ, self.l_free,
             self.clamp, self.l_hi, self.l_lo, self._h_table, self._g_table, self._lo,
             self._scale, self.h_sum, self.n_known, self.n_known_free)
+        if self._chunks is not None:
+            bufsize, shape, _, _, dirty = self._chunks
+            if shape == self.cell_h.shape:
+                _mark_scanned(dirty, active, np.ascontiguousarray(poses, dtype=np.float64),
+                              np.broadcast_to(np.asarray(max_range, dtype=np.float64),
+                                              (n,)).copy(), self.res, shape[1], shape[2], bufsize)
 
     def recompute(self, b: int) -> None:
         """Rebuild episode ``b``'s entropies, counters and blocks from ``logodds`` by a full scan.
@@ -486,6 +559,7 @@ class OccupancyGrid:
         grid = self._lo + np.arange(self._h_table.shape[0]) / self._scale
         h = np.interp(lv, grid, self._h_table).astype(np.float32)
         self.cell_h[b, :ny, :nx] = h
+        self._chunks = None
         self.h_sum[b] = float(h.sum(dtype=np.float64))
         known = (lv > self.l_hi) | (lv < self.l_lo)
         self.n_known[b] = int(known.sum())
@@ -514,8 +588,22 @@ class OccupancyGrid:
         if self._h_cache is None or self._h_cache[0] != key:
             total = np.empty(self.n, dtype=np.float64)
             count = np.empty(self.n, dtype=np.int64)
-            _masked_sums(np.ascontiguousarray(self.cell_h),
-                         np.ascontiguousarray(self.observable), np.getbufsize(), total, count)
+            # Only the buffers that a scan since the last call can have changed are summed
+            # again (``integrate`` flags them); the totals are those of _masked_sums.
+            bufsize, shape = np.getbufsize(), self.cell_h.shape
+            chunks = self._chunks
+            if (chunks is None or chunks[0] != bufsize or chunks[1] != shape
+                    or not self.cell_h.flags.c_contiguous
+                    or not self.observable.flags.c_contiguous
+                    or self.observable.shape != shape):
+                n_chunks = -(-(shape[1] * shape[2]) // bufsize)
+                chunks = (bufsize, shape, np.zeros((self.n, n_chunks)),
+                          np.zeros((self.n, n_chunks), dtype=np.int64),
+                          np.ones((self.n, n_chunks), dtype=bool))
+                self._chunks = chunks
+            _chunk_sums(np.ascontiguousarray(self.cell_h),
+                        np.ascontiguousarray(self.observable), bufsize, chunks[2], chunks[3],
+                        chunks[4], total, count)
             self._h_cache = (key, total / np.maximum(count, 1))
         return self._h_cache[1].copy()
 
