@@ -75,6 +75,96 @@ def test_observe_empty_matches_the_cellwise_definition(fov):
     assert v_k.tobytes() == v_r.tobytes()
 
 
+def _observe_empty_scan_reference(log_odds, v, shapes, res, rows, poses, radius, half_fov,
+                                  delta, delta_occ, ranges, a0, da, margin, lo, hi):
+    """The scan-gated definition, cell by cell in numpy: the ray nearest a cell's bearing."""
+    n_rays = ranges.shape[1]
+    for b in rows:
+        ny, nx = shapes[b]
+        x, y, th = poses[b]
+        xs, ys = _centres(ny, nx, res)
+        dx, dy = xs - x, ys - y
+        ix = np.arange(nx)[None, :]
+        iy = np.arange(ny)[:, None]
+        box = ((ix >= max(int((x - radius) / res), 0)) & (ix <= min(int((x + radius) / res),
+                                                                       nx - 1))
+               & (iy >= max(int((y - radius) / res), 0))
+               & (iy <= min(int((y + radius) / res), ny - 1)))
+        d_sq = dx * dx + dy * dy
+        rel = (np.arctan2(dy, dx) - th + np.pi) % (2.0 * np.pi) - np.pi
+        inside = box & (d_sq <= radius * radius) & (np.abs(rel) <= half_fov)
+        ray = np.floor((rel - a0) / da + 0.5).astype(np.int64)
+        valid = (ray >= 0) & (ray < n_rays)
+        reach = ranges[b][np.clip(ray, 0, n_rays - 1)] + margin
+        seen = valid & ~(np.sqrt(d_sq) > reach)
+        step = np.where(seen, delta, delta_occ)
+        sel = inside & (step != 0.0)
+        lv = np.minimum(np.maximum(log_odds[b, :ny, :nx] + step, lo), hi)
+        log_odds[b, :ny, :nx] = np.where(sel, lv, log_odds[b, :ny, :nx])
+        for iy_, ix_ in zip(*np.nonzero(sel), strict=True):
+            v[b, iy_, ix_] = 1.0 / (1.0 + math.exp(-lv[iy_, ix_]))
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2, 3])
+@pytest.mark.parametrize("fov,delta_occ", [(2 * np.pi, -0.07), (2 * np.pi, 0.0),
+                                           (np.deg2rad(60.0), 0.0), (np.deg2rad(90.0), -0.05),
+                                           (np.pi, 0.0)])
+def test_observe_empty_with_a_scan_matches_the_cellwise_definition(seed, fov, delta_occ):
+    rng = np.random.default_rng(100 + seed)
+    n, ny, nx, res = 10, 70, 64, 0.25
+    shapes = np.array([[ny, nx]] * (n - 1) + [[40, 30]], dtype=np.int64)
+    lo, hi = -6.0, 6.0
+    log_odds = rng.uniform(-3, 3, (n, ny, nx))
+    v = 1.0 / (1.0 + np.exp(-log_odds))
+    poses = np.column_stack([rng.uniform(0, nx * res, n), rng.uniform(0, ny * res, n),
+                             rng.uniform(-20, 20, n)])
+    n_rays = 180
+    angles = np.deg2rad(np.arange(n_rays) * 2.0 - 179.0)
+    ranges = rng.uniform(0.3, 7.0, (n, n_rays))
+    ranges[rng.random((n, n_rays)) < 0.2] = 8.0  # rays without a return read the max range
+    ranges[3] = 1.5  # every ray short: most of the disc is beyond the scan
+    ranges[4, ::7] = np.inf
+    # Cells on a cell centre, on the FOV edge and on ray boundaries (headings along the grid
+    # axes and diagonals, at half a ray spacing).
+    poses[0] = [(10 + 0.5) * res, (12 + 0.5) * res, 0.0]
+    poses[1] = [(20 + 0.5) * res, (30 + 0.5) * res, np.pi / 4]
+    poses[2] = [(5 + 0.5) * res, (5 + 0.5) * res, fov / 2]
+    poses[5] = [(30 + 0.5) * res, (33 + 0.5) * res, np.deg2rad(1.0)]
+    poses[6] = [16 * res, 20 * res, -np.pi]
+    rows = np.array([0, 1, 2, 3, 4, 5, 6, 7, 9], dtype=np.int64)
+    a0, da = float(angles[0]), float(angles[1] - angles[0])
+    args = (shapes, res, rows, poses, 8.0, 0.5 * fov, -0.7, delta_occ, ranges, a0, da, res,
+            lo, hi)
+    lo_k, v_k = log_odds.copy(), v.copy()
+    lo_r, v_r = log_odds.copy(), v.copy()
+    vm._observe_empty(lo_k, v_k, *args)
+    _observe_empty_scan_reference(lo_r, v_r, *args)
+    assert (lo_k != log_odds).any()
+    assert lo_k.tobytes() == lo_r.tobytes()
+    assert v_k.tobytes() == v_r.tobytes()
+
+
+def test_mod_2pi_is_python_modulo():
+    rng = np.random.default_rng(4)
+    w = 2.0 * np.pi
+    xs = np.concatenate([rng.uniform(-3 * w, 5 * w, 100_000), [0.0, -0.0, w, -w, 2 * w, -2 * w,
+                         np.nextafter(w, 0), np.nextafter(-w, 0), np.nextafter(2 * w, 0),
+                         1e-300, -1e-300, np.inf, -np.inf, np.nan, 1e9, -1e9]])
+    got = np.array([vm._mod_2pi(float(x)) for x in xs])
+    want = np.array([float(x) % w for x in xs])
+    assert got.tobytes() == want.tobytes()
+
+
+def test_fast_bearing_is_within_its_bound_of_arctan2():
+    rng = np.random.default_rng(3)
+    ys, xs = rng.normal(size=(2, 200_000)) * rng.choice([1e-6, 1.0, 1e3], (2, 200_000))
+    xs[:100], ys[100:200] = 0.0, 0.0
+    got = np.array([vm._fast_atan2.py_func(y, x) for y, x in zip(ys, xs, strict=True)])
+    want = np.arctan2(ys, xs)
+    err = np.abs((got - want + np.pi) % (2 * np.pi) - np.pi)
+    assert err.max() < 0.05 * vm.BEARING_GUARD
+
+
 def test_local_hazard_matches_the_cellwise_definition():
     rng = np.random.default_rng(3)
     n, ny, nx, res, radius, w = 6, 40, 30, 0.5, 2.0, 0.6

@@ -105,6 +105,54 @@ def _fuse_detections(log_odds, v, shapes, res, b_idx, px, py, ux, uy, sig_a, sig
                 v[b, iy, ix] = 1.0 / (1.0 + np.exp(-lv))
 
 
+BEARING_GUARD = 1e-6
+"""Margin in rad within which :func:`_observe_empty` decides a cell with the exact arctan2
+(the fast bearing is within 2e-8 rad of it)."""
+
+
+@njit(cache=True, inline="always")
+def _fast_atan2(y, x):  # pragma: no cover
+    """atan2(y, x) to within 2e-8 rad (Abramowitz & Stegun 4.4.49 on [0, 1], then the octant);
+    NaN at the origin, where the caller takes the exact path."""
+    ax, ay = abs(x), abs(y)
+    if ax == 0.0 and ay == 0.0:
+        return np.nan
+    swap = ay > ax
+    t = ax / ay if swap else ay / ax
+    t2 = t * t
+    p = 0.0028662257
+    p = p * t2 - 0.0161657367
+    p = p * t2 + 0.0429096138
+    p = p * t2 - 0.0752896400
+    p = p * t2 + 0.1065626393
+    p = p * t2 - 0.1420889944
+    p = p * t2 + 0.1999355085
+    p = p * t2 - 0.3333314528
+    a = t * (1.0 + p * t2)
+    if swap:
+        a = 0.5 * np.pi - a
+    if x < 0.0:
+        a = np.pi - a
+    return -a if y < 0.0 else a
+
+
+@njit(cache=True, inline="always")
+def _mod_2pi(x):  # pragma: no cover
+    """``x % (2 pi)`` as Python (and numba) compute it, bit for bit, without ``fmod`` for
+    x in (-2 pi, 4 pi): there the remainder is x, x + 2 pi (rounded, as Python adds it) or
+    x - 2 pi (exact, Sterbenz)."""
+    w = 2.0 * np.pi
+    if x == 0.0:
+        return 0.0
+    if 0.0 < x < w:
+        return x
+    if w <= x < 2.0 * w:
+        return x - w
+    if -w < x < 0.0:
+        return x + w
+    return x % w
+
+
 @njit(cache=True)
 def _observe_empty(log_odds, v, shapes, res, rows, poses, radius, half_fov, delta, delta_occ,
                    ranges, a0, da, margin, lo, hi):  # pragma: no cover
@@ -114,27 +162,65 @@ def _observe_empty(log_odds, v, shapes, res, rows, poses, radius, half_fov, delt
     gets ``delta`` only if it lies within ``margin`` beyond the range of the ray nearest its
     bearing, else ``delta_occ`` (0: no evidence where nothing could be seen); with an empty
     ``ranges`` every cell gets ``delta``.
+
+    A cell's bearing ``rel = (arctan2(dy, dx) - th + pi) mod 2 pi - pi`` decides its FOV test
+    and its ray. The kernel takes it from :func:`_fast_atan2` and runs ``arctan2`` only where
+    that lies within ``BEARING_GUARD`` of a decision's edge (the FOV edge, a ray boundary, the
+    wrap at +-pi), so every decision is the one the exact bearing gives. With ``delta_occ`` = 0
+    a cell beyond the longest ray (plus margin) gets nothing whatever its bearing, and is
+    skipped before any bearing is computed; a full-circle FOV (``half_fov`` >= pi) passes
+    every cell.
     """
     n_rays = ranges.shape[1]
+    use_scan = n_rays > 0 and ranges.shape[0] > 0
+    full_circle = half_fov >= np.pi
+    guard = BEARING_GUARD
     for k in range(rows.shape[0]):
         b = rows[k]
         ny, nx = shapes[b, 0], shapes[b, 1]
         x, y, th = poses[b, 0], poses[b, 1], poses[b, 2]
         x0, x1 = max(int((x - radius) / res), 0), min(int((x + radius) / res), nx - 1)
         y0, y1 = max(int((y - radius) / res), 0), min(int((y + radius) / res), ny - 1)
+        # Beyond every ray's range + margin no cell can get delta: with delta_occ = 0, skip.
+        reach_sq = np.inf
+        if use_scan and delta_occ == 0.0:
+            r_top = -np.inf
+            for j in range(n_rays):
+                r = ranges[b, j]
+                if r != r:
+                    r_top = np.inf
+                    break
+                r_top = max(r_top, r)
+            reach = r_top + margin
+            if reach < 0.0:
+                reach_sq = -1.0
+            elif reach < np.inf:
+                # d > reach exactly when sqrt(d_sq) > reach, up to rounding: keep a margin.
+                reach_sq = (reach * (1.0 + 1e-9) + 1e-9) ** 2
         for iy in range(y0, y1 + 1):
             dy = (iy + 0.5) * res - y
             for ix in range(x0, x1 + 1):
                 dx = (ix + 0.5) * res - x
                 d_sq = dx * dx + dy * dy
-                if d_sq > radius * radius:
+                if d_sq > radius * radius or d_sq > reach_sq:
                     continue
-                rel = (np.arctan2(dy, dx) - th + np.pi) % (2.0 * np.pi) - np.pi
-                if abs(rel) > half_fov:
+                rel = _mod_2pi(_fast_atan2(dy, dx) - th + np.pi) - np.pi
+                exact = not (np.pi - abs(rel) > guard)  # NaN or near the wrap
+                if not exact and not full_circle and abs(abs(rel) - half_fov) <= guard:
+                    exact = True
+                t = 0.0
+                if not exact and use_scan:
+                    t = (rel - a0) / da + 0.5
+                    if abs(t - np.floor(t + 0.5)) * abs(da) <= guard:
+                        exact = True
+                if exact:
+                    rel = _mod_2pi(np.arctan2(dy, dx) - th + np.pi) - np.pi
+                    t = (rel - a0) / da + 0.5
+                if not full_circle and abs(rel) > half_fov:
                     continue
                 step = delta
-                if n_rays > 0 and ranges.shape[0] > 0:
-                    ray = int(np.floor((rel - a0) / da + 0.5))
+                if use_scan:
+                    ray = int(np.floor(t))
                     if ray < 0 or ray >= n_rays or np.sqrt(d_sq) > ranges[b, ray] + margin:
                         step = delta_occ
                 if step == 0.0:
