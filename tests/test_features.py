@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from ucmesl_cli.features import R_MAX_NORM, lidar_features
+from ucmesl_cli.features import R_MAX_NORM, lidar_features, window_median
 
 
 def _reference(ranges: np.ndarray, missing: np.ndarray, sectors: int):
@@ -47,3 +47,30 @@ def test_lidar_features_pool_sectors(rays, sectors):
 def test_lidar_features_need_equal_sectors():
     with pytest.raises(ValueError, match="equal sectors"):
         lidar_features(np.ones((1, 10)), np.zeros((1, 10), dtype=bool), 3)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+@pytest.mark.parametrize("window", [1, 3, 9])
+def test_window_median_is_numpys_sliding_median(seed, window):
+    rng = np.random.default_rng(seed)
+    ranges = rng.uniform(0.0, 10.0, (7, 180))
+    ranges[:, ::13] = np.round(ranges[:, ::13])  # ties
+    ranges[1] = 2.5  # a constant row
+    ranges[2, 40:60] = np.inf
+    ranges[3, 100] = np.nan
+    missing = rng.random(ranges.shape) < 0.15
+    missing[4] = True
+    missing[3, 100] = False
+    r = np.where(missing, np.inf, ranges)
+    h = window // 2
+    padded = np.pad(r, ((0, 0), (h, h)), mode="edge")
+    want = np.median(np.lib.stride_tricks.sliding_window_view(padded, window, axis=1), axis=2)
+    got = window_median(ranges, missing, window)
+    assert got.shape == want.shape
+    assert np.isnan(got).sum() == window and np.isnan(want).sum() == window
+    assert got.tobytes() == want.tobytes()
+
+
+def test_window_median_needs_an_odd_window():
+    with pytest.raises(ValueError, match="odd"):
+        window_median(np.zeros((1, 5)), np.zeros((1, 5), dtype=bool), 4)

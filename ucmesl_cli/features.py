@@ -45,6 +45,87 @@ def lidar_features(ranges: np.ndarray, missing: np.ndarray,
     return near, all_missing
 
 
+def window_median(ranges: np.ndarray, missing: np.ndarray, window: int) -> np.ndarray:
+    """(B, R) each ray's range (inf where ``missing``) replaced by the median over the
+    ``window`` (odd) rays centred on it, edge rays repeated: numpy's
+    ``np.median(sliding_window_view(np.pad(r, mode="edge")), axis=2)``, value for value
+    (NaN where a window holds one), in one compiled pass."""
+    if window < 1 or window % 2 == 0:
+        raise ValueError(f"window must be odd and positive, got {window}")
+    out = np.empty(ranges.shape)
+    _window_median(np.ascontiguousarray(ranges, dtype=np.float64),
+                   np.ascontiguousarray(missing, dtype=np.bool_), window, out)
+    return out
+
+
+@njit(cache=True, inline="always")
+def _cx(a, b):  # pragma: no cover
+    return (a, b) if a <= b else (b, a)
+
+
+@njit(cache=True, inline="always")
+def _median9(p0, p1, p2, p3, p4, p5, p6, p7, p8):  # pragma: no cover
+    """The median of 9 NaN-free values: Paeth's compare-exchange network (``opt_med9``)."""
+    p1, p2 = _cx(p1, p2)
+    p4, p5 = _cx(p4, p5)
+    p7, p8 = _cx(p7, p8)
+    p0, p1 = _cx(p0, p1)
+    p3, p4 = _cx(p3, p4)
+    p6, p7 = _cx(p6, p7)
+    p1, p2 = _cx(p1, p2)
+    p4, p5 = _cx(p4, p5)
+    p7, p8 = _cx(p7, p8)
+    p0, p3 = _cx(p0, p3)
+    p5, p8 = _cx(p5, p8)
+    p4, p7 = _cx(p4, p7)
+    p3, p6 = _cx(p3, p6)
+    p1, p4 = _cx(p1, p4)
+    p2, p5 = _cx(p2, p5)
+    p4, p7 = _cx(p4, p7)
+    p4, p2 = _cx(p4, p2)
+    p6, p4 = _cx(p6, p4)
+    p4, p2 = _cx(p4, p2)
+    return p4
+
+
+@njit(cache=True, inline="always")
+def _ray(ranges, missing, i, q):  # pragma: no cover
+    return np.inf if missing[i, q] else ranges[i, q]
+
+
+@njit(cache=True)
+def _window_median(ranges, missing, window, out):  # pragma: no cover
+    b, r = ranges.shape
+    h = window // 2
+    buf = np.empty(window)
+    for i in range(b):
+        for k in range(r):
+            if window == 9 and h <= k < r - h:
+                p0, p1, p2 = (_ray(ranges, missing, i, k - 4), _ray(ranges, missing, i, k - 3),
+                              _ray(ranges, missing, i, k - 2))
+                p3, p4, p5 = (_ray(ranges, missing, i, k - 1), _ray(ranges, missing, i, k),
+                              _ray(ranges, missing, i, k + 1))
+                p6, p7, p8 = (_ray(ranges, missing, i, k + 2), _ray(ranges, missing, i, k + 3),
+                              _ray(ranges, missing, i, k + 4))
+                total = p0 + p1 + p2 + p3 + p4 + p5 + p6 + p7 + p8
+                if total == total:  # no NaN (else the general path below)
+                    out[i, k] = _median9(p0, p1, p2, p3, p4, p5, p6, p7, p8)
+                    continue
+            nan = False
+            for j in range(window):
+                q = min(max(k - h + j, 0), r - 1)
+                v = np.inf if missing[i, q] else ranges[i, q]
+                if v != v:
+                    nan = True
+                # Insertion sort of the window so far.
+                m = j
+                while m > 0 and buf[m - 1] > v:
+                    buf[m] = buf[m - 1]
+                    m -= 1
+                buf[m] = v
+            out[i, k] = np.nan if nan else buf[h]
+
+
 @njit(cache=True)
 def _pool_sectors(ranges, missing, near_out, missing_out):  # pragma: no cover
     """:func:`lidar_features` in one pass, with numpy's semantics: the sector minimum over

@@ -37,6 +37,7 @@ from ucmesl_cli.features import (
     build_mission_state,
     build_observation,
     odometry_history,
+    window_median,
 )
 from ucmesl_cli.sim.detectors import THERMAL_FOV, VISUAL_FOV, co2_range
 from ucmesl_cli.sim.frame import (
@@ -381,11 +382,7 @@ class OnboardEstimator:
         misses, while any obstacle wider than a few centimetres still does. A missing ray sees
         nothing (inf).
         """
-        r = np.where(frame.lidar_missing, np.inf, frame.lidar_ranges)
-        h = CLEARANCE_WINDOW // 2
-        padded = np.pad(r, ((0, 0), (h, h)), mode="edge")
-        windows = np.lib.stride_tricks.sliding_window_view(padded, CLEARANCE_WINDOW, axis=1)
-        return np.median(windows, axis=2)
+        return window_median(frame.lidar_ranges, frame.lidar_missing, CLEARANCE_WINDOW)
 
     def clearance(self, frame: SensorFrame, filtered: np.ndarray | None = None) -> np.ndarray:
         """(B,) LiDAR clearance from the footprint over the whole scan (App. A.3 near misses):
