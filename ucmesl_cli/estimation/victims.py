@@ -166,19 +166,25 @@ def _observe_empty(log_odds, v, shapes, res, rows, poses, radius, half_fov, delt
     A cell's bearing ``rel = (arctan2(dy, dx) - th + pi) mod 2 pi - pi`` decides its FOV test
     and its ray. The kernel takes it from :func:`_fast_atan2` and runs ``arctan2`` only where
     that lies within ``BEARING_GUARD`` of a decision's edge (the FOV edge, a ray boundary, the
-    wrap at +-pi), so every decision is the one the exact bearing gives. With ``delta_occ`` = 0
-    a cell beyond the longest ray (plus margin) gets nothing whatever its bearing, and is
-    skipped before any bearing is computed; a full-circle FOV (``half_fov`` >= pi) passes
-    every cell.
+    wrap at +-pi), so every decision is the one the exact bearing gives. Before any bearing,
+    a cell whose direction's cosine to the heading lies more than ``BEARING_GUARD`` below
+    cos(half_fov) is outside the FOV, and with ``delta_occ`` = 0 a cell beyond the longest ray
+    (plus margin) gets nothing whatever its bearing: both are skipped. A full-circle FOV
+    (``half_fov`` >= pi) passes every cell. Equal log odds give equal v, so v is computed
+    once per run of equal values.
     """
     n_rays = ranges.shape[1]
     use_scan = n_rays > 0 and ranges.shape[0] > 0
     full_circle = half_fov >= np.pi
     guard = BEARING_GUARD
+    cos_edge = np.cos(half_fov) - guard
+    inv_da = 1.0 / da
+    last_lv, last_v = np.nan, np.nan
     for k in range(rows.shape[0]):
         b = rows[k]
         ny, nx = shapes[b, 0], shapes[b, 1]
         x, y, th = poses[b, 0], poses[b, 1], poses[b, 2]
+        hx, hy = np.cos(th), np.sin(th)
         x0, x1 = max(int((x - radius) / res), 0), min(int((x + radius) / res), nx - 1)
         y0, y1 = max(int((y - radius) / res), 0), min(int((y + radius) / res), ny - 1)
         # Beyond every ray's range + margin no cell can get delta: with delta_occ = 0, skip.
@@ -204,13 +210,15 @@ def _observe_empty(log_odds, v, shapes, res, rows, poses, radius, half_fov, delt
                 d_sq = dx * dx + dy * dy
                 if d_sq > radius * radius or d_sq > reach_sq:
                     continue
+                if not full_circle and dx * hx + dy * hy < cos_edge * np.sqrt(d_sq):
+                    continue  # clearly outside the FOV
                 rel = _mod_2pi(_fast_atan2(dy, dx) - th + np.pi) - np.pi
                 exact = not (np.pi - abs(rel) > guard)  # NaN or near the wrap
                 if not exact and not full_circle and abs(abs(rel) - half_fov) <= guard:
                     exact = True
                 t = 0.0
                 if not exact and use_scan:
-                    t = (rel - a0) / da + 0.5
+                    t = (rel - a0) * inv_da + 0.5  # within the guard of the exact quotient
                     if abs(t - np.floor(t + 0.5)) * abs(da) <= guard:
                         exact = True
                 if exact:
@@ -227,7 +235,9 @@ def _observe_empty(log_odds, v, shapes, res, rows, poses, radius, half_fov, delt
                     continue
                 lv = min(max(log_odds[b, iy, ix] + step, lo), hi)
                 log_odds[b, iy, ix] = lv
-                v[b, iy, ix] = 1.0 / (1.0 + np.exp(-lv))
+                if lv != last_lv:
+                    last_lv, last_v = lv, 1.0 / (1.0 + np.exp(-lv))
+                v[b, iy, ix] = last_v
 
 
 @njit(cache=True)
