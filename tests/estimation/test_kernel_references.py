@@ -230,3 +230,45 @@ def test_entropy_global_is_the_observable_mean_of_cell_entropy():
         want = np.where(observable[b], h, 0.0).sum(dtype=np.float64) / observable[b].sum()
         assert got[b] == pytest.approx(want, rel=1e-12)
     assert (got < 1.0).all()
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_entropy_global_after_many_scans_is_the_full_masked_sum(seed):
+    """H_global re-sums only the pairwise leaves that scans touched: after every scan, slot
+    reset and grid growth it must equal numpy's masked sum over the whole grid, bit for bit."""
+    from ucmesl_cli.config import MapConfig
+    from ucmesl_cli.estimation.occupancy import OccupancyGrid
+
+    rng = np.random.default_rng(seed)
+    shapes = [(300, 290), (200, 150), (100, 500)]
+    observable = [rng.random(s) < 0.85 for s in shapes]
+    grid = OccupancyGrid(3, shapes, MapConfig(), observable=observable)
+    angles = np.linspace(-np.pi, np.pi, 180, endpoint=False)
+
+    def check():
+        got = grid.entropy_global()
+        for b in range(3):
+            ny, nx = grid.shapes[b]
+            mask = grid.observable[b]
+            total = np.where(mask, grid.cell_h[b], 0.0).sum(dtype=np.float64)
+            want = total / max(int(mask.sum()), 1)
+            assert got[b].tobytes() == np.float64(want).tobytes(), (b, ny, nx)
+        return got
+
+    before = check()
+    for step in range(14):
+        sizes = grid.shapes[:, ::-1] * grid.res
+        poses = np.column_stack([rng.uniform(0, 1, 3) * sizes[:, 0],
+                                 rng.uniform(0, 1, 3) * sizes[:, 1], rng.uniform(-4, 4, 3)])
+        ranges = rng.uniform(0.2, 9.0, (3, 180))
+        active = rng.random(3) < 0.8
+        grid.integrate(poses, angles, ranges, rng.random((3, 180)) < 0.1,
+                       np.array([10.0, 8.0, 4.0]), active, ray_stride=1 + step % 3)
+        if step % 3 == 0:
+            check()
+        if step == 6:
+            grid.reset(1, shape=(320, 310))  # grows the padded grids
+            grid.set_observable(1, rng.random((320, 310)) < 0.85)
+        if step == 9:
+            grid.reset(2)
+    assert (check() < before).all()

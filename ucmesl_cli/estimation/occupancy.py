@@ -51,6 +51,9 @@ LOGODDS_CLAMP = 4.0
 GAIN_BLOCK = 4
 """Occupancy cells per side of the blocks whose expected information gain is kept (ours)."""
 
+LEAF = 128
+"""numpy's pairwise summation adds at most this many terms directly (its leaves)."""
+
 RAY_STRIDE = 3
 """Recommended ray stride: integrate every 3rd LiDAR ray, rotating the offset per scan (ours)."""
 
@@ -86,9 +89,12 @@ def _touch(logodds_, cell_h, free, block_gain, block_occ, b, iy, ix, delta, clam
 def _integrate_kernel(logodds_, cell_h, stamp, free, block_gain, block_occ, shapes, poses,
                       angles, ranges, missing, max_range, active, stride, scan_id, res, l_occ,
                       l_free, clamp, l_hi, l_lo, h_table, g_table, lo, scale, h_sum, n_known,
-                      n_known_free):
+                      n_known_free, lines):
+    """Integrate one scan per active episode; flags in ``lines`` (B, NY * NX / LEAF) the
+    LEAF-cell runs of the flattened grid whose entropies it changed."""
     n_b = poses.shape[0]
     n_r = angles.shape[0]
+    nxp = cell_h.shape[2]
     for b in prange(n_b):
         if not active[b]:
             continue
@@ -115,6 +121,7 @@ def _integrate_kernel(logodds_, cell_h, stamp, free, block_gain, block_occ, shap
             if ix < 0 or iy < 0 or ix >= nx or iy >= ny or stamp[b, iy, ix] == sid:
                 continue
             stamp[b, iy, ix] = sid
+            lines[b, (iy * nxp + ix) // LEAF] = True
             h, k, kf = _touch(logodds_, cell_h, free, block_gain, block_occ, b, iy, ix, l_occ,
                               clamp, l_hi, l_lo, h_table, g_table, lo, scale)
             dh += h
@@ -143,6 +150,7 @@ def _integrate_kernel(logodds_, cell_h, stamp, free, block_gain, block_occ, shap
                     break
                 if stamp[b, iy, ix] != sid:
                     stamp[b, iy, ix] = sid
+                    lines[b, (iy * nxp + ix) // LEAF] = True
                     h, k, kf = _touch(logodds_, cell_h, free, block_gain, block_occ, b, iy,
                                       ix, l_free, clamp, l_hi, l_lo, h_table, g_table, lo,
                                       scale)
@@ -265,66 +273,92 @@ def _masked_sums(values, mask, bufsize, totals, counts):  # pragma: no cover
 
 
 @njit(cache=True)
-def _chunk_sums(values, mask, bufsize, sums, counts, dirty, totals,
+def _cached_pairwise(flat_v, flat_m, base, n, lines, line0, leaves, full, buf, stack_lo,
+                     stack_n, stack_stage, stack_left):  # pragma: no cover
+    """:func:`_pairwise` of the masked cells ``[base, base + n)`` (as float64, 0 off the mask)
+    with each leaf's sum kept in ``leaves`` (in traversal order): a leaf is summed again only
+    if ``full`` or one of its LEAF-cell runs is flagged in ``lines`` (the episode's flags; run
+    ``g`` covers its cells ``[g LEAF, (g + 1) LEAF)``, and ``base`` is its cell ``line0``)."""
+    sp = 0
+    stack_lo[0], stack_n[0], stack_stage[0] = 0, n, 0
+    ret = 0.0
+    leaf = 0
+    while True:
+        lo, m = stack_lo[sp], stack_n[sp]
+        if m > 128:  # descend into the left half
+            h = m // 2
+            h -= h % 8
+            stack_stage[sp] = 1
+            sp += 1
+            stack_lo[sp], stack_n[sp], stack_stage[sp] = lo, h, 0
+            continue
+        dirty = full
+        if not dirty:
+            for g in range((line0 + lo) // LEAF, (line0 + lo + m - 1) // LEAF + 1):
+                if lines[g]:
+                    dirty = True
+                    break
+        if dirty:
+            for i in range(m):
+                k = base + lo + i
+                buf[i] = np.float64(flat_v[k]) if flat_m[k] else 0.0
+            leaves[leaf] = _pairwise_leaf(buf, 0, m)
+        ret = leaves[leaf]
+        leaf += 1
+        if n <= 128:
+            return ret
+        sp -= 1
+        while sp >= 0:
+            if stack_stage[sp] == 1:  # left half done: keep it, descend into the right
+                stack_left[sp] = ret
+                stack_stage[sp] = 2
+                h = stack_n[sp] // 2
+                h -= h % 8
+                lo, m = stack_lo[sp] + h, stack_n[sp] - h
+                sp += 1
+                stack_lo[sp], stack_n[sp], stack_stage[sp] = lo, m, 0
+                break
+            ret = stack_left[sp] + ret  # both halves done
+            sp -= 1
+        if sp < 0:
+            return ret
+
+
+@njit(cache=True)
+def _chunk_sums(values, mask, bufsize, leaves, counts, lines, full, totals,
                 totals_count):  # pragma: no cover
-    """:func:`_masked_sums` with each buffer's pairwise sum and count kept in ``sums`` and
-    ``counts`` (B, chunks): only the chunks flagged in ``dirty`` are summed again (their flags
-    are cleared), and each row's total adds the chunk sums in the same order, so the totals
-    are the same bits as a full :func:`_masked_sums`.
+    """:func:`_masked_sums` with each pairwise leaf's sum kept in ``leaves`` (B, chunks,
+    leaves) and each buffer's mask count in ``counts`` (B, chunks): unless ``full``, only the
+    leaves holding a cell flagged in ``lines`` (B, cells / LEAF) are summed again, the tree
+    above them is re-added in numpy's order, and the flags are cleared. The totals are the
+    same bits as a full :func:`_masked_sums`.
     """
     nb, ny, nx = values.shape
     m = ny * nx
     flat_v = values.reshape(nb * m)
     flat_m = mask.reshape(nb * m)
-    buf = np.empty(bufsize)
+    buf = np.empty(LEAF)
     depth = 64
     stack_lo, stack_n = np.empty(depth, np.int64), np.empty(depth, np.int64)
     stack_stage, stack_left = np.empty(depth, np.int64), np.empty(depth)
-    n_chunks = sums.shape[1]
+    n_chunks = counts.shape[1]
     for b in range(nb):
         acc = 0.0
         cnt = 0
         for c in range(n_chunks):
-            if dirty[b, c]:
-                c0 = c * bufsize
-                n = min(bufsize, m - c0)
-                base = b * m + c0
+            c0 = c * bufsize
+            n = min(bufsize, m - c0)
+            if full:
                 k = 0
-                for i in range(n):
-                    on = flat_m[base + i]
-                    buf[i] = np.float64(flat_v[base + i]) if on else 0.0
-                    k += on
-                sums[b, c] = _pairwise(buf, n, stack_lo, stack_n, stack_stage, stack_left)
+                for i in range(b * m + c0, b * m + c0 + n):
+                    k += flat_m[i]
                 counts[b, c] = k
-                dirty[b, c] = False
-            acc += sums[b, c]
+            acc += _cached_pairwise(flat_v, flat_m, b * m + c0, n, lines[b], c0, leaves[b, c],
+                                    full, buf, stack_lo, stack_n, stack_stage, stack_left)
             cnt += counts[b, c]
         totals[b] = acc
         totals_count[b] = cnt
-
-
-@njit(cache=True)
-def _mark_scanned(dirty, active, poses, max_range, res, ny, nx, bufsize):  # pragma: no cover
-    """Flag the chunks (runs of ``bufsize`` cells of the flattened (NY, NX) grid) holding any
-    row a scan of ``max_range`` from each active pose can reach, with two rows to spare."""
-    n_chunks = dirty.shape[1]
-    for b in range(poses.shape[0]):
-        if not active[b]:
-            continue
-        py = poses[b, 1] / res
-        reach = max_range[b] / res
-        if not (py == py and reach == reach):  # NaN pose or range: everything
-            for c in range(n_chunks):
-                dirty[b, c] = True
-            continue
-        reach = min(reach, 2.0 * ny)
-        py = min(max(py, -2.0 * ny), 2.0 * ny)
-        y0 = max(int(math.floor(py - reach)) - 2, 0)
-        y1 = max(int(math.floor(py + reach)) + 2, 0)
-        c0 = (y0 * nx) // bufsize
-        c1 = min(((y1 + 1) * nx - 1) // bufsize, n_chunks - 1)
-        for c in range(c0, c1 + 1):
-            dirty[b, c] = True
+        lines[b, :] = False
 
 
 @njit(cache=True, parallel=True)
@@ -422,8 +456,11 @@ class OccupancyGrid:
         self.observable: np.ndarray | None = None
         """(B, NY, NX) bool cells that H_global averages over (all cells when None)."""
         self._h_cache: tuple[bytes, np.ndarray] | None = None
-        self._chunks: tuple[int, tuple[int, ...], np.ndarray, np.ndarray, np.ndarray] | None = None
-        """Per-buffer sums behind H_global: (bufsize, grid shape, sums, counts, dirty)."""
+        self._chunks: tuple[int, tuple[int, ...], np.ndarray, np.ndarray] | None = None
+        """Pairwise-leaf sums behind H_global: (bufsize, grid shape, leaf sums, counts)."""
+        self._lines = np.zeros((n, -(-(self.cell_h.shape[1] * self.cell_h.shape[2]) // LEAF)),
+                               dtype=bool)
+        """(B, NY * NX / LEAF) runs of cells whose entropy a scan changed since H_global."""
         if observable is not None:
             if len(observable) != n:
                 raise ValueError(f"got {len(observable)} observable masks for n={n} episodes")
@@ -529,6 +566,10 @@ class OccupancyGrid:
         n = self.n
         active = np.ones(n, dtype=bool) if active is None else np.asarray(active, dtype=bool)
         self.scan_id[active] += 1
+        lines = (n, -(-(self.cell_h.shape[1] * self.cell_h.shape[2]) // LEAF))
+        if self._lines.shape != lines:  # the grids grew: H_global is summed anew
+            self._lines = np.zeros(lines, dtype=bool)
+            self._chunks = None
         _integrate_kernel(
             self.logodds, self.cell_h, self.stamp, self.free, self.block_gain, self.block_occ,
             self.shapes,
@@ -539,13 +580,7 @@ class OccupancyGrid:
             np.broadcast_to(np.asarray(max_range, dtype=np.float64), (n,)).copy(),
             active, int(ray_stride), self.scan_id, self.res, self.l_occ, self.l_free,
             self.clamp, self.l_hi, self.l_lo, self._h_table, self._g_table, self._lo,
-            self._scale, self.h_sum, self.n_known, self.n_known_free)
-        if self._chunks is not None:
-            bufsize, shape, _, _, dirty = self._chunks
-            if shape == self.cell_h.shape:
-                _mark_scanned(dirty, active, np.ascontiguousarray(poses, dtype=np.float64),
-                              np.broadcast_to(np.asarray(max_range, dtype=np.float64),
-                                              (n,)).copy(), self.res, shape[1], shape[2], bufsize)
+            self._scale, self.h_sum, self.n_known, self.n_known_free, self._lines)
 
     def recompute(self, b: int) -> None:
         """Rebuild episode ``b``'s entropies, counters and blocks from ``logodds`` by a full scan.
@@ -588,22 +623,22 @@ class OccupancyGrid:
         if self._h_cache is None or self._h_cache[0] != key:
             total = np.empty(self.n, dtype=np.float64)
             count = np.empty(self.n, dtype=np.int64)
-            # Only the buffers that a scan since the last call can have changed are summed
-            # again (``integrate`` flags them); the totals are those of _masked_sums.
+            # Only the pairwise leaves holding a cell that a scan changed since the last call
+            # are summed again (``integrate`` flags them); the totals are those of _masked_sums.
             bufsize, shape = np.getbufsize(), self.cell_h.shape
             chunks = self._chunks
-            if (chunks is None or chunks[0] != bufsize or chunks[1] != shape
-                    or not self.cell_h.flags.c_contiguous
-                    or not self.observable.flags.c_contiguous
-                    or self.observable.shape != shape):
+            full = (chunks is None or chunks[0] != bufsize or chunks[1] != shape
+                    or self._lines.shape != (self.n, -(-(shape[1] * shape[2]) // LEAF)))
+            if full:
                 n_chunks = -(-(shape[1] * shape[2]) // bufsize)
-                chunks = (bufsize, shape, np.zeros((self.n, n_chunks)),
-                          np.zeros((self.n, n_chunks), dtype=np.int64),
-                          np.ones((self.n, n_chunks), dtype=bool))
+                # A node of more than 128 terms splits into two of at least 64.
+                chunks = (bufsize, shape, np.zeros((self.n, n_chunks, max(bufsize // 64, 1))),
+                          np.zeros((self.n, n_chunks), dtype=np.int64))
                 self._chunks = chunks
+                self._lines = np.zeros((self.n, -(-(shape[1] * shape[2]) // LEAF)), dtype=bool)
             _chunk_sums(np.ascontiguousarray(self.cell_h),
                         np.ascontiguousarray(self.observable), bufsize, chunks[2], chunks[3],
-                        chunks[4], total, count)
+                        self._lines, full, total, count)
             self._h_cache = (key, total / np.maximum(count, 1))
         return self._h_cache[1].copy()
 
