@@ -115,6 +115,8 @@ class BatchPhysics:
             *(np.array([getattr(o, k) for _, o in obstacles], dtype=np.float64)
               for k in ("amplitude", "period", "phase", "direction")))
         self._dyn_owner = np.array([b for b, _ in obstacles], dtype=np.int64)
+        # What step() last wrote to each body (x, y, angle, vx, vy, omega); NaN: not yet.
+        self._dyn_state = np.full((len(obstacles), 6), np.nan)
 
     def _build_robot(self, b: int) -> None:
         r = self.robot_cfg
@@ -212,11 +214,16 @@ class BatchPhysics:
             p0 = dynamic_poses(*self._dyn_params, clock)
             rate = (dynamic_poses(*self._dyn_params, clock + dt) - p0) / dt
             p0[:, :2] += self.offsets[self._dyn_owner]
-            for k, (_, _, body) in enumerate(self._dyn):
+            # A kinematic body at rest stays where it was put (nothing pushes it): only
+            # bodies whose pose or rates differ from what was last written are touched.
+            state = np.concatenate([p0, rate], axis=1)
+            for k in np.flatnonzero(~(state == self._dyn_state).all(axis=1)).tolist():
+                body = self._dyn[k][2]
                 body.position = (p0[k, 0], p0[k, 1])
                 body.angle = p0[k, 2]
                 body.velocity = (rate[k, 0], rate[k, 1])
                 body.angular_velocity = rate[k, 2]
+            self._dyn_state = state
         for b, body in enumerate(self.bodies):
             # Along the chord of the arc driven in dt, not the heading at its start.
             a = body.angle + 0.5 * float(omega[b]) * dt
