@@ -722,8 +722,15 @@ class ComputeConfig:
     """How the work is spread over this machine (not a paper value)."""
 
     batch: int = 64
-    """Episodes stepped in lockstep in one simulator (ours); part of the experiment, since each
-    batch seeds its own sensor noise: changing it changes the results, not the method."""
+    """Episodes stepped in lockstep in one simulator (ours). Every episode draws its noise
+    from streams of its own, so it does not change what an episode is dealt; it still lays
+    the worlds out in the shared physics space, whose rounding (~1e-16 m) contacts can
+    amplify, so it stays part of the recorded experiment."""
+    chunk: int = 0
+    """Evolution and pilot episodes per worker task (ours; 0: ``batch``). A chunk larger than
+    ``batch`` keeps the batch full: a finished episode's slot takes the chunk's next pending
+    one, instead of stepping finished robots until the longest episode ends. Like ``batch`` it
+    sets which slot runs an episode."""
     workers: int = 0
     """Worker processes; 0 means every core (ours); never changes the results."""
     backend: str = "process"
@@ -876,6 +883,7 @@ def validate(cfg: Config) -> Config:
         (cfg.map_elites.train_family in FAMILIES,
          f"map_elites.train_family must be one of {', '.join(FAMILIES)}"),
         (cfg.compute.batch >= 1, "compute.batch must be >= 1"),
+        (cfg.compute.chunk >= 0, "compute.chunk must be >= 0 (0: compute.batch)"),
         (cfg.compute.workers >= 0, "compute.workers must be >= 0"),
         (cfg.compute.backend in ("serial", "process", "ray"),
          "compute.backend must be serial, process or ray"),

@@ -16,9 +16,9 @@ SEED_SPAN = 1_000_000_000
 """Width of each disjoint scenario-seed range (App. A.6: training, selector, evaluation)."""
 
 SIMULATOR = 0x5E
-"""Sensor noise, detectors and comms of one BatchSim."""
+"""An episode's sensor noise, detector and comms streams (``ucmesl_cli.streams``)."""
 ESTIMATOR = 0xE5
-"""Estimation noise of the onboard estimator (scan matching, semantic labels)."""
+"""An episode's estimation-noise streams (scan matching, semantic labels)."""
 RANDOM_POLICY = 0xA1
 """The uniform random pilot policy (App. A.1)."""
 EVOLUTION = 0xE1
@@ -26,9 +26,9 @@ EVOLUTION = 0xE1
 TRAINING_SENSING = 0x5E45
 """The Sec. 5.3 sensing randomisation of an iteration's episodes."""
 PILOT = 0xA1A1A1
-"""Iteration slot of the pilot episodes' chunks (never an evolution iteration)."""
+"""Stream of the pilot episodes (never an evolution iteration)."""
 EVALUATION = 0xE7A1
-"""Chunk seeds of evaluation missions."""
+"""Stream of the episode seeds of evaluation missions."""
 CONTROLLER = 0xC0
 """A controller's own draws (random elite choice, stochastic policies)."""
 RANDOM_ELITE = 0xE7E1
@@ -56,9 +56,3 @@ def sequence(seed: int, purpose: int, *index: int) -> np.random.SeedSequence:
 def generator(seed: int, purpose: int, *index: int) -> np.random.Generator:
     """A Generator on the stream ``(seed, *index, purpose)``."""
     return np.random.default_rng(sequence(seed, purpose, *index))
-
-
-def chunk_seed(seed: int, stream: int, index: int) -> int:
-    """The seed of chunk ``index`` of ``stream`` (an iteration, or a named stage)."""
-    return int(np.random.SeedSequence([int(seed), int(stream), int(index)])
-               .generate_state(1)[0])

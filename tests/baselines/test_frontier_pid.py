@@ -209,7 +209,7 @@ def test_controller_looks_around_when_no_frontier_remains():
 
 
 def test_registry_builds_the_baseline():
-    ctrl = build_controller(ControllerSpec("frontier-pid"), CFG, 3, 0)
+    ctrl = build_controller(ControllerSpec("frontier-pid"), CFG, 3)
     assert isinstance(ctrl, FrontierPID) and ctrl.n == 3
     with pytest.raises(ValueError, match="cfg.baselines.frontier"):
-        frontier_pid_controller(ControllerSpec("frontier-pid", params={"kp": 1}), CFG, 1, 0)
+        frontier_pid_controller(ControllerSpec("frontier-pid", params={"kp": 1}), CFG, 1)

@@ -63,7 +63,7 @@ def test_ablate_end_to_end_at_smoke(made, capsys):
     for v in ("no-uncertainty", "fixed-best"):
         m = rows["method"] == v
         assert rows["seed"][m].tolist() == rows["seed"][rows["method"] == "full"].tolist()
-        assert (rows["chunk_seed"][m] == rows["chunk_seed"][rows["method"] == "full"]).all()
+        assert (rows["episode_seed"][m] == rows["episode_seed"][rows["method"] == "full"]).all()
     # the archive held no selector: full UC-MESL's was trained too, both with the budget
     assert set(selectors) == {"full", "no-uncertainty"}
     budget = load_config("smoke").selector.total_steps

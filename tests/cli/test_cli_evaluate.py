@@ -107,7 +107,7 @@ def test_evaluate_json_matches_the_rows(models, tmp_path, capsys, methods):
     for name in names[1:]:
         other = rows["method"] == name
         assert rows["seed"][other].tolist() == rows["seed"][first].tolist()
-        assert rows["chunk_seed"][other].tolist() == rows["chunk_seed"][first].tolist()
+        assert rows["episode_seed"][other].tolist() == rows["episode_seed"][first].tolist()
     assert rows["seed"][first].tolist() == [EVAL_BASE, EVAL_BASE + 1, EVAL_BASE + 2]
     assert set(EPISODE_KEYS) <= set(rows)
     sha = hashlib.sha256((models / "skills.h5").read_bytes()).hexdigest()
@@ -199,13 +199,13 @@ def test_refuses_existing_output_and_is_deterministic(models, tmp_path, capsys):
     first = load_results(out).rows
     assert run(args + ["--force"], capsys)[0] == 0
     again = load_results(out).rows
-    for key in ("seed", "chunk_seed", *EPISODE_KEYS):
+    for key in ("seed", "episode_seed", *EPISODE_KEYS):
         np.testing.assert_array_equal(first[key], again[key])
     code, _, _ = run(args[:-1] + ["2", "--seed-offset", "7", "--force"], capsys)
     assert code == 0
     shifted = load_results(out).rows
     assert shifted["seed"].tolist() == [EVAL_BASE + 7, EVAL_BASE + 8]
-    assert not np.array_equal(shifted["chunk_seed"], first["chunk_seed"])
+    assert not np.array_equal(shifted["episode_seed"], first["episode_seed"])
 
 
 def test_table_and_trace(models, tmp_path, capsys):

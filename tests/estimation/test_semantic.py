@@ -100,8 +100,11 @@ def test_posterior_concentrates_more_in_clean_conditions():
     p_noisy = noisy.posterior(0)[seen][np.arange(rows.size), rows]
     assert p_clean.mean() > 0.7  # the limit is the detector diagonal, 0.9
     assert p_noisy.mean() < p_clean.mean() - 0.2
-    # The true class stays the most likely one even at high degradation.
-    assert (noisy.posterior(0)[seen].argmax(axis=-1) == rows).mean() > 0.9
+    # The true class stays the most likely one even at high degradation (about 90% of the
+    # cells after 20 scans; over several scenes, since one scene of ~120 cells varies by +-5%).
+    right = [(observed_scene(deg.high.victim_fp_rate, seed=s)[0].posterior(0)[seen]
+              .argmax(axis=-1) == rows).mean() for s in range(6)]
+    assert np.mean(right) > 0.85 and min(right) > 0.75
     assert noisy.entropy_global()[0] > clean.entropy_global()[0]
 
 

@@ -93,7 +93,8 @@ def test_landmarks_keep_estimate_near_truth():
     # Blind scans also degrade the landmark front end (fewer, noisier, sometimes
     # mis-associated observations), but landmarks still bound the drift.
     assert np.median(final["landmarks"]) < 0.6
-    assert final["landmarks"].mean() < 0.7 * final["none"].mean()
+    # Medians: one or two robots of eight can end far off either way (mis-associations).
+    assert np.median(final["landmarks"]) < 0.7 * np.median(final["none"])
     # The covariance is consistent with the error it claims (NEES near 3 for 3 dof).
     assert 1.0 < nees["landmarks"] < 6.0 and 1.0 < nees["none"] < 6.0
 

@@ -254,7 +254,7 @@ def test_learned_controller_from_a_spec_chooses_the_masked_argmax(archive):
     for spec in (learned_spec(archive), learned_spec(load_archive(archive),
                                                      load_selector(archive))):
         assert spec.kind == "learned" and len(spec.genomes) == K
-        ctrl = build_controller(spec, SMOKE, 2, 0)
+        ctrl = build_controller(spec, SMOKE, 2)
         assert isinstance(ctrl, SwitchingController)
         assert isinstance(ctrl.selector, LearnedSelector)
         clock = Clock(2)
@@ -268,10 +268,10 @@ def test_learned_controller_from_a_spec_chooses_the_masked_argmax(archive):
         ctrl.act(obs, g_rows(2), clock)
         np.testing.assert_array_equal(ctrl.current, [6, 6])
     by_path = build_controller(dataclasses.replace(learned_spec(archive),
-                                                   params={"path": str(archive)}), SMOKE, 1, 0)
+                                                   params={"path": str(archive)}), SMOKE, 1)
     assert isinstance(by_path.selector, LearnedSelector)
     with pytest.raises(UcmeslError, match="weights"):
-        build_controller(dataclasses.replace(learned_spec(archive), params={}), SMOKE, 1, 0)
+        build_controller(dataclasses.replace(learned_spec(archive), params={}), SMOKE, 1)
 
 
 def test_learned_spec_runs_a_mission_chunk(archive):

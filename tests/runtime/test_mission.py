@@ -92,9 +92,9 @@ def test_safety_layer_reduces_collisions_of_a_reckless_controller():
 def test_run_episodes_is_run_mission_with_a_function():
     w = worlds(2)
     sensing = Sensing.for_level(CFG, w, "low")
-    a = run_episodes(CFG, w, sensing, random_policy(CFG, 5), seed=4)
+    a = run_episodes(CFG, w, sensing, random_policy(CFG, 4), seed=4)
     b = run_mission(Mission(CFG, w, sensing, seed=4),
-                    build_controller(ControllerSpec(kind="random"), CFG, 2, 5))
+                    build_controller(ControllerSpec(kind="random"), CFG, 2))
     for k in ("Q", "rho", "eta", "kappa", "collisions", "steps"):
         np.testing.assert_array_equal(a.metrics[k], b.metrics[k])
 
@@ -126,7 +126,7 @@ def test_a_users_controller_runs_over_a_scenario_set_like_the_built_in_ones():
     sc = ScenarioSet.for_level(CFG, "rubble", "low", 2)
     chunk = make_chunks(CFG, sc, ControllerSpec(kind="random"), seed=3, stream=11)[0]
     built_in = run_chunk(chunk)
-    mine = run_controller(CFG, RandomController(CFG, chunk.seed), sc, seed=3, stream=11)
+    mine = run_controller(CFG, RandomController(CFG), sc, seed=3, stream=11)
     for k in ("Q", "rho", "collisions", "coverage", "steps"):
         np.testing.assert_array_equal(mine[k], built_in[k])
     still = run_controller(CFG, lambda obs, g: np.zeros((len(obs), 2)), sc, seed=3, stream=11)

@@ -25,19 +25,20 @@ def _mission(worlds, level="none", seed=2):
 
 def test_mission_slot_reset_mid_batch():
     """The reset row starts at t = 0 at its new start pose with empty metrics; under fixed
-    open-loop actions (no safety layer, which reads the noisy scan) the other rows' true
-    trajectories are bit-identical to a run without the reset. Their sensor noise is not:
-    the batch shares one generator and the new episode draws from it."""
+    open-loop actions the other rows' true trajectories, noisy scans and pose estimates are
+    bit-identical to a run without the reset: every episode draws from streams of its own."""
     worlds = [generate_world("rubble", s, CFG) for s in range(3)]
     new = generate_world("urban", 34, CFG)
     before, after = 30, 40
     acts = _actions(before + after, 3, seed=9)
     ref = _mission(worlds)
     ref.reset()
-    ref_poses = []
+    ref_poses, ref_scans, ref_est = [], [], []
     for a in acts:
         ref.step(a)
         ref_poses.append(ref.frame.true_pose.copy())
+        ref_scans.append(ref.frame.lidar_ranges.copy())
+        ref_est.append(ref.belief.est_pose.copy())
 
     m = _mission(worlds)
     m.reset()
@@ -61,9 +62,12 @@ def test_mission_slot_reset_mid_batch():
     assert fresh["collisions"][0] == 0 and fresh["false_confirmations"][0] == 0
     # Only the first scan is in the new map: most of the new world is still unknown.
     assert fresh["S_coverage"][0] < 0.2
-    for a, want in zip(acts[before:], ref_poses[before:], strict=True):
+    for a, want, scan, est in zip(acts[before:], ref_poses[before:], ref_scans[before:],
+                                  ref_est[before:], strict=True):
         m.step(a)
         np.testing.assert_array_equal(m.frame.true_pose[[0, 2]], want[[0, 2]])
+        np.testing.assert_array_equal(m.frame.lidar_ranges[[0, 2]], scan[[0, 2]])
+        np.testing.assert_array_equal(m.belief.est_pose[[0, 2]], est[[0, 2]])
     end = m.results().metrics
     assert end["steps"][1] == after and end["steps"][0] == before + after
 
@@ -76,13 +80,14 @@ def test_a_reset_slot_drives_like_a_fresh_mission_of_one():
     m.reset()
     for a in acts[:15]:
         m.step(a)
-    m.reset_slots([0], [new], Sensing.for_level(CFG, [new], "none"))
-    solo = _mission([new])
+    m.reset_slots([0], [new], Sensing.for_level(CFG, [new], "none"), [123])
+    solo = _mission([new], seed=np.array([123], dtype=np.uint64))
     solo.reset()
     for a in acts[15:]:
         m.step(a)
         solo.step(a[:1])
         np.testing.assert_allclose(m.frame.true_pose[0], solo.frame.true_pose[0], atol=1e-9)
+        np.testing.assert_allclose(m.belief.est_pose[0], solo.belief.est_pose[0], atol=1e-6)
         assert m.t[0] == solo.t[0]
     assert m.results([0]).metrics["steps"][0] == solo.results().metrics["steps"][0]
 
@@ -98,8 +103,8 @@ def test_reset_slots_is_refused_while_recording():
 @pytest.mark.slow
 def test_run_chunk_keeps_the_batch_full_in_episode_order():
     """Five episodes on two slots: each episode's outcome matches the same episode run with a
-    slot of its own (a robot standing still: only sensor noise differs), in chunk order,
-    and the same seed gives the same numbers."""
+    slot of its own (a robot standing still), in chunk order, and the same seed gives the
+    same numbers."""
     from ucmesl_cli.runtime.controllers import ControllerSpec
     from ucmesl_cli.runtime.evaluation import EPISODE_KEYS, ScenarioSet, make_chunks, run_chunk
 
@@ -120,3 +125,32 @@ def test_run_chunk_keeps_the_batch_full_in_episode_order():
     assert full["robot_steps"] == int(base["steps"].sum())
     assert np.ptp(base["coverage"]) > 0.05
     np.testing.assert_allclose(full["coverage"], base["coverage"], atol=0.02)
+
+
+def test_an_episode_scores_the_same_in_any_chunk_layout():
+    """Each episode draws from its own streams: one batch of six, six batches of one and six
+    episodes refilled through two slots give each episode the same outcome (counts exactly;
+    continuous metrics up to the rounding of where a world sits in the shared physics space)."""
+    from ucmesl_cli.runtime.controllers import ControllerSpec
+    from ucmesl_cli.runtime.evaluation import ScenarioSet, concat, make_chunks, run_chunk
+
+    cfg = load_config("smoke", overrides={"episode": {"t_max": 4.0}})
+    scen = ScenarioSet.for_level(cfg, "rubble", "high", 6)
+
+    def layout(size, slots):
+        chunks = make_chunks(cfg, scen, ControllerSpec(kind="random"), seed=5, stream=2,
+                             chunk_size=size, slots=slots)
+        return concat([run_chunk(c) for c in chunks])
+
+    alone = layout(1, 1)
+    assert np.ptp(alone["coverage"]) > 0.01  # six different episodes
+    for size, slots in ((6, 6), (6, 2)):
+        other = layout(size, slots)
+        for k in ("steps", "victims", "collisions", "termination", "false_confirmations"):
+            np.testing.assert_array_equal(other[k], alone[k], err_msg=k)
+        for k in ("rho", "kappa", "eta", "coverage", "hazard", "mean_speed", "Q"):
+            np.testing.assert_allclose(other[k], alone[k], rtol=1e-9, atol=1e-9, err_msg=k)
+    # A different episode seed deals different noise: the layout test is not vacuous.
+    shifted = concat([run_chunk(c) for c in make_chunks(
+        cfg, scen, ControllerSpec(kind="random"), seed=6, stream=2, chunk_size=6, slots=6)])
+    assert not np.allclose(shifted["coverage"], alone["coverage"])

@@ -70,7 +70,7 @@ def test_estimator_reset_slots_clears_only_those_rows():
     kept_graph = est.slam.kf_count[0]
     new = generate_world("rubble", 7, CFG)
     spec = episode_specs(CFG, [new], Sensing.for_level(CFG, [new], "none"))[0]
-    est.reset_slots([1], [spec])
+    est.reset_slots([1], [spec], [3])
     ny, nx = new.free_mask.shape
     assert tuple(est.occ.shapes[1]) == (ny, nx)
     assert not est.occ.logodds[1].any()

@@ -218,7 +218,7 @@ def test_rule_kind_is_registered_and_its_spec_is_plain_and_picklable():
     assert spec.params["grid"] == list(GRID) and len(spec.genomes) == len(ROWS)
     assert isinstance(spec.params["descriptors"][0][0], float)
     spec = pickle.loads(pickle.dumps(spec))
-    c = build_controller(spec, CFG, 3, 0)
+    c = build_controller(spec, CFG, 3)
     assert isinstance(c, SwitchingController) and c.dwell is False
     # The archive keeps cell order: elites 1 (cell (2, 3, 1)) and 2 (cell (1, 2, 6)) swap rows.
     assert c.library.cells[:3].tolist() == [[0, 8, 2], [1, 2, 6], [2, 3, 1]]
@@ -236,7 +236,7 @@ def test_rule_spec_from_a_loaded_archive_file(tmp_path):
     for source in (data, data.archive.elites()):
         spec = rule_spec(source)
         assert spec.params["dwell"] is True
-        c = build_controller(spec, CFG, 2, 0)
+        c = build_controller(spec, CFG, 2)
         assert c.selector.choice == {1: 0, 2: 6, 4: 3, 5: 5, 6: 4}
         assert c.library.genomes[0].conns.tobytes() == GENOMES[0].conns.tobytes()
 

@@ -53,9 +53,9 @@ def test_dynamic_obstacles_follow_each_worlds_clock():
 
 
 def test_reset_slot_leaves_the_other_rows_alone_and_starts_fresh():
-    """Under fixed open-loop actions the true trajectories of the other slots are
-    bit-identical to a run without the reset (their sensor noise is not: the batch shares
-    one generator, and the new slot draws its odometry biases and comms state from it)."""
+    """Under fixed open-loop actions the other slots' true trajectories and their noisy
+    readings are bit-identical to a run without the reset (each episode draws from streams of
+    its own); the reset slot reads what its world alone, under the same episode seed, reads."""
     worlds = [generate_world("rubble", s, CFG) for s in range(3)]
     new = _plume_world()
     before, after = 25, 40
@@ -68,7 +68,7 @@ def test_reset_slot_leaves_the_other_rows_alone_and_starts_fresh():
     sim.reset()
     for a in acts[:before]:
         sim.step(a)
-    fresh = sim.reset_slots([1], [new], Sensing.for_level(CFG, [new], "none"))
+    fresh = sim.reset_slots([1], [new], Sensing.for_level(CFG, [new], "none"), [77])
     assert fresh.t[1] == 0.0 and fresh.t[0] == fresh.t[2] == pytest.approx(before * CFG.episode.dt)
     np.testing.assert_array_equal(fresh.true_pose[1], new.start_pose)
     assert sim.energy_used[1] == 0.0 and sim.collisions[1] == 0 and not sim.done[1]
@@ -78,11 +78,13 @@ def test_reset_slot_leaves_the_other_rows_alone_and_starts_fresh():
         for row in (0, 2):
             np.testing.assert_array_equal(f.true_pose[row], r.true_pose[row])
             np.testing.assert_array_equal(f.true_lidar[row], r.true_lidar[row])
+            np.testing.assert_array_equal(f.lidar_ranges[row], r.lidar_ranges[row])
+            np.testing.assert_array_equal(f.odom_delta[row], r.odom_delta[row])
             assert f.true_hazard[row] == r.true_hazard[row] and f.t[row] == r.t[row]
             assert f.done[row] == r.done[row]
 
     # The reset slot behaves as the same world alone in a fresh batch of one.
-    solo = _sim([new])
+    solo = _sim([new], seed=np.array([77], dtype=np.uint64))
     s0 = solo.reset()
     np.testing.assert_allclose(s0.true_lidar[0], fresh.true_lidar[1], atol=1e-9)
     solo_frames = [solo.step(a[1:2]) for a in acts[before:]]
@@ -90,6 +92,10 @@ def test_reset_slot_leaves_the_other_rows_alone_and_starts_fresh():
     for f, s in zip(frames, solo_frames, strict=True):
         np.testing.assert_allclose(f.true_pose[1], s.true_pose[0], atol=1e-9)
         np.testing.assert_allclose(f.true_lidar[1], s.true_lidar[0], atol=1e-6)
+        # Same noise draws: the noisy readings differ only through the true ones.
+        np.testing.assert_array_equal(f.lidar_missing[1], s.lidar_missing[0])
+        np.testing.assert_allclose(f.lidar_ranges[1], s.lidar_ranges[0], atol=1e-6)
+        np.testing.assert_allclose(f.odom_delta[1], s.odom_delta[0], atol=1e-9)
         assert f.true_hazard[1] == pytest.approx(s.true_hazard[0], abs=1e-9)
         assert f.t[1] == s.t[0]
         hazard.append(f.true_hazard[1])
@@ -103,12 +109,14 @@ def test_reset_slots_validates_its_arguments():
     worlds = [generate_world("rubble", s, CFG) for s in range(2)]
     sim = _sim(worlds)
     with pytest.raises(RuntimeError):
-        sim.reset_slots([0], worlds[:1], Sensing.for_level(CFG, worlds[:1], "none"))
+        sim.reset_slots([0], worlds[:1], Sensing.for_level(CFG, worlds[:1], "none"), [1])
     sim.reset()
     with pytest.raises(ValueError):
-        sim.reset_slots([0, 1], worlds[:1], Sensing.for_level(CFG, worlds[:1], "none"))
+        sim.reset_slots([0, 1], worlds[:1], Sensing.for_level(CFG, worlds[:1], "none"), [1])
     with pytest.raises(ValueError):
-        sim.reset_slots([2], worlds[:1], Sensing.for_level(CFG, worlds[:1], "none"))
+        sim.reset_slots([2], worlds[:1], Sensing.for_level(CFG, worlds[:1], "none"), [1])
+    with pytest.raises(ValueError):
+        sim.reset_slots([0], worlds[:1], Sensing.for_level(CFG, worlds[:1], "none"), [1, 2])
 
 
 def test_a_larger_world_gets_its_own_place_in_the_physics_space():
@@ -117,7 +125,7 @@ def test_a_larger_world_gets_its_own_place_in_the_physics_space():
     assert np.any(np.asarray(big.size) > np.max([w.size for w in small], axis=0))
     sim = _sim(small)
     sim.reset()
-    f = sim.reset_slots([0], [big], Sensing.for_level(CFG, [big], "none"))
+    f = sim.reset_slots([0], [big], Sensing.for_level(CFG, [big], "none"), [5])
     np.testing.assert_allclose(f.true_pose[0], big.start_pose, atol=1e-12)
     for _ in range(20):
         f = sim.step(np.array([[0.3, 0.2], [0.3, -0.2]]))

@@ -155,7 +155,7 @@ def test_sb3_zip_needs_trust_and_nothing_runs_without_it(tmp_path):
     with pytest.raises(ArchiveError, match="pickles.*--trust"):
         load_policy(path)
     with pytest.raises(ArchiveError, match="pickles"):
-        build_controller(ControllerSpec(kind="ppo", params={"path": str(path)}), None, 1, 0)
+        build_controller(ControllerSpec(kind="ppo", params={"path": str(path)}), None, 1)
     with pytest.raises(ArchiveError, match="Stable-Baselines3 zip"):
         load_policy_file(path)
     assert not marker.exists()
@@ -170,7 +170,7 @@ def test_controller_kinds_act_deterministically(smoke_cfg, tmp_path):
     model = _model("sac", smoke_cfg, seed=5)
     _save(model, "sac", smoke_cfg, path)
     ctrl = build_controller(ControllerSpec(kind="sac", params={"path": str(path)}),
-                            smoke_cfg, 16, 0)
+                            smoke_cfg, 16)
     obs = _obs()
     act = ctrl.act(obs, np.zeros((16, 8)), None)
     expected, _ = model.predict(obs, deterministic=True)
@@ -180,7 +180,7 @@ def test_controller_kinds_act_deterministically(smoke_cfg, tmp_path):
                                rtol=1e-6)
     np.testing.assert_array_equal(ctrl.act(obs, np.zeros((16, 8)), None), act)
     with pytest.raises(Exception, match="holds a sac policy, not ppo"):
-        rl_controller(ControllerSpec(kind="ppo", params={"path": str(path)}), smoke_cfg, 1, 0)
+        rl_controller(ControllerSpec(kind="ppo", params={"path": str(path)}), smoke_cfg, 1)
 
 
 def test_policy_runs_as_an_evaluation_controller(smoke_cfg, tmp_path):

@@ -28,7 +28,7 @@ def _rows(n: int = 4) -> dict[str, np.ndarray]:
     rows["degradation"] = np.array(["low"] * n, dtype=object)
     rows["seed"] = np.arange(n) + 2_000_000_000
     rows["episode"] = np.arange(n) % 2
-    rows["chunk_seed"] = np.full(n, 12345)
+    rows["episode_seed"] = np.full(n, 12345)
     return rows
 
 
@@ -45,7 +45,7 @@ def test_round_trip_with_traces(tmp_path):
         else:
             np.testing.assert_array_equal(data.rows[c], rows[c])
     assert data.meta == META
-    assert data.header["format"] == "ucmesl-results" and data.header["format_version"] == 1
+    assert data.header["format"] == "ucmesl-results" and data.header["format_version"] == 2
     assert [len(t["true_pose"]) for t in data.traces] == [3, 1, 5, 2]
     assert data.traces[2]["true_pose"][0, 0] == 5.0
 
@@ -119,4 +119,4 @@ def test_a_file_without_the_switching_columns_reads_them_as_nan(tmp_path):
     data = load_results(path)
     assert np.isnan(data.rows["switches"]).all() and len(data.rows["switches"]) == 4
     assert np.isnan(data.rows["switch_cooccurrence"]).all()
-    assert data.header["format_version"] == 1
+    assert data.header["format_version"] == 2

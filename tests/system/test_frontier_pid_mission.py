@@ -28,7 +28,7 @@ def run(cfg, worlds, controller):
 
 
 def compare(cfg, worlds):
-    ctrl = build_controller(ControllerSpec("frontier-pid"), cfg, len(worlds), 0)
+    ctrl = build_controller(ControllerSpec("frontier-pid"), cfg, len(worlds))
     ours = run(cfg, worlds, ctrl)
     refs = [run(cfg, worlds, FunctionController(f)) for f in (still, spin)]
     return ours, refs

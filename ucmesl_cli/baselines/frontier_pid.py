@@ -575,8 +575,8 @@ class FrontierPID:
         return {name: modes.count(i) for i, name in enumerate(MODE_NAMES)}
 
 
-def frontier_pid_controller(spec: ControllerSpec, cfg: Config, n: int, seed: int) -> FrontierPID:
-    """Registry factory (``"frontier-pid"``): the baseline is deterministic, ``seed`` unused."""
+def frontier_pid_controller(spec: ControllerSpec, cfg: Config, n: int) -> FrontierPID:
+    """Registry factory (``"frontier-pid"``): the baseline is deterministic."""
     if spec.params:
         raise ValueError(f"frontier-pid takes its settings from cfg.baselines.frontier, "
                          f"not spec.params ({sorted(spec.params)})")

@@ -443,7 +443,7 @@ class PolicyController:
 _POLICIES: dict[tuple[str, int, int, bool, str], LoadedPolicy] = {}
 
 
-def rl_controller(spec: ControllerSpec, cfg: Config, n: int, seed: int) -> PolicyController:
+def rl_controller(spec: ControllerSpec, cfg: Config, n: int) -> PolicyController:
     """Controller factory of the kinds "ppo" and "sac": ``spec.params["path"]`` (and
     ``"trust"`` for an SB3 zip). A worker loads each file once."""
     path = spec.params.get("path")

@@ -237,6 +237,6 @@ def _empty_rows() -> dict[str, Any]:
 
     rows: dict[str, Any] = {k: np.zeros(0, dtype=object) for k in ("method", "family",
                                                                     "degradation")}
-    rows.update({k: np.zeros(0, dtype=np.int64) for k in ("seed", "episode", "chunk_seed")})
+    rows.update({k: np.zeros(0, dtype=np.int64) for k in ("seed", "episode", "episode_seed")})
     rows.update({k: np.zeros(0) for k in (*EPISODE_KEYS, *SWITCHING_KEYS)})
     return rows

@@ -200,12 +200,13 @@ class BatchedMissions:
     def start_all(self, scenarios: Sequence[Scenario]) -> np.ndarray:
         """A new Mission with one episode per slot; the first o_t (K, OBS_DIM) float32.
 
-        Its sensor and estimation noise is seeded by the first scenario's mission seed.
+        Each episode's sensor and estimation noise is seeded by its scenario's mission seed.
         """
         if len(scenarios) != self.n:
             raise ValueError(f"start_all needs {self.n} scenarios, got {len(scenarios)}")
         worlds, sensing = self._episodes(scenarios)
-        mission = Mission(self.cfg, worlds, sensing, seed=scenarios[0].mission_seed,
+        mission = Mission(self.cfg, worlds, sensing,
+                          seed=np.array([s.mission_seed for s in scenarios], dtype=np.uint64),
                           safety=self.safety, blank=self.blank)
         obs, _ = mission.reset()
         self.reward.reset(mission)
@@ -219,7 +220,8 @@ class BatchedMissions:
         mission = self._running()
         idx = np.asarray(rows, dtype=np.int64).reshape(-1)
         worlds, sensing = self._episodes(scenarios)
-        obs, _ = mission.reset_slots(idx, worlds, sensing)
+        obs, _ = mission.reset_slots(idx, worlds, sensing,
+                                     np.array([s.mission_seed for s in scenarios], dtype=np.uint64))
         self.reward.reset_rows(mission, idx)
         for i, s in zip(idx.tolist(), scenarios, strict=True):
             self.scenarios[i] = s

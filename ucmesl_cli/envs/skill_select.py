@@ -160,9 +160,8 @@ class SelectorEpisodes:
         self.rng = seeds.generator(self.seed, seeds.SELECTOR_STICKY)
         self.next_episode = np.zeros(self.n, dtype=np.int64)
 
-    def _next_scenarios(self, rows: np.ndarray) -> tuple[list[World], Sensing, int]:
-        """The next episode's world and sensing of each slot of ``rows``, and the mission
-        seed of the first."""
+    def _next_scenarios(self, rows: np.ndarray) -> tuple[list[World], Sensing, np.ndarray]:
+        """The next episode's world, sensing and mission seed of each slot of ``rows``."""
         worlds: list[World] = []
         parts: list[Sensing] = []
         mission_seeds: list[int] = []
@@ -170,21 +169,22 @@ class SelectorEpisodes:
             scenario, mission_seed = selector_scenario(self.cfg, self.seed, i,
                                                        int(self.next_episode[i]))
             self.next_episode[i] += 1
-            chunk = MissionChunk(cfg_json=self.cfg_json, scenarios=scenario, seed=mission_seed,
+            chunk = MissionChunk(cfg_json=self.cfg_json, scenarios=scenario,
+                                 episode_seeds=np.array([mission_seed], dtype=np.uint64),
                                  controller=ControllerSpec(kind="learned"))
             worlds += chunk_worlds(chunk)
             parts.append(make_sensing(self.cfg, scenario))
             mission_seeds.append(mission_seed)
-        return worlds, Sensing.concat(parts), mission_seeds[0]
+        return worlds, Sensing.concat(parts), np.array(mission_seeds, dtype=np.uint64)
 
     def reset_all(self) -> np.ndarray:
         """A new Mission with every slot's next episode; the first g_t (n, 8) float32.
 
-        The batch's sensor noise is seeded by slot 0's scenario, so ``reseed`` followed by
+        Each episode's noise is seeded by its own scenario, so ``reseed`` followed by
         ``reset_all`` repeats the episodes exactly.
         """
-        worlds, sensing, mission_seed = self._next_scenarios(np.arange(self.n))
-        self.mission = Mission(self.cfg, worlds, sensing, seed=mission_seed,
+        worlds, sensing, mission_seeds = self._next_scenarios(np.arange(self.n))
+        self.mission = Mission(self.cfg, worlds, sensing, seed=mission_seeds,
                                ranges=self.ranges, blank=self.blank)
         self.obs, self.g = self.mission.reset()
         now = time.perf_counter()
@@ -196,8 +196,8 @@ class SelectorEpisodes:
         first g_t (k, 8)."""
         mission = self._running()
         idx = np.asarray(rows, dtype=np.int64).reshape(-1)
-        worlds, sensing, _ = self._next_scenarios(idx)
-        obs, g = mission.reset_slots(idx, worlds, sensing)
+        worlds, sensing, mission_seeds = self._next_scenarios(idx)
+        obs, g = mission.reset_slots(idx, worlds, sensing, mission_seeds)
         self.obs[idx], self.g[idx] = obs, g
         now = time.perf_counter()
         for i in idx.tolist():

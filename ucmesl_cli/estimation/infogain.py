@@ -257,7 +257,8 @@ def best_candidate(ig: np.ndarray, candidates: np.ndarray,
 def goal_direction(occ: OccupancyGrid, poses: np.ndarray, search_mode: np.ndarray, *,
                    max_range: np.ndarray | float | None = None,
                    ig: np.ndarray | None = None, candidates: np.ndarray | None = None,
-                   radius: float = FRONTIER_RADIUS) -> np.ndarray:
+                   radius: float = FRONTIER_RADIUS,
+                   active: np.ndarray | None = None) -> np.ndarray:
     """(B, 2) robot-frame unit vector of o_t's goal direction (Sec. 5.1, 5.4.4).
 
     Args:
@@ -268,11 +269,15 @@ def goal_direction(occ: OccupancyGrid, poses: np.ndarray, search_mode: np.ndarra
         ig: optional (B, 25) precomputed scores (from a lower-rate refresh).
         candidates: their (B, 25, 2) positions, with ``ig``.
         radius: nearest-frontier search radius in m for the other episodes.
+        active: (B,) bool episodes to aim (default all); the others get zeros.
 
     Returns:
         (B, 2) unit vectors, zeros where there is no valid target.
     """
     search_mode = np.asarray(search_mode, dtype=bool)
+    active = (np.ones(occ.n, dtype=bool) if active is None
+              else np.asarray(active, dtype=bool))
+    search_mode = search_mode & active
     targets = np.zeros((occ.n, 2), dtype=np.float64)
     valid = np.zeros(occ.n, dtype=bool)
     if search_mode.any():
@@ -287,7 +292,7 @@ def goal_direction(occ: OccupancyGrid, poses: np.ndarray, search_mode: np.ndarra
         targets[search_mode] = t[search_mode]
         valid[search_mode] = ok[search_mode]
     # Search-mode robots with no scoring viewpoint head for the nearest frontier instead.
-    rest = ~search_mode | ~valid
+    rest = (~search_mode | ~valid) & active
     if rest.any():
         t, ok = nearest_frontier(occ, poses, radius=radius, active=rest)
         targets[rest] = t[rest]

@@ -27,6 +27,7 @@ from ucmesl_cli.config import DetectorConfig, MapConfig
 from ucmesl_cli.estimation.occupancy import OccupancyGrid
 from ucmesl_cli.sim.raster import rasterize_polygons
 from ucmesl_cli.sim.world import BLOCKED_DOOR, DEBRIS, RUBBLE, World
+from ucmesl_cli.streams import RowStreams, as_streams
 
 SEM_FREE, SEM_RUBBLE, SEM_WATER, SEM_FIRE, SEM_DOORWAY, SEM_VICTIM = range(6)
 """Class indices, in the order of ``MapConfig.semantic_classes`` (Sec. 4.1)."""
@@ -323,7 +324,7 @@ class SemanticMap:
         self.h_sum[b] = float(ny * nx)
 
     def observe(self, poses: np.ndarray, occ: OccupancyGrid, confusion: np.ndarray,
-                rng: np.random.Generator, active: np.ndarray | None = None,
+                rng: RowStreams | np.random.Generator, active: np.ndarray | None = None,
                 true_poses: np.ndarray | None = None) -> None:
         """Add one simulated detector label to every cell seen on the latest scan (Sec. 4.1).
 
@@ -335,7 +336,7 @@ class SemanticMap:
             poses: (B, 3) estimated poses.
             occ: the occupancy grid of the same episodes, at ``res / SEM_FACTOR``.
             confusion: (C, C) or (B, C, C) row-stochastic confusion (:func:`confusion_matrix`).
-            rng: source of one seed per episode; the labels follow from it.
+            rng: the episodes' streams: one seed per updated episode; the labels follow.
             active: (B,) bool episodes to update (default: all).
             true_poses: (B, 3) true poses: the label of a cell seen at some offset from the
                 estimated pose is the true class at that offset from the true pose (the
@@ -349,7 +350,10 @@ class SemanticMap:
         cum = np.cumsum(conf, axis=2)
         cum[:, :, -1] = 1.0
         active = np.ones(self.n, dtype=bool) if active is None else np.asarray(active, bool)
-        seeds = rng.integers(0, 2 ** 63, size=self.n, dtype=np.int64).view(np.uint64)
+        # One seed per updated episode, from its own stream.
+        rng = as_streams(rng, self.n)
+        seeds = np.zeros(self.n, dtype=np.uint64)
+        seeds[active] = rng.bits(rows=np.flatnonzero(active))
         _observe_kernel(self.counts, self.cost_grid, self.truth, self.shapes, occ.stamp,
                         occ.shapes, occ.scan_id, self.factor, self.res,
                         np.ascontiguousarray(poses, dtype=np.float64),

@@ -34,6 +34,7 @@ from numba import njit
 
 from ucmesl_cli.config import OdometryConfig, SlamConfig
 from ucmesl_cli.sim.odometry import HEADING_PER_METRE, SCALE_BIAS_FRACTION, WATER_SLIP_BIAS
+from ucmesl_cli.streams import RowStreams, as_streams
 
 PRIOR_SIGMA = np.array([1e-3, 1e-3, 1e-3])
 """Sigmas of the prior on the known start pose, m, m, rad (ours)."""
@@ -336,7 +337,7 @@ class PoseGraphSlam:
         n: number of episodes B.
         cfg: keyframe, optimisation, loop-closure and landmark settings.
         start_poses: (B, 3) known start poses (the prior of keyframe 0).
-        rng: generator for every simulated measurement noise and recognition draw.
+        rng: the episodes' streams of every simulated measurement noise and recognition draw.
         odometry: drift model; defaults to ``OdometryConfig()``.
         drift: "moderate" or "high", one for all or one per episode (App. A.6).
         landmarks: per episode an (L_b, 2) array of true landmark positions
@@ -344,7 +345,7 @@ class PoseGraphSlam:
     """
 
     def __init__(self, n: int, cfg: SlamConfig, start_poses: np.ndarray,
-                 rng: np.random.Generator, *, odometry: OdometryConfig | None = None,
+                 rng: RowStreams | np.random.Generator, *, odometry: OdometryConfig | None = None,
                  drift: str | Sequence[str] = "moderate",
                  landmarks: Sequence[np.ndarray] | None = None) -> None:
         start_poses = np.asarray(start_poses, dtype=np.float64)
@@ -356,7 +357,7 @@ class PoseGraphSlam:
             raise ValueError("drift must be 'moderate' or 'high', one value or one per episode")
         if landmarks is not None and len(landmarks) != n:
             raise ValueError(f"landmarks must hold one (L, 2) array per episode ({n})")
-        self.n, self.cfg, self.rng = n, cfg, rng
+        self.n, self.cfg, self.rng = n, cfg, as_streams(rng, n)
         self.k_t = np.array([getattr(odo, f"{d}_trans") for d in drifts])
         """(B,) slip std of each episode's drift model (App. A.6)."""
         self.k_r = np.array([getattr(odo, f"{d}_rot") for d in drifts])
@@ -517,7 +518,7 @@ class PoseGraphSlam:
         true_prev = self._kf_true[rows, kf - 1]
         z_o, cov_o, z_s, sig_s = (np.zeros((k, 3)), np.zeros((k, 3, 3)), np.zeros((k, 3)),
                                   np.zeros((k, 3)))
-        _close_keyframes(rows, q, true_now, true_prev, self.rng.standard_normal((k, 3)),
+        _close_keyframes(rows, q, true_now, true_prev, self.rng.standard_normal(3, rows=rows),
                          self.rel, self.rel_cov, self.kf_pose, self.kf_cov, z_o, cov_o, z_s, sig_s)
         cand, cand_dist = _loop_candidates(self._kf_true, self.kf_count, rows, true_now,
                                            LOOP_MIN_GAP)
@@ -525,8 +526,8 @@ class PoseGraphSlam:
         # Simulated place recognition; its probability falls with the scan quality.
         loops = ((cand >= 0) & (cand_dist <= radius) & (q >= SCAN_MIN_QUALITY)
                  & (kf - self.last_loop[rows] >= LOOP_COOLDOWN)
-                 & (self.rng.random(k) < LOOP_RECOGNITION * q))
-        eps_loop = self.rng.standard_normal((k, 3))
+                 & (self.rng.random(None, rows=rows) < LOOP_RECOGNITION * q))
+        eps_loop = self.rng.standard_normal(3, rows=rows)
         lm_obs = self._landmark_measurements(rows, kf, true_now, landmark_visible, q)
         between, pose2 = gtsam.BetweenFactorPose2, gtsam.Pose2
         sigmas = gtsam.noiseModel.Diagonal.Sigmas
@@ -603,8 +604,8 @@ class PoseGraphSlam:
             LANDMARK_REOBSERVE)
         if ii.size == 0:
             return out
-        eps = self.rng.standard_normal((ii.size, 2))
-        u = self.rng.random((ii.size, 3))
+        eps = self.rng.normal_items(rows[ii], 2)
+        u = self.rng.random_items(rows[ii], 3)
         scale = 1.0 / np.sqrt(np.maximum(q[ii], LANDMARK_QUALITY_FLOOR))
         bearing = bearing + LANDMARK_BEARING_SIGMA * scale * eps[:, 0]
         rng_meas = rng_true + LANDMARK_RANGE_SIGMA * scale * eps[:, 1]

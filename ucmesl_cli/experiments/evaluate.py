@@ -7,11 +7,11 @@ episodes of family ``f`` (index ``i`` in ``FAMILIES``) at level ``l`` (index ``j
 * the scenario seeds ``eval_seed_base + K + e``, e = 0..n-1 (:meth:`ScenarioSet.for_level`,
   the evaluation range, disjoint from training and selector training): the same worlds at
   every level, so clean and degraded runs pair up;
-* the chunk seeds of :func:`make_chunks` under the group seed
+* the episode seeds of :func:`make_chunks` under the group seed
   ``SeedSequence([run seed, i, j, K, EVALUATION])``, the same for every method.
 
 So every method meets the same worlds and the same sensor, detector and estimator noise
-draws per chunk; a group's numbers do not depend on which other families, levels or methods
+draws per episode; a group's numbers do not depend on which other families, levels or methods
 run beside it. Episodes last ``evaluation.t_max`` (T_max = 600 s except at smoke).
 """
 
@@ -110,7 +110,7 @@ class EvaluationRun:
 
     rows: dict[str, np.ndarray]
     """``method``, ``family``, ``degradation`` (str arrays), ``seed``, ``episode``,
-    ``chunk_seed`` and every ``EPISODE_KEYS`` entry."""
+    ``episode_seed`` and every ``EPISODE_KEYS`` entry."""
     traces: list[dict[str, np.ndarray]] | None = None
     """One per row (``--trace``): ``TRACE_KEYS`` arrays of shape (steps, ...)."""
     complete: bool = True
@@ -177,7 +177,7 @@ def run_evaluation(plan: EvaluationPlan, executor: Executor, *,
         if progress is not None:
             progress(done)
     columns: dict[str, list[Any]] = {k: [] for k in ("method", "family", "degradation", "seed",
-                                                     "episode", "chunk_seed", *EPISODE_KEYS,
+                                                     "episode", "episode_seed", *EPISODE_KEYS,
                                                      *SWITCHING_KEYS)}
     traces: list[dict[str, np.ndarray]] | None = [] if plan.trace else None
     finished = []
@@ -194,14 +194,14 @@ def run_evaluation(plan: EvaluationPlan, executor: Executor, *,
             columns["degradation"] += [level] * n
             columns["seed"] += list(chunk.scenarios.seeds)
             columns["episode"] += list(range(episode, episode + n))
-            columns["chunk_seed"] += [chunk.seed] * n
+            columns["episode_seed"] += chunk.episode_seeds.view(np.int64).tolist()
             for key in (*EPISODE_KEYS, *SWITCHING_KEYS):
                 columns[key] += list(np.asarray(r[key], dtype=np.float64))
             if traces is not None:
                 traces += _trace_rows(r["trace"], np.asarray(r["steps"]))
             episode += n
     rows = {k: (np.array(v, dtype=object) if k in ("method", "family", "degradation")
-                else np.array(v, dtype=np.int64) if k in ("seed", "episode", "chunk_seed")
+                else np.array(v, dtype=np.int64) if k in ("seed", "episode", "episode_seed")
                 else np.array(v, dtype=np.float64)) for k, v in columns.items()}
     return EvaluationRun(rows=rows, traces=traces, complete=not stopped and
                          len(finished) == len(groups), groups=finished)

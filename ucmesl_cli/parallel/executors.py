@@ -2,7 +2,8 @@
 
 Every backend maps one picklable function over a list of chunks and returns the results in
 chunk order. The work is split into chunks the same way whatever the backend or worker
-count, and every chunk seeds its own random draws, so all backends give the same results.
+count, and every episode draws from random streams of its own, so all backends give the same
+results.
 """
 
 from __future__ import annotations

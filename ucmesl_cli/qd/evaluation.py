@@ -1,9 +1,11 @@
 """Evaluating genomes (and pilot random policies) on batches of rescue episodes.
 
-Built on the general chunked runner of :mod:`ucmesl_cli.runtime.evaluation`: work is cut
-into chunks of at most ``compute.batch`` episodes, in a fixed order that does not depend on
-the backend or the number of workers, and each chunk seeds its own draws from (run seed,
-iteration, chunk index). Serial, process and Ray backends therefore give the same numbers.
+Built on the general chunked runner of :mod:`ucmesl_cli.runtime.evaluation`: an
+iteration's episodes are cut into chunks of ``compute.chunk`` episodes, each run on
+``compute.batch`` slots that take the next pending episode as soon as one ends. Every episode
+draws from streams seeded by (run seed, iteration, its index) alone, and the layout depends on
+the config only, so serial, process and Ray backends and any worker count give the same
+numbers.
 """
 
 from __future__ import annotations
@@ -28,10 +30,18 @@ from ucmesl_cli.runtime.evaluation import (
 from ucmesl_cli.skills.genome import Genome
 
 PILOT_STREAM = seeds.PILOT
-"""Iteration slot of the pilot episodes' chunk seeds (never an evolution iteration)."""
+"""Stream of the pilot episodes' seeds (never an evolution iteration)."""
 
 __all__ = ["GenomeEvaluator", "PILOT_STREAM", "pilot_descriptors", "scenario_seeds",
            "training_world_config"]
+
+
+def full_batches(cfg: Config) -> dict[str, int]:
+    """``make_chunks`` options that keep every batch full: chunks of ``compute.chunk``
+    episodes (at least a batch) on ``compute.batch`` slots, a finished episode's slot taking
+    the chunk's next pending episode. The layout comes from the config alone, never from the
+    backend or the number of workers."""
+    return {"chunk_size": max(cfg.compute.batch, cfg.compute.chunk), "slots": cfg.compute.batch}
 
 
 def scenario_seeds(cfg: Config, seed: int, iteration: int, count: int,
@@ -68,7 +78,8 @@ class GenomeEvaluator:
         spec = ControllerSpec(kind="skills", genomes=list(genomes), rows=rows_g)
         return make_chunks(cfg, scenarios.take(rows_e), spec, seed=self.seed, stream=iteration,
                            cfg_json=self.cfg_json, ranges=self.ranges,
-                           safety=cfg.safety.in_evolution)
+                           safety=cfg.safety.in_evolution,
+                           **full_batches(cfg))
 
     def __call__(self, genomes: list[Genome], iteration: int) -> Evaluation:
         results = run_chunks(self.executor, self.chunks(genomes, iteration))
@@ -113,6 +124,7 @@ def pilot_descriptors(cfg: Config, *, seed: int, episodes: int,
     scenarios = ScenarioSet.for_training(cfg, seed, PILOT_STREAM, episodes)
     chunks = make_chunks(cfg, scenarios, ControllerSpec(kind="random"), seed=seed,
                          stream=PILOT_STREAM, ranges=descriptor_ranges(cfg.descriptor),
-                         safety=cfg.safety.in_evolution)
+                         safety=cfg.safety.in_evolution,
+                         **full_batches(cfg))
     per = concat(run_chunks(executor, chunks, progress=progress))
     return np.column_stack([per["rho"], per["eta"], per["kappa"]])

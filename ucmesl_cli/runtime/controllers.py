@@ -3,8 +3,12 @@
 A :class:`Controller` has ``reset(mission)`` (called once after ``Mission.reset``) and
 ``act(obs, g, mission) -> (B, 2)`` raw (v, omega); the mission's safety layer has the last
 word. A controller that also has ``reset_slots(mission, rows)`` (called after
-``Mission.reset_slots``) can drive a mission whose slots take new episodes as others end. A user's own controller is any object with these two methods, or a plain function
-``fn(obs, g) -> (B, 2)`` wrapped in :class:`FunctionController`.
+``Mission.reset_slots``) can drive a mission whose slots take new episodes as others end;
+one that acts differently per episode (a genome per episode) also has
+``assign(rows, episodes)``: slots ``rows`` now run the chunk's episodes ``episodes``. A user's
+own controller is any object with ``reset`` and ``act``, or a plain function
+``fn(obs, g) -> (B, 2)`` wrapped in :class:`FunctionController`. A controller's own random
+draws come from the episodes' seeds (``mission.episode_seeds``), one stream per episode.
 
 Work is shipped to worker processes as a :class:`ControllerSpec` (a kind name, plain
 parameters and genomes; picklable, no code), rebuilt there by :func:`build_controller` from
@@ -27,6 +31,7 @@ from ucmesl_cli.skills.genome import Genome
 
 if TYPE_CHECKING:
     from ucmesl_cli.runtime.mission import Mission
+    from ucmesl_cli.streams import RowStreams
 
 
 @runtime_checkable
@@ -63,27 +68,34 @@ class FunctionController:
 
 
 class RandomController:
-    """Uniform random (v, omega) every step: the pilot policy of App. A.1."""
+    """Uniform random (v, omega) every step: the pilot policy of App. A.1. Each episode
+    draws from its own stream (keyed by its seed), so its actions do not depend on its slot."""
 
-    def __init__(self, cfg: Config, seed: int) -> None:
+    def __init__(self, cfg: Config) -> None:
         self.v_max = cfg.robot.v_max
         self.omega_max = cfg.robot.omega_max
-        self.rng = seeds.generator(seed, seeds.RANDOM_POLICY)
+        self.rng: RowStreams | None = None
 
     def reset(self, mission: Mission) -> None:
-        return None
+        from ucmesl_cli.streams import RowStreams
+
+        self.rng = RowStreams(mission.episode_seeds, seeds.RANDOM_POLICY)
 
     def reset_slots(self, mission: Mission, rows: np.ndarray) -> None:
-        return None
+        assert self.rng is not None, "reset() comes first"
+        self.rng.seed_rows(rows, mission.episode_seeds[np.asarray(rows, dtype=np.int64)])
 
     def act(self, obs: np.ndarray, g: np.ndarray, mission: Mission) -> np.ndarray:
-        n = obs.shape[0]
-        return np.column_stack([self.rng.uniform(0.0, self.v_max, n),
-                                self.rng.uniform(-self.omega_max, self.omega_max, n)])
+        assert self.rng is not None, "reset() comes first"
+        u = self.rng.random(2)
+        return np.column_stack([self.v_max * u[:, 0],
+                                self.omega_max * (2.0 * u[:, 1] - 1.0)])
 
 
 class GenomeController:
-    """NEAT skills, one per row: row ``i`` runs ``genomes[rows[i]]`` (one compiled pass)."""
+    """NEAT skills, one per episode: episode ``e`` runs ``genomes[rows[e]]``, every slot in
+    one compiled pass. A batch of B slots starts on episodes 0 .. B - 1; :meth:`assign` moves
+    a slot to another episode."""
 
     def __init__(self, cfg: Config, genomes: list[Genome], rows: np.ndarray) -> None:
         from ucmesl_cli.skills.network import NetworkBatch
@@ -92,12 +104,23 @@ class GenomeController:
             raise UcmeslError("a skill controller needs at least one genome")
         self.net = NetworkBatch.from_genomes(genomes, v_max=cfg.robot.v_max,
                                              omega_max=cfg.robot.omega_max)
-        self.rows = np.asarray(rows, dtype=np.int64)
+        self.episode_rows = np.asarray(rows, dtype=np.int64)
+        self.rows = self.episode_rows.copy()
+        """Genome of each slot."""
 
     def reset(self, mission: Mission) -> None:
-        if self.rows.shape != (mission.n,):
-            raise UcmeslError(f"skill rows {self.rows.shape} do not match a batch of "
+        if self.episode_rows.ndim != 1 or self.episode_rows.size < mission.n:
+            raise UcmeslError(f"skill rows {self.episode_rows.shape} do not match a batch of "
                               f"{mission.n} episodes")
+        self.rows = self.episode_rows[:mission.n].copy()
+
+    def reset_slots(self, mission: Mission, rows: np.ndarray) -> None:
+        return None
+
+    def assign(self, rows: np.ndarray, episodes: np.ndarray) -> None:
+        """Slots ``rows`` now run episodes ``episodes`` (their genomes)."""
+        self.rows[np.asarray(rows, dtype=np.int64)] = self.episode_rows[
+            np.asarray(episodes, dtype=np.int64)]
 
     def act(self, obs: np.ndarray, g: np.ndarray, mission: Mission) -> np.ndarray:
         return self.net.forward(obs, self.rows)
@@ -127,16 +150,16 @@ class ControllerSpec:
                               rows=local.astype(np.int64))
 
 
-def _random(spec: ControllerSpec, cfg: Config, n: int, seed: int) -> Controller:
-    return RandomController(cfg, seed)
+def _random(spec: ControllerSpec, cfg: Config, n: int) -> Controller:
+    return RandomController(cfg)
 
 
-def _genomes(spec: ControllerSpec, cfg: Config, n: int, seed: int) -> Controller:
+def _genomes(spec: ControllerSpec, cfg: Config, n: int) -> Controller:
     rows = spec.rows if len(spec.rows) else np.zeros(n, dtype=np.int64)
     return GenomeController(cfg, spec.genomes, rows)
 
 
-CONTROLLERS: dict[str, str | Callable[[ControllerSpec, Config, int, int], Controller]] = {
+CONTROLLERS: dict[str, str | Callable[[ControllerSpec, Config, int], Controller]] = {
     "random": _random,
     "skills": _genomes,
     "still": "ucmesl_cli.runtime.reference:still_controller",
@@ -149,11 +172,11 @@ CONTROLLERS: dict[str, str | Callable[[ControllerSpec, Config, int, int], Contro
     "sac": "ucmesl_cli.baselines.rl:rl_controller",
     "learned": "ucmesl_cli.runtime.learned_selector:learned_controller",
 }
-"""kind -> factory ``(spec, cfg, n, seed) -> Controller`` (or ``"module:name"`` of one)."""
+"""kind -> factory ``(spec, cfg, n) -> Controller`` (or ``"module:name"`` of one)."""
 
 
-def build_controller(spec: ControllerSpec, cfg: Config, n: int, seed: int) -> Controller:
-    """The controller ``spec`` names, for a batch of ``n`` episodes seeded by ``seed``."""
+def build_controller(spec: ControllerSpec, cfg: Config, n: int) -> Controller:
+    """The controller ``spec`` names, for a batch of ``n`` slots."""
     factory = CONTROLLERS.get(spec.kind)
     if factory is None:
         raise UcmeslError(f"unknown controller {spec.kind!r}; choose one of "
@@ -161,4 +184,4 @@ def build_controller(spec: ControllerSpec, cfg: Config, n: int, seed: int) -> Co
     if isinstance(factory, str):
         module, name = factory.split(":")
         factory = getattr(importlib.import_module(module), name)
-    return factory(spec, cfg, n, seed)
+    return factory(spec, cfg, n)

@@ -11,12 +11,14 @@ from collections.abc import Callable, Sequence
 
 import numpy as np
 
+from ucmesl_cli import seeds
 from ucmesl_cli.config import Config
 from ucmesl_cli.runtime.controllers import FunctionController, RandomController
 from ucmesl_cli.runtime.mission import MATCH_RADIUS, EpisodeResults, Mission, run_mission
 from ucmesl_cli.sim.batch import Sensing
 from ucmesl_cli.sim.frame import SensorFrame
 from ucmesl_cli.sim.world import World
+from ucmesl_cli.streams import RowStreams, as_episode_seeds
 
 Policy = Callable[[np.ndarray, np.ndarray, SensorFrame], np.ndarray]
 """A controller function: (o_t (B, OBS_DIM), g_t (B, 8), frame) -> (B, 2) actions (v, omega).
@@ -26,10 +28,14 @@ The frame is the robot's latest SensorFrame; a policy must read only its sensed 
 
 
 def random_policy(cfg: Config, seed: int) -> Policy:
-    """Uniform random actions (the pilot policy of App. A.1), as a policy function."""
-    controller = RandomController(cfg, seed)
+    """Uniform random actions (the pilot policy of App. A.1), as a policy function: row ``b``
+    acts as the random controller does in episode ``b`` of a Mission with run seed ``seed``."""
+    controller = RandomController(cfg)
 
     def act(obs: np.ndarray, g: np.ndarray, frame: SensorFrame) -> np.ndarray:
+        if controller.rng is None:
+            controller.rng = RowStreams(as_episode_seeds(seed, obs.shape[0]),
+                                        seeds.RANDOM_POLICY)
         return controller.act(obs, g, None)
     return act
 

@@ -1,9 +1,12 @@
 """Chunked, seeded, backend-independent mission runs: any controller on any scenario set.
 
 Evolution, normalisation, evaluation and benchmarks all cut their episodes into
-:class:`MissionChunk` s of ``cfg.compute.batch`` episodes, in a fixed order, each seeded from
-(run seed, stream, chunk index), and map :func:`run_chunk` over them with an executor. The
-results therefore do not depend on the backend or the number of workers.
+:class:`MissionChunk` s, in a fixed order, and map :func:`run_chunk` over them with an
+executor. Every episode is seeded from (run seed, stream, its index in the stream) alone
+(:func:`ucmesl_cli.streams.episode_seeds`) and draws from streams of its own, so the results
+do not depend on the backend, the number of workers, the chunk size, ``compute.batch`` or the
+slot an episode ran in. A chunk larger than its batch keeps the batch full: a finished
+episode's slot takes the chunk's next pending episode.
 
 A chunk ships its config as JSON, scenario seeds (worlds are regenerated in the worker,
 cheaper than shipping them) and a :class:`~ucmesl_cli.runtime.controllers.ControllerSpec`.
@@ -19,7 +22,7 @@ from typing import Any
 
 import numpy as np
 
-from ucmesl_cli import seeds
+from ucmesl_cli import seeds, streams
 from ucmesl_cli.config import Config, config_from_json
 from ucmesl_cli.parallel.executors import Executor
 from ucmesl_cli.runtime.controllers import (
@@ -144,8 +147,8 @@ class MissionChunk:
     """The resolved config, as JSON."""
     scenarios: ScenarioSet
     """The chunk's episodes."""
-    seed: int
-    """Seed of every sensor and estimation draw of this batch."""
+    episode_seeds: np.ndarray
+    """(n,) uint64 seed of each episode (every sensor, estimation and random-policy draw)."""
     controller: ControllerSpec
     """What drives the robots."""
     ranges: np.ndarray | None = None
@@ -160,8 +163,8 @@ class MissionChunk:
     """Return the per-step trace too."""
     slots: int | None = None
     """Run the episodes on min(episodes, slots) slots (None: ``cfg.compute.batch``), a
-    finished slot taking the next pending episode. Needs a controller with ``reset_slots``,
-    no per-episode genomes and no ``record``; otherwise every episode gets its own slot."""
+    finished slot taking the next pending episode. Needs a controller with ``reset_slots``
+    and no ``record``; otherwise every episode gets its own slot."""
     extra: dict[str, Any] = field(default_factory=dict)
     """Caller's bookkeeping, returned untouched."""
 
@@ -203,17 +206,16 @@ def run_chunk(chunk: MissionChunk) -> dict[str, Any]:
     n = len(worlds)
     slots = max(1, min(int(cfg.compute.batch if chunk.slots is None else chunk.slots), n))
     if slots < n and not chunk.record:
-        controller = build_controller(chunk.controller.subset(0, slots), cfg, slots, chunk.seed)
+        controller = build_controller(chunk.controller, cfg, slots)
         # Controllers that keep per-episode metrics of their own run one episode per slot.
-        if (hasattr(controller, "reset_slots") and not hasattr(controller, "episode_metrics")
-                and not len(chunk.controller.rows)):
+        if hasattr(controller, "reset_slots") and not hasattr(controller, "episode_metrics"):
             out = _run_refilled(chunk, cfg, worlds, slots, controller)
             out["extra"] = chunk.extra
             return out
-    mission = Mission(cfg, worlds, make_sensing(cfg, chunk.scenarios), seed=chunk.seed,
+    mission = Mission(cfg, worlds, make_sensing(cfg, chunk.scenarios), seed=chunk.episode_seeds,
                       ranges=chunk.ranges, blank=chunk.blank, safety=chunk.safety,
                       record=chunk.record)
-    controller = build_controller(chunk.controller, cfg, len(worlds), chunk.seed)
+    controller = build_controller(chunk.controller, cfg, len(worlds))
     res = run_mission(mission, controller, steps=chunk.steps)
     out: dict[str, Any] = {k: np.asarray(res.metrics[k], dtype=np.float64)
                            for k in EPISODE_KEYS}
@@ -236,11 +238,13 @@ def controller_metrics(controller: Controller, n: int) -> dict[str, np.ndarray]:
 def _run_refilled(chunk: MissionChunk, cfg: Config, worlds: list[World], slots: int,
                   controller: Controller) -> dict[str, Any]:
     """The chunk's episodes on ``slots`` slots: when episodes end, their slots take the next
-    pending episodes (lowest slot first, episodes in chunk order)."""
+    pending episodes (lowest slot first, episodes in chunk order). Each episode's result is
+    the one it would have had in a slot of its own (its draws are its own streams')."""
     n = len(worlds)
     sensing = make_sensing(cfg, chunk.scenarios)
-    mission = Mission(cfg, worlds[:slots], sensing.take(np.arange(slots)), seed=chunk.seed,
-                      ranges=chunk.ranges, blank=chunk.blank, safety=chunk.safety)
+    mission = Mission(cfg, worlds[:slots], sensing.take(np.arange(slots)),
+                      seed=chunk.episode_seeds[:slots], ranges=chunk.ranges, blank=chunk.blank,
+                      safety=chunk.safety)
     horizon = cfg.steps_per_episode if chunk.steps is None else int(chunk.steps)
     episode = np.arange(slots)
     """Episode index each slot runs."""
@@ -262,10 +266,14 @@ def _run_refilled(chunk: MissionChunk, cfg: Config, worlds: list[World], slots: 
             if take.size:
                 new = np.arange(pending, pending + take.size)
                 pending += take.size
-                o, gg = mission.reset_slots(take, [worlds[e] for e in new], sensing.take(new))
+                o, gg = mission.reset_slots(take, [worlds[e] for e in new], sensing.take(new),
+                                            chunk.episode_seeds[new])
                 obs[take], g[take] = o, gg
                 episode[take] = new
                 controller.reset_slots(mission, take)
+                assign = getattr(controller, "assign", None)
+                if assign is not None:
+                    assign(take, new)
             live[rows[take.size:]] = False
             if not live.any():
                 break
@@ -282,18 +290,20 @@ def make_chunks(cfg: Config, scenarios: ScenarioSet, controller: ControllerSpec,
     """Cut ``scenarios`` into chunks of ``chunk_size`` (default ``cfg.compute.batch``)
     episodes, in order.
 
-    ``controller.rows`` (if any) has one entry per scenario and is cut alongside. Chunk ``k``
-    is seeded from (``seed``, ``stream``, ``k``). ``options`` are MissionChunk fields (e.g.
-    ``slots=cfg.compute.batch`` with a larger ``chunk_size`` keeps the batch full).
+    ``controller.rows`` (if any) has one entry per scenario and is cut alongside. Episode
+    ``i`` of ``scenarios`` is seeded from (``seed``, ``stream``, ``i``) whatever the chunk
+    size. ``options`` are MissionChunk fields (e.g. ``slots=cfg.compute.batch`` with a larger
+    ``chunk_size`` keeps the batch full).
     """
     cfg_json = cfg.to_json() if cfg_json is None else cfg_json
     b = cfg.compute.batch if chunk_size is None else int(chunk_size)
     if b < 1:
         raise ValueError(f"chunk_size must be >= 1, got {b}")
+    every = streams.episode_seeds(seed, stream, 0, len(scenarios))
     return [MissionChunk(cfg_json=cfg_json, scenarios=scenarios.subset(lo, lo + b),
-                         seed=seeds.chunk_seed(seed, stream, k),
+                         episode_seeds=every[lo:lo + b],
                          controller=controller.subset(lo, lo + b), **options)
-            for k, lo in enumerate(range(0, len(scenarios), b))]
+            for lo in range(0, len(scenarios), b)]
 
 
 def run_chunks(executor: Executor, chunks: Sequence[MissionChunk], *,
@@ -332,8 +342,8 @@ def run_controller(cfg: Config, controller: Controller | Callable[..., np.ndarra
         controller: a :class:`~ucmesl_cli.runtime.controllers.Controller`, or a function
             ``fn(obs, g) -> (B, 2)``; it is reset at the start of every chunk.
         scenarios: which episodes (e.g. ``ScenarioSet.for_level(cfg, "rubble", "low", 30)``).
-        seed: run seed of the chunk seeds.
-        stream: seed stream of the chunks.
+        seed: run seed of the episode seeds.
+        stream: seed stream of the episodes.
         blank: ablation groups zeroed in o_t and g_t.
         safety: apply the safety layer (default ``cfg.safety.enabled``).
         steps: episode horizon in control steps (default ``cfg.steps_per_episode``).
@@ -347,8 +357,8 @@ def run_controller(cfg: Config, controller: Controller | Callable[..., np.ndarra
     out = []
     for chunk in chunks:
         worlds = chunk_worlds(chunk)
-        mission = Mission(cfg, worlds, make_sensing(cfg, chunk.scenarios), seed=chunk.seed,
-                          blank=tuple(blank), safety=safety)
+        mission = Mission(cfg, worlds, make_sensing(cfg, chunk.scenarios),
+                          seed=chunk.episode_seeds, blank=tuple(blank), safety=safety)
         res = run_mission(mission, controller, steps=steps)
         out.append({k: np.asarray(res.metrics[k], dtype=np.float64) for k in EPISODE_KEYS})
     return concat(out)

@@ -217,8 +217,7 @@ def learned_spec(source: str | Path | ArchiveData, model: SelectorModel | None =
     return ControllerSpec(kind="learned", params=params, genomes=list(library.genomes or []))
 
 
-def learned_controller(spec: ControllerSpec, cfg: Config, n: int,
-                       seed: int) -> SwitchingController:
+def learned_controller(spec: ControllerSpec, cfg: Config, n: int) -> SwitchingController:
     """Registry factory of kind ``"learned"``: Alg. 2 with the learned selector.
 
     ``spec.params`` carries the library (``SkillLibrary.to_params``), ``hidden`` and either
@@ -235,7 +234,7 @@ def learned_controller(spec: ControllerSpec, cfg: Config, n: int,
             tuple(params["hidden"]))
     elif "path" in params:
         full = learned_spec(params["path"], dwell=bool(params.get("dwell", True)))
-        return learned_controller(full, cfg, n, seed)
+        return learned_controller(full, cfg, n)
     else:
         raise UcmeslError("a learned controller needs 'weights' or 'path' in its params")
     selector = LearnedSelector(cfg.selector, library, weights)

@@ -21,6 +21,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from ucmesl_cli import streams
 from ucmesl_cli.config import Config
 from ucmesl_cli.estimation.coverage import coverage
 from ucmesl_cli.estimation.victims import match_confirmations, relocate
@@ -30,6 +31,7 @@ from ucmesl_cli.runtime.safety import OVERRIDES, SafetyLayer
 from ucmesl_cli.sim.batch import BatchSim, Sensing
 from ucmesl_cli.sim.frame import SensorFrame
 from ucmesl_cli.sim.world import World
+from ucmesl_cli.streams import as_episode_seeds
 
 if TYPE_CHECKING:
     from ucmesl_cli.runtime.controllers import Controller
@@ -79,22 +81,30 @@ class Mission:
         cfg: resolved config.
         worlds: B ground-truth worlds.
         sensing: their sensing conditions.
-        seed: seed of every sensor and estimation draw of this batch.
+        seed: the episodes' seeds, (B,), or one run seed (episode ``b`` of this Mission, counting
+            the ones ``reset_slots`` starts, then gets ``episode_seeds(seed, 0, b, 1)``). Every
+            sensor and estimation draw of an episode comes from streams keyed by its seed alone
+            (:mod:`ucmesl_cli.streams`): its result does not depend on the batch or slot.
         ranges: (3, 2) descriptor p1/p99 (default: the config's App. A.1 values).
         blank: ablation groups zeroed in o_t and g_t (Table 3).
         safety: apply the safety layer (default ``cfg.safety.enabled``).
         record: keep a per-step trace for plots.
     """
 
-    def __init__(self, cfg: Config, worlds: Sequence[World], sensing: Sensing, *, seed: int,
+    def __init__(self, cfg: Config, worlds: Sequence[World], sensing: Sensing, *,
+                 seed: int | np.ndarray,
                  ranges: np.ndarray | None = None, blank: Sequence[str] = (),
                  safety: bool | None = None, record: bool = False) -> None:
         self.cfg = cfg
         self.worlds = list(worlds)
-        self.sim = BatchSim(cfg, self.worlds, sensing=sensing, seed=seed)
+        self._seed_base = int(seed) if np.ndim(seed) == 0 else None
+        episodes = as_episode_seeds(seed, len(self.worlds))
+        self.sim = BatchSim(cfg, self.worlds, sensing=sensing, seed=episodes)
         self.belief = OnboardEstimator(cfg, episode_specs(cfg, self.worlds, sensing),
-                                       self.sim.angles, seed=seed, blank=blank)
+                                       self.sim.angles, seed=episodes, blank=blank)
         self.n = n = self.sim.n
+        self._started = n
+        """Episodes this Mission has started (numbers the default seeds of reset_slots)."""
         self._ranges = ranges
         self._attach_scoring(np.arange(n))
         use_safety = cfg.safety.enabled if safety is None else bool(safety)
@@ -133,6 +143,11 @@ class Mission:
     def done(self) -> np.ndarray:
         """(B,) bool: the episode has ended (time up or an early termination)."""
         return self.sim.done
+
+    @property
+    def episode_seeds(self) -> np.ndarray:
+        """(B,) uint64 seed of each slot's current episode."""
+        return self.sim.episode_seeds
 
     @property
     def t(self) -> np.ndarray:
@@ -221,8 +236,12 @@ class Mission:
         self.switches += np.asarray(switched, dtype=bool) & ~self.sim.done
 
     def reset_slots(self, rows: Sequence[int] | np.ndarray, worlds: Sequence[World],
-                    sensing_rows: Sensing) -> tuple[np.ndarray, np.ndarray]:
-        """Start new episodes in the slots ``rows`` (one world and sensing row each).
+                    sensing_rows: Sensing, episode_seeds: np.ndarray | Sequence[int] | None = None,
+                    ) -> tuple[np.ndarray, np.ndarray]:
+        """Start new episodes in the slots ``rows`` (one world, sensing row and seed each).
+
+        ``episode_seeds`` None numbers the new episodes on after the ones this Mission has
+        started (only for a Mission built from one run seed).
 
         The simulator, the onboard estimator, the safety layer's committed turns, the
         episode metrics, override and switch counts of those rows start from zero; the
@@ -239,10 +258,18 @@ class Mission:
                                "reset_slots is not available with record=True")
         idx = np.asarray(rows, dtype=np.int64).reshape(-1)
         worlds = list(worlds)
-        frame = self.sim.reset_slots(idx, worlds, sensing_rows)
+        if episode_seeds is None:
+            if self._seed_base is None:
+                raise ValueError("reset_slots needs episode_seeds for a Mission built from "
+                                 "per-episode seeds")
+            new_seeds = streams.episode_seeds(self._seed_base, 0, self._started, idx.size)
+        else:
+            new_seeds = as_episode_seeds(np.asarray(episode_seeds), idx.size)
+        self._started += idx.size
+        frame = self.sim.reset_slots(idx, worlds, sensing_rows, new_seeds)
         for b, w in zip(idx.tolist(), worlds, strict=True):
             self.worlds[b] = w
-        self.belief.reset_slots(idx, episode_specs(self.cfg, worlds, sensing_rows))
+        self.belief.reset_slots(idx, episode_specs(self.cfg, worlds, sensing_rows), new_seeds)
         self._attach_scoring(idx)
         gone = set(idx.tolist())
         self.scored = [c for c in self.scored if c[0] not in gone]

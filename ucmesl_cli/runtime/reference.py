@@ -104,7 +104,7 @@ REFERENCE_POLICIES = {"still": still_policy, "spin": spin_policy, "driver": driv
 
 
 def _controller(name: str):
-    def factory(spec, cfg, n, seed):
+    def factory(spec, cfg, n):
         from ucmesl_cli.runtime.controllers import FunctionController
 
         policy = REFERENCE_POLICIES[name](**spec.params)

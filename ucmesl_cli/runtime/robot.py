@@ -49,6 +49,7 @@ from ucmesl_cli.sim.frame import (
     SensorFrame,
 )
 from ucmesl_cli.sim.world import World
+from ucmesl_cli.streams import RowStreams, as_episode_seeds
 
 COMPONENTS = ("slam", "occupancy", "semantic", "victims", "hazard_map", "features")
 
@@ -145,12 +146,13 @@ class OnboardEstimator:
         cfg: resolved config.
         specs: one :class:`EpisodeSpec` per episode.
         angles: (R,) LiDAR ray angles in rad, robot frame.
-        seed: seed of the estimation noise (scan matching, semantic labels).
+        seed: the episodes' seeds, (B,) (or one run seed, as for ``BatchSim``); each
+            episode's estimation noise (scan matching, semantic labels) is its own stream.
         blank: ablation groups to zero in o_t and g_t (``layout.OBS_GROUPS``).
     """
 
     def __init__(self, cfg: Config, specs: Sequence[EpisodeSpec], angles: np.ndarray, *,
-                 seed: int, blank: Sequence[str] = ()) -> None:
+                 seed: int | np.ndarray, blank: Sequence[str] = ()) -> None:
         specs = list(specs)
         if not specs:
             raise ValueError("OnboardEstimator needs at least one episode")
@@ -159,7 +161,7 @@ class OnboardEstimator:
         self.specs = specs
         self.blank = tuple(blank)
         self.angles = np.asarray(angles, dtype=np.float64)
-        self.rng = seeds.generator(seed, seeds.ESTIMATOR)
+        self.rng = RowStreams(as_episode_seeds(seed, n), seeds.ESTIMATOR)
         self.timings = dict.fromkeys(COMPONENTS, 0.0)
         self._configure(specs)
         starts = np.array([sp.start_pose for sp in specs])
@@ -218,9 +220,10 @@ class OnboardEstimator:
             self.confusion[rows] = confusion
 
     def reset_slots(self, rows: Sequence[int] | np.ndarray, specs: Sequence[EpisodeSpec],
-                    frame: SensorFrame | None = None) -> None:
-        """Start new episodes in ``rows`` (one spec per row): empty pose graphs, maps,
-        victim and hazard beliefs, histories and caches; the other rows are untouched.
+                    episode_seeds: np.ndarray, frame: SensorFrame | None = None) -> None:
+        """Start new episodes in ``rows`` (one spec and seed per row): empty pose graphs,
+        maps, victim and hazard beliefs, histories and caches, fresh noise streams; the other
+        rows are untouched.
 
         With ``frame`` (whose ``rows`` are the new episodes' t = 0 readings, as
         ``BatchSim.reset_slots`` returns), it is integrated for those rows at once
@@ -234,6 +237,7 @@ class OnboardEstimator:
             return
         for b, sp in zip(idx.tolist(), specs, strict=True):
             self.specs[b] = sp
+        self.rng.seed_rows(idx, as_episode_seeds(episode_seeds, idx.size))
         self._configure(specs, idx)
         starts = np.array([sp.start_pose for sp in specs])
         self.slam.reset_rows(idx, starts, [sp.drift for sp in specs],
@@ -403,18 +407,28 @@ class OnboardEstimator:
         return out
 
     def _goal(self, h_global: np.ndarray, v_max: np.ndarray, done: np.ndarray) -> np.ndarray:
-        """Robot-frame goal direction (Sec. 5.1, 5.4.4), refreshed at map updates."""
+        """Robot-frame goal direction (Sec. 5.1, 5.4.4), refreshed at map updates.
+
+        Each episode keeps its own cadence (its own step count), so a slot that started later
+        than the others refreshes exactly as a batch of its own would."""
         cfg, est = self.cfg, self.est_pose
         search = h_global >= cfg.selector.h_search
-        if self._ig is None or (self.steps - 1) % cfg.maps.infogain_every == 0:
-            # Only episodes in search mode aim at the IG argmax (Sec. 5.4.4).
-            wanted = search & ~done
-            if self._ig is None or wanted.any():
-                self._ig = information_gain(self.occ, est, self.max_range, active=wanted)
-        if self._ig is not None and (self.steps - 1) % cfg.maps.map_update_every == 0:
-            g = goal_direction(self.occ, est, search, ig=self._ig[0], candidates=self._ig[1])
+        # Only episodes in search mode aim at the IG argmax (Sec. 5.4.4).
+        live = search & ~done
+        if self._ig is None:
+            self._ig = information_gain(self.occ, est, self.max_range, active=live)
+        else:
+            wanted = live & ((self.slot_steps - 1) % cfg.maps.infogain_every == 0)
+            if wanted.any():
+                ig, cand = information_gain(self.occ, est, self.max_range, active=wanted)
+                self._ig[0][wanted], self._ig[1][wanted] = ig[wanted], cand[wanted]
+        due = (self.slot_steps - 1) % cfg.maps.map_update_every == 0
+        if due.any():
+            g = goal_direction(self.occ, est, search, ig=self._ig[0], candidates=self._ig[1],
+                               active=due)
             ok = np.hypot(g[:, 0], g[:, 1]) > 0
-            self._goal_angle = np.where(ok, np.arctan2(g[:, 1], g[:, 0]) + est[:, 2], np.nan)
+            angle = np.where(ok, np.arctan2(g[:, 1], g[:, 0]) + est[:, 2], np.nan)
+            self._goal_angle[due] = angle[due]
         rel = self._goal_angle - est[:, 2]
         goal = np.column_stack([np.cos(rel), np.sin(rel)])
         approach = v_max >= cfg.selector.v_approach

@@ -239,7 +239,7 @@ def rule_spec(source: Any, *, dwell: bool = True) -> ControllerSpec:
     return ControllerSpec(kind="rule", params=params, genomes=list(library.genomes or []))
 
 
-def rule_controller(spec: ControllerSpec, cfg: Config, n: int, seed: int) -> SwitchingController:
+def rule_controller(spec: ControllerSpec, cfg: Config, n: int) -> SwitchingController:
     """Registry factory of kind ``"rule"``: Alg. 2 with the rule selector of Sec. 5.4.2."""
     library = SkillLibrary.from_params(spec.params, genomes=spec.genomes,
                                        grid=cfg.descriptor.grid)

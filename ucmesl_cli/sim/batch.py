@@ -35,6 +35,7 @@ from ucmesl_cli.sim.lidar_noise import apply_lidar_degradation, sensing_params
 from ucmesl_cli.sim.odometry import Odometry
 from ucmesl_cli.sim.physics import QUERY_FILTER, BatchPhysics
 from ucmesl_cli.sim.world import World
+from ucmesl_cli.streams import RowStreams, as_episode_seeds
 
 # Termination reasons (BatchSim.reason).
 RUNNING, TIME_UP, COLLISIONS, STUCK, HAZARD, BATTERY = range(6)
@@ -129,13 +130,15 @@ class BatchSim:
         cfg: the resolved config.
         worlds: one ground-truth World per episode.
         sensing: per-episode sensing conditions.
-        seed: seed of every random draw of the sensors and comms.
+        seed: the episodes' seeds, (B,) (or one run seed: episode ``b`` then gets
+            ``episode_seeds(seed, 0, b, 1)``). Every draw of the sensors and comms of an
+            episode comes from its own stream (:mod:`ucmesl_cli.streams`).
         lidar_backend: ``"kernel"`` (the compiled batched cast) or ``"pymunk"`` (one pymunk
             segment query per ray; the reference of ``ucmesl bench sim``).
     """
 
     def __init__(self, cfg: Config, worlds: Sequence[World], *, sensing: Sensing,
-                 seed: int, lidar_backend: str = "kernel") -> None:
+                 seed: int | np.ndarray, lidar_backend: str = "kernel") -> None:
         if lidar_backend not in ("kernel", "pymunk"):
             raise ValueError(f"unknown lidar backend {lidar_backend!r}")
         self.lidar_backend = lidar_backend
@@ -146,7 +149,9 @@ class BatchSim:
             raise ValueError("BatchSim needs at least one world")
         self.sensing = sensing.copy()
         self.dt = cfg.episode.dt
-        self.rng = seeds.generator(seed, seeds.SIMULATOR)
+        self.episode_seeds = as_episode_seeds(seed, self.n)
+        """(B,) uint64 seed of each slot's current episode."""
+        self.rng = RowStreams(self.episode_seeds, seeds.SIMULATOR)
         self.timings: dict[str, float] = {"world": 0.0, "physics": 0.0, "lidar": 0.0,
                                           "sensors": 0.0}
         self.angles = ray_angles(cfg.lidar.n_rays, cfg.lidar.fov)
@@ -235,7 +240,7 @@ class BatchSim:
                            self._site(self._water, self.pose[:, :2]), everyone)
 
     def reset_slots(self, rows: Sequence[int] | np.ndarray, worlds: Sequence[World],
-                    sensing_rows: Sensing) -> SensorFrame:
+                    sensing_rows: Sensing, episode_seeds: np.ndarray) -> SensorFrame:
         """Start new episodes in the slots ``rows``: new worlds and sensing conditions.
 
         The packed structures are rebuilt, the robots of ``rows`` are put at their new start
@@ -247,6 +252,7 @@ class BatchSim:
             rows: slot indices (distinct).
             worlds: one new World per row.
             sensing_rows: the sensing conditions of the new episodes, one per row.
+            episode_seeds: (k,) the new episodes' seeds.
 
         Returns:
             A full frame: the rows of ``rows`` are their t = 0 readings, every other row is
@@ -255,7 +261,8 @@ class BatchSim:
         idx = np.asarray(rows, dtype=np.int64).reshape(-1)
         if self.frame is None:
             raise RuntimeError("BatchSim.reset() must come before reset_slots()")
-        if idx.size != len(worlds) or len(sensing_rows) != idx.size:
+        new_seeds = np.asarray(episode_seeds, dtype=np.uint64).reshape(-1)
+        if idx.size != len(worlds) or len(sensing_rows) != idx.size or new_seeds.size != idx.size:
             raise ValueError(f"reset_slots needs one world and one sensing row per slot; got "
                              f"{idx.size} rows, {len(worlds)} worlds, {len(sensing_rows)} "
                              "sensing rows")
@@ -266,6 +273,8 @@ class BatchSim:
             return self.frame
         for b, w in zip(idx.tolist(), worlds, strict=True):
             self.worlds[b] = w
+        self.episode_seeds[idx] = new_seeds
+        self.rng.seed_rows(idx, new_seeds)
         self.sensing.put(idx, sensing_rows)
         self.physics.reset_rows(idx, worlds)
         self._pack()
@@ -277,8 +286,12 @@ class BatchSim:
         self._state_reset(idx)
         fresh = np.zeros(self.n, dtype=bool)
         fresh[idx] = True
-        return self._sense(np.zeros(self.n, dtype=bool), np.zeros((self.n, 3)),
-                           self._site(self._water, self.pose[:, :2]), fresh)
+        # The t = 0 readings are for the new episodes: the others' streams do not advance.
+        kept = self.rng.state.copy()
+        frame = self._sense(np.zeros(self.n, dtype=bool), np.zeros((self.n, 3)),
+                            self._site(self._water, self.pose[:, :2]), fresh)
+        self.rng.state[~fresh] = kept[~fresh]
+        return frame
 
     def _outage_rows(self, rate: np.ndarray) -> np.ndarray | None:
         """Per-row outage rates with NaN (Sec. 7.3 defaults) replaced by the config's."""

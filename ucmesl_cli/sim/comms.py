@@ -16,6 +16,7 @@ from __future__ import annotations
 import numpy as np
 
 from ucmesl_cli.config import CommsConfig
+from ucmesl_cli.streams import RowStreams, as_streams
 
 
 def _lognormal_mean(mu: np.ndarray | float, sigma: float) -> np.ndarray | float:
@@ -62,13 +63,13 @@ class CommsProcess:
         n: number of episodes.
     """
 
-    def __init__(self, n: int, cfg: CommsConfig, enabled: np.ndarray, rng: np.random.Generator,
+    def __init__(self, n: int, cfg: CommsConfig, enabled: np.ndarray, rng: RowStreams | np.random.Generator,
                  outage_rate: np.ndarray | None = None) -> None:
         """Args:
             n: number of episodes.
             cfg: the outage model.
             enabled: (n,) bool; disabled episodes always have c_t = 1.
-            rng: source of every draw.
+            rng: the episodes' random streams (one row each).
             outage_rate: optional (n,) lambda in 1/s (Sec. 5.3); None uses ``cfg.outage_rate``
                 for every episode, or the Sec. 7.3 available durations if that is None too.
 
@@ -82,7 +83,7 @@ class CommsProcess:
             outage_rate = np.full(n, cfg.outage_rate)
         self.n = n
         self.cfg = cfg
-        self._rng = rng
+        self._rng = as_streams(rng, n)
         if outage_rate is None:
             self._mu_avail = np.full(n, cfg.available_mu)
             never = np.zeros(n, dtype=bool)
@@ -102,18 +103,17 @@ class CommsProcess:
     def _stationary_start(self, idx: np.ndarray) -> None:
         """Draw the initial state of episodes ``idx`` from the stationary regime."""
         c = self.cfg
-        k = idx.size
         mean_out = _lognormal_mean(c.outage_mu, c.outage_sigma)
         mean_avail = _lognormal_mean(self._mu_avail[idx], c.available_sigma)
         static = self._static[idx]
         p_out = np.where(static, 0.0, mean_out / (mean_out + mean_avail))
-        outage = self._rng.random(k) < p_out
+        outage = self._rng.random(None, rows=idx) < p_out
         mu = np.where(outage, c.outage_mu, self._mu_avail[idx])
         sigma = np.where(outage, c.outage_sigma, c.available_sigma)
         # Residual life = U * (length-biased period); LogNormal(mu, s) length-biased is
         # LogNormal(mu + s^2, s).
-        biased = np.exp(mu + sigma * sigma + sigma * self._rng.standard_normal(k))
-        remaining = self._rng.random(k) * biased
+        biased = np.exp(mu + sigma * sigma + sigma * self._rng.standard_normal(None, rows=idx))
+        remaining = self._rng.random(None, rows=idx) * biased
         remaining[static] = np.inf
         self._outage[idx] = outage
         self._remaining[idx] = remaining
@@ -145,7 +145,7 @@ class CommsProcess:
         out = outage[idx]
         mu = np.where(out, c.outage_mu, self._mu_avail[idx])
         sigma = np.where(out, c.outage_sigma, c.available_sigma)
-        return np.exp(mu + sigma * self._rng.standard_normal(idx.size))
+        return np.exp(mu + sigma * self._rng.standard_normal(None, rows=idx))
 
     @property
     def available(self) -> np.ndarray:

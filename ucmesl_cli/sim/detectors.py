@@ -48,6 +48,7 @@ from ucmesl_cli.sim.frame import (
 )
 from ucmesl_cli.sim.hazards import GAS, HEAT, HazardField, PackedGrids
 from ucmesl_cli.sim.world import World
+from ucmesl_cli.streams import RowStreams, as_streams
 
 THERMAL_FOV = np.pi / 2
 """Horizontal field of view of the thermal camera in rad (ours)."""
@@ -84,14 +85,14 @@ class VictimDetectors:
     """
 
     def __init__(self, worlds: list[World], cfg: DetectorConfig, hazards_cfg: HazardConfig,
-                 fp_scale: np.ndarray, smoke_loss: float, rng: np.random.Generator) -> None:
+                 fp_scale: np.ndarray, smoke_loss: float, rng: RowStreams | np.random.Generator) -> None:
         """Args:
             worlds: the B worlds.
             cfg: detector rates, ranges and noise.
             hazards_cfg: ambient and victim temperatures.
             fp_scale: (B,) factor on every modality's FP rate (Sec. 7.2 level).
             smoke_loss: fraction of the visual TP rate lost in smoke of density 1.
-            rng: source of every draw.
+            rng: the episodes' random streams (one row each).
         """
         n = len(worlds)
         fp_scale = np.asarray(fp_scale, dtype=np.float64)
@@ -103,7 +104,7 @@ class VictimDetectors:
         self.cfg = cfg
         self.fp_scale = fp_scale
         self.smoke_loss = float(smoke_loss)
-        self._rng = rng
+        self._rng = as_streams(rng, n)
         self.n_victims = np.array([w.n_victims for w in worlds], dtype=np.int64)
         v = int(self.n_victims.max())
         self.victims = np.full((n, v, 2), np.nan)
@@ -225,7 +226,10 @@ class VictimDetectors:
         acoustic = np.clip(1.0 - dist / c.acoustic_range, 0.0, 1.0) * np.where(
             los, 1.0, c.acoustic_occluded)
         seen = np.where(mod == MOD_ACOUSTIC, acoustic, (los & in_fov & reach).astype(float))
-        hit = (self._rng.random(dist.shape) < p * seen) & active[:, None] & self._dis_valid
+        idx = np.flatnonzero(active)
+        u = np.ones(dist.shape)
+        u[idx] = self._rng.random(dist.shape[1], rows=idx)
+        hit = (u < p * seen) & active[:, None] & self._dis_valid
         fb, fk = np.nonzero(hit)
         return fb, mod[fb, fk], dist[fb, fk], bearing[fb, fk]
 
@@ -252,9 +256,16 @@ class VictimDetectors:
                                      & (dist < c.visual_range)))
             path = self._path_distance(poses)
             conc = self._co2_sig * np.exp(-(path ** 2) / (2.0 * c.co2_diffusion ** 2))
-        hit = (rng.random((self.n, v, 3)) < p) & active[:, None, None]
+        # Every deciding episode draws from its own stream only (its result does not
+        # depend on the batch): v * 3 detection coins, one gas normal.
+        idx = np.flatnonzero(active)
+        u = np.ones((self.n, v, 3))
+        u[idx] = rng.random(v * 3, rows=idx).reshape(idx.size, v, 3)
+        hit = (u < p) & active[:, None, None]
         tb, tv, tm = np.nonzero(hit)
-        reading = conc.sum(axis=1) + c.gas_noise * rng.standard_normal(self.n)
+        gas_noise = np.zeros(self.n)
+        gas_noise[idx] = rng.standard_normal(None, rows=idx)
+        reading = conc.sum(axis=1) + c.gas_noise * gas_noise
         co2_b = np.flatnonzero((reading > c.co2_threshold) & active & (self.n_victims > 0))
         co2_v = np.argmax(conc[co2_b], axis=1) if v else np.zeros(0, dtype=np.int64)
         if dis_los is None:
@@ -268,7 +279,7 @@ class VictimDetectors:
         rows[:, DET_RANGE] = np.concatenate([dist[tb, tv], dist[co2_b, co2_v], f_range])
         rows[:, DET_BEARING] = np.concatenate([bearing[tb, tv], bearing[co2_b, co2_v],
                                                f_bearing])
-        z = rng.standard_normal((rows.shape[0], 2))
+        z = rng.normal_items(rows[:, DET_BATCH].astype(np.int64), 2, among=idx)
         # True and false detections get the same measurement noise.
         rows[:, DET_RANGE] = np.maximum(rows[:, DET_RANGE] * (1.0 + c.range_noise_frac * z[:, 0]),
                                         0.0)
@@ -308,7 +319,7 @@ def _thermal_geometry(cfg: DetectorConfig,
 def hazard_readings(field: HazardField, poses: np.ndarray, t: float | np.ndarray,
                     lidar_true: np.ndarray,
                     angles: np.ndarray, cfg: DetectorConfig,
-                    rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                    rng: RowStreams | np.random.Generator) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Thermal hazard samples, gas and water readings of B robots (Sec. 4.5).
 
     Args:
@@ -319,7 +330,7 @@ def hazard_readings(field: HazardField, poses: np.ndarray, t: float | np.ndarray
             than the nearest ray's range is occluded.
         angles: (R,) ray angles relative to the heading.
         cfg: thermal map range and gas noise.
-        rng: source of the gas-sensor noise.
+        rng: the episodes' streams (the gas-sensor noise, one call per row).
 
     Returns:
         thermal_points: (B, M, 3) robot-frame x, y and heat intensity; whole row NaN if
@@ -338,5 +349,6 @@ def hazard_readings(field: HazardField, poses: np.ndarray, t: float | np.ndarray
     thermal[:, :, :2] = local[:m]
     thermal[:, :, 2] = values[:, :m, HEAT]
     thermal[ranges[None, :] > lidar_true[:, ray]] = np.nan
-    gas = np.clip(values[:, m, GAS] + cfg.gas_noise * rng.standard_normal(n), 0.0, 1.0)
+    gas = np.clip(values[:, m, GAS] + cfg.gas_noise * as_streams(rng, n).standard_normal(), 0.0,
+                  1.0)
     return thermal, gas, values[:, m, 4].copy()

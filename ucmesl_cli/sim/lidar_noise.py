@@ -13,9 +13,11 @@ A noiseless scan from the ray caster is degraded ray by ray, in this order:
 Ranges are clipped to [0, max range]; missing rays read max range, so a consumer that
 forgets the missing mask sees free space rather than a phantom obstacle at 0 m.
 
-One numba kernel does all of it, drawing from the caller's Generator: one uniform per ray
-decides the exclusive events above (re-normalised after each test) and one normal is drawn
-only for rays that keep their true range.
+One numba kernel does all of it, drawing from each episode's own stream
+(:class:`~ucmesl_cli.streams.RowStreams`, one call per episode and scan): ray ``r`` reads
+the call's uniform ``3r``, which decides the exclusive events above (re-normalised after each
+test), and a ray that keeps its true range adds the normal made of uniforms ``3r + 1`` and
+``3r + 2``.
 """
 
 from __future__ import annotations
@@ -25,6 +27,7 @@ from numba import njit
 
 from ucmesl_cli.config import Config, LidarConfig
 from ucmesl_cli.sim.comms import default_outage_rate
+from ucmesl_cli.streams import RowStreams, as_streams, call_key, element_uniform
 
 NOISE_REFERENCE = 0.1
 """Range noise in m at which spurious returns occur at ``false_return_rate`` (LidarConfig)."""
@@ -36,16 +39,17 @@ TRAIN_FP_LEVELS = ("none", "high")
 @njit(cache=True)
 def _degrade_kernel(true_ranges: np.ndarray, hit_reflective: np.ndarray, max_range: np.ndarray,
                     dropout: np.ndarray, noise: np.ndarray, reflective_rate: float,
-                    false_rate_per_noise: float, rng: np.random.Generator,
+                    false_rate_per_noise: float, state: np.ndarray,
                     ranges: np.ndarray, missing: np.ndarray) -> None:
     n_batch, n_rays = true_ranges.shape
     for b in range(n_batch):
+        key = call_key(state, b)
         r_max = max_range[b]
         p_d = dropout[b]
         sigma = noise[b]
         p_s = min(max(false_rate_per_noise * sigma, 0.0), 1.0)
         for r in range(n_rays):
-            u = rng.random()
+            u = element_uniform(key, 3 * r)
             if u < p_d:
                 missing[b, r] = True
                 ranges[b, r] = r_max
@@ -65,13 +69,15 @@ def _degrade_kernel(true_ranges: np.ndarray, hit_reflective: np.ndarray, max_ran
             if hit_reflective[b, r] and u < reflective_rate:
                 value = true + (u / reflective_rate) * (r_max - true)
             else:
-                value = true + sigma * rng.standard_normal()
+                u1 = 1.0 - element_uniform(key, 3 * r + 1)
+                u2 = element_uniform(key, 3 * r + 2)
+                value = true + sigma * np.sqrt(-2.0 * np.log(u1)) * np.cos(2.0 * np.pi * u2)
             ranges[b, r] = min(max(value, 0.0), r_max)
 
 
 def apply_lidar_degradation(true_ranges: np.ndarray, hit_reflective: np.ndarray,
                             max_range: np.ndarray, dropout: np.ndarray, noise: np.ndarray,
-                            rng: np.random.Generator,
+                            rng: RowStreams | np.random.Generator,
                             cfg: LidarConfig) -> tuple[np.ndarray, np.ndarray]:
     """Degrade a batch of noiseless scans (Sec. 7.1, 7.2).
 
@@ -81,7 +87,7 @@ def apply_lidar_degradation(true_ranges: np.ndarray, hit_reflective: np.ndarray,
         max_range: (B,) maximum range in m.
         dropout: (B,) per-ray dropout probability p_d in [0, 1].
         noise: (B,) range noise sigma in m.
-        rng: source of every draw.
+        rng: the episodes' streams (one row each; every row advances by one call).
         cfg: reflective and spurious-return rates.
 
     Returns:
@@ -100,7 +106,8 @@ def apply_lidar_degradation(true_ranges: np.ndarray, hit_reflective: np.ndarray,
     ranges = np.empty_like(true_ranges)
     missing = np.empty(true_ranges.shape, dtype=np.bool_)
     _degrade_kernel(true_ranges, hit_reflective, *per_episode, float(cfg.reflective_false_rate),
-                    float(cfg.false_return_rate / NOISE_REFERENCE), rng, ranges, missing)
+                    float(cfg.false_return_rate / NOISE_REFERENCE),
+                    as_streams(rng, n_batch).state, ranges, missing)
     return ranges, missing
 
 

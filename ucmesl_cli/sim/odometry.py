@@ -20,6 +20,7 @@ from __future__ import annotations
 import numpy as np
 
 from ucmesl_cli.config import OdometryConfig
+from ucmesl_cli.streams import RowStreams, as_streams
 
 DRIFT_MODELS = ("moderate", "high")
 """Drift model names; their index is the drift code."""
@@ -64,19 +65,19 @@ class Odometry:
     """
 
     def __init__(self, n: int, drift: np.ndarray | list, cfg: OdometryConfig,
-                 rng: np.random.Generator) -> None:
+                 rng: RowStreams | np.random.Generator) -> None:
         """Args:
             n: number of episodes.
             drift: (n,) "moderate"/"high" or codes DRIFT_MODERATE/DRIFT_HIGH.
             cfg: the drift stds.
-            rng: source of every draw.
+            rng: the episodes' random streams (one row each).
         """
         codes = drift_codes(drift)
         if codes.shape != (n,):
             raise ValueError(f"drift must have shape ({n},), got {codes.shape}")
         self.n = n
         self.cfg = cfg
-        self._rng = rng
+        self._rng = as_streams(rng, n)
         self._trans = np.zeros(n)
         self._rot = np.zeros(n)
         self.scale_bias = np.zeros(n)
@@ -91,7 +92,7 @@ class Odometry:
         cfg = self.cfg
         self._trans[rows] = np.array([cfg.moderate_trans, cfg.high_trans])[codes]
         self._rot[rows] = np.array([cfg.moderate_rot, cfg.high_rot])[codes]
-        z = self._rng.standard_normal((rows.size, 3))
+        z = self._rng.standard_normal(3, rows=rows)
         self.scale_bias[rows] = SCALE_BIAS_FRACTION * self._trans[rows] * z[:, 0]
         self.rot_bias[rows] = self._rot[rows] * z[:, 1]
         self.gyro_bias[rows] = cfg.gyro_bias * z[:, 2]
@@ -115,7 +116,7 @@ class Odometry:
         if dt <= 0:
             raise ValueError(f"dt must be > 0, got {dt}")
         depth = np.maximum(np.asarray(water_depth, dtype=np.float64), 0.0)
-        z = self._rng.standard_normal((self.n, 3))
+        z = self._rng.standard_normal(3)
         dist = np.hypot(true_delta[:, 0], true_delta[:, 1])
         water = self.cfg.water_slip * depth
         # Sec. 7.1 wheel slip: error variance proportional to the distance of the step.

@@ -29,9 +29,9 @@ from ucmesl_cli.storage.hdf5 import (
 )
 
 RESULTS_FORMAT = "ucmesl-results"
-RESULTS_VERSION = 1
+RESULTS_VERSION = 2
 STRING_COLUMNS = ("method", "family", "degradation")
-INT_COLUMNS = ("seed", "episode", "chunk_seed")
+INT_COLUMNS = ("seed", "episode", "episode_seed")
 COLUMNS = (*STRING_COLUMNS, *INT_COLUMNS, *EPISODE_KEYS)
 """Required columns of ``/episodes``."""
 OPTIONAL_COLUMNS = SWITCHING_KEYS
