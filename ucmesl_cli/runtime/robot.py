@@ -419,7 +419,8 @@ class OnboardEstimator:
             if wanted.any():
                 ig, cand = information_gain(self.occ, est, self.max_range, active=wanted)
                 self._ig[0][wanted], self._ig[1][wanted] = ig[wanted], cand[wanted]
-        due = (self.slot_steps - 1) % cfg.maps.map_update_every == 0
+        # A finished episode's step count stands still: it would be due at every step.
+        due = ~done & ((self.slot_steps - 1) % cfg.maps.map_update_every == 0)
         if due.any():
             g = goal_direction(self.occ, est, search, ig=self._ig[0], candidates=self._ig[1],
                                active=due)
