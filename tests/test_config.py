@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+
 import pytest
 
 from ucmesl_cli.config import (
@@ -61,6 +63,19 @@ def test_smoke_is_smaller_than_quick_is_smaller_than_paper():
     assert s.map_elites.iterations < q.map_elites.iterations < p.map_elites.iterations
 
 
+def test_lab_keeps_the_papers_episodes_with_a_budget_between_quick_and_paper():
+    q, lab, p = (load_config(n) for n in ("quick", "lab", "paper"))
+    assert lab.episode.t_max == p.episode.t_max == 600.0
+    assert lab.steps_per_episode == p.steps_per_episode
+
+    def robot_steps(c):
+        return (c.map_elites.iterations * c.neat.population * c.map_elites.episodes_per_eval
+                * c.steps_per_episode)
+    assert robot_steps(q) < robot_steps(lab) < robot_steps(p)
+    # Its chunks keep the batch full: a finished episode's slot takes a pending one.
+    assert lab.compute.chunk > lab.compute.batch
+
+
 def test_degradation_levels_are_monotone():
     cfg = Config()
     rows = [cfg.degradation.level(n) for n in DEGRADATION_LEVELS]
@@ -102,3 +117,16 @@ def test_missing_config_file(tmp_path):
 def test_unknown_preset():
     with pytest.raises(ConfigError, match="unknown preset"):
         load_config("huge")
+
+
+def test_a_stored_config_of_an_earlier_version_reads_in_todays_keys():
+    """Files written before the heat radius became per family keep their meaning."""
+    data = json.loads(load_config("quick").to_json())
+    for fam in ("rubble", "flood", "urban"):
+        del data["scenarios"][fam]["heat_radius"]
+    data["hazards"]["heat_radius"] = [3.0, 5.0]
+    cfg = config_from_json(json.dumps(data))
+    for fam in ("rubble", "flood", "urban"):
+        assert cfg.scenarios.family(fam).heat_radius == (3.0, 5.0)
+    with pytest.raises(ConfigError, match="heat_radius"):
+        load_config("quick", overrides={"hazards": {"heat_radius": [3.0, 5.0]}})

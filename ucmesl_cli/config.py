@@ -5,10 +5,12 @@ refer to the UC-MESL paper; "ours" marks a value the paper leaves open, recorded
 ``docs/deviations.md``). Library code receives these dataclasses, or plain keyword arguments
 taken from them; the whole resolved config is written into every output file.
 
-Three presets:
+Four presets:
 
 * ``smoke``: a whole episode batch in seconds; for tests.
-* ``quick``: the README's main job; minutes on a 2-core machine.
+* ``quick``: the README's main job; minutes on a 2-core machine (60 s training episodes).
+* ``lab``: the paper's 600 s episodes everywhere, with the largest evolution, selector and
+  baseline budgets that finish in about two hours on a 2-core machine.
 * ``paper``: the paper's numbers (a cluster job).
 """
 
@@ -25,7 +27,7 @@ from ucmesl_cli.errors import UcmeslError
 
 FAMILIES = ("rubble", "flood", "urban")
 DEGRADATION_LEVELS = ("none", "low", "medium", "high")
-PRESETS = ("smoke", "quick", "paper")
+PRESETS = ("smoke", "quick", "lab", "paper")
 
 
 class ConfigError(UcmeslError, ValueError):
@@ -796,6 +798,20 @@ _PRESET_OVERRIDES: dict[str, dict[str, Any]] = {
         "evaluation": {"seeds": 4, "evolution_runs": 1},
         "compute": {"batch": 32},
     },
+    "lab": {
+        # The paper's 600 s episodes in evolution, selector and RL training; budgets sized to
+        # about two hours on 2 cores (README "Presets"; docs/performance.md "The lab preset").
+        "neat": {"population": 32},
+        "map_elites": {"iterations": 100, "episodes_per_eval": 2, "log_every": 5,
+                       "checkpoint_every": 5},
+        "descriptor": {"pilot_episodes": 64},
+        "selector": {"total_steps": 12_288, "n_steps": 512, "batch_size": 256,
+                     "n_envs": 4, "checkpoint_every": 2048},
+        "baselines": {"ppo_steps": 60_000, "sac_steps": 20_000, "n_envs": 8,
+                      "ppo_n_steps": 256, "sac_buffer_size": 50_000, "checkpoint_every": 8_192},
+        "evaluation": {"seeds": 10, "evolution_runs": 1},
+        "compute": {"batch": 16, "chunk": 32},
+    },
     "smoke": {
         "episode": {"t_max": 5.0},
         "neat": {"population": 4},
@@ -956,7 +972,7 @@ def load_config(preset: str = "paper", path: str | Path | None = None,
     """The resolved config: ``preset`` defaults, then the TOML file, then ``overrides``.
 
     Args:
-        preset: one of ``smoke``, ``quick``, ``paper``.
+        preset: one of ``smoke``, ``quick``, ``lab``, ``paper``.
         path: an optional TOML file whose tables mirror the dataclasses
             (``[episode]\\nt_max = 120``).
         overrides: an optional nested dict applied last.
@@ -986,8 +1002,24 @@ def load_config(preset: str = "paper", path: str | Path | None = None,
     return validate(cfg)
 
 
+def _migrate(data: dict[str, Any]) -> dict[str, Any]:
+    """A stored config of an earlier version in today's keys (same meaning).
+
+    * ``hazards.heat_radius`` (one heat-pocket radius range for every family) became
+      ``scenarios.<family>.heat_radius``: each family gets the stored range.
+    """
+    hazards = data.get("hazards")
+    if isinstance(hazards, dict) and "heat_radius" in hazards:
+        radius = hazards.pop("heat_radius")
+        scenarios = data.setdefault("scenarios", {})
+        for family in FAMILIES:
+            scenarios.setdefault(family, {}).setdefault("heat_radius", radius)
+    return data
+
+
 def config_from_json(text: str) -> Config:
-    """Rebuild a Config from the JSON stored in an output file."""
-    data = json.loads(text)
+    """Rebuild a Config from the JSON stored in an output file (files of earlier versions
+    are read in today's keys, ``_migrate``)."""
+    data = _migrate(json.loads(text))
     preset = data.pop("preset", "paper")
     return validate(_apply(Config(preset=preset), data))
