@@ -60,6 +60,7 @@ def test_inspect_json(archive_file, capsys):
     assert data["mean_hidden_nodes"] == pytest.approx(1.0)
     assert sum(data["skill_types"].values()) == pytest.approx(1.0)
     assert sum(data["fill_per_dimension"]["rho"]) == data["filled"]
+    assert data["selector"] is None  # no selector trained into this archive
 
 
 def test_inspect_table_and_cell(archive_file, capsys):

@@ -23,8 +23,10 @@ def summarize(path: Path) -> tuple[dict[str, Any], Archive]:
 
     from ucmesl_cli.api import load_archive
     from ucmesl_cli.qd.skill_types import distribution
+    from ucmesl_cli.storage.selector_file import read_selector
 
     archive = load_archive(path)
+    selector = read_selector(path)
     info = archive.info
     grid = archive.grid
     cells = archive.cells
@@ -51,6 +53,8 @@ def summarize(path: Path) -> tuple[dict[str, Any], Archive]:
         "fill_per_dimension": fill,
         "normalization": archive.normalization,
         "history_rows": info.history_rows,
+        "selector": None if selector is None else {
+            "trained_steps": selector.trained_steps, "target_steps": selector.target_steps},
     }
     return report, archive
 
