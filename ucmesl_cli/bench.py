@@ -247,7 +247,7 @@ def bench_evolve(cfg: Config, *, iters: int, workers: int = 0, backend: str = "p
     from ucmesl_cli.config import load_config
 
     projections = {}
-    for name in ("quick", "paper"):
+    for name in ("quick", "lab", "paper"):
         steps = budget(load_config(name))
         projections[name] = {
             "robot_steps": steps,
