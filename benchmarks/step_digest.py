@@ -19,7 +19,7 @@ import numpy as np
 
 from ucmesl_cli.bench import _no_early_termination, _random_actions, make_sim
 from ucmesl_cli.config import load_config
-from ucmesl_cli.runtime.robot import OnboardEstimator
+from ucmesl_cli.runtime.robot import OnboardEstimator, episode_specs
 
 
 def _update(h, *arrays: np.ndarray) -> None:
@@ -32,7 +32,8 @@ def _update(h, *arrays: np.ndarray) -> None:
 def digest(family: str, batch: int, steps: int, seed: int, level: str) -> dict[str, str]:
     cfg = _no_early_termination(load_config("quick"))
     sim = make_sim(cfg, family, batch, level=level, seed=seed)
-    robot = OnboardEstimator(cfg, sim, seed=seed)
+    robot = OnboardEstimator(cfg, episode_specs(cfg, sim.worlds, sim.sensing), sim.angles,
+                             seed=seed)
     rng = np.random.default_rng(seed)
     active = np.ones(batch, dtype=bool)
     h_feat, h_pose = hashlib.sha256(), hashlib.sha256()

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from gtsam.symbol_shorthand import X
 
 from ucmesl_cli.config import OdometryConfig, SlamConfig
 from ucmesl_cli.estimation.slam import PoseGraphSlam, scan_quality
@@ -191,3 +192,40 @@ def test_landmark_observations_degrade_with_scan_quality():
     assert count_lo < 0.75 * count_hi          # missed detections
     assert wrong_hi == 0.0 and wrong_lo > 0.05  # mis-associations only on degraded scans
     assert sigma_lo > 1.5 * sigma_hi           # noisier observations
+
+
+def test_factors_reach_isam_at_updates_only_and_reset_drops_pending():
+    # Keyframe factors are built when iSAM2 updates: none before the first update, all of
+    # them after it (the prior plus odometry and scan match per keyframe), and a reset
+    # discards an episode's pending keyframes instead of carrying them into its next graph.
+    rng = np.random.default_rng(20)
+    poses, odom, gyro = _drive(rng, 2, 400, 0.4, 0.0)
+    slam = PoseGraphSlam(2, SlamConfig(), poses[0], np.random.default_rng(21))
+
+    def factors(b):
+        return slam._isam[b].getFactorsUnsafe().size()
+
+    t = 0
+    while slam.optimisations[0] == 0:
+        assert factors(0) == 0
+        slam.step(odom[t], gyro[t], DT, np.ones(2), poses[t + 1])
+        t += 1
+    assert factors(0) == 1 + 2 * (slam.kf_count[0] - 1)
+    while slam.pending[0] < 3:
+        slam.step(odom[t], gyro[t], DT, np.ones(2), poses[t + 1])
+        t += 1
+    start = np.array([[5.0, -3.0, 0.0]])
+    slam.reset_rows(np.array([0]), start, ["moderate"], [np.zeros((0, 2))])
+    assert factors(0) == 0
+    offset = start[0] - poses[t][0]
+    for u in range(t, 400):
+        # Episode 0 drives on from the new start (same motion, shifted truth).
+        truth = poses[u + 1].copy()
+        truth[0] = poses[u + 1][0] + offset
+        slam.step(odom[u], gyro[u], DT, np.ones(2), truth)
+        if slam.optimisations[0] == 1:
+            break
+    assert slam.optimisations[0] == 1
+    assert factors(0) == 1 + 2 * (slam.kf_count[0] - 1)
+    first = slam._isam[0].calculateEstimate().atPose2(X(0))
+    np.testing.assert_allclose([first.x(), first.y(), first.theta()], start[0], atol=1e-2)

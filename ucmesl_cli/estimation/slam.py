@@ -16,6 +16,9 @@ pose and covariance are composed from the last optimised keyframe through the pe
 and scan-matching constraints fused in information form (exact for a chain); iSAM2 runs every
 ``optimize_every`` keyframes or at once on a loop closure, and its marginal covariance of the
 latest pose then replaces the composed one.
+A keyframe's measurements are kept as plain numbers until the iSAM2 update that takes them;
+only then are its gtsam factors and initial values built (in the order the keyframes were
+taken), so keyframes that an episode's end leaves pending cost no gtsam objects at all.
 
 Frames: poses are (x, y, theta) in the world frame; covariances returned by :meth:`step` are in
 world coordinates (x, y, theta). gtsam's Pose2 covariances live in the body frame and are
@@ -393,17 +396,19 @@ class PoseGraphSlam:
         self.timing = {"dead_reckon": 0.0, "keyframe": 0.0, "update": 0.0, "marginals": 0.0,
                        "visibility": 0.0}
         """Cumulative seconds per component: dead reckoning, keyframe measurements and factor
-        building, iSAM2 update (with reading the latest estimate), marginal covariance, and
-        the caller's ``landmark_visible`` callable."""
+        building (the factors of a keyframe are built at the iSAM2 update that takes them),
+        iSAM2 update (with reading the latest estimate), marginal covariance, and the
+        caller's ``landmark_visible`` callable."""
 
         self._isam = [gtsam.ISAM2(gtsam.ISAM2Params()) for _ in range(n)]
-        self._graph = [gtsam.NonlinearFactorGraph() for _ in range(n)]
-        self._values = [gtsam.Values() for _ in range(n)]
-        prior = gtsam.noiseModel.Diagonal.Sigmas(PRIOR_SIGMA)
-        for b in range(n):
-            pose = gtsam.Pose2(*start_poses[b])
-            self._graph[b].add(gtsam.PriorFactorPose2(X(0), pose, prior))
-            self._values[b].insert(X(0), pose)
+        self._start = start_poses.copy()
+        """(B, 3) start pose of each episode's prior, added at its first iSAM2 update."""
+        self._fresh = np.ones(n, dtype=bool)
+        """(B,) the episode's iSAM2 has had no update yet (its prior is still to be added)."""
+        self._kf_pending: list[list[tuple]] = [[] for _ in range(n)]
+        """Per episode, the measurements of each keyframe since the last iSAM2 update; the
+        gtsam factors and values are built from them only when an update runs."""
+        self._prior = gtsam.noiseModel.Diagonal.Sigmas(PRIOR_SIGMA)
         self._huber = gtsam.noiseModel.mEstimator.Huber.Create(LANDMARK_HUBER)
 
     def reset_rows(self, rows: np.ndarray, start_poses: np.ndarray, drift: Sequence[str],
@@ -429,16 +434,13 @@ class PoseGraphSlam:
             self._lm_last = np.concatenate(
                 [self._lm_last, np.full((self.n, extra), -LANDMARK_REOBSERVE, dtype=np.int64)],
                 axis=1)
-        prior = gtsam.noiseModel.Diagonal.Sigmas(PRIOR_SIGMA)
         for i, b in enumerate(rows.tolist()):
             self.landmarks[b] = np.nan
             self.landmarks[b, :len(landmarks[i])] = landmarks[i]
             self._isam[b] = gtsam.ISAM2(gtsam.ISAM2Params())
-            self._graph[b] = gtsam.NonlinearFactorGraph()
-            self._values[b] = gtsam.Values()
-            pose = gtsam.Pose2(*start_poses[i])
-            self._graph[b].add(gtsam.PriorFactorPose2(X(0), pose, prior))
-            self._values[b].insert(X(0), pose)
+            self._kf_pending[b] = []
+        self._start[rows] = start_poses
+        self._fresh[rows] = True
         self.lm_seen[rows] = False
         self._lm_last[rows] = -LANDMARK_REOBSERVE
         self.kf_pose[rows] = start_poses
@@ -528,35 +530,29 @@ class PoseGraphSlam:
                  & (self.rng.random(k) < LOOP_RECOGNITION * q))
         eps_loop = self.rng.standard_normal((k, 3))
         lm_obs = self._landmark_measurements(rows, kf, true_now, landmark_visible, q)
-        between, pose2 = gtsam.BetweenFactorPose2, gtsam.Pose2
-        sigmas = gtsam.noiseModel.Diagonal.Sigmas
+        # Only the measurements are kept here; _optimise turns them into gtsam factors.
         z_o_l, z_s_l, kf_l = z_o.tolist(), z_s.tolist(), kf.tolist()
+        poses, lm_seen = self.kf_pose[rows].tolist(), self.lm_seen
         for i, b in enumerate(rows.tolist()):
-            key, graph, values = X(kf_l[i]), self._graph[b], self._values[b]
-            graph.add(between(key - 1, key, pose2(*z_o_l[i]),
-                              gtsam.noiseModel.Gaussian.Covariance(cov_o[i])))
-            if sig_s[i, 0] > 0.0:
-                graph.add(between(key - 1, key, pose2(*z_s_l[i]), sigmas(sig_s[i])))
-            p = self.kf_pose[b].tolist()
-            values.insert(key, pose2(*p))
+            p, obs, loop = poses[i], [], None
             for j, bearing, rng_meas, scale in lm_obs[i]:
-                noise = gtsam.noiseModel.Robust.Create(
-                    self._huber, sigmas(np.array([LANDMARK_BEARING_SIGMA * scale,
-                                                  LANDMARK_RANGE_SIGMA * scale])))
-                graph.add(gtsam.BearingRangeFactor2D(key, L(j), gtsam.Rot2(bearing), rng_meas,
-                                                     noise))
-                if not self.lm_seen[b, j]:
-                    values.insert(L(j), np.array([p[0] + rng_meas * np.cos(p[2] + bearing),
-                                                  p[1] + rng_meas * np.sin(p[2] + bearing)]))
-                    self.lm_seen[b, j] = True
+                init = None
+                if not lm_seen[b, j]:
+                    init = np.array([p[0] + rng_meas * np.cos(p[2] + bearing),
+                                     p[1] + rng_meas * np.sin(p[2] + bearing)])
+                    lm_seen[b, j] = True
+                obs.append((j, bearing, rng_meas, scale, init))
             if loops[i]:
                 # Information weight scaled by the match confidence (Sec. 4.3).
                 conf = max(q[i] * (1.0 - cand_dist[i] / radius), 0.1)
                 sig = LOOP_SIGMA / np.sqrt(conf)
                 z = _compose(_between(self._kf_true[b, cand[i]], true_now[i]), eps_loop[i] * sig)
-                graph.add(between(X(int(cand[i])), key, pose2(*z.tolist()), sigmas(sig)))
+                loop = (int(cand[i]), z.tolist(), sig)
                 self.last_loop[b] = kf_l[i]
                 self.loop_closures[b] += 1
+            self._kf_pending[b].append((kf_l[i], z_o_l[i], cov_o[i],
+                                        z_s_l[i] if sig_s[i, 0] > 0.0 else None, sig_s[i], p,
+                                        obs, loop))
         self._kf_true[rows, kf] = true_now
         self.kf_count[rows] = kf + 1
         self.pending[rows] += 1
@@ -627,7 +623,9 @@ class PoseGraphSlam:
         """iSAM2 update, then the latest pose and its marginal covariance (Sec. 4.3)."""
         isam = self._isam[b]
         t0 = time.perf_counter()
-        isam.update(self._graph[b], self._values[b])
+        graph, values = self._graph_values(b)
+        t_built = time.perf_counter()
+        isam.update(graph, values)
         # iSAM2 back-substitutes lazily, so reading the estimate is part of the update's cost.
         pose = isam.calculateEstimatePose2(X(k))
         t1 = time.perf_counter()
@@ -637,12 +635,41 @@ class PoseGraphSlam:
         c, s = np.cos(pose.theta()), np.sin(pose.theta())
         r = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
         self.kf_cov[b] = r @ cov_body @ r.T
-        self._graph[b] = gtsam.NonlinearFactorGraph()
-        self._values[b] = gtsam.Values()
         self.pending[b] = 0
         self.optimisations[b] += 1
-        self.timing["update"] += t1 - t0
+        self.timing["keyframe"] += t_built - t0
+        self.timing["update"] += t1 - t_built
         self.timing["marginals"] += t2 - t1
+
+    def _graph_values(self, b: int) -> tuple[gtsam.NonlinearFactorGraph, gtsam.Values]:
+        """The factors and initial values of episode ``b``'s keyframes since its last update
+        (with the start prior before its first), in the order the keyframes were taken."""
+        graph, values = gtsam.NonlinearFactorGraph(), gtsam.Values()
+        if self._fresh[b]:
+            pose = gtsam.Pose2(*self._start[b])
+            graph.add(gtsam.PriorFactorPose2(X(0), pose, self._prior))
+            values.insert(X(0), pose)
+            self._fresh[b] = False
+        between, pose2 = gtsam.BetweenFactorPose2, gtsam.Pose2
+        sigmas, gaussian = gtsam.noiseModel.Diagonal.Sigmas, gtsam.noiseModel.Gaussian.Covariance
+        robust, huber, bearing_range = (gtsam.noiseModel.Robust.Create, self._huber,
+                                        gtsam.BearingRangeFactor2D)
+        for kf, z_o, cov_o, z_s, sig_s, p, obs, loop in self._kf_pending[b]:
+            key = X(kf)
+            graph.add(between(key - 1, key, pose2(*z_o), gaussian(cov_o)))
+            if z_s is not None:
+                graph.add(between(key - 1, key, pose2(*z_s), sigmas(sig_s)))
+            values.insert(key, pose2(*p))
+            for j, bearing, rng_meas, scale, init in obs:
+                noise = robust(huber, sigmas(np.array([LANDMARK_BEARING_SIGMA * scale,
+                                                       LANDMARK_RANGE_SIGMA * scale])))
+                graph.add(bearing_range(key, L(j), gtsam.Rot2(bearing), rng_meas, noise))
+                if init is not None:
+                    values.insert(L(j), init)
+            if loop is not None:
+                graph.add(between(X(loop[0]), key, pose2(*loop[1]), sigmas(loop[2])))
+        self._kf_pending[b] = []
+        return graph, values
 
     def trace_pp(self) -> np.ndarray:
         """(B,) position uncertainty Tr(Sigma_pp) of the current pose (Eq. 15)."""
