@@ -441,3 +441,101 @@ def _blas_threads() -> int | None:
         return None
     counts = [i["num_threads"] for i in threadpool_info() if i.get("user_api") == "blas"]
     return max(counts) if counts else None
+
+
+# ------------------------------------------------------------------------------ memory
+
+MEMORY_BATCHES = (8, 32)
+"""Episodes in flight of the two runs whose peak RSS difference gives the per-episode cost."""
+
+
+def _peak_rss_mb() -> float:
+    """Peak resident set size of this process so far in MB (Linux reports ru_maxrss in kB)."""
+    import resource
+
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+
+
+def _memory_child(cfg_json: str, family: str, batch: int, steps: int, level: str,
+                  seed: int) -> dict[str, float]:
+    """Peak RSS of one full-pipeline Mission of ``batch`` episodes (run in a fresh process).
+
+    The mission is the product's: simulator, safety layer, SLAM, maps, o_t / g_t, under the
+    random pilot policy, early terminations off so that every episode stays in flight.
+    """
+    from ucmesl_cli.config import config_from_json
+    from ucmesl_cli.runtime.mission import Mission
+
+    cfg = _no_early_termination(config_from_json(cfg_json))
+    imports = _peak_rss_mb()
+    worlds = [generate_world(family, seed * 100_003 + i, cfg) for i in range(batch)]
+    mission = Mission(cfg, worlds, Sensing.for_level(cfg, worlds, level), seed=seed)
+    rng = np.random.default_rng(seed)
+    mission.reset()
+    for _ in range(steps):
+        mission.step(_random_actions(rng, batch, cfg))
+    return {"imports_mb": imports, "peak_mb": _peak_rss_mb()}
+
+
+_MEMORY_SCRIPT = """
+import json, sys
+from ucmesl_cli.bench import _memory_child
+args = json.load(sys.stdin)
+print(json.dumps(_memory_child(**args)))
+"""
+
+
+def _run_memory_child(cfg: Config, family: str, batch: int, steps: int, level: str,
+                      seed: int) -> dict[str, float]:
+    import json
+    import subprocess
+    import sys
+
+    from ucmesl_cli.parallel.executors import WORKER_ENV
+
+    args = {"cfg_json": cfg.to_json(), "family": family, "batch": batch, "steps": steps,
+            "level": level, "seed": seed}
+    proc = subprocess.run([sys.executable, "-c", _MEMORY_SCRIPT], input=json.dumps(args),
+                          capture_output=True, text=True, env={**os.environ, **WORKER_ENV},
+                          check=False)
+    if proc.returncode != 0:
+        last = (proc.stderr.strip().splitlines() or ["no output"])[-1]
+        raise UcmeslError(f"memory run ({family}, B={batch}) failed: {last}")
+    return json.loads(proc.stdout.strip().splitlines()[-1])
+
+
+def bench_memory(cfg: Config, *, families: tuple[str, ...],
+                 batches: tuple[int, int] = MEMORY_BATCHES, steps: int = 100,
+                 level: str = "low", seed: int = 0) -> dict[str, Any]:
+    """Peak resident memory per episode in flight, per family.
+
+    Each (family, batch) runs in a fresh interpreter (one numba and BLAS thread, as a
+    worker), after an untimed short run that leaves every kernel in numba's cache, so every
+    peak includes the imported stack and the loaded kernels but no compilation; the slope
+    between the two batches is what one more episode in flight costs.
+
+    Returns:
+        A JSON-ready dict; per family the peak RSS of each batch in MB, ``per_episode_mb``
+        (the slope) and ``fixed_mb`` (the peak extrapolated to no episode).
+    """
+    lo, hi = (int(b) for b in batches)
+    if not 0 < lo < hi:
+        raise UcmeslError(f"memory batches must be two increasing positive sizes, got {batches}")
+    out: dict[str, Any] = {"benchmark": "memory", "batches": [lo, hi], "steps": steps,
+                           "degradation": level, "controller": "random pilot policy",
+                           "early_termination": "disabled (every episode stays in flight)",
+                           "numba_threads": 1, "families": {},
+                           "ucmesl_version": __version__, "python": platform.python_version()}
+    for family in families:
+        # A first, short run fills numba's on-disk cache: a kernel compiled in a measured run
+        # would add the compiler's memory to that run's peak only.
+        _run_memory_child(cfg, family, lo, min(steps, 3), level, seed)
+        runs = {b: _run_memory_child(cfg, family, b, steps, level, seed) for b in (lo, hi)}
+        slope = (runs[hi]["peak_mb"] - runs[lo]["peak_mb"]) / (hi - lo)
+        out["families"][family] = {
+            "peak_mb": {str(b): runs[b]["peak_mb"] for b in (lo, hi)},
+            "imports_mb": runs[lo]["imports_mb"],
+            "per_episode_mb": slope,
+            "fixed_mb": runs[lo]["peak_mb"] - slope * lo,
+        }
+    return out

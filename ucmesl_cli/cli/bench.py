@@ -160,3 +160,47 @@ def runtime(
     table.add_row("paper", f"< {result['paper_ms']['selector']}",
                   f"< {result['paper_ms']['selector']}", f"~ {result['paper_ms']['skill']}")
     console.print(table)
+
+
+@app.command("memory")
+def memory(
+    family: Annotated[str | None, typer.Option(
+        "--family", help="rubble, flood or urban (default: all three).")] = None,
+    batches: Annotated[str, typer.Option(
+        "--batches", help="Two batch sizes, comma-separated (the slope between them).")
+                       ] = "8,32",
+    steps: Annotated[int, typer.Option("--steps", help="Control steps per run.")] = 100,
+    degradation: Annotated[str, typer.Option("--degradation", help="none, low, medium, high.")
+                           ] = "low",
+    preset: PresetOpt = None,
+    config: ConfigOpt = None,
+    seed: SeedOpt = 0,
+    json_out: JsonOpt = False,
+) -> None:
+    """Peak resident memory per episode in flight (fresh process per batch size)."""
+    from ucmesl_cli.bench import bench_memory
+    from ucmesl_cli.config import FAMILIES
+
+    families = FAMILIES if family is None else (check_family(family),)
+    check_level(degradation)
+    check_positive(steps, "--steps")
+    try:
+        sizes = tuple(int(b) for b in batches.split(","))
+    except ValueError:
+        raise UcmeslError(f"--batches must be two integers like 8,32, got {batches!r}") from None
+    if len(sizes) != 2 or not 0 < sizes[0] < sizes[1]:
+        raise UcmeslError(f"--batches must be two increasing positive sizes, got {batches!r}")
+    cfg = resolve_config(preset, config)
+    result = bench_memory(cfg, families=families, batches=sizes, steps=steps,
+                          level=degradation, seed=seed)
+    if json_out:
+        echo_json(result)
+        return
+    lo, hi = result["batches"]
+    table = Table(title=f"bench memory: peak RSS, {steps} steps, fresh process per batch")
+    for header in ("family", f"B = {lo}", f"B = {hi}", "per episode", "fixed"):
+        table.add_column(header, justify="right")
+    for fam, r in result["families"].items():
+        table.add_row(fam, f"{r['peak_mb'][str(lo)]:.0f} MB", f"{r['peak_mb'][str(hi)]:.0f} MB",
+                      f"{r['per_episode_mb']:.2f} MB", f"{r['fixed_mb']:.0f} MB")
+    Console().print(table)
