@@ -450,10 +450,21 @@ MEMORY_BATCHES = (8, 32)
 
 
 def _peak_rss_mb() -> float:
-    """Peak resident set size of this process so far in MB (Linux reports ru_maxrss in kB)."""
-    import resource
+    """Peak resident set size of this process image so far, in MB.
 
-    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+    Linux's ``VmHWM`` starts afresh at ``exec``; ``ru_maxrss`` does not (a child started by
+    a large parent reports at least the parent's size), so it is only the fallback.
+    """
+    try:
+        with open("/proc/self/status") as f:
+            for line in f:
+                if line.startswith("VmHWM:"):
+                    return int(line.split()[1]) / 1024.0
+    except OSError:  # pragma: no cover - not Linux
+        pass
+    import resource  # pragma: no cover
+
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0  # pragma: no cover
 
 
 def _memory_child(cfg_json: str, family: str, batch: int, steps: int, level: str,
