@@ -1,0 +1,49 @@
+#!/usr/bin/env bash
+# The whole study at one preset (default lab): the MAP-Elites skill archive, the Single NEAT
+# baseline, the learned selector, PPO and SAC, then Tables 1-2 (`evaluate --degradation all`
+# with every method) and Table 3 (`ablate`). Run the same command again after an
+# interruption: the trainings continue from their checkpoints and finished stages are skipped.
+# Usage: [PRESET=lab] [WORKERS=N] examples/full-study.sh OUT_DIR
+set -euo pipefail
+out=${1:?usage: $0 OUT_DIR}
+preset=${PRESET:-lab}
+workers=(--workers "${WORKERS:-0}")
+mkdir -p "$out"
+log() { echo "[$(date -u +%H:%M:%S)] $*"; }
+
+# Evolution: --resume starts a missing archive and continues a partial one.
+log "skills (MAP-Elites)"
+ucmesl evolve --preset "$preset" "${workers[@]}" --resume -o "$out/skills.h5"
+log "Single NEAT"
+ucmesl evolve --preset "$preset" "${workers[@]}" --mode single --resume -o "$out/single.h5"
+
+# The selector lives in the archive; --resume continues one that is there (and refuses the
+# preset, which the archive's selector keeps).
+log "learned selector"
+if ucmesl inspect-archive "$out/skills.h5" --json \
+    | python3 -c 'import json, sys; sys.exit(0 if json.load(sys.stdin).get("selector") else 1)'
+then
+  ucmesl train-selector "$out/skills.h5" --resume
+else
+  ucmesl train-selector "$out/skills.h5" --preset "$preset"
+fi
+
+for algo in ppo sac; do
+  log "$algo"
+  if [ -s "$out/$algo.h5" ]; then
+    ucmesl train-baseline "$algo" --resume -o "$out/$algo.h5"
+  else
+    ucmesl train-baseline "$algo" --preset "$preset" -o "$out/$algo.h5"
+  fi
+done
+
+log "Tables 1-2: every method at every degradation level"
+if [ ! -s "$out/all.h5" ]; then
+  ucmesl evaluate --preset "$preset" "${workers[@]}" --archive "$out/skills.h5" \
+    --single "$out/single.h5" --ppo "$out/ppo.h5" --sac "$out/sac.h5" \
+    --degradation all -o "$out/all.h5" --json > "$out/all.json"
+fi
+log "Table 3: ablations"
+ucmesl ablate "$out/skills.h5" --preset "$preset" "${workers[@]}" -o "$out/ablate.h5" \
+  --json > "$out/ablate.json"
+log "done: $out"
