@@ -801,16 +801,16 @@ _PRESET_OVERRIDES: dict[str, dict[str, Any]] = {
     "lab": {
         # The paper's 600 s episodes in evolution, selector and RL training; budgets sized to
         # about two hours on 2 cores (README "Presets"; docs/performance.md "The lab preset").
-        "neat": {"population": 32},
-        "map_elites": {"iterations": 100, "episodes_per_eval": 2, "log_every": 5,
-                       "checkpoint_every": 5},
+        "neat": {"population": 64},
+        "map_elites": {"iterations": 40, "episodes_per_eval": 2, "log_every": 2,
+                       "checkpoint_every": 2},
         "descriptor": {"pilot_episodes": 64},
         "selector": {"total_steps": 12_288, "n_steps": 512, "batch_size": 256,
                      "n_envs": 4, "checkpoint_every": 2048},
         "baselines": {"ppo_steps": 60_000, "sac_steps": 20_000, "n_envs": 8,
                       "ppo_n_steps": 256, "sac_buffer_size": 50_000, "checkpoint_every": 8_192},
         "evaluation": {"seeds": 10, "evolution_runs": 1},
-        "compute": {"batch": 16, "chunk": 32},
+        "compute": {"batch": 32, "chunk": 64},
     },
     "smoke": {
         "episode": {"t_max": 5.0},
