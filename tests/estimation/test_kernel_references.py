@@ -197,14 +197,19 @@ def test_local_hazard_matches_the_cellwise_definition():
 @pytest.mark.parametrize("shape", [(64, 200, 150), (3, 7, 5), (4, 91, 97), (2, 300, 400),
                                    (1, 8192, 1), (3, 1, 20_001)])
 def test_entropy_global_sums_as_numpy_does(shape):
-    from ucmesl_cli.estimation.occupancy import _masked_sums
+    from ucmesl_cli.estimation.occupancy import LEAF, _chunk_sums
 
     rng = np.random.default_rng(sum(shape))
     values = rng.random(shape, dtype=np.float32)
     mask = rng.random(shape) < 0.8
     mask[0, 0] = False
     totals, counts = np.empty(shape[0]), np.empty(shape[0], dtype=np.int64)
-    _masked_sums(values, mask, np.getbufsize(), totals, counts)
+    nb, cells, bufsize = shape[0], shape[1] * shape[2], np.getbufsize()
+    n_chunks = -(-cells // bufsize)
+    leaves = np.zeros((nb, n_chunks, max(bufsize // 64, 1)))
+    lines = np.zeros((nb, -(-cells // LEAF)), dtype=bool)
+    _chunk_sums(values, mask, bufsize, leaves, np.zeros((nb, n_chunks), dtype=np.int64), lines,
+                True, totals, counts)
     want = np.where(mask, values, 0.0).sum(axis=(1, 2), dtype=np.float64)
     assert totals.tobytes() == want.tobytes()
     assert counts.tolist() == mask.sum(axis=(1, 2)).tolist()

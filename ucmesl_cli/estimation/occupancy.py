@@ -201,81 +201,9 @@ def _pairwise_leaf(a, lo, n):  # pragma: no cover
 
 
 @njit(cache=True)
-def _pairwise(a, n, stack_lo, stack_n, stack_stage, stack_left):  # pragma: no cover
-    """numpy's pairwise summation of a[:n] (``pairwise_sum`` in its loops): above 128 terms
-    the sum of the two halves (the first a multiple of 8 long), each summed the same way.
-
-    The recursion runs on the explicit stacks (numba's cache does not keep recursive
-    functions reliably).
-    """
-    if n <= 128:
-        return _pairwise_leaf(a, 0, n)
-    sp = 0
-    stack_lo[0], stack_n[0], stack_stage[0] = 0, n, 0
-    ret = 0.0
-    while True:
-        lo, m = stack_lo[sp], stack_n[sp]
-        if m > 128:  # descend into the left half
-            h = m // 2
-            h -= h % 8
-            stack_stage[sp] = 1
-            sp += 1
-            stack_lo[sp], stack_n[sp], stack_stage[sp] = lo, h, 0
-            continue
-        ret = _pairwise_leaf(a, lo, m)
-        sp -= 1
-        while sp >= 0:
-            if stack_stage[sp] == 1:  # left half done: keep it, descend into the right
-                stack_left[sp] = ret
-                stack_stage[sp] = 2
-                h = stack_n[sp] // 2
-                h -= h % 8
-                lo, m = stack_lo[sp] + h, stack_n[sp] - h
-                sp += 1
-                stack_lo[sp], stack_n[sp], stack_stage[sp] = lo, m, 0
-                break
-            ret = stack_left[sp] + ret  # both halves done
-            sp -= 1
-        if sp < 0:
-            return ret
-
-
-@njit(cache=True)
-def _masked_sums(values, mask, bufsize, totals, counts):  # pragma: no cover
-    """Per episode b: the float64 sum of ``values[b]`` over ``mask[b]`` and the mask's count.
-
-    The sum is the one ``np.where(mask, values, 0.0).sum(axis=(1, 2), dtype=np.float64)``
-    gives, bit for bit: numpy casts each row in buffers of ``bufsize`` elements and adds each
-    buffer's pairwise sum to the row's total; this does the same in one pass, without the
-    (B, NY, NX) temporaries. Both arrays must be C-contiguous.
-    """
-    nb, ny, nx = values.shape
-    m = ny * nx
-    flat_v = values.reshape(nb * m)
-    flat_m = mask.reshape(nb * m)
-    buf = np.empty(bufsize)
-    depth = 64
-    stack_lo, stack_n = np.empty(depth, np.int64), np.empty(depth, np.int64)
-    stack_stage, stack_left = np.empty(depth, np.int64), np.empty(depth)
-    for b in range(nb):
-        acc = 0.0
-        cnt = 0
-        for c0 in range(0, m, bufsize):
-            n = min(bufsize, m - c0)
-            base = b * m + c0
-            for i in range(n):
-                on = flat_m[base + i]
-                buf[i] = np.float64(flat_v[base + i]) if on else 0.0
-                cnt += on
-            acc += _pairwise(buf, n, stack_lo, stack_n, stack_stage, stack_left)
-        totals[b] = acc
-        counts[b] = cnt
-
-
-@njit(cache=True)
 def _cached_pairwise(flat_v, flat_m, base, n, lines, line0, leaves, full, buf, stack_lo,
                      stack_n, stack_stage, stack_left):  # pragma: no cover
-    """:func:`_pairwise` of the masked cells ``[base, base + n)`` (as float64, 0 off the mask)
+    """numpy's pairwise sum of the masked cells ``[base, base + n)`` (as float64, 0 off the mask)
     with each leaf's sum kept in ``leaves`` (in traversal order): a leaf is summed again only
     if ``full`` or one of its LEAF-cell runs is flagged in ``lines`` (the episode's flags; run
     ``g`` covers its cells ``[g LEAF, (g + 1) LEAF)``, and ``base`` is its cell ``line0``)."""
@@ -327,11 +255,16 @@ def _cached_pairwise(flat_v, flat_m, base, n, lines, line0, leaves, full, buf, s
 @njit(cache=True)
 def _chunk_sums(values, mask, bufsize, leaves, counts, lines, full, totals,
                 totals_count):  # pragma: no cover
-    """:func:`_masked_sums` with each pairwise leaf's sum kept in ``leaves`` (B, chunks,
-    leaves) and each buffer's mask count in ``counts`` (B, chunks): unless ``full``, only the
-    leaves holding a cell flagged in ``lines`` (B, cells / LEAF) are summed again, the tree
-    above them is re-added in numpy's order, and the flags are cleared. The totals are the
-    same bits as a full :func:`_masked_sums`.
+    """Per episode b: the float64 sum of ``values[b]`` over ``mask[b]`` and the mask's count,
+    the sum that ``np.where(mask, values, 0.0).sum(axis=(1, 2), dtype=np.float64)`` gives,
+    bit for bit: numpy casts each row in buffers of ``bufsize`` elements and adds each
+    buffer's pairwise sum (``pairwise_sum`` in its loops: above 128 terms the sum of the two
+    halves, the first a multiple of 8 long) to the row's total. Each pairwise leaf's sum is
+    kept in ``leaves`` (B, chunks, leaves) and each buffer's mask count in ``counts``
+    (B, chunks): unless ``full``, only the leaves holding a cell flagged in ``lines``
+    (B, cells / LEAF) are summed again, the tree above them is re-added in numpy's order, and
+    the flags are cleared. Both arrays must be C-contiguous; the recursion runs on explicit
+    stacks (numba's cache does not keep recursive functions reliably).
     """
     nb, ny, nx = values.shape
     m = ny * nx
@@ -624,7 +557,7 @@ class OccupancyGrid:
             total = np.empty(self.n, dtype=np.float64)
             count = np.empty(self.n, dtype=np.int64)
             # Only the pairwise leaves holding a cell that a scan changed since the last call
-            # are summed again (``integrate`` flags them); the totals are those of _masked_sums.
+            # are summed again (``integrate`` flags them); the totals are numpy's masked sums.
             bufsize, shape = np.getbufsize(), self.cell_h.shape
             chunks = self._chunks
             full = (chunks is None or chunks[0] != bufsize or chunks[1] != shape
