@@ -38,6 +38,11 @@ def test_evolve_resume_equals_uninterrupted(tmp_path, capsys):
     assert code == 0
     da, db = load_archive(a).archive.as_arrays(), load_archive(b).archive.as_arrays()
     assert (da["index"] == db["index"]).all() and (da["quality"] == db["quality"]).all()
+    # Resuming a finished run runs nothing and leaves the file byte for byte as it was.
+    before = b.read_bytes()
+    code, out, _ = run(["evolve", "--iters", "3", "-o", str(b), "--resume", "--json"], capsys)
+    assert code == 0 and json.loads(out)["already_complete"] is True
+    assert b.read_bytes() == before
     info = check_archive(b)
     assert info.iterations == 3 and info.history_rows >= 1
 

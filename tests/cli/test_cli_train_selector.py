@@ -87,6 +87,11 @@ def test_resume_continues_and_a_stale_selector_is_refused(tmp_path, capsys):
     second = load_selector(path)
     assert second.trained_steps == 32 and second.seed == first.seed
     assert not np.array_equal(first.weights["head.weight"], second.weights["head.weight"])
+    # a resume with nothing left to train leaves the archive byte for byte as it was
+    before = path.read_bytes()
+    rc, out, err = run(capsys, path, "--resume", "--json")
+    assert rc == 0 and json.loads(out)["already_complete"] is True, err
+    assert path.read_bytes() == before
     # the archive's elites change (as an evolve --resume would): the selector is stale
     data = load_archive(path)
     changed = [g.copy() for g in GENOMES]

@@ -242,6 +242,16 @@ def evolve(
     if resume and total < state.iteration:
         raise UcmeslError(f"--iters {total} is below the {state.iteration} iterations "
                           f"already in {output}")
+    if resume and state.iteration == total:
+        # Nothing to run: the file is left as it is (a rewrite would change what later
+        # stages recorded of it, e.g. an ablation's archive digest).
+        if json_out:
+            echo_json({"output": str(output), "iteration": state.iteration,
+                       "target_iterations": total, "already_complete": True, "mode": mode})
+        else:
+            console.print(f"already complete: {output} holds {state.iteration}/{total} "
+                          "iterations; nothing to do")
+        return
     every = checkpoint_every or cfg.map_elites.checkpoint_every
     be = backend or cfg.compute.backend
     nw = cfg.compute.workers if workers is None else workers

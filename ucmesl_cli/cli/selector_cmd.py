@@ -73,6 +73,16 @@ def train_selector(
         if total < previous.trained_steps:
             raise UcmeslError(f"--steps {total} is below the {previous.trained_steps} steps "
                               f"already trained in {archive}")
+        if previous.trained_steps >= total:
+            # Nothing to train: the archive is left as it is.
+            if json_out:
+                echo_json({"archive": str(archive), "steps": previous.trained_steps,
+                           "target_steps": total, "already_complete": True})
+            else:
+                Console(stderr=True).print(f"already complete: the selector in {archive} has "
+                                           f"{previous.trained_steps}/{total} steps; nothing "
+                                           "to do")
+            return
     else:
         if existing is not None and not force:
             raise UcmeslError(f"{archive} already holds a selector trained for "
