@@ -26,7 +26,8 @@ def _run(script: str, out: Path, **env: str) -> subprocess.CompletedProcess:
 
 def test_every_example_is_tested():
     assert {p.name for p in EXAMPLES.glob("*.sh")} == {
-        "evolve-and-check.sh", "normalize-then-evolve.sh", "resume-after-interruption.sh"}
+        "evolve-and-check.sh", "normalize-then-evolve.sh", "resume-after-interruption.sh",
+        "full-study.sh"}
 
 
 @pytest.mark.slow
@@ -72,3 +73,23 @@ def test_resume_after_interruption(tmp_path):
     assert 1 <= stopped < 12, res.stdout + res.stderr  # really interrupted, then continued
     assert "ok: 12 of 12 iterations" in res.stdout
     assert check_archive(tmp_path / "skills.h5").iterations == 12
+
+
+@pytest.mark.slow
+def test_full_study_runs_every_stage_and_a_second_run_continues(tmp_path):
+    import json
+
+    from ucmesl_cli.storage.selector_file import read_selector
+
+    res = _run("full-study.sh", tmp_path, WORKERS="1")
+    assert res.returncode == 0, res.stderr
+    for name in ("skills.h5", "single.h5", "ppo.h5", "sac.h5", "all.h5", "ablate.h5"):
+        assert (tmp_path / name).stat().st_size > 0, name
+    assert read_selector(tmp_path / "skills.h5").trained_steps > 0
+    table1 = json.loads((tmp_path / "all.json").read_text())
+    assert table1 and (tmp_path / "ablate.json").read_text().strip()
+    before = (tmp_path / "all.h5").stat().st_mtime_ns
+    again = _run("full-study.sh", tmp_path, WORKERS="1")
+    assert again.returncode == 0, again.stderr
+    assert (tmp_path / "all.h5").stat().st_mtime_ns == before  # a finished stage is skipped
+    assert check_archive(tmp_path / "skills.h5").iterations == 3
