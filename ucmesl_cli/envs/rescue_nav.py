@@ -28,10 +28,10 @@ Two forms share one backing, :class:`BatchedMissions`:
 
 The K sub-missions are the K slots of one batched Mission: every control step is one batched
 simulator, estimator and safety-layer step for all of them, and a slot whose episode ended
-starts its next scenario with ``Mission.reset_slots`` while the others go on. The sensor
-noise of the batch comes from one generator seeded at the run's start (``reset``), so a
-slot's noise draws depend on the other slots: a run is reproducible for its seed and its K,
-not slot by slot. On 2 shared cores, run with one numba thread
+starts its next scenario with ``Mission.reset_slots`` while the others go on. Each
+sub-mission's noise comes from streams keyed by its scenario's mission seed
+(:mod:`ucmesl_cli.streams`), so a slot's draws do not depend on the other slots. On 2 shared
+cores, run with one numba thread
 (``ucmesl_cli.baselines.rl.single_threaded()``, as training does).
 """
 
