@@ -22,22 +22,29 @@ def _centres(ny: int, nx: int, res: float) -> tuple[np.ndarray, np.ndarray]:
     return xs, ys
 
 
+def _sector(shape, pose, res, radius, half_fov):
+    """Squared distance and bearing of every cell centre from the robot, and the cells in
+    the definition's bounding box (index in [x - r, x + r] / res), radius and FOV."""
+    ny, nx = shape
+    x, y, th = pose
+    xs, ys = _centres(ny, nx, res)
+    dx, dy = xs - x, ys - y
+    ix = np.arange(nx)[None, :]
+    iy = np.arange(ny)[:, None]
+    box = ((ix >= max(int((x - radius) / res), 0)) & (ix <= min(int((x + radius) / res),
+                                                                   nx - 1))
+           & (iy >= max(int((y - radius) / res), 0))
+           & (iy <= min(int((y + radius) / res), ny - 1)))
+    d_sq = dx * dx + dy * dy
+    rel = (np.arctan2(dy, dx) - th + np.pi) % (2.0 * np.pi) - np.pi
+    return d_sq, rel, box & (d_sq <= radius * radius) & (np.abs(rel) <= half_fov)
+
+
 def _observe_empty_reference(log_odds, v, shapes, res, rows, poses, radius, half_fov, delta,
                              lo, hi):
     for b in rows:
         ny, nx = shapes[b]
-        x, y, th = poses[b]
-        xs, ys = _centres(ny, nx, res)
-        dx, dy = xs - x, ys - y
-        # Same bounding box as the definition: cells whose index lies in [x - r, x + r] / res.
-        ix = np.arange(nx)[None, :]
-        iy = np.arange(ny)[:, None]
-        box = ((ix >= max(int((x - radius) / res), 0)) & (ix <= min(int((x + radius) / res),
-                                                                       nx - 1))
-               & (iy >= max(int((y - radius) / res), 0))
-               & (iy <= min(int((y + radius) / res), ny - 1)))
-        rel = (np.arctan2(dy, dx) - th + np.pi) % (2.0 * np.pi) - np.pi
-        sel = box & (dx * dx + dy * dy <= radius * radius) & (np.abs(rel) <= half_fov)
+        _, _, sel = _sector(shapes[b], poses[b], res, radius, half_fov)
         lv = np.minimum(np.maximum(log_odds[b, :ny, :nx] + delta, lo), hi)
         log_odds[b, :ny, :nx] = np.where(sel, lv, log_odds[b, :ny, :nx])
         # libm's exp, as the compiled kernel calls it (numpy's own exp may differ in the last
@@ -81,18 +88,7 @@ def _observe_empty_scan_reference(log_odds, v, shapes, res, rows, poses, radius,
     n_rays = ranges.shape[1]
     for b in rows:
         ny, nx = shapes[b]
-        x, y, th = poses[b]
-        xs, ys = _centres(ny, nx, res)
-        dx, dy = xs - x, ys - y
-        ix = np.arange(nx)[None, :]
-        iy = np.arange(ny)[:, None]
-        box = ((ix >= max(int((x - radius) / res), 0)) & (ix <= min(int((x + radius) / res),
-                                                                       nx - 1))
-               & (iy >= max(int((y - radius) / res), 0))
-               & (iy <= min(int((y + radius) / res), ny - 1)))
-        d_sq = dx * dx + dy * dy
-        rel = (np.arctan2(dy, dx) - th + np.pi) % (2.0 * np.pi) - np.pi
-        inside = box & (d_sq <= radius * radius) & (np.abs(rel) <= half_fov)
+        d_sq, rel, inside = _sector(shapes[b], poses[b], res, radius, half_fov)
         ray = np.floor((rel - a0) / da + 0.5).astype(np.int64)
         valid = (ray >= 0) & (ray < n_rays)
         reach = ranges[b][np.clip(ray, 0, n_rays - 1)] + margin
