@@ -3,19 +3,23 @@
 # baseline, the learned selector, PPO and SAC, then Tables 1-2 (`evaluate --degradation all`
 # with every method) and Table 3 (`ablate`). Run the same command again after an
 # interruption: the trainings continue from their checkpoints and finished stages are skipped.
-# Usage: [PRESET=lab] [WORKERS=N] examples/full-study.sh OUT_DIR
+# Usage: [PRESET=lab] [WORKERS=N] [NORM=paper|norm.h5] examples/full-study.sh OUT_DIR
+# NORM is evolve's --norm (default: the App. A.1 pilot episodes in this simulator).
 set -euo pipefail
 out=${1:?usage: $0 OUT_DIR}
 preset=${PRESET:-lab}
 workers=(--workers "${WORKERS:-0}")
+norm=()
+if [ -n "${NORM:-}" ]; then norm=(--norm "$NORM"); fi
 mkdir -p "$out"
 log() { echo "[$(date -u +%H:%M:%S)] $*"; }
 
 # Evolution: --resume starts a missing archive and continues a partial one.
 log "skills (MAP-Elites)"
-ucmesl evolve --preset "$preset" "${workers[@]}" --resume -o "$out/skills.h5"
+ucmesl evolve --preset "$preset" "${workers[@]}" "${norm[@]}" --resume -o "$out/skills.h5"
 log "Single NEAT"
-ucmesl evolve --preset "$preset" "${workers[@]}" --mode single --resume -o "$out/single.h5"
+ucmesl evolve --preset "$preset" "${workers[@]}" "${norm[@]}" --mode single --resume \
+  -o "$out/single.h5"
 
 # The selector lives in the archive; --resume continues one that is there (and refuses the
 # preset, which the archive's selector keeps).
