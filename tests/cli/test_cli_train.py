@@ -47,6 +47,15 @@ def test_ppo_trains_checkpoints_and_resumes(tmp_path, capsys):
     assert data.num_timesteps == 64 and data.train_state["segment"] == 1
     assert list(data.history["timesteps"]) == [32.0, 64.0]
     assert any(not np.array_equal(first[k], data.weights[k]) for k in first)
+    # Resuming a finished run trains nothing and leaves the file byte for byte, but can
+    # still export the final model.
+    before = out.read_bytes()
+    zip_path = tmp_path / "ppo.zip"
+    code, stdout, err = run(["train-baseline", "ppo", "--resume", "-o", str(out),
+                             "--export-sb3", str(zip_path), "--json"], capsys)
+    assert code == 0, err
+    assert json.loads(stdout)["timesteps"] == 64 and zip_path.exists()
+    assert out.read_bytes() == before
 
 
 def test_sac_trains_and_exports_sb3(tmp_path, capsys):

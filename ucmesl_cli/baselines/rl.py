@@ -306,9 +306,12 @@ def train(algo: str, cfg: Config, *, output: str | os.PathLike, steps: int | Non
     if remaining > 0:
         model.learn(total_timesteps=remaining, callback=hooks, reset_num_timesteps=False,
                     progress_bar=False)
+        checkpoint(model)
     else:
         hooks.init_callback(model)
-    checkpoint(model)
+        if data is None:
+            checkpoint(model)
+        # A resumed run with nothing left to train leaves its file as it is.
     if export_sb3 is not None:
         model.save(str(export_sb3))
     venv.close()
