@@ -60,12 +60,17 @@ def element_uniform(key: np.uint64, j: int) -> float:
 
 
 @njit(cache=True)
-def element_normal(key: np.uint64, j: int) -> float:
-    """The ``j``-th standard normal of the call with ``key`` (Box-Muller on the uniforms
-    ``2j`` and ``2j + 1``)."""
-    u1 = 1.0 - element_uniform(key, 2 * j)  # (0, 1]: log is finite
-    u2 = element_uniform(key, 2 * j + 1)
+def normal_of(key: np.uint64, ja: int, jb: int) -> float:
+    """A standard normal from the call's uniforms ``ja`` and ``jb`` (Box-Muller)."""
+    u1 = 1.0 - element_uniform(key, ja)  # (0, 1]: log is finite
+    u2 = element_uniform(key, jb)
     return np.sqrt(-2.0 * np.log(u1)) * np.cos(_TWO_PI * u2)
+
+
+@njit(cache=True)
+def element_normal(key: np.uint64, j: int) -> float:
+    """The ``j``-th standard normal of the call with ``key`` (uniforms ``2j``, ``2j + 1``)."""
+    return normal_of(key, 2 * j, 2 * j + 1)
 
 
 @njit(cache=True)
@@ -150,10 +155,6 @@ class RowStreams:
         out = np.empty((idx.size, 1 if m is None else int(m)))
         _normal_rows(self.state, idx, out.shape[1], out)
         return out[:, 0] if m is None else out
-
-    def uniform(self, low: float, high: float, rows: np.ndarray | None = None) -> np.ndarray:
-        """(k,) uniforms in [low, high)."""
-        return low + (high - low) * self.random(None, rows)
 
     def random_items(self, owners: np.ndarray, m: int,
                      among: np.ndarray | None = None) -> np.ndarray:
