@@ -3,10 +3,12 @@
 Evolution, normalisation, evaluation and benchmarks all cut their episodes into
 :class:`MissionChunk` s, in a fixed order, and map :func:`run_chunk` over them with an
 executor. Every episode is seeded from (run seed, stream, its index in the stream) alone
-(:func:`ucmesl_cli.streams.episode_seeds`) and draws from streams of its own, so the results
-do not depend on the backend, the number of workers, the chunk size, ``compute.batch`` or the
-slot an episode ran in. A chunk larger than its batch keeps the batch full: a finished
-episode's slot takes the chunk's next pending episode.
+(:func:`ucmesl_cli.streams.episode_seeds`) and draws from streams of its own, so its noise
+does not depend on the chunk size, ``compute.batch`` or the slot it ran in; the layout only
+sets where its world sits in the shared physics space (a rounding of ~1e-16 m that contacts
+can amplify), and it never depends on the backend or the number of workers. A chunk larger
+than its batch keeps the batch full: a finished episode's slot takes the chunk's next
+pending episode.
 
 A chunk ships its config as JSON, scenario seeds (worlds are regenerated in the worker,
 cheaper than shipping them) and a :class:`~ucmesl_cli.runtime.controllers.ControllerSpec`.
@@ -238,8 +240,8 @@ def controller_metrics(controller: Controller, n: int) -> dict[str, np.ndarray]:
 def _run_refilled(chunk: MissionChunk, cfg: Config, worlds: list[World], slots: int,
                   controller: Controller) -> dict[str, Any]:
     """The chunk's episodes on ``slots`` slots: when episodes end, their slots take the next
-    pending episodes (lowest slot first, episodes in chunk order). Each episode's result is
-    the one it would have had in a slot of its own (its draws are its own streams')."""
+    pending episodes (lowest slot first, episodes in chunk order). Each episode draws what it
+    would have drawn in a slot of its own (its own streams)."""
     n = len(worlds)
     sensing = make_sensing(cfg, chunk.scenarios)
     mission = Mission(cfg, worlds[:slots], sensing.take(np.arange(slots)),
