@@ -45,16 +45,28 @@ def lidar_features(ranges: np.ndarray, missing: np.ndarray,
     return near, all_missing
 
 
-def window_median(ranges: np.ndarray, missing: np.ndarray, window: int) -> np.ndarray:
+def window_median(ranges: np.ndarray, missing: np.ndarray, window: int, *,
+                  rows: np.ndarray | None = None, out: np.ndarray | None = None) -> np.ndarray:
     """(B, R) each ray's range (inf where ``missing``) replaced by the median over the
     ``window`` (odd) rays centred on it, edge rays repeated: numpy's
     ``np.median(sliding_window_view(np.pad(r, mode="edge")), axis=2)``, value for value
-    (NaN where a window holds one), in one compiled pass."""
+    (NaN where a window holds one), in one compiled pass.
+
+    With ``rows`` (indices) only those scans are filtered, into ``out`` (B, R) float64,
+    whose other rows are kept."""
     if window < 1 or window % 2 == 0:
         raise ValueError(f"window must be odd and positive, got {window}")
-    out = np.empty(ranges.shape)
+    if out is None:
+        if rows is not None:
+            raise ValueError("window_median(rows=...) writes into out: give the other rows' "
+                             "values")
+        out = np.empty(ranges.shape)
+    elif out.shape != ranges.shape or out.dtype != np.float64 or not out.flags.c_contiguous:
+        raise ValueError(f"out must be a C-contiguous float64 {ranges.shape} array")
+    which = (np.arange(ranges.shape[0], dtype=np.int64) if rows is None
+             else np.ascontiguousarray(rows, dtype=np.int64).reshape(-1))
     _window_median(np.ascontiguousarray(ranges, dtype=np.float64),
-                   np.ascontiguousarray(missing, dtype=np.bool_), window, out)
+                   np.ascontiguousarray(missing, dtype=np.bool_), window, which, out)
     return out
 
 
@@ -94,11 +106,12 @@ def _ray(ranges, missing, i, q):  # pragma: no cover
 
 
 @njit(cache=True)
-def _window_median(ranges, missing, window, out):  # pragma: no cover
-    b, r = ranges.shape
+def _window_median(ranges, missing, window, rows, out):  # pragma: no cover
+    r = ranges.shape[1]
     h = window // 2
     buf = np.empty(window)
-    for i in range(b):
+    for row in range(rows.size):
+        i = rows[row]
         for k in range(r):
             if window == 9 and h <= k < r - h:
                 p0, p1, p2 = (_ray(ranges, missing, i, k - 4), _ray(ranges, missing, i, k - 3),

@@ -171,8 +171,9 @@ def test_local_hazard_matches_the_cellwise_definition():
     gas_seen = rng.uniform(size=(n, ny, nx)) < 0.3
     pos = np.column_stack([rng.uniform(-1, nx * res + 1, n), rng.uniform(-1, ny * res + 1, n)])
     pos[0] = [(3 + 0.5) * res, (4 + 0.5) * res]
-    got = hm._disk_mean(thermal, gas, water, w, thermal_n, water_n, gas_seen, shapes, res,
-                        pos, radius)
+    got = np.full(n, np.nan)
+    hm._disk_mean(thermal, gas, water, w, thermal_n, water_n, gas_seen, shapes, res, pos,
+                  radius, np.arange(n, dtype=np.int64), got)
     want = np.zeros(n)
     for b in range(n):
         sy, sx = shapes[b]

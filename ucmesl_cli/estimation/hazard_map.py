@@ -132,13 +132,13 @@ def _splat_water(layer, count, shapes, res, poses, level, radius, memory,
 
 @njit(cache=True)
 def _disk_mean(thermal, gas, water, water_weight, thermal_n, water_n, gas_seen, shapes, res,
-               positions, radius):  # pragma: no cover
-    """(B,) mean of the noisy-or of thermal, gas and w * water over observed cells within
-    radius (observed: a thermal or water reading, or inside a kriged window; see
-    :meth:`HazardMap.observed`), reading only the cells of the disc."""
-    n = positions.shape[0]
-    out = np.zeros(n)
-    for b in range(n):
+               positions, radius, rows, out):  # pragma: no cover
+    """out[b] for b in rows: the mean of the noisy-or of thermal, gas and w * water over
+    observed cells within radius (observed: a thermal or water reading, or inside a kriged
+    window; see :meth:`HazardMap.observed`), reading only the cells of the disc."""
+    for i in range(rows.size):
+        b = rows[i]
+        out[b] = 0.0
         x, y = positions[b, 0], positions[b, 1]
         total, count = 0.0, 0
         for iy in range(max(int(np.floor((y - radius) / res)), 0),
@@ -296,12 +296,26 @@ class HazardMap:
         return 1.0 - (1.0 - self.thermal) * (1.0 - self.gas) * (1.0 - self.water_weight
                                                                  * self.water)
 
-    def local_hazard(self, est_positions: np.ndarray) -> np.ndarray:
-        """(B,) h_t: mean H_haz over cells within ``hazard_radius`` of each position (Sec. 4.5)."""
+    def local_hazard(self, est_positions: np.ndarray, rows: np.ndarray | None = None,
+                     out: np.ndarray | None = None) -> np.ndarray:
+        """(B,) h_t: mean H_haz over cells within ``hazard_radius`` of each position (Sec. 4.5).
+
+        With ``rows`` (indices) only those episodes are computed, into ``out`` (B,) float64,
+        whose other entries are kept."""
         pos = np.ascontiguousarray(np.asarray(est_positions)[:, :2], dtype=np.float64)
-        return _disk_mean(self.thermal, self.gas, self.water, self.water_weight,
-                          self._thermal_n, self._water_n, self._gas_seen, self.shapes, self.res,
-                          pos, self.hazard_radius)
+        if out is None:
+            if rows is not None:
+                raise ValueError("local_hazard(rows=...) writes into out: give the other "
+                                 "rows' values")
+            out = np.zeros(self.n)
+        elif out.shape != (self.n,) or out.dtype != np.float64:
+            raise ValueError(f"out must be a float64 ({self.n},) array")
+        which = (np.arange(self.n, dtype=np.int64) if rows is None
+                 else np.ascontiguousarray(rows, dtype=np.int64).reshape(-1))
+        _disk_mean(self.thermal, self.gas, self.water, self.water_weight, self._thermal_n,
+                   self._water_n, self._gas_seen, self.shapes, self.res, pos,
+                   self.hazard_radius, which, out)
+        return out
 
     def observed(self) -> np.ndarray:
         """(B, ny, nx) bool: cells with a thermal or water reading, or inside a kriged window."""

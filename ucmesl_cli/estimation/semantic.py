@@ -216,11 +216,11 @@ def _observe_kernel(counts, cost_grid, truth, cshapes, stamp, fshapes, scan_id, 
 
 
 @njit(cache=True, parallel=True)
-def _patch_kernel(cost_grid, cshapes, res_c, poses, half, rows, cols, sub, out):
-    n_b = poses.shape[0]
+def _patch_kernel(cost_grid, cshapes, res_c, poses, half, rows, cols, sub, which, out):
     du = 2.0 * half / rows
     dv = 2.0 * half / cols
-    for b in prange(n_b):
+    for i in prange(which.size):
+        b = which[i]
         ny, nx = cshapes[b, 0], cshapes[b, 1]
         hx = math.cos(poses[b, 2])
         hy = math.sin(poses[b, 2])
@@ -377,16 +377,29 @@ class SemanticMap:
         """(B,) mean normalised class-posterior entropy over each episode's cells (Sec. 4.2)."""
         return self.h_sum / (self.shapes[:, 0] * self.shapes[:, 1])
 
-    def patch(self, poses: np.ndarray) -> np.ndarray:
+    def patch(self, poses: np.ndarray, rows: np.ndarray | None = None,
+              out: np.ndarray | None = None) -> np.ndarray:
         """(B, 42) float32 robot-centred, heading-aligned 6 x 7 patch of o_t (Sec. 5.1).
 
         The patch spans [-r, r] x [-r, r] with r = ``MapConfig.local_radius``; 6 rows along the
         heading (row 0 in front), 7 columns across it (column 0 on the left), flattened row
         by row. Each value is the expected traversal cost sum_c pi_c cost_c (``TRAVERSAL_COST``)
         averaged over 3 x 3 sample points; points off the map count as cost 1.
+
+        With ``rows`` (indices) only those episodes' patches are computed, into ``out``
+        (B, 42) float32, whose other rows are kept.
         """
-        out = np.empty((self.n, PATCH_ROWS * PATCH_COLS), dtype=np.float32)
+        if out is None:
+            if rows is not None:
+                raise ValueError("patch(rows=...) writes into out: give the other rows' values")
+            out = np.empty((self.n, PATCH_ROWS * PATCH_COLS), dtype=np.float32)
+        elif out.shape != (self.n, PATCH_ROWS * PATCH_COLS) or out.dtype != np.float32 \
+                or not out.flags.c_contiguous:
+            raise ValueError(f"out must be a C-contiguous float32 ({self.n}, "
+                             f"{PATCH_ROWS * PATCH_COLS}) array")
+        which = (np.arange(self.n, dtype=np.int64) if rows is None
+                 else np.ascontiguousarray(rows, dtype=np.int64).reshape(-1))
         _patch_kernel(self.cost_grid, self.shapes, self.res,
                       np.ascontiguousarray(poses, dtype=np.float64), self.local_radius,
-                      PATCH_ROWS, PATCH_COLS, PATCH_SUBSAMPLES, out)
+                      PATCH_ROWS, PATCH_COLS, PATCH_SUBSAMPLES, which, out)
         return out

@@ -203,10 +203,12 @@ class VictimDetectors:
         return self._decide(poses, los[:, :v] & self._valid, active,
                             los[:, v:] & self._dis_valid)
 
-    def _path_distance(self, poses: np.ndarray) -> np.ndarray:
-        """(B, V) free-path distance from each robot to each victim (inf if none)."""
+    def _path_distance(self, poses: np.ndarray, active: np.ndarray) -> np.ndarray:
+        """(B, V) free-path distance from each ``active`` robot to each victim (inf if none,
+        and for the other robots)."""
         out = np.full(self.victims.shape[:2], np.inf)
-        for b, paths in enumerate(self._paths):
+        for b in np.flatnonzero(active).tolist():
+            paths = self._paths[b]
             if paths is not None:
                 out[b, : self.n_victims[b]] = geodesic.lookup(paths[0], paths[1], poses[b:b + 1, :2])[0]
         return out
@@ -254,7 +256,7 @@ class VictimDetectors:
             p[..., MOD_VISUAL] = (c.visual_tp * np.clip(1.0 - self.smoke_loss * smoke, 0.0, 1.0)
                                   * (los & (np.abs(bearing) <= VISUAL_FOV / 2)
                                      & (dist < c.visual_range)))
-            path = self._path_distance(poses)
+            path = self._path_distance(poses, active)
             conc = self._co2_sig * np.exp(-(path ** 2) / (2.0 * c.co2_diffusion ** 2))
         # Every deciding episode draws from its own stream only (its result does not
         # depend on the batch): v * 3 detection coins, one gas normal.
@@ -319,7 +321,9 @@ def _thermal_geometry(cfg: DetectorConfig,
 def hazard_readings(field: HazardField, poses: np.ndarray, t: float | np.ndarray,
                     lidar_true: np.ndarray,
                     angles: np.ndarray, cfg: DetectorConfig,
-                    rng: RowStreams | np.random.Generator) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                    rng: RowStreams | np.random.Generator, *, rows: np.ndarray | None = None,
+                    out: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Thermal hazard samples, gas and water readings of B robots (Sec. 4.5).
 
     Args:
@@ -330,7 +334,10 @@ def hazard_readings(field: HazardField, poses: np.ndarray, t: float | np.ndarray
             than the nearest ray's range is occluded.
         angles: (R,) ray angles relative to the heading.
         cfg: thermal map range and gas noise.
-        rng: the episodes' streams (the gas-sensor noise, one call per row).
+        rng: the episodes' streams (the gas-sensor noise, one call per row read).
+        rows: read only these robots' sensors (indices; default all); the other rows of the
+            result are ``out``'s (thermal_points, gas, water; copied) and their streams do
+            not advance.
 
     Returns:
         thermal_points: (B, M, 3) robot-frame x, y and heat intensity; whole row NaN if
@@ -344,11 +351,27 @@ def hazard_readings(field: HazardField, poses: np.ndarray, t: float | np.ndarray
         raise ValueError(f"poses must be ({field.n}, 3) and lidar_true ({field.n}, R)")
     local, ranges, ray = _thermal_geometry(cfg, np.ascontiguousarray(angles, dtype=np.float64))
     m = ranges.size
-    values = field.evaluate_local(poses, local, t)
-    thermal = np.empty((n, m, 3))
-    thermal[:, :, :2] = local[:m]
-    thermal[:, :, 2] = values[:, :m, HEAT]
-    thermal[ranges[None, :] > lidar_true[:, ray]] = np.nan
-    gas = np.clip(values[:, m, GAS] + cfg.gas_noise * as_streams(rng, n).standard_normal(), 0.0,
-                  1.0)
-    return thermal, gas, values[:, m, 4].copy()
+    if rows is None:
+        values = field.evaluate_local(poses, local, t)
+        thermal = np.empty((n, m, 3))
+        thermal[:, :, :2] = local[:m]
+        thermal[:, :, 2] = values[:, :m, HEAT]
+        thermal[ranges[None, :] > lidar_true[:, ray]] = np.nan
+        gas = np.clip(values[:, m, GAS] + cfg.gas_noise * as_streams(rng, n).standard_normal(),
+                      0.0, 1.0)
+        return thermal, gas, values[:, m, 4].copy()
+    if out is None:
+        raise ValueError("hazard_readings(rows=...) needs out: the other rows' readings")
+    idx = np.asarray(rows, dtype=np.int64).reshape(-1)
+    thermal, gas, water = (np.array(a, dtype=np.float64, copy=True) for a in out)
+    values = field.evaluate_local(poses, local, t, rows=idx)
+    part = np.empty((idx.size, m, 3))
+    part[:, :, :2] = local[:m]
+    part[:, :, 2] = values[:, :m, HEAT]
+    part[ranges[None, :] > lidar_true[idx][:, ray]] = np.nan
+    thermal[idx] = part
+    gas[idx] = np.clip(values[:, m, GAS]
+                       + cfg.gas_noise * as_streams(rng, n).standard_normal(None, rows=idx),
+                       0.0, 1.0)
+    water[idx] = values[:, m, 4]
+    return thermal, gas, water

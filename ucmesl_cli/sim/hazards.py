@@ -232,23 +232,29 @@ class HazardField:
         return _points_kernel(*self._sources(), self.clock(t), bidx, points)
 
     def evaluate_local(self, poses: np.ndarray, local: np.ndarray,
-                       t: float | np.ndarray) -> np.ndarray:
+                       t: float | np.ndarray, rows: np.ndarray | None = None) -> np.ndarray:
         """Components at the same robot-frame points around each of the B robots.
 
         Args:
             poses: (B, 3) robot poses x, y, theta.
             local: (M, 2) points in the robot frame (x forward, y left).
             t: time in s, one for all or (B,) per episode.
+            rows: only around these robots (indices; default all).
 
         Returns:
-            (B, M, 5): the four :data:`HAZARD_COMPONENTS`, then the water depth in m.
+            (B, M, 5) (or (k, M, 5) in ``rows`` order): the four :data:`HAZARD_COMPONENTS`,
+            then the water depth in m.
         """
         poses = np.ascontiguousarray(poses, dtype=np.float64)
         if poses.shape != (self.n, 3):
             raise ValueError(f"poses must have shape ({self.n}, 3), got {poses.shape}")
         local = np.ascontiguousarray(local, dtype=np.float64).reshape(-1, 2)
-        bidx, world = _local_to_world(poses, local)
-        return self._kernel(bidx, world, t).reshape(self.n, local.shape[0], 5)
+        if rows is None:
+            bidx, world = _local_to_world(poses, local)
+            return self._kernel(bidx, world, t).reshape(self.n, local.shape[0], 5)
+        rows = np.asarray(rows, dtype=np.int64).reshape(-1)
+        bidx, world = _local_to_world(np.ascontiguousarray(poses[rows]), local)
+        return self._kernel(rows[bidx], world, t).reshape(rows.size, local.shape[0], 5)
 
     def evaluate(self, bidx: np.ndarray, points: np.ndarray, t: float | np.ndarray) -> np.ndarray:
         """Components at arbitrary (episode, point) pairs.

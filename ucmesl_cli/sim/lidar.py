@@ -247,7 +247,9 @@ def _check_batch(scene: LidarScene, n: int, dstart: np.ndarray) -> None:
 
 
 def cast_rays(scene: LidarScene, poses: np.ndarray, angles: np.ndarray,
-              max_range: np.ndarray, dseg: np.ndarray, dstart: np.ndarray
+              max_range: np.ndarray, dseg: np.ndarray, dstart: np.ndarray, *,
+              rows: np.ndarray | None = None,
+              out: tuple[np.ndarray, np.ndarray] | None = None
               ) -> tuple[np.ndarray, np.ndarray]:
     """Noiseless ranges of R rays from each of B robot centres.
 
@@ -258,6 +260,9 @@ def cast_rays(scene: LidarScene, poses: np.ndarray, angles: np.ndarray,
         max_range: (B,) maximum range in m.
         dseg: (Sd, 4) dynamic edges (:func:`dynamic_segments`).
         dstart: (B+1,) offsets of each world's dynamic edges.
+        rows: cast from these robots only (default: all); the other rows of the result are
+            ``out``'s.
+        out: (B, R) ranges and reflective flags to write into (needed with ``rows``).
 
     Returns:
         ranges: (B, R) float64, ``max_range`` where nothing is hit within range (NaN for
@@ -266,15 +271,28 @@ def cast_rays(scene: LidarScene, poses: np.ndarray, angles: np.ndarray,
     """
     poses = np.ascontiguousarray(poses, dtype=np.float64)
     angles = np.asarray(angles, dtype=np.float64)
-    _check_batch(scene, poses.shape[0], dstart)
+    n = poses.shape[0]
+    _check_batch(scene, n, dstart)
     max_range = np.ascontiguousarray(np.broadcast_to(max_range, poses.shape[:1]),
                                      dtype=np.float64)
-    ranges = np.empty((poses.shape[0], angles.shape[0]))
-    refl = np.empty((poses.shape[0], angles.shape[0]), dtype=np.bool_)
+    if out is None:
+        if rows is not None:
+            raise ValueError("cast_rays(rows=...) writes into out: give the other rows' values")
+        ranges = np.empty((n, angles.shape[0]))
+        refl = np.empty((n, angles.shape[0]), dtype=np.bool_)
+    else:
+        ranges, refl = out
+        if ranges.shape != (n, angles.shape[0]) or refl.shape != ranges.shape \
+                or ranges.dtype != np.float64 or refl.dtype != np.bool_ \
+                or not (ranges.flags.c_contiguous and refl.flags.c_contiguous):
+            raise ValueError(f"out must be C-contiguous float64 and bool ({n}, "
+                             f"{angles.shape[0]}) arrays")
+    sel = (np.arange(n, dtype=np.int64) if rows is None
+           else np.ascontiguousarray(rows, dtype=np.int64).reshape(-1))
     _cast_kernel(scene.cell_size, scene.grid_shape, scene.grid_origin, scene.cell_base,
                  scene.cell_start, scene.cell_geom.reshape(-1), scene.cell_refl, poses,
                  np.cos(poses[:, 2]), np.sin(poses[:, 2]), np.cos(angles), np.sin(angles),
-                 max_range, _edge_form(dseg).reshape(-1), dstart, ranges, refl)
+                 max_range, _edge_form(dseg).reshape(-1), dstart, sel, ranges, refl)
     return ranges, refl
 
 
@@ -608,12 +626,13 @@ def _axis_walk(i, p, d, o, cs):
 
 @njit(cache=True, parallel=True, error_model="numpy")
 def _cast_kernel(cs, grid_shape, grid_origin, cell_base, cell_start, geom, geom_refl, poses,
-                 cos_h, sin_h, cos_a, sin_a, max_range, dgeom, dstart, ranges, refl_out):
-    n_b, n_r = ranges.shape
+                 cos_h, sin_h, cos_a, sin_a, max_range, dgeom, dstart, rows, ranges, refl_out):
+    n_r = ranges.shape[1]
     n_chunks = (n_r + RAY_CHUNK - 1) // RAY_CHUNK
-    for k in prange(n_b * n_chunks):
-        b = k // n_chunks
-        r0 = (k - b * n_chunks) * RAY_CHUNK
+    for k in prange(rows.size * n_chunks):
+        i = k // n_chunks
+        b = rows[i]
+        r0 = (k - i * n_chunks) * RAY_CHUNK
         px, py = poses[b, 0], poses[b, 1]
         r1 = min(r0 + RAY_CHUNK, n_r)
         if not (math.isfinite(px) and math.isfinite(py) and math.isfinite(cos_h[b])):

@@ -39,10 +39,11 @@ TRAIN_FP_LEVELS = ("none", "high")
 @njit(cache=True)
 def _degrade_kernel(true_ranges: np.ndarray, hit_reflective: np.ndarray, max_range: np.ndarray,
                     dropout: np.ndarray, noise: np.ndarray, reflective_rate: float,
-                    false_rate_per_noise: float, state: np.ndarray,
+                    false_rate_per_noise: float, state: np.ndarray, rows: np.ndarray,
                     ranges: np.ndarray, missing: np.ndarray) -> None:
-    n_batch, n_rays = true_ranges.shape
-    for b in range(n_batch):
+    n_rays = true_ranges.shape[1]
+    for i in range(rows.size):
+        b = rows[i]
         key = call_key(state, b)
         r_max = max_range[b]
         p_d = dropout[b]
@@ -78,7 +79,9 @@ def _degrade_kernel(true_ranges: np.ndarray, hit_reflective: np.ndarray, max_ran
 def apply_lidar_degradation(true_ranges: np.ndarray, hit_reflective: np.ndarray,
                             max_range: np.ndarray, dropout: np.ndarray, noise: np.ndarray,
                             rng: RowStreams | np.random.Generator,
-                            cfg: LidarConfig) -> tuple[np.ndarray, np.ndarray]:
+                            cfg: LidarConfig, *, rows: np.ndarray | None = None,
+                            out: tuple[np.ndarray, np.ndarray] | None = None,
+                            ) -> tuple[np.ndarray, np.ndarray]:
     """Degrade a batch of noiseless scans (Sec. 7.1, 7.2).
 
     Args:
@@ -87,8 +90,11 @@ def apply_lidar_degradation(true_ranges: np.ndarray, hit_reflective: np.ndarray,
         max_range: (B,) maximum range in m.
         dropout: (B,) per-ray dropout probability p_d in [0, 1].
         noise: (B,) range noise sigma in m.
-        rng: the episodes' streams (one row each; every row advances by one call).
+        rng: the episodes' streams (one row each; every row degraded advances by one call).
         cfg: reflective and spurious-return rates.
+        rows: degrade these episodes' scans only (default: all); the other rows of the
+            result are ``out``'s and their streams do not advance.
+        out: (B, R) ranges and missing flags to write into (needed with ``rows``).
 
     Returns:
         ranges: (B, R) measured ranges in [0, max_range] (max_range where missing).
@@ -103,11 +109,24 @@ def apply_lidar_degradation(true_ranges: np.ndarray, hit_reflective: np.ndarray,
     if hit_reflective.shape != true_ranges.shape or any(a.shape != (n_batch,) for a in per_episode):
         raise ValueError("hit_reflective must match true_ranges and max_range, dropout, noise "
                          f"must be ({n_batch},)")
-    ranges = np.empty_like(true_ranges)
-    missing = np.empty(true_ranges.shape, dtype=np.bool_)
+    if out is None:
+        if rows is not None:
+            raise ValueError("apply_lidar_degradation(rows=...) writes into out: give the "
+                             "other rows' values")
+        ranges = np.empty_like(true_ranges)
+        missing = np.empty(true_ranges.shape, dtype=np.bool_)
+    else:
+        ranges, missing = out
+        if ranges.shape != true_ranges.shape or missing.shape != ranges.shape \
+                or ranges.dtype != np.float64 or missing.dtype != np.bool_ \
+                or not (ranges.flags.c_contiguous and missing.flags.c_contiguous):
+            raise ValueError(f"out must be C-contiguous float64 and bool {true_ranges.shape} "
+                             "arrays")
+    sel = (np.arange(n_batch, dtype=np.int64) if rows is None
+           else np.ascontiguousarray(rows, dtype=np.int64).reshape(-1))
     _degrade_kernel(true_ranges, hit_reflective, *per_episode, float(cfg.reflective_false_rate),
                     float(cfg.false_return_rate / NOISE_REFERENCE),
-                    as_streams(rng, n_batch).state, ranges, missing)
+                    as_streams(rng, n_batch).state, sel, ranges, missing)
     return ranges, missing
 
 
