@@ -214,7 +214,10 @@ class Mission:
         self.belief.update(f, active)
         new = relocate(self.belief.confirmed[n_confirmed:], self.belief.est_pose, f.true_pose)
         self.scored += new
-        self._filtered = self.belief.filtered_ranges(f)
+        # A finished episode's scan stands still (BatchSim), and so does its filtered copy.
+        self._filtered = (self.belief.filtered_ranges(f) if active.all() else
+                          self.belief.filtered_ranges(f, rows=np.flatnonzero(active),
+                                                      out=self._filtered.copy()))
         self.robot_steps += int(active.sum())
         self._acc.add(f.true_hazard, self.belief.h_local, f.true_pose[:, :2], self.sim.v,
                       self.sim.omega, self.belief.clearance(f, self._filtered), f.collided,
@@ -280,7 +283,7 @@ class Mission:
         self.scored += relocate(self.belief.confirmed[n_confirmed:], self.belief.est_pose,
                                 frame.true_pose)
         self.frame = frame
-        self._filtered = self.belief.filtered_ranges(frame)
+        self._filtered = self.belief.filtered_ranges(frame, rows=idx, out=self._filtered.copy())
         obs, g = self.belief.features(frame)
         self.obs[idx], self.g[idx] = obs[idx], g[idx]
         start = np.array([w.start_pose[:2] for w in worlds]).reshape(idx.size, 2)

@@ -203,6 +203,9 @@ class OnboardEstimator:
         self.h_local = np.ones(n)
         self.hazard = np.zeros(n)
         self._last_water = np.zeros(n)
+        self._integrated = np.ones(n, dtype=bool)
+        """(B,) the rows the last update integrated (the others' per-row features stand)."""
+        self._patch: np.ndarray | None = None
 
     def _configure(self, specs: Sequence[EpisodeSpec], rows: np.ndarray | None = None) -> None:
         """The per-episode sensor configuration of ``specs`` (all rows, or ``rows``)."""
@@ -301,6 +304,7 @@ class OnboardEstimator:
     def _update(self, frame: SensorFrame, active: np.ndarray, *, advance: bool) -> None:
         cfg, t = self.cfg, self.timings
         t0 = time.perf_counter()
+        self._integrated = active.copy()
         quality = scan_quality(frame.lidar_missing.mean(axis=1), self.lidar_noise)
         # The odometry of this step slipped in the water read before it (Sec. 7.1).
         water_before = np.where(self.slot_steps > 0, self._last_water, frame.water)
@@ -363,7 +367,10 @@ class OnboardEstimator:
         through walls at ``acoustic_occluded`` of its rate, at that rate behind them)."""
         scale = self.fp_scale
         detections = frame.detections
-        ranges = np.minimum(self.filtered_ranges(frame), frame.lidar_max_range[:, None])
+        # Only the rows that decided read their scan (the others' stay inf).
+        filtered = self.filtered_ranges(frame, rows=np.flatnonzero(active),
+                                        out=np.full(frame.lidar_ranges.shape, np.inf))
+        ranges = np.minimum(filtered, frame.lidar_max_range[:, None])
         scan = (frame.lidar_angles, ranges)
         for modality, radius, fov in self._footprints:
             hit = np.zeros(self.n, dtype=bool)
@@ -377,7 +384,8 @@ class OnboardEstimator:
         self._map_version += 1
 
     # ------------------------------------------------------------------ features
-    def filtered_ranges(self, frame: SensorFrame) -> np.ndarray:
+    def filtered_ranges(self, frame: SensorFrame, rows: np.ndarray | None = None,
+                        out: np.ndarray | None = None) -> np.ndarray:
         """(B, R) each ray's range replaced by the median over it and its neighbours.
 
         ``CLEARANCE_WINDOW`` rays, 1 deg apart (edge rays repeat the edge): an obstacle must
@@ -385,8 +393,12 @@ class OnboardEstimator:
         droplets; ``sim.lidar_noise``) and range noise cannot stop the robot or count as near
         misses, while any obstacle wider than a few centimetres still does. A missing ray sees
         nothing (inf).
+
+        With ``rows`` (indices) only those rows are filtered, into ``out`` (B, R), whose
+        other rows are kept.
         """
-        return window_median(frame.lidar_ranges, frame.lidar_missing, CLEARANCE_WINDOW)
+        return window_median(frame.lidar_ranges, frame.lidar_missing, CLEARANCE_WINDOW,
+                             rows=rows, out=out)
 
     def clearance(self, frame: SensorFrame, filtered: np.ndarray | None = None) -> np.ndarray:
         """(B,) LiDAR clearance from the footprint over the whole scan (App. A.3 near misses):
@@ -434,7 +446,10 @@ class OnboardEstimator:
         return goal
 
     def features(self, frame: SensorFrame) -> tuple[np.ndarray, np.ndarray]:
-        """o_t (B, OBS_DIM) and g_t (B, 8) from the current belief (Alg. 2 line 10)."""
+        """o_t (B, OBS_DIM) and g_t (B, 8) from the current belief (Alg. 2 line 10).
+
+        The local hazard h_t and the semantic patch are recomputed for the rows the last
+        update integrated; a finished episode's (its pose and maps stand still) are kept."""
         cfg = self.cfg
         t0 = time.perf_counter()
         est = self.est_pose
@@ -442,11 +457,16 @@ class OnboardEstimator:
         h_global = self.occ.entropy_global()
         h_sem = self.sem.entropy_global()
         trace = self.slam.trace_pp()
-        self.hazard = self.hazmap.local_hazard(est[:, :2])
+        rows = (None if self._patch is None or self._integrated.all()
+                else np.flatnonzero(self._integrated))
+        self.hazard = self.hazmap.local_hazard(
+            est[:, :2], rows=rows, out=None if rows is None else self.hazard.copy())
+        self._patch = self.sem.patch(est, rows=rows,
+                                     out=None if rows is None else self._patch.copy())
         odo = odometry_history(self.v_hist, self.w_hist, cfg.robot.v_max, cfg.robot.omega_max)
         obs = build_observation(
             ranges=frame.lidar_ranges, missing=frame.lidar_missing, odometry=np.clip(odo, -1, 1),
-            semantic_patch=self.sem.patch(est), h_local=self.h_local, h_global=h_global,
+            semantic_patch=self._patch, h_local=self.h_local, h_global=h_global,
             trace=trace, h_sem=h_sem, v_max=vic[:, 0], v_mean=vic[:, 1],
             v_direction=vic[:, 2:4], battery=frame.battery, comms=frame.comms,
             goal=self._goal(h_global, vic[:, 0], frame.done))

@@ -360,8 +360,14 @@ class BatchSim:
                rows: np.ndarray) -> SensorFrame:
         """The frame after a step (``rows`` all True) or after a slot reset (``rows`` the
         fresh slots: only they are sensed and change state; the other rows of the returned
-        frame are the previous frame's)."""
+        frame are the previous frame's).
+
+        A finished episode's robot is switched off: its LiDAR scan (true and measured) stays
+        the one of its last step, and the casts and noise draws are not made for it."""
         cfg = self.cfg
+        # Before _terminate below, ``done`` marks the episodes that ended at an earlier step.
+        scanned = rows & ~self.done
+        scan_rows = None if scanned.all() or self.frame is None else np.flatnonzero(scanned)
         t0 = time.perf_counter()
         if self._has_dynamic:
             dseg, dstart = dynamic_segments(self.worlds, self.t)
@@ -371,28 +377,41 @@ class BatchSim:
         hazard, harm = self.hazards.cost_and_harm(self.pose[:, :2], self.t)
         t1 = time.perf_counter()
         if self.lidar_backend == "kernel":
+            kept = None if scan_rows is None else (self.frame.true_lidar.copy(),
+                                                  self._reflective.copy())
             true_ranges, reflective = cast_rays(self.scene, self.pose, self.angles,
-                                                self.sensing.max_range, dseg, dstart)
+                                                self.sensing.max_range, dseg, dstart,
+                                                rows=scan_rows, out=kept)
         else:
             true_ranges = cast_rays_pymunk(self.physics.space, self.pose, self.angles,
                                            self.sensing.max_range, self.physics.offsets,
                                            QUERY_FILTER)
             reflective = np.zeros(true_ranges.shape, dtype=bool)
+            scan_rows = None  # the reference casts every robot, and so degrades every scan
+        self._reflective = reflective
         t2 = time.perf_counter()
         ranges, missing = apply_lidar_degradation(
             true_ranges, reflective, self.sensing.max_range, self.sensing.dropout,
-            self.sensing.noise, self.rng, cfg.lidar)
+            self.sensing.noise, self.rng, cfg.lidar, rows=scan_rows,
+            out=None if scan_rows is None else (self.frame.lidar_ranges.copy(),
+                                                self.frame.lidar_missing.copy()))
         odom, gyro = self.odometry.measure(true_delta, water, self.dt)
         # An episode's comms advance by a control period except at its own t = 0 frame.
         comms = self.comms.step(np.where(rows & (self.slot_steps > 0), self.dt, 0.0))
-        decided = self.detectors.due(self.t) & rows
+        decided = self.detectors.due(self.t) & scanned
         if decided.any():
-            los = line_of_sight(self.scene, self.pose[:, :2], self._targets, dseg, dstart)
-            detections = self.detectors.detect(self.pose, self.t, los, ~self.done, rows=rows)
+            # Sight lines only from the robots that decide (NaN targets are padding).
+            targets = (self._targets if decided.all()
+                       else np.where(decided[:, None, None], self._targets, np.nan))
+            los = line_of_sight(self.scene, self.pose[:, :2], targets, dseg, dstart)
+            detections = self.detectors.detect(self.pose, self.t, los, ~self.done,
+                                               rows=scanned)
         else:
             detections = np.zeros((0, DET_COLUMNS))
         thermal, gas, water_reading = hazard_readings(
-            self.hazards, self.pose, self.t, true_ranges, self.angles, cfg.detectors, self.rng)
+            self.hazards, self.pose, self.t, true_ranges, self.angles, cfg.detectors, self.rng,
+            rows=scan_rows, out=None if scan_rows is None else (
+                self.frame.thermal_points, self.frame.gas, self.frame.water))
         landmarks = LazyReading(partial(_landmark_sight, self.scene, self._landmarks,
                                         self.pose.copy(), dseg, dstart,
                                         self.cfg.slam.landmark_range))
