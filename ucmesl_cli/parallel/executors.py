@@ -8,6 +8,7 @@ results.
 
 from __future__ import annotations
 
+import gc
 import multiprocessing as mp
 import multiprocessing.context
 import os
@@ -107,6 +108,24 @@ def _init_worker() -> None:
                          name="ucmesl-parent-watchdog", daemon=True).start()
 
 
+def run_task(fn: Callable[[Any], Any], chunk: Any) -> Any:
+    """``fn(chunk)`` as a worker runs it: then a full garbage collection.
+
+    The physics of a finished chunk is cyclic garbage (every pymunk ``Body`` and ``Shape``
+    holds a cffi handle to itself, and the collision callbacks tie the ``Space`` to its
+    :class:`~ucmesl_cli.sim.physics.BatchPhysics`), so only the cyclic collector frees the
+    space, its C-side shapes and the worlds it references. A worker allocates too few
+    containers for the oldest generation to be collected often (once in 8-12 ``quick``
+    chunks), so without this it kept every finished chunk's physics until then and grew by
+    2-11 MB per chunk (docs/performance.md, "Evolve worker growth"). Results are untouched:
+    the collection runs after ``fn`` returns.
+    """
+    try:
+        return fn(chunk)
+    finally:
+        gc.collect()
+
+
 class ProcessExecutor(Executor):
     """A pool of ``workers`` local processes (every core by default).
 
@@ -129,7 +148,7 @@ class ProcessExecutor(Executor):
     def map(self, fn: Callable[[Any], Any], chunks: Sequence[Any]) -> list[Any]:
         if len(chunks) <= 1:
             return [fn(c) for c in chunks]
-        return list(self._ensure().map(fn, chunks))
+        return list(self._ensure().map(run_task, [fn] * len(chunks), chunks))
 
     def close(self) -> None:
         if self._pool is not None:
@@ -215,13 +234,13 @@ class RayExecutor(Executor):
             if not address:
                 self._reaper = _start_ray_reaper(ray)
         self.workers = int(ray.cluster_resources().get("CPU", 1))
-        self._remote: dict[Callable, Any] = {}
+        self._task: Any = None
+        """``run_task`` as a Ray remote function (made on first use)."""
 
     def map(self, fn: Callable[[Any], Any], chunks: Sequence[Any]) -> list[Any]:
-        if fn not in self._remote:
-            self._remote[fn] = self._ray.remote(num_cpus=1)(fn)
-        task = self._remote[fn]
-        return self._ray.get([task.remote(c) for c in chunks])
+        if self._task is None:
+            self._task = self._ray.remote(num_cpus=1)(run_task)
+        return self._ray.get([self._task.remote(fn, c) for c in chunks])
 
     def close(self) -> None:
         if self._owns and self._ray.is_initialized():
