@@ -10,6 +10,10 @@ worker's resident set as the chunk returned).
 Options for finding what a worker keeps:
 
 * ``--collect``: ``gc.collect()`` after each chunk; prints what it freed and its time.
+* ``--freeze``: with ``--collect``, ``gc.freeze()`` after the first chunk's collection (what
+  later collections would cost if they skipped everything alive after the first chunk).
+* ``--trim``: ``malloc_trim(0)`` after each chunk (and its collection): what the C
+  allocator kept of freed memory goes back to the system.
 * ``--types``: live objects of a few types (pymunk spaces, bodies and shapes, worlds,
   missions, ndarrays and their bytes) after each chunk.
 * ``--trace N``: ``tracemalloc`` in the workers; the N allocation sites that grew most since
@@ -51,6 +55,27 @@ def peak_mb(pid: int | str = "self") -> float:
             if line.startswith("VmHWM:"):
                 return int(line.split()[1]) / 1024
     return float("nan")
+
+
+def _libc() -> Any:
+    import ctypes
+
+    return ctypes.CDLL("libc.so.6")
+
+
+def malloc_in_use_mb() -> float:
+    """Bytes the C allocator has handed out and not got back (``mallinfo2``), in MB."""
+    import ctypes
+
+    class Mallinfo2(ctypes.Structure):
+        _fields_ = [(k, ctypes.c_size_t) for k in (
+            "arena", "ordblks", "smblks", "hblks", "hblkhd", "usmblks", "fsmblks", "uordblks",
+            "fordblks", "keepcost")]
+
+    fn = _libc().mallinfo2
+    fn.restype = Mallinfo2
+    info = fn()
+    return (info.uordblks + info.hblkhd) / 2**20
 
 
 def live_types() -> dict[str, float]:
@@ -99,6 +124,11 @@ def probe(job: tuple[dict[str, Any], Any]) -> dict[str, Any]:
         t0 = time.perf_counter()
         info["collected"] = gc.collect()
         info["collect_s"] = round(time.perf_counter() - t0, 4)
+        if opts["freeze"] and _STATE["chunks"] == 1:
+            gc.freeze()
+    if opts["trim"]:
+        _libc().malloc_trim(0)
+    info["malloc_MB"] = round(malloc_in_use_mb(), 1)
     if opts["types"]:
         info["types"] = live_types()
     if opts["trace"]:
@@ -153,6 +183,8 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--world-cache", type=int, default=None)
     ap.add_argument("--collect", action="store_true")
+    ap.add_argument("--freeze", action="store_true")
+    ap.add_argument("--trim", action="store_true")
     ap.add_argument("--types", action="store_true")
     ap.add_argument("--trace", type=int, default=0)
     ap.add_argument("--depth", type=int, default=6, help="tracemalloc frames kept")
@@ -168,7 +200,9 @@ def main() -> None:
     from ucmesl_cli.qd.map_elites import MapElites
 
     cfg = dataclasses.replace(load_config(args.preset), seed=args.seed)
-    opts = {"world_cache": args.world_cache, "collect": args.collect, "types": args.types,
+    opts = {"world_cache": args.world_cache, "collect": args.collect, "freeze": args.freeze,
+            "trim": args.trim,
+            "types": args.types,
             "trace": args.trace, "depth": args.depth}
     executor = ProbingExecutor(args.workers, opts)
     rows: list[dict[str, Any]] = []
@@ -185,6 +219,7 @@ def main() -> None:
             rows.append({"iteration": it, "workers": reports})
             cells = "  ".join(f"pid {r['pid']} chunk {r['chunks']} {r['after_MB']:.1f} MB "
                               f"(end {r['rss_MB']:.1f}, peak {r['peak_MB']:.1f}, "
+                              f"malloc {r['malloc_MB']:.1f}, "
                               f"gen-2 gc {r['full_collections']})"
                               + (f" (gc freed {r['collected']} in {r['collect_s']} s)"
                                  if "collected" in r else "") for r in reports)
