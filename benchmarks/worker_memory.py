@@ -5,17 +5,18 @@ App. A.1 descriptor ranges (no pilot), and after every iteration prints the resi
 each worker process (``/proc/<pid>/statm``, read by the parent once the iteration's results
 are back) and its peak (``VmHWM``). The chunks go through the product's executor and
 ``run_chunk``; a thin wrapper around ``run_chunk`` in the worker only measures (``end``: the
-worker's resident set as the chunk returned).
+worker's resident set as the chunk returned; ``malloc``: the bytes the C allocator has handed
+out and not got back, ``mallinfo2``; ``gen-2 gc``: the worker's full collections so far).
 
 Options for finding what a worker keeps:
 
 * ``--collect``: ``gc.collect()`` after each chunk; prints what it freed and its time.
 * ``--freeze``: with ``--collect``, ``gc.freeze()`` after the first chunk's collection (what
   later collections would cost if they skipped everything alive after the first chunk).
-* ``--trim``: ``malloc_trim(0)`` after each chunk (and its collection): what the C
-  allocator kept of freed memory goes back to the system.
+* ``--trim``: ``malloc_trim(0)`` after each chunk (after the ``--collect`` collection): what
+  the C allocator kept of freed memory goes back to the system.
 * ``--types``: live objects of a few types (pymunk spaces, bodies and shapes, worlds,
-  missions, ndarrays and their bytes) after each chunk.
+  missions, physics batches) after each chunk.
 * ``--trace N``: ``tracemalloc`` in the workers; the N allocation sites that grew most since
   the previous chunk of that worker.
 * ``--world-cache K``: the workers' world cache size (``_WORLD_CACHE``; 0 regenerates every
@@ -78,9 +79,8 @@ def malloc_in_use_mb() -> float:
     return (info.uordblks + info.hblkhd) / 2**20
 
 
-def live_types() -> dict[str, float]:
-    """Counts of a few object types the cyclic collector tracks (and ndarray bytes)."""
-    import numpy as np
+def live_types() -> dict[str, int]:
+    """Counts of a few object types the cyclic collector tracks."""
     import pymunk
 
     from ucmesl_cli.runtime.mission import Mission
@@ -89,16 +89,12 @@ def live_types() -> dict[str, float]:
 
     kinds: dict[str, type] = {"Space": pymunk.Space, "Body": pymunk.Body,
                               "Shape": pymunk.Shape, "World": World, "Mission": Mission,
-                              "BatchPhysics": BatchPhysics, "ndarray": np.ndarray}
-    out = {k: 0.0 for k in kinds}
-    out["ndarray_MB"] = 0.0
+                              "BatchPhysics": BatchPhysics}
+    out = dict.fromkeys(kinds, 0)
     for o in gc.get_objects():
         for k, t in kinds.items():
             if isinstance(o, t):
                 out[k] += 1
-                if k == "ndarray" and o.base is None:
-                    out["ndarray_MB"] += o.nbytes / 2**20
-    out["ndarray_MB"] = round(out["ndarray_MB"], 2)
     return out
 
 
