@@ -63,6 +63,49 @@ def test_batched_forward_matches_reference():
     np.testing.assert_array_equal(batch.forward(obs[:40], index[:40], parallel=True), out[:40])
 
 
+def _sequential(batch: NetworkBatch, obs: np.ndarray, g: int) -> tuple[float, float]:
+    """One row in plain Python floats: every node's sum over its edges in stored order."""
+    import math
+
+    base, end = batch.node_offset[g], batch.node_offset[g + 1]
+    val = [float(x) for x in obs] + [1.0] + [0.0] * (end - base - OBS_DIM - 1)
+    for k in range(OBS_DIM + 1, end - base):
+        s = float(batch.node_bias[base + k])
+        for e in range(batch.edge_ptr[base + k], batch.edge_ptr[base + k + 1]):
+            s += float(batch.edge_weight[e]) * val[batch.edge_src[e]]
+        act = batch.node_act[base + k]
+        val[k] = math.tanh(s) if act == ACT_TANH else (s if s > 0 or act != ACT_ELU
+                                                        else math.expm1(s))
+    v_out, w_out = batch.out_local[g]
+    return 0.5 * (val[v_out] + 1.0) * ROBOT.v_max, val[w_out] * ROBOT.omega_max
+
+
+def test_actions_are_the_sequential_sums_bit_for_bit_alone_or_in_a_batch():
+    """Each row's actions are the plain sums over every node's edges in stored order, bit for
+    bit, serial or over the threads, alone or beside any other rows and genomes."""
+    rng = np.random.default_rng(5)
+    tracker = InnovationTracker(OBS_DIM, 2)
+    simple = []
+    for k in range(6):
+        g = minimal_genome(OBS_DIM, 2, tracker, rng, 0.2 + 0.15 * k)
+        for _ in range(k):  # the two outputs' edge counts differ, and differ by genome
+            g = mutate_delete_connection(g, rng)
+        simple.append(mutate_weights(g, rng, 0.5))
+    hidden = [g for g in _evolved(30, seed=0) if g.n_hidden >= 2][:4]
+    assert len(simple) >= 4 and len(hidden) >= 2
+    genomes = simple + hidden
+    batch = NetworkBatch.from_genomes(genomes, v_max=ROBOT.v_max, omega_max=ROBOT.omega_max)
+    rng = np.random.default_rng(7)
+    index = rng.integers(0, len(genomes), 41)  # odd: the last row runs alone
+    obs = rng.normal(0.0, 2.0, size=(41, OBS_DIM))
+    for parallel in (False, True):
+        out = batch.forward(obs, index, parallel=parallel)
+        for r in range(41):
+            assert tuple(out[r]) == _sequential(batch, obs[r], int(index[r]))
+            alone = batch.forward(obs[r:r + 1], index[r:r + 1], parallel=parallel)
+            assert alone[0].tobytes() == out[r].tobytes()
+
+
 def test_float32_observations_are_computed_in_float64():
     genomes = _evolved(8, seed=2)
     batch = NetworkBatch.from_genomes(genomes, v_max=ROBOT.v_max, omega_max=ROBOT.omega_max)
