@@ -807,8 +807,8 @@ _PRESET_OVERRIDES: dict[str, dict[str, Any]] = {
         "descriptor": {"pilot_episodes": 64},
         "selector": {"total_steps": 12_288, "n_steps": 512, "batch_size": 256,
                      "n_envs": 4, "checkpoint_every": 2048},
-        # PPO runs ~700 and SAC ~140 steps/s here: 300k and 100k take ~7 and ~12 min, and
-        # every one of the 8 environments finishes its 600 s missions (20k SAC steps did not).
+        # PPO runs ~750 and SAC ~140-220 steps/s here: 300k and 100k took 6.8 and 7.6 min,
+        # and the 8 environments finish 600 s missions (53 and 16; 20k SAC steps made none).
         "baselines": {"ppo_steps": 300_000, "sac_steps": 100_000, "n_envs": 8,
                       "ppo_n_steps": 256, "sac_buffer_size": 100_000, "checkpoint_every": 8_192},
         "evaluation": {"seeds": 10, "evolution_runs": 1},
