@@ -12,6 +12,7 @@ import numpy as np
 from numba import njit
 
 from ucmesl_cli.layout import G_DIM, G_INDEX, OBS_DIM, OBS_GROUPS, OBS_SLICES
+from ucmesl_cli.rowsel import selected_rows
 
 LIDAR_SECTORS = OBS_SLICES["lidar_range"].stop - OBS_SLICES["lidar_range"].start
 R_MAX_NORM = 10.0
@@ -56,15 +57,8 @@ def window_median(ranges: np.ndarray, missing: np.ndarray, window: int, *,
     whose other rows are kept."""
     if window < 1 or window % 2 == 0:
         raise ValueError(f"window must be odd and positive, got {window}")
-    if out is None:
-        if rows is not None:
-            raise ValueError("window_median(rows=...) writes into out: give the other rows' "
-                             "values")
-        out = np.empty(ranges.shape)
-    elif out.shape != ranges.shape or out.dtype != np.float64 or not out.flags.c_contiguous:
-        raise ValueError(f"out must be a C-contiguous float64 {ranges.shape} array")
-    which = (np.arange(ranges.shape[0], dtype=np.int64) if rows is None
-             else np.ascontiguousarray(rows, dtype=np.int64).reshape(-1))
+    which, out = selected_rows(ranges.shape[0], rows, out, ranges.shape, np.float64,
+                               "window_median")
     _window_median(np.ascontiguousarray(ranges, dtype=np.float64),
                    np.ascontiguousarray(missing, dtype=np.bool_), window, which, out)
     return out

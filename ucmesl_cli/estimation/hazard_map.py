@@ -28,6 +28,7 @@ from pykrige.ok import OrdinaryKriging
 
 from ucmesl_cli.config import Config
 from ucmesl_cli.estimation.victims import grid_shapes, grow_rows
+from ucmesl_cli.rowsel import selected_rows
 
 HAZARD_RES = 0.25
 """Cell size of the hazard layers in m (ours; the occupancy grid is 0.1 m)."""
@@ -303,15 +304,7 @@ class HazardMap:
         With ``rows`` (indices) only those episodes are computed, into ``out`` (B,) float64,
         whose other entries are kept."""
         pos = np.ascontiguousarray(np.asarray(est_positions)[:, :2], dtype=np.float64)
-        if out is None:
-            if rows is not None:
-                raise ValueError("local_hazard(rows=...) writes into out: give the other "
-                                 "rows' values")
-            out = np.zeros(self.n)
-        elif out.shape != (self.n,) or out.dtype != np.float64:
-            raise ValueError(f"out must be a float64 ({self.n},) array")
-        which = (np.arange(self.n, dtype=np.int64) if rows is None
-                 else np.ascontiguousarray(rows, dtype=np.int64).reshape(-1))
+        which, out = selected_rows(self.n, rows, out, (self.n,), np.float64, "local_hazard")
         _disk_mean(self.thermal, self.gas, self.water, self.water_weight, self._thermal_n,
                    self._water_n, self._gas_seen, self.shapes, self.res, pos,
                    self.hazard_radius, which, out)

@@ -25,6 +25,7 @@ from numba import njit, prange
 
 from ucmesl_cli.config import DetectorConfig, MapConfig
 from ucmesl_cli.estimation.occupancy import OccupancyGrid
+from ucmesl_cli.rowsel import selected_rows
 from ucmesl_cli.sim.raster import rasterize_polygons
 from ucmesl_cli.sim.world import BLOCKED_DOOR, DEBRIS, RUBBLE, World
 from ucmesl_cli.streams import RowStreams, as_streams
@@ -389,16 +390,8 @@ class SemanticMap:
         With ``rows`` (indices) only those episodes' patches are computed, into ``out``
         (B, 42) float32, whose other rows are kept.
         """
-        if out is None:
-            if rows is not None:
-                raise ValueError("patch(rows=...) writes into out: give the other rows' values")
-            out = np.empty((self.n, PATCH_ROWS * PATCH_COLS), dtype=np.float32)
-        elif out.shape != (self.n, PATCH_ROWS * PATCH_COLS) or out.dtype != np.float32 \
-                or not out.flags.c_contiguous:
-            raise ValueError(f"out must be a C-contiguous float32 ({self.n}, "
-                             f"{PATCH_ROWS * PATCH_COLS}) array")
-        which = (np.arange(self.n, dtype=np.int64) if rows is None
-                 else np.ascontiguousarray(rows, dtype=np.int64).reshape(-1))
+        which, out = selected_rows(self.n, rows, out, (self.n, PATCH_ROWS * PATCH_COLS),
+                                   np.float32, "patch")
         _patch_kernel(self.cost_grid, self.shapes, self.res,
                       np.ascontiguousarray(poses, dtype=np.float64), self.local_radius,
                       PATCH_ROWS, PATCH_COLS, PATCH_SUBSAMPLES, which, out)

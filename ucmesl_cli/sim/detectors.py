@@ -351,27 +351,21 @@ def hazard_readings(field: HazardField, poses: np.ndarray, t: float | np.ndarray
         raise ValueError(f"poses must be ({field.n}, 3) and lidar_true ({field.n}, R)")
     local, ranges, ray = _thermal_geometry(cfg, np.ascontiguousarray(angles, dtype=np.float64))
     m = ranges.size
-    if rows is None:
-        values = field.evaluate_local(poses, local, t)
-        thermal = np.empty((n, m, 3))
-        thermal[:, :, :2] = local[:m]
-        thermal[:, :, 2] = values[:, :m, HEAT]
-        thermal[ranges[None, :] > lidar_true[:, ray]] = np.nan
-        gas = np.clip(values[:, m, GAS] + cfg.gas_noise * as_streams(rng, n).standard_normal(),
-                      0.0, 1.0)
-        return thermal, gas, values[:, m, 4].copy()
-    if out is None:
+    if rows is not None and out is None:
         raise ValueError("hazard_readings(rows=...) needs out: the other rows' readings")
-    idx = np.asarray(rows, dtype=np.int64).reshape(-1)
-    thermal, gas, water = (np.array(a, dtype=np.float64, copy=True) for a in out)
+    idx = None if rows is None else np.asarray(rows, dtype=np.int64).reshape(-1)
     values = field.evaluate_local(poses, local, t, rows=idx)
-    part = np.empty((idx.size, m, 3))
-    part[:, :, :2] = local[:m]
-    part[:, :, 2] = values[:, :m, HEAT]
-    part[ranges[None, :] > lidar_true[idx][:, ray]] = np.nan
-    thermal[idx] = part
-    gas[idx] = np.clip(values[:, m, GAS]
-                       + cfg.gas_noise * as_streams(rng, n).standard_normal(None, rows=idx),
-                       0.0, 1.0)
-    water[idx] = values[:, m, 4]
-    return thermal, gas, water
+    k = values.shape[0]
+    thermal = np.empty((k, m, 3))
+    thermal[:, :, :2] = local[:m]
+    thermal[:, :, 2] = values[:, :m, HEAT]
+    thermal[ranges[None, :] > (lidar_true if idx is None else lidar_true[idx])[:, ray]] = np.nan
+    gas = np.clip(values[:, m, GAS] + cfg.gas_noise * as_streams(rng, n).standard_normal(
+        None, rows=idx), 0.0, 1.0)
+    water = values[:, m, 4].copy()
+    if idx is None:
+        return thermal, gas, water
+    full = tuple(np.array(a, dtype=np.float64, copy=True) for a in out)
+    for whole, part in zip(full, (thermal, gas, water), strict=True):
+        whole[idx] = part
+    return full

@@ -25,6 +25,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 from numba import njit, prange
 
+from ucmesl_cli.rowsel import selected_rows
 from ucmesl_cli.sim.world import DYN_DOOR, DynamicObstacle, World, dynamic_poses
 
 if TYPE_CHECKING:
@@ -275,20 +276,11 @@ def cast_rays(scene: LidarScene, poses: np.ndarray, angles: np.ndarray,
     _check_batch(scene, n, dstart)
     max_range = np.ascontiguousarray(np.broadcast_to(max_range, poses.shape[:1]),
                                      dtype=np.float64)
-    if out is None:
-        if rows is not None:
-            raise ValueError("cast_rays(rows=...) writes into out: give the other rows' values")
-        ranges = np.empty((n, angles.shape[0]))
-        refl = np.empty((n, angles.shape[0]), dtype=np.bool_)
-    else:
-        ranges, refl = out
-        if ranges.shape != (n, angles.shape[0]) or refl.shape != ranges.shape \
-                or ranges.dtype != np.float64 or refl.dtype != np.bool_ \
-                or not (ranges.flags.c_contiguous and refl.flags.c_contiguous):
-            raise ValueError(f"out must be C-contiguous float64 and bool ({n}, "
-                             f"{angles.shape[0]}) arrays")
-    sel = (np.arange(n, dtype=np.int64) if rows is None
-           else np.ascontiguousarray(rows, dtype=np.int64).reshape(-1))
+    shape = (n, angles.shape[0])
+    sel, ranges = selected_rows(n, rows, None if out is None else out[0], shape, np.float64,
+                                "cast_rays")
+    _, refl = selected_rows(n, rows, None if out is None else out[1], shape, np.bool_,
+                            "cast_rays")
     _cast_kernel(scene.cell_size, scene.grid_shape, scene.grid_origin, scene.cell_base,
                  scene.cell_start, scene.cell_geom.reshape(-1), scene.cell_refl, poses,
                  np.cos(poses[:, 2]), np.sin(poses[:, 2]), np.cos(angles), np.sin(angles),

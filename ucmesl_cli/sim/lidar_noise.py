@@ -26,6 +26,7 @@ import numpy as np
 from numba import njit
 
 from ucmesl_cli.config import Config, LidarConfig
+from ucmesl_cli.rowsel import selected_rows
 from ucmesl_cli.sim.comms import default_outage_rate
 from ucmesl_cli.streams import RowStreams, as_streams, call_key, element_uniform
 
@@ -109,21 +110,10 @@ def apply_lidar_degradation(true_ranges: np.ndarray, hit_reflective: np.ndarray,
     if hit_reflective.shape != true_ranges.shape or any(a.shape != (n_batch,) for a in per_episode):
         raise ValueError("hit_reflective must match true_ranges and max_range, dropout, noise "
                          f"must be ({n_batch},)")
-    if out is None:
-        if rows is not None:
-            raise ValueError("apply_lidar_degradation(rows=...) writes into out: give the "
-                             "other rows' values")
-        ranges = np.empty_like(true_ranges)
-        missing = np.empty(true_ranges.shape, dtype=np.bool_)
-    else:
-        ranges, missing = out
-        if ranges.shape != true_ranges.shape or missing.shape != ranges.shape \
-                or ranges.dtype != np.float64 or missing.dtype != np.bool_ \
-                or not (ranges.flags.c_contiguous and missing.flags.c_contiguous):
-            raise ValueError(f"out must be C-contiguous float64 and bool {true_ranges.shape} "
-                             "arrays")
-    sel = (np.arange(n_batch, dtype=np.int64) if rows is None
-           else np.ascontiguousarray(rows, dtype=np.int64).reshape(-1))
+    sel, ranges = selected_rows(n_batch, rows, None if out is None else out[0],
+                                true_ranges.shape, np.float64, "apply_lidar_degradation")
+    _, missing = selected_rows(n_batch, rows, None if out is None else out[1],
+                               true_ranges.shape, np.bool_, "apply_lidar_degradation")
     _degrade_kernel(true_ranges, hit_reflective, *per_episode, float(cfg.reflective_false_rate),
                     float(cfg.false_return_rate / NOISE_REFERENCE),
                     as_streams(rng, n_batch).state, sel, ranges, missing)
