@@ -55,3 +55,57 @@ def test_physics_is_deterministic():
         return ph.poses()
 
     assert np.array_equal(run(), run())
+
+
+def _drive_body_by_body(ph: BatchPhysics, v: np.ndarray, omega: np.ndarray, t: float,
+                        dt: float) -> None:
+    """The robots driven one pymunk attribute at a time (kinematic bodies as ``step`` moves
+    them): the reference for the batched reads and writes."""
+    import math
+
+    from ucmesl_cli.sim.world import dynamic_poses
+    if ph._dyn:
+        clock = np.full(ph.n, t)[ph._dyn_owner]
+        p0 = dynamic_poses(*ph._dyn_params, clock)
+        rate = (dynamic_poses(*ph._dyn_params, clock + dt) - p0) / dt
+        p0[:, :2] += ph.offsets[ph._dyn_owner]
+        for k, (_, _, body) in enumerate(ph._dyn):
+            body.position = (p0[k, 0], p0[k, 1])
+            body.angle = p0[k, 2]
+            body.velocity = (rate[k, 0], rate[k, 1])
+            body.angular_velocity = rate[k, 2]
+    for b, body in enumerate(ph.bodies):
+        a = body.angle + 0.5 * float(omega[b]) * dt
+        body.velocity = (v[b] * math.cos(a), v[b] * math.sin(a))
+        body.angular_velocity = float(omega[b])
+    for _ in range(ph.substeps):
+        ph.space.step(dt / ph.substeps)
+
+
+def _poses_body_by_body(ph: BatchPhysics) -> np.ndarray:
+    return np.array([(b.position.x - o[0], b.position.y - o[1], b.angle)
+                     for b, o in zip(ph.bodies, ph.offsets, strict=True)])
+
+
+def test_batched_body_access_is_bit_for_bit_the_attribute_access():
+    from ucmesl_cli.config import load_config
+    from ucmesl_cli.sim.generate import generate_world
+    cfg = load_config("smoke")
+    # Urban worlds carry doors and debris: kinematic bodies share the batch records.
+    worlds = [generate_world("urban", 40 + i, cfg) for i in range(4)]
+    fresh = [generate_world("rubble", 90 + i, cfg) for i in range(2)]
+    a, b = (BatchPhysics(worlds, robot=cfg.robot) for _ in range(2))
+    assert a._dyn, "the test needs kinematic bodies"
+    rng = np.random.default_rng(3)
+    for k in range(120):
+        v = rng.uniform(0.0, 0.8, 4)
+        w = rng.uniform(-1.0, 1.0, 4)
+        if k == 60:  # new worlds change pymunk's body order
+            a.reset_rows([1, 3], fresh)
+            b.reset_rows([1, 3], fresh)
+        a.step(v, w, 0.1 * k, 0.1)
+        _drive_body_by_body(b, v, w, 0.1 * k, 0.1)
+        np.testing.assert_array_equal(a.poses(), _poses_body_by_body(b))
+    # The robots really moved, so the comparison is not of two standing batches.
+    assert np.abs(a.poses()[:, :2] - np.array([w.start_pose[:2] for w in worlds[:1]
+                                                + fresh[:1] + worlds[2:3] + fresh[1:]])).max() > 1

@@ -2,8 +2,9 @@
 
 All B episodes share a single ``pymunk.Space``: episode b's world is translated by
 ``offsets[b]`` so that worlds never touch. One ``space.step`` then advances every robot, and
-Python does per-batch work only (plus one velocity write and one pose read per robot, which
-pymunk offers no vectorised form of). The robot is a velocity-controlled dynamic box with the
+Python does per-batch work only: the robots' headings, velocities and poses are read and
+written through ``pymunk.batch`` (one call per field set for every body of the space, in
+pymunk's own body order), not one attribute at a time. The robot is a velocity-controlled dynamic box with the
 paper's 0.6 x 0.4 m footprint; walls, rubble and debris are static polygons; swinging doors and
 settling debris are kinematic bodies moved along their schedules. A contact that begins while
 the robot touched nothing is one collision.
@@ -14,8 +15,10 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 
+import numba
 import numpy as np
 import pymunk
+import pymunk.batch
 
 from ucmesl_cli.config import RobotConfig
 from ucmesl_cli.sim.world import DYN_DOOR, World, dynamic_pose, dynamic_poses
@@ -29,6 +32,27 @@ OBSTACLE_FILTER = pymunk.ShapeFilter(categories=OBSTACLE_CATEGORY)
 ROBOT_FILTER = pymunk.ShapeFilter(categories=ROBOT_CATEGORY, mask=OBSTACLE_CATEGORY)
 QUERY_FILTER = pymunk.ShapeFilter(mask=OBSTACLE_CATEGORY)
 _GAP = 20.0  # metres between neighbouring worlds in the shared space
+_MOTION = pymunk.batch.BodyFields.ANGLE | pymunk.batch.BodyFields.VELOCITY \
+    | pymunk.batch.BodyFields.ANGULAR_VELOCITY  # a record: angle, vx, vy, omega
+_DRIVE = pymunk.batch.BodyFields.VELOCITY | pymunk.batch.BodyFields.ANGULAR_VELOCITY
+_POSE = pymunk.batch.BodyFields.ANGLE | pymunk.batch.BodyFields.POSITION  # angle, x, y
+
+
+@numba.njit(cache=True)
+def _drive_kernel(motion: np.ndarray, rows: np.ndarray, v: np.ndarray, omega: np.ndarray,
+                  dt: float) -> None:
+    """Write each robot's drive into its (angle, vx, vy, omega) record, in place.
+
+    The velocity is along the chord of the arc driven in ``dt``, not the heading at its
+    start; ``rows[b]`` is robot b's record.
+    """
+    for b in range(rows.size):
+        k = rows[b]
+        w = omega[b]
+        a = motion[k, 0] + 0.5 * w * dt
+        motion[k, 1] = v[b] * math.cos(a)
+        motion[k, 2] = v[b] * math.sin(a)
+        motion[k, 3] = w
 
 
 def world_offsets(worlds: Sequence[World]) -> np.ndarray:
@@ -76,6 +100,8 @@ class BatchPhysics:
             self._build_robot(b)
         self.contacts = np.zeros(n, dtype=np.int64)
         self._began = np.zeros(n, dtype=bool)
+        self._batch = pymunk.batch.Buffer()
+        self._index_records()
         self.space.on_collision(ROBOT_CT, OBSTACLE_CT, begin=self._on_begin,
                                 separate=self._on_separate)
 
@@ -164,6 +190,29 @@ class BatchPhysics:
             self.contacts[b] = 0
             self._began[b] = False
         self._pack_dynamic()
+        self._index_records()
+
+    def _index_records(self) -> None:
+        """Which ``pymunk.batch`` record is each robot's (pymunk's body order changes when
+        bodies are added or removed)."""
+        buf = self._batch
+        buf.clear()
+        pymunk.batch.get_space_bodies(self.space, pymunk.batch.BodyFields.BODY_ID, buf)
+        ids = np.frombuffer(buf.int_buf(), dtype=np.uintp)
+        record = {int(i): k for k, i in enumerate(ids.tolist())}
+        self._records = len(record)
+        self._robot_rec = np.array([record[body.id] for body in self.bodies], dtype=np.int64)
+        # The write buffer wraps this array for good; reads use their own buffer.
+        self._drive = np.empty((self._records, 3))
+        self._write = pymunk.batch.Buffer()
+        self._write.set_float_buf(self._drive)
+
+    def _read(self, fields: pymunk.batch.BodyFields, width: int) -> np.ndarray:
+        """(records, width) copy of ``fields`` of every body of the space."""
+        buf = self._batch
+        buf.clear()
+        pymunk.batch.get_space_bodies(self.space, fields, buf)
+        return np.frombuffer(buf.float_buf(), dtype=np.float64).reshape(self._records, width)
 
     # ----------------------------------------------------------------- callbacks
     def _episode_of(self, arbiter: pymunk.Arbiter) -> int:
@@ -185,12 +234,10 @@ class BatchPhysics:
     # ----------------------------------------------------------------- stepping
     def poses(self) -> np.ndarray:
         """(B, 3) robot poses in each world's own frame."""
+        rec = self._read(_POSE, 3)[self._robot_rec]
         out = np.empty((self.n, 3))
-        for b, body in enumerate(self.bodies):
-            p = body.position
-            out[b, 0] = p.x
-            out[b, 1] = p.y
-            out[b, 2] = body.angle
+        out[:, :2] = rec[:, 1:]
+        out[:, 2] = rec[:, 0]
         out[:, :2] -= self.offsets
         return out
 
@@ -224,11 +271,12 @@ class BatchPhysics:
                 body.velocity = (rate[k, 0], rate[k, 1])
                 body.angular_velocity = rate[k, 2]
             self._dyn_state = state
-        for b, body in enumerate(self.bodies):
-            # Along the chord of the arc driven in dt, not the heading at its start.
-            a = body.angle + 0.5 * float(omega[b]) * dt
-            body.velocity = (v[b] * math.cos(a), v[b] * math.sin(a))
-            body.angular_velocity = float(omega[b])
+        # Every body's record is written back: the other bodies' velocities as read.
+        motion = self._read(_MOTION, 4).copy()
+        _drive_kernel(motion, self._robot_rec, np.asarray(v, dtype=np.float64),
+                      np.asarray(omega, dtype=np.float64), float(dt))
+        self._drive[:] = motion[:, 1:]
+        pymunk.batch.set_space_bodies(self.space, _DRIVE, self._write)
         self._began[:] = False
         h = dt / self.substeps
         for _ in range(self.substeps):
