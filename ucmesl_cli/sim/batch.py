@@ -10,11 +10,13 @@ vectorised body API); rays, noise and detectors run as array or numba code over 
 from __future__ import annotations
 
 import dataclasses
+import math
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from functools import partial
 
+import numba
 import numpy as np
 
 from ucmesl_cli import seeds
@@ -438,31 +440,52 @@ class BatchSim:
 
     def _terminate(self, collided: np.ndarray, rows: np.ndarray) -> None:
         """Sec. 5.3 early terminations, plus T_max (Eq. 8) and an empty battery (Eq. 7), of
-        the episodes ``rows``, each on its own clock."""
+        the episodes ``rows``, each on its own clock (one compiled pass, ``_terminate_kernel``)."""
         ep = self.cfg.episode
-        live = ~self.done & rows
-        if collided.any():
-            idx = np.flatnonzero(collided)
-            self._recent_collisions[idx] = np.roll(self._recent_collisions[idx], -1, axis=1)
-            self._recent_collisions[idx, -1] = self.t[idx]
-        too_many = (self.t - self._recent_collisions[:, 0]) <= ep.collision_window
-        moved = (np.hypot(*(self.pose[:, :2] - self._anchor).T) > ep.stuck_radius) & rows
-        self._anchor[moved] = self.pose[moved, :2]
-        self._anchor_t[moved] = self.t[moved]
-        stuck = (self.t - self._anchor_t) > ep.stuck_time
-        checks = (
-            (self.t >= ep.t_max - 1e-9, TIME_UP),
-            (too_many, COLLISIONS),
-            (stuck, STUCK),
-            (self.hazard_integral > ep.hazard_budget, HAZARD),
-            (self.energy_used >= self.cfg.robot.battery_capacity, BATTERY),
-        )
-        for cond, code in checks:
-            hit = live & np.asarray(cond)
-            self.reason[hit] = code
-            self.done |= hit
-            live &= ~hit
+        _terminate_kernel(self.t, self.pose, np.asarray(collided, dtype=np.bool_),
+                          np.asarray(rows, dtype=np.bool_), self.done, self.reason,
+                          self._recent_collisions, self._anchor, self._anchor_t,
+                          self.hazard_integral, self.energy_used, float(ep.t_max),
+                          float(ep.collision_window), float(ep.stuck_radius),
+                          float(ep.stuck_time), float(ep.hazard_budget),
+                          float(self.cfg.robot.battery_capacity))
 
+
+@numba.njit(cache=True)
+def _terminate_kernel(t, pose, collided, rows, done, reason, recent, anchor, anchor_t,
+                      hazard_integral, energy_used, t_max, window, stuck_radius, stuck_time,
+                      hazard_budget, capacity):
+    """Per episode, in place: a collision's time joins its window of the last collisions, a
+    robot that left its stuck radius re-anchors, and a running episode of ``rows`` ends with
+    the first of T_max, too many collisions, stuck, hazard budget, battery that holds."""
+    m = recent.shape[1]
+    for b in range(t.size):
+        if collided[b]:
+            for j in range(m - 1):
+                recent[b, j] = recent[b, j + 1]
+            recent[b, m - 1] = t[b]
+        too_many = (t[b] - recent[b, 0]) <= window
+        if rows[b] and math.hypot(pose[b, 0] - anchor[b, 0],
+                                  pose[b, 1] - anchor[b, 1]) > stuck_radius:
+            anchor[b, 0] = pose[b, 0]
+            anchor[b, 1] = pose[b, 1]
+            anchor_t[b] = t[b]
+        if done[b] or not rows[b]:
+            continue
+        if t[b] >= t_max - 1e-9:
+            code = TIME_UP
+        elif too_many:
+            code = COLLISIONS
+        elif (t[b] - anchor_t[b]) > stuck_time:
+            code = STUCK
+        elif hazard_integral[b] > hazard_budget:
+            code = HAZARD
+        elif energy_used[b] >= capacity:
+            code = BATTERY
+        else:
+            continue
+        reason[b] = code
+        done[b] = True
 
 def _landmark_sight(scene: LidarScene, landmarks: np.ndarray, pose: np.ndarray,
                     dseg: np.ndarray, dstart: np.ndarray, reach: float) -> np.ndarray:
