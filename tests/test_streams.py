@@ -86,3 +86,58 @@ def test_a_numpy_generator_is_accepted_for_components_used_alone():
         as_streams(s, 4)
     with pytest.raises(TypeError):
         as_streams(42, 3)
+
+
+def _items_reference(s: RowStreams, owners, m, among=None, normal=False):
+    """The padded draw the item methods stand for: every caller draws m * (max rank + 1)
+    values (numpy's unique / argsort bookkeeping), each item takes its rank's m columns."""
+    from ucmesl_cli.streams import _normal_rows, _uniform_rows
+    owners = np.asarray(owners, dtype=np.int64).reshape(-1)
+    callers = np.unique(owners) if among is None else np.asarray(among, dtype=np.int64)
+    order = np.argsort(owners, kind="stable")
+    ranked = owners[order]
+    rank = np.empty(owners.size, dtype=np.int64)
+    rank[order] = np.arange(owners.size) - np.searchsorted(ranked, ranked, side="left")
+    width = m * (int(rank.max()) + 1 if owners.size else 0)
+    draws = np.empty((callers.size, width))
+    (_normal_rows if normal else _uniform_rows)(s.state, callers, width, draws)
+    where = np.full(s.n, -1, dtype=np.int64)
+    where[callers] = np.arange(callers.size)
+    cols = rank[:, None] * m + np.arange(m)[None, :]
+    return draws[where[owners][:, None], cols]
+
+
+@pytest.mark.parametrize("normal", [False, True])
+def test_item_draws_equal_the_padded_row_draws_bit_for_bit(normal):
+    gen = np.random.default_rng(4)
+    seeds = episode_seeds(2, 3, 0, 7)
+    for trial in range(40):
+        n_items = int(gen.integers(0, 12))
+        owners = gen.integers(0, 7, n_items) if trial % 5 else np.sort(gen.integers(0, 7, n_items))
+        among = None
+        if trial % 3 == 0:
+            # Extra callers without items, in any order, one of them twice.
+            among = np.concatenate([np.unique(owners), gen.integers(0, 7, 2)])
+            gen.shuffle(among)
+        m = int(gen.integers(0, 4))
+        s, ref = RowStreams(seeds, 5), RowStreams(seeds, 5)
+        s.random(2, rows=np.array([3]))
+        ref.random(2, rows=np.array([3]))
+        got = (s.normal_items if normal else s.random_items)(owners, m, among=among)
+        want = _items_reference(ref, owners, m, among, normal)
+        np.testing.assert_array_equal(got, want)
+        # Both left every stream in the same state: the next call draws the same values.
+        np.testing.assert_array_equal(s.state, ref.state)
+    # One stream (B = 1), no items.
+    s, ref = RowStreams(seeds[:1], 5), RowStreams(seeds[:1], 5)
+    assert s.random_items(np.zeros(0, dtype=np.int64), 3).shape == (0, 3)
+    np.testing.assert_array_equal(s.random_items(np.zeros(4, dtype=np.int64), 2),
+                                  _items_reference(ref, np.zeros(4, dtype=np.int64), 2))
+
+
+def test_item_rows_out_of_range_are_refused():
+    s = RowStreams(np.arange(3, dtype=np.uint64), purpose=3)
+    with pytest.raises(ValueError, match="rows must lie"):
+        s.random_items(np.array([3]), 1)
+    with pytest.raises(ValueError, match="among"):
+        s.normal_items(np.array([1]), 1, among=np.zeros(0, dtype=np.int64))

@@ -95,6 +95,50 @@ def _bits_rows(state: np.ndarray, rows: np.ndarray, out: np.ndarray) -> None:
         out[i] = element_bits(call_key(state, rows[i]), 0)
 
 
+@njit(cache=True)
+def _items_kernel(state: np.ndarray, owners: np.ndarray, callers: np.ndarray, m: int,
+                  normal: bool, out: np.ndarray) -> int:
+    """Draw ``m`` values for each item ``i`` of row ``owners[i]`` into ``out[i]``.
+
+    Each row of ``callers`` (empty: each distinct owner) makes one call, in that order; an
+    item takes the values ``rank * m .. rank * m + m - 1`` of its row's call, ``rank`` being
+    its position among the row's items. These are the values the padded (callers, m * max
+    rank) draw of ``_uniform_rows`` / ``_normal_rows`` puts there, without the padding.
+    Returns 0, or 1 if an item's row is not among the callers, 2 if a row is out of range
+    (then no further item is drawn).
+    """
+    n = state.size
+    keys = np.empty(n, dtype=np.uint64)
+    called = np.zeros(n, dtype=np.bool_)
+    for i in range(callers.size):
+        b = callers[i]
+        if b < 0 or b >= n:
+            return 2
+        keys[b] = call_key(state, b)
+        called[b] = True
+    every_owner = callers.size == 0
+    for i in range(owners.size):
+        b = owners[i]
+        if b < 0 or b >= n:
+            return 2
+        if every_owner and not called[b]:
+            keys[b] = call_key(state, b)
+            called[b] = True
+    rank = np.zeros(n, dtype=np.int64)
+    for i in range(owners.size):
+        b = owners[i]
+        if not called[b]:
+            return 1
+        base = rank[b] * m
+        rank[b] += 1
+        for t in range(m):
+            if normal:
+                out[i, t] = element_normal(keys[b], base + t)
+            else:
+                out[i, t] = element_uniform(keys[b], base + t)
+    return 0
+
+
 def _keys(seeds: Sequence[int] | np.ndarray) -> np.ndarray:
     """Episode seeds (any int, possibly negative or >= 2**63) as uint64 keys."""
     arr = np.asarray(seeds)
@@ -164,33 +208,27 @@ class RowStreams:
         on its own items only). Each row of ``among`` (default: the owners) makes one call,
         with or without items; every owner must be among them.
         """
-        return self._items(owners, m, among, _uniform_rows)
+        return self._items(owners, m, among, False)
 
     def normal_items(self, owners: np.ndarray, m: int,
                      among: np.ndarray | None = None) -> np.ndarray:
         """(N, m) standard normals for N items of rows ``owners``, as :meth:`random_items`."""
-        return self._items(owners, m, among, _normal_rows)
+        return self._items(owners, m, among, True)
 
     def _items(self, owners: np.ndarray, m: int, among: np.ndarray | None,
-               kernel) -> np.ndarray:
-        owners = np.asarray(owners, dtype=np.int64).reshape(-1)
-        callers = (np.unique(owners) if among is None
+               normal: bool) -> np.ndarray:
+        owners = np.ascontiguousarray(owners, dtype=np.int64).reshape(-1)
+        callers = (np.zeros(0, dtype=np.int64) if among is None
                    else np.ascontiguousarray(among, dtype=np.int64).reshape(-1))
-        n_items, m = owners.size, int(m)
-        order = np.argsort(owners, kind="stable")
-        ranked = owners[order]
-        rank = np.empty(n_items, dtype=np.int64)
-        rank[order] = np.arange(n_items) - np.searchsorted(ranked, ranked, side="left")
-        width = m * (int(rank.max()) + 1 if n_items else 0)
-        draws = np.empty((callers.size, width))
-        kernel(self.state, callers, width, draws)
-        where = np.full(self.n, -1, dtype=np.int64)
-        where[callers] = np.arange(callers.size)
-        pos = where[owners]
-        if (pos < 0).any():
+        if among is not None and callers.size == 0 and owners.size:
             raise ValueError("every item's row must be among the calling rows")
-        cols = rank[:, None] * m + np.arange(m)[None, :]
-        return draws[pos[:, None], cols]
+        out = np.empty((owners.size, int(m)))
+        code = _items_kernel(self.state, owners, callers, int(m), normal, out)
+        if code == 1:
+            raise ValueError("every item's row must be among the calling rows")
+        if code == 2:
+            raise ValueError(f"rows must lie in [0, {self.n})")
+        return out
 
     def bits(self, rows: np.ndarray | None = None) -> np.ndarray:
         """(k,) uint64: one 64-bit value per row (e.g. the seed of a row's compiled draws)."""
