@@ -230,3 +230,93 @@ def test_factors_reach_isam_at_updates_only_and_reset_drops_pending():
     assert factors(0) == 1 + 2 * (slam.kf_count[0] - 1)
     first = slam._isam[0].calculateEstimate().atPose2(X(0))
     np.testing.assert_allclose([first.x(), first.y(), first.theta()], start[0], atol=1e-2)
+
+
+def _landmark_measurements_numpy(slam, rows, kf, true_now, visible, q):
+    """The landmark front end as numpy expressions (candidates, look-alikes), around the
+    same selection kernel and stream draws."""
+    from ucmesl_cli.estimation import slam as S
+    out = [[] for _ in range(rows.size)]
+    q = np.clip(q, S.SCAN_MIN_QUALITY, 1.0)
+    lm = slam.landmarks[rows]
+    with np.errstate(invalid="ignore"):
+        cand = ((np.hypot(lm[..., 0] - true_now[:, :1], lm[..., 1] - true_now[:, 1:2])
+                 <= slam.cfg.landmark_range)
+                & (kf[:, None] - slam._lm_last[rows] >= S.LANDMARK_REOBSERVE))
+    if not cand.any():
+        return out, None
+    targets = np.full_like(slam.landmarks, np.nan)
+    targets[rows] = np.where(cand[..., None], lm, np.nan)
+    vis = np.asarray(visible, dtype=bool)[rows]
+    ii, jj, bearing, rng_true = S._select_landmarks(
+        slam.landmarks, rows, kf, true_now, np.ascontiguousarray(vis & cand), slam._lm_last,
+        slam.cfg.landmark_range, S.LANDMARK_MAX_PER_KEYFRAME, S.LANDMARK_REOBSERVE)
+    if ii.size == 0:
+        return out, targets
+    eps = slam.rng.normal_items(rows[ii], 2)
+    u = slam.rng.random_items(rows[ii], 3)
+    scale = 1.0 / np.sqrt(np.maximum(q[ii], S.LANDMARK_QUALITY_FLOOR))
+    bearing = bearing + S.LANDMARK_BEARING_SIGMA * scale * eps[:, 0]
+    rng_meas = rng_true + S.LANDMARK_RANGE_SIGMA * scale * eps[:, 1]
+    lo, hi = S.LANDMARK_DETECTION
+    detected = u[:, 0] < lo + (hi - lo) * q[ii]
+    wrong = u[:, 1] < S.LANDMARK_MISASSOCIATION * (1.0 - q[ii])
+    for k, (i, j, br, rg) in enumerate(zip(ii.tolist(), jj.tolist(), bearing.tolist(),
+                                           rng_meas.tolist(), strict=True)):
+        if not detected[k]:
+            continue
+        if wrong[k]:
+            d = np.hypot(*(lm[i] - lm[i, j]).T)
+            others = np.flatnonzero(cand[i] & (d > 0) & (d <= S.LANDMARK_CONFUSION_RADIUS))
+            if others.size:
+                j = int(others[int(u[k, 2] * others.size)])
+        out[i].append((j, br, rg, float(scale[k])))
+    return out, targets
+
+
+@pytest.mark.parametrize("n", [1, 6])
+def test_landmark_front_end_equals_its_numpy_form_bit_for_bit(n):
+    from ucmesl_cli.streams import RowStreams
+    gen = np.random.default_rng(30 + n)
+    checked = 0
+    for _ in range(30):
+        n_lm = int(gen.integers(0, 14))
+        lms = []
+        for _ in range(n):
+            a = gen.uniform(-7.0, 7.0, (int(gen.integers(0, n_lm + 1)), 2))
+            if len(a) > 2:
+                a[1] = a[0]                                   # two landmarks at one place
+                a[2] = a[0] + [0.7, 0.0]                      # a look-alike within 1.5 m
+            lms.append(a)
+        seeds = gen.integers(0, 2 ** 62, n).astype(np.uint64)
+        a, b = (PoseGraphSlam(n, SlamConfig(), np.zeros((n, 3)), RowStreams(seeds, 4),
+                              landmarks=lms) for _ in range(2))
+        width = a.landmarks.shape[1]
+        last = gen.integers(-5, 12, (n, width))
+        a._lm_last[:], b._lm_last[:] = last, last
+        rows = np.flatnonzero(gen.random(n) < 0.7) if n > 1 else np.zeros(1, dtype=np.int64)
+        kf = gen.integers(8, 14, rows.size)
+        true_now = np.column_stack([gen.uniform(-3, 3, (rows.size, 2)),
+                                    gen.uniform(-np.pi, np.pi, rows.size)])
+        vis = gen.random((n, width)) < 0.8
+        q = gen.choice([0.0, 0.03, 0.2, 0.5, 1.0, 1.3], rows.size)
+        seen_targets = []
+
+        def visible(targets, vis=vis, seen_targets=seen_targets):
+            seen_targets.append(targets.copy())
+            return vis
+        got = a._landmark_measurements(rows, kf, true_now, visible, q)
+        want, want_targets = _landmark_measurements_numpy(b, rows, kf, true_now, vis, q)
+        assert got == want
+        if want_targets is None:
+            assert seen_targets == []
+        else:
+            np.testing.assert_array_equal(seen_targets[0], want_targets)
+        np.testing.assert_array_equal(a._lm_last, b._lm_last)
+        np.testing.assert_array_equal(a.rng.state, b.rng.state)
+        # A (B, L) array instead of a callable gives the same observations.
+        c = PoseGraphSlam(n, SlamConfig(), np.zeros((n, 3)), RowStreams(seeds, 4), landmarks=lms)
+        c._lm_last[:] = last
+        assert c._landmark_measurements(rows, kf, true_now, vis, q) == want
+        checked += sum(len(o) for o in want)
+    assert checked > 20

@@ -331,3 +331,34 @@ def test_mismatched_batch_is_rejected_and_bad_poses_give_nan():
     assert np.isnan(ranges).all()
     with pytest.raises(ValueError, match="targets"):
         line_of_sight(scene, np.zeros((2, 2)), np.zeros((2, 2)), dseg, dstart)
+
+
+def test_line_of_sight_with_reach_and_rows_equals_the_masked_query():
+    # The landmark front end's query: the old numpy form masks the targets beyond reach
+    # with NaN, traces every row and ands the mask back in.
+    rng = np.random.default_rng(12)
+    worlds = [random_world(rng) for _ in range(5)]
+    t, reach = 0.5, 4.0
+    origins = np.stack([rng.uniform([0.0, 0.0], w.size) for w in worlds])
+    targets = np.stack([rng.uniform([0.0, 0.0], w.size, size=(30, 2)) for w in worlds])
+    targets[:, 25] = origins + [reach, 0.0]               # at reach, up to rounding
+    targets[:, 26] = origins                              # zero length
+    targets[:, 27:] = np.nan                              # padding
+    origins[4] = np.nan                                   # an episode without a pose
+    scene = LidarScene.from_worlds(worlds, cell_size=0.5)
+    dyn = dynamic_segments(worlds, t)
+    with np.errstate(invalid="ignore"):
+        near = (np.hypot(targets[..., 0] - origins[:, :1], targets[..., 1] - origins[:, 1:2])
+                <= reach)
+    want = line_of_sight(scene, origins, np.where(near[..., None], targets, np.nan),
+                         *dyn) & near
+    assert want[:4].any() and not near[:4, :25].all()  # some traced, some out of reach
+    np.testing.assert_array_equal(line_of_sight(scene, origins, targets, *dyn, reach=reach),
+                                  want)
+    for rows in ([2], [0, 3, 4], []):
+        got = line_of_sight(scene, origins, targets, *dyn, reach=reach, rows=np.array(rows))
+        expect = np.zeros_like(want)
+        expect[rows] = want[rows]
+        np.testing.assert_array_equal(got, expect)
+    with pytest.raises(ValueError, match="rows"):
+        line_of_sight(scene, origins, targets, *dyn, rows=np.array([5]))

@@ -320,6 +320,73 @@ def _select_landmarks(landmarks, rows, kf, true_now, vis, lm_last, max_range, ma
     return out_i[:m], out_j[:m], out_b[:m], out_r[:m]
 
 
+@njit(cache=True)
+def _landmark_candidates(landmarks, rows, kf, true_now, lm_last, max_range, reobserve, cand,
+                         targets):  # pragma: no cover
+    """Landmarks in range of each row and not re-observed too soon, in place; returns any.
+
+    cand (k, L): ``hypot(landmark - true_now[i]) <= max_range`` and ``kf[i] - lm_last >=
+    reobserve`` (NaN landmarks are never candidates). targets (B, L, 2), NaN on entry:
+    row ``rows[i]`` gets its candidates' positions (the sight-line queries), if not empty.
+    """
+    found = False
+    for i in range(rows.shape[0]):
+        b = rows[i]
+        for j in range(landmarks.shape[1]):
+            d = np.hypot(landmarks[b, j, 0] - true_now[i, 0], landmarks[b, j, 1] - true_now[i, 1])
+            c = d <= max_range and kf[i] - lm_last[b, j] >= reobserve
+            cand[i, j] = c
+            if c:
+                found = True
+                if targets.shape[0]:
+                    targets[b, j, 0] = landmarks[b, j, 0]
+                    targets[b, j, 1] = landmarks[b, j, 1]
+    return found
+
+
+@njit(cache=True)
+def _landmark_noise(landmarks, rows, cand, ii, jj, bearing, rng_true, eps, u, q, out_j,
+                    out_b, out_r, out_s):  # pragma: no cover
+    """Noisy landmark observations of the picks (ii, jj) of :func:`_select_landmarks`.
+
+    Writes the observed landmark (a look-alike within ``LANDMARK_CONFUSION_RADIUS`` among
+    the row's candidates on a mis-association), the noisy bearing and range and the sigma
+    scale of each pick; returns (n,) bool, detected. eps (n, 2) normals, u (n, 3) uniforms.
+    """
+    lo, hi = LANDMARK_DETECTION
+    detected = np.zeros(ii.shape[0], dtype=np.bool_)
+    for k in range(ii.shape[0]):
+        i, j = ii[k], jj[k]
+        b = rows[i]
+        qi = q[i]
+        scale = 1.0 / np.sqrt(LANDMARK_QUALITY_FLOOR if qi < LANDMARK_QUALITY_FLOOR else qi)
+        out_s[k] = scale
+        out_b[k] = bearing[k] + LANDMARK_BEARING_SIGMA * scale * eps[k, 0]
+        out_r[k] = rng_true[k] + LANDMARK_RANGE_SIGMA * scale * eps[k, 1]
+        detected[k] = u[k, 0] < lo + (hi - lo) * qi
+        out_j[k] = j
+        if not detected[k] or not u[k, 1] < LANDMARK_MISASSOCIATION * (1.0 - qi):
+            continue
+        n_other = 0
+        for m in range(landmarks.shape[1]):
+            d = np.hypot(landmarks[b, m, 0] - landmarks[b, j, 0],
+                         landmarks[b, m, 1] - landmarks[b, j, 1])
+            if cand[i, m] and d > 0 and d <= LANDMARK_CONFUSION_RADIUS:
+                n_other += 1
+        if n_other == 0:
+            continue
+        pick = int(u[k, 2] * n_other)
+        for m in range(landmarks.shape[1]):
+            d = np.hypot(landmarks[b, m, 0] - landmarks[b, j, 0],
+                         landmarks[b, m, 1] - landmarks[b, j, 1])
+            if cand[i, m] and d > 0 and d <= LANDMARK_CONFUSION_RADIUS:
+                if pick == 0:
+                    out_j[k] = m
+                    break
+                pick -= 1
+    return detected
+
+
 def _compose(p1: np.ndarray, p2: np.ndarray) -> np.ndarray:
     c, s = np.cos(p1[2]), np.sin(p1[2])
     return np.array([p1[0] + c * p2[0] - s * p2[1], p1[1] + s * p2[0] + c * p2[1],
@@ -578,18 +645,17 @@ class PoseGraphSlam:
         n_lm = self.landmarks.shape[1]
         if landmark_visible is None or n_lm == 0:
             return out
-        lm = self.landmarks[rows]
-        with np.errstate(invalid="ignore"):
-            cand = ((np.hypot(lm[..., 0] - true_now[:, :1], lm[..., 1] - true_now[:, 1:2])
-                     <= self.cfg.landmark_range)
-                    & (kf[:, None] - self._lm_last[rows] >= LANDMARK_REOBSERVE))
-        if not cand.any():
+        cand = np.empty((rows.size, n_lm), dtype=np.bool_)
+        asks = callable(landmark_visible)
+        # Only the candidates are asked for: every other target is NaN padding.
+        targets = np.full_like(self.landmarks, np.nan) if asks else np.empty((0, n_lm, 2))
+        kf = np.ascontiguousarray(kf, dtype=np.int64)
+        if not _landmark_candidates(self.landmarks, rows, kf, true_now, self._lm_last,
+                                    float(self.cfg.landmark_range), LANDMARK_REOBSERVE, cand,
+                                    targets):
             return out
         t0 = time.perf_counter()
-        if callable(landmark_visible):
-            # Only the candidates are asked for: every other target is NaN padding.
-            targets = np.full_like(self.landmarks, np.nan)
-            targets[rows] = np.where(cand[..., None], lm, np.nan)
+        if asks:
             vis = np.asarray(landmark_visible(targets), dtype=bool)[rows]
         else:
             vis = np.asarray(landmark_visible, dtype=bool)[rows]
@@ -600,24 +666,20 @@ class PoseGraphSlam:
             LANDMARK_REOBSERVE)
         if ii.size == 0:
             return out
-        eps = self.rng.normal_items(rows[ii], 2)
-        u = self.rng.random_items(rows[ii], 3)
-        scale = 1.0 / np.sqrt(np.maximum(q[ii], LANDMARK_QUALITY_FLOOR))
-        bearing = bearing + LANDMARK_BEARING_SIGMA * scale * eps[:, 0]
-        rng_meas = rng_true + LANDMARK_RANGE_SIGMA * scale * eps[:, 1]
-        lo, hi = LANDMARK_DETECTION
-        detected = u[:, 0] < lo + (hi - lo) * q[ii]
-        wrong = u[:, 1] < LANDMARK_MISASSOCIATION * (1.0 - q[ii])
-        for k, (i, j, br, rg) in enumerate(zip(ii.tolist(), jj.tolist(), bearing.tolist(),
-                                               rng_meas.tolist(), strict=True)):
-            if not detected[k]:
-                continue
-            if wrong[k]:
-                d = np.hypot(*(lm[i] - lm[i, j]).T)
-                others = np.flatnonzero(cand[i] & (d > 0) & (d <= LANDMARK_CONFUSION_RADIUS))
-                if others.size:
-                    j = int(others[int(u[k, 2] * others.size)])
-            out[i].append((j, br, rg, float(scale[k])))
+        owners = rows[ii]
+        eps = self.rng.normal_items(owners, 2)
+        u = self.rng.random_items(owners, 3)
+        n_obs = ii.size
+        obs_j, obs_b, obs_r, obs_s = (np.empty(n_obs, dtype=np.int64), np.empty(n_obs),
+                                      np.empty(n_obs), np.empty(n_obs))
+        detected = _landmark_noise(self.landmarks, rows, cand, ii, jj, bearing, rng_true, eps,
+                                   u, np.ascontiguousarray(q, dtype=np.float64), obs_j, obs_b,
+                                   obs_r, obs_s)
+        keep = np.flatnonzero(detected)
+        for i, j, br, rg, sc in zip(ii[keep].tolist(), obs_j[keep].tolist(),
+                                    obs_b[keep].tolist(), obs_r[keep].tolist(),
+                                    obs_s[keep].tolist(), strict=True):
+            out[i].append((j, br, rg, sc))
         return out
 
     def _optimise(self, b: int, k: int) -> None:

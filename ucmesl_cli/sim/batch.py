@@ -414,7 +414,7 @@ class BatchSim:
                 self.frame.thermal_points, self.frame.gas, self.frame.water))
         landmarks = LazyReading(partial(_landmark_sight, self.scene, self._landmarks,
                                         self.pose.copy(), dseg, dstart,
-                                        self.cfg.slam.landmark_range))
+                                        self.cfg.slam.landmark_range), by_rows=True)
         t3 = time.perf_counter()
         self.timings["world"] += t1 - t0
         self.timings["lidar"] += t2 - t1
@@ -465,19 +465,14 @@ class BatchSim:
 
 
 def _landmark_sight(scene: LidarScene, landmarks: np.ndarray, pose: np.ndarray,
-                    dseg: np.ndarray, dstart: np.ndarray, reach: float) -> np.ndarray:
+                    dseg: np.ndarray, dstart: np.ndarray, reach: float,
+                    rows: np.ndarray | None = None) -> np.ndarray:
     """(B, L) landmark detector: each landmark within ``reach`` of the robot and in its line
-    of sight (the place-recognition front end SLAM stands in for)."""
+    of sight (the place-recognition front end SLAM stands in for); only the episodes
+    ``rows`` (default: all) are traced, the other rows are False."""
     if landmarks.shape[1] == 0:
         return np.zeros(landmarks.shape[:2], dtype=bool)
-    with np.errstate(invalid="ignore"):
-        near = (np.hypot(landmarks[..., 0] - pose[:, :1], landmarks[..., 1] - pose[:, 1:2])
-                <= reach)
-    if not near.any():
-        return near
-    targets = np.where(near[..., None], landmarks, np.nan)
-    return np.asarray(line_of_sight(scene, pose[:, :2], targets, dseg, dstart),
-                      dtype=bool) & near
+    return line_of_sight(scene, pose[:, :2], landmarks, dseg, dstart, reach=reach, rows=rows)
 
 
 def _merge_sight(a: LazyReading | None, b: LazyReading | None,

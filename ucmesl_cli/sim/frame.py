@@ -32,16 +32,46 @@ DET_COLUMNS = 6
 class LazyReading:
     """A sensor reading computed on first use from the frame's own state, then kept (for
     front ends the estimator consults only on some steps, e.g. place recognition at
-    keyframes)."""
+    keyframes).
 
-    def __init__(self, compute: Callable[[], np.ndarray]) -> None:
-        self._compute: Callable[[], np.ndarray] | None = compute
+    With ``by_rows`` the reading is a (B, ...) array whose rows are independent and
+    ``compute(rows=...)`` computes only the given rows (the others False or zero): a call
+    with ``rows`` then computes just the rows not computed before, and the returned array
+    is valid at every row asked for so far (the others stay False until asked for). A call
+    without ``rows`` gives every row.
+    """
+
+    def __init__(self, compute: Callable[..., np.ndarray], *, by_rows: bool = False) -> None:
+        self._compute: Callable[..., np.ndarray] | None = compute
         self._value: np.ndarray | None = None
+        self._by_rows = by_rows
+        self._done: np.ndarray | None = None
+        """(B,) rows computed so far (``by_rows`` only, before every row is)."""
 
-    def __call__(self) -> np.ndarray:
-        if self._compute is not None:
-            self._value = np.asarray(self._compute())
-            self._compute = None
+    def __call__(self, rows: np.ndarray | None = None) -> np.ndarray:
+        if self._compute is None:
+            return self._value  # type: ignore[return-value]
+        if rows is None or not self._by_rows:
+            if self._done is None:
+                self._value = np.asarray(self._compute())
+            else:
+                rest = np.flatnonzero(~self._done)
+                if rest.size:
+                    part = np.asarray(self._compute(rows=rest))
+                    self._value[rest] = part[rest]  # type: ignore[index]
+            self._compute, self._done = None, None
+            return self._value  # type: ignore[return-value]
+        rows = np.asarray(rows, dtype=np.int64).reshape(-1)
+        if self._done is None:
+            self._value = np.asarray(self._compute(rows=rows))
+            self._done = np.zeros(self._value.shape[0], dtype=bool)
+            self._done[rows] = True
+        else:
+            new = rows[~self._done[rows]]
+            if new.size:
+                part = np.asarray(self._compute(rows=new))
+                self._value[new] = part[new]  # type: ignore[index]
+                self._done[new] = True
         return self._value  # type: ignore[return-value]
 
 
@@ -93,4 +123,5 @@ class SensorFrame:
     landmark_visible: LazyReading | None = None
     """Called, (B, L) bool: the place-recognition front end sees landmark l of the episode's
     world (within ``slam.landmark_range`` and in line of sight from this frame's pose); L is
-    the batch's largest landmark count. Computed on first call. None: no landmark seen."""
+    the batch's largest landmark count. Computed on first call; called with ``rows``, it may
+    trace only those episodes (see :class:`LazyReading`). None: no landmark seen."""

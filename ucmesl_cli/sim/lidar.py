@@ -289,7 +289,8 @@ def cast_rays(scene: LidarScene, poses: np.ndarray, angles: np.ndarray,
 
 
 def line_of_sight(scene: LidarScene, origins: np.ndarray, targets: np.ndarray,
-                  dseg: np.ndarray, dstart: np.ndarray) -> np.ndarray:
+                  dseg: np.ndarray, dstart: np.ndarray, *, reach: float = np.inf,
+                  rows: np.ndarray | None = None) -> np.ndarray:
     """Whether each target is visible from its episode's origin.
 
     Args:
@@ -298,21 +299,30 @@ def line_of_sight(scene: LidarScene, origins: np.ndarray, targets: np.ndarray,
         targets: (B, V, 2) points; rows containing NaN are padding.
         dseg: (Sd, 4) dynamic edges.
         dstart: (B+1,) offsets of each world's dynamic edges.
+        reach: a target farther than this from its origin (``np.hypot`` of the offsets) is
+            not seen and not traced (default: no limit).
+        rows: trace from these episodes only (default: all); the other rows are False.
 
     Returns:
-        (B, V) bool: no static or dynamic edge meets the open segment between origin and
-        target (False for padding rows).
+        (B, V) bool: within ``reach`` and no static or dynamic edge meets the open segment
+        between origin and target (False for padding rows).
     """
     origins = np.ascontiguousarray(origins, dtype=np.float64)
     targets = np.ascontiguousarray(targets, dtype=np.float64)
-    _check_batch(scene, origins.shape[0], dstart)
-    if targets.ndim != 3 or targets.shape[0] != origins.shape[0] or targets.shape[2] != 2:
-        raise ValueError(f"targets must be (B, V, 2) with B = {origins.shape[0]}, "
-                         f"got {targets.shape}")
-    out = np.empty(targets.shape[:2], dtype=np.bool_)
+    n = origins.shape[0]
+    _check_batch(scene, n, dstart)
+    if targets.ndim != 3 or targets.shape[0] != n or targets.shape[2] != 2:
+        raise ValueError(f"targets must be (B, V, 2) with B = {n}, got {targets.shape}")
+    if rows is None:
+        sel, out = np.arange(n, dtype=np.int64), np.empty(targets.shape[:2], dtype=np.bool_)
+    else:
+        sel = np.ascontiguousarray(rows, dtype=np.int64).reshape(-1)
+        if sel.size and (sel.min() < 0 or sel.max() >= n):
+            raise ValueError(f"rows must lie in [0, {n})")
+        out = np.zeros(targets.shape[:2], dtype=np.bool_)
     _los_kernel(scene.cell_size, scene.grid_shape, scene.grid_origin, scene.cell_base,
                 scene.cell_start, scene.cell_geom.reshape(-1), origins, targets,
-                _edge_form(dseg).reshape(-1), dstart, out)
+                _edge_form(dseg).reshape(-1), dstart, float(reach), sel, out)
     return out
 
 
@@ -688,14 +698,19 @@ def _cast_kernel(cs, grid_shape, grid_origin, cell_base, cell_start, geom, geom_
 
 @njit(cache=True, parallel=True, error_model="numpy")
 def _los_kernel(cs, grid_shape, grid_origin, cell_base, cell_start, geom, origins, targets,
-                dgeom, dstart, out):
-    n_b, n_v = out.shape
-    for k in prange(n_b * n_v):
-        b = k // n_v
-        v = k - b * n_v
+                dgeom, dstart, reach, rows, out):
+    n_v = out.shape[1]
+    limited = reach < np.inf
+    for k in prange(rows.size * n_v):
+        i = k // n_v
+        b = rows[i]
+        v = k - i * n_v
         px, py = origins[b, 0], origins[b, 1]
         qx, qy = targets[b, v, 0], targets[b, v, 1]
         if math.isnan(qx) or math.isnan(qy) or math.isnan(px) or math.isnan(py):
+            out[b, v] = False
+            continue
+        if limited and not np.hypot(qx - px, qy - py) <= reach:
             out[b, v] = False
             continue
         # The sight line is p + t d for 0 < t < 1.
