@@ -278,6 +278,44 @@ def _loop_candidates(kf_true, kf_count, rows, true_now, gap):  # pragma: no cove
 
 
 @njit(cache=True)
+def _due_rows(rel, active, distance, angle):  # pragma: no cover
+    """(k,) the active rows whose relative pose has reached a keyframe: ``hypot(x, y) >=
+    distance`` or ``|theta| >= angle``."""
+    due = np.empty(rel.shape[0], dtype=np.int64)
+    k = 0
+    for b in range(rel.shape[0]):
+        if active[b] and (np.hypot(rel[b, 0], rel[b, 1]) >= distance
+                          or abs(rel[b, 2]) >= angle):
+            due[k] = b
+            k += 1
+    return due[:k]
+
+
+@njit(cache=True)
+def _loop_closures(kf_true, kf_count, pending, last_loop, rows, kf, true_now, q, u, gap,
+                   radius, cooldown):  # pragma: no cover
+    """Simulated place recognition of each row's keyframe kf[i], then the keyframe is kept.
+
+    The candidate is the nearest old keyframe (:func:`_loop_candidates`); a loop closes if it
+    lies within ``radius``, the scan quality q[i] allows scan matching, the episode's last
+    loop is ``cooldown`` keyframes back and the uniform u[i] < LOOP_RECOGNITION q[i].
+    Then stores the true pose of keyframe kf[i] and counts it (kf_count, pending), in place.
+    Returns (k,) candidates, their distances and the (k,) bool loop closures.
+    """
+    best, dist = _loop_candidates(kf_true, kf_count, rows, true_now, gap)
+    loops = np.zeros(rows.shape[0], dtype=np.bool_)
+    for i in range(rows.shape[0]):
+        b = rows[i]
+        loops[i] = (best[i] >= 0 and dist[i] <= radius and q[i] >= SCAN_MIN_QUALITY
+                    and kf[i] - last_loop[b] >= cooldown and u[i] < LOOP_RECOGNITION * q[i])
+        for j in range(3):
+            kf_true[b, kf[i], j] = true_now[i, j]
+        kf_count[b] = kf[i] + 1
+        pending[b] += 1
+    return best, dist, loops
+
+
+@njit(cache=True)
 def _select_landmarks(landmarks, rows, kf, true_now, vis, lm_last, max_range, max_per,
                       reobserve):  # pragma: no cover
     """The nearest ``max_per`` visible landmarks in range of each row, not re-observed too soon.
@@ -562,9 +600,8 @@ class PoseGraphSlam:
                      np.ascontiguousarray(gyro, dtype=np.float64), float(dt), self.k_t, self.k_r,
                      slip, gyro_var, active)
         t1 = time.perf_counter()
-        due = active & ((np.hypot(self.rel[:, 0], self.rel[:, 1]) >= self.cfg.keyframe_distance)
-                        | (np.abs(self.rel[:, 2]) >= self.cfg.keyframe_angle))
-        rows = np.flatnonzero(due)
+        rows = _due_rows(self.rel, active, float(self.cfg.keyframe_distance),
+                         float(self.cfg.keyframe_angle))
         if rows.size:
             self._keyframes(rows, np.asarray(scan_quality, dtype=np.float64)[rows],
                             np.ascontiguousarray(np.asarray(true_pose, dtype=np.float64)[rows]),
@@ -589,13 +626,12 @@ class PoseGraphSlam:
                                   np.zeros((k, 3)))
         _close_keyframes(rows, q, true_now, true_prev, self.rng.standard_normal(3, rows=rows),
                          self.rel, self.rel_cov, self.kf_pose, self.kf_cov, z_o, cov_o, z_s, sig_s)
-        cand, cand_dist = _loop_candidates(self._kf_true, self.kf_count, rows, true_now,
-                                           LOOP_MIN_GAP)
         radius = self.cfg.loop_closure_radius
-        # Simulated place recognition; its probability falls with the scan quality.
-        loops = ((cand >= 0) & (cand_dist <= radius) & (q >= SCAN_MIN_QUALITY)
-                 & (kf - self.last_loop[rows] >= LOOP_COOLDOWN)
-                 & (self.rng.random(None, rows=rows) < LOOP_RECOGNITION * q))
+        # Simulated place recognition; its probability falls with the scan quality. The
+        # keyframe's true pose is stored and counted after its candidate search.
+        cand, cand_dist, loops = _loop_closures(
+            self._kf_true, self.kf_count, self.pending, self.last_loop, rows, kf, true_now, q,
+            self.rng.random(None, rows=rows), LOOP_MIN_GAP, float(radius), LOOP_COOLDOWN)
         eps_loop = self.rng.standard_normal(3, rows=rows)
         lm_obs = self._landmark_measurements(rows, kf, true_now, landmark_visible, q)
         # Only the measurements are kept here; _optimise turns them into gtsam factors.
@@ -621,9 +657,6 @@ class PoseGraphSlam:
             self._kf_pending[b].append((kf_l[i], z_o_l[i], cov_o[i],
                                         z_s_l[i] if sig_s[i, 0] > 0.0 else None, sig_s[i], p,
                                         obs, loop))
-        self._kf_true[rows, kf] = true_now
-        self.kf_count[rows] = kf + 1
-        self.pending[rows] += 1
         elapsed = time.perf_counter() - t0 - (self.timing["visibility"] - vis_before)
         self.timing["keyframe"] += elapsed
         for i in np.flatnonzero(loops | (self.pending[rows] >= self.cfg.optimize_every)):
