@@ -270,6 +270,7 @@ def _landmark_measurements_numpy(slam, rows, kf, true_now, visible, q):
             others = np.flatnonzero(cand[i] & (d > 0) & (d <= S.LANDMARK_CONFUSION_RADIUS))
             if others.size:
                 j = int(others[int(u[k, 2] * others.size)])
+                slam.timing["switched"] = slam.timing.get("switched", 0) + 1
         out[i].append((j, br, rg, float(scale[k])))
     return out, targets
 
@@ -278,8 +279,8 @@ def _landmark_measurements_numpy(slam, rows, kf, true_now, visible, q):
 def test_landmark_front_end_equals_its_numpy_form_bit_for_bit(n):
     from ucmesl_cli.streams import RowStreams
     gen = np.random.default_rng(30 + n)
-    checked = 0
-    for _ in range(30):
+    checked = switched = 0
+    for _ in range(60 // n + 20):
         n_lm = int(gen.integers(0, 14))
         lms = []
         for _ in range(n):
@@ -299,7 +300,7 @@ def test_landmark_front_end_equals_its_numpy_form_bit_for_bit(n):
         true_now = np.column_stack([gen.uniform(-3, 3, (rows.size, 2)),
                                     gen.uniform(-np.pi, np.pi, rows.size)])
         vis = gen.random((n, width)) < 0.8
-        q = gen.choice([0.0, 0.03, 0.2, 0.5, 1.0, 1.3], rows.size)
+        q = gen.choice([0.0, 0.03, 0.1, 0.2, 0.5, 1.0, 1.3], rows.size)
         seen_targets = []
 
         def visible(targets, vis=vis, seen_targets=seen_targets):
@@ -319,4 +320,57 @@ def test_landmark_front_end_equals_its_numpy_form_bit_for_bit(n):
         c._lm_last[:] = last
         assert c._landmark_measurements(rows, kf, true_now, vis, q) == want
         checked += sum(len(o) for o in want)
-    assert checked > 20
+        switched += b.timing.get("switched", 0)
+    assert checked > 20 and switched > 0  # some observations went to a look-alike
+
+
+def test_keyframe_due_rows_equal_the_numpy_test():
+    from ucmesl_cli.estimation.slam import _due_rows
+    gen = np.random.default_rng(5)
+    for n in (1, 7, 40):
+        rel = gen.uniform(-0.8, 0.8, (n, 3))
+        rel[::5] = [0.3, 0.4, 0.0]                   # exactly at the distance (0.5)
+        rel[1::6] = [0.0, 0.0, -0.5]                 # exactly at the angle
+        rel[2::7] = [np.nan, 0.0, 0.6]
+        rel[3::9] = [np.inf, 0.0, 0.0]
+        active = gen.random(n) < 0.8
+        want = np.flatnonzero(active & ((np.hypot(rel[:, 0], rel[:, 1]) >= 0.5)
+                                        | (np.abs(rel[:, 2]) >= 0.5)))
+        got = _due_rows(rel, active, 0.5, 0.5)
+        assert got.dtype == np.int64
+        np.testing.assert_array_equal(got, want)
+
+
+def test_loop_closure_decision_equals_the_numpy_form():
+    from ucmesl_cli.estimation import slam as S
+    gen = np.random.default_rng(6)
+    closed = 0
+    for n in (1, 9, 30):
+        kf_true = gen.uniform(0.0, 4.0, (n, 40, 3))
+        kf_count = gen.integers(1, 30, n)
+        pending = gen.integers(0, 9, n)
+        last_loop = gen.integers(-20, 30, n)
+        rows = np.flatnonzero(gen.random(n) < 0.7) if n > 1 else np.zeros(1, dtype=np.int64)
+        kf = kf_count[rows].copy()
+        true_now = gen.uniform(0.0, 4.0, (rows.size, 3))
+        q = gen.choice([0.0, 0.04, 0.05, 0.5, 1.0], rows.size)
+        u = gen.random(rows.size)
+        radius = 1.5
+        cand, dist = S._loop_candidates(kf_true, kf_count, rows, true_now, S.LOOP_MIN_GAP)
+        want = ((cand >= 0) & (dist <= radius) & (q >= S.SCAN_MIN_QUALITY)
+                & (kf - last_loop[rows] >= S.LOOP_COOLDOWN) & (u < S.LOOP_RECOGNITION * q))
+        want_true, want_count, want_pending = kf_true.copy(), kf_count.copy(), pending.copy()
+        want_true[rows, kf] = true_now
+        want_count[rows] = kf + 1
+        want_pending[rows] += 1
+        got_c, got_d, got = S._loop_closures(kf_true, kf_count, pending, last_loop, rows, kf,
+                                             true_now, q, u, S.LOOP_MIN_GAP, radius,
+                                             S.LOOP_COOLDOWN)
+        np.testing.assert_array_equal(got_c, cand)
+        np.testing.assert_array_equal(got_d, dist)
+        np.testing.assert_array_equal(got, want)
+        np.testing.assert_array_equal(kf_true, want_true)
+        np.testing.assert_array_equal(kf_count, want_count)
+        np.testing.assert_array_equal(pending, want_pending)
+        closed += int(want.sum())
+    assert closed > 0
