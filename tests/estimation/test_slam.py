@@ -343,6 +343,7 @@ def test_keyframe_due_rows_equal_the_numpy_test():
 
 def test_loop_closure_decision_equals_the_numpy_form():
     from ucmesl_cli.estimation import slam as S
+    from ucmesl_cli.streams import RowStreams
     gen = np.random.default_rng(6)
     closed = 0
     for n in (1, 9, 30):
@@ -354,7 +355,10 @@ def test_loop_closure_decision_equals_the_numpy_form():
         kf = kf_count[rows].copy()
         true_now = gen.uniform(0.0, 4.0, (rows.size, 3))
         q = gen.choice([0.0, 0.04, 0.05, 0.5, 1.0], rows.size)
-        u = gen.random(rows.size)
+        seeds = gen.integers(0, 2 ** 62, n).astype(np.uint64)
+        mine, ref = RowStreams(seeds, 8), RowStreams(seeds, 8)
+        u = ref.random(None, rows=rows)
+        want_eps = ref.standard_normal(3, rows=rows)
         radius = 1.5
         cand, dist = S._loop_candidates(kf_true, kf_count, rows, true_now, S.LOOP_MIN_GAP)
         want = ((cand >= 0) & (dist <= radius) & (q >= S.SCAN_MIN_QUALITY)
@@ -363,14 +367,56 @@ def test_loop_closure_decision_equals_the_numpy_form():
         want_true[rows, kf] = true_now
         want_count[rows] = kf + 1
         want_pending[rows] += 1
-        got_c, got_d, got = S._loop_closures(kf_true, kf_count, pending, last_loop, rows, kf,
-                                             true_now, q, u, S.LOOP_MIN_GAP, radius,
-                                             S.LOOP_COOLDOWN)
+        got_c, got_d, got, got_eps = S._loop_closures(
+            kf_true, kf_count, pending, last_loop, rows, kf, true_now, q, mine.state,
+            S.LOOP_MIN_GAP, radius, S.LOOP_COOLDOWN)
         np.testing.assert_array_equal(got_c, cand)
         np.testing.assert_array_equal(got_d, dist)
         np.testing.assert_array_equal(got, want)
+        np.testing.assert_array_equal(got_eps, want_eps)
+        np.testing.assert_array_equal(mine.state, ref.state)
         np.testing.assert_array_equal(kf_true, want_true)
         np.testing.assert_array_equal(kf_count, want_count)
         np.testing.assert_array_equal(pending, want_pending)
         closed += int(want.sum())
     assert closed > 0
+
+
+def test_keyframe_scan_match_takes_each_rows_next_normals():
+    # _close_keyframes draws its scan-match noise itself: the row's next standard_normal(3)
+    # call, every row (with or without a scan match), in row order.
+    import math
+
+    from ucmesl_cli.estimation import slam as S
+    from ucmesl_cli.streams import RowStreams
+    gen = np.random.default_rng(9)
+    n = 5
+    rows = np.array([0, 2, 3, 4])
+    q = np.array([1.0, 0.3, 0.01, 0.7])              # row 3: no scan match
+    true_prev = gen.uniform(-2, 2, (4, 3))
+    true_now = true_prev + gen.uniform(-0.5, 0.5, (4, 3))
+    seeds = gen.integers(0, 2 ** 62, n).astype(np.uint64)
+    mine, ref = RowStreams(seeds, 2), RowStreams(seeds, 2)
+    eps = ref.standard_normal(3, rows=rows)
+    rel, rel_cov = gen.uniform(-0.3, 0.3, (n, 3)), np.tile(np.eye(3) * 1e-4, (n, 1, 1))
+    kf_pose, kf_cov = np.zeros((n, 3)), np.tile(np.eye(3) * 1e-6, (n, 1, 1))
+    z_o, cov_o, z_s, sig_s = np.zeros((4, 3)), np.zeros((4, 3, 3)), np.zeros((4, 3)), np.zeros((4, 3))
+    S._close_keyframes(rows, q, true_now, true_prev, mine.state, rel, rel_cov, kf_pose, kf_cov,
+                       z_o, cov_o, z_s, sig_s)
+    np.testing.assert_array_equal(mine.state, ref.state)
+
+    def wrap(a):
+        return (a + math.pi) % (2.0 * math.pi) - math.pi
+    for i in range(4):
+        if q[i] < S.SCAN_MIN_QUALITY:
+            assert not sig_s[i].any()
+            continue
+        sig = [S.SCAN_SIGMA[j] / q[i] for j in range(3)]
+        cp, sp = math.cos(true_prev[i, 2]), math.sin(true_prev[i, 2])
+        ddx, ddy = true_now[i, 0] - true_prev[i, 0], true_now[i, 1] - true_prev[i, 1]
+        rx, ry = cp * ddx + sp * ddy, -sp * ddx + cp * ddy
+        rth = wrap(true_now[i, 2] - true_prev[i, 2])
+        ex, ey = eps[i, 0] * sig[0], eps[i, 1] * sig[1]
+        cr, sr = math.cos(rth), math.sin(rth)
+        assert z_s[i].tolist() == [rx + cr * ex - sr * ey, ry + sr * ex + cr * ey,
+                                   wrap(rth + eps[i, 2] * sig[2])]

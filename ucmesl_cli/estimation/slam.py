@@ -37,7 +37,7 @@ from numba import njit
 
 from ucmesl_cli.config import OdometryConfig, SlamConfig
 from ucmesl_cli.sim.odometry import HEADING_PER_METRE, SCALE_BIAS_FRACTION, WATER_SLIP_BIAS
-from ucmesl_cli.streams import RowStreams, as_streams
+from ucmesl_cli.streams import RowStreams, as_streams, call_key, element_normal, element_uniform
 
 PRIOR_SIGMA = np.array([1e-3, 1e-3, 1e-3])
 """Sigmas of the prior on the known start pose, m, m, rad (ours)."""
@@ -205,7 +205,7 @@ def _compose_cov(p1, cov1, p2, cov2, out_p, out_cov):  # pragma: no cover
 
 
 @njit(cache=True)
-def _close_keyframes(rows, q, true_now, true_prev, eps, rel, rel_cov, kf_pose, kf_cov,
+def _close_keyframes(rows, q, true_now, true_prev, state, rel, rel_cov, kf_pose, kf_cov,
                      z_o, cov_o_body, z_s, sig_s):  # pragma: no cover
     """Turn the dead-reckoned relative pose of each row into keyframe measurements, in place.
 
@@ -213,11 +213,16 @@ def _close_keyframes(rows, q, true_now, true_prev, eps, rel, rel_cov, kf_pose, k
     covariance cov_o_body[i] (gtsam's Pose2 tangent space), the simulated scan match z_s[i]
     with sigmas sig_s[i] (zero sigmas: no scan match), and moves the episode's keyframe pose
     and world-frame covariance forward through both constraints fused in information form.
-    eps (k, 3) are standard-normal draws; true_now / true_prev (k, 3) are true poses.
+    Each row draws three standard normals (one call of its stream in ``state``, as
+    ``RowStreams.standard_normal(3)``); true_now / true_prev (k, 3) are true poses.
     """
     zero = np.zeros((3, 3))
+    eps = np.empty(3)
     for i in range(rows.shape[0]):
         b = rows[i]
+        key = call_key(state, b)
+        for j in range(3):
+            eps[j] = element_normal(key, j)
         cov_o = rel_cov[b].copy()
         for j in range(3):
             z_o[i, j] = rel[b, j]
@@ -235,11 +240,11 @@ def _close_keyframes(rows, q, true_now, true_prev, eps, rel, rel_cov, kf_pose, k
             rth = _wrap(true_now[i, 2] - true_prev[i, 2])
             for j in range(3):
                 sig_s[i, j] = SCAN_SIGMA[j] / q[i]
-            ex, ey = eps[i, 0] * sig_s[i, 0], eps[i, 1] * sig_s[i, 1]
+            ex, ey = eps[0] * sig_s[i, 0], eps[1] * sig_s[i, 1]
             cr, sr = np.cos(rth), np.sin(rth)
             z_s[i, 0] = rx + cr * ex - sr * ey
             z_s[i, 1] = ry + sr * ex + cr * ey
-            z_s[i, 2] = _wrap(rth + eps[i, 2] * sig_s[i, 2])
+            z_s[i, 2] = _wrap(rth + eps[2] * sig_s[i, 2])
             cov_s = np.zeros((3, 3))
             diag = np.diag(sig_s[i] ** 2)
             _propagate(zero, 0.0, 0.0, np.cos(z_s[i, 2]), np.sin(z_s[i, 2]), diag, cov_s)
@@ -292,27 +297,35 @@ def _due_rows(rel, active, distance, angle):  # pragma: no cover
 
 
 @njit(cache=True)
-def _loop_closures(kf_true, kf_count, pending, last_loop, rows, kf, true_now, q, u, gap,
+def _loop_closures(kf_true, kf_count, pending, last_loop, rows, kf, true_now, q, state, gap,
                    radius, cooldown):  # pragma: no cover
     """Simulated place recognition of each row's keyframe kf[i], then the keyframe is kept.
 
     The candidate is the nearest old keyframe (:func:`_loop_candidates`); a loop closes if it
     lies within ``radius``, the scan quality q[i] allows scan matching, the episode's last
-    loop is ``cooldown`` keyframes back and the uniform u[i] < LOOP_RECOGNITION q[i].
+    loop is ``cooldown`` keyframes back and a uniform u < LOOP_RECOGNITION q[i]. Each row
+    draws u (one call of its stream in ``state``, as ``RowStreams.random()``), then three
+    standard normals for the closure's noise (the next call, as ``standard_normal(3)``).
     Then stores the true pose of keyframe kf[i] and counts it (kf_count, pending), in place.
-    Returns (k,) candidates, their distances and the (k,) bool loop closures.
+    Returns (k,) candidates, their distances, the (k,) bool loop closures and the (k, 3)
+    normals.
     """
     best, dist = _loop_candidates(kf_true, kf_count, rows, true_now, gap)
     loops = np.zeros(rows.shape[0], dtype=np.bool_)
+    eps = np.empty((rows.shape[0], 3))
     for i in range(rows.shape[0]):
         b = rows[i]
+        u = element_uniform(call_key(state, b), 0)
+        key = call_key(state, b)
+        for j in range(3):
+            eps[i, j] = element_normal(key, j)
         loops[i] = (best[i] >= 0 and dist[i] <= radius and q[i] >= SCAN_MIN_QUALITY
-                    and kf[i] - last_loop[b] >= cooldown and u[i] < LOOP_RECOGNITION * q[i])
+                    and kf[i] - last_loop[b] >= cooldown and u < LOOP_RECOGNITION * q[i])
         for j in range(3):
             kf_true[b, kf[i], j] = true_now[i, j]
         kf_count[b] = kf[i] + 1
         pending[b] += 1
-    return best, dist, loops
+    return best, dist, loops, eps
 
 
 @njit(cache=True)
@@ -624,15 +637,17 @@ class PoseGraphSlam:
         true_prev = self._kf_true[rows, kf - 1]
         z_o, cov_o, z_s, sig_s = (np.zeros((k, 3)), np.zeros((k, 3, 3)), np.zeros((k, 3)),
                                   np.zeros((k, 3)))
-        _close_keyframes(rows, q, true_now, true_prev, self.rng.standard_normal(3, rows=rows),
-                         self.rel, self.rel_cov, self.kf_pose, self.kf_cov, z_o, cov_o, z_s, sig_s)
+        # The draws of each row (scan match, place recognition, loop noise) are its streams'
+        # next three calls, made inside the kernels.
+        state = self.rng.state
+        _close_keyframes(rows, q, true_now, true_prev, state, self.rel, self.rel_cov,
+                         self.kf_pose, self.kf_cov, z_o, cov_o, z_s, sig_s)
         radius = self.cfg.loop_closure_radius
         # Simulated place recognition; its probability falls with the scan quality. The
         # keyframe's true pose is stored and counted after its candidate search.
-        cand, cand_dist, loops = _loop_closures(
+        cand, cand_dist, loops, eps_loop = _loop_closures(
             self._kf_true, self.kf_count, self.pending, self.last_loop, rows, kf, true_now, q,
-            self.rng.random(None, rows=rows), LOOP_MIN_GAP, float(radius), LOOP_COOLDOWN)
-        eps_loop = self.rng.standard_normal(3, rows=rows)
+            state, LOOP_MIN_GAP, float(radius), LOOP_COOLDOWN)
         lm_obs = self._landmark_measurements(rows, kf, true_now, landmark_visible, q)
         # Only the measurements are kept here; _optimise turns them into gtsam factors.
         z_o_l, z_s_l, kf_l = z_o.tolist(), z_s.tolist(), kf.tolist()
