@@ -420,3 +420,55 @@ def test_keyframe_scan_match_takes_each_rows_next_normals():
         cr, sr = math.cos(rth), math.sin(rth)
         assert z_s[i].tolist() == [rx + cr * ex - sr * ey, ry + sr * ex + cr * ey,
                                    wrap(rth + eps[i, 2] * sig[2])]
+
+
+def _perturbed_graph(graph):
+    """``graph`` with the last factor's range one ulp longer (checks the comparison)."""
+    import gtsam
+    out = gtsam.NonlinearFactorGraph()
+    for i in range(graph.size() - 1):
+        out.add(graph.at(i))
+    f = graph.at(graph.size() - 1)
+    m = f.measured()
+    out.add(gtsam.BearingRangeFactor2D(f.keys()[0], f.keys()[1], m.bearing(),
+                                       float(np.nextafter(m.range(), 10.0)), f.noiseModel()))
+    return out
+
+
+def test_update_graph_equals_one_noise_model_per_factor():
+    # _graph_values shares a keyframe's landmark noise model between its observations; the
+    # graph must equal the one with a model built per factor (gtsam compares the sigmas).
+    import gtsam
+    from gtsam.symbol_shorthand import L
+
+    from ucmesl_cli.estimation import slam as S
+    rng = np.random.default_rng(12)
+    poses, odom, gyro = _drive(rng, 1, 80, 0.4, 0.05)
+    lm = np.array([[x, y] for x in (1.0, 2.5, 4.0, 5.5) for y in (-1.0, 1.0)])
+    slam = PoseGraphSlam(1, SlamConfig(optimize_every=1000), poses[0],
+                         np.random.default_rng(13), landmarks=[lm])
+    for t in range(80):
+        slam.step(odom[t], gyro[t], DT, np.full(1, 0.6), poses[t + 1],
+                  np.ones((1, len(lm)), dtype=bool))
+    pending = list(slam._kf_pending[0])
+    assert max(len(k[6]) for k in pending) > 1    # keyframes with several observations
+    want = gtsam.NonlinearFactorGraph()
+    want.add(gtsam.PriorFactorPose2(X(0), gtsam.Pose2(*slam._start[0]), slam._prior))
+    for kf, z_o, cov_o, z_s, sig_s, _, obs, _ in pending:
+        want.add(gtsam.BetweenFactorPose2(X(kf - 1), X(kf), gtsam.Pose2(*z_o),
+                                          gtsam.noiseModel.Gaussian.Covariance(cov_o)))
+        if z_s is not None:
+            want.add(gtsam.BetweenFactorPose2(X(kf - 1), X(kf), gtsam.Pose2(*z_s),
+                                              gtsam.noiseModel.Diagonal.Sigmas(sig_s)))
+        for j, bearing, rng_meas, scale, _ in obs:
+            noise = gtsam.noiseModel.Robust.Create(
+                slam._huber, gtsam.noiseModel.Diagonal.Sigmas(
+                    np.array([S.LANDMARK_BEARING_SIGMA * scale, S.LANDMARK_RANGE_SIGMA * scale])))
+            want.add(gtsam.BearingRangeFactor2D(X(kf), L(j), gtsam.Rot2(bearing), rng_meas,
+                                                noise))
+    got, _ = slam._graph_values(0)
+    assert got.size() == want.size()
+    # The smallest positive tolerance: gtsam's Huber compares |k - k'| < tol (strictly), the
+    # rest |a - b| <= tol, so every number must be equal.
+    assert got.equals(want, float(np.nextafter(0.0, 1.0)))
+    assert not got.equals(_perturbed_graph(want), float(np.nextafter(0.0, 1.0)))

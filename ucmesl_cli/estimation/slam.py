@@ -652,6 +652,7 @@ class PoseGraphSlam:
         # Only the measurements are kept here; _optimise turns them into gtsam factors.
         z_o_l, z_s_l, kf_l = z_o.tolist(), z_s.tolist(), kf.tolist()
         poses, lm_seen = self.kf_pose[rows].tolist(), self.lm_seen
+        scan_l, loops_l = (sig_s[:, 0] > 0.0).tolist(), loops.tolist()
         for i, b in enumerate(rows.tolist()):
             p, obs, loop = poses[i], [], None
             for j, bearing, rng_meas, scale in lm_obs[i]:
@@ -661,7 +662,7 @@ class PoseGraphSlam:
                                      p[1] + rng_meas * np.sin(p[2] + bearing)])
                     lm_seen[b, j] = True
                 obs.append((j, bearing, rng_meas, scale, init))
-            if loops[i]:
+            if loops_l[i]:
                 # Information weight scaled by the match confidence (Sec. 4.3).
                 conf = max(q[i] * (1.0 - cand_dist[i] / radius), 0.1)
                 sig = LOOP_SIGMA / np.sqrt(conf)
@@ -670,7 +671,7 @@ class PoseGraphSlam:
                 self.last_loop[b] = kf_l[i]
                 self.loop_closures[b] += 1
             self._kf_pending[b].append((kf_l[i], z_o_l[i], cov_o[i],
-                                        z_s_l[i] if sig_s[i, 0] > 0.0 else None, sig_s[i], p,
+                                        z_s_l[i] if scan_l[i] else None, sig_s[i], p,
                                         obs, loop))
         elapsed = time.perf_counter() - t0 - (self.timing["visibility"] - vis_before)
         self.timing["keyframe"] += elapsed
@@ -765,6 +766,7 @@ class PoseGraphSlam:
         sigmas, gaussian = gtsam.noiseModel.Diagonal.Sigmas, gtsam.noiseModel.Gaussian.Covariance
         robust, huber, bearing_range = (gtsam.noiseModel.Robust.Create, self._huber,
                                         gtsam.BearingRangeFactor2D)
+        last_scale, noise = None, None
         for kf, z_o, cov_o, z_s, sig_s, p, obs, loop in self._kf_pending[b]:
             key = X(kf)
             graph.add(between(key - 1, key, pose2(*z_o), gaussian(cov_o)))
@@ -772,8 +774,12 @@ class PoseGraphSlam:
                 graph.add(between(key - 1, key, pose2(*z_s), sigmas(sig_s)))
             values.insert(key, pose2(*p))
             for j, bearing, rng_meas, scale, init in obs:
-                noise = robust(huber, sigmas(np.array([LANDMARK_BEARING_SIGMA * scale,
-                                                       LANDMARK_RANGE_SIGMA * scale])))
+                if scale != last_scale:
+                    # A keyframe's observations share their sigmas (one scan quality), and
+                    # so one noise model (gtsam's are immutable).
+                    noise = robust(huber, sigmas(np.array([LANDMARK_BEARING_SIGMA * scale,
+                                                           LANDMARK_RANGE_SIGMA * scale])))
+                    last_scale = scale
                 graph.add(bearing_range(key, L(j), gtsam.Rot2(bearing), rng_meas, noise))
                 if init is not None:
                     values.insert(L(j), init)
