@@ -160,6 +160,8 @@ def _dead_reckon(rel, rel_cov, odom, gyro, dt, k_t, k_r, slip, gyro_var,
     The variances follow the wheel-slip model of ``ucmesl_cli.sim.odometry`` (the robot's
     calibrated sensor model), biases as in GYRO_BIAS_TIME.
     """
+    q = np.zeros((3, 3))  # its (0, 2) and (1, 2) terms stay 0
+    before = np.empty((3, 3))
     for b in range(rel.shape[0]):
         if not active[b]:
             continue
@@ -178,7 +180,6 @@ def _dead_reckon(rel, rel_cov, odom, gyro, dt, k_t, k_r, slip, gyro_var,
                      + (SCALE_BIAS_FRACTION * k_t[b]) ** 2 * d * ODOM_BIAS_DISTANCE)
         var_lat = ODOM_STEP_FLOOR ** 2
         ux, uy = (dx / d, dy / d) if d > 0.0 else (1.0, 0.0)
-        q = np.zeros((3, 3))
         q[0, 0] = var_along * ux * ux + var_lat * uy * uy + var_lat
         q[1, 1] = var_along * uy * uy + var_lat * ux * ux + var_lat
         q[0, 1] = q[1, 0] = (var_along - var_lat) * ux * uy
@@ -186,7 +187,8 @@ def _dead_reckon(rel, rel_cov, odom, gyro, dt, k_t, k_r, slip, gyro_var,
         th = rel[b, 2]
         c, s = np.cos(th), np.sin(th)
         # First-order propagation: Sigma <- Jx Sigma Jx^T + Ju Q Ju^T (Sec. 4.3).
-        _propagate(rel_cov[b].copy(), dx, dy, c, s, q, rel_cov[b])
+        before[:] = rel_cov[b]
+        _propagate(before, dx, dy, c, s, q, rel_cov[b])
         rel[b, 0] += c * dx - s * dy
         rel[b, 1] += s * dx + c * dy
         rel[b, 2] = _wrap(th + dth)
