@@ -37,7 +37,7 @@ from numba import njit
 
 from ucmesl_cli.config import OdometryConfig, SlamConfig
 from ucmesl_cli.sim.odometry import HEADING_PER_METRE, SCALE_BIAS_FRACTION, WATER_SLIP_BIAS
-from ucmesl_cli.streams import RowStreams, as_streams
+from ucmesl_cli.streams import RowStreams, as_streams, call_key, element_normal, element_uniform
 
 PRIOR_SIGMA = np.array([1e-3, 1e-3, 1e-3])
 """Sigmas of the prior on the known start pose, m, m, rad (ours)."""
@@ -160,6 +160,8 @@ def _dead_reckon(rel, rel_cov, odom, gyro, dt, k_t, k_r, slip, gyro_var,
     The variances follow the wheel-slip model of ``ucmesl_cli.sim.odometry`` (the robot's
     calibrated sensor model), biases as in GYRO_BIAS_TIME.
     """
+    q = np.zeros((3, 3))  # its (0, 2) and (1, 2) terms stay 0
+    before = np.empty((3, 3))
     for b in range(rel.shape[0]):
         if not active[b]:
             continue
@@ -178,7 +180,6 @@ def _dead_reckon(rel, rel_cov, odom, gyro, dt, k_t, k_r, slip, gyro_var,
                      + (SCALE_BIAS_FRACTION * k_t[b]) ** 2 * d * ODOM_BIAS_DISTANCE)
         var_lat = ODOM_STEP_FLOOR ** 2
         ux, uy = (dx / d, dy / d) if d > 0.0 else (1.0, 0.0)
-        q = np.zeros((3, 3))
         q[0, 0] = var_along * ux * ux + var_lat * uy * uy + var_lat
         q[1, 1] = var_along * uy * uy + var_lat * ux * ux + var_lat
         q[0, 1] = q[1, 0] = (var_along - var_lat) * ux * uy
@@ -186,7 +187,8 @@ def _dead_reckon(rel, rel_cov, odom, gyro, dt, k_t, k_r, slip, gyro_var,
         th = rel[b, 2]
         c, s = np.cos(th), np.sin(th)
         # First-order propagation: Sigma <- Jx Sigma Jx^T + Ju Q Ju^T (Sec. 4.3).
-        _propagate(rel_cov[b].copy(), dx, dy, c, s, q, rel_cov[b])
+        before[:] = rel_cov[b]
+        _propagate(before, dx, dy, c, s, q, rel_cov[b])
         rel[b, 0] += c * dx - s * dy
         rel[b, 1] += s * dx + c * dy
         rel[b, 2] = _wrap(th + dth)
@@ -205,7 +207,7 @@ def _compose_cov(p1, cov1, p2, cov2, out_p, out_cov):  # pragma: no cover
 
 
 @njit(cache=True)
-def _close_keyframes(rows, q, true_now, true_prev, eps, rel, rel_cov, kf_pose, kf_cov,
+def _close_keyframes(rows, q, true_now, true_prev, state, rel, rel_cov, kf_pose, kf_cov,
                      z_o, cov_o_body, z_s, sig_s):  # pragma: no cover
     """Turn the dead-reckoned relative pose of each row into keyframe measurements, in place.
 
@@ -213,11 +215,16 @@ def _close_keyframes(rows, q, true_now, true_prev, eps, rel, rel_cov, kf_pose, k
     covariance cov_o_body[i] (gtsam's Pose2 tangent space), the simulated scan match z_s[i]
     with sigmas sig_s[i] (zero sigmas: no scan match), and moves the episode's keyframe pose
     and world-frame covariance forward through both constraints fused in information form.
-    eps (k, 3) are standard-normal draws; true_now / true_prev (k, 3) are true poses.
+    Each row draws three standard normals (one call of its stream in ``state``, as
+    ``RowStreams.standard_normal(3)``); true_now / true_prev (k, 3) are true poses.
     """
     zero = np.zeros((3, 3))
+    eps = np.empty(3)
     for i in range(rows.shape[0]):
         b = rows[i]
+        key = call_key(state, b)
+        for j in range(3):
+            eps[j] = element_normal(key, j)
         cov_o = rel_cov[b].copy()
         for j in range(3):
             z_o[i, j] = rel[b, j]
@@ -235,11 +242,11 @@ def _close_keyframes(rows, q, true_now, true_prev, eps, rel, rel_cov, kf_pose, k
             rth = _wrap(true_now[i, 2] - true_prev[i, 2])
             for j in range(3):
                 sig_s[i, j] = SCAN_SIGMA[j] / q[i]
-            ex, ey = eps[i, 0] * sig_s[i, 0], eps[i, 1] * sig_s[i, 1]
+            ex, ey = eps[0] * sig_s[i, 0], eps[1] * sig_s[i, 1]
             cr, sr = np.cos(rth), np.sin(rth)
             z_s[i, 0] = rx + cr * ex - sr * ey
             z_s[i, 1] = ry + sr * ex + cr * ey
-            z_s[i, 2] = _wrap(rth + eps[i, 2] * sig_s[i, 2])
+            z_s[i, 2] = _wrap(rth + eps[2] * sig_s[i, 2])
             cov_s = np.zeros((3, 3))
             diag = np.diag(sig_s[i] ** 2)
             _propagate(zero, 0.0, 0.0, np.cos(z_s[i, 2]), np.sin(z_s[i, 2]), diag, cov_s)
@@ -275,6 +282,52 @@ def _loop_candidates(kf_true, kf_count, rows, true_now, gap):  # pragma: no cove
             if d < dist[i]:
                 dist[i], best[i] = d, j
     return best, dist
+
+
+@njit(cache=True)
+def _due_rows(rel, active, distance, angle):  # pragma: no cover
+    """(k,) the active rows whose relative pose has reached a keyframe: ``hypot(x, y) >=
+    distance`` or ``|theta| >= angle``."""
+    due = np.empty(rel.shape[0], dtype=np.int64)
+    k = 0
+    for b in range(rel.shape[0]):
+        if active[b] and (np.hypot(rel[b, 0], rel[b, 1]) >= distance
+                          or abs(rel[b, 2]) >= angle):
+            due[k] = b
+            k += 1
+    return due[:k]
+
+
+@njit(cache=True)
+def _loop_closures(kf_true, kf_count, pending, last_loop, rows, kf, true_now, q, state, gap,
+                   radius, cooldown):  # pragma: no cover
+    """Simulated place recognition of each row's keyframe kf[i], then the keyframe is kept.
+
+    The candidate is the nearest old keyframe (:func:`_loop_candidates`); a loop closes if it
+    lies within ``radius``, the scan quality q[i] allows scan matching, the episode's last
+    loop is ``cooldown`` keyframes back and a uniform u < LOOP_RECOGNITION q[i]. Each row
+    draws u (one call of its stream in ``state``, as ``RowStreams.random()``), then three
+    standard normals for the closure's noise (the next call, as ``standard_normal(3)``).
+    Then stores the true pose of keyframe kf[i] and counts it (kf_count, pending), in place.
+    Returns (k,) candidates, their distances, the (k,) bool loop closures and the (k, 3)
+    normals.
+    """
+    best, dist = _loop_candidates(kf_true, kf_count, rows, true_now, gap)
+    loops = np.zeros(rows.shape[0], dtype=np.bool_)
+    eps = np.empty((rows.shape[0], 3))
+    for i in range(rows.shape[0]):
+        b = rows[i]
+        u = element_uniform(call_key(state, b), 0)
+        key = call_key(state, b)
+        for j in range(3):
+            eps[i, j] = element_normal(key, j)
+        loops[i] = (best[i] >= 0 and dist[i] <= radius and q[i] >= SCAN_MIN_QUALITY
+                    and kf[i] - last_loop[b] >= cooldown and u < LOOP_RECOGNITION * q[i])
+        for j in range(3):
+            kf_true[b, kf[i], j] = true_now[i, j]
+        kf_count[b] = kf[i] + 1
+        pending[b] += 1
+    return best, dist, loops, eps
 
 
 @njit(cache=True)
@@ -318,6 +371,73 @@ def _select_landmarks(landmarks, rows, kf, true_now, vis, lm_last, max_range, ma
             lm_last[b, j] = kf[i]
             m += 1
     return out_i[:m], out_j[:m], out_b[:m], out_r[:m]
+
+
+@njit(cache=True)
+def _landmark_candidates(landmarks, rows, kf, true_now, lm_last, max_range, reobserve, cand,
+                         targets):  # pragma: no cover
+    """Landmarks in range of each row and not re-observed too soon, in place; returns any.
+
+    cand (k, L): ``hypot(landmark - true_now[i]) <= max_range`` and ``kf[i] - lm_last >=
+    reobserve`` (NaN landmarks are never candidates). targets (B, L, 2), NaN on entry:
+    row ``rows[i]`` gets its candidates' positions (the sight-line queries), if not empty.
+    """
+    found = False
+    for i in range(rows.shape[0]):
+        b = rows[i]
+        for j in range(landmarks.shape[1]):
+            d = np.hypot(landmarks[b, j, 0] - true_now[i, 0], landmarks[b, j, 1] - true_now[i, 1])
+            c = d <= max_range and kf[i] - lm_last[b, j] >= reobserve
+            cand[i, j] = c
+            if c:
+                found = True
+                if targets.shape[0]:
+                    targets[b, j, 0] = landmarks[b, j, 0]
+                    targets[b, j, 1] = landmarks[b, j, 1]
+    return found
+
+
+@njit(cache=True)
+def _landmark_noise(landmarks, rows, cand, ii, jj, bearing, rng_true, eps, u, q, out_j,
+                    out_b, out_r, out_s):  # pragma: no cover
+    """Noisy landmark observations of the picks (ii, jj) of :func:`_select_landmarks`.
+
+    Writes the observed landmark (a look-alike within ``LANDMARK_CONFUSION_RADIUS`` among
+    the row's candidates on a mis-association), the noisy bearing and range and the sigma
+    scale of each pick; returns (n,) bool, detected. eps (n, 2) normals, u (n, 3) uniforms.
+    """
+    lo, hi = LANDMARK_DETECTION
+    detected = np.zeros(ii.shape[0], dtype=np.bool_)
+    for k in range(ii.shape[0]):
+        i, j = ii[k], jj[k]
+        b = rows[i]
+        qi = q[i]
+        scale = 1.0 / np.sqrt(LANDMARK_QUALITY_FLOOR if qi < LANDMARK_QUALITY_FLOOR else qi)
+        out_s[k] = scale
+        out_b[k] = bearing[k] + LANDMARK_BEARING_SIGMA * scale * eps[k, 0]
+        out_r[k] = rng_true[k] + LANDMARK_RANGE_SIGMA * scale * eps[k, 1]
+        detected[k] = u[k, 0] < lo + (hi - lo) * qi
+        out_j[k] = j
+        if not detected[k] or not u[k, 1] < LANDMARK_MISASSOCIATION * (1.0 - qi):
+            continue
+        n_other = 0
+        for m in range(landmarks.shape[1]):
+            d = np.hypot(landmarks[b, m, 0] - landmarks[b, j, 0],
+                         landmarks[b, m, 1] - landmarks[b, j, 1])
+            if cand[i, m] and d > 0 and d <= LANDMARK_CONFUSION_RADIUS:
+                n_other += 1
+        if n_other == 0:
+            continue
+        pick = int(u[k, 2] * n_other)
+        for m in range(landmarks.shape[1]):
+            d = np.hypot(landmarks[b, m, 0] - landmarks[b, j, 0],
+                         landmarks[b, m, 1] - landmarks[b, j, 1])
+            if cand[i, m] and d > 0 and d <= LANDMARK_CONFUSION_RADIUS:
+                if pick == 0:
+                    out_j[k] = m
+                    break
+                pick -= 1
+    return detected
 
 
 def _compose(p1: np.ndarray, p2: np.ndarray) -> np.ndarray:
@@ -495,9 +615,8 @@ class PoseGraphSlam:
                      np.ascontiguousarray(gyro, dtype=np.float64), float(dt), self.k_t, self.k_r,
                      slip, gyro_var, active)
         t1 = time.perf_counter()
-        due = active & ((np.hypot(self.rel[:, 0], self.rel[:, 1]) >= self.cfg.keyframe_distance)
-                        | (np.abs(self.rel[:, 2]) >= self.cfg.keyframe_angle))
-        rows = np.flatnonzero(due)
+        rows = _due_rows(self.rel, active, float(self.cfg.keyframe_distance),
+                         float(self.cfg.keyframe_angle))
         if rows.size:
             self._keyframes(rows, np.asarray(scan_quality, dtype=np.float64)[rows],
                             np.ascontiguousarray(np.asarray(true_pose, dtype=np.float64)[rows]),
@@ -520,20 +639,22 @@ class PoseGraphSlam:
         true_prev = self._kf_true[rows, kf - 1]
         z_o, cov_o, z_s, sig_s = (np.zeros((k, 3)), np.zeros((k, 3, 3)), np.zeros((k, 3)),
                                   np.zeros((k, 3)))
-        _close_keyframes(rows, q, true_now, true_prev, self.rng.standard_normal(3, rows=rows),
-                         self.rel, self.rel_cov, self.kf_pose, self.kf_cov, z_o, cov_o, z_s, sig_s)
-        cand, cand_dist = _loop_candidates(self._kf_true, self.kf_count, rows, true_now,
-                                           LOOP_MIN_GAP)
+        # The draws of each row (scan match, place recognition, loop noise) are its streams'
+        # next three calls, made inside the kernels.
+        state = self.rng.state
+        _close_keyframes(rows, q, true_now, true_prev, state, self.rel, self.rel_cov,
+                         self.kf_pose, self.kf_cov, z_o, cov_o, z_s, sig_s)
         radius = self.cfg.loop_closure_radius
-        # Simulated place recognition; its probability falls with the scan quality.
-        loops = ((cand >= 0) & (cand_dist <= radius) & (q >= SCAN_MIN_QUALITY)
-                 & (kf - self.last_loop[rows] >= LOOP_COOLDOWN)
-                 & (self.rng.random(None, rows=rows) < LOOP_RECOGNITION * q))
-        eps_loop = self.rng.standard_normal(3, rows=rows)
+        # Simulated place recognition; its probability falls with the scan quality. The
+        # keyframe's true pose is stored and counted after its candidate search.
+        cand, cand_dist, loops, eps_loop = _loop_closures(
+            self._kf_true, self.kf_count, self.pending, self.last_loop, rows, kf, true_now, q,
+            state, LOOP_MIN_GAP, float(radius), LOOP_COOLDOWN)
         lm_obs = self._landmark_measurements(rows, kf, true_now, landmark_visible, q)
         # Only the measurements are kept here; _optimise turns them into gtsam factors.
         z_o_l, z_s_l, kf_l = z_o.tolist(), z_s.tolist(), kf.tolist()
         poses, lm_seen = self.kf_pose[rows].tolist(), self.lm_seen
+        scan_l, loops_l = (sig_s[:, 0] > 0.0).tolist(), loops.tolist()
         for i, b in enumerate(rows.tolist()):
             p, obs, loop = poses[i], [], None
             for j, bearing, rng_meas, scale in lm_obs[i]:
@@ -543,7 +664,7 @@ class PoseGraphSlam:
                                      p[1] + rng_meas * np.sin(p[2] + bearing)])
                     lm_seen[b, j] = True
                 obs.append((j, bearing, rng_meas, scale, init))
-            if loops[i]:
+            if loops_l[i]:
                 # Information weight scaled by the match confidence (Sec. 4.3).
                 conf = max(q[i] * (1.0 - cand_dist[i] / radius), 0.1)
                 sig = LOOP_SIGMA / np.sqrt(conf)
@@ -552,11 +673,8 @@ class PoseGraphSlam:
                 self.last_loop[b] = kf_l[i]
                 self.loop_closures[b] += 1
             self._kf_pending[b].append((kf_l[i], z_o_l[i], cov_o[i],
-                                        z_s_l[i] if sig_s[i, 0] > 0.0 else None, sig_s[i], p,
+                                        z_s_l[i] if scan_l[i] else None, sig_s[i], p,
                                         obs, loop))
-        self._kf_true[rows, kf] = true_now
-        self.kf_count[rows] = kf + 1
-        self.pending[rows] += 1
         elapsed = time.perf_counter() - t0 - (self.timing["visibility"] - vis_before)
         self.timing["keyframe"] += elapsed
         for i in np.flatnonzero(loops | (self.pending[rows] >= self.cfg.optimize_every)):
@@ -578,18 +696,17 @@ class PoseGraphSlam:
         n_lm = self.landmarks.shape[1]
         if landmark_visible is None or n_lm == 0:
             return out
-        lm = self.landmarks[rows]
-        with np.errstate(invalid="ignore"):
-            cand = ((np.hypot(lm[..., 0] - true_now[:, :1], lm[..., 1] - true_now[:, 1:2])
-                     <= self.cfg.landmark_range)
-                    & (kf[:, None] - self._lm_last[rows] >= LANDMARK_REOBSERVE))
-        if not cand.any():
+        cand = np.empty((rows.size, n_lm), dtype=np.bool_)
+        asks = callable(landmark_visible)
+        # Only the candidates are asked for: every other target is NaN padding.
+        targets = np.full_like(self.landmarks, np.nan) if asks else np.empty((0, n_lm, 2))
+        kf = np.ascontiguousarray(kf, dtype=np.int64)
+        if not _landmark_candidates(self.landmarks, rows, kf, true_now, self._lm_last,
+                                    float(self.cfg.landmark_range), LANDMARK_REOBSERVE, cand,
+                                    targets):
             return out
         t0 = time.perf_counter()
-        if callable(landmark_visible):
-            # Only the candidates are asked for: every other target is NaN padding.
-            targets = np.full_like(self.landmarks, np.nan)
-            targets[rows] = np.where(cand[..., None], lm, np.nan)
+        if asks:
             vis = np.asarray(landmark_visible(targets), dtype=bool)[rows]
         else:
             vis = np.asarray(landmark_visible, dtype=bool)[rows]
@@ -600,24 +717,20 @@ class PoseGraphSlam:
             LANDMARK_REOBSERVE)
         if ii.size == 0:
             return out
-        eps = self.rng.normal_items(rows[ii], 2)
-        u = self.rng.random_items(rows[ii], 3)
-        scale = 1.0 / np.sqrt(np.maximum(q[ii], LANDMARK_QUALITY_FLOOR))
-        bearing = bearing + LANDMARK_BEARING_SIGMA * scale * eps[:, 0]
-        rng_meas = rng_true + LANDMARK_RANGE_SIGMA * scale * eps[:, 1]
-        lo, hi = LANDMARK_DETECTION
-        detected = u[:, 0] < lo + (hi - lo) * q[ii]
-        wrong = u[:, 1] < LANDMARK_MISASSOCIATION * (1.0 - q[ii])
-        for k, (i, j, br, rg) in enumerate(zip(ii.tolist(), jj.tolist(), bearing.tolist(),
-                                               rng_meas.tolist(), strict=True)):
-            if not detected[k]:
-                continue
-            if wrong[k]:
-                d = np.hypot(*(lm[i] - lm[i, j]).T)
-                others = np.flatnonzero(cand[i] & (d > 0) & (d <= LANDMARK_CONFUSION_RADIUS))
-                if others.size:
-                    j = int(others[int(u[k, 2] * others.size)])
-            out[i].append((j, br, rg, float(scale[k])))
+        owners = rows[ii]
+        eps = self.rng.normal_items(owners, 2)
+        u = self.rng.random_items(owners, 3)
+        n_obs = ii.size
+        obs_j, obs_b, obs_r, obs_s = (np.empty(n_obs, dtype=np.int64), np.empty(n_obs),
+                                      np.empty(n_obs), np.empty(n_obs))
+        detected = _landmark_noise(self.landmarks, rows, cand, ii, jj, bearing, rng_true, eps,
+                                   u, np.ascontiguousarray(q, dtype=np.float64), obs_j, obs_b,
+                                   obs_r, obs_s)
+        keep = np.flatnonzero(detected)
+        for i, j, br, rg, sc in zip(ii[keep].tolist(), obs_j[keep].tolist(),
+                                    obs_b[keep].tolist(), obs_r[keep].tolist(),
+                                    obs_s[keep].tolist(), strict=True):
+            out[i].append((j, br, rg, sc))
         return out
 
     def _optimise(self, b: int, k: int) -> None:
@@ -655,6 +768,7 @@ class PoseGraphSlam:
         sigmas, gaussian = gtsam.noiseModel.Diagonal.Sigmas, gtsam.noiseModel.Gaussian.Covariance
         robust, huber, bearing_range = (gtsam.noiseModel.Robust.Create, self._huber,
                                         gtsam.BearingRangeFactor2D)
+        last_scale, noise = None, None
         for kf, z_o, cov_o, z_s, sig_s, p, obs, loop in self._kf_pending[b]:
             key = X(kf)
             graph.add(between(key - 1, key, pose2(*z_o), gaussian(cov_o)))
@@ -662,8 +776,12 @@ class PoseGraphSlam:
                 graph.add(between(key - 1, key, pose2(*z_s), sigmas(sig_s)))
             values.insert(key, pose2(*p))
             for j, bearing, rng_meas, scale, init in obs:
-                noise = robust(huber, sigmas(np.array([LANDMARK_BEARING_SIGMA * scale,
-                                                       LANDMARK_RANGE_SIGMA * scale])))
+                if scale != last_scale:
+                    # A keyframe's observations share their sigmas (one scan quality), and
+                    # so one noise model (gtsam's are immutable).
+                    noise = robust(huber, sigmas(np.array([LANDMARK_BEARING_SIGMA * scale,
+                                                           LANDMARK_RANGE_SIGMA * scale])))
+                    last_scale = scale
                 graph.add(bearing_range(key, L(j), gtsam.Rot2(bearing), rng_meas, noise))
                 if init is not None:
                     values.insert(L(j), init)
