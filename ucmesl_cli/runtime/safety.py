@@ -22,11 +22,18 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
 from ucmesl_cli.config import RobotConfig, SafetyConfig
 
 OVERRIDES = ("emergency_stop", "hazard_cap", "energy_saving")
 """Override kinds, in the order they are applied."""
+
+_SECTOR_EPS = 1e-12
+"""Slack on the arc and sector bounds, so that a ray exactly at a bound is inside."""
+
+_TIE_EPS = 1e-9
+"""Sector scores this close to the best count as equally open."""
 
 
 @dataclass
@@ -37,6 +44,164 @@ class SafetyOutput:
     """(B, 2) safe (v, omega)."""
     flags: dict[str, np.ndarray]
     """(B,) bool per override kind: it changed this step's action."""
+
+
+@njit(cache=True, inline="always")
+def _clip(x, lo, hi):  # pragma: no cover
+    # np.clip's bits where no bound is a signed zero (NaN stays NaN); at a zero bound numpy
+    # itself keeps -0.0 in short arrays and not in long ones, so the actions are clipped by
+    # numpy before the kernel.
+    if x < lo:
+        return lo
+    if x > hi:
+        return hi
+    return x
+
+
+@njit(cache=True, inline="always")
+def _minimum(a, b):  # pragma: no cover
+    # np.minimum's bits: NaN from either side, b when a == b (so +0.0 for min(-0.0, +0.0)).
+    if a != a:
+        return a
+    if b != b:
+        return b
+    return a if a < b else b
+
+
+@njit(cache=True)
+def _forward_gap(ranges, cos_a, abs_sin, half_length, corridor, rows, out):  # pragma: no cover
+    for i in range(rows.size):
+        b = rows[i]
+        best = np.inf
+        for j in range(ranges.shape[1]):
+            r = ranges[b, j]
+            if not np.isfinite(r):
+                continue  # x or y is then inf or NaN: never ahead
+            x = r * cos_a[j]
+            if x > 0 and r * abs_sin[j] <= corridor:
+                gap = x - half_length
+                if gap < best:
+                    best = gap
+        out[b] = best
+
+
+@njit(cache=True)
+def _escape_row(r, angles, cand, abs_cand, start, rays):  # pragma: no cover
+    """Escape heading of one scan ``r`` (R,) with no-returns already set to the max range."""
+    n_cand = cand.size
+    if n_cand == 0:
+        return 0.0
+    score = np.empty(n_cand)
+    best = -np.inf
+    nan = False
+    for c in range(n_cand):
+        m = np.inf
+        for q in range(start[c], start[c + 1]):
+            v = r[rays[q]]
+            if v != v:
+                m = v
+                break
+            if v < m:
+                m = v
+        score[c] = m
+        if m != m:
+            nan = True
+        elif m > best:
+            best = m
+    pick = 0
+    if not nan:  # a NaN score makes every tie test False: argmin of all-inf turns is 0
+        threshold = best - _TIE_EPS
+        least = np.inf
+        for c in range(n_cand):
+            if score[c] >= threshold and abs_cand[c] < least:
+                least = abs_cand[c]
+                pick = c
+    return angles[cand[pick]]
+
+
+@njit(cache=True)
+def _escape_heading(ranges, missing, max_range, angles, cand, abs_cand, start,
+                    rays):  # pragma: no cover
+    n, n_rays = ranges.shape
+    out = np.empty(n)
+    r = np.empty(n_rays)
+    for b in range(n):
+        for j in range(n_rays):
+            v = ranges[b, j]
+            r[j] = max_range[b] if missing[b, j] or not np.isfinite(v) else v
+        out[b] = _escape_row(r, angles, cand, abs_cand, start, rays)
+    return out
+
+
+@njit(cache=True)
+def _apply_kernel(v_in, w_in, ranges, max_range, hazard, battery, escape, angles, cos_a, abs_sin,
+                  cand, abs_cand, start, rays, v_max, omega_max, b_min, frac, h_scale,
+                  half_length, corridor, d_min, omega_esc_max,
+                  escape_window):  # pragma: no cover
+    n, n_rays = ranges.shape
+    safe = np.empty((n, 2))
+    flags = np.zeros((3, n), dtype=np.bool_)
+    gap = np.empty(n)
+    _forward_gap(ranges, cos_a, abs_sin, half_length, corridor, np.arange(n), gap)
+    r = np.empty(n_rays)
+    v_low = frac * v_max
+    w_low = frac * omega_max
+    for b in range(n):
+        raw_v = v_in[b]
+        raw_w = w_in[b]
+        v = raw_v
+        w = raw_w
+        # Energy saving (App. A.3), then the hazard cap (Eq. 17, second case).
+        if battery[b] <= b_min:
+            v = _minimum(v, v_low)
+            w = _clip(w, -w_low, w_low)
+            flags[2, b] = (v != raw_v) or (w != raw_w)
+        h = hazard[b]
+        if h >= h_scale:
+            before = v
+            v = _minimum(v, v_max * _clip(1.0 - h, 0.0, 1.0))
+            flags[1, b] = v < before
+        # Emergency stop and escape turn (Eq. 17 first case, Eq. 18): it has the last word.
+        if gap[b] < d_min:
+            if escape[b] == 0.0:
+                for j in range(n_rays):
+                    x = ranges[b, j]
+                    r[j] = x if np.isfinite(x) else max_range[b]
+                heading = _escape_row(r, angles, cand, abs_cand, start, rays)
+                if abs(heading) <= escape_window:
+                    # Straight ahead scores best (the obstacle is at the edge of the
+                    # corridor): turn away from the nearest return (np.argmin's pick).
+                    k = 0
+                    for j in range(n_rays):
+                        x = ranges[b, j]
+                        if x != x:
+                            k = j
+                            break
+                        if x < ranges[b, k]:
+                            k = j
+                    escape[b] = -1.0 if angles[k] >= 0.0 else 1.0
+                else:
+                    escape[b] = np.sign(heading)
+            v = 0.0
+            w = escape[b] * omega_esc_max
+            flags[0, b] = (v != raw_v) or (w != raw_w)
+        else:
+            escape[b] = 0.0
+        safe[b, 0] = v
+        safe[b, 1] = w
+    return safe, flags
+
+
+def _sectors(angles: np.ndarray, arc: float,
+             window: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Candidate rays within +-``arc`` (C,), their |angle| (C,), and each one's sector (the
+    rays within +-``window`` of it) as offsets (C + 1,) into ray indices in ray order."""
+    cand = np.flatnonzero(np.abs(angles) <= arc + _SECTOR_EPS)
+    inside = np.abs(angles[None, :] - angles[cand, None]) <= window + _SECTOR_EPS  # (C, R)
+    start = np.zeros(cand.size + 1, dtype=np.int64)
+    start[1:] = np.cumsum(inside.sum(axis=1))
+    rays = np.nonzero(inside)[1].astype(np.int64)
+    return cand.astype(np.int64), np.abs(angles[cand]), start, rays
 
 
 def forward_gap(ranges: np.ndarray, angles: np.ndarray, length: float, width: float,
@@ -53,12 +218,12 @@ def forward_gap(ranges: np.ndarray, angles: np.ndarray, length: float, width: fl
         length, width: footprint in m (the robot centre is its centre).
         margin: extra half-width of the corridor in m.
     """
-    r = np.where(np.isfinite(ranges), ranges, np.inf)
-    x = r * np.cos(angles)[None, :]
-    y = r * np.abs(np.sin(angles))[None, :]
-    with np.errstate(invalid="ignore"):
-        ahead = (x > 0) & (y <= width / 2 + margin)
-    return np.where(ahead, x - length / 2, np.inf).min(axis=1)
+    ranges = np.ascontiguousarray(ranges, dtype=np.float64)
+    angles = np.asarray(angles, dtype=np.float64)
+    out = np.empty(ranges.shape[0])
+    _forward_gap(ranges, np.cos(angles), np.abs(np.sin(angles)), length / 2,
+                 width / 2 + margin, np.arange(ranges.shape[0]), out)
+    return out
 
 
 def escape_heading(ranges: np.ndarray, missing: np.ndarray, angles: np.ndarray,
@@ -75,18 +240,11 @@ def escape_heading(ranges: np.ndarray, missing: np.ndarray, angles: np.ndarray,
         arc: half-width of the search arc in rad (Sec. 5.5: pi / 2).
         window: half-width of each scored sector in rad.
     """
-    r = np.where(missing | ~np.isfinite(ranges), max_range[:, None], ranges)
-    cand = np.flatnonzero(np.abs(angles) <= arc + 1e-12)
-    if cand.size == 0:
-        return np.zeros(r.shape[0])
-    # (C, R) mask of the rays inside each candidate's sector.
-    inside = np.abs(angles[None, :] - angles[cand, None]) <= window + 1e-12
-    score = np.where(inside[None, :, :], r[:, None, :], np.inf).min(axis=2)  # (B, C)
-    best = score.max(axis=1, keepdims=True)
-    tie = score >= best - 1e-9
-    # Among equally open headings take the one needing the least turn.
-    turn = np.where(tie, np.abs(angles[cand])[None, :], np.inf)
-    return angles[cand][np.argmin(turn, axis=1)]
+    angles = np.ascontiguousarray(angles, dtype=np.float64)
+    return _escape_heading(np.ascontiguousarray(ranges, dtype=np.float64),
+                           np.ascontiguousarray(missing, dtype=np.bool_),
+                           np.ascontiguousarray(max_range, dtype=np.float64), angles,
+                           *_sectors(angles, arc, window))
 
 
 class SafetyLayer:
@@ -104,8 +262,12 @@ class SafetyLayer:
         self.omega_max = float(robot.omega_max)
         self.length = float(robot.length)
         self.width = float(robot.width)
-        self.angles = np.asarray(angles, dtype=np.float64)
+        self.angles = np.ascontiguousarray(angles, dtype=np.float64)
         self._escape: np.ndarray | None = None
+        # What does not depend on the scan: ray directions and the escape sectors.
+        self._cos = np.cos(self.angles)
+        self._abs_sin = np.abs(np.sin(self.angles))
+        self._sectors = _sectors(self.angles, safety.escape_arc, safety.escape_window)
 
     @property
     def escape_direction(self) -> np.ndarray | None:
@@ -132,48 +294,18 @@ class SafetyLayer:
             battery: (B,) battery fraction b_t.
         """
         c = self.cfg
-        a = np.array(action, dtype=np.float64).reshape(-1, 2)
+        a = np.asarray(action, dtype=np.float64).reshape(-1, 2)
         v = np.clip(a[:, 0], 0.0, self.v_max)
         w = np.clip(a[:, 1], -self.omega_max, self.omega_max)
-        raw_v, raw_w = v.copy(), w.copy()
-
-        # Energy saving (App. A.3), then the hazard cap (Eq. 17, second case).
-        low = np.asarray(battery, dtype=np.float64) <= c.b_min
-        frac = c.energy_speed_fraction
-        v = np.where(low, np.minimum(v, frac * self.v_max), v)
-        w = np.where(low, np.clip(w, -frac * self.omega_max, frac * self.omega_max), w)
-        energy = low & ((v != raw_v) | (w != raw_w))
-        h = np.asarray(hazard, dtype=np.float64)
-        capped = h >= c.h_scale
-        cap = self.v_max * np.clip(1.0 - h, 0.0, 1.0)
-        before = v.copy()
-        v = np.where(capped, np.minimum(v, cap), v)
-        hazard_cap = capped & (v < before)
-
-        # Emergency stop and escape turn (Eq. 17 first case, Eq. 18): it has the last word.
-        ranges = np.asarray(ranges, dtype=np.float64)
         n = len(v)
         if self._escape is None or self._escape.shape != (n,):
             self._escape = np.zeros(n)
-        stop = forward_gap(ranges, self.angles, self.length, self.width, c.d_min) < c.d_min
-        self._escape[~stop] = 0.0
-        fresh = stop & (self._escape == 0.0)
-        if fresh.any():
-            idx = np.flatnonzero(fresh)
-            r = ranges[idx]
-            heading = escape_heading(r, ~np.isfinite(r), self.angles,
-                                     np.asarray(max_range, dtype=np.float64)[idx],
-                                     c.escape_arc, c.escape_window)
-            # Straight ahead scores best (the obstacle is at the edge of the corridor):
-            # turn away from the nearest return.
-            nearest = self.angles[np.argmin(r, axis=1)]
-            away = np.where(nearest >= 0.0, -1.0, 1.0)
-            ahead = np.abs(heading) <= c.escape_window
-            self._escape[idx] = np.where(ahead, away, np.sign(heading))
-        if stop.any():
-            v[stop] = 0.0
-            w[stop] = self._escape[stop] * c.omega_esc_max
-        stop_flag = stop & ((v != raw_v) | (w != raw_w))
-        return SafetyOutput(action=np.column_stack([v, w]),
-                            flags={"emergency_stop": stop_flag, "hazard_cap": hazard_cap,
-                                   "energy_saving": energy})
+        safe, flags = _apply_kernel(
+            v, w, np.ascontiguousarray(ranges, dtype=np.float64),
+            np.ascontiguousarray(max_range, dtype=np.float64),
+            np.ascontiguousarray(hazard, dtype=np.float64),
+            np.ascontiguousarray(battery, dtype=np.float64), self._escape, self.angles,
+            self._cos, self._abs_sin, *self._sectors, self.v_max, self.omega_max, c.b_min,
+            c.energy_speed_fraction, c.h_scale, self.length / 2, self.width / 2 + c.d_min,
+            c.d_min, c.omega_esc_max, c.escape_window)
+        return SafetyOutput(action=safe, flags=dict(zip(OVERRIDES, flags, strict=True)))
