@@ -196,3 +196,26 @@ def test_harm_leaves_out_water_but_keeps_heat(cfg):
     np.testing.assert_allclose(cost, field.cost(pos, 0.0))
     assert cost[0] == pytest.approx(cfg.water_hazard_weight) and harm[0] < 1e-9
     assert harm[1] == pytest.approx(0.8)
+
+
+@pytest.mark.parametrize("n", [1, 32])
+def test_cost_and_harm_are_the_composites_of_the_components_bit_for_bit(cfg, n):
+    rng = np.random.default_rng(n)
+    worlds = []
+    for b in range(n):
+        k = int(rng.integers(0, 4))
+        worlds.append(make_world(
+            heat=np.column_stack([rng.uniform(0, 20, (k, 2)), rng.uniform(0.5, 3, k),
+                                  rng.uniform(0.2, 1.0, k)]),
+            unstable=[[10, 10, 2.0, 0.6]] if b % 2 else None,
+            plumes=[[rng.uniform(0, 20), rng.uniform(0, 20), 0.9, 5.0]] if b % 3 else None,
+            water=rng.choice([0.0, 0.1, 0.6], (80, 80))))
+    field = HazardField.from_worlds(worlds, cfg)
+    for t in (0.0, np.linspace(0.0, 300.0, n)):
+        pos = rng.uniform(-1, 21, (n, 2))
+        pos[0] = worlds[0].heat_pockets[0, :2] if len(worlds[0].heat_pockets) else pos[0]
+        comp = field.evaluate(np.arange(n), pos, t)[:, :4]
+        cost, harm = field.cost_and_harm(pos, t)
+        np.testing.assert_array_equal(cost, 1.0 - np.prod(1.0 - np.clip(comp, 0, 1), axis=-1))
+        np.testing.assert_array_equal(
+            harm, 1.0 - np.prod(1.0 - np.clip(comp[:, [0, 1, 3]], 0, 1), axis=-1))

@@ -148,6 +148,32 @@ def _points_kernel(heat: np.ndarray, n_heat: np.ndarray, unstable: np.ndarray,
 
 
 @njit(cache=True)
+def _cost_harm_kernel(heat: np.ndarray, n_heat: np.ndarray, unstable: np.ndarray,
+                      n_unstable: np.ndarray, plumes: np.ndarray, n_plumes: np.ndarray,
+                      water: np.ndarray, water_res: np.ndarray, water_shape: np.ndarray,
+                      params: np.ndarray, t: np.ndarray, bidx: np.ndarray,
+                      points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """c_haz and its harmful part (the noisy-or of :func:`composite`, the product taken
+    left to right as ``np.prod`` does) at points of bidx -> (N,), (N,)."""
+    comp = _points_kernel(heat, n_heat, unstable, n_unstable, plumes, n_plumes, water,
+                          water_res, water_shape, params, t, bidx, points)
+    n = comp.shape[0]
+    cost = np.empty(n)
+    harm = np.empty(n)
+    for i in range(n):
+        keep = 1.0
+        keep_harm = 1.0
+        for k in range(4):
+            f = 1.0 - min(max(comp[i, k], 0.0), 1.0)
+            keep *= f
+            if k != WATER:
+                keep_harm *= f
+        cost[i] = 1.0 - keep
+        harm[i] = 1.0 - keep_harm
+    return cost, harm
+
+
+@njit(cache=True)
 def _local_to_world(poses: np.ndarray, local: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Robot-frame points (M, 2) around each pose (B, 3) -> episode index (B*M,), world (B*M, 2)."""
     n, m = poses.shape[0], local.shape[0]
@@ -305,8 +331,10 @@ class HazardField:
         Water slows the robot and makes its wheels slip (Sec. 7.1) and counts in c_haz, but it
         does not damage it: only the harmful part draws on the safety budget (ours).
         """
-        comp = self._batch(pos, t)[:, :4]
-        return composite(comp), composite(comp[:, [HEAT, GAS, UNSTABLE]])
+        pos = np.ascontiguousarray(pos, dtype=np.float64)
+        if pos.shape != (self.n, 2):
+            raise ValueError(f"pos must have shape ({self.n}, 2), got {pos.shape}")
+        return _cost_harm_kernel(*self._sources(), self.clock(t), self._all, pos)
 
     def water_depth(self, pos: np.ndarray) -> np.ndarray:
         """Water depth in m at the B robots' positions: (B, 2) -> (B,)."""
