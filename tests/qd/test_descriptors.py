@@ -199,3 +199,47 @@ def test_cell_index_floor_with_top_edge_in_last_bin():
     np.testing.assert_array_equal(idx[3], [0, 9, 7])
     with pytest.raises(ValueError):
         cell_index(np.array([[np.nan, 0, 0]]), grid)
+
+
+def _reference_add(acc, c_haz, h_local, pos, v, omega, min_clearance, collided, active):
+    """The accumulator step as array code (the definition the compiled step must equal)."""
+    a = active
+    fresh = a & np.isnan(acc.start[:, 0])
+    acc.start[fresh] = pos[fresh]
+    acc.last_pos[fresh] = pos[fresh]
+    acc.steps[a] += 1
+    acc.sum_c_haz[a] += c_haz[a]
+    acc.sum_h_local[a] += h_local[a]
+    acc.sum_energy[a] += np.abs(v[a]) + acc.energy_lambda * np.abs(omega[a])
+    acc.path_length[a] += np.linalg.norm(pos[a] - acc.last_pos[a], axis=1)
+    acc.last_pos[a] = pos[a]
+    k = acc.steps[a]
+    delta = omega[a] - acc.omega_mean[a]
+    acc.omega_mean[a] += delta / k
+    acc.omega_m2[a] += delta * (omega[a] - acc.omega_mean[a])
+    acc.collisions[a] += collided[a]
+    run = np.where(min_clearance < acc.d_near, acc.near_run + 1, 0)
+    acc.near_misses[a] += run[a] == acc.n_near
+    acc.near_run[a] = run[a]
+
+
+@pytest.mark.parametrize("n", [1, 32])
+def test_accumulator_step_equals_its_array_definition_bit_for_bit(n):
+    cfg = load_config("lab")
+    rng = np.random.default_rng(n)
+    start = None if n == 1 else rng.uniform(0, 20, (n, 2))
+    got = EpisodeAccumulator.from_config(n, cfg, start=start)
+    want = EpisodeAccumulator.from_config(n, cfg, start=start)
+    pos = rng.uniform(0, 20, (n, 2))
+    for step in range(200):
+        pos = pos + rng.normal(0, 0.05, (n, 2)) * (rng.random((n, 1)) < 0.8)
+        clearance = rng.choice([0.1, 0.3, 1.0, np.nan], n)
+        series = (rng.random(n), rng.random(n), pos, rng.uniform(0, 0.5, n),
+                  rng.choice([-1.0, 0.0, 0.3, rng.normal()], n), clearance,
+                  rng.random(n) < 0.05, rng.random(n) < (0.0 if step == 7 else 0.8))
+        got.add(*series)
+        _reference_add(want, *series)
+    for name, value in vars(want).items():
+        if isinstance(value, np.ndarray):
+            np.testing.assert_array_equal(getattr(got, name), value, err_msg=name)
+    assert want.near_misses.sum() > 0 and want.collisions.sum() > 0
