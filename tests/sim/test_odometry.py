@@ -113,3 +113,36 @@ def test_bad_inputs_raise():
     odo = Odometry(2, ["moderate"] * 2, cfg, np.random.default_rng(0))
     with pytest.raises(ValueError, match="true_delta"):
         odo.measure(np.zeros((3, 3)), np.zeros(3), 0.1)
+
+
+def _reference_measure(odo: Odometry, true_delta, water_depth, dt):
+    """The measurement as array code (the definition the compiled step must equal)."""
+    depth = np.maximum(np.asarray(water_depth, dtype=np.float64), 0.0)
+    z = odo._rng.standard_normal(3)
+    dist = np.hypot(true_delta[:, 0], true_delta[:, 1])
+    water = odo.cfg.water_slip * depth
+    noise = (odo._trans + water) * np.sqrt(dist * 1.0) * z[:, 0]
+    scale = 1.0 + odo.scale_bias + 0.5 * water + noise / np.maximum(dist, 1e-12)
+    dth = true_delta[:, 2]
+    heading_std = odo._rot * np.sqrt(np.abs(dth) + 1.0 * dist)
+    out = np.empty_like(true_delta)
+    out[:, 0] = true_delta[:, 0] * scale
+    out[:, 1] = true_delta[:, 1] * scale
+    out[:, 2] = dth * (1.0 + odo.rot_bias) + heading_std * z[:, 1]
+    return out, dth / dt + odo.gyro_bias + odo.cfg.gyro_noise * z[:, 2]
+
+
+@pytest.mark.parametrize("n", [1, 32])
+def test_measure_equals_its_array_definition_bit_for_bit(n):
+    drift = np.where(np.arange(n) % 2, DRIFT_HIGH, DRIFT_MODERATE)
+    got = Odometry(n, drift, OdometryConfig(), np.random.default_rng(4))
+    want = Odometry(n, drift, OdometryConfig(), np.random.default_rng(4))
+    rng = np.random.default_rng(n)
+    for _ in range(50):
+        delta = rng.normal(0, 0.05, (n, 3)) * (rng.random((n, 1)) < 0.8)  # some at rest
+        delta[rng.random(n) < 0.1, :2] = 1e-13
+        depth = rng.choice([-0.0, 0.0, -0.1, 0.2, 0.5], n)
+        a, b = got.measure(delta, depth, 0.1)
+        ra, rb = _reference_measure(want, delta, depth, 0.1)
+        np.testing.assert_array_equal(a, ra)
+        np.testing.assert_array_equal(b, rb)

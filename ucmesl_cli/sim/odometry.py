@@ -18,6 +18,7 @@ All stds come from :class:`ucmesl_cli.config.OdometryConfig` for the episode's d
 from __future__ import annotations
 
 import numpy as np
+from numba import njit
 
 from ucmesl_cli.config import OdometryConfig
 from ucmesl_cli.streams import RowStreams, as_streams
@@ -115,19 +116,39 @@ class Odometry:
             raise ValueError(f"true_delta must have shape ({self.n}, 3), got {true_delta.shape}")
         if dt <= 0:
             raise ValueError(f"dt must be > 0, got {dt}")
-        depth = np.maximum(np.asarray(water_depth, dtype=np.float64), 0.0)
+        depth = np.ascontiguousarray(water_depth, dtype=np.float64)
+        if depth.shape != (self.n,):
+            depth = np.ascontiguousarray(np.broadcast_to(depth, (self.n,)))
         z = self._rng.standard_normal(3)
-        dist = np.hypot(true_delta[:, 0], true_delta[:, 1])
-        water = self.cfg.water_slip * depth
+        return _measure_kernel(np.ascontiguousarray(true_delta), depth, z, self._trans,
+                               self._rot, self.scale_bias, self.rot_bias, self.gyro_bias,
+                               self.cfg.water_slip, self.cfg.gyro_noise, float(dt))
+
+
+@njit(cache=True)
+def _measure_kernel(true_delta, depth, z, trans, rot, scale_bias, rot_bias, gyro_bias,
+                    water_slip, gyro_noise, dt):  # pragma: no cover
+    """:meth:`Odometry.measure` row by row (the array form's operations, in its order)."""
+    n = true_delta.shape[0]
+    out = np.empty((n, 3))
+    gyro = np.empty(n)
+    for b in range(n):
+        dx = true_delta[b, 0]
+        dy = true_delta[b, 1]
+        dth = true_delta[b, 2]
+        d = depth[b]
+        if not d > 0.0 and d == d:
+            d = 0.0  # np.maximum(depth, 0.0): NaN stays, negatives and -0.0 become 0.0
+        dist = np.hypot(dx, dy)
+        water = water_slip * d
         # Sec. 7.1 wheel slip: error variance proportional to the distance of the step.
-        slip_std = self._trans + water
-        noise = slip_std * np.sqrt(dist * _REFERENCE_DISTANCE) * z[:, 0]
-        scale = 1.0 + self.scale_bias + WATER_SLIP_BIAS * water + noise / np.maximum(dist, 1e-12)
-        dth = true_delta[:, 2]
-        heading_std = self._rot * np.sqrt(np.abs(dth) + HEADING_PER_METRE * dist)
-        out = np.empty_like(true_delta)
-        out[:, 0] = true_delta[:, 0] * scale
-        out[:, 1] = true_delta[:, 1] * scale
-        out[:, 2] = dth * (1.0 + self.rot_bias) + heading_std * z[:, 1]
-        gyro = dth / dt + self.gyro_bias + self.cfg.gyro_noise * z[:, 2]
-        return out, gyro
+        slip_std = trans[b] + water
+        noise = slip_std * np.sqrt(dist * _REFERENCE_DISTANCE) * z[b, 0]
+        guard = dist if dist > 1e-12 or dist != dist else 1e-12  # np.maximum's NaN
+        scale = 1.0 + scale_bias[b] + WATER_SLIP_BIAS * water + noise / guard
+        heading_std = rot[b] * np.sqrt(abs(dth) + HEADING_PER_METRE * dist)
+        out[b, 0] = dx * scale
+        out[b, 1] = dy * scale
+        out[b, 2] = dth * (1.0 + rot_bias[b]) + heading_std * z[b, 1]
+        gyro[b] = dth / dt + gyro_bias[b] + gyro_noise * z[b, 2]
+    return out, gyro
