@@ -331,3 +331,77 @@ def test_confidence_depends_only_on_modality_and_measured_range():
     assert np.any(rows[:, DET_VICTIM] == -1) and np.any(rows[:, DET_VICTIM] == 0)
     np.testing.assert_array_equal(
         rows[:, DET_CONFIDENCE], det.confidence(rows[:, DET_MODALITY], rows[:, DET_RANGE]))
+
+
+def _reference_readings(field, poses, t, lidar_true, angles, cfg, rng, rows=None, out=None):
+    """hazard_readings as array code (the definition the compiled assembly must equal)."""
+    samples = thermal_sample_points(cfg)
+    local = np.zeros((samples.shape[0] + 1, 2))
+    local[:-1, 0] = samples[:, 1] * np.cos(samples[:, 0])
+    local[:-1, 1] = samples[:, 1] * np.sin(samples[:, 0])
+    wrapped = (angles[None, :] - samples[:, :1] + np.pi) % (2 * np.pi) - np.pi
+    ray = np.argmin(np.abs(wrapped), axis=1)
+    m = samples.shape[0]
+    values = field.evaluate_local(poses, local, t, rows=rows)
+    thermal = np.empty((values.shape[0], m, 3))
+    thermal[:, :, :2] = local[:m]
+    thermal[:, :, 2] = values[:, :m, 0]
+    thermal[samples[None, :, 1] > (lidar_true if rows is None else lidar_true[rows])[:, ray]] = (
+        np.nan)
+    gas = np.clip(values[:, m, 1] + cfg.gas_noise * rng.standard_normal(None, rows=rows), 0, 1)
+    water = values[:, m, 4].copy()
+    if rows is None:
+        return thermal, gas, water
+    full = tuple(np.array(a, copy=True) for a in out)
+    for whole, part in zip(full, (thermal, gas, water), strict=True):
+        whole[rows] = part
+    return full
+
+
+@pytest.mark.parametrize("n", [1, 16])
+def test_hazard_readings_equal_their_array_definition_bit_for_bit(n):
+    from ucmesl_cli.streams import RowStreams
+
+    cfg, rng = DetectorConfig(), np.random.default_rng(n)
+    worlds = [make_world(heat=[[rng.uniform(2, 18), rng.uniform(2, 18), 1.5, 0.9]],
+                         plumes=[[10.0, 10.0, 1.0, 0.0]], depth=0.1 * (b % 3))
+              for b in range(n)]
+    field = HazardField.from_worlds(worlds, HazardConfig())
+    angles = np.linspace(-np.pi / 2, np.pi / 2, 180)
+    got_rng = RowStreams(np.arange(n, dtype=np.uint64) + 1, 3)
+    want_rng = RowStreams(np.arange(n, dtype=np.uint64) + 1, 3)
+    previous, gas_read = None, False
+    for step in range(6):
+        poses = np.column_stack([rng.uniform(1, 19, (n, 2)), rng.uniform(-np.pi, np.pi, n)])
+        lidar = rng.choice([0.3, 1.0, 2.5, np.inf, np.nan], (n, 180))
+        t = rng.uniform(0, 100, n)
+        rows = None if previous is None or step % 2 else np.flatnonzero(rng.random(n) < 0.6)
+        got = hazard_readings(field, poses, t, lidar, angles, cfg, got_rng, rows=rows,
+                              out=previous)
+        want = _reference_readings(field, poses, t, lidar, angles, cfg, want_rng, rows=rows,
+                                   out=previous)
+        for a, b in zip(got, want, strict=True):
+            np.testing.assert_array_equal(a, b)
+        previous, gas_read = got, gas_read or bool((got[1] > 0).any())
+    assert np.isnan(previous[0]).any() and np.isfinite(previous[0]).any() and gas_read
+
+
+def test_path_distance_is_the_geodesic_lookup():
+    from ucmesl_cli.sim import geodesic
+
+    wall = box(9.9, 0.0, 10.1, 15.0)
+    worlds = [make_world(victims=[[5.0, 5.0], [15.0, 5.0]], inner=[wall]),
+              make_world(), make_world(victims=[[3.0, 17.0]])]
+    det = VictimDetectors(worlds, DetectorConfig(), HazardConfig(), np.ones(3), 0.5,
+                          np.random.default_rng(0))
+    rng = np.random.default_rng(1)
+    for _ in range(20):
+        poses = np.column_stack([rng.uniform(-1, 21, (3, 2)), np.zeros(3)])
+        active = rng.random(3) < 0.7
+        got = det._path_distance(poses, active)
+        want = np.full(got.shape, np.inf)
+        for b in np.flatnonzero(active):
+            if worlds[b].n_victims:
+                dist, cres = worlds[b].victim_paths()
+                want[b, :worlds[b].n_victims] = geodesic.lookup(dist, cres, poses[b:b + 1, :2])[0]
+        np.testing.assert_array_equal(got, want)

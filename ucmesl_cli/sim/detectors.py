@@ -30,9 +30,9 @@ same function for true and false positives, so it carries no ground truth.
 from __future__ import annotations
 
 import numpy as np
+from numba import njit
 
 from ucmesl_cli.config import DetectorConfig, HazardConfig
-from ucmesl_cli.sim import geodesic
 from ucmesl_cli.sim.frame import (
     DET_BATCH,
     DET_BEARING,
@@ -210,7 +210,12 @@ class VictimDetectors:
         for b in np.flatnonzero(active).tolist():
             paths = self._paths[b]
             if paths is not None:
-                out[b, : self.n_victims[b]] = geodesic.lookup(paths[0], paths[1], poses[b:b + 1, :2])[0]
+                # sim.geodesic.lookup's nearest coarse cell, on scalars (one point each).
+                dist, cres = paths
+                cy, cx = dist.shape[1:]
+                ix = min(max(int(float(poses[b, 0]) / cres), 0), cx - 1)
+                iy = min(max(int(float(poses[b, 1]) / cres), 0), cy - 1)
+                out[b, : self.n_victims[b]] = dist[:, iy, ix]
         return out
 
     def _false_positives(self, poses: np.ndarray, los: np.ndarray,
@@ -355,17 +360,37 @@ def hazard_readings(field: HazardField, poses: np.ndarray, t: float | np.ndarray
         raise ValueError("hazard_readings(rows=...) needs out: the other rows' readings")
     idx = None if rows is None else np.asarray(rows, dtype=np.int64).reshape(-1)
     values = field.evaluate_local(poses, local, t, rows=idx)
-    k = values.shape[0]
-    thermal = np.empty((k, m, 3))
-    thermal[:, :, :2] = local[:m]
-    thermal[:, :, 2] = values[:, :m, HEAT]
-    thermal[ranges[None, :] > (lidar_true if idx is None else lidar_true[idx])[:, ray]] = np.nan
-    gas = np.clip(values[:, m, GAS] + cfg.gas_noise * as_streams(rng, n).standard_normal(
-        None, rows=idx), 0.0, 1.0)
-    water = values[:, m, 4].copy()
+    noise = as_streams(rng, n).standard_normal(None, rows=idx)
+    lidar_true = np.ascontiguousarray(lidar_true, dtype=np.float64)
     if idx is None:
-        return thermal, gas, water
-    full = tuple(np.array(a, dtype=np.float64, copy=True) for a in out)
-    for whole, part in zip(full, (thermal, gas, water), strict=True):
-        whole[idx] = part
-    return full
+        thermal, gas, water = np.empty((n, m, 3)), np.empty(n), np.empty(n)
+        which = np.arange(n, dtype=np.int64)
+    else:
+        thermal, gas, water = (np.array(a, dtype=np.float64, copy=True) for a in out)
+        which = idx
+    _assemble_readings(values, local, ranges, ray, lidar_true, which, noise, cfg.gas_noise,
+                       thermal, gas, water)
+    return thermal, gas, water
+
+
+@njit(cache=True)
+def _assemble_readings(values, local, ranges, ray, lidar_true, rows, noise, gas_noise, thermal,
+                       gas, water):  # pragma: no cover
+    """Write the readings of robots ``rows`` (values (k, M + 1, 5) in that order) into
+    thermal (B, M, 3), gas and water (B,): a sample beyond its nearest ray's true range is
+    occluded (NaN row)."""
+    m = ranges.size
+    for i in range(rows.size):
+        b = rows[i]
+        for j in range(m):
+            if ranges[j] > lidar_true[b, ray[j]]:
+                thermal[b, j, 0] = np.nan
+                thermal[b, j, 1] = np.nan
+                thermal[b, j, 2] = np.nan
+            else:
+                thermal[b, j, 0] = local[j, 0]
+                thermal[b, j, 1] = local[j, 1]
+                thermal[b, j, 2] = values[i, j, HEAT]
+        g = values[i, m, GAS] + gas_noise * noise[i]
+        gas[b] = 0.0 if g < 0.0 else (1.0 if g > 1.0 else g)  # np.clip (g is never -0.0)
+        water[b] = values[i, m, 4]

@@ -250,6 +250,8 @@ class HazardField:
     def clock(self, t: float | np.ndarray) -> np.ndarray:
         """(B,) episode times from one mission time or a (B,) array of per-episode times."""
         arr = np.asarray(t, dtype=np.float64)
+        if arr.shape == (self.n,) and arr.flags.c_contiguous:
+            return arr  # the kernels only read it
         if arr.ndim and arr.shape != (self.n,):
             raise ValueError(f"t must be a scalar or have shape ({self.n},), got {arr.shape}")
         return np.ascontiguousarray(np.broadcast_to(arr, (self.n,)))
