@@ -75,6 +75,84 @@ def _wrap(angle: np.ndarray) -> np.ndarray:
     return (angle + np.pi) % (2.0 * np.pi) - np.pi
 
 
+@njit(cache=True)
+def _relative(points, poses, valid):  # pragma: no cover
+    """Offsets (B, P) dx, dy from each robot to its episode's points (B, P, 2), and their
+    length (inf where not ``valid``)."""
+    n, k = valid.shape
+    dx = np.empty((n, k))
+    dy = np.empty((n, k))
+    dist = np.empty((n, k))
+    for b in range(n):
+        for j in range(k):
+            dx[b, j] = points[b, j, 0] - poses[b, 0]
+            dy[b, j] = points[b, j, 1] - poses[b, 1]
+            dist[b, j] = np.hypot(dx[b, j], dy[b, j]) if valid[b, j] else np.inf
+    return dx, dy, dist
+
+
+@njit(cache=True, inline="always")
+def _wrap_one(angle):  # pragma: no cover
+    # _wrap's bits: numba's float % is Python's (and numpy's) floored modulo.
+    return (angle + np.pi) % (2.0 * np.pi) - np.pi
+
+
+@njit(cache=True, inline="always")
+def _unit(x):  # pragma: no cover
+    # np.clip(x, 0, 1) for an x that is never -0.0 (a difference 1.0 - y).
+    return 0.0 if x < 0.0 else (1.0 if x > 1.0 else x)
+
+
+@njit(cache=True)
+def _victim_probabilities(angle, poses, dist, los, thermal_ok, acoustic_sig, smoke_robot,
+                          smoke_victim, smoke_loss, thermal_tp, thermal_range, acoustic_tp,
+                          acoustic_range, acoustic_occluded, visual_tp,
+                          visual_range):  # pragma: no cover
+    """Bearings (B, V) and the per-modality detection probabilities (B, V, 3) of Sec. 4.4."""
+    n, v = dist.shape
+    bearing = np.empty((n, v))
+    p = np.zeros((n, v, 3))
+    for b in range(n):
+        for j in range(v):
+            br = _wrap_one(angle[b, j] - poses[b, 2])
+            bearing[b, j] = br
+            d = dist[b, j]
+            seen = los[b, j]
+            p[b, j, MOD_THERMAL] = thermal_tp * (
+                1.0 if seen and thermal_ok[b, j] and abs(br) <= THERMAL_FOV / 2
+                and d < thermal_range else 0.0)
+            p[b, j, MOD_ACOUSTIC] = (acoustic_tp * acoustic_sig[b, j]
+                                     * _unit(1.0 - d / acoustic_range)
+                                     * (1.0 if seen else acoustic_occluded))
+            smoke = 0.5 * (smoke_robot[b] + smoke_victim[b, j])
+            p[b, j, MOD_VISUAL] = (visual_tp * _unit(1.0 - smoke_loss * smoke)
+                                   * (1.0 if seen and abs(br) <= VISUAL_FOV / 2
+                                      and d < visual_range else 0.0))
+    return bearing, p
+
+
+@njit(cache=True)
+def _distractor_odds(angle, poses, dist, los, mod, fov, reach, fp, fp_scale, acoustic_range,
+                     acoustic_occluded):  # pragma: no cover
+    """Bearings (B, K) and each distractor's firing probability (B, K)."""
+    n, k = dist.shape
+    bearing = np.empty((n, k))
+    odds = np.empty((n, k))
+    for b in range(n):
+        for j in range(k):
+            br = _wrap_one(angle[b, j] - poses[b, 2])
+            bearing[b, j] = br
+            m = mod[b, j]
+            d = dist[b, j]
+            if m == MOD_ACOUSTIC:
+                seen = _unit(1.0 - d / acoustic_range) * (1.0 if los[b, j] else acoustic_occluded)
+            else:
+                seen = (1.0 if los[b, j] and abs(br) <= fov[m] / 2 and d < reach[m]
+                        else 0.0)
+            odds[b, j] = fp[m] * fp_scale[b] * seen
+    return bearing, odds
+
+
 class VictimDetectors:
     """The four victim-detection modalities of B episodes (Sec. 4.4).
 
@@ -128,6 +206,7 @@ class VictimDetectors:
             self._dis_mod[b, :d] = w.distractors[:, 2].astype(np.int64)
             self._dis_valid[b, :d] = True
         self._smoke = PackedGrids.from_worlds(worlds, "smoke")
+        self._rows = np.arange(n, dtype=np.int64)
         bidx = np.repeat(np.arange(n), v)
         self._smoke_victim = self._smoke.lookup(
             bidx, np.nan_to_num(self.victims.reshape(-1, 2))).reshape(n, v)
@@ -222,21 +301,18 @@ class VictimDetectors:
                          active: np.ndarray) -> tuple[np.ndarray, ...]:
         """Distractor firings: episode, modality, true range and bearing of each."""
         c = self.cfg
-        rel = self.distractors - poses[:, None, :2]
+        poses = np.ascontiguousarray(poses, dtype=np.float64)
+        dx, dy, dist = _relative(self.distractors, poses, self._dis_valid)
         with np.errstate(invalid="ignore"):
-            dist = np.where(self._dis_valid, np.hypot(rel[..., 0], rel[..., 1]), np.inf)
-            bearing = _wrap(np.arctan2(rel[..., 1], rel[..., 0]) - poses[:, None, 2])
+            angle = np.arctan2(dy, dx)
         mod = self._dis_mod
-        in_fov = np.abs(bearing) <= self._fov[mod] / 2
-        reach = dist < self._reach[mod]
-        p = self._fp[mod] * self.fp_scale[:, None]
-        acoustic = np.clip(1.0 - dist / c.acoustic_range, 0.0, 1.0) * np.where(
-            los, 1.0, c.acoustic_occluded)
-        seen = np.where(mod == MOD_ACOUSTIC, acoustic, (los & in_fov & reach).astype(float))
+        bearing, odds = _distractor_odds(angle, poses, dist, np.ascontiguousarray(los), mod,
+                                         self._fov, self._reach, self._fp, self.fp_scale,
+                                         c.acoustic_range, c.acoustic_occluded)
         idx = np.flatnonzero(active)
         u = np.ones(dist.shape)
         u[idx] = self._rng.random(dist.shape[1], rows=idx)
-        hit = (u < p * seen) & active[:, None] & self._dis_valid
+        hit = (u < odds) & active[:, None] & self._dis_valid
         fb, fk = np.nonzero(hit)
         return fb, mod[fb, fk], dist[fb, fk], bearing[fb, fk]
 
@@ -244,23 +320,15 @@ class VictimDetectors:
                 dis_los: np.ndarray | None = None) -> np.ndarray:
         c, rng = self.cfg, self._rng
         v = self.victims.shape[1]
-        rel = self.victims - poses[:, None, :2]
+        poses = np.ascontiguousarray(poses, dtype=np.float64)
+        dx, dy, dist = _relative(self.victims, poses, self._valid)
         with np.errstate(invalid="ignore"):
-            dist = np.hypot(rel[..., 0], rel[..., 1])
-            bearing = _wrap(np.arctan2(rel[..., 1], rel[..., 0]) - poses[:, None, 2])
-            dist = np.where(self._valid, dist, np.inf)
-            smoke = 0.5 * (self._smoke.lookup(np.arange(self.n), poses[:, :2])[:, None]
-                           + self._smoke_victim)
-            p = np.zeros((self.n, v, 3))
-            p[..., MOD_THERMAL] = c.thermal_tp * (
-                los & self._thermal_ok & (np.abs(bearing) <= THERMAL_FOV / 2)
-                & (dist < c.thermal_range))
-            p[..., MOD_ACOUSTIC] = (c.acoustic_tp * self._acoustic_sig
-                                    * np.clip(1.0 - dist / c.acoustic_range, 0.0, 1.0)
-                                    * np.where(los, 1.0, c.acoustic_occluded))
-            p[..., MOD_VISUAL] = (c.visual_tp * np.clip(1.0 - self.smoke_loss * smoke, 0.0, 1.0)
-                                  * (los & (np.abs(bearing) <= VISUAL_FOV / 2)
-                                     & (dist < c.visual_range)))
+            bearing, p = _victim_probabilities(
+                np.arctan2(dy, dx), poses, dist, np.ascontiguousarray(los), self._thermal_ok,
+                self._acoustic_sig, self._smoke.lookup(self._rows, poses[:, :2]),
+                self._smoke_victim, self.smoke_loss, c.thermal_tp, c.thermal_range,
+                c.acoustic_tp, c.acoustic_range, c.acoustic_occluded, c.visual_tp,
+                c.visual_range)
             path = self._path_distance(poses, active)
             conc = self._co2_sig * np.exp(-(path ** 2) / (2.0 * c.co2_diffusion ** 2))
         # Every deciding episode draws from its own stream only (its result does not
