@@ -219,3 +219,27 @@ def test_cost_and_harm_are_the_composites_of_the_components_bit_for_bit(cfg, n):
         np.testing.assert_array_equal(cost, 1.0 - np.prod(1.0 - np.clip(comp, 0, 1), axis=-1))
         np.testing.assert_array_equal(
             harm, 1.0 - np.prod(1.0 - np.clip(comp[:, [0, 1, 3]], 0, 1), axis=-1))
+
+
+def test_evaluate_local_is_evaluate_at_the_rotated_points_bit_for_bit(cfg):
+    import math
+
+    rng = np.random.default_rng(3)
+    worlds = [make_world(heat=[[6, 5, 2.0, 0.8], [3, 3, 1.0, 0.5]], plumes=[[4, 6, 0.9, 0.0]],
+                         unstable=[[5, 5, 1.5, 0.6]], water=rng.uniform(0, 0.3, (80, 80)))
+              for _ in range(5)]
+    field = HazardField.from_worlds(worlds, cfg)
+    poses = np.column_stack([rng.uniform(2, 8, (5, 2)), rng.uniform(-4, 4, 5)])
+    local = np.vstack([rng.uniform(-3, 3, (30, 2)), [[0.0, 0.0]]])
+    t = rng.uniform(0, 60, 5)
+    for rows in (None, np.array([3, 0]), np.array([], dtype=np.int64)):
+        got = field.evaluate_local(poses, local, t, rows=rows)
+        which = range(5) if rows is None else rows.tolist()
+        assert got.shape == (len(which), 31, 5)
+        for i, b in enumerate(which):
+            c, s = math.cos(poses[b, 2]), math.sin(poses[b, 2])
+            world = np.array([[poses[b, 0] + c * x - s * y, poses[b, 1] + s * x + c * y]
+                              for x, y in local])
+            np.testing.assert_array_equal(got[i], field.evaluate(np.full(31, b), world, t))
+    with pytest.raises(ValueError, match="rows"):
+        field.evaluate_local(poses, local, t, rows=np.array([5]))

@@ -174,19 +174,26 @@ def _cost_harm_kernel(heat: np.ndarray, n_heat: np.ndarray, unstable: np.ndarray
 
 
 @njit(cache=True)
-def _local_to_world(poses: np.ndarray, local: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Robot-frame points (M, 2) around each pose (B, 3) -> episode index (B*M,), world (B*M, 2)."""
-    n, m = poses.shape[0], local.shape[0]
-    bidx = np.empty(n * m, dtype=np.int64)
-    world = np.empty((n * m, 2))
-    for b in range(n):
+def _local_kernel(heat: np.ndarray, n_heat: np.ndarray, unstable: np.ndarray,
+                  n_unstable: np.ndarray, plumes: np.ndarray, n_plumes: np.ndarray,
+                  water: np.ndarray, water_res: np.ndarray, water_shape: np.ndarray,
+                  params: np.ndarray, t: np.ndarray, poses: np.ndarray, local: np.ndarray,
+                  rows: np.ndarray) -> np.ndarray:
+    """(k, M, 5) components at robot-frame points (M, 2) around the robots ``rows`` (k,)."""
+    k, m = rows.size, local.shape[0]
+    bidx = np.empty(k * m, dtype=np.int64)
+    world = np.empty((k * m, 2))
+    for i in range(k):
+        b = rows[i]
         c = np.cos(poses[b, 2])
         s = np.sin(poses[b, 2])
         for j in range(m):
-            bidx[b * m + j] = b
-            world[b * m + j, 0] = poses[b, 0] + c * local[j, 0] - s * local[j, 1]
-            world[b * m + j, 1] = poses[b, 1] + s * local[j, 0] + c * local[j, 1]
-    return bidx, world
+            bidx[i * m + j] = b
+            world[i * m + j, 0] = poses[b, 0] + c * local[j, 0] - s * local[j, 1]
+            world[i * m + j, 1] = poses[b, 1] + s * local[j, 0] + c * local[j, 1]
+    out = _points_kernel(heat, n_heat, unstable, n_unstable, plumes, n_plumes, water,
+                         water_res, water_shape, params, t, bidx, world)
+    return out.reshape(k, m, 5)
 
 
 def _pack_sources(arrays: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
@@ -278,11 +285,12 @@ class HazardField:
             raise ValueError(f"poses must have shape ({self.n}, 3), got {poses.shape}")
         local = np.ascontiguousarray(local, dtype=np.float64).reshape(-1, 2)
         if rows is None:
-            bidx, world = _local_to_world(poses, local)
-            return self._kernel(bidx, world, t).reshape(self.n, local.shape[0], 5)
-        rows = np.asarray(rows, dtype=np.int64).reshape(-1)
-        bidx, world = _local_to_world(np.ascontiguousarray(poses[rows]), local)
-        return self._kernel(rows[bidx], world, t).reshape(rows.size, local.shape[0], 5)
+            rows = self._all
+        else:
+            rows = np.ascontiguousarray(rows, dtype=np.int64).reshape(-1)
+            if rows.size and (rows.min() < 0 or rows.max() >= self.n):
+                raise ValueError(f"rows must be episode indices in [0, {self.n})")
+        return _local_kernel(*self._sources(), self.clock(t), poses, local, rows)
 
     def evaluate(self, bidx: np.ndarray, points: np.ndarray, t: float | np.ndarray) -> np.ndarray:
         """Components at arbitrary (episode, point) pairs.
