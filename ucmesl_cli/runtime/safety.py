@@ -192,10 +192,24 @@ def _apply_kernel(v_in, w_in, ranges, max_range, hazard, battery, escape, angles
     return safe, flags
 
 
+_SECTOR_CACHE: dict[tuple[bytes, float, float], tuple[np.ndarray, ...]] = {}
+
+
 def _sectors(angles: np.ndarray, arc: float,
              window: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Candidate rays within +-``arc`` (C,), their |angle| (C,), and each one's sector (the
-    rays within +-``window`` of it) as offsets (C + 1,) into ray indices in ray order."""
+    rays within +-``window`` of it) as offsets (C + 1,) into ray indices in ray order
+    (kept per scan geometry: a controller asks for one robot at a time)."""
+    key = (angles.tobytes(), float(arc), float(window))
+    if key not in _SECTOR_CACHE:
+        if len(_SECTOR_CACHE) > 16:
+            _SECTOR_CACHE.clear()
+        _SECTOR_CACHE[key] = _build_sectors(angles, arc, window)
+    return _SECTOR_CACHE[key]
+
+
+def _build_sectors(angles: np.ndarray, arc: float,
+                   window: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     cand = np.flatnonzero(np.abs(angles) <= arc + _SECTOR_EPS)
     inside = np.abs(angles[None, :] - angles[cand, None]) <= window + _SECTOR_EPS  # (C, R)
     start = np.zeros(cand.size + 1, dtype=np.int64)
