@@ -267,7 +267,9 @@ class VictimDetectors:
             due = due & np.asarray(rows, dtype=bool)
         if not due.any():
             return np.zeros((0, DET_COLUMNS))
-        clock = np.broadcast_to(np.asarray(t, dtype=np.float64), (self.n,))
+        clock = np.asarray(t, dtype=np.float64)
+        if clock.shape != (self.n,):
+            clock = np.broadcast_to(clock, (self.n,))
         self._next[due] = clock[due] + self.period
         poses = np.asarray(poses, dtype=np.float64)
         los = np.asarray(los, dtype=bool)
