@@ -20,7 +20,6 @@ from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
-from numba import njit
 
 from ucmesl_cli.qd.quality import collision_score, quality, victim_scores
 
@@ -164,43 +163,6 @@ def _check_batch3(x: np.ndarray, name: str) -> np.ndarray:
     return x
 
 
-@njit(cache=True)
-def _add_kernel(c_haz, h_local, pos, v, omega, min_clearance, collided, active, energy_lambda,
-                d_near, n_near, steps, sum_c_haz, sum_h_local, sum_energy, path_length, start,
-                last_pos, omega_mean, omega_m2, collisions, near_misses,
-                near_run):  # pragma: no cover
-    """One control step of :meth:`EpisodeAccumulator.add`, row by row (same operations and
-    order as the array form, so the same bits)."""
-    for b in range(active.size):
-        if not active[b]:
-            continue
-        if np.isnan(start[b, 0]):
-            start[b, 0] = pos[b, 0]
-            start[b, 1] = pos[b, 1]
-            last_pos[b, 0] = pos[b, 0]
-            last_pos[b, 1] = pos[b, 1]
-        steps[b] += 1
-        sum_c_haz[b] += c_haz[b]
-        sum_h_local[b] += h_local[b]
-        # S_energy summand |v_t| + lambda |omega_t| (Sec. 5.2.2)
-        sum_energy[b] += abs(v[b]) + energy_lambda * abs(omega[b])
-        dx = pos[b, 0] - last_pos[b, 0]
-        dy = pos[b, 1] - last_pos[b, 1]
-        path_length[b] += np.sqrt(dx * dx + dy * dy)
-        last_pos[b, 0] = pos[b, 0]
-        last_pos[b, 1] = pos[b, 1]
-        # Welford's update keeps Var(omega) exact without storing the sequence.
-        delta = omega[b] - omega_mean[b]
-        omega_mean[b] += delta / np.float64(steps[b])
-        omega_m2[b] += delta * (omega[b] - omega_mean[b])
-        collisions[b] += collided[b]
-        # A near miss is one run of >= n_near consecutive steps below d_near (Sec. 5.2.2, A.3).
-        run = near_run[b] + 1 if min_clearance[b] < d_near else 0
-        if run == n_near:
-            near_misses[b] += 1
-        near_run[b] = run
-
-
 class EpisodeAccumulator:
     """Running descriptor and quality statistics for n episodes stepped in lockstep.
 
@@ -318,16 +280,19 @@ class EpisodeAccumulator:
         pos = np.ascontiguousarray(pos, dtype=np.float64)
         if pos.shape != (self.n, 2):
             raise ValueError(f"pos must have shape ({self.n}, 2), got {pos.shape}")
-        _add_kernel(np.ascontiguousarray(c_haz, dtype=np.float64),
-                    np.ascontiguousarray(h_local, dtype=np.float64), pos,
-                    np.ascontiguousarray(v, dtype=np.float64),
-                    np.ascontiguousarray(omega, dtype=np.float64),
-                    np.ascontiguousarray(min_clearance, dtype=np.float64),
-                    np.ascontiguousarray(collided, dtype=np.bool_), active,
-                    self.energy_lambda, self.d_near, self.n_near, self.steps, self.sum_c_haz,
-                    self.sum_h_local, self.sum_energy, self.path_length, self.start,
-                    self.last_pos, self.omega_mean, self.omega_m2, self.collisions,
-                    self.near_misses, self.near_run)
+        # Imported here: reading archives (and the CLI's help) loads no numba.
+        from ucmesl_cli.qd.accumulator_step import accumulate_step
+
+        accumulate_step(np.ascontiguousarray(c_haz, dtype=np.float64),
+                        np.ascontiguousarray(h_local, dtype=np.float64), pos,
+                        np.ascontiguousarray(v, dtype=np.float64),
+                        np.ascontiguousarray(omega, dtype=np.float64),
+                        np.ascontiguousarray(min_clearance, dtype=np.float64),
+                        np.ascontiguousarray(collided, dtype=np.bool_), active,
+                        self.energy_lambda, self.d_near, self.n_near, self.steps,
+                        self.sum_c_haz, self.sum_h_local, self.sum_energy, self.path_length,
+                        self.start, self.last_pos, self.omega_mean, self.omega_m2,
+                        self.collisions, self.near_misses, self.near_run)
 
     def raw_descriptors(self) -> np.ndarray:
         """(n, 3) raw rho, eta, kappa so far; zeros for an episode with no active step."""
