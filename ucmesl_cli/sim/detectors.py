@@ -46,7 +46,7 @@ from ucmesl_cli.sim.frame import (
     MOD_THERMAL,
     MOD_VISUAL,
 )
-from ucmesl_cli.sim.hazards import GAS, HEAT, HazardField, PackedGrids
+from ucmesl_cli.sim.hazards import GAS, HazardField, PackedGrids
 from ucmesl_cli.sim.world import World
 from ucmesl_cli.streams import RowStreams, as_streams
 
@@ -429,38 +429,51 @@ def hazard_readings(field: HazardField, poses: np.ndarray, t: float | np.ndarray
     if rows is not None and out is None:
         raise ValueError("hazard_readings(rows=...) needs out: the other rows' readings")
     idx = None if rows is None else np.asarray(rows, dtype=np.int64).reshape(-1)
-    values = field.evaluate_local(poses, local, t, rows=idx)
-    noise = as_streams(rng, n).standard_normal(None, rows=idx)
+    which = np.arange(n, dtype=np.int64) if idx is None else idx
     lidar_true = np.ascontiguousarray(lidar_true, dtype=np.float64)
+    # Only the heat of the samples in sight is read, and of the robot's own point all of it.
+    visible = _visible_samples(ranges, ray, lidar_true, which)
+    heat = field.heat_local(poses, local[:m], which, visible)
+    site = field.evaluate_local(poses, local[m:], t, rows=idx)[:, 0]
+    noise = as_streams(rng, n).standard_normal(None, rows=idx)
     if idx is None:
         thermal, gas, water = np.empty((n, m, 3)), np.empty(n), np.empty(n)
-        which = np.arange(n, dtype=np.int64)
     else:
         thermal, gas, water = (np.array(a, dtype=np.float64, copy=True) for a in out)
-        which = idx
-    _assemble_readings(values, local, ranges, ray, lidar_true, which, noise, cfg.gas_noise,
-                       thermal, gas, water)
+    _assemble_readings(visible, heat, site, local, which, noise, cfg.gas_noise, thermal, gas,
+                       water)
     return thermal, gas, water
 
 
 @njit(cache=True)
-def _assemble_readings(values, local, ranges, ray, lidar_true, rows, noise, gas_noise, thermal,
-                       gas, water):  # pragma: no cover
-    """Write the readings of robots ``rows`` (values (k, M + 1, 5) in that order) into
-    thermal (B, M, 3), gas and water (B,): a sample beyond its nearest ray's true range is
-    occluded (NaN row)."""
-    m = ranges.size
+def _visible_samples(ranges, ray, lidar_true, rows):  # pragma: no cover
+    """(k, M) bool: a thermal sample no farther than its nearest ray's true range (else it
+    is occluded; a NaN range hides nothing)."""
+    out = np.empty((rows.size, ranges.size), dtype=np.bool_)
+    for i in range(rows.size):
+        for j in range(ranges.size):
+            out[i, j] = not ranges[j] > lidar_true[rows[i], ray[j]]
+    return out
+
+
+@njit(cache=True)
+def _assemble_readings(visible, heat, site, local, rows, noise, gas_noise, thermal, gas,
+                       water):  # pragma: no cover
+    """Write the readings of robots ``rows`` (heat (k, M) at the samples, read where
+    ``visible``; site (k, 5) the components at the robot) into thermal (B, M, 3), gas and
+    water (B,): an occluded sample is a NaN row."""
+    m = heat.shape[1]
     for i in range(rows.size):
         b = rows[i]
         for j in range(m):
-            if ranges[j] > lidar_true[b, ray[j]]:
+            if not visible[i, j]:
                 thermal[b, j, 0] = np.nan
                 thermal[b, j, 1] = np.nan
                 thermal[b, j, 2] = np.nan
             else:
                 thermal[b, j, 0] = local[j, 0]
                 thermal[b, j, 1] = local[j, 1]
-                thermal[b, j, 2] = values[i, j, HEAT]
-        g = values[i, m, GAS] + gas_noise * noise[i]
+                thermal[b, j, 2] = heat[i, j]
+        g = site[i, GAS] + gas_noise * noise[i]
         gas[b] = 0.0 if g < 0.0 else (1.0 if g > 1.0 else g)  # np.clip (g is never -0.0)
-        water[b] = values[i, m, 4]
+        water[b] = site[i, 4]

@@ -91,6 +91,21 @@ _NEGLIGIBLE = 40.0
 """A Gaussian source is skipped where d^2 / (2 sigma^2) exceeds this (it adds < exp(-40))."""
 
 
+@njit(cache=True, inline="always")
+def _heat_at(heat: np.ndarray, n_heat: np.ndarray, b: int, x: float, y: float) -> float:
+    """The heat component at (x, y) of episode b (noisy-or of its pockets, Sec. 7.1)."""
+    keep = 1.0
+    for k in range(n_heat[b]):
+        dx = x - heat[b, k, 0]
+        dy = y - heat[b, k, 1]
+        two_r_sq = 2.0 * heat[b, k, 2] * heat[b, k, 2]
+        d_sq = dx * dx + dy * dy
+        if d_sq < _NEGLIGIBLE * two_r_sq:
+            h = heat[b, k, 3] * np.exp(-d_sq / two_r_sq)
+            keep *= 1.0 - min(max(h, 0.0), 1.0)
+    return 1.0 - keep
+
+
 @njit(cache=True)
 def _points_kernel(heat: np.ndarray, n_heat: np.ndarray, unstable: np.ndarray,
                    n_unstable: np.ndarray, plumes: np.ndarray, n_plumes: np.ndarray,
@@ -106,16 +121,7 @@ def _points_kernel(heat: np.ndarray, n_heat: np.ndarray, unstable: np.ndarray,
         b = bidx[i]
         x = points[i, 0]
         y = points[i, 1]
-        keep = 1.0
-        for k in range(n_heat[b]):
-            dx = x - heat[b, k, 0]
-            dy = y - heat[b, k, 1]
-            two_r_sq = 2.0 * heat[b, k, 2] * heat[b, k, 2]
-            d_sq = dx * dx + dy * dy
-            if d_sq < _NEGLIGIBLE * two_r_sq:
-                h = heat[b, k, 3] * np.exp(-d_sq / two_r_sq)
-                keep *= 1.0 - min(max(h, 0.0), 1.0)
-        out[i, 0] = 1.0 - keep
+        out[i, 0] = _heat_at(heat, n_heat, b, x, y)
         keep = 1.0
         for k in range(n_plumes[b]):
             age = t[b] - plumes[b, k, 3]
@@ -194,6 +200,25 @@ def _local_kernel(heat: np.ndarray, n_heat: np.ndarray, unstable: np.ndarray,
     out = _points_kernel(heat, n_heat, unstable, n_unstable, plumes, n_plumes, water,
                          water_res, water_shape, params, t, bidx, world)
     return out.reshape(k, m, 5)
+
+
+@njit(cache=True)
+def _heat_local_kernel(heat: np.ndarray, n_heat: np.ndarray, poses: np.ndarray,
+                       local: np.ndarray, rows: np.ndarray, where: np.ndarray) -> np.ndarray:
+    """(k, M) heat at robot-frame points (M, 2) around the robots ``rows`` (k,) where
+    ``where`` (k, M) holds, NaN elsewhere; the points are placed as in :func:`_local_kernel`."""
+    k, m = rows.size, local.shape[0]
+    out = np.full((k, m), np.nan)
+    for i in range(k):
+        b = rows[i]
+        c = np.cos(poses[b, 2])
+        s = np.sin(poses[b, 2])
+        for j in range(m):
+            if where[i, j]:
+                x = poses[b, 0] + c * local[j, 0] - s * local[j, 1]
+                y = poses[b, 1] + s * local[j, 0] + c * local[j, 1]
+                out[i, j] = _heat_at(heat, n_heat, b, x, y)
+    return out
 
 
 def _pack_sources(arrays: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
@@ -291,6 +316,31 @@ class HazardField:
             if rows.size and (rows.min() < 0 or rows.max() >= self.n):
                 raise ValueError(f"rows must be episode indices in [0, {self.n})")
         return _local_kernel(*self._sources(), self.clock(t), poses, local, rows)
+
+    def heat_local(self, poses: np.ndarray, local: np.ndarray, rows: np.ndarray,
+                   where: np.ndarray) -> np.ndarray:
+        """The heat component alone at robot-frame points, the same bits as
+        :meth:`evaluate_local`'s heat column, computed only where asked.
+
+        Args:
+            poses: (B, 3) robot poses x, y, theta.
+            local: (M, 2) points in the robot frame.
+            rows: (k,) the robots (episode indices).
+            where: (k, M) bool, the points wanted (NaN at the others).
+
+        Returns:
+            (k, M) heat in [0, 1] (NaN where not wanted).
+        """
+        poses = np.ascontiguousarray(poses, dtype=np.float64)
+        local = np.ascontiguousarray(local, dtype=np.float64).reshape(-1, 2)
+        rows = np.ascontiguousarray(rows, dtype=np.int64).reshape(-1)
+        where = np.ascontiguousarray(where, dtype=np.bool_)
+        if poses.shape != (self.n, 3) or where.shape != (rows.size, local.shape[0]):
+            raise ValueError(f"poses must be ({self.n}, 3) and where ({rows.size}, "
+                             f"{local.shape[0]}); got {poses.shape}, {where.shape}")
+        if rows.size and (rows.min() < 0 or rows.max() >= self.n):
+            raise ValueError(f"rows must be episode indices in [0, {self.n})")
+        return _heat_local_kernel(self._heat, self._n_heat, poses, local, rows, where)
 
     def evaluate(self, bidx: np.ndarray, points: np.ndarray, t: float | np.ndarray) -> np.ndarray:
         """Components at arbitrary (episode, point) pairs.
