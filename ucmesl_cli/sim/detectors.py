@@ -323,6 +323,8 @@ class VictimDetectors:
         c, rng = self.cfg, self._rng
         v = self.victims.shape[1]
         poses = np.ascontiguousarray(poses, dtype=np.float64)
+        # arctan2 and exp stay numpy's: its SIMD versions can round differently from the
+        # libm ones a kernel calls, and the results are kept to the bit.
         dx, dy, dist = _relative(self.victims, poses, self._valid)
         with np.errstate(invalid="ignore"):
             bearing, p = _victim_probabilities(
