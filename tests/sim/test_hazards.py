@@ -196,3 +196,65 @@ def test_harm_leaves_out_water_but_keeps_heat(cfg):
     np.testing.assert_allclose(cost, field.cost(pos, 0.0))
     assert cost[0] == pytest.approx(cfg.water_hazard_weight) and harm[0] < 1e-9
     assert harm[1] == pytest.approx(0.8)
+
+
+@pytest.mark.parametrize("n", [1, 32])
+def test_cost_and_harm_are_the_composites_of_the_components_bit_for_bit(cfg, n):
+    rng = np.random.default_rng(n)
+    worlds = []
+    for b in range(n):
+        k = int(rng.integers(0, 4))
+        worlds.append(make_world(
+            heat=np.column_stack([rng.uniform(0, 20, (k, 2)), rng.uniform(0.5, 3, k),
+                                  rng.uniform(0.2, 1.0, k)]),
+            unstable=[[10, 10, 2.0, 0.6]] if b % 2 else None,
+            plumes=[[rng.uniform(0, 20), rng.uniform(0, 20), 0.9, 5.0]] if b % 3 else None,
+            water=rng.choice([0.0, 0.1, 0.6], (80, 80))))
+    field = HazardField.from_worlds(worlds, cfg)
+    for t in (0.0, np.linspace(0.0, 300.0, n)):
+        pos = rng.uniform(-1, 21, (n, 2))
+        pos[0] = worlds[0].heat_pockets[0, :2] if len(worlds[0].heat_pockets) else pos[0]
+        comp = field.evaluate(np.arange(n), pos, t)[:, :4]
+        cost, harm = field.cost_and_harm(pos, t)
+        np.testing.assert_array_equal(cost, 1.0 - np.prod(1.0 - np.clip(comp, 0, 1), axis=-1))
+        np.testing.assert_array_equal(
+            harm, 1.0 - np.prod(1.0 - np.clip(comp[:, [0, 1, 3]], 0, 1), axis=-1))
+
+
+def test_evaluate_local_is_evaluate_at_the_rotated_points_bit_for_bit(cfg):
+    import math
+
+    rng = np.random.default_rng(3)
+    worlds = [make_world(heat=[[6, 5, 2.0, 0.8], [3, 3, 1.0, 0.5]], plumes=[[4, 6, 0.9, 0.0]],
+                         unstable=[[5, 5, 1.5, 0.6]], water=rng.uniform(0, 0.3, (80, 80)))
+              for _ in range(5)]
+    field = HazardField.from_worlds(worlds, cfg)
+    poses = np.column_stack([rng.uniform(2, 8, (5, 2)), rng.uniform(-4, 4, 5)])
+    local = np.vstack([rng.uniform(-3, 3, (30, 2)), [[0.0, 0.0]]])
+    t = rng.uniform(0, 60, 5)
+    for rows in (None, np.array([3, 0]), np.array([], dtype=np.int64)):
+        got = field.evaluate_local(poses, local, t, rows=rows)
+        which = range(5) if rows is None else rows.tolist()
+        assert got.shape == (len(which), 31, 5)
+        for i, b in enumerate(which):
+            c, s = math.cos(poses[b, 2]), math.sin(poses[b, 2])
+            world = np.array([[poses[b, 0] + c * x - s * y, poses[b, 1] + s * x + c * y]
+                              for x, y in local])
+            np.testing.assert_array_equal(got[i], field.evaluate(np.full(31, b), world, t))
+    with pytest.raises(ValueError, match="rows"):
+        field.evaluate_local(poses, local, t, rows=np.array([5]))
+
+
+def test_heat_local_is_evaluate_locals_heat_column_where_asked(cfg):
+    rng = np.random.default_rng(4)
+    worlds = [make_world(heat=rng.uniform([0, 0, 0.5, 0.2], [20, 20, 3, 1], (4, 4)),
+                         plumes=[[4, 6, 0.9, 0.0]]) for _ in range(3)] + [make_world()]
+    field = HazardField.from_worlds(worlds, cfg)
+    poses = np.column_stack([rng.uniform(2, 18, (4, 2)), rng.uniform(-4, 4, 4)])
+    local = rng.uniform(-4, 4, (48, 2))
+    for rows in (np.arange(4), np.array([2, 0])):
+        where = rng.random((rows.size, 48)) < 0.6
+        got = field.heat_local(poses, local, rows, where)
+        want = field.evaluate_local(poses, local, 30.0, rows=rows)[..., 0]
+        np.testing.assert_array_equal(got[where], want[where])
+        assert np.isnan(got[~where]).all() and (want[where] > 0).any()

@@ -277,38 +277,22 @@ class EpisodeAccumulator:
             raise ValueError(f"active must have shape ({self.n},), got {active.shape}")
         if not active.any():
             return
-        pos = np.asarray(pos, dtype=np.float64)
+        pos = np.ascontiguousarray(pos, dtype=np.float64)
         if pos.shape != (self.n, 2):
             raise ValueError(f"pos must have shape ({self.n}, 2), got {pos.shape}")
-        a = active
-        fresh = a & np.isnan(self.start[:, 0])
-        self.start[fresh] = pos[fresh]
-        self.last_pos[fresh] = pos[fresh]
+        # Imported here: reading archives (and the CLI's help) loads no numba.
+        from ucmesl_cli.qd.accumulator_step import accumulate_step
 
-        self.steps[a] += 1
-        self.sum_c_haz[a] += np.asarray(c_haz, dtype=np.float64)[a]
-        self.sum_h_local[a] += np.asarray(h_local, dtype=np.float64)[a]
-        v = np.asarray(v, dtype=np.float64)
-        omega = np.asarray(omega, dtype=np.float64)
-        # S_energy summand |v_t| + lambda |omega_t| (Sec. 5.2.2)
-        self.sum_energy[a] += np.abs(v[a]) + self.energy_lambda * np.abs(omega[a])
-
-        self.path_length[a] += np.linalg.norm(pos[a] - self.last_pos[a], axis=1)
-        self.last_pos[a] = pos[a]
-
-        # Welford's update keeps Var(omega) exact without storing the sequence.
-        k = self.steps[a]
-        delta = omega[a] - self.omega_mean[a]
-        self.omega_mean[a] += delta / k
-        self.omega_m2[a] += delta * (omega[a] - self.omega_mean[a])
-
-        self.collisions[a] += np.asarray(collided, dtype=bool)[a]
-
-        # A near miss is one run of >= n_near consecutive steps below d_near (Sec. 5.2.2, A.3).
-        near = np.asarray(min_clearance, dtype=np.float64) < self.d_near
-        run = np.where(near, self.near_run + 1, 0)
-        self.near_misses[a] += run[a] == self.n_near
-        self.near_run[a] = run[a]
+        accumulate_step(np.ascontiguousarray(c_haz, dtype=np.float64),
+                        np.ascontiguousarray(h_local, dtype=np.float64), pos,
+                        np.ascontiguousarray(v, dtype=np.float64),
+                        np.ascontiguousarray(omega, dtype=np.float64),
+                        np.ascontiguousarray(min_clearance, dtype=np.float64),
+                        np.ascontiguousarray(collided, dtype=np.bool_), active,
+                        self.energy_lambda, self.d_near, self.n_near, self.steps,
+                        self.sum_c_haz, self.sum_h_local, self.sum_energy, self.path_length,
+                        self.start, self.last_pos, self.omega_mean, self.omega_m2,
+                        self.collisions, self.near_misses, self.near_run)
 
     def raw_descriptors(self) -> np.ndarray:
         """(n, 3) raw rho, eta, kappa so far; zeros for an episode with no active step."""

@@ -30,9 +30,9 @@ same function for true and false positives, so it carries no ground truth.
 from __future__ import annotations
 
 import numpy as np
+from numba import njit
 
 from ucmesl_cli.config import DetectorConfig, HazardConfig
-from ucmesl_cli.sim import geodesic
 from ucmesl_cli.sim.frame import (
     DET_BATCH,
     DET_BEARING,
@@ -46,7 +46,7 @@ from ucmesl_cli.sim.frame import (
     MOD_THERMAL,
     MOD_VISUAL,
 )
-from ucmesl_cli.sim.hazards import GAS, HEAT, HazardField, PackedGrids
+from ucmesl_cli.sim.hazards import GAS, HazardField, PackedGrids
 from ucmesl_cli.sim.world import World
 from ucmesl_cli.streams import RowStreams, as_streams
 
@@ -73,6 +73,84 @@ def co2_range(cfg: DetectorConfig) -> float:
 
 def _wrap(angle: np.ndarray) -> np.ndarray:
     return (angle + np.pi) % (2.0 * np.pi) - np.pi
+
+
+@njit(cache=True)
+def _relative(points, poses, valid):  # pragma: no cover
+    """Offsets (B, P) dx, dy from each robot to its episode's points (B, P, 2), and their
+    length (inf where not ``valid``)."""
+    n, k = valid.shape
+    dx = np.empty((n, k))
+    dy = np.empty((n, k))
+    dist = np.empty((n, k))
+    for b in range(n):
+        for j in range(k):
+            dx[b, j] = points[b, j, 0] - poses[b, 0]
+            dy[b, j] = points[b, j, 1] - poses[b, 1]
+            dist[b, j] = np.hypot(dx[b, j], dy[b, j]) if valid[b, j] else np.inf
+    return dx, dy, dist
+
+
+@njit(cache=True, inline="always")
+def _wrap_one(angle):  # pragma: no cover
+    # _wrap's bits: numba's float % is Python's (and numpy's) floored modulo.
+    return (angle + np.pi) % (2.0 * np.pi) - np.pi
+
+
+@njit(cache=True, inline="always")
+def _unit(x):  # pragma: no cover
+    # np.clip(x, 0, 1) for an x that is never -0.0 (a difference 1.0 - y).
+    return 0.0 if x < 0.0 else (1.0 if x > 1.0 else x)
+
+
+@njit(cache=True)
+def _victim_probabilities(angle, poses, dist, los, thermal_ok, acoustic_sig, smoke_robot,
+                          smoke_victim, smoke_loss, thermal_tp, thermal_range, acoustic_tp,
+                          acoustic_range, acoustic_occluded, visual_tp,
+                          visual_range):  # pragma: no cover
+    """Bearings (B, V) and the per-modality detection probabilities (B, V, 3) of Sec. 4.4."""
+    n, v = dist.shape
+    bearing = np.empty((n, v))
+    p = np.zeros((n, v, 3))
+    for b in range(n):
+        for j in range(v):
+            br = _wrap_one(angle[b, j] - poses[b, 2])
+            bearing[b, j] = br
+            d = dist[b, j]
+            seen = los[b, j]
+            p[b, j, MOD_THERMAL] = thermal_tp * (
+                1.0 if seen and thermal_ok[b, j] and abs(br) <= THERMAL_FOV / 2
+                and d < thermal_range else 0.0)
+            p[b, j, MOD_ACOUSTIC] = (acoustic_tp * acoustic_sig[b, j]
+                                     * _unit(1.0 - d / acoustic_range)
+                                     * (1.0 if seen else acoustic_occluded))
+            smoke = 0.5 * (smoke_robot[b] + smoke_victim[b, j])
+            p[b, j, MOD_VISUAL] = (visual_tp * _unit(1.0 - smoke_loss * smoke)
+                                   * (1.0 if seen and abs(br) <= VISUAL_FOV / 2
+                                      and d < visual_range else 0.0))
+    return bearing, p
+
+
+@njit(cache=True)
+def _distractor_odds(angle, poses, dist, los, mod, fov, reach, fp, fp_scale, acoustic_range,
+                     acoustic_occluded):  # pragma: no cover
+    """Bearings (B, K) and each distractor's firing probability (B, K)."""
+    n, k = dist.shape
+    bearing = np.empty((n, k))
+    odds = np.empty((n, k))
+    for b in range(n):
+        for j in range(k):
+            br = _wrap_one(angle[b, j] - poses[b, 2])
+            bearing[b, j] = br
+            m = mod[b, j]
+            d = dist[b, j]
+            if m == MOD_ACOUSTIC:
+                seen = _unit(1.0 - d / acoustic_range) * (1.0 if los[b, j] else acoustic_occluded)
+            else:
+                seen = (1.0 if los[b, j] and abs(br) <= fov[m] / 2 and d < reach[m]
+                        else 0.0)
+            odds[b, j] = fp[m] * fp_scale[b] * seen
+    return bearing, odds
 
 
 class VictimDetectors:
@@ -128,6 +206,7 @@ class VictimDetectors:
             self._dis_mod[b, :d] = w.distractors[:, 2].astype(np.int64)
             self._dis_valid[b, :d] = True
         self._smoke = PackedGrids.from_worlds(worlds, "smoke")
+        self._rows = np.arange(n, dtype=np.int64)
         bidx = np.repeat(np.arange(n), v)
         self._smoke_victim = self._smoke.lookup(
             bidx, np.nan_to_num(self.victims.reshape(-1, 2))).reshape(n, v)
@@ -188,7 +267,9 @@ class VictimDetectors:
             due = due & np.asarray(rows, dtype=bool)
         if not due.any():
             return np.zeros((0, DET_COLUMNS))
-        clock = np.broadcast_to(np.asarray(t, dtype=np.float64), (self.n,))
+        clock = np.asarray(t, dtype=np.float64)
+        if clock.shape != (self.n,):
+            clock = np.broadcast_to(clock, (self.n,))
         self._next[due] = clock[due] + self.period
         poses = np.asarray(poses, dtype=np.float64)
         los = np.asarray(los, dtype=bool)
@@ -210,28 +291,30 @@ class VictimDetectors:
         for b in np.flatnonzero(active).tolist():
             paths = self._paths[b]
             if paths is not None:
-                out[b, : self.n_victims[b]] = geodesic.lookup(paths[0], paths[1], poses[b:b + 1, :2])[0]
+                # sim.geodesic.lookup's nearest coarse cell, on scalars (one point each).
+                dist, cres = paths
+                cy, cx = dist.shape[1:]
+                ix = min(max(int(float(poses[b, 0]) / cres), 0), cx - 1)
+                iy = min(max(int(float(poses[b, 1]) / cres), 0), cy - 1)
+                out[b, : self.n_victims[b]] = dist[:, iy, ix]
         return out
 
     def _false_positives(self, poses: np.ndarray, los: np.ndarray,
                          active: np.ndarray) -> tuple[np.ndarray, ...]:
         """Distractor firings: episode, modality, true range and bearing of each."""
         c = self.cfg
-        rel = self.distractors - poses[:, None, :2]
+        poses = np.ascontiguousarray(poses, dtype=np.float64)
+        dx, dy, dist = _relative(self.distractors, poses, self._dis_valid)
         with np.errstate(invalid="ignore"):
-            dist = np.where(self._dis_valid, np.hypot(rel[..., 0], rel[..., 1]), np.inf)
-            bearing = _wrap(np.arctan2(rel[..., 1], rel[..., 0]) - poses[:, None, 2])
+            angle = np.arctan2(dy, dx)
         mod = self._dis_mod
-        in_fov = np.abs(bearing) <= self._fov[mod] / 2
-        reach = dist < self._reach[mod]
-        p = self._fp[mod] * self.fp_scale[:, None]
-        acoustic = np.clip(1.0 - dist / c.acoustic_range, 0.0, 1.0) * np.where(
-            los, 1.0, c.acoustic_occluded)
-        seen = np.where(mod == MOD_ACOUSTIC, acoustic, (los & in_fov & reach).astype(float))
+        bearing, odds = _distractor_odds(angle, poses, dist, np.ascontiguousarray(los), mod,
+                                         self._fov, self._reach, self._fp, self.fp_scale,
+                                         c.acoustic_range, c.acoustic_occluded)
         idx = np.flatnonzero(active)
         u = np.ones(dist.shape)
         u[idx] = self._rng.random(dist.shape[1], rows=idx)
-        hit = (u < p * seen) & active[:, None] & self._dis_valid
+        hit = (u < odds) & active[:, None] & self._dis_valid
         fb, fk = np.nonzero(hit)
         return fb, mod[fb, fk], dist[fb, fk], bearing[fb, fk]
 
@@ -239,23 +322,17 @@ class VictimDetectors:
                 dis_los: np.ndarray | None = None) -> np.ndarray:
         c, rng = self.cfg, self._rng
         v = self.victims.shape[1]
-        rel = self.victims - poses[:, None, :2]
+        poses = np.ascontiguousarray(poses, dtype=np.float64)
+        # arctan2 and exp stay numpy's: its SIMD versions can round differently from the
+        # libm ones a kernel calls, and the results are kept to the bit.
+        dx, dy, dist = _relative(self.victims, poses, self._valid)
         with np.errstate(invalid="ignore"):
-            dist = np.hypot(rel[..., 0], rel[..., 1])
-            bearing = _wrap(np.arctan2(rel[..., 1], rel[..., 0]) - poses[:, None, 2])
-            dist = np.where(self._valid, dist, np.inf)
-            smoke = 0.5 * (self._smoke.lookup(np.arange(self.n), poses[:, :2])[:, None]
-                           + self._smoke_victim)
-            p = np.zeros((self.n, v, 3))
-            p[..., MOD_THERMAL] = c.thermal_tp * (
-                los & self._thermal_ok & (np.abs(bearing) <= THERMAL_FOV / 2)
-                & (dist < c.thermal_range))
-            p[..., MOD_ACOUSTIC] = (c.acoustic_tp * self._acoustic_sig
-                                    * np.clip(1.0 - dist / c.acoustic_range, 0.0, 1.0)
-                                    * np.where(los, 1.0, c.acoustic_occluded))
-            p[..., MOD_VISUAL] = (c.visual_tp * np.clip(1.0 - self.smoke_loss * smoke, 0.0, 1.0)
-                                  * (los & (np.abs(bearing) <= VISUAL_FOV / 2)
-                                     & (dist < c.visual_range)))
+            bearing, p = _victim_probabilities(
+                np.arctan2(dy, dx), poses, dist, np.ascontiguousarray(los), self._thermal_ok,
+                self._acoustic_sig, self._smoke.lookup(self._rows, poses[:, :2]),
+                self._smoke_victim, self.smoke_loss, c.thermal_tp, c.thermal_range,
+                c.acoustic_tp, c.acoustic_range, c.acoustic_occluded, c.visual_tp,
+                c.visual_range)
             path = self._path_distance(poses, active)
             conc = self._co2_sig * np.exp(-(path ** 2) / (2.0 * c.co2_diffusion ** 2))
         # Every deciding episode draws from its own stream only (its result does not
@@ -354,18 +431,51 @@ def hazard_readings(field: HazardField, poses: np.ndarray, t: float | np.ndarray
     if rows is not None and out is None:
         raise ValueError("hazard_readings(rows=...) needs out: the other rows' readings")
     idx = None if rows is None else np.asarray(rows, dtype=np.int64).reshape(-1)
-    values = field.evaluate_local(poses, local, t, rows=idx)
-    k = values.shape[0]
-    thermal = np.empty((k, m, 3))
-    thermal[:, :, :2] = local[:m]
-    thermal[:, :, 2] = values[:, :m, HEAT]
-    thermal[ranges[None, :] > (lidar_true if idx is None else lidar_true[idx])[:, ray]] = np.nan
-    gas = np.clip(values[:, m, GAS] + cfg.gas_noise * as_streams(rng, n).standard_normal(
-        None, rows=idx), 0.0, 1.0)
-    water = values[:, m, 4].copy()
+    which = np.arange(n, dtype=np.int64) if idx is None else idx
+    lidar_true = np.ascontiguousarray(lidar_true, dtype=np.float64)
+    # Only the heat of the samples in sight is read, and of the robot's own point all of it.
+    visible = _visible_samples(ranges, ray, lidar_true, which)
+    heat = field.heat_local(poses, local[:m], which, visible)
+    site = field.evaluate_local(poses, local[m:], t, rows=idx)[:, 0]
+    noise = as_streams(rng, n).standard_normal(None, rows=idx)
     if idx is None:
-        return thermal, gas, water
-    full = tuple(np.array(a, dtype=np.float64, copy=True) for a in out)
-    for whole, part in zip(full, (thermal, gas, water), strict=True):
-        whole[idx] = part
-    return full
+        thermal, gas, water = np.empty((n, m, 3)), np.empty(n), np.empty(n)
+    else:
+        thermal, gas, water = (np.array(a, dtype=np.float64, copy=True) for a in out)
+    _assemble_readings(visible, heat, site, local, which, noise, cfg.gas_noise, thermal, gas,
+                       water)
+    return thermal, gas, water
+
+
+@njit(cache=True)
+def _visible_samples(ranges, ray, lidar_true, rows):  # pragma: no cover
+    """(k, M) bool: a thermal sample no farther than its nearest ray's true range (else it
+    is occluded; a NaN range hides nothing)."""
+    out = np.empty((rows.size, ranges.size), dtype=np.bool_)
+    for i in range(rows.size):
+        for j in range(ranges.size):
+            out[i, j] = not ranges[j] > lidar_true[rows[i], ray[j]]
+    return out
+
+
+@njit(cache=True)
+def _assemble_readings(visible, heat, site, local, rows, noise, gas_noise, thermal, gas,
+                       water):  # pragma: no cover
+    """Write the readings of robots ``rows`` (heat (k, M) at the samples, read where
+    ``visible``; site (k, 5) the components at the robot) into thermal (B, M, 3), gas and
+    water (B,): an occluded sample is a NaN row."""
+    m = heat.shape[1]
+    for i in range(rows.size):
+        b = rows[i]
+        for j in range(m):
+            if not visible[i, j]:
+                thermal[b, j, 0] = np.nan
+                thermal[b, j, 1] = np.nan
+                thermal[b, j, 2] = np.nan
+            else:
+                thermal[b, j, 0] = local[j, 0]
+                thermal[b, j, 1] = local[j, 1]
+                thermal[b, j, 2] = heat[i, j]
+        g = site[i, GAS] + gas_noise * noise[i]
+        gas[b] = 0.0 if g < 0.0 else (1.0 if g > 1.0 else g)  # np.clip (g is never -0.0)
+        water[b] = site[i, 4]
