@@ -172,50 +172,126 @@ def normalise_trace(trace: np.ndarray) -> np.ndarray:
     return np.clip(np.log(t / lo) / np.log(hi / lo), 0.0, 1.0)
 
 
-def build_observation(*, ranges: np.ndarray, missing: np.ndarray, odometry: np.ndarray,
+_TRACE_SPAN = float(np.log(TRACE_RANGE[1] / TRACE_RANGE[0]))
+"""The denominator of :func:`normalise_trace`, as numpy's ``log`` gives it."""
+
+
+def assemble_features(*, ranges: np.ndarray, missing: np.ndarray, v_hist: np.ndarray,
+                      w_hist: np.ndarray, v_max_robot: float, omega_max: float,
                       semantic_patch: np.ndarray, h_local: np.ndarray, h_global: np.ndarray,
-                      trace: np.ndarray, h_sem: np.ndarray, v_max: np.ndarray,
-                      v_mean: np.ndarray, v_direction: np.ndarray, battery: np.ndarray,
-                      comms: np.ndarray, goal: np.ndarray) -> np.ndarray:
-    """Assemble o_t for B robots.
+                      trace: np.ndarray, h_sem: np.ndarray, victim_stats: np.ndarray,
+                      victim_bearing: np.ndarray, victim_flat: float, goal_angle: np.ndarray,
+                      goal_rel: np.ndarray, v_approach: float, battery: np.ndarray,
+                      comms: np.ndarray, hazard: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """o_t (B, OBS_DIM) and g_t (B, 8) for B robots in one compiled pass (Sec. 5.1, 5.4.1).
+
+    The transcendental parts (the log of the pose trace, sines and cosines of the victim
+    and goal bearings) are numpy's, computed here on (B,) arrays; the kernel only pools,
+    scales, masks and clips, so every entry is the float the plain numpy assembly gives.
 
     Args:
         ranges, missing: (B, R) LiDAR scan.
-        odometry: (B, 6) already normalised: v, omega, v_{t-1}, v_{t-2}, omega_{t-1}, omega_{t-2}.
+        v_hist, w_hist: (B, 3) odometry speeds [t, t-1, t-2] in m/s and rad/s.
+        v_max_robot, omega_max: the robot's speed limits that scale them.
         semantic_patch: (B, 42) the 6 x 7 local patch.
         h_local, h_global, h_sem: (B,) entropies in [0, 1].
-        trace: (B,) Tr(Sigma_pp) in m^2 (normalised here).
-        v_max, v_mean: (B,) victim likelihood features.
-        v_direction: (B, 2) sin, cos of the bearing to the local peak.
-        battery, comms: (B,) resource state.
-        goal: (B, 2) robot-frame goal direction.
+        trace: (B,) Tr(Sigma_pp) in m^2 (normalised here, :func:`normalise_trace`).
+        victim_stats: (B, 4) v_max, local mean, peak x, peak y.
+        victim_bearing: (B,) robot-frame bearing to the peak in rad.
+        victim_flat: the bearing reads (0, 0) where v_max is at most this.
+        goal_angle: (B,) world-frame goal heading, NaN where there is none.
+        goal_rel: (B,) that heading in the robot frame.
+        v_approach: the goal reads (0, 0) where v_max reaches this (Sec. 5.4.4).
+        battery, comms, hazard: (B,) resource state and h_t.
 
     Returns:
-        (B, OBS_DIM) float64.
+        o_t (B, OBS_DIM) and g_t (B, G_DIM), float64.
     """
-    n = ranges.shape[0]
-    obs = np.zeros((n, OBS_DIM))
-    lr, lm = lidar_features(ranges, missing)
-    obs[:, OBS_SLICES["lidar_range"]] = lr
-    obs[:, OBS_SLICES["lidar_missing"]] = lm
-    obs[:, OBS_SLICES["odometry"]] = odometry
-    obs[:, OBS_SLICES["semantic_patch"]] = semantic_patch
-    obs[:, OBS_SLICES["uncertainty"]] = np.stack(
-        [h_local, h_global, normalise_trace(trace), h_sem], axis=1)
-    obs[:, OBS_SLICES["victim"]] = np.column_stack([v_max, v_mean, v_direction])
-    obs[:, OBS_SLICES["resource"]] = np.stack([battery, comms], axis=1)
-    obs[:, OBS_SLICES["goal"]] = goal
-    return obs
+    b, r = ranges.shape
+    if r % LIDAR_SECTORS:
+        raise ValueError(f"{r} rays do not pool into {LIDAR_SECTORS} equal sectors")
+    lo = TRACE_RANGE[0]
+    log_trace = np.log(np.maximum(np.asarray(trace, dtype=np.float64), lo) / lo)
+    obs = np.empty((b, OBS_DIM))
+    g = np.empty((b, G_DIM))
+    _assemble(np.ascontiguousarray(ranges, dtype=np.float64),
+              np.ascontiguousarray(missing, dtype=np.bool_), v_hist, w_hist,
+              float(v_max_robot), float(omega_max), semantic_patch, h_local, h_global,
+              log_trace, _TRACE_SPAN, h_sem, victim_stats, np.sin(victim_bearing),
+              np.cos(victim_bearing), float(victim_flat), goal_angle, np.cos(goal_rel),
+              np.sin(goal_rel), float(v_approach), battery, comms, hazard, obs, g)
+    return obs, g
 
 
-def build_mission_state(*, h_local: np.ndarray, h_global: np.ndarray, h_sem: np.ndarray,
-                        trace: np.ndarray, hazard: np.ndarray, v_max: np.ndarray,
-                        battery: np.ndarray, comms: np.ndarray) -> np.ndarray:
-    """Assemble g_t (Sec. 5.4.1) for B robots: (B, 8), every entry in [0, 1]."""
-    g = np.stack([h_local, h_global, h_sem, normalise_trace(trace), hazard, v_max, battery,
-                  comms], axis=1).astype(np.float64)
-    assert g.shape[1] == G_DIM
-    return np.clip(g, 0.0, 1.0)
+_S_RANGE = OBS_SLICES["lidar_range"].start
+_S_MISSING = OBS_SLICES["lidar_missing"].start
+_S_ODO = OBS_SLICES["odometry"].start
+_S_PATCH = OBS_SLICES["semantic_patch"].start
+_N_PATCH = OBS_SLICES["semantic_patch"].stop - _S_PATCH
+_S_UNC = OBS_SLICES["uncertainty"].start
+_S_VICTIM = OBS_SLICES["victim"].start
+_S_RESOURCE = OBS_SLICES["resource"].start
+_S_GOAL = OBS_SLICES["goal"].start
+
+
+@njit(cache=True, inline="always")
+def _clip(x, lo, hi):  # pragma: no cover
+    """np.clip of one float: NaN stays NaN, and a value equal to a bound is kept."""
+    x = x if (x >= lo or np.isnan(x)) else lo
+    return x if (x <= hi or np.isnan(x)) else hi
+
+
+@njit(cache=True)
+def _assemble(ranges, missing, v_hist, w_hist, v_max, omega_max, patch, h_local, h_global,
+              log_trace, trace_span, h_sem, stats, bear_sin, bear_cos, flat, goal_angle,
+              goal_cos, goal_sin, v_approach, battery, comms, hazard, obs,
+              g):  # pragma: no cover
+    """:func:`assemble_features` after numpy's transcendentals."""
+    b = ranges.shape[0]
+    sectors = _S_MISSING - _S_RANGE
+    _pool_sectors(ranges, missing, obs[:, _S_RANGE:_S_MISSING],
+                  obs[:, _S_MISSING:_S_MISSING + sectors])
+    for i in range(b):
+        o = obs[i]
+        o[_S_ODO] = _clip(v_hist[i, 0] / v_max, -1.0, 1.0)
+        o[_S_ODO + 1] = _clip(w_hist[i, 0] / omega_max, -1.0, 1.0)
+        o[_S_ODO + 2] = _clip(v_hist[i, 1] / v_max, -1.0, 1.0)
+        o[_S_ODO + 3] = _clip(v_hist[i, 2] / v_max, -1.0, 1.0)
+        o[_S_ODO + 4] = _clip(w_hist[i, 1] / omega_max, -1.0, 1.0)
+        o[_S_ODO + 5] = _clip(w_hist[i, 2] / omega_max, -1.0, 1.0)
+        for k in range(_N_PATCH):
+            o[_S_PATCH + k] = patch[i, k]
+        trace_n = _clip(log_trace[i] / trace_span, 0.0, 1.0)
+        o[_S_UNC] = h_local[i]
+        o[_S_UNC + 1] = h_global[i]
+        o[_S_UNC + 2] = trace_n
+        o[_S_UNC + 3] = h_sem[i]
+        v_peak = stats[i, 0]
+        o[_S_VICTIM] = v_peak
+        o[_S_VICTIM + 1] = stats[i, 1]
+        if v_peak <= flat:
+            o[_S_VICTIM + 2] = 0.0
+            o[_S_VICTIM + 3] = 0.0
+        else:
+            o[_S_VICTIM + 2] = bear_sin[i]
+            o[_S_VICTIM + 3] = bear_cos[i]
+        o[_S_RESOURCE] = battery[i]
+        o[_S_RESOURCE + 1] = comms[i]
+        if np.isnan(goal_angle[i]) or v_peak >= v_approach:
+            o[_S_GOAL] = 0.0
+            o[_S_GOAL + 1] = 0.0
+        else:
+            o[_S_GOAL] = goal_cos[i]
+            o[_S_GOAL + 1] = goal_sin[i]
+        gi = g[i]
+        gi[0] = _clip(h_local[i], 0.0, 1.0)
+        gi[1] = _clip(h_global[i], 0.0, 1.0)
+        gi[2] = _clip(h_sem[i], 0.0, 1.0)
+        gi[3] = trace_n
+        gi[4] = _clip(hazard[i], 0.0, 1.0)
+        gi[5] = _clip(v_peak, 0.0, 1.0)
+        gi[6] = _clip(battery[i], 0.0, 1.0)
+        gi[7] = _clip(comms[i], 0.0, 1.0)
 
 
 def blank_groups(obs: np.ndarray, g: np.ndarray, groups: Iterable[str]) -> None:
@@ -233,10 +309,3 @@ def blank_groups(obs: np.ndarray, g: np.ndarray, groups: Iterable[str]) -> None:
         for key in spec["g"]:
             g[:, G_INDEX[key]] = 0.0
 
-
-def odometry_history(v_hist: np.ndarray, w_hist: np.ndarray, v_max: float,
-                     omega_max: float) -> np.ndarray:
-    """The 6 odometry entries from (B, 3) histories [t, t-1, t-2] of v and omega."""
-    return np.column_stack([v_hist[:, 0] / v_max, w_hist[:, 0] / omega_max,
-                            v_hist[:, 1] / v_max, v_hist[:, 2] / v_max,
-                            w_hist[:, 1] / omega_max, w_hist[:, 2] / omega_max])

@@ -32,13 +32,7 @@ from ucmesl_cli.estimation.occupancy import OccupancyGrid
 from ucmesl_cli.estimation.semantic import SEM_FACTOR, SemanticMap, confusion_matrix, semantic_truth
 from ucmesl_cli.estimation.slam import PoseGraphSlam, scan_quality
 from ucmesl_cli.estimation.victims import VictimConfirmation, VictimLikelihood
-from ucmesl_cli.features import (
-    blank_groups,
-    build_mission_state,
-    build_observation,
-    odometry_history,
-    window_median,
-)
+from ucmesl_cli.features import assemble_features, blank_groups, window_median
 from ucmesl_cli.sim.detectors import THERMAL_FOV, VISUAL_FOV, co2_range
 from ucmesl_cli.sim.frame import (
     DET_BATCH,
@@ -407,16 +401,9 @@ class OnboardEstimator:
         r = self.filtered_ranges(frame) if filtered is None else filtered
         return (r - self._clearance_offset).min(axis=1)
 
-    def _victim_block(self, est: np.ndarray) -> np.ndarray:
-        """(B, 4) v_max, local mean and the robot-frame bearing to the peak, at this pose."""
-        stats = self._victim_stats
-        bearing = np.arctan2(stats[:, 3] - est[:, 1], stats[:, 2] - est[:, 0]) - est[:, 2]
-        out = np.column_stack([stats[:, 0], stats[:, 1], np.sin(bearing), np.cos(bearing)])
-        out[stats[:, 0] <= self.victims.prior * (1 + 1e-9), 2:] = 0.0
-        return out
-
     def _goal(self, h_global: np.ndarray, v_max: np.ndarray, done: np.ndarray) -> np.ndarray:
-        """Robot-frame goal direction (Sec. 5.1, 5.4.4), refreshed at map updates.
+        """(B,) world-frame goal heading (Sec. 5.1, 5.4.4), refreshed at map updates; NaN
+        where there is none.
 
         Each episode keeps its own cadence (its own step count), so a slot that started later
         than the others refreshes exactly as a batch of its own would."""
@@ -439,11 +426,7 @@ class OnboardEstimator:
             ok = np.hypot(g[:, 0], g[:, 1]) > 0
             angle = np.where(ok, np.arctan2(g[:, 1], g[:, 0]) + est[:, 2], np.nan)
             self._goal_angle[due] = angle[due]
-        rel = self._goal_angle - est[:, 2]
-        goal = np.column_stack([np.cos(rel), np.sin(rel)])
-        approach = v_max >= cfg.selector.v_approach
-        goal[np.isnan(self._goal_angle) | approach] = 0.0
-        return goal
+        return self._goal_angle
 
     def features(self, frame: SensorFrame) -> tuple[np.ndarray, np.ndarray]:
         """o_t (B, OBS_DIM) and g_t (B, 8) from the current belief (Alg. 2 line 10).
@@ -453,26 +436,31 @@ class OnboardEstimator:
         cfg = self.cfg
         t0 = time.perf_counter()
         est = self.est_pose
-        vic = self._victim_block(est)
         h_global = self.occ.entropy_global()
         h_sem = self.sem.entropy_global()
         trace = self.slam.trace_pp()
         rows = (None if self._patch is None or self._integrated.all()
                 else np.flatnonzero(self._integrated))
+        # A new h_t array: the mission keeps the previous step's.
         self.hazard = self.hazmap.local_hazard(
             est[:, :2], rows=rows, out=None if rows is None else self.hazard.copy())
-        self._patch = self.sem.patch(est, rows=rows,
-                                     out=None if rows is None else self._patch.copy())
-        odo = odometry_history(self.v_hist, self.w_hist, cfg.robot.v_max, cfg.robot.omega_max)
-        obs = build_observation(
-            ranges=frame.lidar_ranges, missing=frame.lidar_missing, odometry=np.clip(odo, -1, 1),
+        if rows is None:
+            self._patch = self.sem.patch(est)
+        else:
+            self.sem.patch(est, rows=rows, out=self._patch)
+        # v_max, the local mean of v_i and the robot-frame bearing to its peak (Sec. 5.1).
+        stats = self._victim_stats
+        goal_angle = self._goal(h_global, stats[:, 0], frame.done)
+        obs, g = assemble_features(
+            ranges=frame.lidar_ranges, missing=frame.lidar_missing, v_hist=self.v_hist,
+            w_hist=self.w_hist, v_max_robot=cfg.robot.v_max, omega_max=cfg.robot.omega_max,
             semantic_patch=self._patch, h_local=self.h_local, h_global=h_global,
-            trace=trace, h_sem=h_sem, v_max=vic[:, 0], v_mean=vic[:, 1],
-            v_direction=vic[:, 2:4], battery=frame.battery, comms=frame.comms,
-            goal=self._goal(h_global, vic[:, 0], frame.done))
-        g = build_mission_state(h_local=self.h_local, h_global=h_global, h_sem=h_sem,
-                                trace=trace, hazard=self.hazard, v_max=vic[:, 0],
-                                battery=frame.battery, comms=frame.comms)
+            trace=trace, h_sem=h_sem, victim_stats=stats,
+            victim_bearing=(np.arctan2(stats[:, 3] - est[:, 1], stats[:, 2] - est[:, 0])
+                            - est[:, 2]),
+            victim_flat=self.victims.prior * (1 + 1e-9), goal_angle=goal_angle,
+            goal_rel=goal_angle - est[:, 2], v_approach=cfg.selector.v_approach,
+            battery=frame.battery, comms=frame.comms, hazard=self.hazard)
         if self.blank:
             blank_groups(obs, g, self.blank)
         self.timings["features"] += time.perf_counter() - t0
