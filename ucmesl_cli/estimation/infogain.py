@@ -29,6 +29,7 @@ in search mode (Sec. 5.4.4), otherwise towards the nearest frontier cell (a know
 
 from __future__ import annotations
 
+import functools
 import math
 
 import numpy as np
@@ -53,7 +54,9 @@ FRONTIER_MIN_DISTANCE = 0.3
 
 @njit(cache=True, parallel=True)
 def _ig_kernel(logodds, block_gain, block_occ, shapes, cand, max_range, active, n_rays, res,
-               block, l_hi, out):
+               block, l_lo, out):
+    """IG of each active row's candidates; -inf for a candidate off the map or not on a
+    believed-free cell (log odds >= l_lo)."""
     n_b, n_k = cand.shape[0], cand.shape[1]
     res_b = res * block
     for job in prange(n_b * n_k):
@@ -65,7 +68,7 @@ def _ig_kernel(logodds, block_gain, block_occ, shapes, cand, max_range, active, 
         ny, nx = shapes[b, 0], shapes[b, 1]
         fx = int(math.floor(cand[b, k, 0] / res))
         fy = int(math.floor(cand[b, k, 1] / res))
-        if fx < 0 or fy < 0 or fx >= nx or fy >= ny or logodds[b, fy, fx] > l_hi:
+        if fx < 0 or fy < 0 or fx >= nx or fy >= ny or logodds[b, fy, fx] >= l_lo:
             out[b, k] = -np.inf
             continue
         nby = (ny + block - 1) // block
@@ -158,12 +161,20 @@ def _frontier_kernel(logodds, shapes, positions, active, res, l_hi, l_lo, max_ri
                         out[b, 1] = (iy + 0.5) * res
 
 
-def candidate_grid(poses: np.ndarray, spacing: float = IG_SPACING,
-                   size: int = IG_GRID) -> np.ndarray:
-    """(B, size^2, 2) world-aligned candidate viewpoints centred on each robot, row-major."""
+@functools.lru_cache(maxsize=8)
+def _grid_offsets(spacing: float, size: int) -> np.ndarray:
+    """(size^2, 2) read-only offsets of the candidate grid, row-major."""
     offs = (np.arange(size) - (size - 1) / 2.0) * spacing
     oy, ox = np.meshgrid(offs, offs, indexing="ij")
     grid = np.stack([ox.ravel(), oy.ravel()], axis=1)
+    grid.flags.writeable = False
+    return grid
+
+
+def candidate_grid(poses: np.ndarray, spacing: float = IG_SPACING,
+                   size: int = IG_GRID) -> np.ndarray:
+    """(B, size^2, 2) world-aligned candidate viewpoints centred on each robot, row-major."""
+    grid = _grid_offsets(float(spacing), int(size))
     return np.asarray(poses, dtype=np.float64)[:, None, :2] + grid[None]
 
 
@@ -185,21 +196,13 @@ def information_gain(occ: OccupancyGrid, poses: np.ndarray, max_range: np.ndarra
         candidates: (B, 25, 2) world positions of the candidates.
     """
     n = occ.n
-    cand = np.ascontiguousarray(candidate_grid(poses, spacing))
+    cand = candidate_grid(poses, spacing)
     ig = np.empty(cand.shape[:2], dtype=np.float64)
     active = np.ones(n, dtype=bool) if active is None else np.asarray(active, dtype=bool)
     rng_b = np.broadcast_to(np.asarray(max_range, dtype=np.float64), (n,)).copy()
+    # A viewpoint must lie in believed-free space: the kernel scores no other.
     _ig_kernel(occ.logodds, occ.block_gain, occ.block_occ, occ.shapes, cand, rng_b, active,
-               int(n_rays), occ.res, GAIN_BLOCK, occ.l_hi, ig)
-    # A viewpoint must lie in believed-free space.
-    ix = np.floor(cand[..., 0] / occ.res).astype(np.int64)
-    iy = np.floor(cand[..., 1] / occ.res).astype(np.int64)
-    inside = ((ix >= 0) & (iy >= 0) & (ix < occ.shapes[:, None, 1])
-              & (iy < occ.shapes[:, None, 0]))
-    rows = np.broadcast_to(np.arange(n)[:, None], ix.shape)
-    lv = occ.logodds[rows, np.clip(iy, 0, occ.logodds.shape[1] - 1),
-                     np.clip(ix, 0, occ.logodds.shape[2] - 1)]
-    ig[~inside | (lv >= occ.l_lo)] = -np.inf
+               int(n_rays), occ.res, GAIN_BLOCK, occ.l_lo, ig)
     return ig, cand
 
 
@@ -231,13 +234,55 @@ def nearest_frontier(occ: OccupancyGrid, positions: np.ndarray, *,
 
 def direction_to(poses: np.ndarray, targets: np.ndarray, valid: np.ndarray) -> np.ndarray:
     """(B, 2) robot-frame unit vectors from each pose to its target; zeros where not valid."""
-    poses = np.asarray(poses, dtype=np.float64)
-    d = np.asarray(targets, dtype=np.float64) - poses[:, :2]
-    c, s = np.cos(poses[:, 2]), np.sin(poses[:, 2])
-    local = np.stack([c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1]], axis=1)
-    norm = np.linalg.norm(local, axis=1, keepdims=True)
-    ok = np.asarray(valid, dtype=bool)[:, None] & (norm > 1e-9)
-    return np.where(ok, local / np.where(norm > 0, norm, 1.0), 0.0)
+    poses = np.ascontiguousarray(poses, dtype=np.float64)
+    out = np.empty((poses.shape[0], 2))
+    _direction_kernel(poses, np.ascontiguousarray(targets, dtype=np.float64),
+                      np.ascontiguousarray(valid, dtype=np.bool_), np.cos(poses[:, 2]),
+                      np.sin(poses[:, 2]), out)
+    return out
+
+
+@njit(cache=True)
+def _direction_kernel(poses, targets, valid, cos_th, sin_th, out):  # pragma: no cover
+    """:func:`direction_to` after numpy's cos and sin of the headings: the rotation, the
+    2-norm (sqrt of the two squares' sum) and the masked division, float for float."""
+    for b in range(poses.shape[0]):
+        dx = targets[b, 0] - poses[b, 0]
+        dy = targets[b, 1] - poses[b, 1]
+        c, s = cos_th[b], sin_th[b]
+        lx = c * dx + s * dy
+        ly = -s * dx + c * dy
+        norm = np.sqrt(lx * lx + ly * ly)
+        if valid[b] and norm > 1e-9:
+            out[b, 0] = lx / norm
+            out[b, 1] = ly / norm
+        else:
+            out[b, 0] = 0.0
+            out[b, 1] = 0.0
+
+
+@njit(cache=True)
+def _best_kernel(ig, candidates, poses, rows, min_d, targets, found):  # pragma: no cover
+    """For each row b with ``rows[b]``: the candidate of greatest IG among those at least
+    ``min_d`` from the pose (np.argmax: the first maximum, or the first NaN), into
+    ``targets[b]``, and whether its score is finite into ``found[b]``."""
+    for b in range(ig.shape[0]):
+        if not rows[b]:
+            continue
+        best, k = -np.inf, 0
+        for j in range(ig.shape[1]):
+            dx = candidates[b, j, 0] - poses[b, 0]
+            dy = candidates[b, j, 1] - poses[b, 1]
+            score = ig[b, j] if np.sqrt(dx * dx + dy * dy) >= min_d else -np.inf
+            if j == 0:
+                best = score
+            elif not score <= best:  # numpy's argmax: a NaN wins and ends the search
+                best, k = score, j
+            if np.isnan(best):
+                break
+        targets[b, 0] = candidates[b, k, 0]
+        targets[b, 1] = candidates[b, k, 1]
+        found[b] = np.isfinite(best)
 
 
 def best_candidate(ig: np.ndarray, candidates: np.ndarray,
@@ -247,11 +292,14 @@ def best_candidate(ig: np.ndarray, candidates: np.ndarray,
     Returns:
         targets: (B, 2) world positions; found: (B,) bool (False if every score is -inf).
     """
-    dist = np.linalg.norm(candidates - np.asarray(poses)[:, None, :2], axis=2)
-    score = np.where(dist >= FRONTIER_MIN_DISTANCE, ig, -np.inf)
-    k = np.argmax(score, axis=1)
-    rows = np.arange(ig.shape[0])
-    return candidates[rows, k], np.isfinite(score[rows, k])
+    n = ig.shape[0]
+    targets = np.empty((n, 2))
+    found = np.empty(n, dtype=bool)
+    _best_kernel(np.ascontiguousarray(ig, dtype=np.float64),
+                 np.ascontiguousarray(candidates, dtype=np.float64),
+                 np.ascontiguousarray(poses, dtype=np.float64), np.ones(n, dtype=bool),
+                 FRONTIER_MIN_DISTANCE, targets, found)
+    return targets, found
 
 
 def goal_direction(occ: OccupancyGrid, poses: np.ndarray, search_mode: np.ndarray, *,
@@ -288,9 +336,10 @@ def goal_direction(occ: OccupancyGrid, poses: np.ndarray, search_mode: np.ndarra
                 raise ValueError("goal_direction needs max_range (or a precomputed ig) in "
                                  "search mode")
             ig, candidates = information_gain(occ, poses, max_range, active=search_mode)
-        t, ok = best_candidate(ig, candidates, poses)
-        targets[search_mode] = t[search_mode]
-        valid[search_mode] = ok[search_mode]
+        _best_kernel(np.ascontiguousarray(ig, dtype=np.float64),
+                     np.ascontiguousarray(candidates, dtype=np.float64),
+                     np.ascontiguousarray(poses, dtype=np.float64), search_mode,
+                     FRONTIER_MIN_DISTANCE, targets, valid)
     # Search-mode robots with no scoring viewpoint head for the nearest frontier instead.
     rest = (~search_mode | ~valid) & active
     if rest.any():
