@@ -5,7 +5,14 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from ucmesl_cli.features import R_MAX_NORM, lidar_features, window_median
+from ucmesl_cli.features import (
+    R_MAX_NORM,
+    TRACE_RANGE,
+    assemble_features,
+    lidar_features,
+    window_median,
+)
+from ucmesl_cli.layout import OBS_DIM, OBS_SLICES
 
 
 def _reference(ranges: np.ndarray, missing: np.ndarray, sectors: int):
@@ -74,3 +81,77 @@ def test_window_median_is_numpys_sliding_median(seed, window):
 def test_window_median_needs_an_odd_window():
     with pytest.raises(ValueError, match="odd"):
         window_median(np.zeros((1, 5)), np.zeros((1, 5), dtype=bool), 4)
+
+
+def _plain_features(ranges, missing, v_hist, w_hist, v_max_robot, omega_max, patch, h_local,
+                    h_global, trace, h_sem, stats, est, flat, goal_angle, v_approach, battery,
+                    comms, hazard):
+    """o_t and g_t as the step assembled them with numpy before the fused kernel."""
+    def norm_trace(t):
+        lo, hi = TRACE_RANGE
+        t = np.maximum(np.asarray(t, dtype=np.float64), lo)
+        return np.clip(np.log(t / lo) / np.log(hi / lo), 0.0, 1.0)
+
+    bearing = np.arctan2(stats[:, 3] - est[:, 1], stats[:, 2] - est[:, 0]) - est[:, 2]
+    vic = np.column_stack([stats[:, 0], stats[:, 1], np.sin(bearing), np.cos(bearing)])
+    vic[stats[:, 0] <= flat, 2:] = 0.0
+    rel = goal_angle - est[:, 2]
+    goal = np.column_stack([np.cos(rel), np.sin(rel)])
+    goal[np.isnan(goal_angle) | (vic[:, 0] >= v_approach)] = 0.0
+    odo = np.column_stack([v_hist[:, 0] / v_max_robot, w_hist[:, 0] / omega_max,
+                           v_hist[:, 1] / v_max_robot, v_hist[:, 2] / v_max_robot,
+                           w_hist[:, 1] / omega_max, w_hist[:, 2] / omega_max])
+    obs = np.zeros((ranges.shape[0], OBS_DIM))
+    lr, lm = lidar_features(ranges, missing)
+    obs[:, OBS_SLICES["lidar_range"]] = lr
+    obs[:, OBS_SLICES["lidar_missing"]] = lm
+    obs[:, OBS_SLICES["odometry"]] = np.clip(odo, -1, 1)
+    obs[:, OBS_SLICES["semantic_patch"]] = patch
+    obs[:, OBS_SLICES["uncertainty"]] = np.stack(
+        [h_local, h_global, norm_trace(trace), h_sem], axis=1)
+    obs[:, OBS_SLICES["victim"]] = np.column_stack([vic[:, 0], vic[:, 1], vic[:, 2:4]])
+    obs[:, OBS_SLICES["resource"]] = np.stack([battery, comms], axis=1)
+    obs[:, OBS_SLICES["goal"]] = goal
+    g = np.clip(np.stack([h_local, h_global, h_sem, norm_trace(trace), hazard, vic[:, 0],
+                          battery, comms], axis=1).astype(np.float64), 0.0, 1.0)
+    return obs, g
+
+
+@pytest.mark.parametrize("b", [1, 2, 13])
+def test_assemble_features_is_the_numpy_assembly(b):
+    rng = np.random.default_rng(b)
+    ranges = rng.uniform(0.0, 14.0, (b, 180))
+    missing = rng.random((b, 180)) < 0.2
+    ranges[0, :5] = np.inf
+    missing[-1, 10:15] = True
+    v_hist = rng.normal(0.0, 0.6, (b, 3))
+    w_hist = rng.normal(0.0, 1.5, (b, 3))
+    v_hist[0, 0], w_hist[0, 1] = 5.0, -0.0  # beyond v_max (clipped), a signed zero
+    patch = rng.random((b, 42)).astype(np.float32)
+    h_local, h_global, h_sem = rng.random(b), rng.random(b), rng.random(b)
+    h_local[0] = 1.0 + 1e-12  # clipped in g_t only
+    trace = rng.choice([0.0, 1e-4, 0.005, 0.3, 1.0, 7.0, np.nan, np.inf], b)
+    prior = 0.05
+    flat = prior * (1 + 1e-9)
+    stats = np.column_stack([rng.choice([prior, flat, 0.3, 0.7, 0.9], b), rng.random(b),
+                             rng.uniform(0, 10, b), rng.uniform(0, 10, b)])
+    est = np.column_stack([rng.uniform(0, 10, b), rng.uniform(0, 10, b),
+                           rng.uniform(-np.pi, np.pi, b)])
+    stats[0, 2:] = est[0, :2]  # the peak under the robot
+    goal_angle = rng.uniform(-4.0, 4.0, b)
+    goal_angle[rng.random(b) < 0.3] = np.nan
+    battery, comms, hazard = rng.random(b), rng.integers(0, 2, b) * 1.0, rng.random(b) * 1.2
+    got = assemble_features(
+        ranges=ranges, missing=missing, v_hist=v_hist, w_hist=w_hist, v_max_robot=0.5,
+        omega_max=1.2, semantic_patch=patch, h_local=h_local, h_global=h_global, trace=trace,
+        h_sem=h_sem, victim_stats=stats,
+        victim_bearing=np.arctan2(stats[:, 3] - est[:, 1], stats[:, 2] - est[:, 0]) - est[:, 2],
+        victim_flat=flat, goal_angle=goal_angle, goal_rel=goal_angle - est[:, 2],
+        v_approach=0.7, battery=battery, comms=comms, hazard=hazard)
+    want = _plain_features(ranges, missing, v_hist, w_hist, 0.5, 1.2, patch, h_local, h_global,
+                           trace, h_sem, stats, est, flat, goal_angle, 0.7, battery, comms,
+                           hazard)
+    for a, w in zip(got, want, strict=True):
+        assert a.shape == w.shape and a.dtype == w.dtype
+        np.testing.assert_array_equal(a, w)
+        assert a.tobytes() == w.tobytes()  # signed zeros and NaN too

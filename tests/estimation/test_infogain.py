@@ -5,8 +5,10 @@ import pytest
 
 from ucmesl_cli.config import MapConfig
 from ucmesl_cli.estimation.infogain import (
+    FRONTIER_MIN_DISTANCE,
     IG_GRID,
     IG_SPACING,
+    best_candidate,
     candidate_grid,
     direction_to,
     goal_direction,
@@ -143,3 +145,70 @@ def test_direction_to_handles_invalid_and_coincident_targets():
     targets = np.array([[2.0, 1.0], [1.0, 1.0], [0.0, 3.0]])
     d = direction_to(poses, targets, np.array([False, True, True]))
     np.testing.assert_allclose(d, [[0, 0], [0, 0], [1, 0]], atol=1e-12)
+
+
+def _numpy_best(ig, candidates, poses):
+    """best_candidate as numpy computed it: norm, mask, argmax."""
+    dist = np.linalg.norm(candidates - np.asarray(poses)[:, None, :2], axis=2)
+    score = np.where(dist >= FRONTIER_MIN_DISTANCE, ig, -np.inf)
+    k = np.argmax(score, axis=1)
+    rows = np.arange(ig.shape[0])
+    return candidates[rows, k], np.isfinite(score[rows, k])
+
+
+@pytest.mark.parametrize("b", [1, 9])
+def test_best_candidate_is_numpys_argmax(b):
+    rng = np.random.default_rng(b)
+    poses = np.column_stack([rng.uniform(0, 9, b), rng.uniform(0, 9, b), rng.normal(0, 2, b)])
+    cand = candidate_grid(poses)
+    ig = rng.choice([-np.inf, 0.0, 1.5, 2.5, 3.0], (b, IG_GRID * IG_GRID))
+    ig[0, 12] = 99.0  # the one under the robot never wins
+    if b > 1:
+        ig[1] = -np.inf  # nothing scores
+        ig[2, [3, 7]] = np.nan  # the first NaN wins
+        ig[3] = 2.5  # ties: the first
+        cand[4, 5] = poses[4, :2] + [0.3, 0.0]  # exactly at the minimum distance
+        ig[4, 5] = 50.0
+    got_t, got_ok = best_candidate(ig, cand, poses)
+    want_t, want_ok = _numpy_best(ig, cand, poses)
+    np.testing.assert_array_equal(got_t, want_t)
+    np.testing.assert_array_equal(got_ok, want_ok)
+
+
+def _numpy_direction(poses, targets, valid):
+    d = targets - poses[:, :2]
+    c, s = np.cos(poses[:, 2]), np.sin(poses[:, 2])
+    local = np.stack([c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1]], axis=1)
+    norm = np.linalg.norm(local, axis=1, keepdims=True)
+    ok = valid[:, None] & (norm > 1e-9)
+    return np.where(ok, local / np.where(norm > 0, norm, 1.0), 0.0)
+
+
+def test_direction_to_is_the_numpy_rotation():
+    rng = np.random.default_rng(3)
+    poses = np.column_stack([rng.uniform(0, 9, 40), rng.uniform(0, 9, 40),
+                             rng.uniform(-7, 7, 40)])
+    targets = poses[:, :2] + rng.normal(0, 2, (40, 2))
+    targets[0] = poses[0, :2]  # coincident
+    targets[1] = poses[1, :2] + 1e-10  # below the 1e-9 norm
+    targets[2] = [np.nan, 1.0]
+    valid = rng.random(40) < 0.8
+    valid[:3] = True
+    got = direction_to(poses, targets, valid)
+    want = _numpy_direction(poses, targets, valid)
+    assert got.tobytes() == want.tobytes()
+
+
+def test_information_gain_scores_only_believed_free_viewpoints():
+    grid = half_mapped(n=2, known_below_x=6.0)
+    grid.logodds[1, 40:60, 40:60] = grid.l_lo  # on the threshold: not believed free
+    grid.recompute(1)
+    poses = np.array([[5.0, 5.0, 0.0], [5.0, 5.0, 0.0]])
+    ig, cand = information_gain(grid, poses, 4.0)
+    ix = np.floor(cand[..., 0] / grid.res).astype(np.int64)
+    iy = np.floor(cand[..., 1] / grid.res).astype(np.int64)
+    inside = (ix >= 0) & (iy >= 0) & (ix < 100) & (iy < 100)
+    lv = grid.logodds[np.arange(2)[:, None], iy.clip(0, 99), ix.clip(0, 99)]
+    free = inside & (lv < grid.l_lo)
+    assert np.isneginf(ig[~free]).all() and np.isfinite(ig[free]).all()
+    assert free[0].sum() > free[1].sum() > 0

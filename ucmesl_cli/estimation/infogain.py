@@ -56,7 +56,7 @@ FRONTIER_MIN_DISTANCE = 0.3
 def _ig_kernel(logodds, block_gain, block_occ, shapes, cand, max_range, active, n_rays, res,
                block, l_lo, out):
     """IG of each active row's candidates; -inf for a candidate off the map or not on a
-    believed-free cell (log odds >= l_lo)."""
+    believed-free cell (log odds >= l_lo, both float32)."""
     n_b, n_k = cand.shape[0], cand.shape[1]
     res_b = res * block
     for job in prange(n_b * n_k):
@@ -200,9 +200,10 @@ def information_gain(occ: OccupancyGrid, poses: np.ndarray, max_range: np.ndarra
     ig = np.empty(cand.shape[:2], dtype=np.float64)
     active = np.ones(n, dtype=bool) if active is None else np.asarray(active, dtype=bool)
     rng_b = np.broadcast_to(np.asarray(max_range, dtype=np.float64), (n,)).copy()
-    # A viewpoint must lie in believed-free space: the kernel scores no other.
+    # A viewpoint must lie in believed-free space: the kernel scores no other. The float32
+    # log odds are compared with the float32 threshold, as numpy compares them with l_lo.
     _ig_kernel(occ.logodds, occ.block_gain, occ.block_occ, occ.shapes, cand, rng_b, active,
-               int(n_rays), occ.res, GAIN_BLOCK, occ.l_lo, ig)
+               int(n_rays), occ.res, GAIN_BLOCK, np.float32(occ.l_lo), ig)
     return ig, cand
 
 
