@@ -423,7 +423,8 @@ class VictimLikelihood:
         rows = np.asarray(rows, dtype=np.int64)
         if rows.size == 0:
             return
-        fp = float(np.clip(self.fp[modality] * np.mean(fp_scale), 0.0, 0.99))
+        fp = float(self.fp[modality] * np.mean(fp_scale))
+        fp = min(max(fp, 0.0), 0.99)  # np.clip of one float (a NaN stays NaN)
 
         def step(tp: float) -> float:
             ratio = (1.0 - tp) / (1.0 - fp)

@@ -22,6 +22,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 from scipy import ndimage
 
 from ucmesl_cli import seeds
@@ -132,6 +133,22 @@ def episode_specs(cfg: Config, worlds: Sequence[World], sensing) -> list[Episode
                                    fp_scale=float(sensing.fp_scale[i]),
                                    drift=str(sensing.drift[i]))
             for i, w in enumerate(worlds)]
+
+
+@njit(cache=True)
+def _push_history(v_hist, w_hist, v, gyro, active, slot_steps):  # pragma: no cover
+    """For each active row: the speed and yaw-rate histories [t, t-1, t-2] shift by one
+    with ``v`` and ``gyro`` in front, and the row's step count goes up by one."""
+    for b in range(v_hist.shape[0]):
+        if not active[b]:
+            continue
+        v_hist[b, 2] = v_hist[b, 1]
+        v_hist[b, 1] = v_hist[b, 0]
+        v_hist[b, 0] = v[b]
+        w_hist[b, 2] = w_hist[b, 1]
+        w_hist[b, 1] = w_hist[b, 0]
+        w_hist[b, 0] = gyro[b]
+        slot_steps[b] += 1
 
 
 class OnboardEstimator:
@@ -341,11 +358,8 @@ class OnboardEstimator:
         # Odometry-derived speeds for the o_t history (Sec. 5.1).
         dt = cfg.episode.dt
         v = np.hypot(frame.odom_delta[:, 0], frame.odom_delta[:, 1]) / dt
-        live = active[:, None]
-        self.v_hist = np.where(live, np.column_stack([v, self.v_hist[:, :2]]), self.v_hist)
-        self.w_hist = np.where(live, np.column_stack([frame.gyro, self.w_hist[:, :2]]),
-                               self.w_hist)
-        self.slot_steps[active] += 1
+        _push_history(self.v_hist, self.w_hist, v, np.asarray(frame.gyro, dtype=np.float64),
+                      active, self.slot_steps)
         if advance:
             self.steps += 1
         t["slam"] += t1 - t0
@@ -366,11 +380,12 @@ class OnboardEstimator:
                                         out=np.full(frame.lidar_ranges.shape, np.inf))
         ranges = np.minimum(filtered, frame.lidar_max_range[:, None])
         scan = (frame.lidar_angles, ranges)
+        # hit[m, b]: modality m of episode b detected something this step.
+        hit = np.zeros((4, self.n), dtype=bool)
+        hit[detections[:, DET_MODALITY].astype(np.int64),
+            detections[:, DET_BATCH].astype(np.int64)] = True
         for modality, radius, fov in self._footprints:
-            hit = np.zeros(self.n, dtype=bool)
-            sel = detections[:, DET_MODALITY].astype(np.int64) == modality
-            hit[detections[sel, DET_BATCH].astype(np.int64)] = True
-            rows = np.flatnonzero(active & ~hit)
+            rows = np.flatnonzero(active & ~hit[modality])
             if rows.size:
                 occluded = self.cfg.detectors.acoustic_occluded if modality == MOD_ACOUSTIC else 0.0
                 self.victims.observe_empty(est, rows, modality, radius, fov,
