@@ -159,3 +159,21 @@ def test_patch_is_heading_aligned():
     # Off the map the patch reads the maximal cost.
     corner = sem.patch(np.array([[0.2, 0.2, np.pi]] * 2)).reshape(2, 6, 7)
     assert corner[0, 0, 0] == pytest.approx(1.0)
+
+
+def test_cumulative_confusion_follows_the_values():
+    sem = SemanticMap(3, [(10, 10)] * 3, MapConfig())
+    conf = np.stack([confusion_matrix(f) for f in (0.0, 0.05, 0.1)])
+
+    def plain(c):
+        cum = np.cumsum(np.broadcast_to(c, (3, 6, 6)), axis=2)
+        cum[:, :, -1] = 1.0
+        return cum
+
+    np.testing.assert_array_equal(sem._cumulative(conf), plain(conf))
+    first = sem._cumulative(conf)
+    assert sem._cumulative(conf) is first  # kept
+    conf[1] = confusion_matrix(0.2)  # an episode restarted with another detector
+    np.testing.assert_array_equal(sem._cumulative(conf), plain(conf))
+    one = confusion_matrix(0.05)  # one (C, C) for every episode
+    np.testing.assert_array_equal(sem._cumulative(one), plain(one))

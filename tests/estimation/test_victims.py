@@ -210,3 +210,17 @@ def test_a_suppressed_place_stays_at_the_lower_clip():
     # Elsewhere detections still raise v.
     vl.update(pose, np.array([_det(0, MOD_THERMAL, 2.0, np.pi / 2)]))
     assert vl.v_max(np.array([[5.0, 7.0]]), radius=0.5)[0] > cfg.maps.victim_prior
+
+
+def test_per_episode_values():
+    from ucmesl_cli.estimation.victims import per_episode
+
+    own = np.array([1.0, 2.0, 3.0])
+    assert per_episode(own, 3) is own
+    np.testing.assert_array_equal(per_episode(2.5, 3), [2.5, 2.5, 2.5])
+    np.testing.assert_array_equal(per_episode(np.array([1, 2, 3]), 3), [1.0, 2.0, 3.0])
+    wide = np.arange(6.0)[::2]
+    got = per_episode(wide, 3)
+    assert got.flags.c_contiguous and got.tolist() == [0.0, 2.0, 4.0]
+    with pytest.raises(ValueError):
+        per_episode(np.ones(2), 3)

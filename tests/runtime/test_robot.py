@@ -127,3 +127,38 @@ def test_clearance_ignores_a_few_spurious_rays_but_sees_an_obstacle():
     # Missing rays see nothing.
     frame.lidar_missing[0, ahead] = True
     assert robot.clearance(frame)[0] > 4.0
+
+
+@pytest.mark.parametrize("shape", [(1, 180), (7, 180), (3, 1), (4, 37)])
+def test_missing_fraction_is_the_row_mean(shape):
+    from ucmesl_cli.runtime.robot import missing_fraction
+
+    rng = np.random.default_rng(shape[1])
+    missing = rng.random(shape) < 0.3
+    missing[0] = True
+    if shape[0] > 1:
+        missing[1] = False
+    got = missing_fraction(missing)
+    want = missing.mean(axis=1)
+    assert got.dtype == want.dtype and got.tobytes() == want.tobytes()
+    # A strided view (a column slice of a wider scan) reads the same.
+    wide = np.zeros((shape[0], 2 * shape[1]), dtype=bool)
+    wide[:, ::2] = missing
+    np.testing.assert_array_equal(missing_fraction(wide[:, ::2]), want)
+
+
+def test_speed_history_shifts_only_the_active_rows():
+    from ucmesl_cli.runtime.robot import _push_history
+
+    rng = np.random.default_rng(4)
+    v_hist, w_hist = rng.random((5, 3)), rng.random((5, 3))
+    steps = np.arange(5, dtype=np.int64)
+    v, gyro = rng.random(5), rng.normal(size=5)
+    active = np.array([True, False, True, True, False])
+    live = active[:, None]
+    want_v = np.where(live, np.column_stack([v, v_hist[:, :2]]), v_hist)
+    want_w = np.where(live, np.column_stack([gyro, w_hist[:, :2]]), w_hist)
+    _push_history(v_hist, w_hist, v, gyro, active, steps)
+    np.testing.assert_array_equal(v_hist, want_v)
+    np.testing.assert_array_equal(w_hist, want_w)
+    np.testing.assert_array_equal(steps, np.arange(5) + active)

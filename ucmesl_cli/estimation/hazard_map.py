@@ -27,7 +27,7 @@ from numba import njit
 from pykrige.ok import OrdinaryKriging
 
 from ucmesl_cli.config import Config
-from ucmesl_cli.estimation.victims import grid_shapes, grow_rows
+from ucmesl_cli.estimation.victims import grid_shapes, grow_rows, per_episode
 from ucmesl_cli.rowsel import selected_rows
 
 HAZARD_RES = 0.25
@@ -241,16 +241,20 @@ class HazardMap:
         _splat_water(self.water, self._water_n, self.shapes, self.res, poses, level,
                      WATER_RADIUS, THERMAL_MEMORY, active)
         self._sample_gas(poses, np.asarray(gas, dtype=np.float64), active)
-        clock = np.broadcast_to(np.asarray(t, dtype=np.float64), (self.n,))
+        clock = per_episode(t, self.n)
         due = active & self._dirty & (clock - self._last_krige >= KRIGE_PERIOD)
-        for b in np.flatnonzero(due):
-            self._krige(int(b), poses[b])
-            self._last_krige[b] = clock[b]
+        if due.any():
+            for b in np.flatnonzero(due):
+                self._krige(int(b), poses[b])
+                self._last_krige[b] = clock[b]
 
     def _sample_gas(self, poses: np.ndarray, gas: np.ndarray, active: np.ndarray) -> None:
         """Keep a sample every GAS_SAMPLE_SPACING m travelled (bounded set, oldest dropped)."""
         moved = np.hypot(*(poses[:, :2] - self._last_sample).T)
-        for b in np.flatnonzero(active & (moved >= GAS_SAMPLE_SPACING)):
+        far = active & (moved >= GAS_SAMPLE_SPACING)
+        if not far.any():
+            return
+        for b in np.flatnonzero(far):
             x, y = poses[b, :2]
             m = self.n_samples[b]
             d = np.hypot(self.samples[b, :m, 0] - x, self.samples[b, :m, 1] - y)

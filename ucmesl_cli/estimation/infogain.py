@@ -36,6 +36,7 @@ import numpy as np
 from numba import njit, prange
 
 from ucmesl_cli.estimation.occupancy import GAIN_BLOCK, OccupancyGrid
+from ucmesl_cli.estimation.victims import per_episode
 from ucmesl_cli.sim.raster import dda_start
 
 IG_GRID = 5
@@ -199,7 +200,7 @@ def information_gain(occ: OccupancyGrid, poses: np.ndarray, max_range: np.ndarra
     cand = candidate_grid(poses, spacing)
     ig = np.empty(cand.shape[:2], dtype=np.float64)
     active = np.ones(n, dtype=bool) if active is None else np.asarray(active, dtype=bool)
-    rng_b = np.broadcast_to(np.asarray(max_range, dtype=np.float64), (n,)).copy()
+    rng_b = per_episode(max_range, n)
     # A viewpoint must lie in believed-free space: the kernel scores no other. The float32
     # log odds are compared with the float32 threshold, as numpy compares them with l_lo.
     _ig_kernel(occ.logodds, occ.block_gain, occ.block_occ, occ.shapes, cand, rng_b, active,

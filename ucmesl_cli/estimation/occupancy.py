@@ -43,6 +43,7 @@ from ucmesl_cli.estimation.entropy import (
     lookup_linear,
     prob,
 )
+from ucmesl_cli.estimation.victims import per_episode
 from ucmesl_cli.sim.raster import dda_start
 
 LOGODDS_CLAMP = 4.0
@@ -510,7 +511,7 @@ class OccupancyGrid:
             np.ascontiguousarray(angles, dtype=np.float64),
             np.ascontiguousarray(ranges, dtype=np.float64),
             np.ascontiguousarray(missing, dtype=bool),
-            np.broadcast_to(np.asarray(max_range, dtype=np.float64), (n,)).copy(),
+            per_episode(max_range, n),
             active, int(ray_stride), self.scan_id, self.res, self.l_occ, self.l_free,
             self.clamp, self.l_hi, self.l_lo, self._h_table, self._g_table, self._lo,
             self._scale, self.h_sum, self.n_known, self.n_known_free, self._lines)

@@ -297,6 +297,7 @@ class SemanticMap:
         self._f_lut = (SEM_PRIOR + k) * np.log2(SEM_PRIOR + k)
         self._s_lut = np.log2(n_c * SEM_PRIOR + k)
         self.class_cost = np.array([TRAVERSAL_COST.get(c, 1.0) for c in self.classes])
+        self._cum: tuple[tuple, np.ndarray] | None = None
         for b in range(n):
             self.reset(b, truth=None if truths is None else truths[b])
 
@@ -347,9 +348,7 @@ class SemanticMap:
         if occ.n != self.n or abs(occ.res * self.factor - self.res) > 1e-12:
             raise ValueError("occ must hold the same episodes at resolution res / SEM_FACTOR")
         n_c = self.counts.shape[3]
-        conf = np.broadcast_to(np.asarray(confusion, dtype=np.float64), (self.n, n_c, n_c))
-        cum = np.cumsum(conf, axis=2)
-        cum[:, :, -1] = 1.0
+        cum = self._cumulative(confusion)
         active = np.ones(self.n, dtype=bool) if active is None else np.asarray(active, bool)
         # One seed per updated episode, from its own stream.
         rng = as_streams(rng, self.n)
@@ -363,6 +362,18 @@ class SemanticMap:
                         self.vision_range, 0.5 * self.fov, self._f_lut, self._s_lut,
                         self.prior, 1.0 / math.log2(n_c), SEM_MAX_COUNT, self.class_cost,
                         self.h_sum)
+
+    def _cumulative(self, confusion: np.ndarray) -> np.ndarray:
+        """(B, C, C) row-wise cumulative confusion, the last column 1; kept while the
+        confusion's values stay the same (they change only when an episode starts)."""
+        conf = np.asarray(confusion, dtype=np.float64)
+        key = (conf.shape, conf.tobytes())
+        if self._cum is None or self._cum[0] != key:
+            n_c = self.counts.shape[3]
+            cum = np.cumsum(np.broadcast_to(conf, (self.n, n_c, n_c)), axis=2)
+            cum[:, :, -1] = 1.0
+            self._cum = (key, cum)
+        return self._cum[1]
 
     def alpha(self, b: int) -> np.ndarray:
         """(ny, nx, C) Dirichlet parameters (prior + counts) of episode ``b``."""

@@ -63,6 +63,15 @@ def detection_positions(est_poses: np.ndarray, detections: np.ndarray) -> np.nda
     return np.stack([est_poses[b, 0] + r * np.cos(ang), est_poses[b, 1] + r * np.sin(ang)], axis=1)
 
 
+def per_episode(value: np.ndarray | float, n: int) -> np.ndarray:
+    """(n,) C-contiguous float64: ``value`` itself if it is one already (read only, never
+    written), else one per episode as ``np.broadcast_to(value, (n,))`` gives them."""
+    a = np.asarray(value, dtype=np.float64)
+    if a.shape == (n,) and a.flags.c_contiguous:
+        return a
+    return np.ascontiguousarray(np.broadcast_to(a, (n,)))
+
+
 def grid_shapes(n: int, sizes: np.ndarray | Sequence, res: float) -> np.ndarray:
     """(B, 2) valid (ny, nx) per episode from (W, H) arena sizes, one or one per episode."""
     sizes = np.asarray(sizes, dtype=np.float64)

@@ -135,6 +135,26 @@ def episode_specs(cfg: Config, worlds: Sequence[World], sensing) -> list[Episode
             for i, w in enumerate(worlds)]
 
 
+def missing_fraction(missing: np.ndarray) -> np.ndarray:
+    """(B,) the fraction of each row's rays that are missing: ``missing.mean(axis=1)``, the
+    same floats (a count of ones is exact in any order), without numpy's bool -> float64 cast
+    of the whole (B, R) scan."""
+    missing = np.ascontiguousarray(missing, dtype=np.bool_)
+    out = np.empty(missing.shape[0])
+    _missing_fraction(missing, out)
+    return out
+
+
+@njit(cache=True)
+def _missing_fraction(missing, out):  # pragma: no cover
+    r = missing.shape[1]
+    for b in range(missing.shape[0]):
+        k = 0
+        for j in range(r):
+            k += missing[b, j]
+        out[b] = np.float64(k) / np.float64(r) if r else np.nan
+
+
 @njit(cache=True)
 def _push_history(v_hist, w_hist, v, gyro, active, slot_steps):  # pragma: no cover
     """For each active row: the speed and yaw-rate histories [t, t-1, t-2] shift by one
@@ -316,7 +336,7 @@ class OnboardEstimator:
         cfg, t = self.cfg, self.timings
         t0 = time.perf_counter()
         self._integrated = active.copy()
-        quality = scan_quality(frame.lidar_missing.mean(axis=1), self.lidar_noise)
+        quality = scan_quality(missing_fraction(frame.lidar_missing), self.lidar_noise)
         # The odometry of this step slipped in the water read before it (Sec. 7.1).
         water_before = np.where(self.slot_steps > 0, self._last_water, frame.water)
         est, _ = self.slam.step(frame.odom_delta, frame.gyro, cfg.episode.dt, quality,
