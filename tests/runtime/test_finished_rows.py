@@ -127,3 +127,31 @@ def test_row_subset_kernels_compute_those_rows_and_keep_the_rest():
     assert (full > 0).any()  # the flood and urban hazards are in view: not all zeros
     out = np.full(full.shape, -1.0)
     check(full, belief.hazmap.local_hazard(est, rows=rows, out=out.copy()), out)
+
+
+def test_map_features_of_a_finished_episode_are_kept_not_recomputed():
+    """h_local and the victim statistics are recomputed only for the rows whose position or
+    maps moved; at every map change they equal a recomputation of every row."""
+    steps = int(round(CFG.episode.t_max / CFG.episode.dt))
+    actions = open_loop_actions(steps, 3, seed=8, v=(0.2, 0.5), omega=(-0.4, 0.4))
+    actions[:, 1] = 0.0  # episode 1 gets stuck and finishes early
+    worlds = [generate_world(fam, s, CFG) for fam, s in (("rubble", 1), ("urban", 2),
+                                                          ("flood", 3))]
+    m = Mission(CFG, worlds, Sensing.for_level(CFG, worlds, "high"), seed=4)
+    m.reset()
+    belief = m.belief
+    checked = finished = 0
+    for a in actions:
+        version = belief._map_version
+        _, _, done, _ = m.step(a)
+        if belief._map_version != version:
+            est = belief.est_pose
+            want_h = belief.occ.entropy_local(est[:, :2], CFG.maps.local_radius)
+            want_v = belief.victims.local_stats(est)
+            assert belief.h_local.tobytes() == want_h.tobytes()
+            assert belief._victim_stats.tobytes() == want_v.tobytes()
+            checked += 1
+            finished += bool(done.any())
+        if done.all():
+            break
+    assert checked > 10 and finished > 5

@@ -44,6 +44,7 @@ from ucmesl_cli.estimation.entropy import (
     prob,
 )
 from ucmesl_cli.estimation.victims import per_episode
+from ucmesl_cli.rowsel import selected_rows
 from ucmesl_cli.sim.raster import dda_start
 
 LOGODDS_CLAMP = 4.0
@@ -296,10 +297,10 @@ def _chunk_sums(values, mask, bufsize, leaves, counts, lines, full, totals,
 
 
 @njit(cache=True, parallel=True)
-def _disc_mean_kernel(grid, shapes, positions, res, radius, out):
-    n_b = positions.shape[0]
+def _disc_mean_kernel(grid, shapes, positions, res, radius, rows, out):
     rc = radius / res
-    for b in prange(n_b):
+    for i in prange(rows.size):
+        b = rows[i]
         ny = shapes[b, 0]
         nx = shapes[b, 1]
         cx = positions[b, 0] / res
@@ -576,19 +577,24 @@ class OccupancyGrid:
             self._h_cache = (key, total / np.maximum(count, 1))
         return self._h_cache[1].copy()
 
-    def entropy_local(self, positions: np.ndarray, radius: float) -> np.ndarray:
+    def entropy_local(self, positions: np.ndarray, radius: float,
+                      rows: np.ndarray | None = None,
+                      out: np.ndarray | None = None) -> np.ndarray:
         """(B,) mean cell entropy over the map cells whose centre is within ``radius`` (Eq. 13).
 
         Args:
             positions: (B, 2) or (B, 3) robot positions (estimated), in m.
             radius: disc radius in m (``MapConfig.local_radius``).
+            rows: optional episode indices: only those are computed, into ``out`` (B,)
+                float64, whose other entries are kept.
+            out: see ``rows``.
 
         Returns:
             (B,) mean entropy in bits; 1 where no map cell lies in the disc.
         """
-        out = np.empty(self.n, dtype=np.float64)
+        which, out = selected_rows(self.n, rows, out, (self.n,), np.float64, "entropy_local")
         pos = np.ascontiguousarray(np.asarray(positions, dtype=np.float64)[:, :2])
-        _disc_mean_kernel(self.cell_h, self.shapes, pos, self.res, float(radius), out)
+        _disc_mean_kernel(self.cell_h, self.shapes, pos, self.res, float(radius), which, out)
         return out
 
     def known_mask(self, b: int) -> np.ndarray:

@@ -22,6 +22,7 @@ import numpy as np
 from numba import njit
 
 from ucmesl_cli.config import Config, QualityConfig
+from ucmesl_cli.rowsel import selected_rows
 from ucmesl_cli.sim.frame import (
     DET_BATCH,
     DET_BEARING,
@@ -250,14 +251,14 @@ def _observe_empty(log_odds, v, shapes, res, rows, poses, radius, half_fov, delt
 
 
 @njit(cache=True)
-def _local_stats(v, shapes, res, positions, radius, prior):  # pragma: no cover
+def _local_stats(v, shapes, res, positions, radius, prior, rows, out):  # pragma: no cover
     """Max, mean and argmax position of v over cells whose centre lies within radius.
 
-    Returns (B, 4): v_max, mean, peak x, peak y (the position itself if no cell is in range).
+    Writes out[b] for b in rows (out is (B, 4)): v_max, mean, peak x, peak y (the position
+    itself if no cell is in range).
     """
-    n = positions.shape[0]
-    out = np.empty((n, 4))
-    for b in range(n):
+    for i in range(rows.size):
+        b = rows[i]
         ny, nx = shapes[b, 0], shapes[b, 1]
         x, y = positions[b, 0], positions[b, 1]
         x0, x1 = max(int(np.floor((x - radius) / res)), 0), min(int((x + radius) / res), nx - 1)
@@ -278,7 +279,6 @@ def _local_stats(v, shapes, res, positions, radius, prior):  # pragma: no cover
             out[b, 0], out[b, 1], out[b, 2], out[b, 3] = prior, prior, x, y
         else:
             out[b, 0], out[b, 1], out[b, 2], out[b, 3] = vmax, total / count, pxm, pym
-    return out
 
 
 def grow_rows(a: np.ndarray, ny: int, nx: int, fill: float = 0.0) -> np.ndarray:
@@ -454,12 +454,20 @@ class VictimLikelihood:
                        np.asarray(est_poses, dtype=np.float64), float(radius), 0.5 * fov,
                        delta, delta_occ, ranges, a0, da, self.res, self.lo, self.hi)
 
-    def local_stats(self, positions: np.ndarray, radius: float | None = None) -> np.ndarray:
-        """(B, 4) v_max, local mean, peak x, peak y within ``radius`` (default local_radius)."""
+    def local_stats(self, positions: np.ndarray, radius: float | None = None,
+                    rows: np.ndarray | None = None,
+                    out: np.ndarray | None = None) -> np.ndarray:
+        """(B, 4) v_max, local mean, peak x, peak y within ``radius`` (default local_radius).
+
+        With ``rows`` (indices) only those episodes are computed, into ``out`` (B, 4) float64,
+        whose other rows are kept."""
         radius = self.local_radius if radius is None else radius
-        return _local_stats(self.v, self.shapes, self.res,
-                            np.ascontiguousarray(positions[:, :2], dtype=np.float64),
-                            float(radius), self.prior)
+        n = positions.shape[0]
+        which, out = selected_rows(n, rows, out, (n, 4), np.float64, "local_stats")
+        _local_stats(self.v, self.shapes, self.res,
+                     np.ascontiguousarray(positions[:, :2], dtype=np.float64),
+                     float(radius), self.prior, which, out)
+        return out
 
     def v_max(self, positions: np.ndarray, radius: float = 3.0) -> np.ndarray:
         """(B,) v_t^max = max of v_i within ``radius`` of each position (Sec. 4.4)."""

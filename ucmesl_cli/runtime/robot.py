@@ -230,6 +230,10 @@ class OnboardEstimator:
         # Map-derived features change only when a map does: they are recomputed then.
         self._map_version = 0
         self._cached_version = -1
+        self._local_pose = np.full((n, 2), np.nan)
+        """(B, 2) the position h_local and the victim statistics were last computed at."""
+        self._local_touched = np.ones(n, dtype=bool)
+        """(B,) rows whose maps may have changed since then (active, detecting or reset)."""
         self._victim_stats = np.zeros((n, 4))
         self.h_local = np.ones(n)
         self.hazard = np.zeros(n)
@@ -299,6 +303,7 @@ class OnboardEstimator:
         self.h_local[idx] = 1.0
         self.hazard[idx] = 0.0
         self._last_water[idx] = 0.0
+        self._local_touched[idx] = True
         self._map_version += 1
         if frame is not None:
             fresh = np.zeros(self.n, dtype=bool)
@@ -359,7 +364,9 @@ class OnboardEstimator:
         decided = frame.detector_decided
         if decided is not None and (decided & active).any():
             self._negative_evidence(est, frame, active & decided)
+        self._local_touched |= active
         if len(frame.detections):
+            self._local_touched[frame.detections[:, DET_BATCH].astype(np.int64)] = True
             self.victims.update(est, frame.detections, self.fp_scale,
                                 pos_var=self.slam.trace_pp() / 2.0)
             new = self.confirm.update(est, frame.detections, frame.t)
@@ -370,9 +377,21 @@ class OnboardEstimator:
         t4 = time.perf_counter()
         self.hazmap.update(est, frame.thermal_points, frame.gas, frame.water, frame.t, active)
         if self._cached_version != self._map_version:
-            # Map-rate quantities that do not depend on the heading (Sec. 4.2, 4.4).
-            self.h_local = self.occ.entropy_local(est[:, :2], cfg.maps.local_radius)
-            self._victim_stats = self.victims.local_stats(est)
+            # Map-rate quantities that do not depend on the heading (Sec. 4.2, 4.4), for
+            # every row whose position or maps may have changed since they were computed;
+            # the others' (finished episodes) would come out the same.
+            pos = est[:, :2]
+            stale = self._local_touched | (pos != self._local_pose).any(axis=1)
+            if stale.all():
+                self.h_local = self.occ.entropy_local(pos, cfg.maps.local_radius)
+                self._victim_stats = self.victims.local_stats(est)
+            elif stale.any():
+                rows = np.flatnonzero(stale)
+                self.h_local = self.occ.entropy_local(pos, cfg.maps.local_radius, rows=rows,
+                                                      out=self.h_local.copy())
+                self.victims.local_stats(est, rows=rows, out=self._victim_stats)
+            self._local_pose[stale] = pos[stale]
+            self._local_touched[:] = False
             self._cached_version = self._map_version
         t5 = time.perf_counter()
         # Odometry-derived speeds for the o_t history (Sec. 5.1).
