@@ -264,9 +264,10 @@ def test_entropy_global_after_many_scans_is_the_full_masked_sum(seed):
                                  rng.uniform(0, 1, 3) * sizes[:, 1], rng.uniform(-4, 4, 3)])
         ranges = rng.uniform(0.2, 9.0, (3, 180))
         active = rng.random(3) < 0.8
+        active[step % 3] = step % 2 == 0  # each episode sits out some scans (its sum is kept)
         grid.integrate(poses, angles, ranges, rng.random((3, 180)) < 0.1,
                        np.array([10.0, 8.0, 4.0]), active, ray_stride=1 + step % 3)
-        if step % 3 == 0:
+        if step % 3 == 0 or not active.all():
             check()
         if step == 6:
             grid.reset(1, shape=(320, 310))  # grows the padded grids

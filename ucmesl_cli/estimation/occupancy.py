@@ -265,8 +265,10 @@ def _chunk_sums(values, mask, bufsize, leaves, counts, lines, full, totals,
     kept in ``leaves`` (B, chunks, leaves) and each buffer's mask count in ``counts``
     (B, chunks): unless ``full``, only the leaves holding a cell flagged in ``lines``
     (B, cells / LEAF) are summed again, the tree above them is re-added in numpy's order, and
-    the flags are cleared. Both arrays must be C-contiguous; the recursion runs on explicit
-    stacks (numba's cache does not keep recursive functions reliably).
+    the flags are cleared; an episode with no flag keeps its ``totals`` and ``totals_count``
+    of the last call (re-adding the same leaves would give them again). Both arrays must be
+    C-contiguous; the recursion runs on explicit stacks (numba's cache does not keep recursive
+    functions reliably).
     """
     nb, ny, nx = values.shape
     m = ny * nx
@@ -278,6 +280,14 @@ def _chunk_sums(values, mask, bufsize, leaves, counts, lines, full, totals,
     stack_stage, stack_left = np.empty(depth, np.int64), np.empty(depth)
     n_chunks = counts.shape[1]
     for b in range(nb):
+        if not full:
+            flagged = False
+            for g in range(lines.shape[1]):
+                if lines[b, g]:
+                    flagged = True
+                    break
+            if not flagged:
+                continue
         acc = 0.0
         cnt = 0
         for c in range(n_chunks):
@@ -391,8 +401,10 @@ class OccupancyGrid:
         self.observable: np.ndarray | None = None
         """(B, NY, NX) bool cells that H_global averages over (all cells when None)."""
         self._h_cache: tuple[bytes, np.ndarray] | None = None
-        self._chunks: tuple[int, tuple[int, ...], np.ndarray, np.ndarray] | None = None
-        """Pairwise-leaf sums behind H_global: (bufsize, grid shape, leaf sums, counts)."""
+        self._chunks: tuple[int, tuple[int, ...], np.ndarray, np.ndarray, np.ndarray,
+                            np.ndarray] | None = None
+        """Pairwise-leaf sums behind H_global: (bufsize, grid shape, leaf sums, counts, and
+        each episode's masked total and count)."""
         self._lines = np.zeros((n, -(-(self.cell_h.shape[1] * self.cell_h.shape[2]) // LEAF)),
                                dtype=bool)
         """(B, NY * NX / LEAF) runs of cells whose entropy a scan changed since H_global."""
@@ -556,8 +568,6 @@ class OccupancyGrid:
             return self.h_sum / (self.shapes[:, 0] * self.shapes[:, 1])
         key = self.scan_id.tobytes()
         if self._h_cache is None or self._h_cache[0] != key:
-            total = np.empty(self.n, dtype=np.float64)
-            count = np.empty(self.n, dtype=np.int64)
             # Only the pairwise leaves holding a cell that a scan changed since the last call
             # are summed again (``integrate`` flags them); the totals are numpy's masked sums.
             bufsize, shape = np.getbufsize(), self.cell_h.shape
@@ -568,9 +578,11 @@ class OccupancyGrid:
                 n_chunks = -(-(shape[1] * shape[2]) // bufsize)
                 # A node of more than 128 terms splits into two of at least 64.
                 chunks = (bufsize, shape, np.zeros((self.n, n_chunks, max(bufsize // 64, 1))),
-                          np.zeros((self.n, n_chunks), dtype=np.int64))
+                          np.zeros((self.n, n_chunks), dtype=np.int64),
+                          np.zeros(self.n), np.zeros(self.n, dtype=np.int64))
                 self._chunks = chunks
                 self._lines = np.zeros((self.n, -(-(shape[1] * shape[2]) // LEAF)), dtype=bool)
+            total, count = chunks[4], chunks[5]
             _chunk_sums(np.ascontiguousarray(self.cell_h),
                         np.ascontiguousarray(self.observable), bufsize, chunks[2], chunks[3],
                         self._lines, full, total, count)
