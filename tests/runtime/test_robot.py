@@ -162,3 +162,24 @@ def test_speed_history_shifts_only_the_active_rows():
     np.testing.assert_array_equal(v_hist, want_v)
     np.testing.assert_array_equal(w_hist, want_w)
     np.testing.assert_array_equal(steps, np.arange(5) + active)
+
+
+def test_goal_cadence_masks_are_the_numpy_expressions():
+    from ucmesl_cli.runtime.robot import _cadence
+
+    rng = np.random.default_rng(6)
+    n = 40
+    h_global = rng.choice([0.2, 0.55, 0.9, np.nan], n)
+    done = rng.random(n) < 0.3
+    steps = rng.integers(0, 45, n).astype(np.int64)
+    steps[:3] = 0  # a step count of 0: (0 - 1) % k is k - 1, as numpy's modulo gives
+    out = [np.empty(n, dtype=bool) for _ in range(3)]
+    any_wanted, any_due = _cadence(h_global, 0.55, done, steps, 20, 5, *out)
+    search = h_global >= 0.55
+    wanted = search & ~done & ((steps - 1) % 20 == 0)
+    due = ~done & ((steps - 1) % 5 == 0)
+    for got, want in zip(out, (search, wanted, due), strict=True):
+        np.testing.assert_array_equal(got, want)
+    assert (any_wanted, any_due) == (wanted.any(), due.any())
+    none = _cadence(h_global, 0.55, np.ones(n, dtype=bool), steps, 20, 5, *out)
+    assert none == (False, False) and not out[1].any() and not out[2].any()

@@ -171,6 +171,24 @@ def _push_history(v_hist, w_hist, v, gyro, active, slot_steps):  # pragma: no co
         slot_steps[b] += 1
 
 
+@njit(cache=True)
+def _cadence(h_global, h_search, done, slot_steps, ig_every, map_every, search, wanted,
+             due):  # pragma: no cover
+    """Per row: search mode (H_global >= h_search), an IG refresh wanted (searching, not
+    done, on the IG cadence of its own step count) and a goal update due (not done, on the
+    map cadence); returns whether any refresh is wanted and any update due."""
+    any_wanted = any_due = False
+    for b in range(h_global.shape[0]):
+        k = slot_steps[b] - 1
+        s = h_global[b] >= h_search
+        search[b] = s
+        wanted[b] = s and not done[b] and k % ig_every == 0
+        due[b] = not done[b] and k % map_every == 0
+        any_wanted |= wanted[b]
+        any_due |= due[b]
+    return any_wanted, any_due
+
+
 class OnboardEstimator:
     """Everything the robot knows, for B episodes.
 
@@ -462,19 +480,21 @@ class OnboardEstimator:
         Each episode keeps its own cadence (its own step count), so a slot that started later
         than the others refreshes exactly as a batch of its own would."""
         cfg, est = self.cfg, self.est_pose
-        search = h_global >= cfg.selector.h_search
-        # Only episodes in search mode aim at the IG argmax (Sec. 5.4.4).
-        live = search & ~done
+        # Only episodes in search mode aim at the IG argmax (Sec. 5.4.4). A finished
+        # episode's step count stands still: it would be due at every step.
+        n = self.n
+        search, wanted, due = (np.empty(n, dtype=bool), np.empty(n, dtype=bool),
+                               np.empty(n, dtype=bool))
+        any_wanted, any_due = _cadence(h_global, cfg.selector.h_search,
+                                       np.asarray(done, dtype=np.bool_), self.slot_steps,
+                                       cfg.maps.infogain_every, cfg.maps.map_update_every,
+                                       search, wanted, due)
         if self._ig is None:
-            self._ig = information_gain(self.occ, est, self.max_range, active=live)
-        else:
-            wanted = live & ((self.slot_steps - 1) % cfg.maps.infogain_every == 0)
-            if wanted.any():
-                ig, cand = information_gain(self.occ, est, self.max_range, active=wanted)
-                self._ig[0][wanted], self._ig[1][wanted] = ig[wanted], cand[wanted]
-        # A finished episode's step count stands still: it would be due at every step.
-        due = ~done & ((self.slot_steps - 1) % cfg.maps.map_update_every == 0)
-        if due.any():
+            self._ig = information_gain(self.occ, est, self.max_range, active=search & ~done)
+        elif any_wanted:
+            ig, cand = information_gain(self.occ, est, self.max_range, active=wanted)
+            self._ig[0][wanted], self._ig[1][wanted] = ig[wanted], cand[wanted]
+        if any_due:
             g = goal_direction(self.occ, est, search, ig=self._ig[0], candidates=self._ig[1],
                                active=due)
             ok = np.hypot(g[:, 0], g[:, 1]) > 0
