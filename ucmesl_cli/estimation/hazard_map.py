@@ -157,7 +157,6 @@ def _disk_mean(thermal, gas, water, water_weight, thermal_n, water_n, gas_seen, 
                 count += 1
         if count:
             out[b] = total / count
-    return out
 
 
 class HazardMap:
