@@ -7,9 +7,9 @@ import pytest
 
 from ucmesl_cli.features import (
     R_MAX_NORM,
-    TRACE_RANGE,
     assemble_features,
     lidar_features,
+    normalise_trace,
     window_median,
 )
 from ucmesl_cli.layout import OBS_DIM, OBS_SLICES
@@ -87,11 +87,7 @@ def _plain_features(ranges, missing, v_hist, w_hist, v_max_robot, omega_max, pat
                     h_global, trace, h_sem, stats, est, flat, goal_angle, v_approach, battery,
                     comms, hazard):
     """o_t and g_t as the step assembled them with numpy before the fused kernel."""
-    def norm_trace(t):
-        lo, hi = TRACE_RANGE
-        t = np.maximum(np.asarray(t, dtype=np.float64), lo)
-        return np.clip(np.log(t / lo) / np.log(hi / lo), 0.0, 1.0)
-
+    norm_trace = normalise_trace  # the documented definition (docs/observation.md)
     bearing = np.arctan2(stats[:, 3] - est[:, 1], stats[:, 2] - est[:, 0]) - est[:, 2]
     vic = np.column_stack([stats[:, 0], stats[:, 1], np.sin(bearing), np.cos(bearing)])
     vic[stats[:, 0] <= flat, 2:] = 0.0

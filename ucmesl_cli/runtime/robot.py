@@ -473,7 +473,7 @@ class OnboardEstimator:
         r = self.filtered_ranges(frame) if filtered is None else filtered
         return (r - self._clearance_offset).min(axis=1)
 
-    def _goal(self, h_global: np.ndarray, v_max: np.ndarray, done: np.ndarray) -> np.ndarray:
+    def _goal(self, h_global: np.ndarray, done: np.ndarray) -> np.ndarray:
         """(B,) world-frame goal heading (Sec. 5.1, 5.4.4), refreshed at map updates; NaN
         where there is none.
 
@@ -524,7 +524,7 @@ class OnboardEstimator:
             self.sem.patch(est, rows=rows, out=self._patch)
         # v_max, the local mean of v_i and the robot-frame bearing to its peak (Sec. 5.1).
         stats = self._victim_stats
-        goal_angle = self._goal(h_global, stats[:, 0], frame.done)
+        goal_angle = self._goal(h_global, frame.done)
         obs, g = assemble_features(
             ranges=frame.lidar_ranges, missing=frame.lidar_missing, v_hist=self.v_hist,
             w_hist=self.w_hist, v_max_robot=cfg.robot.v_max, omega_max=cfg.robot.omega_max,
