@@ -177,3 +177,46 @@ def test_cumulative_confusion_follows_the_values():
     np.testing.assert_array_equal(sem._cumulative(conf), plain(conf))
     one = confusion_matrix(0.05)  # one (C, C) for every episode
     np.testing.assert_array_equal(sem._cumulative(one), plain(one))
+
+
+def _plain_patch(cost_grid, shapes, res_c, pose, half, rows=6, cols=7, sub=3):
+    """The o_t patch of one pose point by point, in plain Python floats (math.cos/sin as the
+    kernel takes them), each sample's world position summed as x + u cos - v sin."""
+    import math
+
+    du, dv = 2.0 * half / rows, 2.0 * half / cols
+    hx, hy = math.cos(pose[2]), math.sin(pose[2])
+    out = np.empty(rows * cols, dtype=np.float32)
+    for r in range(rows):
+        for c in range(cols):
+            acc = 0.0
+            for su in range(sub):
+                u = half - (r + (su + 0.5) / sub) * du
+                for sv in range(sub):
+                    v = half - (c + (sv + 0.5) / sub) * dv
+                    wx = pose[0] + u * hx - v * hy
+                    wy = pose[1] + u * hy + v * hx
+                    jx, jy = math.floor(wx / res_c), math.floor(wy / res_c)
+                    inside = 0 <= jx < shapes[1] and 0 <= jy < shapes[0]
+                    acc += float(cost_grid[jy, jx]) if inside else 1.0
+            out[r * cols + c] = acc / (sub * sub)
+    return out
+
+
+def test_patch_is_the_pointwise_sum():
+    rng = np.random.default_rng(2)
+    shapes = [(40, 60), (60, 30), (10, 10)]
+    sem = SemanticMap(3, shapes, MapConfig())
+    sem.cost_grid[:] = rng.random(sem.cost_grid.shape).astype(np.float32)
+    poses = np.column_stack([rng.uniform(-1.0, 7.0, 3), rng.uniform(-1.0, 7.0, 3),
+                             rng.uniform(-7.0, 7.0, 3)])
+    poses[2] = [0.0, 0.0, np.pi]  # at the corner: most points off the map
+    got = sem.patch(poses)
+    for b in range(3):
+        want = _plain_patch(sem.cost_grid[b], sem.shapes[b], sem.res, poses[b],
+                            sem.local_radius)
+        assert got[b].tobytes() == want.tobytes()
+    # Rows of the finished episodes are kept.
+    out = np.full((3, 42), -1.0, dtype=np.float32)
+    sem.patch(poses, rows=np.array([1]), out=out)
+    assert (out[[0, 2]] == -1.0).all() and out[1].tobytes() == got[1].tobytes()

@@ -218,25 +218,38 @@ def _observe_kernel(counts, cost_grid, truth, cshapes, stamp, fshapes, scan_id, 
 
 @njit(cache=True, parallel=True)
 def _patch_kernel(cost_grid, cshapes, res_c, poses, half, rows, cols, sub, which, out):
+    """The patch of each episode in ``which``: sample point (u, v) of a robot-centred,
+    heading-aligned frame lies at ``(x + u cos - v sin, y + u sin + v cos)``, summed in that
+    order; the along- and across-heading offsets of the points and each row of points'
+    ``x + u cos``, ``y + u sin`` are computed once, not once per point."""
     du = 2.0 * half / rows
     dv = 2.0 * half / cols
+    us = np.empty(rows * sub)
+    vs = np.empty(cols * sub)
+    for r in range(rows):
+        for su in range(sub):
+            # Row 0 is the front edge, column 0 the left edge (heading points up).
+            us[r * sub + su] = half - (r + (su + 0.5) / sub) * du
+    for c in range(cols):
+        for sv in range(sub):
+            vs[c * sub + sv] = half - (c + (sv + 0.5) / sub) * dv
     for i in prange(which.size):
         b = which[i]
         ny, nx = cshapes[b, 0], cshapes[b, 1]
         hx = math.cos(poses[b, 2])
         hy = math.sin(poses[b, 2])
+        px, py = poses[b, 0], poses[b, 1]
         for r in range(rows):
             for c in range(cols):
                 acc = 0.0
                 for su in range(sub):
-                    # Row 0 is the front edge, column 0 the left edge (heading points up).
-                    u = half - (r + (su + 0.5) / sub) * du
+                    u = us[r * sub + su]
+                    ax = px + u * hx
+                    ay = py + u * hy
                     for sv in range(sub):
-                        v = half - (c + (sv + 0.5) / sub) * dv
-                        wx = poses[b, 0] + u * hx - v * hy
-                        wy = poses[b, 1] + u * hy + v * hx
-                        jx = int(math.floor(wx / res_c))
-                        jy = int(math.floor(wy / res_c))
+                        v = vs[c * sub + sv]
+                        jx = int(math.floor((ax - v * hy) / res_c))
+                        jy = int(math.floor((ay + v * hx) / res_c))
                         if jx < 0 or jy < 0 or jx >= nx or jy >= ny:
                             acc += 1.0
                         else:
