@@ -275,3 +275,37 @@ def test_entropy_global_after_many_scans_is_the_full_masked_sum(seed):
         if step == 9:
             grid.reset(2)
     assert (check() < before).all()
+    assert not grid._inexact[0]  # the running totals gave these: every sum was exact
+
+
+def test_entropy_global_off_the_exact_set_takes_the_pairwise_sum():
+    """Cell entropies that a sum in another order could round differently (below
+    EXACT_LOW) make H_global fall back to numpy's pairwise order, bit for bit."""
+    from ucmesl_cli.config import MapConfig
+    from ucmesl_cli.estimation.occupancy import EXACT_LOW, OccupancyGrid
+
+    rng = np.random.default_rng(11)
+    shapes = [(150, 120), (90, 200)]
+    observable = [rng.random(s) < 0.85 for s in shapes]
+    grid = OccupancyGrid(2, shapes, MapConfig(), observable=observable)
+    ny, nx = shapes[0]
+    grid.cell_h[0, :ny, :nx] = rng.random((ny, nx), dtype=np.float32) * 1e-3 + 1e-7
+    grid.set_observable(0, observable[0])  # the masks changed: the next sum is a full one
+    angles = np.linspace(-np.pi, np.pi, 180, endpoint=False)
+
+    def check():
+        got = grid.entropy_global()
+        for b in range(2):
+            mask = grid.observable[b]
+            want = np.where(mask, grid.cell_h[b], 0.0).sum(dtype=np.float64)
+            want = want / max(int(mask.sum()), 1)
+            assert got[b].tobytes() == np.float64(want).tobytes()
+
+    check()
+    assert grid._inexact[0] and grid.cell_h[0, :ny, :nx].min() < EXACT_LOW
+    for _ in range(4):
+        poses = np.column_stack([rng.uniform(2, 8, 2), rng.uniform(2, 8, 2),
+                                 rng.uniform(-4, 4, 2)])
+        grid.integrate(poses, angles, rng.uniform(0.2, 9.0, (2, 180)),
+                       rng.random((2, 180)) < 0.1, np.array([10.0, 10.0]))
+        check()

@@ -59,6 +59,19 @@ LEAF = 128
 RAY_STRIDE = 3
 """Recommended ray stride: integrate every 3rd LiDAR ray, rotating the offset per scan (ours)."""
 
+EXACT_LOW = 2.0 ** -10
+"""Cell entropies of 0 or in [EXACT_LOW, 1] are float32 multiples of 2^-33, so any sum of
+fewer than 2^20 of them is exact in float64 whatever its order: numpy's pairwise H_global
+sum and a running total of per-cell changes are then the same float (the table's least
+entropy, at the log-odds clamp, is 0.13)."""
+EXACT_CELLS = 2 ** 20
+"""... for fewer observable cells than this per episode."""
+
+
+@njit(cache=True, inline="always")
+def _exact_entropy(h):  # pragma: no cover
+    return h == 0.0 or (h >= EXACT_LOW and h <= 1.0)
+
 
 
 @njit(cache=True, inline="always")
@@ -91,12 +104,15 @@ def _touch(logodds_, cell_h, free, block_gain, block_occ, b, iy, ix, delta, clam
 def _integrate_kernel(logodds_, cell_h, stamp, free, block_gain, block_occ, shapes, poses,
                       angles, ranges, missing, max_range, active, stride, scan_id, res, l_occ,
                       l_free, clamp, l_hi, l_lo, h_table, g_table, lo, scale, h_sum, n_known,
-                      n_known_free, lines):
+                      n_known_free, lines, observable, obs_sum, inexact):
     """Integrate one scan per active episode; flags in ``lines`` (B, NY * NX / LEAF) the
-    LEAF-cell runs of the flattened grid whose entropies it changed."""
+    LEAF-cell runs of the flattened grid whose entropies it changed, adds the entropy change
+    of the ``observable`` cells to ``obs_sum`` (an empty ``observable``: none), and sets
+    ``inexact[0]`` if a new entropy is outside the exact set (:data:`EXACT_LOW`)."""
     n_b = poses.shape[0]
     n_r = angles.shape[0]
     nxp = cell_h.shape[2]
+    has_obs = observable.shape[0] > 0
     for b in prange(n_b):
         if not active[b]:
             continue
@@ -108,6 +124,7 @@ def _integrate_kernel(logodds_, cell_h, stamp, free, block_gain, block_occ, shap
         py = poses[b, 1] / res
         r_max = max_range[b]
         dh = 0.0
+        dho = 0.0
         dk = 0
         dkf = 0
         # Pass 1: returns, so that pass 2 cannot clear a cell that a return marks this scan.
@@ -127,6 +144,10 @@ def _integrate_kernel(logodds_, cell_h, stamp, free, block_gain, block_occ, shap
             h, k, kf = _touch(logodds_, cell_h, free, block_gain, block_occ, b, iy, ix, l_occ,
                               clamp, l_hi, l_lo, h_table, g_table, lo, scale)
             dh += h
+            if has_obs and observable[b, iy, ix]:
+                dho += h
+            if not _exact_entropy(cell_h[b, iy, ix]):
+                inexact[0] = True
             dk += k
             dkf += kf
         # Pass 2: free space along each ray (Amanatides-Woo grid walk, t in cell units).
@@ -157,6 +178,10 @@ def _integrate_kernel(logodds_, cell_h, stamp, free, block_gain, block_occ, shap
                                       ix, l_free, clamp, l_hi, l_lo, h_table, g_table, lo,
                                       scale)
                     dh += h
+                    if has_obs and observable[b, iy, ix]:
+                        dho += h
+                    if not _exact_entropy(cell_h[b, iy, ix]):
+                        inexact[0] = True
                     dk += k
                     dkf += kf
                 if last:
@@ -168,6 +193,7 @@ def _integrate_kernel(logodds_, cell_h, stamp, free, block_gain, block_occ, shap
                     iy += sy
                     ty += dty
         h_sum[b] += dh
+        obs_sum[b] += dho
         n_known[b] += dk
         n_known_free[b] += dkf
 
@@ -306,6 +332,24 @@ def _chunk_sums(values, mask, bufsize, leaves, counts, lines, full, totals,
         lines[b, :] = False
 
 
+_NO_MASK = np.zeros((0, 1, 1), dtype=bool)
+"""The integration kernel's ``observable`` when the grid has none."""
+
+
+@njit(cache=True)
+def _exact_cells(values, mask, counts):  # pragma: no cover
+    """Whether every episode's masked sum is exact in any order: fewer than EXACT_CELLS
+    masked cells (``counts``), each 0 or in [EXACT_LOW, 1]."""
+    for b in range(values.shape[0]):
+        if counts[b] >= EXACT_CELLS:
+            return False
+        for iy in range(values.shape[1]):
+            for ix in range(values.shape[2]):
+                if mask[b, iy, ix] and not _exact_entropy(values[b, iy, ix]):
+                    return False
+    return True
+
+
 @njit(cache=True, parallel=True)
 def _disc_mean_kernel(grid, shapes, positions, res, radius, rows, out):
     rc = radius / res
@@ -408,6 +452,11 @@ class OccupancyGrid:
         self._lines = np.zeros((n, -(-(self.cell_h.shape[1] * self.cell_h.shape[2]) // LEAF)),
                                dtype=bool)
         """(B, NY * NX / LEAF) runs of cells whose entropy a scan changed since H_global."""
+        self._obs_sum = np.zeros(n)
+        """(B,) running total of the observable cells' entropies (exact: see EXACT_LOW)."""
+        self._inexact = np.ones(1, dtype=bool)
+        """[0]: some entropy may lie outside the exact set since the last full H_global sum
+        (then H_global takes the pairwise leaves instead of ``_obs_sum``)."""
         if observable is not None:
             if len(observable) != n:
                 raise ValueError(f"got {len(observable)} observable masks for n={n} episodes")
@@ -527,7 +576,9 @@ class OccupancyGrid:
             per_episode(max_range, n),
             active, int(ray_stride), self.scan_id, self.res, self.l_occ, self.l_free,
             self.clamp, self.l_hi, self.l_lo, self._h_table, self._g_table, self._lo,
-            self._scale, self.h_sum, self.n_known, self.n_known_free, self._lines)
+            self._scale, self.h_sum, self.n_known, self.n_known_free, self._lines,
+            _NO_MASK if self.observable is None else self.observable, self._obs_sum,
+            self._inexact)
 
     def recompute(self, b: int) -> None:
         """Rebuild episode ``b``'s entropies, counters and blocks from ``logodds`` by a full scan.
@@ -583,9 +634,18 @@ class OccupancyGrid:
                 self._chunks = chunks
                 self._lines = np.zeros((self.n, -(-(shape[1] * shape[2]) // LEAF)), dtype=bool)
             total, count = chunks[4], chunks[5]
-            _chunk_sums(np.ascontiguousarray(self.cell_h),
-                        np.ascontiguousarray(self.observable), bufsize, chunks[2], chunks[3],
-                        self._lines, full, total, count)
+            if full or self._inexact[0]:
+                _chunk_sums(np.ascontiguousarray(self.cell_h),
+                            np.ascontiguousarray(self.observable), bufsize, chunks[2],
+                            chunks[3], self._lines, full, total, count)
+                if full:
+                    # Exact: numpy's sum, so the running total of changes continues it.
+                    self._inexact[0] = not _exact_cells(self.cell_h, self.observable, count)
+                    self._obs_sum[:] = total
+            else:
+                # Every sum of these entropies is exact: the running total is numpy's sum
+                # (the flagged leaves wait for a pairwise sum should one be needed).
+                total = self._obs_sum
             self._h_cache = (key, total / np.maximum(count, 1))
         return self._h_cache[1].copy()
 
