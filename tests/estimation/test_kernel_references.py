@@ -309,3 +309,63 @@ def test_entropy_global_off_the_exact_set_takes_the_pairwise_sum():
         grid.integrate(poses, angles, rng.uniform(0.2, 9.0, (2, 180)),
                        rng.random((2, 180)) < 0.1, np.array([10.0, 10.0]))
         check()
+
+
+def _plain_disc_mean(cell_h, shape, pos, res, radius):
+    """H_local cell by cell in row-major order, as the grid's disc has always summed it."""
+    import math
+
+    ny, nx = shape
+    rc = radius / res
+    cx, cy = pos[0] / res, pos[1] / res
+    total, count = 0.0, 0
+    for iy in range(max(0, math.floor(cy - rc)), min(ny - 1, math.floor(cy + rc)) + 1):
+        dy = iy + 0.5 - cy
+        w2 = rc * rc - dy * dy
+        if w2 < 0.0:
+            continue
+        w = math.sqrt(w2)
+        for ix in range(max(0, math.ceil(cx - w - 0.5)), min(nx - 1, math.floor(cx + w - 0.5)) + 1):
+            total += float(cell_h[iy, ix])
+            count += 1
+    return total / count if count else 1.0
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_entropy_local_by_segments_is_the_cell_by_cell_mean(seed):
+    """H_local adds whole row segments as their kept sums: after scans, resets and grid
+    growth it equals the cell-by-cell sum bit for bit, and falls back to it when an entropy
+    leaves the exact set."""
+    from ucmesl_cli.config import MapConfig
+    from ucmesl_cli.estimation.occupancy import OccupancyGrid
+
+    rng = np.random.default_rng(seed)
+    shapes = [(120, 97), (64, 150), (30, 30)]
+    grid = OccupancyGrid(3, shapes, MapConfig())
+    angles = np.linspace(-np.pi, np.pi, 180, endpoint=False)
+
+    def check(positions):
+        got = grid.entropy_local(positions, 3.0)
+        for b in range(3):
+            want = _plain_disc_mean(grid.cell_h[b], grid.shapes[b], positions[b], grid.res, 3.0)
+            assert got[b].tobytes() == np.float64(want).tobytes(), b
+
+    for step in range(10):
+        sizes = grid.shapes[:, ::-1] * grid.res
+        poses = np.column_stack([rng.uniform(0, 1, 3) * sizes[:, 0],
+                                 rng.uniform(0, 1, 3) * sizes[:, 1], rng.uniform(-4, 4, 3)])
+        grid.integrate(poses, angles, rng.uniform(0.2, 9.0, (3, 180)),
+                       rng.random((3, 180)) < 0.1, np.array([10.0, 8.0, 4.0]),
+                       rng.random(3) < 0.9, ray_stride=1 + step % 3)
+        near = poses[:, :2] + rng.normal(0, 1.5, (3, 2))
+        near[2] = [-0.4, 0.05]  # the disc's edge outside the map
+        check(near)
+        if step == 4:
+            grid.reset(1, shape=(80, 170))  # grows the padded grids
+        if step == 7:
+            grid.reset(2)
+    assert not grid._inexact[1]
+    grid.logodds[1, 10:20, 10:20] = np.float32(np.nan)  # an entropy off the exact set
+    grid.recompute(1)
+    assert grid._inexact[1]
+    check(np.array([[1.0, 1.2], [1.5, 1.5], [2.0, 2.0]]))

@@ -67,6 +67,9 @@ entropy, at the log-odds clamp, is 0.13)."""
 EXACT_CELLS = 2 ** 20
 """... for fewer observable cells than this per episode."""
 
+SEG = 8
+"""Cells per row segment whose entropy sum the grid keeps for H_local's disc sums (ours)."""
+
 
 @njit(cache=True, inline="always")
 def _exact_entropy(h):  # pragma: no cover
@@ -104,11 +107,12 @@ def _touch(logodds_, cell_h, free, block_gain, block_occ, b, iy, ix, delta, clam
 def _integrate_kernel(logodds_, cell_h, stamp, free, block_gain, block_occ, shapes, poses,
                       angles, ranges, missing, max_range, active, stride, scan_id, res, l_occ,
                       l_free, clamp, l_hi, l_lo, h_table, g_table, lo, scale, h_sum, n_known,
-                      n_known_free, lines, observable, obs_sum, inexact):
+                      n_known_free, lines, observable, obs_sum, inexact, seg_h):
     """Integrate one scan per active episode; flags in ``lines`` (B, NY * NX / LEAF) the
     LEAF-cell runs of the flattened grid whose entropies it changed, adds the entropy change
-    of the ``observable`` cells to ``obs_sum`` (an empty ``observable``: none), and sets
-    ``inexact[0]`` if a new entropy is outside the exact set (:data:`EXACT_LOW`)."""
+    of the ``observable`` cells to ``obs_sum`` (an empty ``observable``: none) and of every
+    cell to its row segment's sum in ``seg_h``, and sets ``inexact`` if a new entropy is
+    outside the exact set (:data:`EXACT_LOW`)."""
     n_b = poses.shape[0]
     n_r = angles.shape[0]
     nxp = cell_h.shape[2]
@@ -144,10 +148,12 @@ def _integrate_kernel(logodds_, cell_h, stamp, free, block_gain, block_occ, shap
             h, k, kf = _touch(logodds_, cell_h, free, block_gain, block_occ, b, iy, ix, l_occ,
                               clamp, l_hi, l_lo, h_table, g_table, lo, scale)
             dh += h
+            seg_h[b, iy, ix // SEG] += h
             if has_obs and observable[b, iy, ix]:
                 dho += h
             if not _exact_entropy(cell_h[b, iy, ix]):
                 inexact[0] = True
+                inexact[1] = True
             dk += k
             dkf += kf
         # Pass 2: free space along each ray (Amanatides-Woo grid walk, t in cell units).
@@ -178,10 +184,12 @@ def _integrate_kernel(logodds_, cell_h, stamp, free, block_gain, block_occ, shap
                                       ix, l_free, clamp, l_hi, l_lo, h_table, g_table, lo,
                                       scale)
                     dh += h
+                    seg_h[b, iy, ix // SEG] += h
                     if has_obs and observable[b, iy, ix]:
                         dho += h
                     if not _exact_entropy(cell_h[b, iy, ix]):
                         inexact[0] = True
+                        inexact[1] = True
                     dk += k
                     dkf += kf
                 if last:
@@ -379,6 +387,49 @@ def _disc_mean_kernel(grid, shapes, positions, res, radius, rows, out):
         out[b] = total / count if count > 0 else 1.0
 
 
+@njit(cache=True)
+def _disc_mean_segments(grid, seg_h, shapes, positions, res, radius, rows,
+                        out):  # pragma: no cover
+    """:func:`_disc_mean_kernel` with each row run's whole SEG-cell segments added as their
+    kept sums: with every entropy in the exact set each sum is exact, in any order, so the
+    total is the cell-by-cell one."""
+    rc = radius / res
+    for i in range(rows.size):
+        b = rows[i]
+        ny = shapes[b, 0]
+        nx = shapes[b, 1]
+        cx = positions[b, 0] / res
+        cy = positions[b, 1] / res
+        total = 0.0
+        count = 0
+        iy0 = max(0, int(math.floor(cy - rc)))
+        iy1 = min(ny - 1, int(math.floor(cy + rc)))
+        for iy in range(iy0, iy1 + 1):
+            dy = iy + 0.5 - cy
+            w2 = rc * rc - dy * dy
+            if w2 < 0.0:
+                continue
+            w = math.sqrt(w2)
+            ix0 = max(0, int(math.ceil(cx - w - 0.5)))
+            ix1 = min(nx - 1, int(math.floor(cx + w - 0.5)))
+            if ix1 < ix0:
+                continue
+            count += ix1 - ix0 + 1
+            s0 = (ix0 + SEG - 1) // SEG  # the first whole segment
+            s1 = (ix1 + 1) // SEG  # one past the last
+            if s0 >= s1:
+                for ix in range(ix0, ix1 + 1):
+                    total += grid[b, iy, ix]
+                continue
+            for ix in range(ix0, s0 * SEG):
+                total += grid[b, iy, ix]
+            for sg in range(s0, s1):
+                total += seg_h[b, iy, sg]
+            for ix in range(s1 * SEG, ix1 + 1):
+                total += grid[b, iy, ix]
+        out[b] = total / count if count > 0 else 1.0
+
+
 class OccupancyGrid:
     """Occupancy log-odds maps of B episodes with incremental entropy bookkeeping.
 
@@ -440,6 +491,12 @@ class OccupancyGrid:
         self.n_free = np.zeros(n, dtype=np.int64)
         self.has_free_masks = free_masks is not None
         self._mask_ids: list[int | None] = [None] * n
+        self.seg_h = np.zeros((n, ny, -(-nx // SEG)))
+        """(B, NY, NX / SEG) float64 sum of the cell entropies of each SEG-cell row segment."""
+        self._inexact = np.array([True, False])
+        """Some entropy may lie outside the exact set (:data:`EXACT_LOW`): [0] since the last
+        full H_global sum (then H_global takes the pairwise leaves instead of ``_obs_sum``),
+        [1] ever (then H_local sums cell by cell instead of by ``seg_h``)."""
         for b in range(n):
             self.reset(b, free_mask=None if free_masks is None else free_masks[b])
         self.observable: np.ndarray | None = None
@@ -454,9 +511,7 @@ class OccupancyGrid:
         """(B, NY * NX / LEAF) runs of cells whose entropy a scan changed since H_global."""
         self._obs_sum = np.zeros(n)
         """(B,) running total of the observable cells' entropies (exact: see EXACT_LOW)."""
-        self._inexact = np.ones(1, dtype=bool)
-        """[0]: some entropy may lie outside the exact set since the last full H_global sum
-        (then H_global takes the pairwise leaves instead of ``_obs_sum``)."""
+
         if observable is not None:
             if len(observable) != n:
                 raise ValueError(f"got {len(observable)} observable masks for n={n} episodes")
@@ -532,6 +587,9 @@ class OccupancyGrid:
             out[:, :a.shape[1], :a.shape[2]] = a
             return out
         self.logodds, self.cell_h = pad(self.logodds), pad(self.cell_h)
+        seg = np.zeros((self.n, ny, -(-nx // SEG)))
+        seg[:, :self.seg_h.shape[1], :self.seg_h.shape[2]] = self.seg_h
+        self.seg_h = seg
         self.stamp, self.free = pad(self.stamp), pad(self.free)
         if getattr(self, "observable", None) is not None:
             self.observable = pad(self.observable)
@@ -578,7 +636,7 @@ class OccupancyGrid:
             self.clamp, self.l_hi, self.l_lo, self._h_table, self._g_table, self._lo,
             self._scale, self.h_sum, self.n_known, self.n_known_free, self._lines,
             _NO_MASK if self.observable is None else self.observable, self._obs_sum,
-            self._inexact)
+            self._inexact, self.seg_h)
 
     def recompute(self, b: int) -> None:
         """Rebuild episode ``b``'s entropies, counters and blocks from ``logodds`` by a full scan.
@@ -592,6 +650,12 @@ class OccupancyGrid:
         grid = self._lo + np.arange(self._h_table.shape[0]) / self._scale
         h = np.interp(lv, grid, self._h_table).astype(np.float32)
         self.cell_h[b, :ny, :nx] = h
+        if not ((h == 0.0) | ((h >= EXACT_LOW) & (h <= 1.0))).all():
+            self._inexact[:] = True
+        segs = np.zeros((ny, self.seg_h.shape[2] * SEG))
+        segs[:, :nx] = h
+        self.seg_h[b] = 0.0
+        self.seg_h[b, :ny] = segs.reshape(ny, -1, SEG).sum(axis=2)
         self._chunks = None
         self.h_sum[b] = float(h.sum(dtype=np.float64))
         known = (lv > self.l_hi) | (lv < self.l_lo)
@@ -666,7 +730,12 @@ class OccupancyGrid:
         """
         which, out = selected_rows(self.n, rows, out, (self.n,), np.float64, "entropy_local")
         pos = np.ascontiguousarray(np.asarray(positions, dtype=np.float64)[:, :2])
-        _disc_mean_kernel(self.cell_h, self.shapes, pos, self.res, float(radius), which, out)
+        if self._inexact[1]:
+            _disc_mean_kernel(self.cell_h, self.shapes, pos, self.res, float(radius), which,
+                              out)
+        else:
+            _disc_mean_segments(self.cell_h, self.seg_h, self.shapes, pos, self.res,
+                                float(radius), which, out)
         return out
 
     def known_mask(self, b: int) -> np.ndarray:
