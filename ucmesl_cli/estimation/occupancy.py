@@ -107,12 +107,11 @@ def _touch(logodds_, cell_h, free, block_gain, block_occ, b, iy, ix, delta, clam
 def _integrate_kernel(logodds_, cell_h, stamp, free, block_gain, block_occ, shapes, poses,
                       angles, ranges, missing, max_range, active, stride, scan_id, res, l_occ,
                       l_free, clamp, l_hi, l_lo, h_table, g_table, lo, scale, h_sum, n_known,
-                      n_known_free, lines, observable, obs_sum, inexact, seg_h):
+                      n_known_free, lines, observable, obs_sum, seg_h):
     """Integrate one scan per active episode; flags in ``lines`` (B, NY * NX / LEAF) the
     LEAF-cell runs of the flattened grid whose entropies it changed, adds the entropy change
     of the ``observable`` cells to ``obs_sum`` (an empty ``observable``: none) and of every
-    cell to its row segment's sum in ``seg_h``, and sets ``inexact`` if a new entropy is
-    outside the exact set (:data:`EXACT_LOW`)."""
+    cell to its row segment's sum in ``seg_h``."""
     n_b = poses.shape[0]
     n_r = angles.shape[0]
     nxp = cell_h.shape[2]
@@ -151,9 +150,6 @@ def _integrate_kernel(logodds_, cell_h, stamp, free, block_gain, block_occ, shap
             seg_h[b, iy, ix // SEG] += h
             if has_obs and observable[b, iy, ix]:
                 dho += h
-            if not _exact_entropy(cell_h[b, iy, ix]):
-                inexact[0] = True
-                inexact[1] = True
             dk += k
             dkf += kf
         # Pass 2: free space along each ray (Amanatides-Woo grid walk, t in cell units).
@@ -187,9 +183,6 @@ def _integrate_kernel(logodds_, cell_h, stamp, free, block_gain, block_occ, shap
                     seg_h[b, iy, ix // SEG] += h
                     if has_obs and observable[b, iy, ix]:
                         dho += h
-                    if not _exact_entropy(cell_h[b, iy, ix]):
-                        inexact[0] = True
-                        inexact[1] = True
                     dk += k
                     dkf += kf
                 if last:
@@ -493,10 +486,15 @@ class OccupancyGrid:
         self._mask_ids: list[int | None] = [None] * n
         self.seg_h = np.zeros((n, ny, -(-nx // SEG)))
         """(B, NY, NX / SEG) float64 sum of the cell entropies of each SEG-cell row segment."""
-        self._inexact = np.array([True, False])
+        # The scan update writes entropies interpolated between two neighbours of the table:
+        # with all of it in [2 EXACT_LOW, 1] every one lies in the exact set.
+        table = self._h_table.astype(np.float32)
+        table_exact = bool(table.min() >= 2 * EXACT_LOW and table.max() <= 1.0)
+        self._inexact = np.array([True, not table_exact])
         """Some entropy may lie outside the exact set (:data:`EXACT_LOW`): [0] since the last
         full H_global sum (then H_global takes the pairwise leaves instead of ``_obs_sum``),
-        [1] ever (then H_local sums cell by cell instead of by ``seg_h``)."""
+        [1] ever (then H_local sums cell by cell instead of by ``seg_h``). Only ``recompute``
+        (a loaded map) and a table that reaches below it (a wider log-odds clamp) set them."""
         for b in range(n):
             self.reset(b, free_mask=None if free_masks is None else free_masks[b])
         self.observable: np.ndarray | None = None
@@ -636,7 +634,7 @@ class OccupancyGrid:
             self.clamp, self.l_hi, self.l_lo, self._h_table, self._g_table, self._lo,
             self._scale, self.h_sum, self.n_known, self.n_known_free, self._lines,
             _NO_MASK if self.observable is None else self.observable, self._obs_sum,
-            self._inexact, self.seg_h)
+            self.seg_h)
 
     def recompute(self, b: int) -> None:
         """Rebuild episode ``b``'s entropies, counters and blocks from ``logodds`` by a full scan.
@@ -704,7 +702,8 @@ class OccupancyGrid:
                             chunks[3], self._lines, full, total, count)
                 if full:
                     # Exact: numpy's sum, so the running total of changes continues it.
-                    self._inexact[0] = not _exact_cells(self.cell_h, self.observable, count)
+                    self._inexact[0] = (self._inexact[1]
+                                        or not _exact_cells(self.cell_h, self.observable, count))
                     self._obs_sum[:] = total
             else:
                 # Every sum of these entropies is exact: the running total is numpy's sum
