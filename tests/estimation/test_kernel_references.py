@@ -369,3 +369,33 @@ def test_entropy_local_by_segments_is_the_cell_by_cell_mean(seed):
     grid.recompute(1)
     assert grid._inexact[1]
     check(np.array([[1.0, 1.2], [1.5, 1.5], [2.0, 2.0]]))
+
+
+def test_a_table_below_the_exact_set_keeps_the_cell_by_cell_sums(monkeypatch):
+    """With a log-odds clamp wide enough for entropies below EXACT_LOW, H_global and H_local
+    never take the running totals: both stay numpy's / the cell-by-cell sums."""
+    from ucmesl_cli.config import MapConfig
+    from ucmesl_cli.estimation import occupancy
+
+    monkeypatch.setattr(occupancy, "LOGODDS_CLAMP", 30.0)
+    rng = np.random.default_rng(4)
+    shapes = [(90, 80), (70, 100)]
+    observable = [rng.random(s) < 0.9 for s in shapes]
+    grid = occupancy.OccupancyGrid(2, shapes, MapConfig(), observable=observable)
+    assert grid._inexact.all()
+    angles = np.linspace(-np.pi, np.pi, 180, endpoint=False)
+    for _ in range(12):  # enough hits to push cells past the old clamp
+        grid.integrate(np.array([[4.0, 4.0, 0.0], [5.0, 3.0, 1.0]]), angles,
+                       rng.uniform(1.0, 3.0, (2, 180)), np.zeros((2, 180), dtype=bool),
+                       np.array([8.0, 8.0]))
+    assert grid.cell_h[grid.cell_h > 0].min() < occupancy.EXACT_LOW
+    got = grid.entropy_global()
+    pos = np.array([[4.2, 3.9], [5.1, 3.3]])
+    local = grid.entropy_local(pos, 3.0)
+    for b in range(2):
+        mask = grid.observable[b]
+        want = np.where(mask, grid.cell_h[b], 0.0).sum(dtype=np.float64) / mask.sum()
+        assert got[b].tobytes() == np.float64(want).tobytes()
+        want_l = _plain_disc_mean(grid.cell_h[b], grid.shapes[b], pos[b], grid.res, 3.0)
+        assert local[b].tobytes() == np.float64(want_l).tobytes()
+    assert grid._inexact.all()
