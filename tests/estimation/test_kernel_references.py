@@ -264,9 +264,10 @@ def test_entropy_global_after_many_scans_is_the_full_masked_sum(seed):
                                  rng.uniform(0, 1, 3) * sizes[:, 1], rng.uniform(-4, 4, 3)])
         ranges = rng.uniform(0.2, 9.0, (3, 180))
         active = rng.random(3) < 0.8
+        active[step % 3] = step % 2 == 0  # each episode sits out some scans (its sum is kept)
         grid.integrate(poses, angles, ranges, rng.random((3, 180)) < 0.1,
                        np.array([10.0, 8.0, 4.0]), active, ray_stride=1 + step % 3)
-        if step % 3 == 0:
+        if step % 3 == 0 or not active.all():
             check()
         if step == 6:
             grid.reset(1, shape=(320, 310))  # grows the padded grids
@@ -274,3 +275,127 @@ def test_entropy_global_after_many_scans_is_the_full_masked_sum(seed):
         if step == 9:
             grid.reset(2)
     assert (check() < before).all()
+    assert not grid._inexact[0]  # the running totals gave these: every sum was exact
+
+
+def test_entropy_global_off_the_exact_set_takes_the_pairwise_sum():
+    """Cell entropies that a sum in another order could round differently (below
+    EXACT_LOW) make H_global fall back to numpy's pairwise order, bit for bit."""
+    from ucmesl_cli.config import MapConfig
+    from ucmesl_cli.estimation.occupancy import EXACT_LOW, OccupancyGrid
+
+    rng = np.random.default_rng(11)
+    shapes = [(150, 120), (90, 200)]
+    observable = [rng.random(s) < 0.85 for s in shapes]
+    grid = OccupancyGrid(2, shapes, MapConfig(), observable=observable)
+    ny, nx = shapes[0]
+    grid.cell_h[0, :ny, :nx] = rng.random((ny, nx), dtype=np.float32) * 1e-3 + 1e-7
+    grid.set_observable(0, observable[0])  # the masks changed: the next sum is a full one
+    angles = np.linspace(-np.pi, np.pi, 180, endpoint=False)
+
+    def check():
+        got = grid.entropy_global()
+        for b in range(2):
+            mask = grid.observable[b]
+            want = np.where(mask, grid.cell_h[b], 0.0).sum(dtype=np.float64)
+            want = want / max(int(mask.sum()), 1)
+            assert got[b].tobytes() == np.float64(want).tobytes()
+
+    check()
+    assert grid._inexact[0] and grid.cell_h[0, :ny, :nx].min() < EXACT_LOW
+    for _ in range(4):
+        poses = np.column_stack([rng.uniform(2, 8, 2), rng.uniform(2, 8, 2),
+                                 rng.uniform(-4, 4, 2)])
+        grid.integrate(poses, angles, rng.uniform(0.2, 9.0, (2, 180)),
+                       rng.random((2, 180)) < 0.1, np.array([10.0, 10.0]))
+        check()
+
+
+def _plain_disc_mean(cell_h, shape, pos, res, radius):
+    """H_local cell by cell in row-major order, as the grid's disc has always summed it."""
+    import math
+
+    ny, nx = shape
+    rc = radius / res
+    cx, cy = pos[0] / res, pos[1] / res
+    total, count = 0.0, 0
+    for iy in range(max(0, math.floor(cy - rc)), min(ny - 1, math.floor(cy + rc)) + 1):
+        dy = iy + 0.5 - cy
+        w2 = rc * rc - dy * dy
+        if w2 < 0.0:
+            continue
+        w = math.sqrt(w2)
+        for ix in range(max(0, math.ceil(cx - w - 0.5)), min(nx - 1, math.floor(cx + w - 0.5)) + 1):
+            total += float(cell_h[iy, ix])
+            count += 1
+    return total / count if count else 1.0
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_entropy_local_by_segments_is_the_cell_by_cell_mean(seed):
+    """H_local adds whole row segments as their kept sums: after scans, resets and grid
+    growth it equals the cell-by-cell sum bit for bit, and falls back to it when an entropy
+    leaves the exact set."""
+    from ucmesl_cli.config import MapConfig
+    from ucmesl_cli.estimation.occupancy import OccupancyGrid
+
+    rng = np.random.default_rng(seed)
+    shapes = [(120, 97), (64, 150), (30, 30)]
+    grid = OccupancyGrid(3, shapes, MapConfig())
+    angles = np.linspace(-np.pi, np.pi, 180, endpoint=False)
+
+    def check(positions):
+        got = grid.entropy_local(positions, 3.0)
+        for b in range(3):
+            want = _plain_disc_mean(grid.cell_h[b], grid.shapes[b], positions[b], grid.res, 3.0)
+            assert got[b].tobytes() == np.float64(want).tobytes(), b
+
+    for step in range(10):
+        sizes = grid.shapes[:, ::-1] * grid.res
+        poses = np.column_stack([rng.uniform(0, 1, 3) * sizes[:, 0],
+                                 rng.uniform(0, 1, 3) * sizes[:, 1], rng.uniform(-4, 4, 3)])
+        grid.integrate(poses, angles, rng.uniform(0.2, 9.0, (3, 180)),
+                       rng.random((3, 180)) < 0.1, np.array([10.0, 8.0, 4.0]),
+                       rng.random(3) < 0.9, ray_stride=1 + step % 3)
+        near = poses[:, :2] + rng.normal(0, 1.5, (3, 2))
+        near[2] = [-0.4, 0.05]  # the disc's edge outside the map
+        check(near)
+        if step == 4:
+            grid.reset(1, shape=(80, 170))  # grows the padded grids
+        if step == 7:
+            grid.reset(2)
+    assert not grid._inexact[1]
+    grid.logodds[1, 10:20, 10:20] = np.float32(np.nan)  # an entropy off the exact set
+    grid.recompute(1)
+    assert grid._inexact[1]
+    check(np.array([[1.0, 1.2], [1.5, 1.5], [2.0, 2.0]]))
+
+
+def test_a_table_below_the_exact_set_keeps_the_cell_by_cell_sums(monkeypatch):
+    """With a log-odds clamp wide enough for entropies below EXACT_LOW, H_global and H_local
+    never take the running totals: both stay numpy's / the cell-by-cell sums."""
+    from ucmesl_cli.config import MapConfig
+    from ucmesl_cli.estimation import occupancy
+
+    monkeypatch.setattr(occupancy, "LOGODDS_CLAMP", 30.0)
+    rng = np.random.default_rng(4)
+    shapes = [(90, 80), (70, 100)]
+    observable = [rng.random(s) < 0.9 for s in shapes]
+    grid = occupancy.OccupancyGrid(2, shapes, MapConfig(), observable=observable)
+    assert grid._inexact.all()
+    angles = np.linspace(-np.pi, np.pi, 180, endpoint=False)
+    for _ in range(12):  # enough hits to push cells past the old clamp
+        grid.integrate(np.array([[4.0, 4.0, 0.0], [5.0, 3.0, 1.0]]), angles,
+                       rng.uniform(1.0, 3.0, (2, 180)), np.zeros((2, 180), dtype=bool),
+                       np.array([8.0, 8.0]))
+    assert grid.cell_h[grid.cell_h > 0].min() < occupancy.EXACT_LOW
+    got = grid.entropy_global()
+    pos = np.array([[4.2, 3.9], [5.1, 3.3]])
+    local = grid.entropy_local(pos, 3.0)
+    for b in range(2):
+        mask = grid.observable[b]
+        want = np.where(mask, grid.cell_h[b], 0.0).sum(dtype=np.float64) / mask.sum()
+        assert got[b].tobytes() == np.float64(want).tobytes()
+        want_l = _plain_disc_mean(grid.cell_h[b], grid.shapes[b], pos[b], grid.res, 3.0)
+        assert local[b].tobytes() == np.float64(want_l).tobytes()
+    assert grid._inexact.all()

@@ -43,6 +43,8 @@ from ucmesl_cli.estimation.entropy import (
     lookup_linear,
     prob,
 )
+from ucmesl_cli.estimation.victims import per_episode
+from ucmesl_cli.rowsel import selected_rows
 from ucmesl_cli.sim.raster import dda_start
 
 LOGODDS_CLAMP = 4.0
@@ -56,6 +58,22 @@ LEAF = 128
 
 RAY_STRIDE = 3
 """Recommended ray stride: integrate every 3rd LiDAR ray, rotating the offset per scan (ours)."""
+
+EXACT_LOW = 2.0 ** -10
+"""Cell entropies of 0 or in [EXACT_LOW, 1] are float32 multiples of 2^-33, so any sum of
+fewer than 2^20 of them is exact in float64 whatever its order: numpy's pairwise H_global
+sum and a running total of per-cell changes are then the same float (the table's least
+entropy, at the log-odds clamp, is 0.13)."""
+EXACT_CELLS = 2 ** 20
+"""... for fewer observable cells than this per episode."""
+
+SEG = 8
+"""Cells per row segment whose entropy sum the grid keeps for H_local's disc sums (ours)."""
+
+
+@njit(cache=True, inline="always")
+def _exact_entropy(h):  # pragma: no cover
+    return h == 0.0 or (h >= EXACT_LOW and h <= 1.0)
 
 
 
@@ -89,12 +107,15 @@ def _touch(logodds_, cell_h, free, block_gain, block_occ, b, iy, ix, delta, clam
 def _integrate_kernel(logodds_, cell_h, stamp, free, block_gain, block_occ, shapes, poses,
                       angles, ranges, missing, max_range, active, stride, scan_id, res, l_occ,
                       l_free, clamp, l_hi, l_lo, h_table, g_table, lo, scale, h_sum, n_known,
-                      n_known_free, lines):
+                      n_known_free, lines, observable, obs_sum, seg_h):
     """Integrate one scan per active episode; flags in ``lines`` (B, NY * NX / LEAF) the
-    LEAF-cell runs of the flattened grid whose entropies it changed."""
+    LEAF-cell runs of the flattened grid whose entropies it changed, adds the entropy change
+    of the ``observable`` cells to ``obs_sum`` (an empty ``observable``: none) and of every
+    cell to its row segment's sum in ``seg_h``."""
     n_b = poses.shape[0]
     n_r = angles.shape[0]
     nxp = cell_h.shape[2]
+    has_obs = observable.shape[0] > 0
     for b in prange(n_b):
         if not active[b]:
             continue
@@ -106,6 +127,7 @@ def _integrate_kernel(logodds_, cell_h, stamp, free, block_gain, block_occ, shap
         py = poses[b, 1] / res
         r_max = max_range[b]
         dh = 0.0
+        dho = 0.0
         dk = 0
         dkf = 0
         # Pass 1: returns, so that pass 2 cannot clear a cell that a return marks this scan.
@@ -125,6 +147,9 @@ def _integrate_kernel(logodds_, cell_h, stamp, free, block_gain, block_occ, shap
             h, k, kf = _touch(logodds_, cell_h, free, block_gain, block_occ, b, iy, ix, l_occ,
                               clamp, l_hi, l_lo, h_table, g_table, lo, scale)
             dh += h
+            seg_h[b, iy, ix // SEG] += h
+            if has_obs and observable[b, iy, ix]:
+                dho += h
             dk += k
             dkf += kf
         # Pass 2: free space along each ray (Amanatides-Woo grid walk, t in cell units).
@@ -155,6 +180,9 @@ def _integrate_kernel(logodds_, cell_h, stamp, free, block_gain, block_occ, shap
                                       ix, l_free, clamp, l_hi, l_lo, h_table, g_table, lo,
                                       scale)
                     dh += h
+                    seg_h[b, iy, ix // SEG] += h
+                    if has_obs and observable[b, iy, ix]:
+                        dho += h
                     dk += k
                     dkf += kf
                 if last:
@@ -166,6 +194,7 @@ def _integrate_kernel(logodds_, cell_h, stamp, free, block_gain, block_occ, shap
                     iy += sy
                     ty += dty
         h_sum[b] += dh
+        obs_sum[b] += dho
         n_known[b] += dk
         n_known_free[b] += dkf
 
@@ -263,8 +292,10 @@ def _chunk_sums(values, mask, bufsize, leaves, counts, lines, full, totals,
     kept in ``leaves`` (B, chunks, leaves) and each buffer's mask count in ``counts``
     (B, chunks): unless ``full``, only the leaves holding a cell flagged in ``lines``
     (B, cells / LEAF) are summed again, the tree above them is re-added in numpy's order, and
-    the flags are cleared. Both arrays must be C-contiguous; the recursion runs on explicit
-    stacks (numba's cache does not keep recursive functions reliably).
+    the flags are cleared; an episode with no flag keeps its ``totals`` and ``totals_count``
+    of the last call (re-adding the same leaves would give them again). Both arrays must be
+    C-contiguous; the recursion runs on explicit stacks (numba's cache does not keep recursive
+    functions reliably).
     """
     nb, ny, nx = values.shape
     m = ny * nx
@@ -276,6 +307,14 @@ def _chunk_sums(values, mask, bufsize, leaves, counts, lines, full, totals,
     stack_stage, stack_left = np.empty(depth, np.int64), np.empty(depth)
     n_chunks = counts.shape[1]
     for b in range(nb):
+        if not full:
+            flagged = False
+            for g in range(lines.shape[1]):
+                if lines[b, g]:
+                    flagged = True
+                    break
+            if not flagged:
+                continue
         acc = 0.0
         cnt = 0
         for c in range(n_chunks):
@@ -294,11 +333,29 @@ def _chunk_sums(values, mask, bufsize, leaves, counts, lines, full, totals,
         lines[b, :] = False
 
 
+_NO_MASK = np.zeros((0, 1, 1), dtype=bool)
+"""The integration kernel's ``observable`` when the grid has none."""
+
+
+@njit(cache=True)
+def _exact_cells(values, mask, counts):  # pragma: no cover
+    """Whether every episode's masked sum is exact in any order: fewer than EXACT_CELLS
+    masked cells (``counts``), each 0 or in [EXACT_LOW, 1]."""
+    for b in range(values.shape[0]):
+        if counts[b] >= EXACT_CELLS:
+            return False
+        for iy in range(values.shape[1]):
+            for ix in range(values.shape[2]):
+                if mask[b, iy, ix] and not _exact_entropy(values[b, iy, ix]):
+                    return False
+    return True
+
+
 @njit(cache=True, parallel=True)
-def _disc_mean_kernel(grid, shapes, positions, res, radius, out):
-    n_b = positions.shape[0]
+def _disc_mean_kernel(grid, shapes, positions, res, radius, rows, out):
     rc = radius / res
-    for b in prange(n_b):
+    for i in prange(rows.size):
+        b = rows[i]
         ny = shapes[b, 0]
         nx = shapes[b, 1]
         cx = positions[b, 0] / res
@@ -320,6 +377,49 @@ def _disc_mean_kernel(grid, shapes, positions, res, radius, out):
                 total += grid[b, iy, ix]
             if ix1 >= ix0:
                 count += ix1 - ix0 + 1
+        out[b] = total / count if count > 0 else 1.0
+
+
+@njit(cache=True)
+def _disc_mean_segments(grid, seg_h, shapes, positions, res, radius, rows,
+                        out):  # pragma: no cover
+    """:func:`_disc_mean_kernel` with each row run's whole SEG-cell segments added as their
+    kept sums: with every entropy in the exact set each sum is exact, in any order, so the
+    total is the cell-by-cell one."""
+    rc = radius / res
+    for i in range(rows.size):
+        b = rows[i]
+        ny = shapes[b, 0]
+        nx = shapes[b, 1]
+        cx = positions[b, 0] / res
+        cy = positions[b, 1] / res
+        total = 0.0
+        count = 0
+        iy0 = max(0, int(math.floor(cy - rc)))
+        iy1 = min(ny - 1, int(math.floor(cy + rc)))
+        for iy in range(iy0, iy1 + 1):
+            dy = iy + 0.5 - cy
+            w2 = rc * rc - dy * dy
+            if w2 < 0.0:
+                continue
+            w = math.sqrt(w2)
+            ix0 = max(0, int(math.ceil(cx - w - 0.5)))
+            ix1 = min(nx - 1, int(math.floor(cx + w - 0.5)))
+            if ix1 < ix0:
+                continue
+            count += ix1 - ix0 + 1
+            s0 = (ix0 + SEG - 1) // SEG  # the first whole segment
+            s1 = (ix1 + 1) // SEG  # one past the last
+            if s0 >= s1:
+                for ix in range(ix0, ix1 + 1):
+                    total += grid[b, iy, ix]
+                continue
+            for ix in range(ix0, s0 * SEG):
+                total += grid[b, iy, ix]
+            for sg in range(s0, s1):
+                total += seg_h[b, iy, sg]
+            for ix in range(s1 * SEG, ix1 + 1):
+                total += grid[b, iy, ix]
         out[b] = total / count if count > 0 else 1.0
 
 
@@ -384,16 +484,32 @@ class OccupancyGrid:
         self.n_free = np.zeros(n, dtype=np.int64)
         self.has_free_masks = free_masks is not None
         self._mask_ids: list[int | None] = [None] * n
+        self.seg_h = np.zeros((n, ny, -(-nx // SEG)))
+        """(B, NY, NX / SEG) float64 sum of the cell entropies of each SEG-cell row segment."""
+        # The scan update writes entropies interpolated between two neighbours of the table:
+        # with all of it in [2 EXACT_LOW, 1] every one lies in the exact set.
+        table = self._h_table.astype(np.float32)
+        table_exact = bool(table.min() >= 2 * EXACT_LOW and table.max() <= 1.0)
+        self._inexact = np.array([True, not table_exact])
+        """Some entropy may lie outside the exact set (:data:`EXACT_LOW`): [0] since the last
+        full H_global sum (then H_global takes the pairwise leaves instead of ``_obs_sum``),
+        [1] ever (then H_local sums cell by cell instead of by ``seg_h``). Only ``recompute``
+        (a loaded map) and a table that reaches below it (a wider log-odds clamp) set them."""
         for b in range(n):
             self.reset(b, free_mask=None if free_masks is None else free_masks[b])
         self.observable: np.ndarray | None = None
         """(B, NY, NX) bool cells that H_global averages over (all cells when None)."""
         self._h_cache: tuple[bytes, np.ndarray] | None = None
-        self._chunks: tuple[int, tuple[int, ...], np.ndarray, np.ndarray] | None = None
-        """Pairwise-leaf sums behind H_global: (bufsize, grid shape, leaf sums, counts)."""
+        self._chunks: tuple[int, tuple[int, ...], np.ndarray, np.ndarray, np.ndarray,
+                            np.ndarray] | None = None
+        """Pairwise-leaf sums behind H_global: (bufsize, grid shape, leaf sums, counts, and
+        each episode's masked total and count)."""
         self._lines = np.zeros((n, -(-(self.cell_h.shape[1] * self.cell_h.shape[2]) // LEAF)),
                                dtype=bool)
         """(B, NY * NX / LEAF) runs of cells whose entropy a scan changed since H_global."""
+        self._obs_sum = np.zeros(n)
+        """(B,) running total of the observable cells' entropies (exact: see EXACT_LOW)."""
+
         if observable is not None:
             if len(observable) != n:
                 raise ValueError(f"got {len(observable)} observable masks for n={n} episodes")
@@ -469,6 +585,9 @@ class OccupancyGrid:
             out[:, :a.shape[1], :a.shape[2]] = a
             return out
         self.logodds, self.cell_h = pad(self.logodds), pad(self.cell_h)
+        seg = np.zeros((self.n, ny, -(-nx // SEG)))
+        seg[:, :self.seg_h.shape[1], :self.seg_h.shape[2]] = self.seg_h
+        self.seg_h = seg
         self.stamp, self.free = pad(self.stamp), pad(self.free)
         if getattr(self, "observable", None) is not None:
             self.observable = pad(self.observable)
@@ -510,10 +629,12 @@ class OccupancyGrid:
             np.ascontiguousarray(angles, dtype=np.float64),
             np.ascontiguousarray(ranges, dtype=np.float64),
             np.ascontiguousarray(missing, dtype=bool),
-            np.broadcast_to(np.asarray(max_range, dtype=np.float64), (n,)).copy(),
+            per_episode(max_range, n),
             active, int(ray_stride), self.scan_id, self.res, self.l_occ, self.l_free,
             self.clamp, self.l_hi, self.l_lo, self._h_table, self._g_table, self._lo,
-            self._scale, self.h_sum, self.n_known, self.n_known_free, self._lines)
+            self._scale, self.h_sum, self.n_known, self.n_known_free, self._lines,
+            _NO_MASK if self.observable is None else self.observable, self._obs_sum,
+            self.seg_h)
 
     def recompute(self, b: int) -> None:
         """Rebuild episode ``b``'s entropies, counters and blocks from ``logodds`` by a full scan.
@@ -527,6 +648,12 @@ class OccupancyGrid:
         grid = self._lo + np.arange(self._h_table.shape[0]) / self._scale
         h = np.interp(lv, grid, self._h_table).astype(np.float32)
         self.cell_h[b, :ny, :nx] = h
+        if not ((h == 0.0) | ((h >= EXACT_LOW) & (h <= 1.0))).all():
+            self._inexact[:] = True
+        segs = np.zeros((ny, self.seg_h.shape[2] * SEG))
+        segs[:, :nx] = h
+        self.seg_h[b] = 0.0
+        self.seg_h[b, :ny] = segs.reshape(ny, -1, SEG).sum(axis=2)
         self._chunks = None
         self.h_sum[b] = float(h.sum(dtype=np.float64))
         known = (lv > self.l_hi) | (lv < self.l_lo)
@@ -554,8 +681,6 @@ class OccupancyGrid:
             return self.h_sum / (self.shapes[:, 0] * self.shapes[:, 1])
         key = self.scan_id.tobytes()
         if self._h_cache is None or self._h_cache[0] != key:
-            total = np.empty(self.n, dtype=np.float64)
-            count = np.empty(self.n, dtype=np.int64)
             # Only the pairwise leaves holding a cell that a scan changed since the last call
             # are summed again (``integrate`` flags them); the totals are numpy's masked sums.
             bufsize, shape = np.getbufsize(), self.cell_h.shape
@@ -566,28 +691,50 @@ class OccupancyGrid:
                 n_chunks = -(-(shape[1] * shape[2]) // bufsize)
                 # A node of more than 128 terms splits into two of at least 64.
                 chunks = (bufsize, shape, np.zeros((self.n, n_chunks, max(bufsize // 64, 1))),
-                          np.zeros((self.n, n_chunks), dtype=np.int64))
+                          np.zeros((self.n, n_chunks), dtype=np.int64),
+                          np.zeros(self.n), np.zeros(self.n, dtype=np.int64))
                 self._chunks = chunks
                 self._lines = np.zeros((self.n, -(-(shape[1] * shape[2]) // LEAF)), dtype=bool)
-            _chunk_sums(np.ascontiguousarray(self.cell_h),
-                        np.ascontiguousarray(self.observable), bufsize, chunks[2], chunks[3],
-                        self._lines, full, total, count)
+            total, count = chunks[4], chunks[5]
+            if full or self._inexact[0]:
+                _chunk_sums(np.ascontiguousarray(self.cell_h),
+                            np.ascontiguousarray(self.observable), bufsize, chunks[2],
+                            chunks[3], self._lines, full, total, count)
+                if full:
+                    # Exact: numpy's sum, so the running total of changes continues it.
+                    self._inexact[0] = (self._inexact[1]
+                                        or not _exact_cells(self.cell_h, self.observable, count))
+                    self._obs_sum[:] = total
+            else:
+                # Every sum of these entropies is exact: the running total is numpy's sum
+                # (the flagged leaves wait for a pairwise sum should one be needed).
+                total = self._obs_sum
             self._h_cache = (key, total / np.maximum(count, 1))
         return self._h_cache[1].copy()
 
-    def entropy_local(self, positions: np.ndarray, radius: float) -> np.ndarray:
+    def entropy_local(self, positions: np.ndarray, radius: float,
+                      rows: np.ndarray | None = None,
+                      out: np.ndarray | None = None) -> np.ndarray:
         """(B,) mean cell entropy over the map cells whose centre is within ``radius`` (Eq. 13).
 
         Args:
             positions: (B, 2) or (B, 3) robot positions (estimated), in m.
             radius: disc radius in m (``MapConfig.local_radius``).
+            rows: optional episode indices: only those are computed, into ``out`` (B,)
+                float64, whose other entries are kept.
+            out: see ``rows``.
 
         Returns:
             (B,) mean entropy in bits; 1 where no map cell lies in the disc.
         """
-        out = np.empty(self.n, dtype=np.float64)
+        which, out = selected_rows(self.n, rows, out, (self.n,), np.float64, "entropy_local")
         pos = np.ascontiguousarray(np.asarray(positions, dtype=np.float64)[:, :2])
-        _disc_mean_kernel(self.cell_h, self.shapes, pos, self.res, float(radius), out)
+        if self._inexact[1]:
+            _disc_mean_kernel(self.cell_h, self.shapes, pos, self.res, float(radius), which,
+                              out)
+        else:
+            _disc_mean_segments(self.cell_h, self.seg_h, self.shapes, pos, self.res,
+                                float(radius), which, out)
         return out
 
     def known_mask(self, b: int) -> np.ndarray:

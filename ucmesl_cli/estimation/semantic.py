@@ -218,25 +218,38 @@ def _observe_kernel(counts, cost_grid, truth, cshapes, stamp, fshapes, scan_id, 
 
 @njit(cache=True, parallel=True)
 def _patch_kernel(cost_grid, cshapes, res_c, poses, half, rows, cols, sub, which, out):
+    """The patch of each episode in ``which``: sample point (u, v) of a robot-centred,
+    heading-aligned frame lies at ``(x + u cos - v sin, y + u sin + v cos)``, summed in that
+    order; the along- and across-heading offsets of the points and each row of points'
+    ``x + u cos``, ``y + u sin`` are computed once, not once per point."""
     du = 2.0 * half / rows
     dv = 2.0 * half / cols
+    us = np.empty(rows * sub)
+    vs = np.empty(cols * sub)
+    for r in range(rows):
+        for su in range(sub):
+            # Row 0 is the front edge, column 0 the left edge (heading points up).
+            us[r * sub + su] = half - (r + (su + 0.5) / sub) * du
+    for c in range(cols):
+        for sv in range(sub):
+            vs[c * sub + sv] = half - (c + (sv + 0.5) / sub) * dv
     for i in prange(which.size):
         b = which[i]
         ny, nx = cshapes[b, 0], cshapes[b, 1]
         hx = math.cos(poses[b, 2])
         hy = math.sin(poses[b, 2])
+        px, py = poses[b, 0], poses[b, 1]
         for r in range(rows):
             for c in range(cols):
                 acc = 0.0
                 for su in range(sub):
-                    # Row 0 is the front edge, column 0 the left edge (heading points up).
-                    u = half - (r + (su + 0.5) / sub) * du
+                    u = us[r * sub + su]
+                    ax = px + u * hx
+                    ay = py + u * hy
                     for sv in range(sub):
-                        v = half - (c + (sv + 0.5) / sub) * dv
-                        wx = poses[b, 0] + u * hx - v * hy
-                        wy = poses[b, 1] + u * hy + v * hx
-                        jx = int(math.floor(wx / res_c))
-                        jy = int(math.floor(wy / res_c))
+                        v = vs[c * sub + sv]
+                        jx = int(math.floor((ax - v * hy) / res_c))
+                        jy = int(math.floor((ay + v * hx) / res_c))
                         if jx < 0 or jy < 0 or jx >= nx or jy >= ny:
                             acc += 1.0
                         else:
@@ -297,6 +310,7 @@ class SemanticMap:
         self._f_lut = (SEM_PRIOR + k) * np.log2(SEM_PRIOR + k)
         self._s_lut = np.log2(n_c * SEM_PRIOR + k)
         self.class_cost = np.array([TRAVERSAL_COST.get(c, 1.0) for c in self.classes])
+        self._cum: tuple[tuple, np.ndarray] | None = None
         for b in range(n):
             self.reset(b, truth=None if truths is None else truths[b])
 
@@ -347,9 +361,7 @@ class SemanticMap:
         if occ.n != self.n or abs(occ.res * self.factor - self.res) > 1e-12:
             raise ValueError("occ must hold the same episodes at resolution res / SEM_FACTOR")
         n_c = self.counts.shape[3]
-        conf = np.broadcast_to(np.asarray(confusion, dtype=np.float64), (self.n, n_c, n_c))
-        cum = np.cumsum(conf, axis=2)
-        cum[:, :, -1] = 1.0
+        cum = self._cumulative(confusion)
         active = np.ones(self.n, dtype=bool) if active is None else np.asarray(active, bool)
         # One seed per updated episode, from its own stream.
         rng = as_streams(rng, self.n)
@@ -363,6 +375,18 @@ class SemanticMap:
                         self.vision_range, 0.5 * self.fov, self._f_lut, self._s_lut,
                         self.prior, 1.0 / math.log2(n_c), SEM_MAX_COUNT, self.class_cost,
                         self.h_sum)
+
+    def _cumulative(self, confusion: np.ndarray) -> np.ndarray:
+        """(B, C, C) row-wise cumulative confusion, the last column 1; kept while the
+        confusion's values stay the same (they change only when an episode starts)."""
+        conf = np.asarray(confusion, dtype=np.float64)
+        key = (conf.shape, conf.tobytes())
+        if self._cum is None or self._cum[0] != key:
+            n_c = self.counts.shape[3]
+            cum = np.cumsum(np.broadcast_to(conf, (self.n, n_c, n_c)), axis=2)
+            cum[:, :, -1] = 1.0
+            self._cum = (key, cum)
+        return self._cum[1]
 
     def alpha(self, b: int) -> np.ndarray:
         """(ny, nx, C) Dirichlet parameters (prior + counts) of episode ``b``."""

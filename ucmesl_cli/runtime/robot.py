@@ -22,6 +22,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 from scipy import ndimage
 
 from ucmesl_cli import seeds
@@ -32,13 +33,7 @@ from ucmesl_cli.estimation.occupancy import OccupancyGrid
 from ucmesl_cli.estimation.semantic import SEM_FACTOR, SemanticMap, confusion_matrix, semantic_truth
 from ucmesl_cli.estimation.slam import PoseGraphSlam, scan_quality
 from ucmesl_cli.estimation.victims import VictimConfirmation, VictimLikelihood
-from ucmesl_cli.features import (
-    blank_groups,
-    build_mission_state,
-    build_observation,
-    odometry_history,
-    window_median,
-)
+from ucmesl_cli.features import assemble_features, blank_groups, window_median
 from ucmesl_cli.sim.detectors import THERMAL_FOV, VISUAL_FOV, co2_range
 from ucmesl_cli.sim.frame import (
     DET_BATCH,
@@ -140,6 +135,60 @@ def episode_specs(cfg: Config, worlds: Sequence[World], sensing) -> list[Episode
             for i, w in enumerate(worlds)]
 
 
+def missing_fraction(missing: np.ndarray) -> np.ndarray:
+    """(B,) the fraction of each row's rays that are missing: ``missing.mean(axis=1)``, the
+    same floats (a count of ones is exact in any order), without numpy's bool -> float64 cast
+    of the whole (B, R) scan."""
+    missing = np.ascontiguousarray(missing, dtype=np.bool_)
+    out = np.empty(missing.shape[0])
+    _missing_fraction(missing, out)
+    return out
+
+
+@njit(cache=True)
+def _missing_fraction(missing, out):  # pragma: no cover
+    r = missing.shape[1]
+    for b in range(missing.shape[0]):
+        k = 0
+        for j in range(r):
+            k += missing[b, j]
+        out[b] = np.float64(k) / np.float64(r) if r else np.nan
+
+
+@njit(cache=True)
+def _push_history(v_hist, w_hist, v, gyro, active, slot_steps):  # pragma: no cover
+    """For each active row: the speed and yaw-rate histories [t, t-1, t-2] shift by one
+    with ``v`` and ``gyro`` in front, and the row's step count goes up by one."""
+    for b in range(v_hist.shape[0]):
+        if not active[b]:
+            continue
+        v_hist[b, 2] = v_hist[b, 1]
+        v_hist[b, 1] = v_hist[b, 0]
+        v_hist[b, 0] = v[b]
+        w_hist[b, 2] = w_hist[b, 1]
+        w_hist[b, 1] = w_hist[b, 0]
+        w_hist[b, 0] = gyro[b]
+        slot_steps[b] += 1
+
+
+@njit(cache=True)
+def _cadence(h_global, h_search, done, slot_steps, ig_every, map_every, search, wanted,
+             due):  # pragma: no cover
+    """Per row: search mode (H_global >= h_search), an IG refresh wanted (searching, not
+    done, on the IG cadence of its own step count) and a goal update due (not done, on the
+    map cadence); returns whether any refresh is wanted and any update due."""
+    any_wanted = any_due = False
+    for b in range(h_global.shape[0]):
+        k = slot_steps[b] - 1
+        s = h_global[b] >= h_search
+        search[b] = s
+        wanted[b] = s and not done[b] and k % ig_every == 0
+        due[b] = not done[b] and k % map_every == 0
+        any_wanted |= wanted[b]
+        any_due |= due[b]
+    return any_wanted, any_due
+
+
 class OnboardEstimator:
     """Everything the robot knows, for B episodes.
 
@@ -199,6 +248,10 @@ class OnboardEstimator:
         # Map-derived features change only when a map does: they are recomputed then.
         self._map_version = 0
         self._cached_version = -1
+        self._local_pose = np.full((n, 2), np.nan)
+        """(B, 2) the position h_local and the victim statistics were last computed at."""
+        self._local_touched = np.ones(n, dtype=bool)
+        """(B,) rows whose maps may have changed since then (active, detecting or reset)."""
         self._victim_stats = np.zeros((n, 4))
         self.h_local = np.ones(n)
         self.hazard = np.zeros(n)
@@ -268,6 +321,7 @@ class OnboardEstimator:
         self.h_local[idx] = 1.0
         self.hazard[idx] = 0.0
         self._last_water[idx] = 0.0
+        self._local_touched[idx] = True
         self._map_version += 1
         if frame is not None:
             fresh = np.zeros(self.n, dtype=bool)
@@ -305,7 +359,7 @@ class OnboardEstimator:
         cfg, t = self.cfg, self.timings
         t0 = time.perf_counter()
         self._integrated = active.copy()
-        quality = scan_quality(frame.lidar_missing.mean(axis=1), self.lidar_noise)
+        quality = scan_quality(missing_fraction(frame.lidar_missing), self.lidar_noise)
         # The odometry of this step slipped in the water read before it (Sec. 7.1).
         water_before = np.where(self.slot_steps > 0, self._last_water, frame.water)
         est, _ = self.slam.step(frame.odom_delta, frame.gyro, cfg.episode.dt, quality,
@@ -328,7 +382,9 @@ class OnboardEstimator:
         decided = frame.detector_decided
         if decided is not None and (decided & active).any():
             self._negative_evidence(est, frame, active & decided)
+        self._local_touched |= active
         if len(frame.detections):
+            self._local_touched[frame.detections[:, DET_BATCH].astype(np.int64)] = True
             self.victims.update(est, frame.detections, self.fp_scale,
                                 pos_var=self.slam.trace_pp() / 2.0)
             new = self.confirm.update(est, frame.detections, frame.t)
@@ -339,19 +395,28 @@ class OnboardEstimator:
         t4 = time.perf_counter()
         self.hazmap.update(est, frame.thermal_points, frame.gas, frame.water, frame.t, active)
         if self._cached_version != self._map_version:
-            # Map-rate quantities that do not depend on the heading (Sec. 4.2, 4.4).
-            self.h_local = self.occ.entropy_local(est[:, :2], cfg.maps.local_radius)
-            self._victim_stats = self.victims.local_stats(est)
+            # Map-rate quantities that do not depend on the heading (Sec. 4.2, 4.4), for
+            # every row whose position or maps may have changed since they were computed;
+            # the others' (finished episodes) would come out the same.
+            pos = est[:, :2]
+            stale = self._local_touched | (pos != self._local_pose).any(axis=1)
+            if stale.all():
+                self.h_local = self.occ.entropy_local(pos, cfg.maps.local_radius)
+                self._victim_stats = self.victims.local_stats(est)
+            elif stale.any():
+                rows = np.flatnonzero(stale)
+                self.h_local = self.occ.entropy_local(pos, cfg.maps.local_radius, rows=rows,
+                                                      out=self.h_local.copy())
+                self.victims.local_stats(est, rows=rows, out=self._victim_stats)
+            self._local_pose[stale] = pos[stale]
+            self._local_touched[:] = False
             self._cached_version = self._map_version
         t5 = time.perf_counter()
         # Odometry-derived speeds for the o_t history (Sec. 5.1).
         dt = cfg.episode.dt
         v = np.hypot(frame.odom_delta[:, 0], frame.odom_delta[:, 1]) / dt
-        live = active[:, None]
-        self.v_hist = np.where(live, np.column_stack([v, self.v_hist[:, :2]]), self.v_hist)
-        self.w_hist = np.where(live, np.column_stack([frame.gyro, self.w_hist[:, :2]]),
-                               self.w_hist)
-        self.slot_steps[active] += 1
+        _push_history(self.v_hist, self.w_hist, v, np.asarray(frame.gyro, dtype=np.float64),
+                      active, self.slot_steps)
         if advance:
             self.steps += 1
         t["slam"] += t1 - t0
@@ -372,11 +437,12 @@ class OnboardEstimator:
                                         out=np.full(frame.lidar_ranges.shape, np.inf))
         ranges = np.minimum(filtered, frame.lidar_max_range[:, None])
         scan = (frame.lidar_angles, ranges)
+        # hit[m, b]: modality m of episode b detected something this step.
+        hit = np.zeros((4, self.n), dtype=bool)
+        hit[detections[:, DET_MODALITY].astype(np.int64),
+            detections[:, DET_BATCH].astype(np.int64)] = True
         for modality, radius, fov in self._footprints:
-            hit = np.zeros(self.n, dtype=bool)
-            sel = detections[:, DET_MODALITY].astype(np.int64) == modality
-            hit[detections[sel, DET_BATCH].astype(np.int64)] = True
-            rows = np.flatnonzero(active & ~hit)
+            rows = np.flatnonzero(active & ~hit[modality])
             if rows.size:
                 occluded = self.cfg.detectors.acoustic_occluded if modality == MOD_ACOUSTIC else 0.0
                 self.victims.observe_empty(est, rows, modality, radius, fov,
@@ -407,43 +473,34 @@ class OnboardEstimator:
         r = self.filtered_ranges(frame) if filtered is None else filtered
         return (r - self._clearance_offset).min(axis=1)
 
-    def _victim_block(self, est: np.ndarray) -> np.ndarray:
-        """(B, 4) v_max, local mean and the robot-frame bearing to the peak, at this pose."""
-        stats = self._victim_stats
-        bearing = np.arctan2(stats[:, 3] - est[:, 1], stats[:, 2] - est[:, 0]) - est[:, 2]
-        out = np.column_stack([stats[:, 0], stats[:, 1], np.sin(bearing), np.cos(bearing)])
-        out[stats[:, 0] <= self.victims.prior * (1 + 1e-9), 2:] = 0.0
-        return out
-
-    def _goal(self, h_global: np.ndarray, v_max: np.ndarray, done: np.ndarray) -> np.ndarray:
-        """Robot-frame goal direction (Sec. 5.1, 5.4.4), refreshed at map updates.
+    def _goal(self, h_global: np.ndarray, done: np.ndarray) -> np.ndarray:
+        """(B,) world-frame goal heading (Sec. 5.1, 5.4.4), refreshed at map updates; NaN
+        where there is none.
 
         Each episode keeps its own cadence (its own step count), so a slot that started later
         than the others refreshes exactly as a batch of its own would."""
         cfg, est = self.cfg, self.est_pose
-        search = h_global >= cfg.selector.h_search
-        # Only episodes in search mode aim at the IG argmax (Sec. 5.4.4).
-        live = search & ~done
+        # Only episodes in search mode aim at the IG argmax (Sec. 5.4.4). A finished
+        # episode's step count stands still: it would be due at every step.
+        n = self.n
+        search, wanted, due = (np.empty(n, dtype=bool), np.empty(n, dtype=bool),
+                               np.empty(n, dtype=bool))
+        any_wanted, any_due = _cadence(h_global, cfg.selector.h_search,
+                                       np.asarray(done, dtype=np.bool_), self.slot_steps,
+                                       cfg.maps.infogain_every, cfg.maps.map_update_every,
+                                       search, wanted, due)
         if self._ig is None:
-            self._ig = information_gain(self.occ, est, self.max_range, active=live)
-        else:
-            wanted = live & ((self.slot_steps - 1) % cfg.maps.infogain_every == 0)
-            if wanted.any():
-                ig, cand = information_gain(self.occ, est, self.max_range, active=wanted)
-                self._ig[0][wanted], self._ig[1][wanted] = ig[wanted], cand[wanted]
-        # A finished episode's step count stands still: it would be due at every step.
-        due = ~done & ((self.slot_steps - 1) % cfg.maps.map_update_every == 0)
-        if due.any():
+            self._ig = information_gain(self.occ, est, self.max_range, active=search & ~done)
+        elif any_wanted:
+            ig, cand = information_gain(self.occ, est, self.max_range, active=wanted)
+            self._ig[0][wanted], self._ig[1][wanted] = ig[wanted], cand[wanted]
+        if any_due:
             g = goal_direction(self.occ, est, search, ig=self._ig[0], candidates=self._ig[1],
                                active=due)
             ok = np.hypot(g[:, 0], g[:, 1]) > 0
             angle = np.where(ok, np.arctan2(g[:, 1], g[:, 0]) + est[:, 2], np.nan)
             self._goal_angle[due] = angle[due]
-        rel = self._goal_angle - est[:, 2]
-        goal = np.column_stack([np.cos(rel), np.sin(rel)])
-        approach = v_max >= cfg.selector.v_approach
-        goal[np.isnan(self._goal_angle) | approach] = 0.0
-        return goal
+        return self._goal_angle
 
     def features(self, frame: SensorFrame) -> tuple[np.ndarray, np.ndarray]:
         """o_t (B, OBS_DIM) and g_t (B, 8) from the current belief (Alg. 2 line 10).
@@ -453,26 +510,31 @@ class OnboardEstimator:
         cfg = self.cfg
         t0 = time.perf_counter()
         est = self.est_pose
-        vic = self._victim_block(est)
         h_global = self.occ.entropy_global()
         h_sem = self.sem.entropy_global()
         trace = self.slam.trace_pp()
         rows = (None if self._patch is None or self._integrated.all()
                 else np.flatnonzero(self._integrated))
+        # A new h_t array: the mission keeps the previous step's.
         self.hazard = self.hazmap.local_hazard(
             est[:, :2], rows=rows, out=None if rows is None else self.hazard.copy())
-        self._patch = self.sem.patch(est, rows=rows,
-                                     out=None if rows is None else self._patch.copy())
-        odo = odometry_history(self.v_hist, self.w_hist, cfg.robot.v_max, cfg.robot.omega_max)
-        obs = build_observation(
-            ranges=frame.lidar_ranges, missing=frame.lidar_missing, odometry=np.clip(odo, -1, 1),
+        if rows is None:
+            self._patch = self.sem.patch(est)
+        else:
+            self.sem.patch(est, rows=rows, out=self._patch)
+        # v_max, the local mean of v_i and the robot-frame bearing to its peak (Sec. 5.1).
+        stats = self._victim_stats
+        goal_angle = self._goal(h_global, frame.done)
+        obs, g = assemble_features(
+            ranges=frame.lidar_ranges, missing=frame.lidar_missing, v_hist=self.v_hist,
+            w_hist=self.w_hist, v_max_robot=cfg.robot.v_max, omega_max=cfg.robot.omega_max,
             semantic_patch=self._patch, h_local=self.h_local, h_global=h_global,
-            trace=trace, h_sem=h_sem, v_max=vic[:, 0], v_mean=vic[:, 1],
-            v_direction=vic[:, 2:4], battery=frame.battery, comms=frame.comms,
-            goal=self._goal(h_global, vic[:, 0], frame.done))
-        g = build_mission_state(h_local=self.h_local, h_global=h_global, h_sem=h_sem,
-                                trace=trace, hazard=self.hazard, v_max=vic[:, 0],
-                                battery=frame.battery, comms=frame.comms)
+            trace=trace, h_sem=h_sem, victim_stats=stats,
+            victim_bearing=(np.arctan2(stats[:, 3] - est[:, 1], stats[:, 2] - est[:, 0])
+                            - est[:, 2]),
+            victim_flat=self.victims.prior * (1 + 1e-9), goal_angle=goal_angle,
+            goal_rel=goal_angle - est[:, 2], v_approach=cfg.selector.v_approach,
+            battery=frame.battery, comms=frame.comms, hazard=self.hazard)
         if self.blank:
             blank_groups(obs, g, self.blank)
         self.timings["features"] += time.perf_counter() - t0
