@@ -344,7 +344,9 @@ class OnboardEstimator:
 
         def visible(targets: np.ndarray) -> np.ndarray:
             width = self.slam.landmarks.shape[1]
-            got = seen()
+            # Only the episodes with a target to look at (the others are NaN padding) are
+            # traced; SLAM reads no other row.
+            got = seen(np.flatnonzero(~np.isnan(targets[..., 0]).all(axis=1)))
             out = np.zeros((self.n, width), dtype=bool)
             k = min(width, got.shape[1])
             out[:, :k] = got[:, :k]
