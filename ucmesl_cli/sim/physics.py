@@ -4,8 +4,8 @@ All B episodes share a single ``pymunk.Space``: episode b's world is translated 
 ``offsets[b]`` so that worlds never touch. One ``space.step`` then advances every robot, and
 Python does per-batch work only: the robots' headings, velocities and poses are read and
 written through ``pymunk.batch`` (one call per field set for every body of the space, in
-pymunk's own body order), not one attribute at a time. The robot is a velocity-controlled dynamic box with the
-paper's 0.6 x 0.4 m footprint; walls, rubble and debris are static polygons; swinging doors and
+pymunk's own body order and record layout), not one attribute at a time. The robot is a
+velocity-controlled dynamic box with the paper's 0.6 x 0.4 m footprint; walls, rubble and debris are static polygons; swinging doors and
 settling debris are kinematic bodies moved along their schedules. A contact that begins while
 the robot touched nothing is one collision.
 """
@@ -32,16 +32,22 @@ OBSTACLE_FILTER = pymunk.ShapeFilter(categories=OBSTACLE_CATEGORY)
 ROBOT_FILTER = pymunk.ShapeFilter(categories=ROBOT_CATEGORY, mask=OBSTACLE_CATEGORY)
 QUERY_FILTER = pymunk.ShapeFilter(mask=OBSTACLE_CATEGORY)
 _GAP = 20.0  # metres between neighbouring worlds in the shared space
-_MOTION = pymunk.batch.BodyFields.ANGLE | pymunk.batch.BodyFields.VELOCITY \
-    | pymunk.batch.BodyFields.ANGULAR_VELOCITY  # a record: angle, vx, vy, omega
-_DRIVE = pymunk.batch.BodyFields.VELOCITY | pymunk.batch.BodyFields.ANGULAR_VELOCITY
-_POSE = pymunk.batch.BodyFields.ANGLE | pymunk.batch.BodyFields.POSITION  # angle, x, y
+_FIELDS = pymunk.batch.BodyFields
+_MOTION = _FIELDS.ANGLE | _FIELDS.VELOCITY | _FIELDS.ANGULAR_VELOCITY
+_DRIVE = _FIELDS.VELOCITY | _FIELDS.ANGULAR_VELOCITY
+_POSE = _FIELDS.ANGLE | _FIELDS.POSITION
+
+
+def _columns(fields: pymunk.batch.BodyFields) -> tuple[int, dict[str, int]]:
+    """Float record width of ``fields`` and each field's first column, as pymunk packs them."""
+    layout = pymunk.batch.get_body_layout(fields)
+    return layout.float_stride, {f.name: off for f, (off, _) in layout.fields.items()}
 
 
 @numba.njit(cache=True)
 def _drive_kernel(motion: np.ndarray, rows: np.ndarray, v: np.ndarray, omega: np.ndarray,
-                  dt: float) -> None:
-    """Write each robot's drive into its (angle, vx, vy, omega) record, in place.
+                  dt: float, c_angle: int, c_vel: int, c_omega: int) -> None:
+    """Write each robot's drive into its motion record (columns ``c_*``), in place.
 
     The velocity is along the chord of the arc driven in ``dt``, not the heading at its
     start; ``rows[b]`` is robot b's record.
@@ -49,10 +55,10 @@ def _drive_kernel(motion: np.ndarray, rows: np.ndarray, v: np.ndarray, omega: np
     for b in range(rows.size):
         k = rows[b]
         w = omega[b]
-        a = motion[k, 0] + 0.5 * w * dt
-        motion[k, 1] = v[b] * math.cos(a)
-        motion[k, 2] = v[b] * math.sin(a)
-        motion[k, 3] = w
+        a = motion[k, c_angle] + 0.5 * w * dt
+        motion[k, c_vel] = v[b] * math.cos(a)
+        motion[k, c_vel + 1] = v[b] * math.sin(a)
+        motion[k, c_omega] = w
 
 
 def world_offsets(worlds: Sequence[World]) -> np.ndarray:
@@ -101,6 +107,14 @@ class BatchPhysics:
         self.contacts = np.zeros(n, dtype=np.int64)
         self._began = np.zeros(n, dtype=bool)
         self._batch = pymunk.batch.Buffer()
+        self._motion_w, self._motion_c = _columns(_MOTION)
+        self._drive_w, drive_c = _columns(_DRIVE)
+        # The motion columns in the order the drive record packs them.
+        self._drive_from = np.array([self._motion_c["VELOCITY"], self._motion_c["VELOCITY"] + 1,
+                                     self._motion_c["ANGULAR_VELOCITY"]])[
+            np.argsort([drive_c["VELOCITY"], drive_c["VELOCITY"] + 1,
+                        drive_c["ANGULAR_VELOCITY"]])]
+        self._pose_w, self._pose_c = _columns(_POSE)
         self._index_records()
         self.space.on_collision(ROBOT_CT, OBSTACLE_CT, begin=self._on_begin,
                                 separate=self._on_separate)
@@ -203,7 +217,7 @@ class BatchPhysics:
         self._records = len(record)
         self._robot_rec = np.array([record[body.id] for body in self.bodies], dtype=np.int64)
         # The write buffer wraps this array for good; reads use their own buffer.
-        self._drive = np.empty((self._records, 3))
+        self._drive = np.empty((self._records, self._drive_w))
         self._write = pymunk.batch.Buffer()
         self._write.set_float_buf(self._drive)
 
@@ -234,10 +248,11 @@ class BatchPhysics:
     # ----------------------------------------------------------------- stepping
     def poses(self) -> np.ndarray:
         """(B, 3) robot poses in each world's own frame."""
-        rec = self._read(_POSE, 3)[self._robot_rec]
+        rec = self._read(_POSE, self._pose_w)[self._robot_rec]
+        xy, angle = self._pose_c["POSITION"], self._pose_c["ANGLE"]
         out = np.empty((self.n, 3))
-        out[:, :2] = rec[:, 1:]
-        out[:, 2] = rec[:, 0]
+        out[:, :2] = rec[:, xy:xy + 2]
+        out[:, 2] = rec[:, angle]
         out[:, :2] -= self.offsets
         return out
 
@@ -272,10 +287,12 @@ class BatchPhysics:
                 body.angular_velocity = rate[k, 2]
             self._dyn_state = state
         # Every body's record is written back: the other bodies' velocities as read.
-        motion = self._read(_MOTION, 4).copy()
+        c = self._motion_c
+        motion = self._read(_MOTION, self._motion_w).copy()
         _drive_kernel(motion, self._robot_rec, np.asarray(v, dtype=np.float64),
-                      np.asarray(omega, dtype=np.float64), float(dt))
-        self._drive[:] = motion[:, 1:]
+                      np.asarray(omega, dtype=np.float64), float(dt), c["ANGLE"],
+                      c["VELOCITY"], c["ANGULAR_VELOCITY"])
+        self._drive[:] = motion[:, self._drive_from]
         pymunk.batch.set_space_bodies(self.space, _DRIVE, self._write)
         self._began[:] = False
         h = dt / self.substeps
