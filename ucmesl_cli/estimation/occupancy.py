@@ -356,28 +356,37 @@ def _disc_mean_kernel(grid, shapes, positions, res, radius, rows, out):
     rc = radius / res
     for i in prange(rows.size):
         b = rows[i]
-        ny = shapes[b, 0]
         nx = shapes[b, 1]
         cx = positions[b, 0] / res
         cy = positions[b, 1] / res
         total = 0.0
         count = 0
-        iy0 = max(0, int(math.floor(cy - rc)))
-        iy1 = min(ny - 1, int(math.floor(cy + rc)))
+        iy0, iy1 = _disc_rows(cy, rc, shapes[b, 0])
         for iy in range(iy0, iy1 + 1):
-            dy = iy + 0.5 - cy
-            w2 = rc * rc - dy * dy
-            if w2 < 0.0:
-                continue
-            w = math.sqrt(w2)
-            # Cells whose centre (ix + 0.5) lies in [cx - w, cx + w].
-            ix0 = max(0, int(math.ceil(cx - w - 0.5)))
-            ix1 = min(nx - 1, int(math.floor(cx + w - 0.5)))
+            ix0, ix1 = _disc_span(iy, cx, cy, rc, nx)
             for ix in range(ix0, ix1 + 1):
                 total += grid[b, iy, ix]
             if ix1 >= ix0:
                 count += ix1 - ix0 + 1
         out[b] = total / count if count > 0 else 1.0
+
+
+@njit(cache=True, inline="always")
+def _disc_rows(cy, rc, ny):  # pragma: no cover
+    """First and last grid row of the disc of radius ``rc`` cells around row coordinate cy."""
+    return max(0, int(math.floor(cy - rc))), min(ny - 1, int(math.floor(cy + rc)))
+
+
+@njit(cache=True, inline="always")
+def _disc_span(iy, cx, cy, rc, nx):  # pragma: no cover
+    """First and last cell of row ``iy`` whose centre (ix + 0.5) lies in the disc (last <
+    first when none does)."""
+    dy = iy + 0.5 - cy
+    w2 = rc * rc - dy * dy
+    if w2 < 0.0:
+        return 0, -1
+    w = math.sqrt(w2)
+    return max(0, int(math.ceil(cx - w - 0.5))), min(nx - 1, int(math.floor(cx + w - 0.5)))
 
 
 @njit(cache=True)
@@ -389,22 +398,14 @@ def _disc_mean_segments(grid, seg_h, shapes, positions, res, radius, rows,
     rc = radius / res
     for i in range(rows.size):
         b = rows[i]
-        ny = shapes[b, 0]
         nx = shapes[b, 1]
         cx = positions[b, 0] / res
         cy = positions[b, 1] / res
         total = 0.0
         count = 0
-        iy0 = max(0, int(math.floor(cy - rc)))
-        iy1 = min(ny - 1, int(math.floor(cy + rc)))
+        iy0, iy1 = _disc_rows(cy, rc, shapes[b, 0])
         for iy in range(iy0, iy1 + 1):
-            dy = iy + 0.5 - cy
-            w2 = rc * rc - dy * dy
-            if w2 < 0.0:
-                continue
-            w = math.sqrt(w2)
-            ix0 = max(0, int(math.ceil(cx - w - 0.5)))
-            ix1 = min(nx - 1, int(math.floor(cx + w - 0.5)))
+            ix0, ix1 = _disc_span(iy, cx, cy, rc, nx)
             if ix1 < ix0:
                 continue
             count += ix1 - ix0 + 1
