@@ -351,26 +351,6 @@ def _exact_cells(values, mask, counts):  # pragma: no cover
     return True
 
 
-@njit(cache=True, parallel=True)
-def _disc_mean_kernel(grid, shapes, positions, res, radius, rows, out):
-    rc = radius / res
-    for i in prange(rows.size):
-        b = rows[i]
-        nx = shapes[b, 1]
-        cx = positions[b, 0] / res
-        cy = positions[b, 1] / res
-        total = 0.0
-        count = 0
-        iy0, iy1 = _disc_rows(cy, rc, shapes[b, 0])
-        for iy in range(iy0, iy1 + 1):
-            ix0, ix1 = _disc_span(iy, cx, cy, rc, nx)
-            for ix in range(ix0, ix1 + 1):
-                total += grid[b, iy, ix]
-            if ix1 >= ix0:
-                count += ix1 - ix0 + 1
-        out[b] = total / count if count > 0 else 1.0
-
-
 @njit(cache=True, inline="always")
 def _disc_rows(cy, rc, ny):  # pragma: no cover
     """First and last grid row of the disc of radius ``rc`` cells around row coordinate cy."""
@@ -389,14 +369,15 @@ def _disc_span(iy, cx, cy, rc, nx):  # pragma: no cover
     return max(0, int(math.ceil(cx - w - 0.5))), min(nx - 1, int(math.floor(cx + w - 0.5)))
 
 
-@njit(cache=True)
-def _disc_mean_segments(grid, seg_h, shapes, positions, res, radius, rows,
-                        out):  # pragma: no cover
-    """:func:`_disc_mean_kernel` with each row run's whole SEG-cell segments added as their
-    kept sums: with every entropy in the exact set each sum is exact, in any order, so the
-    total is the cell-by-cell one."""
+@njit(cache=True, parallel=True)
+def _disc_mean_kernel(grid, seg_h, shapes, positions, res, radius, segments, rows,
+                      out):  # pragma: no cover
+    """Mean of ``grid`` over each row's disc of ``radius`` m, cell by cell, or with
+    ``segments`` each row run's whole SEG-cell segments added as their kept sums ``seg_h``:
+    with every entropy in the exact set each sum is exact, in any order, so the total is the
+    cell-by-cell one."""
     rc = radius / res
-    for i in range(rows.size):
+    for i in prange(rows.size):
         b = rows[i]
         nx = shapes[b, 1]
         cx = positions[b, 0] / res
@@ -411,7 +392,7 @@ def _disc_mean_segments(grid, seg_h, shapes, positions, res, radius, rows,
             count += ix1 - ix0 + 1
             s0 = (ix0 + SEG - 1) // SEG  # the first whole segment
             s1 = (ix1 + 1) // SEG  # one past the last
-            if s0 >= s1:
+            if not segments or s0 >= s1:
                 for ix in range(ix0, ix1 + 1):
                     total += grid[b, iy, ix]
                 continue
@@ -730,12 +711,9 @@ class OccupancyGrid:
         """
         which, out = selected_rows(self.n, rows, out, (self.n,), np.float64, "entropy_local")
         pos = np.ascontiguousarray(np.asarray(positions, dtype=np.float64)[:, :2])
-        if self._inexact[1]:
-            _disc_mean_kernel(self.cell_h, self.shapes, pos, self.res, float(radius), which,
-                              out)
-        else:
-            _disc_mean_segments(self.cell_h, self.seg_h, self.shapes, pos, self.res,
-                                float(radius), which, out)
+        # Off the exact set (``_inexact``) only the cell-by-cell sum is numpy's.
+        _disc_mean_kernel(self.cell_h, self.seg_h, self.shapes, pos, self.res, float(radius),
+                          not self._inexact[1], which, out)
         return out
 
     def known_mask(self, b: int) -> np.ndarray:
