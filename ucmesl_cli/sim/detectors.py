@@ -104,18 +104,39 @@ def _unit(x):  # pragma: no cover
 
 
 @njit(cache=True)
-def _victim_probabilities(angle, poses, dist, los, thermal_ok, acoustic_sig, smoke_robot,
+def _robot_bearings(angle, poses):  # pragma: no cover
+    """(B, K) world-frame directions ``angle`` turned into the robot's frame, wrapped."""
+    n, k = angle.shape
+    bearing = np.empty((n, k))
+    for b in range(n):
+        for j in range(k):
+            bearing[b, j] = _wrap_one(angle[b, j] - poses[b, 2])
+    return bearing
+
+
+def _range_bearing(points: np.ndarray, poses: np.ndarray,
+                   valid: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(B, K) range (inf at invalid points) and robot-frame bearing of each point.
+
+    arctan2 stays numpy's: its SIMD version can round differently from the libm one a
+    kernel calls, and the results are kept to the bit."""
+    dx, dy, dist = _relative(points, poses, valid)
+    with np.errstate(invalid="ignore"):
+        angle = np.arctan2(dy, dx)
+    return dist, _robot_bearings(angle, poses)
+
+
+@njit(cache=True)
+def _victim_probabilities(bearing, dist, los, thermal_ok, acoustic_sig, smoke_robot,
                           smoke_victim, smoke_loss, thermal_tp, thermal_range, acoustic_tp,
                           acoustic_range, acoustic_occluded, visual_tp,
                           visual_range):  # pragma: no cover
-    """Bearings (B, V) and the per-modality detection probabilities (B, V, 3) of Sec. 4.4."""
+    """The per-modality detection probabilities (B, V, 3) of Sec. 4.4."""
     n, v = dist.shape
-    bearing = np.empty((n, v))
     p = np.zeros((n, v, 3))
     for b in range(n):
         for j in range(v):
-            br = _wrap_one(angle[b, j] - poses[b, 2])
-            bearing[b, j] = br
+            br = bearing[b, j]
             d = dist[b, j]
             seen = los[b, j]
             p[b, j, MOD_THERMAL] = thermal_tp * (
@@ -128,20 +149,18 @@ def _victim_probabilities(angle, poses, dist, los, thermal_ok, acoustic_sig, smo
             p[b, j, MOD_VISUAL] = (visual_tp * _unit(1.0 - smoke_loss * smoke)
                                    * (1.0 if seen and abs(br) <= VISUAL_FOV / 2
                                       and d < visual_range else 0.0))
-    return bearing, p
+    return p
 
 
 @njit(cache=True)
-def _distractor_odds(angle, poses, dist, los, mod, fov, reach, fp, fp_scale, acoustic_range,
+def _distractor_odds(bearing, dist, los, mod, fov, reach, fp, fp_scale, acoustic_range,
                      acoustic_occluded):  # pragma: no cover
-    """Bearings (B, K) and each distractor's firing probability (B, K)."""
+    """Each distractor's firing probability (B, K)."""
     n, k = dist.shape
-    bearing = np.empty((n, k))
     odds = np.empty((n, k))
     for b in range(n):
         for j in range(k):
-            br = _wrap_one(angle[b, j] - poses[b, 2])
-            bearing[b, j] = br
+            br = bearing[b, j]
             m = mod[b, j]
             d = dist[b, j]
             if m == MOD_ACOUSTIC:
@@ -150,7 +169,7 @@ def _distractor_odds(angle, poses, dist, los, mod, fov, reach, fp, fp_scale, aco
                 seen = (1.0 if los[b, j] and abs(br) <= fov[m] / 2 and d < reach[m]
                         else 0.0)
             odds[b, j] = fp[m] * fp_scale[b] * seen
-    return bearing, odds
+    return odds
 
 
 class VictimDetectors:
@@ -304,13 +323,11 @@ class VictimDetectors:
         """Distractor firings: episode, modality, true range and bearing of each."""
         c = self.cfg
         poses = np.ascontiguousarray(poses, dtype=np.float64)
-        dx, dy, dist = _relative(self.distractors, poses, self._dis_valid)
-        with np.errstate(invalid="ignore"):
-            angle = np.arctan2(dy, dx)
+        dist, bearing = _range_bearing(self.distractors, poses, self._dis_valid)
         mod = self._dis_mod
-        bearing, odds = _distractor_odds(angle, poses, dist, np.ascontiguousarray(los), mod,
-                                         self._fov, self._reach, self._fp, self.fp_scale,
-                                         c.acoustic_range, c.acoustic_occluded)
+        odds = _distractor_odds(bearing, dist, np.ascontiguousarray(los), mod, self._fov,
+                                self._reach, self._fp, self.fp_scale, c.acoustic_range,
+                                c.acoustic_occluded)
         idx = np.flatnonzero(active)
         u = np.ones(dist.shape)
         u[idx] = self._rng.random(dist.shape[1], rows=idx)
@@ -323,16 +340,14 @@ class VictimDetectors:
         c, rng = self.cfg, self._rng
         v = self.victims.shape[1]
         poses = np.ascontiguousarray(poses, dtype=np.float64)
-        # arctan2 and exp stay numpy's: its SIMD versions can round differently from the
-        # libm ones a kernel calls, and the results are kept to the bit.
-        dx, dy, dist = _relative(self.victims, poses, self._valid)
+        dist, bearing = _range_bearing(self.victims, poses, self._valid)
+        p = _victim_probabilities(
+            bearing, dist, np.ascontiguousarray(los), self._thermal_ok, self._acoustic_sig,
+            self._smoke.lookup(self._rows, poses[:, :2]), self._smoke_victim, self.smoke_loss,
+            c.thermal_tp, c.thermal_range, c.acoustic_tp, c.acoustic_range,
+            c.acoustic_occluded, c.visual_tp, c.visual_range)
+        # exp stays numpy's, as arctan2 does (``_range_bearing``).
         with np.errstate(invalid="ignore"):
-            bearing, p = _victim_probabilities(
-                np.arctan2(dy, dx), poses, dist, np.ascontiguousarray(los), self._thermal_ok,
-                self._acoustic_sig, self._smoke.lookup(self._rows, poses[:, :2]),
-                self._smoke_victim, self.smoke_loss, c.thermal_tp, c.thermal_range,
-                c.acoustic_tp, c.acoustic_range, c.acoustic_occluded, c.visual_tp,
-                c.visual_range)
             path = self._path_distance(poses, active)
             conc = self._co2_sig * np.exp(-(path ** 2) / (2.0 * c.co2_diffusion ** 2))
         # Every deciding episode draws from its own stream only (its result does not
