@@ -78,17 +78,22 @@ def _exact_entropy(h):  # pragma: no cover
 
 
 @njit(cache=True, inline="always")
-def _touch(logodds_, cell_h, free, block_gain, block_occ, b, iy, ix, delta, clamp, l_hi, l_lo,
-           h_table, g_table, lo, scale):
-    """Apply one log-odds increment; return the entropy, known and known-free deltas."""
-    l_old = logodds_[b, iy, ix]
+def _clamped(l_old, delta, clamp):  # pragma: no cover
+    """The log odds ``l_old + delta`` rounded to float32 and clamped to [-clamp, clamp]."""
     l_new = np.float32(l_old + delta)
     if l_new > clamp:
         l_new = np.float32(clamp)
     elif l_new < -clamp:
         l_new = np.float32(-clamp)
+    return l_new
+
+
+@njit(cache=True, inline="always")
+def _touch(logodds_, cell_h, free, block_gain, block_occ, b, iy, ix, l_old, l_new, l_hi, l_lo,
+           h_table, g_table, lo, scale, h_new):  # pragma: no cover
+    """Write one cell's new log odds ``l_new`` (from ``l_old``) and entropy ``h_new``; return
+    the entropy, known and known-free deltas."""
     h_old = cell_h[b, iy, ix]
-    h_new = np.float32(lookup_linear(h_table, lo, scale, l_new))
     logodds_[b, iy, ix] = l_new
     cell_h[b, iy, ix] = h_new
     by = iy // GAIN_BLOCK
@@ -111,7 +116,13 @@ def _integrate_kernel(logodds_, cell_h, stamp, free, block_gain, block_occ, shap
     """Integrate one scan per active episode; flags in ``lines`` (B, NY * NX / LEAF) the
     LEAF-cell runs of the flattened grid whose entropies it changed, adds the entropy change
     of the ``observable`` cells to ``obs_sum`` (an empty ``observable``: none) and of every
-    cell to its row segment's sum in ``seg_h``."""
+    cell to its row segment's sum in ``seg_h``.
+
+    Most touched cells are saturated (log odds at the clamp, pushed further out): their new
+    log odds and entropy are their old ones, so every delta is +0.0, which leaves each sum
+    and block as it is (none of them is -0.0: they start at +0.0 and a rounded sum is -0.0
+    only when both terms are), and their leaf's sum does not change. Such a cell only gets
+    its stamp; the others are written and flagged."""
     n_b = poses.shape[0]
     n_r = angles.shape[0]
     nxp = cell_h.shape[2]
@@ -143,9 +154,14 @@ def _integrate_kernel(logodds_, cell_h, stamp, free, block_gain, block_occ, shap
             if ix < 0 or iy < 0 or ix >= nx or iy >= ny or stamp[b, iy, ix] == sid:
                 continue
             stamp[b, iy, ix] = sid
+            l_old = logodds_[b, iy, ix]
+            l_new = _clamped(l_old, l_occ, clamp)
+            h_new = np.float32(lookup_linear(h_table, lo, scale, l_new))
+            if l_new == l_old and cell_h[b, iy, ix] == h_new:
+                continue  # saturated: every delta is 0 (see _integrate_kernel)
             lines[b, (iy * nxp + ix) // LEAF] = True
-            h, k, kf = _touch(logodds_, cell_h, free, block_gain, block_occ, b, iy, ix, l_occ,
-                              clamp, l_hi, l_lo, h_table, g_table, lo, scale)
+            h, k, kf = _touch(logodds_, cell_h, free, block_gain, block_occ, b, iy, ix, l_old,
+                              l_new, l_hi, l_lo, h_table, g_table, lo, scale, h_new)
             dh += h
             seg_h[b, iy, ix // SEG] += h
             if has_obs and observable[b, iy, ix]:
@@ -175,16 +191,20 @@ def _integrate_kernel(logodds_, cell_h, stamp, free, block_gain, block_occ, shap
                     break
                 if stamp[b, iy, ix] != sid:
                     stamp[b, iy, ix] = sid
-                    lines[b, (iy * nxp + ix) // LEAF] = True
-                    h, k, kf = _touch(logodds_, cell_h, free, block_gain, block_occ, b, iy,
-                                      ix, l_free, clamp, l_hi, l_lo, h_table, g_table, lo,
-                                      scale)
-                    dh += h
-                    seg_h[b, iy, ix // SEG] += h
-                    if has_obs and observable[b, iy, ix]:
-                        dho += h
-                    dk += k
-                    dkf += kf
+                    l_old = logodds_[b, iy, ix]
+                    l_new = _clamped(l_old, l_free, clamp)
+                    h_new = np.float32(lookup_linear(h_table, lo, scale, l_new))
+                    if l_new != l_old or cell_h[b, iy, ix] != h_new:
+                        lines[b, (iy * nxp + ix) // LEAF] = True
+                        h, k, kf = _touch(logodds_, cell_h, free, block_gain, block_occ, b, iy,
+                                          ix, l_old, l_new, l_hi, l_lo, h_table, g_table, lo,
+                                          scale, h_new)
+                        dh += h
+                        seg_h[b, iy, ix // SEG] += h
+                        if has_obs and observable[b, iy, ix]:
+                            dho += h
+                        dk += k
+                        dkf += kf
                 if last:
                     break
                 if tx < ty:

@@ -1,0 +1,246 @@
+"""The occupancy integration kernel gives, bit for bit, what its straightforward form gave
+before it learnt to skip work.
+
+The reference is that form verbatim (every cell of a ray's walk updated through all its
+arrays): the kernel now leaves saturated cells alone and must still update the same cells
+to the same bits, with every running sum in its order.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from numba import njit
+
+from ucmesl_cli.config import MapConfig
+from ucmesl_cli.estimation import occupancy
+from ucmesl_cli.estimation.entropy import lookup_linear
+from ucmesl_cli.sim.raster import dda_start
+
+
+@njit(inline="always")
+def _touch_before(logodds_, cell_h, free, block_gain, block_occ, b, iy, ix, delta, clamp, l_hi, l_lo,
+           h_table, g_table, lo, scale):
+    l_old = logodds_[b, iy, ix]
+    l_new = np.float32(l_old + delta)
+    if l_new > clamp:
+        l_new = np.float32(clamp)
+    elif l_new < -clamp:
+        l_new = np.float32(-clamp)
+    h_old = cell_h[b, iy, ix]
+    h_new = np.float32(lookup_linear(h_table, lo, scale, l_new))
+    logodds_[b, iy, ix] = l_new
+    cell_h[b, iy, ix] = h_new
+    by = iy // occupancy.GAIN_BLOCK
+    bx = ix // occupancy.GAIN_BLOCK
+    block_gain[b, by, bx] += np.float32(lookup_linear(g_table, lo, scale, l_new)
+                                        - lookup_linear(g_table, lo, scale, l_old))
+    block_occ[b, by, bx] += (1 if l_new > l_hi else 0) - (1 if l_old > l_hi else 0)
+    k_old = 1 if (l_old > l_hi or l_old < l_lo) else 0
+    k_new = 1 if (l_new > l_hi or l_new < l_lo) else 0
+    dk = k_new - k_old
+    dkf = dk if free[b, iy, ix] else 0
+    return np.float64(h_new) - np.float64(h_old), dk, dkf
+
+
+@njit
+def _integrate_before(logodds_, cell_h, stamp, free, block_gain, block_occ, shapes, poses,
+                      angles, ranges, missing, max_range, active, stride, scan_id, res, l_occ,
+                      l_free, clamp, l_hi, l_lo, h_table, g_table, lo, scale, h_sum, n_known,
+                      n_known_free, lines, observable, obs_sum, seg_h):
+    n_b = poses.shape[0]
+    n_r = angles.shape[0]
+    nxp = cell_h.shape[2]
+    has_obs = observable.shape[0] > 0
+    for b in range(n_b):
+        if not active[b]:
+            continue
+        ny = shapes[b, 0]
+        nx = shapes[b, 1]
+        sid = scan_id[b]
+        offset = sid % stride
+        px = poses[b, 0] / res
+        py = poses[b, 1] / res
+        r_max = max_range[b]
+        dh = 0.0
+        dho = 0.0
+        dk = 0
+        dkf = 0
+        # Pass 1: returns, so that pass 2 cannot clear a cell that a return marks this scan.
+        for r in range(offset, n_r, stride):
+            d = ranges[b, r]
+            if missing[b, r] or not d < r_max:
+                continue
+            if d < 0.0:
+                d = 0.0
+            a = poses[b, 2] + angles[r]
+            ix = int(math.floor(px + d * math.cos(a) / res))
+            iy = int(math.floor(py + d * math.sin(a) / res))
+            if ix < 0 or iy < 0 or ix >= nx or iy >= ny or stamp[b, iy, ix] == sid:
+                continue
+            stamp[b, iy, ix] = sid
+            lines[b, (iy * nxp + ix) // occupancy.LEAF] = True
+            h, k, kf = _touch_before(logodds_, cell_h, free, block_gain, block_occ, b, iy, ix, l_occ,
+                              clamp, l_hi, l_lo, h_table, g_table, lo, scale)
+            dh += h
+            seg_h[b, iy, ix // occupancy.SEG] += h
+            if has_obs and observable[b, iy, ix]:
+                dho += h
+            dk += k
+            dkf += kf
+        # Pass 2: free space along each ray (Amanatides-Woo grid walk, t in cell units).
+        for r in range(offset, n_r, stride):
+            d = ranges[b, r]
+            if missing[b, r] or d != d:
+                continue
+            hit = d < r_max
+            if not hit:
+                d = r_max
+            if d < 0.0:
+                d = 0.0
+            t_end = d / res
+            a = poses[b, 2] + angles[r]
+            cx = math.cos(a)
+            cy = math.sin(a)
+            ix = int(math.floor(px))
+            iy = int(math.floor(py))
+            sx, tx, dtx, sy, ty, dty = dda_start(px, py, cx, cy)
+            while 0 <= ix < nx and 0 <= iy < ny:
+                last = min(tx, ty) >= t_end
+                if last and hit:
+                    break
+                if stamp[b, iy, ix] != sid:
+                    stamp[b, iy, ix] = sid
+                    lines[b, (iy * nxp + ix) // occupancy.LEAF] = True
+                    h, k, kf = _touch_before(logodds_, cell_h, free, block_gain, block_occ, b, iy,
+                                      ix, l_free, clamp, l_hi, l_lo, h_table, g_table, lo,
+                                      scale)
+                    dh += h
+                    seg_h[b, iy, ix // occupancy.SEG] += h
+                    if has_obs and observable[b, iy, ix]:
+                        dho += h
+                    dk += k
+                    dkf += kf
+                if last:
+                    break
+                if tx < ty:
+                    ix += sx
+                    tx += dtx
+                else:
+                    iy += sy
+                    ty += dty
+        h_sum[b] += dh
+        obs_sum[b] += dho
+        n_known[b] += dk
+        n_known_free[b] += dkf
+
+
+
+# ---------------------------------------------------------------------- occupancy integration
+_STATE = ("logodds", "cell_h", "stamp", "block_gain", "block_occ", "h_sum", "n_known",
+          "n_known_free", "_obs_sum", "seg_h")
+
+
+def _grid(rng, shapes, observable):
+    cfg = MapConfig()
+    free = [rng.random(s) < 0.6 for s in shapes]
+    obs = [rng.random(s) < 0.8 for s in shapes] if observable else None
+    grid = occupancy.OccupancyGrid(len(shapes), shapes, cfg, free_masks=free, observable=obs)
+    # A loaded map: saturated cells at both clamps and arbitrary log odds, then recomputed.
+    for b, (ny, nx) in enumerate(shapes):
+        lv = rng.uniform(-6.0, 6.0, (ny, nx)).astype(np.float32)
+        lv[rng.random((ny, nx)) < 0.3] = 0.0
+        grid.logodds[b, :ny, :nx] = lv
+        grid.recompute(b)
+    return grid
+
+
+def _scan(rng, grid, n_rays, max_range):
+    n = grid.n
+    ny, nx = grid.shapes.max(axis=0)
+    poses = np.column_stack([rng.uniform(-0.3, nx * grid.res + 0.3, n),
+                             rng.uniform(-0.3, ny * grid.res + 0.3, n),
+                             rng.uniform(-4.0, 4.0, n)])
+    poses[0, :2] = [0.0, 0.0]  # a corner
+    if n > 1:
+        poses[1] = [(nx - 0.5) * grid.res, 2.5 * grid.res, 0.0]  # border, along an axis
+    angles = np.linspace(-np.pi / 2, np.pi / 2, n_rays)
+    ranges = rng.uniform(-0.2, max_range * 1.3, (n, n_rays))
+    ranges[rng.random(ranges.shape) < 0.05] = np.inf
+    ranges[rng.random(ranges.shape) < 0.05] = np.nan
+    ranges[rng.random(ranges.shape) < 0.05] = 0.0
+    missing = rng.random(ranges.shape) < 0.1
+    return poses, angles, ranges, missing
+
+
+def _integrate_plain(grid, poses, angles, ranges, missing, max_range, active, stride):
+    g = grid
+    lines = np.zeros(g._lines.shape, dtype=bool)
+    g.scan_id[active] += 1
+    _integrate_before(
+        g.logodds, g.cell_h, g.stamp, g.free, g.block_gain, g.block_occ, g.shapes, poses,
+        angles, ranges, missing, np.full(g.n, max_range), active, stride, g.scan_id, g.res,
+        g.l_occ, g.l_free, g.clamp, g.l_hi, g.l_lo, g._h_table, g._g_table, g._lo, g._scale,
+        g.h_sum, g.n_known, g.n_known_free, lines,
+        occupancy._NO_MASK if g.observable is None else g.observable, g._obs_sum, g.seg_h)
+    return lines
+
+
+@pytest.mark.parametrize("seed,shapes,observable,stride", [
+    (0, [(60, 50), (40, 70), (60, 50)], True, 3),
+    (1, [(33, 41)], False, 1),
+    (2, [(50, 50), (20, 35), (64, 48), (50, 50)], False, 3),
+    (3, [(45, 60), (45, 60)], True, 2),
+])
+def test_integration_matches_the_full_update_of_every_walked_cell(seed, shapes, observable,
+                                                                   stride):
+    rng = np.random.default_rng(seed)
+    grid = _grid(rng, shapes, observable)
+    plain = _grid(np.random.default_rng(seed), shapes, observable)
+    # An entropy that disagrees with its log odds (written behind the grid's back): the
+    # kernel must still rewrite it, as the full update did.
+    grid.cell_h[0, 3, :] += np.float32(0.01)
+    plain.cell_h[0, 3, :] += np.float32(0.01)
+    max_range = 3.0
+    n_changed = n_saturated = 0
+    for _ in range(12):
+        poses, angles, ranges, missing = _scan(rng, grid, 41, max_range)
+        if rng.random() < 0.5:  # the same place again: most cells are now saturated
+            poses[:, :2] = np.clip(poses[:, :2], 1.0, 2.0)
+        active = rng.random(grid.n) < 0.8
+        active[0] = True
+        before = grid.logodds.copy()
+        old_lines = plain._lines | _integrate_plain(plain, poses, angles, ranges, missing,
+                                                    max_range, active, stride)
+        grid.integrate(poses, angles, ranges, missing, max_range, active=active,
+                       ray_stride=stride)
+        for name in _STATE:
+            np.testing.assert_array_equal(getattr(grid, name), getattr(plain, name),
+                                          err_msg=name, strict=True)
+            assert getattr(grid, name).tobytes() == getattr(plain, name).tobytes(), name
+        # Flags only where an entropy changed, and every such place still flagged.
+        assert not (grid._lines & ~old_lines).any()
+        flat_old = before.reshape(grid.n, -1)
+        flat_new = grid.logodds.reshape(grid.n, -1)
+        touched = (grid.stamp == grid.scan_id[:, None, None]).reshape(grid.n, -1)
+        changed = flat_new != flat_old
+        for b in range(grid.n):
+            runs = np.unique(np.flatnonzero(changed[b]) // occupancy.LEAF)
+            assert grid._lines[b, runs].all()
+        n_changed += int(changed[active].sum())
+        n_saturated += int((touched & ~changed)[active].sum())
+        plain._lines[:] = grid._lines  # both start the next scan from the same flags
+    assert n_changed > 0 and n_saturated > 0
+
+
+def test_integration_of_one_episode_with_no_usable_ray_changes_nothing():
+    grid = _grid(np.random.default_rng(5), [(20, 20)], True)
+    state = {name: getattr(grid, name).copy() for name in _STATE}
+    ranges = np.array([[np.nan, np.nan, np.nan]])
+    grid.integrate(np.array([[1.0, 1.0, 0.0]]), np.array([-0.1, 0.0, 0.1]), ranges,
+                   np.array([[False, True, False]]), 2.0, ray_stride=1)
+    for name in _STATE:
+        np.testing.assert_array_equal(getattr(grid, name), state[name], strict=True)
+    assert not grid._lines.any()
