@@ -1,9 +1,10 @@
-"""The occupancy integration kernel gives, bit for bit, what its straightforward form gave
-before it learnt to skip work.
+"""The occupancy integration and negative victim evidence kernels give, bit for bit, what
+their straightforward forms gave before they learnt to skip work.
 
-The reference is that form verbatim (every cell of a ray's walk updated through all its
-arrays): the kernel now leaves saturated cells alone and must still update the same cells
-to the same bits, with every running sum in its order.
+The references are those forms verbatim (every cell of a ray's walk updated through all its
+arrays; every cell of a disc's bounding box tested): the kernels now leave saturated cells
+alone and visit only the cells of a disc's rows, cone and octants that can be updated, and
+must still update the same cells to the same bits, with every running sum in its order.
 """
 
 from __future__ import annotations
@@ -16,6 +17,7 @@ from numba import njit
 
 from ucmesl_cli.config import MapConfig
 from ucmesl_cli.estimation import occupancy
+from ucmesl_cli.estimation import victims as vm
 from ucmesl_cli.estimation.entropy import lookup_linear
 from ucmesl_cli.sim.raster import dda_start
 
@@ -137,6 +139,75 @@ def _integrate_before(logodds_, cell_h, stamp, free, block_gain, block_occ, shap
         n_known_free[b] += dkf
 
 
+@njit
+def _observe_empty_before(log_odds, v, shapes, res, rows, poses, radius, half_fov, delta, delta_occ,
+                   ranges, a0, da, margin, lo, hi):
+    n_rays = ranges.shape[1]
+    use_scan = n_rays > 0 and ranges.shape[0] > 0
+    full_circle = half_fov >= np.pi
+    guard = vm.BEARING_GUARD
+    cos_edge = np.cos(half_fov) - guard
+    inv_da = 1.0 / da
+    last_lv, last_v = np.nan, np.nan
+    for k in range(rows.shape[0]):
+        b = rows[k]
+        ny, nx = shapes[b, 0], shapes[b, 1]
+        x, y, th = poses[b, 0], poses[b, 1], poses[b, 2]
+        hx, hy = np.cos(th), np.sin(th)
+        x0, x1 = max(int((x - radius) / res), 0), min(int((x + radius) / res), nx - 1)
+        y0, y1 = max(int((y - radius) / res), 0), min(int((y + radius) / res), ny - 1)
+        # Beyond every ray's range + margin no cell can get delta: with delta_occ = 0, skip.
+        reach_sq = np.inf
+        if use_scan and delta_occ == 0.0:
+            r_top = -np.inf
+            for j in range(n_rays):
+                r = ranges[b, j]
+                if r != r:
+                    r_top = np.inf
+                    break
+                r_top = max(r_top, r)
+            reach = r_top + margin
+            if reach < 0.0:
+                reach_sq = -1.0
+            elif reach < np.inf:
+                # d > reach exactly when sqrt(d_sq) > reach, up to rounding: keep a margin.
+                reach_sq = (reach * (1.0 + 1e-9) + 1e-9) ** 2
+        for iy in range(y0, y1 + 1):
+            dy = (iy + 0.5) * res - y
+            for ix in range(x0, x1 + 1):
+                dx = (ix + 0.5) * res - x
+                d_sq = dx * dx + dy * dy
+                if d_sq > radius * radius or d_sq > reach_sq:
+                    continue
+                if not full_circle and dx * hx + dy * hy < cos_edge * np.sqrt(d_sq):
+                    continue  # clearly outside the FOV
+                rel = vm._mod_2pi(vm._fast_atan2(dy, dx) - th + np.pi) - np.pi
+                exact = not (np.pi - abs(rel) > guard)  # NaN or near the wrap
+                if not exact and not full_circle and abs(abs(rel) - half_fov) <= guard:
+                    exact = True
+                t = 0.0
+                if not exact and use_scan:
+                    t = (rel - a0) * inv_da + 0.5  # within the guard of the exact quotient
+                    if abs(t - np.floor(t + 0.5)) * abs(da) <= guard:
+                        exact = True
+                if exact:
+                    rel = vm._mod_2pi(np.arctan2(dy, dx) - th + np.pi) - np.pi
+                    t = (rel - a0) / da + 0.5
+                if not full_circle and abs(rel) > half_fov:
+                    continue
+                step = delta
+                if use_scan:
+                    ray = int(np.floor(t))
+                    if ray < 0 or ray >= n_rays or np.sqrt(d_sq) > ranges[b, ray] + margin:
+                        step = delta_occ
+                if step == 0.0:
+                    continue
+                lv = min(max(log_odds[b, iy, ix] + step, lo), hi)
+                log_odds[b, iy, ix] = lv
+                if lv != last_lv:
+                    last_lv, last_v = lv, 1.0 / (1.0 + np.exp(-lv))
+                v[b, iy, ix] = last_v
+
 
 # ---------------------------------------------------------------------- occupancy integration
 _STATE = ("logodds", "cell_h", "stamp", "block_gain", "block_occ", "h_sum", "n_known",
@@ -244,3 +315,86 @@ def test_integration_of_one_episode_with_no_usable_ray_changes_nothing():
     for name in _STATE:
         np.testing.assert_array_equal(getattr(grid, name), state[name], strict=True)
     assert not grid._lines.any()
+
+
+# ------------------------------------------------------------ negative victim evidence
+def _victim_case(rng, n, ny, nx, res):
+    shapes = np.array([[ny, nx]] * n, dtype=np.int64)
+    shapes[-1] = [max(ny // 2, 1), max(nx - 7, 1)]
+    log_odds = rng.uniform(-4, 4, (n, ny, nx))
+    log_odds[rng.random(log_odds.shape) < 0.3] = -3.9  # runs of the lower clip
+    v = 1.0 / (1.0 + np.exp(-log_odds))
+    poses = np.column_stack([rng.uniform(-1.0, nx * res + 1.0, n),
+                             rng.uniform(-1.0, ny * res + 1.0, n),
+                             rng.uniform(-10, 10, n)])
+    # On cell centres and corners, at the border, with headings along the axes, diagonals
+    # and octant edges.
+    special = [((10 + 0.5) * res, (12 + 0.5) * res, 0.0), (20 * res, 30 * res, np.pi / 4),
+               (0.0, 0.0, np.pi / 2), ((nx - 0.5) * res, (ny - 0.5) * res, -np.pi),
+               (5 * res, (ny - 2) * res, np.pi), ((nx // 2) * res, 0.5 * res, -np.pi / 2),
+               (3.3, 4.1, 3 * np.pi / 4), (2.0, 2.0, -np.pi / 4), (1.0, 7.0, 1e-12)]
+    for i, p in enumerate(special[:n]):
+        poses[i] = p
+    return shapes, log_odds, v, poses
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+@pytest.mark.parametrize("fov,delta_occ", [
+    (2 * np.pi, 0.0), (2 * np.pi, -0.02), (np.deg2rad(60.0), 0.0), (np.deg2rad(90.0), 0.0),
+    (np.deg2rad(90.0), -0.05), (np.deg2rad(1.0), 0.0), (np.deg2rad(178.0), 0.0),
+    (np.pi, 0.0), (np.deg2rad(200.0), 0.0),
+])
+def test_observe_empty_matches_the_bounding_box_kernel(seed, fov, delta_occ):
+    rng = np.random.default_rng(300 + seed)
+    n, ny, nx, res = 12, 70, 64, 0.25
+    shapes, log_odds, v, poses = _victim_case(rng, n, ny, nx, res)
+    n_rays = 180
+    angles = np.deg2rad(np.arange(n_rays) - 89.5)
+    if seed == 2:
+        angles = angles[::-1].copy()  # decreasing ray angles: a negative spacing
+    ranges = rng.uniform(0.0, 7.0, (n, n_rays))
+    ranges[rng.random((n, n_rays)) < 0.2] = 8.0
+    ranges[2] = 1.0  # every ray short
+    ranges[3, ::9] = np.inf
+    ranges[4, 17] = np.nan
+    ranges[5, :90] = 0.0  # blind on one side
+    ranges[6] = -0.5  # negative ranges: no cell is in reach
+    rows = np.array([0, 1, 2, 3, 4, 5, 6, 7, 8, 10, 11], dtype=np.int64)
+    a0, da = float(angles[0]), float(angles[1] - angles[0])
+    for radius in (8.0, 2.92, 0.1):
+        args = (shapes, res, rows, poses, radius, 0.5 * fov, -0.3, delta_occ, ranges, a0, da,
+                res, -3.9, 3.9)
+        lo_k, v_k = log_odds.copy(), v.copy()
+        lo_r, v_r = log_odds.copy(), v.copy()
+        vm._observe_empty(lo_k, v_k, *args)
+        _observe_empty_before(lo_r, v_r, *args)
+        if radius > 1.0:
+            assert (lo_k != log_odds).any()
+        assert lo_k.tobytes() == lo_r.tobytes()
+        assert v_k.tobytes() == v_r.tobytes()
+
+
+@pytest.mark.parametrize("fov", [2 * np.pi, np.deg2rad(60.0), np.deg2rad(1.0)])
+def test_observe_empty_without_a_scan_matches_the_bounding_box_kernel(fov):
+    rng = np.random.default_rng(11)
+    shapes, log_odds, v, poses = _victim_case(rng, 9, 50, 40, 0.25)
+    for rows in (np.arange(9), np.array([4]), np.zeros(0, dtype=np.int64)):
+        args = (shapes, 0.25, rows, poses, 5.0, 0.5 * fov, -0.4, -0.4, np.zeros((0, 0)), 0.0,
+                1.0, 0.25, -3.9, 3.9)
+        lo_k, v_k = log_odds.copy(), v.copy()
+        lo_r, v_r = log_odds.copy(), v.copy()
+        vm._observe_empty(lo_k, v_k, *args)
+        _observe_empty_before(lo_r, v_r, *args)
+        assert lo_k.tobytes() == lo_r.tobytes()
+        assert v_k.tobytes() == v_r.tobytes()
+
+
+def test_octants_are_the_directions_arcs():
+    rng = np.random.default_rng(2)
+    d = rng.normal(size=(20000, 2))
+    d[:50] = [[1.0, 1.0], [-1.0, 1.0], [0.0, 1.0], [1.0, 0.0], [-1.0, 0.0], [0.0, -1.0],
+              [1.0, -1.0], [-1.0, -1.0], [0.0, 0.0], [3.0, -3.0]] * 5
+    for dx, dy in d:
+        k = vm._octant(dx, dy)
+        a = math.atan2(dy, dx) % (2 * np.pi)
+        assert k * np.pi / 4 - 1e-12 <= a <= (k + 1) * np.pi / 4 + 1e-12

@@ -163,6 +163,74 @@ def _mod_2pi(x):  # pragma: no cover
     return x % w
 
 
+WEDGE_MARGIN = 1e-4
+"""Angle in rad by which the cone whose cells :func:`_observe_empty` visits row by row exceeds
+the one its cosine pre-test passes (so no rounding can drop a cell it would pass)."""
+
+
+@njit(cache=True, inline="always")
+def _cell_span(x, lo_dx, hi_dx, res, first, last):  # pragma: no cover
+    """First and last cell whose centre offset from ``x`` may lie in [lo_dx, hi_dx] (one cell
+    more on each side), within [first, last]; finite bounds only."""
+    return (max(first, int(np.floor((x + lo_dx) / res - 0.5)) - 1),
+            min(last, int(np.floor((x + hi_dx) / res - 0.5)) + 1))
+
+
+@njit(cache=True, inline="always")
+def _octant(dx, dy):  # pragma: no cover
+    """Octant k of the direction (dx, dy): its angle lies in [k pi/4, (k + 1) pi/4] (mod 2 pi;
+    the origin in 0). dx and dy are never -0.0 (differences of a cell centre and a pose)."""
+    wide = abs(dx) >= abs(dy)
+    if dy >= 0.0:
+        if dx >= 0.0:
+            return 0 if wide else 1
+        return 3 if wide else 2
+    if dx >= 0.0:
+        return 7 if wide else 6
+    return 4 if wide else 5
+
+
+@njit(cache=True)
+def _octant_reach(ranges, b, th, a0, da, margin, out):  # pragma: no cover
+    """``out[k]``: the squared reach (see :func:`_observe_empty`) over the rays that a cell in
+    octant k can pick (its bearing's arc, 1e-5 rad and one ray wider), -1 when none can."""
+    n_rays = ranges.shape[1]
+    w = 2.0 * np.pi
+    pad = 1e-5
+    for k in range(8):
+        base = _mod_2pi(k * 0.25 * np.pi - th + np.pi) - np.pi
+        top = -np.inf
+        for shift in (-w, 0.0, w):
+            lo_r = max(base + shift - pad, -np.pi - pad)
+            hi_r = min(base + 0.25 * np.pi + shift + pad, np.pi + pad)
+            if not lo_r <= hi_r:
+                continue
+            t0 = np.floor((lo_r - a0) / da + 0.5)
+            t1 = np.floor((hi_r - a0) / da + 0.5)
+            j0 = max(int(min(t0, t1)) - 1, 0)
+            j1 = min(int(max(t0, t1)) + 1, n_rays - 1)
+            for j in range(j0, j1 + 1):
+                r = ranges[b, j]
+                if r != r:
+                    top = np.inf
+                    break
+                top = max(top, r)
+        out[k] = _reach_sq(top, margin)
+
+
+@njit(cache=True, inline="always")
+def _reach_sq(r_top, margin):  # pragma: no cover
+    """A squared distance beyond which no cell is within ``margin`` of a ray of range at most
+    ``r_top`` (-1: none is, inf: no bound)."""
+    reach = r_top + margin
+    if reach < 0.0:
+        return -1.0
+    if reach < np.inf:
+        # d > reach exactly when sqrt(d_sq) > reach, up to rounding: keep a margin.
+        return (reach * (1.0 + 1e-9) + 1e-9) ** 2
+    return np.inf
+
+
 @njit(cache=True)
 def _observe_empty(log_odds, v, shapes, res, rows, poses, radius, half_fov, delta, delta_occ,
                    ranges, a0, da, margin, lo, hi):  # pragma: no cover
@@ -179,9 +247,14 @@ def _observe_empty(log_odds, v, shapes, res, rows, poses, radius, half_fov, delt
     wrap at +-pi), so every decision is the one the exact bearing gives. Before any bearing,
     a cell whose direction's cosine to the heading lies more than ``BEARING_GUARD`` below
     cos(half_fov) is outside the FOV, and with ``delta_occ`` = 0 a cell beyond the longest ray
-    (plus margin) gets nothing whatever its bearing: both are skipped. A full-circle FOV
-    (``half_fov`` >= pi) passes every cell. Equal log odds give equal v, so v is computed
-    once per run of equal values.
+    (plus margin) of its direction's octant gets nothing whatever its bearing: both are
+    skipped. A full-circle FOV (``half_fov`` >= pi) passes every cell. Equal log odds give
+    equal v, so v is computed once per run of equal values.
+
+    Each row of the grid is visited only over the cells that may lie in the disc and, for a
+    FOV narrower than a half plane, in the cone ``WEDGE_MARGIN`` wider than the one the
+    cosine test passes (one cell more on each side), in the order of the bounding box; every
+    test above still runs on each visited cell, so the cells updated are the same.
     """
     n_rays = ranges.shape[1]
     use_scan = n_rays > 0 and ranges.shape[0] > 0
@@ -189,6 +262,13 @@ def _observe_empty(log_odds, v, shapes, res, rows, poses, radius, half_fov, delt
     guard = BEARING_GUARD
     cos_edge = np.cos(half_fov) - guard
     inv_da = 1.0 / da
+    wedge = False
+    hw = 0.0
+    if not full_circle and cos_edge > -1.0:
+        hw = np.arccos(cos_edge) + WEDGE_MARGIN
+        wedge = hw < 0.5 * np.pi - 1e-3  # a convex cone: two half planes
+    by_octant = use_scan and delta_occ == 0.0
+    oct_sq = np.empty(8)
     last_lv, last_v = np.nan, np.nan
     for k in range(rows.shape[0]):
         b = rows[k]
@@ -199,7 +279,7 @@ def _observe_empty(log_odds, v, shapes, res, rows, poses, radius, half_fov, delt
         y0, y1 = max(int((y - radius) / res), 0), min(int((y + radius) / res), ny - 1)
         # Beyond every ray's range + margin no cell can get delta: with delta_occ = 0, skip.
         reach_sq = np.inf
-        if use_scan and delta_occ == 0.0:
+        if by_octant:
             r_top = -np.inf
             for j in range(n_rays):
                 r = ranges[b, j]
@@ -207,18 +287,45 @@ def _observe_empty(log_odds, v, shapes, res, rows, poses, radius, half_fov, delt
                     r_top = np.inf
                     break
                 r_top = max(r_top, r)
-            reach = r_top + margin
-            if reach < 0.0:
-                reach_sq = -1.0
-            elif reach < np.inf:
-                # d > reach exactly when sqrt(d_sq) > reach, up to rounding: keep a margin.
-                reach_sq = (reach * (1.0 + 1e-9) + 1e-9) ** 2
+            reach_sq = _reach_sq(r_top, margin)
+            _octant_reach(ranges, b, th, a0, da, margin, oct_sq)
+        r_sq = min(radius * radius, reach_sq)
+        if not r_sq >= 0.0:
+            continue  # every cell is beyond
+        e1x, e1y = np.cos(th - hw), np.sin(th - hw)
+        e2x, e2y = np.cos(th + hw), np.sin(th + hw)
         for iy in range(y0, y1 + 1):
             dy = (iy + 0.5) * res - y
-            for ix in range(x0, x1 + 1):
+            w2 = r_sq - dy * dy
+            if w2 < 0.0:
+                continue  # d_sq >= dy * dy > r_sq for every cell of the row
+            w = np.sqrt(w2) * (1.0 + 1e-9) + 1e-9
+            c0, c1 = _cell_span(x, -w, w, res, x0, x1)
+            if wedge:
+                # The cone between the edges e1 (clockwise) and e2: cross(e1, d) >= 0 and
+                # cross(d, e2) >= 0, each a half line of dx on this row.
+                lo_dx, hi_dx = -w, w
+                if e1y > 0.0:
+                    hi_dx = min(hi_dx, e1x * dy / e1y)
+                elif e1y < 0.0:
+                    lo_dx = max(lo_dx, e1x * dy / e1y)
+                elif e1x * dy < 0.0:
+                    continue
+                if e2y > 0.0:
+                    lo_dx = max(lo_dx, e2x * dy / e2y)
+                elif e2y < 0.0:
+                    hi_dx = min(hi_dx, e2x * dy / e2y)
+                elif e2x * dy > 0.0:
+                    continue
+                if not lo_dx <= hi_dx:
+                    continue
+                c0, c1 = _cell_span(x, lo_dx, hi_dx, res, c0, c1)
+            for ix in range(c0, c1 + 1):
                 dx = (ix + 0.5) * res - x
                 d_sq = dx * dx + dy * dy
                 if d_sq > radius * radius or d_sq > reach_sq:
+                    continue
+                if by_octant and d_sq > oct_sq[_octant(dx, dy)]:
                     continue
                 if not full_circle and dx * hx + dy * hy < cos_edge * np.sqrt(d_sq):
                     continue  # clearly outside the FOV
