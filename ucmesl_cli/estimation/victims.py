@@ -231,6 +231,40 @@ def _reach_sq(r_top, margin):  # pragma: no cover
     return np.inf
 
 
+@njit(cache=True, inline="always")
+def _octant_spans(x, dy, w, res, c0, c1, oct_sq, spans):  # pragma: no cover
+    """The cells of [c0, c1] on the row at ``dy`` that may lie within the reach of their
+    octant (``oct_sq``), as at most four increasing, disjoint spans in ``spans``; returns how
+    many. The row crosses the octants at dx = -|dy|, 0 and |dy|; in each piece a cell within
+    reach has dx^2 <= oct_sq - dy^2 (one cell more on each side)."""
+    ady = abs(dy)
+    dy2 = dy * dy
+    n = 0
+    first = c0
+    for p in range(4):
+        if dy >= 0.0:
+            k = 3 - p
+        else:
+            k = 4 + p
+        q = oct_sq[k] - dy2
+        if not q >= 0.0:
+            continue  # d_sq >= dy^2 > the octant's reach for every cell of the piece
+        wk = np.sqrt(q) * (1.0 + 1e-9) + 1e-9
+        lo_dx = -w if p == 0 else (-ady if p == 1 else (0.0 if p == 2 else ady))
+        hi_dx = -ady if p == 0 else (0.0 if p == 1 else (ady if p == 2 else w))
+        lo_dx = max(lo_dx, -wk)
+        hi_dx = min(hi_dx, wk)
+        if not lo_dx <= hi_dx:
+            continue
+        a, z = _cell_span(x, lo_dx, hi_dx, res, first, c1)
+        if a > z:
+            continue
+        spans[n, 0], spans[n, 1] = a, z
+        n += 1
+        first = z + 1
+    return n
+
+
 @njit(cache=True)
 def _observe_empty(log_odds, v, shapes, res, rows, poses, radius, half_fov, delta, delta_occ,
                    ranges, a0, da, margin, lo, hi):  # pragma: no cover
@@ -269,6 +303,7 @@ def _observe_empty(log_odds, v, shapes, res, rows, poses, radius, half_fov, delt
         wedge = hw < 0.5 * np.pi - 1e-3  # a convex cone: two half planes
     by_octant = use_scan and delta_occ == 0.0
     oct_sq = np.empty(8)
+    spans = np.empty((4, 2), dtype=np.int64)
     last_lv, last_v = np.nan, np.nan
     for k in range(rows.shape[0]):
         b = rows[k]
@@ -320,41 +355,46 @@ def _observe_empty(log_odds, v, shapes, res, rows, poses, radius, half_fov, delt
                 if not lo_dx <= hi_dx:
                     continue
                 c0, c1 = _cell_span(x, lo_dx, hi_dx, res, c0, c1)
-            for ix in range(c0, c1 + 1):
-                dx = (ix + 0.5) * res - x
-                d_sq = dx * dx + dy * dy
-                if d_sq > radius * radius or d_sq > reach_sq:
-                    continue
-                if by_octant and d_sq > oct_sq[_octant(dx, dy)]:
-                    continue
-                if not full_circle and dx * hx + dy * hy < cos_edge * np.sqrt(d_sq):
-                    continue  # clearly outside the FOV
-                rel = _mod_2pi(_fast_atan2(dy, dx) - th + np.pi) - np.pi
-                exact = not (np.pi - abs(rel) > guard)  # NaN or near the wrap
-                if not exact and not full_circle and abs(abs(rel) - half_fov) <= guard:
-                    exact = True
-                t = 0.0
-                if not exact and use_scan:
-                    t = (rel - a0) * inv_da + 0.5  # within the guard of the exact quotient
-                    if abs(t - np.floor(t + 0.5)) * abs(da) <= guard:
+            n_sp = 1
+            spans[0, 0], spans[0, 1] = c0, c1
+            if by_octant:
+                n_sp = _octant_spans(x, dy, w, res, c0, c1, oct_sq, spans)
+            for sp in range(n_sp):
+                for ix in range(spans[sp, 0], spans[sp, 1] + 1):
+                    dx = (ix + 0.5) * res - x
+                    d_sq = dx * dx + dy * dy
+                    if d_sq > radius * radius or d_sq > reach_sq:
+                        continue
+                    if by_octant and d_sq > oct_sq[_octant(dx, dy)]:
+                        continue
+                    if not full_circle and dx * hx + dy * hy < cos_edge * np.sqrt(d_sq):
+                        continue  # clearly outside the FOV
+                    rel = _mod_2pi(_fast_atan2(dy, dx) - th + np.pi) - np.pi
+                    exact = not (np.pi - abs(rel) > guard)  # NaN or near the wrap
+                    if not exact and not full_circle and abs(abs(rel) - half_fov) <= guard:
                         exact = True
-                if exact:
-                    rel = _mod_2pi(np.arctan2(dy, dx) - th + np.pi) - np.pi
-                    t = (rel - a0) / da + 0.5
-                if not full_circle and abs(rel) > half_fov:
-                    continue
-                step = delta
-                if use_scan:
-                    ray = int(np.floor(t))
-                    if ray < 0 or ray >= n_rays or np.sqrt(d_sq) > ranges[b, ray] + margin:
-                        step = delta_occ
-                if step == 0.0:
-                    continue
-                lv = min(max(log_odds[b, iy, ix] + step, lo), hi)
-                log_odds[b, iy, ix] = lv
-                if lv != last_lv:
-                    last_lv, last_v = lv, 1.0 / (1.0 + np.exp(-lv))
-                v[b, iy, ix] = last_v
+                    t = 0.0
+                    if not exact and use_scan:
+                        t = (rel - a0) * inv_da + 0.5  # within the guard of the exact quotient
+                        if abs(t - np.floor(t + 0.5)) * abs(da) <= guard:
+                            exact = True
+                    if exact:
+                        rel = _mod_2pi(np.arctan2(dy, dx) - th + np.pi) - np.pi
+                        t = (rel - a0) / da + 0.5
+                    if not full_circle and abs(rel) > half_fov:
+                        continue
+                    step = delta
+                    if use_scan:
+                        ray = int(np.floor(t))
+                        if ray < 0 or ray >= n_rays or np.sqrt(d_sq) > ranges[b, ray] + margin:
+                            step = delta_occ
+                    if step == 0.0:
+                        continue
+                    lv = min(max(log_odds[b, iy, ix] + step, lo), hi)
+                    log_odds[b, iy, ix] = lv
+                    if lv != last_lv:
+                        last_lv, last_v = lv, 1.0 / (1.0 + np.exp(-lv))
+                    v[b, iy, ix] = last_v
 
 
 @njit(cache=True)
