@@ -40,6 +40,17 @@ def _sector(shape, pose, res, radius, half_fov):
     return d_sq, rel, box & (d_sq <= radius * radius) & (np.abs(rel) <= half_fov)
 
 
+def _observe_empty_rows(log_odds, v, shapes, res, rows, poses, radius, half_fov, delta,
+                        delta_occ, ranges, a0, da, margin, lo, hi):
+    """The kernel with one footprint over ``rows``, as ``VictimLikelihood.observe_empty``
+    calls it."""
+    counts = np.zeros((1, log_odds.shape[0]), dtype=np.int64)
+    np.add.at(counts[0], rows, 1)
+    vm._observe_empty(log_odds, v, shapes, res, counts, poses, np.array([radius]),
+                      np.array([half_fov]), np.array([delta]), np.array([delta_occ]), ranges,
+                      a0, da, margin, lo, hi)
+
+
 def _observe_empty_reference(log_odds, v, shapes, res, rows, poses, radius, half_fov, delta,
                              lo, hi):
     for b in rows:
@@ -75,7 +86,7 @@ def test_observe_empty_matches_the_cellwise_definition(fov):
     lo_r, v_r = log_odds.copy(), v.copy()
     # No scan (an empty ``ranges``): every cell in radius and FOV gets ``delta``.
     no_scan = (0.0, np.zeros((0, 0)), 0.0, 1.0, 0.0)
-    vm._observe_empty(lo_k, v_k, *args[:7], *no_scan, lo, hi)
+    _observe_empty_rows(lo_k, v_k, *args[:7], *no_scan, lo, hi)
     _observe_empty_reference(lo_r, v_r, *args)
     assert (lo_k != log_odds).any()
     assert lo_k.tobytes() == lo_r.tobytes()
@@ -133,7 +144,7 @@ def test_observe_empty_with_a_scan_matches_the_cellwise_definition(seed, fov, de
             lo, hi)
     lo_k, v_k = log_odds.copy(), v.copy()
     lo_r, v_r = log_odds.copy(), v.copy()
-    vm._observe_empty(lo_k, v_k, *args)
+    _observe_empty_rows(lo_k, v_k, *args)
     _observe_empty_scan_reference(lo_r, v_r, *args)
     assert (lo_k != log_odds).any()
     assert lo_k.tobytes() == lo_r.tobytes()

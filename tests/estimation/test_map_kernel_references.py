@@ -338,6 +338,25 @@ def _victim_case(rng, n, ny, nx, res):
     return shapes, log_odds, v, poses
 
 
+def _observe_empty_rows(log_odds, v, shapes, res, rows, poses, radius, half_fov, delta,
+                        delta_occ, ranges, a0, da, margin, lo, hi):
+    """The kernel with one footprint over ``rows``, as ``VictimLikelihood.observe_empty``
+    calls it."""
+    _observe_empty_many(log_odds, v, shapes, res, [(rows, radius, half_fov, delta, delta_occ)],
+                        poses, ranges, a0, da, margin, lo, hi)
+
+
+def _observe_empty_many(log_odds, v, shapes, res, footprints, poses, ranges, a0, da, margin,
+                        lo, hi):
+    counts = np.zeros((len(footprints), log_odds.shape[0]), dtype=np.int64)
+    for m, fp in enumerate(footprints):
+        np.add.at(counts[m], fp[0], 1)
+    radius, half_fov, delta, delta_occ = (np.array([fp[i] for fp in footprints], dtype=float)
+                                          for i in range(1, 5))
+    vm._observe_empty(log_odds, v, shapes, res, counts, poses, radius, half_fov, delta,
+                      delta_occ, ranges, a0, da, margin, lo, hi)
+
+
 @pytest.mark.parametrize("seed", [0, 1, 2])
 @pytest.mark.parametrize("fov,delta_occ", [
     (2 * np.pi, 0.0), (2 * np.pi, -0.02), (np.deg2rad(60.0), 0.0), (np.deg2rad(90.0), 0.0),
@@ -366,7 +385,7 @@ def test_observe_empty_matches_the_bounding_box_kernel(seed, fov, delta_occ):
                 res, -3.9, 3.9)
         lo_k, v_k = log_odds.copy(), v.copy()
         lo_r, v_r = log_odds.copy(), v.copy()
-        vm._observe_empty(lo_k, v_k, *args)
+        _observe_empty_rows(lo_k, v_k, *args)
         _observe_empty_before(lo_r, v_r, *args)
         if radius > 1.0:
             assert (lo_k != log_odds).any()
@@ -383,7 +402,7 @@ def test_observe_empty_without_a_scan_matches_the_bounding_box_kernel(fov):
                 1.0, 0.25, -3.9, 3.9)
         lo_k, v_k = log_odds.copy(), v.copy()
         lo_r, v_r = log_odds.copy(), v.copy()
-        vm._observe_empty(lo_k, v_k, *args)
+        _observe_empty_rows(lo_k, v_k, *args)
         _observe_empty_before(lo_r, v_r, *args)
         assert lo_k.tobytes() == lo_r.tobytes()
         assert v_k.tobytes() == v_r.tobytes()
@@ -398,3 +417,66 @@ def test_octants_are_the_directions_arcs():
         k = vm._octant(dx, dy)
         a = math.atan2(dy, dx) % (2 * np.pi)
         assert k * np.pi / 4 - 1e-12 <= a <= (k + 1) * np.pi / 4 + 1e-12
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2, 3])
+def test_footprints_in_one_pass_match_the_bounding_box_kernel_in_turn(seed):
+    # The robot's four footprints (thermal, acoustic with and without occluded evidence,
+    # visual, CO2) over different rows, one row listed twice, as four former passes.
+    rng = np.random.default_rng(500 + seed)
+    n, ny, nx, res = 12, 70, 64, 0.25
+    shapes, log_odds, v, poses = _victim_case(rng, n, ny, nx, res)
+    n_rays = 180
+    angles = np.deg2rad(np.arange(n_rays) - 89.5)
+    ranges = rng.uniform(0.0, 7.0, (n, n_rays))
+    ranges[rng.random((n, n_rays)) < 0.2] = 8.0
+    ranges[3, ::9] = np.inf
+    ranges[4, 17] = np.nan
+    ranges[6] = -0.5
+    a0, da = float(angles[0]), float(angles[1] - angles[0])
+    all_rows = np.arange(n)
+    footprints = [
+        (rng.permutation(all_rows)[:9], 6.0, np.deg2rad(30.0), -0.18, 0.0),
+        (all_rows[rng.random(n) < 0.7], 8.0, np.pi, -0.11, -0.02 if seed % 2 else 0.0),
+        (np.array([1, 1, 4, 5, 9]), 5.0, np.deg2rad(45.0), -0.15, 0.0),
+        (all_rows[rng.random(n) < 0.8], 2.92, np.pi, -0.09, 0.0),
+        (np.zeros(0, dtype=np.int64), 3.0, np.pi, -0.5, 0.0),
+    ]
+    lo_k, v_k = log_odds.copy(), v.copy()
+    lo_r, v_r = log_odds.copy(), v.copy()
+    _observe_empty_many(lo_k, v_k, shapes, res, footprints, poses, ranges, a0, da, res, -3.9,
+                        3.9)
+    for rows, radius, half_fov, delta, delta_occ in footprints:
+        _observe_empty_before(lo_r, v_r, shapes, res, rows, poses, radius, half_fov, delta,
+                              delta_occ, ranges, a0, da, res, -3.9, 3.9)
+    assert (lo_k != log_odds).any()
+    assert lo_k.tobytes() == lo_r.tobytes()
+    assert v_k.tobytes() == v_r.tobytes()
+
+
+def test_observe_empty_footprints_is_observe_empty_in_turn():
+    from ucmesl_cli.config import load_config
+
+    cfg = load_config("lab")
+    rng = np.random.default_rng(9)
+    n = 6
+    one, many = (vm.VictimLikelihood(n, (15.0, 20.0), cfg) for _ in range(2))
+    lv = rng.uniform(-3.0, 0.0, one.log_odds.shape)
+    for vl in (one, many):
+        vl.log_odds[:] = lv
+    poses = np.column_stack([rng.uniform(0, 15, n), rng.uniform(0, 20, n),
+                             rng.uniform(-4, 4, n)])
+    angles = np.deg2rad(np.arange(180) - 89.5)
+    scan = (angles, rng.uniform(0.5, 8.0, (n, 180)))
+    scale = rng.uniform(0.5, 2.0, n)
+    footprints = [(np.array([0, 2, 3]), 0, 6.0, np.pi / 2, scale[[0, 2, 3]], 0.0),
+                  (np.arange(n), 1, 8.0, 2 * np.pi, scale, 0.5),
+                  (np.array([5]), 2, 5.0, np.pi / 2, scale[[5]], 0.0),
+                  (np.zeros(0, dtype=np.int64), 3, 2.9, 2 * np.pi, 1.0, 0.0)]
+    many.observe_empty_footprints(poses, footprints, scan=scan)
+    for rows, modality, radius, fov, fp_scale, occluded in footprints:
+        one.observe_empty(poses, rows, modality, radius, fov, fp_scale=fp_scale, scan=scan,
+                          occluded_tp=occluded)
+    assert (one.log_odds != lv).any()
+    assert one.log_odds.tobytes() == many.log_odds.tobytes()
+    assert one.v.tobytes() == many.v.tobytes()

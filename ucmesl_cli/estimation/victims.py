@@ -266,55 +266,70 @@ def _octant_spans(x, dy, w, res, c0, c1, oct_sq, spans):  # pragma: no cover
 
 
 @njit(cache=True)
-def _observe_empty(log_odds, v, shapes, res, rows, poses, radius, half_fov, delta, delta_occ,
+def _observe_empty(log_odds, v, shapes, res, counts, poses, radius, half_fov, delta, delta_occ,
                    ranges, a0, da, margin, lo, hi):  # pragma: no cover
-    """Add ``delta`` (< 0) to the log odds of cells within radius and FOV of each row's pose.
+    """Negative evidence of M modalities in turn (footprint m: ``radius[m]``, ``half_fov[m]``,
+    ``delta[m]`` < 0 and ``delta_occ[m]``), episode b getting footprint m ``counts[m, b]``
+    times: what M passes over the cells, one per footprint and episode, would give.
 
-    With a scan (``ranges`` of shape (B, R), rays at ``a0 + k da`` in the robot frame), a cell
-    gets ``delta`` only if it lies within ``margin`` beyond the range of the ray nearest its
-    bearing, else ``delta_occ`` (0: no evidence where nothing could be seen); with an empty
-    ``ranges`` every cell gets ``delta``.
+    Footprint m adds ``delta[m]`` to the log odds of the cells within its radius and FOV of
+    the pose. With a scan (``ranges`` of shape (B, R), rays at ``a0 + k da`` in the robot
+    frame), a cell gets ``delta[m]`` only if it lies within ``margin`` beyond the range of
+    the ray nearest its bearing, else ``delta_occ[m]`` (0: no evidence where nothing could
+    be seen); with an empty ``ranges`` every cell gets ``delta[m]``.
 
-    A cell's bearing ``rel = (arctan2(dy, dx) - th + pi) mod 2 pi - pi`` decides its FOV test
-    and its ray. The kernel takes it from :func:`_fast_atan2` and runs ``arctan2`` only where
-    that lies within ``BEARING_GUARD`` of a decision's edge (the FOV edge, a ray boundary, the
-    wrap at +-pi), so every decision is the one the exact bearing gives. Before any bearing,
-    a cell whose direction's cosine to the heading lies more than ``BEARING_GUARD`` below
-    cos(half_fov) is outside the FOV, and with ``delta_occ`` = 0 a cell beyond the longest ray
-    (plus margin) of its direction's octant gets nothing whatever its bearing: both are
-    skipped. A full-circle FOV (``half_fov`` >= pi) passes every cell. Equal log odds give
-    equal v, so v is computed once per run of equal values.
+    A cell's bearing ``rel = (arctan2(dy, dx) - th + pi) mod 2 pi - pi`` decides its FOV
+    tests and its ray. The kernel takes it from :func:`_fast_atan2` and runs ``arctan2``
+    only where that lies within ``BEARING_GUARD`` of a decision's edge (a FOV edge, a ray
+    boundary, the wrap at +-pi), so every decision is the one the exact bearing gives.
+    Before any bearing, a cell whose direction's cosine to the heading lies more than
+    ``BEARING_GUARD`` below cos(half_fov[m]) is outside footprint m's FOV, and with
+    ``delta_occ[m]`` = 0 a cell beyond the longest ray (plus margin) of its direction's
+    octant gets nothing from m whatever its bearing. A full-circle FOV (>= pi) passes every
+    cell.
 
-    Each row of the grid is visited only over the cells that may lie in the disc and, for a
-    FOV narrower than a half plane, in the cone ``WEDGE_MARGIN`` wider than the one the
-    cosine test passes (one cell more on each side), in the order of the bounding box; every
-    test above still runs on each visited cell, so the cells updated are the same.
+    Every cell is visited once per episode: its bearing and ray are found once and its
+    footprints applied in order (each cell's log odds depend on its own updates only, so
+    this is the order of M separate passes). Each row of the grid is visited only over the
+    cells that may lie in some footprint's disc (within reach) and, when every footprint is
+    narrower than a half plane, in the cone ``WEDGE_MARGIN`` wider than the widest cosine
+    test (one cell more on each side); every test above still runs on each visited cell.
+    Equal log odds give equal v, so v is computed once per run of equal values.
     """
+    n_m = counts.shape[0]
     n_rays = ranges.shape[1]
     use_scan = n_rays > 0 and ranges.shape[0] > 0
-    full_circle = half_fov >= np.pi
     guard = BEARING_GUARD
-    cos_edge = np.cos(half_fov) - guard
     inv_da = 1.0 / da
-    wedge = False
-    hw = 0.0
-    if not full_circle and cos_edge > -1.0:
-        hw = np.arccos(cos_edge) + WEDGE_MARGIN
-        wedge = hw < 0.5 * np.pi - 1e-3  # a convex cone: two half planes
-    by_octant = use_scan and delta_occ == 0.0
+    full = np.empty(n_m, dtype=np.bool_)
+    cos_edge = np.empty(n_m)
+    hw = np.empty(n_m)  # the half width of the cone visited for m (pi: no cone)
+    by_octant = np.empty(n_m, dtype=np.bool_)
+    for m in range(n_m):
+        full[m] = half_fov[m] >= np.pi
+        cos_edge[m] = np.cos(half_fov[m]) - guard
+        hw[m] = np.pi
+        if not full[m] and cos_edge[m] > -1.0:
+            hw[m] = np.arccos(cos_edge[m]) + WEDGE_MARGIN
+        by_octant[m] = use_scan and delta_occ[m] == 0.0
     oct_sq = np.empty(8)
+    oct_any = np.empty(8)
+    lim_sq = np.empty(n_m)
+    ok = np.empty(n_m, dtype=np.bool_)
     spans = np.empty((4, 2), dtype=np.int64)
     last_lv, last_v = np.nan, np.nan
-    for k in range(rows.shape[0]):
-        b = rows[k]
+    for b in range(counts.shape[1]):
+        chosen = False
+        for m in range(n_m):
+            chosen = chosen or counts[m, b] > 0
+        if not chosen:
+            continue
         ny, nx = shapes[b, 0], shapes[b, 1]
         x, y, th = poses[b, 0], poses[b, 1], poses[b, 2]
         hx, hy = np.cos(th), np.sin(th)
-        x0, x1 = max(int((x - radius) / res), 0), min(int((x + radius) / res), nx - 1)
-        y0, y1 = max(int((y - radius) / res), 0), min(int((y + radius) / res), ny - 1)
         # Beyond every ray's range + margin no cell can get delta: with delta_occ = 0, skip.
         reach_sq = np.inf
-        if by_octant:
+        if use_scan:
             r_top = -np.inf
             for j in range(n_rays):
                 r = ranges[b, j]
@@ -324,11 +339,30 @@ def _observe_empty(log_odds, v, shapes, res, rows, poses, radius, half_fov, delt
                 r_top = max(r_top, r)
             reach_sq = _reach_sq(r_top, margin)
             _octant_reach(ranges, b, th, a0, da, margin, oct_sq)
-        r_sq = min(radius * radius, reach_sq)
+        # The union of the footprints' boxes, discs (within reach) and cones.
+        x0, x1, y0, y1 = nx, -1, ny, -1
+        r_sq = -1.0
+        cone = 0.0
+        oct_any[:] = -1.0
+        for m in range(n_m):
+            if counts[m, b] == 0:
+                continue
+            rad = radius[m]
+            x0 = min(x0, max(int((x - rad) / res), 0))
+            x1 = max(x1, min(int((x + rad) / res), nx - 1))
+            y0 = min(y0, max(int((y - rad) / res), 0))
+            y1 = max(y1, min(int((y + rad) / res), ny - 1))
+            lim_sq[m] = min(rad * rad, reach_sq) if by_octant[m] else rad * rad
+            r_sq = max(r_sq, lim_sq[m])
+            cone = max(cone, hw[m])
+            for k in range(8):
+                oct_any[k] = max(oct_any[k], min(lim_sq[m], oct_sq[k]) if by_octant[m]
+                                 else lim_sq[m])
         if not r_sq >= 0.0:
             continue  # every cell is beyond
-        e1x, e1y = np.cos(th - hw), np.sin(th - hw)
-        e2x, e2y = np.cos(th + hw), np.sin(th + hw)
+        wedge = cone < 0.5 * np.pi - 1e-3  # a convex cone: two half planes
+        e1x, e1y = np.cos(th - cone), np.sin(th - cone)
+        e2x, e2y = np.cos(th + cone), np.sin(th + cone)
         for iy in range(y0, y1 + 1):
             dy = (iy + 0.5) * res - y
             w2 = r_sq - dy * dy
@@ -355,24 +389,29 @@ def _observe_empty(log_odds, v, shapes, res, rows, poses, radius, half_fov, delt
                 if not lo_dx <= hi_dx:
                     continue
                 c0, c1 = _cell_span(x, lo_dx, hi_dx, res, c0, c1)
-            n_sp = 1
-            spans[0, 0], spans[0, 1] = c0, c1
-            if by_octant:
-                n_sp = _octant_spans(x, dy, w, res, c0, c1, oct_sq, spans)
+            n_sp = _octant_spans(x, dy, w, res, c0, c1, oct_any, spans)
             for sp in range(n_sp):
                 for ix in range(spans[sp, 0], spans[sp, 1] + 1):
                     dx = (ix + 0.5) * res - x
                     d_sq = dx * dx + dy * dy
-                    if d_sq > radius * radius or d_sq > reach_sq:
+                    dist = np.sqrt(d_sq)
+                    along = dx * hx + dy * hy
+                    octant = _octant(dx, dy)
+                    some = False
+                    for m in range(n_m):
+                        ok[m] = (counts[m, b] > 0 and not d_sq > radius[m] * radius[m]
+                                 and not (by_octant[m] and (d_sq > reach_sq
+                                                            or d_sq > oct_sq[octant]))
+                                 and (full[m] or not along < cos_edge[m] * dist))
+                        some = some or ok[m]
+                    if not some:
                         continue
-                    if by_octant and d_sq > oct_sq[_octant(dx, dy)]:
-                        continue
-                    if not full_circle and dx * hx + dy * hy < cos_edge * np.sqrt(d_sq):
-                        continue  # clearly outside the FOV
                     rel = _mod_2pi(_fast_atan2(dy, dx) - th + np.pi) - np.pi
                     exact = not (np.pi - abs(rel) > guard)  # NaN or near the wrap
-                    if not exact and not full_circle and abs(abs(rel) - half_fov) <= guard:
-                        exact = True
+                    for m in range(n_m):
+                        if (not exact and ok[m] and not full[m]
+                                and abs(abs(rel) - half_fov[m]) <= guard):
+                            exact = True
                     t = 0.0
                     if not exact and use_scan:
                         t = (rel - a0) * inv_da + 0.5  # within the guard of the exact quotient
@@ -381,16 +420,23 @@ def _observe_empty(log_odds, v, shapes, res, rows, poses, radius, half_fov, delt
                     if exact:
                         rel = _mod_2pi(np.arctan2(dy, dx) - th + np.pi) - np.pi
                         t = (rel - a0) / da + 0.5
-                    if not full_circle and abs(rel) > half_fov:
-                        continue
-                    step = delta
+                    seen = True
                     if use_scan:
                         ray = int(np.floor(t))
-                        if ray < 0 or ray >= n_rays or np.sqrt(d_sq) > ranges[b, ray] + margin:
-                            step = delta_occ
-                    if step == 0.0:
+                        seen = not (ray < 0 or ray >= n_rays or dist > ranges[b, ray] + margin)
+                    lv = log_odds[b, iy, ix]
+                    changed = False
+                    for m in range(n_m):
+                        if not ok[m] or (not full[m] and abs(rel) > half_fov[m]):
+                            continue
+                        step = delta[m] if seen else delta_occ[m]
+                        if step == 0.0:
+                            continue
+                        for _ in range(counts[m, b]):
+                            lv = min(max(lv + step, lo), hi)
+                        changed = True
+                    if not changed:
                         continue
-                    lv = min(max(log_odds[b, iy, ix] + step, lo), hi)
                     log_odds[b, iy, ix] = lv
                     if lv != last_lv:
                         last_lv, last_v = lv, 1.0 / (1.0 + np.exp(-lv))
@@ -576,30 +622,52 @@ class VictimLikelihood:
                 (B, R) ranges in m (a ray without a return reads its max range).
             occluded_tp: factor on TP for cells the scan does not show.
         """
-        rows = np.asarray(rows, dtype=np.int64)
-        if rows.size == 0:
+        self.observe_empty_footprints(est_poses, [(rows, modality, radius, fov, fp_scale,
+                                                   occluded_tp)], scan=scan)
+
+    def observe_empty_footprints(self, est_poses: np.ndarray,
+                                 footprints: Sequence[tuple[np.ndarray, int, float, float,
+                                                            np.ndarray | float, float]],
+                                 scan: tuple[np.ndarray, np.ndarray] | None = None) -> None:
+        """:meth:`observe_empty` for each ``(rows, modality, radius, fov, fp_scale,
+        occluded_tp)`` of ``footprints`` in turn, with one ``scan``, in one pass over the
+        cells: the same log odds and v as the calls one after the other."""
+        n_m = len(footprints)
+        counts = np.zeros((n_m, self.n), dtype=np.int64)
+        radius, half_fov = np.zeros(n_m), np.zeros(n_m)
+        delta, delta_occ = np.zeros(n_m), np.zeros(n_m)
+        for m, (rows, modality, rad, fov, fp_scale, occluded_tp) in enumerate(footprints):
+            rows = np.asarray(rows, dtype=np.int64)
+            if rows.size == 0:
+                continue
+            fp = float(self.fp[modality] * np.mean(fp_scale))
+            fp = min(max(fp, 0.0), 0.99)  # np.clip of one float (a NaN stays NaN)
+
+            def step(tp: float, fp: float = fp) -> float:
+                ratio = (1.0 - tp) / (1.0 - fp)
+                return NEGATIVE_WEIGHT * float(np.log(min(max(ratio, 1e-6), 1.0)))
+
+            delta[m] = step(self.tp[modality])
+            if scan is None:
+                delta_occ[m] = delta[m]
+            else:
+                delta_occ[m] = (step(self.tp[modality] * occluded_tp) if occluded_tp > 0
+                                else 0.0)
+            np.add.at(counts[m], rows, 1)  # a row listed twice gets the evidence twice
+            radius[m], half_fov[m] = float(rad), 0.5 * fov
+        if not counts.any():
             return
-        fp = float(self.fp[modality] * np.mean(fp_scale))
-        fp = min(max(fp, 0.0), 0.99)  # np.clip of one float (a NaN stays NaN)
-
-        def step(tp: float) -> float:
-            ratio = (1.0 - tp) / (1.0 - fp)
-            return NEGATIVE_WEIGHT * float(np.log(min(max(ratio, 1e-6), 1.0)))
-
-        delta = step(self.tp[modality])
         if scan is None:
-            angles, ranges, a0, da = np.zeros(0), np.zeros((0, 0)), 0.0, 1.0
-            delta_occ = delta
+            ranges, a0, da = np.zeros((0, 0)), 0.0, 1.0
         else:
             angles = np.asarray(scan[0], dtype=np.float64)
             ranges = np.ascontiguousarray(scan[1], dtype=np.float64)
             if ranges.shape != (self.n, angles.size) or angles.size < 2:
                 raise ValueError(f"scan ranges must be ({self.n}, R) for R >= 2 angles")
             a0, da = float(angles[0]), float(angles[1] - angles[0])
-            delta_occ = step(self.tp[modality] * occluded_tp) if occluded_tp > 0 else 0.0
-        _observe_empty(self.log_odds, self.v, self.shapes, self.res, rows,
-                       np.asarray(est_poses, dtype=np.float64), float(radius), 0.5 * fov,
-                       delta, delta_occ, ranges, a0, da, self.res, self.lo, self.hi)
+        _observe_empty(self.log_odds, self.v, self.shapes, self.res, counts,
+                       np.asarray(est_poses, dtype=np.float64), radius, half_fov, delta,
+                       delta_occ, ranges, a0, da, self.res, self.lo, self.hi)
 
     def local_stats(self, positions: np.ndarray, radius: float | None = None,
                     rows: np.ndarray | None = None,

@@ -443,12 +443,14 @@ class OnboardEstimator:
         hit = np.zeros((4, self.n), dtype=bool)
         hit[detections[:, DET_MODALITY].astype(np.int64),
             detections[:, DET_BATCH].astype(np.int64)] = True
+        footprints = []
         for modality, radius, fov in self._footprints:
             rows = np.flatnonzero(active & ~hit[modality])
             if rows.size:
                 occluded = self.cfg.detectors.acoustic_occluded if modality == MOD_ACOUSTIC else 0.0
-                self.victims.observe_empty(est, rows, modality, radius, fov,
-                                           fp_scale=scale[rows], scan=scan, occluded_tp=occluded)
+                footprints.append((rows, modality, radius, fov, scale[rows], occluded))
+        # One pass over the cells for the four modalities, in this order.
+        self.victims.observe_empty_footprints(est, footprints, scan=scan)
         self._map_version += 1
 
     # ------------------------------------------------------------------ features
