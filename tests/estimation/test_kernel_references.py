@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from ucmesl_cli.estimation import hazard_map as hm
-from ucmesl_cli.estimation import victims as vm
+from ucmesl_cli.estimation import negative_evidence as ne
 
 
 def _centres(ny: int, nx: int, res: float) -> tuple[np.ndarray, np.ndarray]:
@@ -46,7 +46,7 @@ def _observe_empty_rows(log_odds, v, shapes, res, rows, poses, radius, half_fov,
     calls it."""
     counts = np.zeros((1, log_odds.shape[0]), dtype=np.int64)
     np.add.at(counts[0], rows, 1)
-    vm._observe_empty(log_odds, v, shapes, res, counts, poses, np.array([radius]),
+    ne._observe_empty(log_odds, v, shapes, res, counts, poses, np.array([radius]),
                       np.array([half_fov]), np.array([delta]), np.array([delta_occ]), ranges,
                       a0, da, margin, lo, hi)
 
@@ -157,7 +157,7 @@ def test_mod_2pi_is_python_modulo():
     xs = np.concatenate([rng.uniform(-3 * w, 5 * w, 100_000), [0.0, -0.0, w, -w, 2 * w, -2 * w,
                          np.nextafter(w, 0), np.nextafter(-w, 0), np.nextafter(2 * w, 0),
                          1e-300, -1e-300, np.inf, -np.inf, np.nan, 1e9, -1e9]])
-    got = np.array([vm._mod_2pi(float(x)) for x in xs])
+    got = np.array([ne._mod_2pi(float(x)) for x in xs])
     want = np.array([float(x) % w for x in xs])
     assert got.tobytes() == want.tobytes()
 
@@ -166,10 +166,10 @@ def test_fast_bearing_is_within_its_bound_of_arctan2():
     rng = np.random.default_rng(3)
     ys, xs = rng.normal(size=(2, 200_000)) * rng.choice([1e-6, 1.0, 1e3], (2, 200_000))
     xs[:100], ys[100:200] = 0.0, 0.0
-    got = np.array([vm._fast_atan2.py_func(y, x) for y, x in zip(ys, xs, strict=True)])
+    got = np.array([ne._fast_atan2.py_func(y, x) for y, x in zip(ys, xs, strict=True)])
     want = np.arctan2(ys, xs)
     err = np.abs((got - want + np.pi) % (2 * np.pi) - np.pi)
-    assert err.max() < 0.05 * vm.BEARING_GUARD
+    assert err.max() < 0.05 * ne.BEARING_GUARD
 
 
 def test_local_hazard_matches_the_cellwise_definition():

@@ -16,6 +16,7 @@ import pytest
 from numba import njit
 
 from ucmesl_cli.config import MapConfig
+from ucmesl_cli.estimation import negative_evidence as ne
 from ucmesl_cli.estimation import occupancy
 from ucmesl_cli.estimation import victims as vm
 from ucmesl_cli.estimation.entropy import lookup_linear
@@ -145,7 +146,7 @@ def _observe_empty_before(log_odds, v, shapes, res, rows, poses, radius, half_fo
     n_rays = ranges.shape[1]
     use_scan = n_rays > 0 and ranges.shape[0] > 0
     full_circle = half_fov >= np.pi
-    guard = vm.BEARING_GUARD
+    guard = ne.BEARING_GUARD
     cos_edge = np.cos(half_fov) - guard
     inv_da = 1.0 / da
     last_lv, last_v = np.nan, np.nan
@@ -181,7 +182,7 @@ def _observe_empty_before(log_odds, v, shapes, res, rows, poses, radius, half_fo
                     continue
                 if not full_circle and dx * hx + dy * hy < cos_edge * np.sqrt(d_sq):
                     continue  # clearly outside the FOV
-                rel = vm._mod_2pi(vm._fast_atan2(dy, dx) - th + np.pi) - np.pi
+                rel = ne._mod_2pi(ne._fast_atan2(dy, dx) - th + np.pi) - np.pi
                 exact = not (np.pi - abs(rel) > guard)  # NaN or near the wrap
                 if not exact and not full_circle and abs(abs(rel) - half_fov) <= guard:
                     exact = True
@@ -191,7 +192,7 @@ def _observe_empty_before(log_odds, v, shapes, res, rows, poses, radius, half_fo
                     if abs(t - np.floor(t + 0.5)) * abs(da) <= guard:
                         exact = True
                 if exact:
-                    rel = vm._mod_2pi(np.arctan2(dy, dx) - th + np.pi) - np.pi
+                    rel = ne._mod_2pi(np.arctan2(dy, dx) - th + np.pi) - np.pi
                     t = (rel - a0) / da + 0.5
                 if not full_circle and abs(rel) > half_fov:
                     continue
@@ -353,7 +354,7 @@ def _observe_empty_many(log_odds, v, shapes, res, footprints, poses, ranges, a0,
         np.add.at(counts[m], fp[0], 1)
     radius, half_fov, delta, delta_occ = (np.array([fp[i] for fp in footprints], dtype=float)
                                           for i in range(1, 5))
-    vm._observe_empty(log_odds, v, shapes, res, counts, poses, radius, half_fov, delta,
+    ne._observe_empty(log_odds, v, shapes, res, counts, poses, radius, half_fov, delta,
                       delta_occ, ranges, a0, da, margin, lo, hi)
 
 
@@ -414,7 +415,7 @@ def test_octants_are_the_directions_arcs():
     d[:50] = [[1.0, 1.0], [-1.0, 1.0], [0.0, 1.0], [1.0, 0.0], [-1.0, 0.0], [0.0, -1.0],
               [1.0, -1.0], [-1.0, -1.0], [0.0, 0.0], [3.0, -3.0]] * 5
     for dx, dy in d:
-        k = vm._octant(dx, dy)
+        k = ne._octant(dx, dy)
         a = math.atan2(dy, dx) % (2 * np.pi)
         assert k * np.pi / 4 - 1e-12 <= a <= (k + 1) * np.pi / 4 + 1e-12
 
