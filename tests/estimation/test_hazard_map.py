@@ -88,6 +88,7 @@ def test_local_hazard_matches_hand_computed_mean():
     hm.water[2] = 1.0
     # Every cell observed (the mean runs over observed cells only).
     hm._thermal_n[:] = 1
+    hm.refresh()
     pos = np.array([[5.5, 5.5], [5.5, 5.5], [0.2, 0.2]])
     h = hm.local_hazard(pos)
     radius = cfg.maps.hazard_radius
@@ -126,6 +127,7 @@ def test_local_hazard_averages_observed_cells_only():
     hm = HazardMap(2, (10.0, 10.0), cfg)
     hm.thermal[:, 20:24, 20:24] = 0.8
     hm._thermal_n[0, 20:24, 20:24] = 1     # episode 0 read the block, episode 1 read nothing
+    hm.refresh()
     h = hm.local_hazard(np.array([[5.5, 5.5], [5.5, 5.5]]))
     assert h[0] == pytest.approx(0.8)
     assert h[1] == 0.0

@@ -161,34 +161,113 @@ def test_fast_bearing_is_within_its_bound_of_arctan2():
     assert err.max() < 0.05 * vm.BEARING_GUARD
 
 
-def test_local_hazard_matches_the_cellwise_definition():
-    rng = np.random.default_rng(3)
-    n, ny, nx, res, radius, w = 6, 40, 30, 0.5, 2.0, 0.6
-    shapes = np.array([[ny, nx]] * (n - 1) + [[20, 25]], dtype=np.int64)
-    thermal, gas, water = (rng.uniform(0, 1, (n, ny, nx)) for _ in range(3))
-    thermal_n = rng.integers(0, 2, (n, ny, nx)) * rng.integers(0, 3, (n, ny, nx))
-    water_n = (rng.uniform(size=(n, ny, nx)) < 0.2).astype(np.int64)
-    gas_seen = rng.uniform(size=(n, ny, nx)) < 0.3
-    pos = np.column_stack([rng.uniform(-1, nx * res + 1, n), rng.uniform(-1, ny * res + 1, n)])
-    pos[0] = [(3 + 0.5) * res, (4 + 0.5) * res]
-    got = np.full(n, np.nan)
-    hm._disk_mean(thermal, gas, water, w, thermal_n, water_n, gas_seen, shapes, res, pos,
-                  radius, np.arange(n, dtype=np.int64), got)
-    want = np.zeros(n)
-    for b in range(n):
-        sy, sx = shapes[b]
+def _plain_local_hazard(hmap, pos):
+    """h_t of every row by its definition: the noisy-or of the three layers, summed left to
+    right, row-major, over the observed cells whose centre lies within the radius."""
+    res, radius, w = hmap.res, hmap.hazard_radius, hmap.water_weight
+    want = np.zeros(hmap.n)
+    for b in range(hmap.n):
+        sy, sx = hmap.shapes[b]
         xs, ys = _centres(sy, sx, res)
         sel = (((xs - pos[b, 0]) ** 2 + (ys - pos[b, 1]) ** 2 <= radius * radius)
-               & ((thermal_n[b, :sy, :sx] > 0) | (water_n[b, :sy, :sx] > 0)
-                  | gas_seen[b, :sy, :sx]))
-        h = 1.0 - ((1.0 - thermal[b, :sy, :sx]) * (1.0 - gas[b, :sy, :sx])
-                   * (1.0 - w * water[b, :sy, :sx]))
+               & ((hmap._thermal_n[b, :sy, :sx] > 0) | (hmap._water_n[b, :sy, :sx] > 0)
+                  | hmap._gas_seen[b, :sy, :sx]))
+        h = 1.0 - ((1.0 - hmap.thermal[b, :sy, :sx]) * (1.0 - hmap.gas[b, :sy, :sx])
+                   * (1.0 - w * hmap.water[b, :sy, :sx]))
         total = 0.0
         for val in h[sel]:  # the kernel's left-to-right, row-major sum
             total += val
         want[b] = total / sel.sum() if sel.any() else 0.0
+    return want
+
+
+def _kept_composite_is_the_definition(hmap):
+    """The composite the map keeps is the noisy-or of its layers where observed, -inf
+    elsewhere, bit for bit, inside every row's grid."""
+    want = np.where(hmap.observed(), hmap.composite(), -np.inf)
+    for b in range(hmap.n):
+        sy, sx = hmap.shapes[b]
+        assert hmap._haz[b, :sy, :sx].tobytes() == want[b, :sy, :sx].tobytes()
+
+
+def test_local_hazard_matches_the_cellwise_definition():
+    from ucmesl_cli.config import Config
+
+    rng = np.random.default_rng(3)
+    n = 7
+    cfg = Config()
+    sizes = np.array([[7.5, 10.0]] * (n - 1) + [[6.25, 5.0]])
+    hmap = hm.HazardMap(n, sizes, cfg)
+    shape = hmap.thermal.shape
+    hmap.thermal[:], hmap.gas[:], hmap.water[:] = (rng.uniform(0, 1, shape) for _ in range(3))
+    hmap._thermal_n[:] = rng.integers(0, 2, shape) * rng.integers(0, 3, shape)
+    hmap._water_n[:] = rng.uniform(size=shape) < 0.2
+    hmap._gas_seen[:] = rng.uniform(size=shape) < 0.3
+    hmap.thermal[1, 20, 12] = np.nan               # a NaN layer value is summed, as before
+    hmap._thermal_n[1, 20, 12] = 1
+    hmap._thermal_n[2], hmap._water_n[2], hmap._gas_seen[2] = 0, 0, False   # nothing observed
+    ties = np.array([0.25, 0.5, 0.5, 0.25, 1.0])   # equal values and exact 0 / 1 composites
+    hmap.thermal[3, 10:15, 10], hmap.gas[3, 10:15, 10], hmap.water[3, 10:15, 10] = ties, 0, 0
+    hmap.refresh()
+    _kept_composite_is_the_definition(hmap)
+    pos = np.column_stack([rng.uniform(-1, 8.5, n), rng.uniform(-1, 11, n)])
+    pos[0] = [3.5 * hmap.res, 4.5 * hmap.res]      # on a cell centre: ties with the radius
+    pos[1] = [3.0, 5.0]                            # the NaN cell is within the radius
+    pos[3] = [2.6, 3.1]
+    pos[4] = [0.0, 0.0]                            # on the map's corner
+    pos[5] = [7.4, 9.9]                            # at the far border
+    got = hmap.local_hazard(pos)
+    want = _plain_local_hazard(hmap, pos)
     assert got.tobytes() == want.tobytes()
-    assert (got > 0).sum() >= n - 1
+    assert np.isnan(got[1]) and got[2] == 0.0 and (got > 0).sum() >= n - 3
+    # B = 1, and only some rows computed (the others are kept).
+    one = hm.HazardMap(1, sizes[:1], cfg)
+    one.update(np.array([[2.0, 2.0, 0.3]]), np.array([[[1.0, 0.2, 0.7]]]), np.zeros(1),
+               np.zeros(1), 0.0)
+    assert one.local_hazard(np.array([[2.0, 2.0]])).tobytes() == \
+        _plain_local_hazard(one, np.array([[2.0, 2.0]])).tobytes()
+    out = np.full(n, 5.0)
+    hmap.local_hazard(pos, rows=np.array([0, 4]), out=out)
+    assert out[[0, 4]].tobytes() == want[[0, 4]].tobytes() and (np.delete(out, [0, 4]) == 5).all()
+
+
+def test_kept_composite_follows_every_update():
+    """Thermal points, water readings, kriged gas windows and row resets with a larger arena:
+    after each step the kept composite is the definition, and h_t the cell-by-cell mean."""
+    from ucmesl_cli.config import Config
+
+    rng = np.random.default_rng(11)
+    cfg = Config()
+    n = 4
+    hmap = hm.HazardMap(n, np.array([[8.0, 6.0]] * n), cfg)
+    pose = np.column_stack([rng.uniform(1, 7, n), rng.uniform(1, 5, n), rng.uniform(-3, 3, n)])
+    active = np.array([True, True, True, False])
+    for step in range(160):
+        pose[:, :2] += rng.normal(0, 0.15, (n, 2))
+        pose[:, 2] += rng.normal(0, 0.3, n)
+        pts = np.full((n, 12, 3), np.nan)
+        k = rng.integers(0, 13, n)
+        for b in range(n):
+            # Half of them next to the robot, on the cells its water readings reach.
+            pts[b, :k[b], 0] = rng.uniform(0, 4, k[b]) * rng.choice([0.05, 1.0], k[b])
+            pts[b, :k[b], 1] = rng.uniform(-2, 2, k[b]) * rng.choice([0.05, 1.0], k[b])
+            # Mostly exact zeros (no heat), some repeated values, some in (0, 1].
+            pts[b, :k[b], 2] = rng.choice([0.0, 0.0, 0.0, 0.5, 1.0, rng.uniform()], k[b])
+        # Row 1 stays dry and free of gas; row 0 wades in and out of water, without gas; row
+        # 2 meets gas.
+        water = np.array([rng.choice([0.0, 0.1, 0.3]), 0.0, 0.0, 0.2])
+        gas = np.array([0.0, 0.0, rng.uniform(0, 0.6), 0.0])
+        hmap.update(pose, pts, gas, water, 0.5 * step, active)
+        if step == 80:
+            hmap.reset_rows(np.array([2]), np.array([[10.0, 9.0]]))  # grows the grids
+            pose[2, :2] = (5.0, 4.5)
+        if step % 20 == 19:
+            _kept_composite_is_the_definition(hmap)
+            pos = pose[:, :2].copy()
+            assert hmap.local_hazard(pos).tobytes() == _plain_local_hazard(hmap, pos).tobytes()
+    assert hmap.krige_calls > 0 and hmap.water[0].any() and hmap.thermal[1].any()
+    assert not hmap.water[1].any() and not hmap.gas[1].any() and hmap._bare[1]
+    assert not hmap._bare[0] and not hmap.thermal[3].any()
 
 
 @pytest.mark.parametrize("shape", [(64, 200, 150), (3, 7, 5), (4, 91, 97), (2, 300, 400),

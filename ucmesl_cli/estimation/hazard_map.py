@@ -88,10 +88,23 @@ def krige(samples: np.ndarray, xs: np.ndarray, ys: np.ndarray, nugget: float = 1
     return np.clip(np.asarray(z), 0.0, 1.0)
 
 
+UNOBSERVED = -np.inf
+"""H_haz as kept for a cell no layer has a reading of (the noisy-or of readings is never -inf)."""
+
+
+@njit(cache=True, inline="always")
+def _noisy_or(t, g, w, water_weight):  # pragma: no cover
+    """H_haz of one cell from its thermal, gas and water values (Sec. 4.5)."""
+    return 1.0 - ((1.0 - t) * (1.0 - g) * (1.0 - water_weight * w))
+
+
 @njit(cache=True)
-def _project_thermal(layer, count, shapes, res, poses, points, max_range, memory,
-                     active):  # pragma: no cover
-    """Running-mean update of the thermal layer from robot-frame points (B, M, 3)."""
+def _project_thermal(layer, count, haz, gas, water, bare, water_weight, shapes, res, poses,
+                     points, max_range, memory, active):  # pragma: no cover
+    """Running-mean update of the thermal layer from robot-frame points (B, M, 3); the
+    composite ``haz`` follows where the cell's value changed or was first read (elsewhere the
+    noisy-or of the same three values is the one kept). In a ``bare`` row every gas and water
+    value is 0, so the noisy-or takes 0 for them instead of reading them."""
     for b in range(points.shape[0]):
         if not active[b]:
             continue
@@ -107,15 +120,25 @@ def _project_thermal(layer, count, shapes, res, poses, points, max_range, memory
             ix, iy = int(np.floor(wx / res)), int(np.floor(wy / res))
             if ix < 0 or iy < 0 or ix >= shapes[b, 1] or iy >= shapes[b, 0]:
                 continue
-            nc = min(count[b, iy, ix] + 1, memory)
+            n_old, old = count[b, iy, ix], layer[b, iy, ix]
+            nc = min(n_old + 1, memory)
             count[b, iy, ix] = nc
-            layer[b, iy, ix] += (min(max(val, 0.0), 1.0) - layer[b, iy, ix]) / nc
+            t = old + (min(max(val, 0.0), 1.0) - old) / nc
+            layer[b, iy, ix] = t
+            if n_old == 0 or t != old:
+                if bare[b]:
+                    haz[b, iy, ix] = _noisy_or(t, 0.0, 0.0, water_weight)
+                else:
+                    haz[b, iy, ix] = _noisy_or(t, gas[b, iy, ix], water[b, iy, ix],
+                                               water_weight)
 
 
 @njit(cache=True)
-def _splat_water(layer, count, shapes, res, poses, level, radius, memory,
-                 active):  # pragma: no cover
-    """Running-mean update of the water layer with each robot's normalised depth reading."""
+def _splat_water(layer, count, haz, thermal, gas, bare, water_weight, shapes, res, poses,
+                 level, radius, memory, active):  # pragma: no cover
+    """Running-mean update of the water layer with each robot's normalised depth reading; the
+    composite ``haz`` follows where a cell's value changed or was first read, and a row that
+    writes a water value other than 0 is no longer ``bare``."""
     for b in range(poses.shape[0]):
         if not active[b]:
             continue
@@ -126,17 +149,39 @@ def _splat_water(layer, count, shapes, res, poses, level, radius, memory,
                                                                  shapes[b, 1])):
                 if ((ix + 0.5) * res - x) ** 2 + ((iy + 0.5) * res - y) ** 2 > radius * radius:
                     continue
-                nc = min(count[b, iy, ix] + 1, memory)
+                n_old, old = count[b, iy, ix], layer[b, iy, ix]
+                nc = min(n_old + 1, memory)
                 count[b, iy, ix] = nc
-                layer[b, iy, ix] += (level[b] - layer[b, iy, ix]) / nc
+                w = old + (level[b] - old) / nc
+                layer[b, iy, ix] = w
+                if w != 0.0:
+                    bare[b] = False
+                if n_old == 0 or w != old:
+                    haz[b, iy, ix] = _noisy_or(thermal[b, iy, ix], gas[b, iy, ix], w,
+                                               water_weight)
 
 
 @njit(cache=True)
-def _disk_mean(thermal, gas, water, water_weight, thermal_n, water_n, gas_seen, shapes, res,
-               positions, radius, rows, out):  # pragma: no cover
-    """out[b] for b in rows: the mean of the noisy-or of thermal, gas and w * water over
-    observed cells within radius (observed: a thermal or water reading, or inside a kriged
-    window; see :meth:`HazardMap.observed`), reading only the cells of the disc."""
+def _composite_rows(thermal, gas, water, water_weight, thermal_n, water_n, gas_seen, rows,
+                    iy0, iy1, ix0, ix1, haz):  # pragma: no cover
+    """haz[b] over [iy0, iy1) x [ix0, ix1) for b in rows, from the layers: the noisy-or where
+    a layer has a reading (:meth:`HazardMap.observed`), ``UNOBSERVED`` elsewhere."""
+    for i in range(rows.size):
+        b = rows[i]
+        for iy in range(iy0, iy1):
+            for ix in range(ix0, ix1):
+                if thermal_n[b, iy, ix] > 0 or water_n[b, iy, ix] > 0 or gas_seen[b, iy, ix]:
+                    haz[b, iy, ix] = _noisy_or(thermal[b, iy, ix], gas[b, iy, ix],
+                                               water[b, iy, ix], water_weight)
+                else:
+                    haz[b, iy, ix] = -np.inf
+
+
+@njit(cache=True)
+def _disk_mean(haz, shapes, res, positions, radius, rows, out):  # pragma: no cover
+    """out[b] for b in rows: the mean of the kept composite ``haz`` (the noisy-or of thermal,
+    gas and w * water) over the observed cells within radius (``UNOBSERVED`` marks the
+    others), reading only the cells of the disc, row by row, left to right."""
     for i in range(rows.size):
         b = rows[i]
         out[b] = 0.0
@@ -148,12 +193,12 @@ def _disk_mean(thermal, gas, water, water_weight, thermal_n, water_n, gas_seen, 
             for ix in range(max(int(np.floor((x - radius) / res)), 0),
                             min(int((x + radius) / res) + 1, shapes[b, 1])):
                 cx = (ix + 0.5) * res
-                if (cx - x) ** 2 + (cy - y) ** 2 > radius * radius or not (
-                        thermal_n[b, iy, ix] > 0 or water_n[b, iy, ix] > 0
-                        or gas_seen[b, iy, ix]):
+                if (cx - x) ** 2 + (cy - y) ** 2 > radius * radius:
                     continue
-                total += 1.0 - ((1.0 - thermal[b, iy, ix]) * (1.0 - gas[b, iy, ix])
-                                * (1.0 - water_weight * water[b, iy, ix]))
+                h = haz[b, iy, ix]
+                if h == -np.inf:
+                    continue
+                total += h
                 count += 1
         if count:
             out[b] = total / count
@@ -183,6 +228,11 @@ class HazardMap:
         self._thermal_n = np.zeros((n, ny, nx), dtype=np.int64)
         self._gas_seen = np.zeros((n, ny, nx), dtype=bool)
         self._water_n = np.zeros((n, ny, nx), dtype=np.int64)
+        self._haz = np.full((n, ny, nx), UNOBSERVED)
+        self._bare = np.ones(n, dtype=bool)
+        # H_haz of every cell as the update kernels leave it (UNOBSERVED where no layer has a
+        # reading), so that h_t reads one array instead of six; refresh() after writing the
+        # layers directly. _bare[b]: every gas and water value of row b is 0 (or -0).
         self.hazard_radius = cfg.maps.hazard_radius
         self.water_depth = cfg.hazards.water_hazard_depth
         self.water_weight = cfg.hazards.water_hazard_weight
@@ -205,10 +255,12 @@ class HazardMap:
         rows = np.asarray(rows, dtype=np.int64)
         self.shapes[rows] = grid_shapes(rows.size, sizes, self.res)
         ny, nx = (int(v) for v in self.shapes.max(axis=0))
-        for name in ("thermal", "gas", "water", "_thermal_n", "_gas_seen", "_water_n"):
-            grid = grow_rows(getattr(self, name), ny, nx)
-            grid[rows] = 0
+        for name in ("thermal", "gas", "water", "_thermal_n", "_gas_seen", "_water_n", "_haz"):
+            empty = UNOBSERVED if name == "_haz" else 0
+            grid = grow_rows(getattr(self, name), ny, nx, fill=empty)
+            grid[rows] = empty
             setattr(self, name, grid)
+        self._bare[rows] = True
         self.samples[rows] = 0.0
         self.n_samples[rows] = 0
         self._next[rows] = 0
@@ -234,11 +286,13 @@ class HazardMap:
         poses = np.ascontiguousarray(est_poses, dtype=np.float64)
         pts = np.asarray(thermal_points, dtype=np.float64)
         if pts.size:
-            _project_thermal(self.thermal, self._thermal_n, self.shapes, self.res, poses, pts,
+            _project_thermal(self.thermal, self._thermal_n, self._haz, self.gas, self.water,
+                             self._bare, self.water_weight, self.shapes, self.res, poses, pts,
                              self.thermal_range, THERMAL_MEMORY, active)
         level = np.clip(np.asarray(water, dtype=np.float64) / self.water_depth, 0.0, 1.0)
-        _splat_water(self.water, self._water_n, self.shapes, self.res, poses, level,
-                     WATER_RADIUS, THERMAL_MEMORY, active)
+        _splat_water(self.water, self._water_n, self._haz, self.thermal, self.gas, self._bare,
+                     self.water_weight, self.shapes, self.res, poses, level, WATER_RADIUS,
+                     THERMAL_MEMORY, active)
         self._sample_gas(poses, np.asarray(gas, dtype=np.float64), active)
         clock = per_episode(t, self.n)
         due = active & self._dirty & (clock - self._last_krige >= KRIGE_PERIOD)
@@ -289,11 +343,28 @@ class HazardMap:
         s = s[np.argsort(d)[:KRIGE_MAX_SAMPLES]]
         if not np.any(s[:, 2] >= self.gas_floor):
             window[:] = 0.0
-            return
-        xs = (np.arange(ix0, ix1 + 1) + 0.5) * self.res
-        ys = (np.arange(iy0, iy1 + 1) + 0.5) * self.res
-        window[:] = krige(s, xs, ys, self.nugget)
-        self.krige_calls += 1
+        else:
+            xs = (np.arange(ix0, ix1 + 1) + 0.5) * self.res
+            ys = (np.arange(iy0, iy1 + 1) + 0.5) * self.res
+            window[:] = krige(s, xs, ys, self.nugget)
+            self.krige_calls += 1
+            if window.any():
+                self._bare[b] = False
+        _composite_rows(self.thermal, self.gas, self.water, self.water_weight, self._thermal_n,
+                        self._water_n, self._gas_seen, np.array([b]), iy0, iy1 + 1, ix0, ix1 + 1,
+                        self._haz)
+
+    def refresh(self, rows: np.ndarray | None = None) -> None:
+        """Recompute the kept composite H_haz of episodes ``rows`` (default all) from their
+        layers. :meth:`update` and :meth:`reset_rows` keep it themselves; call this after
+        writing ``thermal``, ``gas``, ``water`` or the reading counts directly, before
+        :meth:`local_hazard`."""
+        rows = (np.arange(self.n, dtype=np.int64) if rows is None
+                else np.asarray(rows, dtype=np.int64).reshape(-1))
+        _composite_rows(self.thermal, self.gas, self.water, self.water_weight, self._thermal_n,
+                        self._water_n, self._gas_seen, rows, 0, self._haz.shape[1], 0,
+                        self._haz.shape[2], self._haz)
+        self._bare[rows] = ~(self.gas[rows].any(axis=(1, 2)) | self.water[rows].any(axis=(1, 2)))
 
     def composite(self) -> np.ndarray:
         """(B, ny, nx) H_haz: noisy-or of thermal, gas and weighted water (Sec. 4.5)."""
@@ -308,9 +379,7 @@ class HazardMap:
         whose other entries are kept."""
         pos = np.ascontiguousarray(np.asarray(est_positions)[:, :2], dtype=np.float64)
         which, out = selected_rows(self.n, rows, out, (self.n,), np.float64, "local_hazard")
-        _disk_mean(self.thermal, self.gas, self.water, self.water_weight, self._thermal_n,
-                   self._water_n, self._gas_seen, self.shapes, self.res, pos,
-                   self.hazard_radius, which, out)
+        _disk_mean(self._haz, self.shapes, self.res, pos, self.hazard_radius, which, out)
         return out
 
     def observed(self) -> np.ndarray:
