@@ -220,3 +220,40 @@ def test_patch_is_the_pointwise_sum():
     out = np.full((3, 42), -1.0, dtype=np.float32)
     sem.patch(poses, rows=np.array([1]), out=out)
     assert (out[[0, 2]] == -1.0).all() and out[1].tobytes() == got[1].tobytes()
+
+
+@pytest.mark.parametrize("threads", [1, 2, 3, 16])
+def test_patch_kernel_chunks_give_the_pointwise_sum(threads):
+    """Every chunking of the rows (more chunks than rows too) gives the point-by-point patch,
+    also for poses whose points fall on cell edges and for a batch of one."""
+    from ucmesl_cli.estimation import semantic
+
+    rng = np.random.default_rng(5)
+    shapes = [(40, 60), (60, 30), (10, 10), (35, 35), (50, 50), (25, 40), (40, 40)]
+    n = len(shapes)
+    sem = SemanticMap(n, shapes, MapConfig())
+    # Few distinct values: ties between points and patch cells.
+    sem.cost_grid[:] = rng.choice([0.0, 0.25, 0.5, 1.0], sem.cost_grid.shape).astype(np.float32)
+    poses = np.column_stack([rng.uniform(-1.0, 7.0, n), rng.uniform(-1.0, 7.0, n),
+                             rng.uniform(-7.0, 7.0, n)])
+    poses[2] = [0.0, 0.0, np.pi]              # at the corner: most points off the map
+    poses[3] = [2.0, 3.0, 0.0]                # on cell edges, heading along x
+    poses[4] = [5.0, 5.0, np.pi / 2]          # on cell edges, heading along y
+    poses[5] = [7.9, 4.0, -np.pi / 2]         # at the right border
+    for rows in (np.arange(n, dtype=np.int64), np.array([4], dtype=np.int64),
+                 np.array([6, 0, 3], dtype=np.int64)):
+        out = np.full((n, 42), -1.0, dtype=np.float32)
+        semantic._patch_kernel(sem.cost_grid, sem.shapes, sem.res, poses, sem.local_radius,
+                               6, 7, 3, rows, threads, out)
+        for b in range(n):
+            if b not in rows:
+                assert (out[b] == -1.0).all()
+                continue
+            want = _plain_patch(sem.cost_grid[b], sem.shapes[b], sem.res, poses[b],
+                                sem.local_radius)
+            assert out[b].tobytes() == want.tobytes()
+    one = SemanticMap(1, shapes[:1], MapConfig())
+    ny, nx = one.cost_grid.shape[1:]
+    one.cost_grid[0] = sem.cost_grid[0, :ny, :nx]
+    assert one.patch(poses[:1])[0].tobytes() == _plain_patch(
+        one.cost_grid[0], one.shapes[0], one.res, poses[0], one.local_radius).tobytes()

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import math
 
+import numba
 import numpy as np
 from numba import njit, prange
 
@@ -217,15 +218,23 @@ def _observe_kernel(counts, cost_grid, truth, cshapes, stamp, fshapes, scan_id, 
 
 
 @njit(cache=True, parallel=True)
-def _patch_kernel(cost_grid, cshapes, res_c, poses, half, rows, cols, sub, which, out):
+def _patch_kernel(cost_grid, cshapes, res_c, poses, half, rows, cols, sub, which, threads,
+                  out):
     """The patch of each episode in ``which``: sample point (u, v) of a robot-centred,
     heading-aligned frame lies at ``(x + u cos - v sin, y + u sin + v cos)``, summed in that
-    order; the along- and across-heading offsets of the points and each row of points'
-    ``x + u cos``, ``y + u sin`` are computed once, not once per point."""
+    order; the along- and across-heading offsets of the points, each column of points'
+    ``v sin``, ``v cos`` and each row of points' ``x + u cos``, ``y + u sin`` are computed
+    once, not once per point.
+
+    Each patch first reads the cost of all its points (1 off the map), point row by point
+    row, then sums each patch cell's points in the order (sub-row, sub-column): the reads
+    of a patch are independent of one another, not interleaved with the sums. The rows of
+    ``which`` run in ``threads`` parallel chunks, each with its own scratch."""
     du = 2.0 * half / rows
     dv = 2.0 * half / cols
-    us = np.empty(rows * sub)
-    vs = np.empty(cols * sub)
+    n_u, n_v = rows * sub, cols * sub
+    us = np.empty(n_u)
+    vs = np.empty(n_v)
     for r in range(rows):
         for su in range(sub):
             # Row 0 is the front edge, column 0 the left edge (heading points up).
@@ -233,28 +242,38 @@ def _patch_kernel(cost_grid, cshapes, res_c, poses, half, rows, cols, sub, which
     for c in range(cols):
         for sv in range(sub):
             vs[c * sub + sv] = half - (c + (sv + 0.5) / sub) * dv
-    for i in prange(which.size):
-        b = which[i]
-        ny, nx = cshapes[b, 0], cshapes[b, 1]
-        hx = math.cos(poses[b, 2])
-        hy = math.sin(poses[b, 2])
-        px, py = poses[b, 0], poses[b, 1]
-        for r in range(rows):
-            for c in range(cols):
-                acc = 0.0
-                for su in range(sub):
-                    u = us[r * sub + su]
-                    ax = px + u * hx
-                    ay = py + u * hy
-                    for sv in range(sub):
-                        v = vs[c * sub + sv]
-                        jx = int(math.floor((ax - v * hy) / res_c))
-                        jy = int(math.floor((ay + v * hx) / res_c))
-                        if jx < 0 or jy < 0 or jx >= nx or jy >= ny:
-                            acc += 1.0
-                        else:
-                            acc += cost_grid[b, jy, jx]
-                out[b, r * cols + c] = acc / (sub * sub)
+    n_chunks = max(min(threads, which.size), 1)
+    vals = np.empty((n_chunks, n_u, n_v))
+    vsin = np.empty((n_chunks, n_v))
+    vcos = np.empty((n_chunks, n_v))
+    for t in prange(n_chunks):
+        for i in range(t * which.size // n_chunks, (t + 1) * which.size // n_chunks):
+            b = which[i]
+            ny, nx = cshapes[b, 0], cshapes[b, 1]
+            hx = math.cos(poses[b, 2])
+            hy = math.sin(poses[b, 2])
+            px, py = poses[b, 0], poses[b, 1]
+            for k in range(n_v):
+                vsin[t, k] = vs[k] * hy
+                vcos[t, k] = vs[k] * hx
+            for iu in range(n_u):
+                u = us[iu]
+                ax = px + u * hx
+                ay = py + u * hy
+                for k in range(n_v):
+                    jx = int(math.floor((ax - vsin[t, k]) / res_c))
+                    jy = int(math.floor((ay + vcos[t, k]) / res_c))
+                    if jx < 0 or jy < 0 or jx >= nx or jy >= ny:
+                        vals[t, iu, k] = 1.0
+                    else:
+                        vals[t, iu, k] = cost_grid[b, jy, jx]
+            for r in range(rows):
+                for c in range(cols):
+                    acc = 0.0
+                    for su in range(sub):
+                        for sv in range(sub):
+                            acc += vals[t, r * sub + su, c * sub + sv]
+                    out[b, r * cols + c] = acc / (sub * sub)
 
 
 class SemanticMap:
@@ -418,5 +437,6 @@ class SemanticMap:
                                    np.float32, "patch")
         _patch_kernel(self.cost_grid, self.shapes, self.res,
                       np.ascontiguousarray(poses, dtype=np.float64), self.local_radius,
-                      PATCH_ROWS, PATCH_COLS, PATCH_SUBSAMPLES, which, out)
+                      PATCH_ROWS, PATCH_COLS, PATCH_SUBSAMPLES, which, numba.get_num_threads(),
+                      out)
         return out
