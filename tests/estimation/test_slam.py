@@ -436,39 +436,54 @@ def _perturbed_graph(graph):
 
 
 def test_update_graph_equals_one_noise_model_per_factor():
-    # _graph_values shares a keyframe's landmark noise model between its observations; the
-    # graph must equal the one with a model built per factor (gtsam compares the sigmas).
+    # _graph_values shares noise models between factors with the same sigmas (within a
+    # keyframe and across keyframes and updates) and computes the keys without gtsam; each
+    # update's graph and values must equal the ones built with a model per factor and
+    # gtsam's symbols (gtsam compares the sigmas).
     import gtsam
     from gtsam.symbol_shorthand import L
 
     from ucmesl_cli.estimation import slam as S
     rng = np.random.default_rng(12)
-    poses, odom, gyro = _drive(rng, 1, 80, 0.4, 0.05)
+    poses, odom, gyro = _drive(rng, 1, 160, 0.4, 0.05)
     lm = np.array([[x, y] for x in (1.0, 2.5, 4.0, 5.5) for y in (-1.0, 1.0)])
     slam = PoseGraphSlam(1, SlamConfig(optimize_every=1000), poses[0],
                          np.random.default_rng(13), landmarks=[lm])
-    for t in range(80):
-        slam.step(odom[t], gyro[t], DT, np.full(1, 0.6), poses[t + 1],
-                  np.ones((1, len(lm)), dtype=bool))
-    pending = list(slam._kf_pending[0])
-    assert max(len(k[6]) for k in pending) > 1    # keyframes with several observations
-    want = gtsam.NonlinearFactorGraph()
-    want.add(gtsam.PriorFactorPose2(X(0), gtsam.Pose2(*slam._start[0]), slam._prior))
-    for kf, z_o, cov_o, z_s, sig_s, _, obs, _ in pending:
-        want.add(gtsam.BetweenFactorPose2(X(kf - 1), X(kf), gtsam.Pose2(*z_o),
-                                          gtsam.noiseModel.Gaussian.Covariance(cov_o)))
-        if z_s is not None:
+    tiny = float(np.nextafter(0.0, 1.0))
+    for half in range(2):
+        for t in range(80 * half, 80 * half + 80):
+            # Two scan qualities: the same sigmas recur across keyframes.
+            slam.step(odom[t], gyro[t], DT, np.full(1, 0.6 if t % 20 < 10 else 0.9),
+                      poses[t + 1], np.ones((1, len(lm)), dtype=bool))
+        pending = list(slam._kf_pending[0])
+        assert max(len(k[6]) for k in pending) > 1    # keyframes with several observations
+        assert all(k[3] is not None for k in pending)  # every keyframe has a scan match
+        want, want_values = gtsam.NonlinearFactorGraph(), gtsam.Values()
+        if half == 0:
+            want.add(gtsam.PriorFactorPose2(X(0), gtsam.Pose2(*slam._start[0]), slam._prior))
+            want_values.insert(X(0), gtsam.Pose2(*slam._start[0]))
+        for kf, z_o, cov_o, z_s, sig_s, p, obs, _ in pending:
+            want.add(gtsam.BetweenFactorPose2(X(kf - 1), X(kf), gtsam.Pose2(*z_o),
+                                              gtsam.noiseModel.Gaussian.Covariance(cov_o)))
             want.add(gtsam.BetweenFactorPose2(X(kf - 1), X(kf), gtsam.Pose2(*z_s),
                                               gtsam.noiseModel.Diagonal.Sigmas(sig_s)))
-        for j, bearing, rng_meas, scale, _ in obs:
-            noise = gtsam.noiseModel.Robust.Create(
-                slam._huber, gtsam.noiseModel.Diagonal.Sigmas(
-                    np.array([S.LANDMARK_BEARING_SIGMA * scale, S.LANDMARK_RANGE_SIGMA * scale])))
-            want.add(gtsam.BearingRangeFactor2D(X(kf), L(j), gtsam.Rot2(bearing), rng_meas,
-                                                noise))
-    got, _ = slam._graph_values(0)
-    assert got.size() == want.size()
-    # The smallest positive tolerance: gtsam's Huber compares |k - k'| < tol (strictly), the
-    # rest |a - b| <= tol, so every number must be equal.
-    assert got.equals(want, float(np.nextafter(0.0, 1.0)))
-    assert not got.equals(_perturbed_graph(want), float(np.nextafter(0.0, 1.0)))
+            want_values.insert(X(kf), gtsam.Pose2(*p))
+            for j, bearing, rng_meas, scale, init in obs:
+                noise = gtsam.noiseModel.Robust.Create(
+                    slam._huber, gtsam.noiseModel.Diagonal.Sigmas(
+                        np.array([S.LANDMARK_BEARING_SIGMA * scale,
+                                  S.LANDMARK_RANGE_SIGMA * scale])))
+                want.add(gtsam.BearingRangeFactor2D(X(kf), L(j), gtsam.Rot2(bearing),
+                                                    rng_meas, noise))
+                if init is not None:
+                    want_values.insert(L(j), init)
+        got, got_values = slam._graph_values(0)
+        assert got.size() == want.size() and got_values.size() == want_values.size()
+        # The smallest positive tolerance: gtsam's Huber compares |k - k'| < tol (strictly),
+        # the rest |a - b| <= tol, so every number must be equal.
+        assert got.equals(want, tiny) and got_values.equals(want_values, tiny)
+        assert list(got.keys()) == list(want.keys())
+        assert not got.equals(_perturbed_graph(want), tiny)
+        # Fewer models than factors with a noise model of their own: they are shared.
+        assert len(slam._noise) < sum(1 + len(k[6]) for k in pending)
+    assert S.X0 + 12345 == X(12345) and S.L0 + 7 == L(7)

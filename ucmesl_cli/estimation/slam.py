@@ -87,6 +87,11 @@ LOOP_RECOGNITION = 0.8
 """Place-recognition probability at perfect scan quality, per keyframe in range (ours)."""
 LOOP_SIGMA = np.array([0.03, 0.03, 0.01])
 """Loop-closure sigma at match confidence 1, m, m, rad (ours)."""
+X0, L0 = X(0), L(0)
+"""gtsam keys of pose 0 and landmark 0: X(k) = X0 + k and L(j) = L0 + j (a symbol's index is
+its key's low 56 bits)."""
+NOISE_MODELS_KEPT = 4096
+"""At most this many noise models are kept for reuse by a PoseGraphSlam (ours)."""
 LOOP_MIN_GAP = 10
 """A loop closure links keyframes at least this many keyframes apart (ours)."""
 LOOP_COOLDOWN = 20
@@ -531,6 +536,10 @@ class PoseGraphSlam:
         gtsam factors and values are built from them only when an update runs."""
         self._prior = gtsam.noiseModel.Diagonal.Sigmas(PRIOR_SIGMA)
         self._huber = gtsam.noiseModel.mEstimator.Huber.Create(LANDMARK_HUBER)
+        self._noise: dict[bytes | float, gtsam.noiseModel.Base] = {}
+        """Noise models built so far, by their scan-match sigmas (bytes) or landmark sigma
+        scale (float): a few dozen distinct values recur over many keyframes, and gtsam's
+        noise models are immutable, so factors share them."""
 
     def reset_rows(self, rows: np.ndarray, start_poses: np.ndarray, drift: Sequence[str],
                    landmarks: Sequence[np.ndarray], odometry: OdometryConfig | None = None
@@ -768,23 +777,28 @@ class PoseGraphSlam:
         sigmas, gaussian = gtsam.noiseModel.Diagonal.Sigmas, gtsam.noiseModel.Gaussian.Covariance
         robust, huber, bearing_range = (gtsam.noiseModel.Robust.Create, self._huber,
                                         gtsam.BearingRangeFactor2D)
-        last_scale, noise = None, None
+        models = self._noise
+        if len(models) > NOISE_MODELS_KEPT:
+            models.clear()
         for kf, z_o, cov_o, z_s, sig_s, p, obs, loop in self._kf_pending[b]:
-            key = X(kf)
+            key = X0 + kf  # X(kf), without a gtsam call
             graph.add(between(key - 1, key, pose2(*z_o), gaussian(cov_o)))
             if z_s is not None:
-                graph.add(between(key - 1, key, pose2(*z_s), sigmas(sig_s)))
+                tag = sig_s.tobytes()
+                noise = models.get(tag)
+                if noise is None:
+                    noise = models[tag] = sigmas(sig_s)
+                graph.add(between(key - 1, key, pose2(*z_s), noise))
             values.insert(key, pose2(*p))
             for j, bearing, rng_meas, scale, init in obs:
-                if scale != last_scale:
-                    # A keyframe's observations share their sigmas (one scan quality), and
-                    # so one noise model (gtsam's are immutable).
-                    noise = robust(huber, sigmas(np.array([LANDMARK_BEARING_SIGMA * scale,
-                                                           LANDMARK_RANGE_SIGMA * scale])))
-                    last_scale = scale
-                graph.add(bearing_range(key, L(j), gtsam.Rot2(bearing), rng_meas, noise))
+                # A keyframe's observations share their sigmas (one scan quality).
+                noise = models.get(scale)
+                if noise is None:
+                    noise = models[scale] = robust(huber, sigmas(np.array(
+                        [LANDMARK_BEARING_SIGMA * scale, LANDMARK_RANGE_SIGMA * scale])))
+                graph.add(bearing_range(key, L0 + j, gtsam.Rot2(bearing), rng_meas, noise))
                 if init is not None:
-                    values.insert(L(j), init)
+                    values.insert(L0 + j, init)
             if loop is not None:
                 graph.add(between(X(loop[0]), key, pose2(*loop[1]), sigmas(loop[2])))
         self._kf_pending[b] = []
