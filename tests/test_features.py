@@ -151,3 +151,76 @@ def test_assemble_features_is_the_numpy_assembly(b):
         assert a.shape == w.shape and a.dtype == w.dtype
         np.testing.assert_array_equal(a, w)
         assert a.tobytes() == w.tobytes()  # signed zeros and NaN too
+
+
+def _median_per_ray(ranges: np.ndarray, missing: np.ndarray, window: int) -> np.ndarray:
+    """The per-ray rule in plain Python: a window of 9 away from the ends whose 9-term sum
+    (left to right) is not NaN takes Paeth's compare-exchange network, every other window
+    an insertion sort (NaN if it holds one)."""
+    def cx(a, b):
+        return (a, b) if a <= b else (b, a)
+
+    def net9(p):
+        p = list(p)
+        for i, j in ((1, 2), (4, 5), (7, 8), (0, 1), (3, 4), (6, 7), (1, 2), (4, 5), (7, 8),
+                     (0, 3), (5, 8), (4, 7), (3, 6), (1, 4), (2, 5), (4, 7), (4, 2), (6, 4),
+                     (4, 2)):
+            p[i], p[j] = cx(p[i], p[j])
+        return p[4]
+
+    b, r = ranges.shape
+    h = window // 2
+    out = np.empty((b, r))
+    for i in range(b):
+        v = [np.inf if missing[i, q] else float(ranges[i, q]) for q in range(r)]
+        for k in range(r):
+            if window == 9 and h <= k < r - h:
+                win = v[k - 4:k + 5]
+                total = win[0]
+                for x in win[1:]:
+                    total = total + x
+                if total == total:
+                    out[i, k] = net9(win)
+                    continue
+            buf = []
+            for j in range(window):
+                x = v[min(max(k - h + j, 0), r - 1)]
+                m = len(buf)
+                buf.append(x)
+                while m > 0 and buf[m - 1] > x:
+                    buf[m] = buf[m - 1]
+                    m -= 1
+                buf[m] = x
+            out[i, k] = np.nan if any(x != x for x in buf) else buf[h]
+    return out
+
+
+@pytest.mark.parametrize("window", [1, 3, 9])
+@pytest.mark.parametrize("n_rays", [1, 5, 9, 10, 180])
+def test_window_median_is_the_per_ray_rule_bit_for_bit(window, n_rays):
+    rng = np.random.default_rng(10 * window + n_rays)
+    b = 9
+    ranges = rng.uniform(0.0, 10.0, (b, n_rays))
+    ranges[:, ::3] = np.round(ranges[:, ::3])  # ties
+    ranges[0, ::2] = -0.0  # signed zeros tie with 0.0
+    ranges[0, 1::2] = 0.0
+    ranges[1, ::4] = np.inf
+    ranges[2, n_rays // 2] = np.nan
+    ranges[3, ::5] = -np.inf  # both infinities in one window: a NaN sum
+    ranges[3, 1::5] = np.inf
+    ranges[4] = rng.choice([-1e308, 1e308, 1.0], size=n_rays)  # sums that overflow
+    ranges[5, 0] = -1e300  # exactly at the network's floor
+    missing = rng.random(ranges.shape) < 0.2
+    missing[6] = True
+    missing[7] = False
+    want = _median_per_ray(ranges, missing, window)
+    got = window_median(ranges, missing, window)
+    assert got.tobytes() == want.tobytes()
+    rows = np.array([b - 1, 2, 5])
+    out = np.full((b, n_rays), -7.0)
+    part = window_median(ranges, missing, window, rows=rows, out=out)
+    keep = np.setdiff1d(np.arange(b), rows)
+    assert part[rows].tobytes() == want[rows].tobytes()
+    assert (part[keep] == -7.0).all()
+    one = window_median(ranges[5:6], missing[5:6], window)
+    assert one.tobytes() == want[5:6].tobytes()

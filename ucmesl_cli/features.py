@@ -94,43 +94,70 @@ def _median9(p0, p1, p2, p3, p4, p5, p6, p7, p8):  # pragma: no cover
     return p4
 
 
+NETWORK_FLOOR = -1e300
+"""A scan whose values all lie at or above this (and are not NaN) takes the 9-ray network at
+every interior ray: no sum of 9 of its values is NaN (ours; see :func:`_window_median`)."""
+
+
 @njit(cache=True, inline="always")
-def _ray(ranges, missing, i, q):  # pragma: no cover
-    return np.inf if missing[i, q] else ranges[i, q]
+def _median_at(v, k, window, buf):  # pragma: no cover
+    """The median of the ``window`` rays centred on ray k of scan ``v``, edge rays repeated:
+    the 9-ray network where the window's 9-term sum is not NaN, else the insertion sort
+    (NaN if the window holds one)."""
+    r = v.size
+    h = window // 2
+    if window == 9 and h <= k < r - h:
+        p0, p1, p2 = v[k - 4], v[k - 3], v[k - 2]
+        p3, p4, p5 = v[k - 1], v[k], v[k + 1]
+        p6, p7, p8 = v[k + 2], v[k + 3], v[k + 4]
+        total = p0 + p1 + p2 + p3 + p4 + p5 + p6 + p7 + p8
+        if total == total:  # no NaN (else the general path below)
+            return _median9(p0, p1, p2, p3, p4, p5, p6, p7, p8)
+    nan = False
+    for j in range(window):
+        x = v[min(max(k - h + j, 0), r - 1)]
+        if x != x:
+            nan = True
+        # Insertion sort of the window so far.
+        m = j
+        while m > 0 and buf[m - 1] > x:
+            buf[m] = buf[m - 1]
+            m -= 1
+        buf[m] = x
+    return np.nan if nan else buf[h]
 
 
 @njit(cache=True)
 def _window_median(ranges, missing, window, rows, out):  # pragma: no cover
+    """Each scan is read once into a buffer (inf where missing), then every ray takes
+    :func:`_median_at`. A scan free of NaN whose values all lie at or above
+    ``NETWORK_FLOOR`` has no window whose 9-term sum is NaN (a running sum of 9 values
+    >= -9e300 cannot reach -inf, so it is NaN only with a NaN or both infinities), so its
+    interior rays take the network in one branch-free loop, which the compiler vectorises
+    across rays; only its 4 rays at each end go through :func:`_median_at`."""
     r = ranges.shape[1]
     h = window // 2
     buf = np.empty(window)
+    v = np.empty(r)
     for row in range(rows.size):
         i = rows[row]
-        for k in range(r):
-            if window == 9 and h <= k < r - h:
-                p0, p1, p2 = (_ray(ranges, missing, i, k - 4), _ray(ranges, missing, i, k - 3),
-                              _ray(ranges, missing, i, k - 2))
-                p3, p4, p5 = (_ray(ranges, missing, i, k - 1), _ray(ranges, missing, i, k),
-                              _ray(ranges, missing, i, k + 1))
-                p6, p7, p8 = (_ray(ranges, missing, i, k + 2), _ray(ranges, missing, i, k + 3),
-                              _ray(ranges, missing, i, k + 4))
-                total = p0 + p1 + p2 + p3 + p4 + p5 + p6 + p7 + p8
-                if total == total:  # no NaN (else the general path below)
-                    out[i, k] = _median9(p0, p1, p2, p3, p4, p5, p6, p7, p8)
-                    continue
-            nan = False
-            for j in range(window):
-                q = min(max(k - h + j, 0), r - 1)
-                v = np.inf if missing[i, q] else ranges[i, q]
-                if v != v:
-                    nan = True
-                # Insertion sort of the window so far.
-                m = j
-                while m > 0 and buf[m - 1] > v:
-                    buf[m] = buf[m - 1]
-                    m -= 1
-                buf[m] = v
-            out[i, k] = np.nan if nan else buf[h]
+        fast = window == 9 and r > 2 * h
+        for q in range(r):
+            x = np.inf if missing[i, q] else ranges[i, q]
+            v[q] = x
+            fast &= x >= NETWORK_FLOOR  # False for NaN
+        if fast:
+            o = out[i]
+            # Indexed from the window's first ray (never negative, so no wraparound test).
+            for j in range(r - 8):
+                o[j + 4] = _median9(v[j], v[j + 1], v[j + 2], v[j + 3], v[j + 4], v[j + 5],
+                                    v[j + 6], v[j + 7], v[j + 8])
+            for k in range(h):
+                out[i, k] = _median_at(v, k, window, buf)
+                out[i, r - 1 - k] = _median_at(v, r - 1 - k, window, buf)
+        else:
+            for k in range(r):
+                out[i, k] = _median_at(v, k, window, buf)
 
 
 @njit(cache=True)
