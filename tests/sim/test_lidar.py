@@ -362,3 +362,95 @@ def test_line_of_sight_with_reach_and_rows_equals_the_masked_query():
         np.testing.assert_array_equal(got, expect)
     with pytest.raises(ValueError, match="rows"):
         line_of_sight(scene, origins, targets, *dyn, rows=np.array([5]))
+
+
+def _walk(scene, poses, angles, max_range, dseg, dstart):
+    """Every ray walked cell by cell (``_cast_kernel``, the path of uneven fans)."""
+    from ucmesl_cli.sim.lidar import _cast_kernel, _edge_form
+
+    poses = np.ascontiguousarray(poses, dtype=np.float64)
+    n = poses.shape[0]
+    ranges = np.full((n, angles.size), -1.0)
+    refl = np.zeros((n, angles.size), dtype=bool)
+    _cast_kernel(scene.cell_size, scene.grid_shape, scene.grid_origin, scene.cell_base,
+                 scene.cell_start, scene.cell_geom.reshape(-1), scene.cell_refl, poses,
+                 np.cos(poses[:, 2]), np.sin(poses[:, 2]), np.cos(angles), np.sin(angles),
+                 np.ascontiguousarray(np.broadcast_to(max_range, (n,)), dtype=np.float64),
+                 _edge_form(dseg).reshape(-1), dstart, np.arange(n, dtype=np.int64), ranges,
+                 refl)
+    return ranges, refl
+
+
+def _assert_sweep_is_walk(worlds, poses, angles, max_range, t, cell_size=1.0):
+    from ucmesl_cli.sim.lidar import _even_fan
+
+    assert _even_fan(angles) is not None  # cast_rays takes the sweep
+    scene = LidarScene.from_worlds(worlds, cell_size=cell_size)
+    dseg, dstart = dynamic_segments(worlds, t)
+    got = cast_rays(scene, poses, angles, max_range, dseg, dstart)
+    want = _walk(scene, poses, angles, max_range, dseg, dstart)
+    np.testing.assert_array_equal(got[0].view(np.int64), want[0].view(np.int64))
+    np.testing.assert_array_equal(got[1], want[1])
+    return got
+
+
+@pytest.mark.parametrize("family", ["rubble", "flood", "urban"])
+def test_sweep_is_the_walk_bit_for_bit_on_generated_worlds(family):
+    from ucmesl_cli.config import load_config
+    from ucmesl_cli.sim.generate import generate_world
+
+    cfg = load_config("lab")
+    rng = np.random.default_rng(len(family))
+    worlds = [generate_world(family, 50 + i, cfg) for i in range(6)]
+    poses = []
+    for w in worlds:
+        sx, sy = w.size
+        poses += [[*rng.uniform([0.0, 0.0], w.size), rng.uniform(-4.0, 4.0)],
+                  [0.0, rng.uniform(0.0, sy), rng.uniform(-4.0, 4.0)],  # on the border
+                  [sx, sy, 2.356194490192345], [*w.start_pose[:2], 0.0]]
+    worlds = [w for w in worlds for _ in range(4)]
+    poses = np.array(poses)
+    for angles in (ray_angles(180, np.pi), ray_angles(7, 1.0), ray_angles(997, 3.1)):
+        for t, max_range in ((0.0, 10.0), (3.3, 4.0), (7.1, 0.05), (1.0, 60.0)):
+            _assert_sweep_is_walk(worlds, poses, angles, np.full(len(worlds), max_range), t)
+
+
+@pytest.mark.parametrize("cell_size", [0.37, 1.0, 3.0])
+def test_sweep_is_the_walk_on_random_scenes_and_edge_cases(cell_size):
+    rng = np.random.default_rng(int(cell_size * 10))
+    worlds = [random_world(rng, n_dynamic=3) for _ in range(5)]
+    poses = np.stack([np.array([*rng.uniform([0.0, 0.0], w.size), rng.uniform(-4, 4)])
+                      for w in worlds])
+    # On an edge (the arena wall), on a vertex, outside the grid, and not finite.
+    poses[1, :2] = [0.0, 0.0]
+    poses[2, 0] = 0.0
+    poses[3, :2] = [-5.0, 3.0]
+    poses[4, 0] = np.nan
+    angles = ray_angles(180, np.pi)
+    ranges, _ = _assert_sweep_is_walk(worlds, poses, angles, rng.uniform(2.0, 12.0, 5), 1.7,
+                                      cell_size)
+    assert np.isnan(ranges[4]).all() and np.isfinite(ranges[:4]).all()
+    # One robot alone, and a selection of rows.
+    _assert_sweep_is_walk(worlds[:1], poses[:1], angles, np.array([9.0]), 0.0, cell_size)
+    scene = LidarScene.from_worlds(worlds, cell_size=cell_size)
+    dyn = dynamic_segments(worlds, 1.7)
+    full = cast_rays(scene, poses, angles, 8.0, *dyn)
+    out = (np.full((5, 180), -2.0), np.ones((5, 180), dtype=bool))
+    part = cast_rays(scene, poses, angles, 8.0, *dyn, rows=np.array([3, 0]), out=out)
+    for a, b in zip(full, part, strict=True):
+        np.testing.assert_array_equal(a[[0, 3]], b[[0, 3]])
+    assert (part[0][[1, 2, 4]] == -2.0).all() and part[1][[1, 2, 4]].all()
+
+
+def test_sweep_ties_between_reflective_and_plain_edges_take_the_walks_first_hit():
+    # Two boxes meet at corners on the robot's rays, one reflective, one not, and a third
+    # pair shares an edge: the ranges tie exactly, the flag is the first hit of the walk.
+    polys = boundary(10.0, 10.0) + [box(5.0, 5.0, 6.0, 6.0), box(6.0, 4.0, 7.0, 5.0),
+                                    box(5.0, 2.0, 6.0, 3.0), box(5.0, 1.0, 6.0, 2.0)]
+    for flags in ([True, False, True, False], [False, True, False, True]):
+        world = make_world(polys, (10.0, 10.0), reflective=[False] * 4 + flags)
+        poses = np.array([[2.0, 2.0, np.arctan2(3.0, 4.0)], [2.0, 2.0, 0.0],
+                          [3.0, 2.0, 0.0], [6.0, 0.5, np.pi / 2]])
+        for n in (181, 5, 3):
+            angles = np.linspace(-1.2, 1.2, n)
+            _assert_sweep_is_walk([world] * 4, poses, angles, np.full(4, 20.0), 0.0)
