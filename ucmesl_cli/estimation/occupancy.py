@@ -108,6 +108,27 @@ def _touch(logodds_, cell_h, free, block_gain, block_occ, b, iy, ix, l_old, l_ne
     return np.float64(h_new) - np.float64(h_old), dk, dkf
 
 
+@njit(cache=True, inline="always")
+def _observe_cell(logodds_, cell_h, free, block_gain, block_occ, lines, seg_h, observable,
+                  has_obs, b, iy, ix, nxp, delta, clamp, l_hi, l_lo, h_table, g_table, lo,
+                  scale, dh, dho, dk, dkf):  # pragma: no cover
+    """Add ``delta`` to one (stamped) cell of row b unless it is saturated; return the row's
+    entropy, observable-entropy, known and known-free totals with its changes added."""
+    l_old = logodds_[b, iy, ix]
+    l_new = _clamped(l_old, delta, clamp)
+    h_new = np.float32(lookup_linear(h_table, lo, scale, l_new))
+    if l_new == l_old and cell_h[b, iy, ix] == h_new:
+        return dh, dho, dk, dkf  # saturated: every delta is 0 (see _integrate_kernel)
+    lines[b, (iy * nxp + ix) // LEAF] = True
+    h, k, kf = _touch(logodds_, cell_h, free, block_gain, block_occ, b, iy, ix, l_old, l_new,
+                      l_hi, l_lo, h_table, g_table, lo, scale, h_new)
+    dh += h
+    seg_h[b, iy, ix // SEG] += h
+    if has_obs and observable[b, iy, ix]:
+        dho += h
+    return dh, dho, dk + k, dkf + kf
+
+
 @njit(cache=True, parallel=True)
 def _integrate_kernel(logodds_, cell_h, stamp, free, block_gain, block_occ, shapes, poses,
                       angles, ranges, missing, max_range, active, stride, scan_id, res, l_occ,
@@ -154,20 +175,10 @@ def _integrate_kernel(logodds_, cell_h, stamp, free, block_gain, block_occ, shap
             if ix < 0 or iy < 0 or ix >= nx or iy >= ny or stamp[b, iy, ix] == sid:
                 continue
             stamp[b, iy, ix] = sid
-            l_old = logodds_[b, iy, ix]
-            l_new = _clamped(l_old, l_occ, clamp)
-            h_new = np.float32(lookup_linear(h_table, lo, scale, l_new))
-            if l_new == l_old and cell_h[b, iy, ix] == h_new:
-                continue  # saturated: every delta is 0 (see _integrate_kernel)
-            lines[b, (iy * nxp + ix) // LEAF] = True
-            h, k, kf = _touch(logodds_, cell_h, free, block_gain, block_occ, b, iy, ix, l_old,
-                              l_new, l_hi, l_lo, h_table, g_table, lo, scale, h_new)
-            dh += h
-            seg_h[b, iy, ix // SEG] += h
-            if has_obs and observable[b, iy, ix]:
-                dho += h
-            dk += k
-            dkf += kf
+            dh, dho, dk, dkf = _observe_cell(
+                logodds_, cell_h, free, block_gain, block_occ, lines, seg_h, observable,
+                has_obs, b, iy, ix, nxp, l_occ, clamp, l_hi, l_lo, h_table, g_table, lo, scale,
+                dh, dho, dk, dkf)
         # Pass 2: free space along each ray (Amanatides-Woo grid walk, t in cell units).
         for r in range(offset, n_r, stride):
             d = ranges[b, r]
@@ -191,20 +202,10 @@ def _integrate_kernel(logodds_, cell_h, stamp, free, block_gain, block_occ, shap
                     break
                 if stamp[b, iy, ix] != sid:
                     stamp[b, iy, ix] = sid
-                    l_old = logodds_[b, iy, ix]
-                    l_new = _clamped(l_old, l_free, clamp)
-                    h_new = np.float32(lookup_linear(h_table, lo, scale, l_new))
-                    if l_new != l_old or cell_h[b, iy, ix] != h_new:
-                        lines[b, (iy * nxp + ix) // LEAF] = True
-                        h, k, kf = _touch(logodds_, cell_h, free, block_gain, block_occ, b, iy,
-                                          ix, l_old, l_new, l_hi, l_lo, h_table, g_table, lo,
-                                          scale, h_new)
-                        dh += h
-                        seg_h[b, iy, ix // SEG] += h
-                        if has_obs and observable[b, iy, ix]:
-                            dho += h
-                        dk += k
-                        dkf += kf
+                    dh, dho, dk, dkf = _observe_cell(
+                        logodds_, cell_h, free, block_gain, block_occ, lines, seg_h,
+                        observable, has_obs, b, iy, ix, nxp, l_free, clamp, l_hi, l_lo,
+                        h_table, g_table, lo, scale, dh, dho, dk, dkf)
                 if last:
                     break
                 if tx < ty:
