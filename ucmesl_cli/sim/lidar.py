@@ -6,13 +6,6 @@ in a uniform grid (:class:`LidarScene`); a ray walks the grid with a 2-D DDA (Am
 Woo) and tests only the edges listed in the cells it visits. Dynamic edges (doors, settling
 debris) are few, so every ray tests all of its own episode's dynamic edges directly.
 
-The simulator's fan (evenly spaced rays within +-pi/2 of the heading) is cast robot by robot
-instead (``_sweep_kernel``): the grid is swept in square rings around the robot and each
-edge, met once, is tested against only the rays whose direction can reach it, in a loop
-over rays the compiler vectorises. Both give every ray the least t over all edges, so the
-ranges are the same bits; a ray tied between edges of both reflectivities is walked, so its
-flag is the walk's first hit too.
-
 Intersections are exact float64: a ray hits an edge at the smallest ``t >= 0`` with
 ``p + t d = a + u (b - a)`` and ``0 <= u <= 1``; a ray lying along an edge hits it where the
 overlap begins. Noise, dropout and reflective false returns are applied by the caller.
@@ -288,42 +281,11 @@ def cast_rays(scene: LidarScene, poses: np.ndarray, angles: np.ndarray,
                                 "cast_rays")
     _, refl = selected_rows(n, rows, None if out is None else out[1], shape, np.bool_,
                             "cast_rays")
-    geom = (scene.cell_size, scene.grid_shape, scene.grid_origin, scene.cell_base,
-            scene.cell_start)
-    dyn = (max_range, _edge_form(dseg).reshape(-1), dstart, sel, ranges, refl)
-    heading = (np.cos(poses[:, 2]), np.sin(poses[:, 2]), np.cos(angles), np.sin(angles))
-    fan = _even_fan(angles)
-    if fan is None:
-        _cast_kernel(*geom, scene.cell_geom.reshape(-1), scene.cell_refl, poses, *heading,
-                     *dyn)
-    else:
-        _sweep_kernel(*geom, scene.cell_seg, scene.seg_start, scene.cell_geom.reshape(-1),
-                      scene.cell_refl, poses, *heading, *fan, *dyn)
+    _cast_kernel(scene.cell_size, scene.grid_shape, scene.grid_origin, scene.cell_base,
+                 scene.cell_start, scene.cell_geom.reshape(-1), scene.cell_refl, poses,
+                 np.cos(poses[:, 2]), np.sin(poses[:, 2]), np.cos(angles), np.sin(angles),
+                 max_range, _edge_form(dseg).reshape(-1), dstart, sel, ranges, refl)
     return ranges, refl
-
-
-FAN_SPACING_TOL = 1e-9
-"""Rad by which a ray may stray from even spacing and still be cast by the sweep (ours)."""
-
-FAN_AHEAD = 1e-6
-"""Rad short of +-pi/2 that every ray of a swept fan must keep (ours)."""
-
-
-def _even_fan(angles: np.ndarray) -> tuple[float, float] | None:
-    """(first angle, 1 / spacing) of at least two evenly spaced, increasing ray angles all
-    pointing ahead (within +-(pi/2 - FAN_AHEAD)), which ``_sweep_kernel`` casts; else None
-    (``_cast_kernel`` walks each ray)."""
-    n = angles.shape[0]
-    if n < 2 or not np.isfinite(angles).all():
-        return None
-    a0, a1 = float(angles[0]), float(angles[-1])
-    step = (a1 - a0) / (n - 1)
-    limit = 0.5 * np.pi - FAN_AHEAD
-    if not (step > 0.0 and a0 >= -limit and a1 <= limit):
-        return None
-    if np.abs(angles - (a0 + step * np.arange(n))).max() > FAN_SPACING_TOL:
-        return None
-    return a0, 1.0 / step
 
 
 def line_of_sight(scene: LidarScene, origins: np.ndarray, targets: np.ndarray,
@@ -664,51 +626,6 @@ def _axis_walk(i, p, d, o, cs):
     return 0, np.inf, np.inf
 
 
-@njit(cache=True, inline="always", error_model="numpy")
-def _dda_ray(px, py, dx, dy, best, inside, ix0, iy0, nx, ny, ox, oy, gw, gh, cs, base,
-             cell_start, geom, geom_refl):
-    """(range, reflective) of one ray after the dynamic edges left ``best``: the grid walk."""
-    hit_refl = False
-    ix, iy = ix0, iy0
-    walk = inside
-    if not inside:
-        # A robot outside the indexed box (never in a valid episode) enters it later.
-        t_in, t_out = _grid_entry(px, py, dx, dy, ox, oy, gw, gh)
-        walk = t_in <= t_out and t_in <= best
-        ix = _cell_of(px + t_in * dx, ox, cs, nx)
-        iy = _cell_of(py + t_in * dy, oy, cs, ny)
-    if walk:
-        sx, tx, tdx = _axis_walk(ix, px, dx, ox, cs)
-        sy, ty, tdy = _axis_walk(iy, py, dy, oy, cs)
-        c = base + iy * nx + ix
-        while True:
-            for m in range(cell_start[c], cell_start[c + 1]):
-                t = _first_hit(px, py, dx, dy, geom[4 * m], geom[4 * m + 1],
-                               geom[4 * m + 2], geom[4 * m + 3], best)
-                if t < best:
-                    best = t
-                    hit_refl = geom_refl[m]
-            # Stop only once the best hit lies within the visited cells: a hit beyond
-            # this cell could still be beaten by an edge listed in a later cell.
-            if tx < ty:
-                if best <= tx:
-                    break
-                ix += sx
-                if ix < 0 or ix >= nx:
-                    break
-                tx += tdx
-                c += sx
-            else:
-                if best <= ty:
-                    break
-                iy += sy
-                if iy < 0 or iy >= ny:
-                    break
-                ty += tdy
-                c += sy * nx
-    return best, hit_refl
-
-
 @njit(cache=True, parallel=True, error_model="numpy")
 def _cast_kernel(cs, grid_shape, grid_origin, cell_base, cell_start, geom, geom_refl, poses,
                  cos_h, sin_h, cos_a, sin_a, max_range, dgeom, dstart, rows, ranges, refl_out):
@@ -737,242 +654,46 @@ def _cast_kernel(cs, grid_shape, grid_origin, cell_base, cell_start, geom, geom_
             for j in range(dstart[b], dstart[b + 1]):
                 best = _first_hit(px, py, dx, dy, dgeom[4 * j], dgeom[4 * j + 1],
                                   dgeom[4 * j + 2], dgeom[4 * j + 3], best)
-            ranges[b, r], refl_out[b, r] = _dda_ray(
-                px, py, dx, dy, best, inside, ix0, iy0, nx, ny, ox, oy, gw, gh, cs,
-                cell_base[b], cell_start, geom, geom_refl)
-
-
-SWEEP_NEAR = 0.1
-"""An edge passing within this many metres of the robot is tested against every ray of the
-sweep (seen from close by, its directions are not one short arc; ours)."""
-
-SWEEP_ANGLE_MARGIN = 1e-3
-"""Rad added on each side of an edge's arc of directions before it picks rays (ours; the
-approximate arctan2 is within 1e-5 rad, the fan's rays within 1e-9 rad of even spacing)."""
-
-SWEEP_RING_MARGIN = 1e-6
-"""M by which every ray's range must lie inside the swept square before the sweep stops
-(ours; the index is conservative by INDEX_EPS, far below this)."""
-
-
-@njit(cache=True, inline="always")
-def _approx_atan2(y, x):
-    """arctan2 within about 1e-5 rad (a polynomial of min/max on one octant): only to pick
-    the rays an edge can meet, with SWEEP_ANGLE_MARGIN to spare."""
-    ax, ay = abs(x), abs(y)
-    a = min(ax, ay) / max(ax, ay, 1e-300)
-    q = a * a
-    r = ((-0.0464964749 * q + 0.15931422) * q - 0.327622764) * q * a + a
-    # Selects rather than branches: the octant of an edge end is unpredictable.
-    r = 0.5 * np.pi - r if ay > ax else r
-    r = np.pi - r if x < 0.0 else r
-    return -r if y < 0.0 else r
-
-
-_INV_TWO_PI = 1.0 / (2.0 * np.pi)
-
-
-@njit(cache=True, inline="always")
-def _wrap_pi(a):
-    """a moved by a multiple of 2 pi into about [-pi, pi) (for the ray pick only)."""
-    return a - 2.0 * np.pi * math.floor((a + np.pi) * _INV_TWO_PI)
-
-
-@njit(cache=True, inline="always", error_model="numpy")
-def _sweep_span(r_lo, r_hi, wx, wy, ex, ey, e_refl, dxs, dys, best, refl, amb):
-    """Test one edge against rays r_lo..r_hi: the arithmetic of :func:`_first_hit` with the
-    edge's terms hoisted, branch-free so the compiler vectorises it across rays. A ray keeps
-    the least t (ties: ``amb`` notes an equal t from an edge of the other reflectivity)."""
-    nt0 = wx * ey - wy * ex
-    collinear = False
-    for r in range(r_lo, r_hi + 1):
-        dx, dy = dxs[r], dys[r]
-        den = dx * ey - dy * ex
-        nu = wx * dy - wy * dx
-        sg = math.copysign(1.0, den)
-        ad = abs(den)
-        nt = nt0 * sg
-        nus = nu * sg
-        t = nt / ad
-        ok = (nt >= 0.0) & (nus >= 0.0) & (nus <= ad) & (den != 0.0)
-        collinear |= (den == 0.0) & (nu == 0.0)
-        old = best[r]
-        lt = ok & (t < old)
-        eq = ok & (t == old) & (refl[r] != e_refl)
-        best[r] = t if lt else old
-        refl[r] = e_refl if lt else refl[r]
-        amb[r] = 0.0 if lt else (1.0 if eq else amb[r])
-    if collinear:
-        for r in range(r_lo, r_hi + 1):
-            dx, dy = dxs[r], dys[r]
-            if dx * ey - dy * ex == 0.0 and wx * dy - wy * dx == 0.0:
-                t = _collinear_hit(wx, wy, ex, ey, dx, dy, np.inf)
-                if t < best[r]:
-                    best[r] = t
-                    refl[r] = e_refl
-                    amb[r] = 0.0
-                elif t == best[r] and refl[r] != e_refl:
-                    amb[r] = 1.0
-
-
-@njit(cache=True, inline="always", error_model="numpy")
-def _sweep_edge(wx, wy, ex, ey, e_refl, head, a0, inv_step, u_lo, u_hi, dxs, dys, best, refl,
-                amb):
-    """Test one edge (w = a - p, e = b - a) against the rays u_lo..u_hi whose direction can
-    meet it."""
-    # |e|^2 times the vector from the robot to the edge's nearest point (no division).
-    ee = ex * ex + ey * ey
-    c = min(max(-(wx * ex + wy * ey), 0.0), ee)
-    qx, qy = wx * ee + c * ex, wy * ee + c * ey
-    if qx * qx + qy * qy < (SWEEP_NEAR * ee) ** 2 or ee == 0.0:
-        _sweep_span(u_lo, u_hi, wx, wy, ex, ey, e_refl, dxs, dys, best, refl, amb)
-        return
-    # Seen from the robot the edge covers the short arc between its ends' directions,
-    # [lo, hi] with lo in [-pi, pi); the part beyond pi lies 2 pi lower.
-    ta = _approx_atan2(wy, wx) - head
-    diff = _wrap_pi(_approx_atan2(wy + ey, wx + ex) - head - ta)
-    lo = _wrap_pi(ta + min(diff, 0.0)) - SWEEP_ANGLE_MARGIN
-    hi = lo + abs(diff) + 2.0 * SWEEP_ANGLE_MARGIN
-    r_lo = max(int(math.floor((lo - a0) * inv_step)), u_lo)
-    r_hi = min(int(math.ceil((hi - a0) * inv_step)), u_hi)
-    if r_lo <= r_hi:
-        _sweep_span(r_lo, r_hi, wx, wy, ex, ey, e_refl, dxs, dys, best, refl, amb)
-    r_hi = min(int(math.ceil((hi - 2.0 * np.pi - a0) * inv_step)), u_hi)
-    if u_lo <= r_hi:
-        _sweep_span(u_lo, r_hi, wx, wy, ex, ey, e_refl, dxs, dys, best, refl, amb)
-
-
-@njit(cache=True, parallel=True, error_model="numpy")
-def _sweep_kernel(cs, grid_shape, grid_origin, cell_base, cell_start, cell_seg, seg_start,
-                  geom, geom_refl, poses, cos_h, sin_h, cos_a, sin_a, a0, inv_step, max_range,
-                  dgeom, dstart, rows, ranges, refl_out):
-    """:func:`_cast_kernel`'s ranges and flags for a fan of evenly spaced rays within
-    +-pi/2 of the heading, robot by robot: the cells are swept in square rings around the
-    robot's cell and each edge, the first time it is met, is tested against the rays whose
-    direction can meet it. The sweep stops once every ray's range lies inside the swept
-    square: an edge not yet met is listed only in cells outside it, and so meets no ray
-    there. A ray's range is then the least t over all edges, the walk's value; a ray tied
-    between edges of both reflectivities (or with a dynamic edge) is walked instead, so its
-    flag is the walk's first hit."""
-    n_r = ranges.shape[1]
-    for i in prange(rows.size):
-        b = rows[i]
-        px, py = poses[b, 0], poses[b, 1]
-        ch, sh = cos_h[b], sin_h[b]
-        if not (math.isfinite(px) and math.isfinite(py) and math.isfinite(ch)):
-            ranges[b, :] = np.nan
-            refl_out[b, :] = False
-            continue
-        nx, ny = grid_shape[b, 0], grid_shape[b, 1]
-        ox, oy = grid_origin[b, 0], grid_origin[b, 1]
-        gw, gh = nx * cs, ny * cs
-        inside = px >= ox and px <= ox + gw and py >= oy and py <= oy + gh
-        ix0, iy0 = _cell_of(px, ox, cs, nx), _cell_of(py, oy, cs, ny)
-        dxs, dys = np.empty(n_r), np.empty(n_r)
-        dyn_best, best = np.empty(n_r), np.empty(n_r)
-        refl, amb = np.zeros(n_r), np.zeros(n_r)
-        for r in range(n_r):
-            dxs[r] = ch * cos_a[r] - sh * sin_a[r]
-            dys[r] = sh * cos_a[r] + ch * sin_a[r]
-            best[r] = max_range[b]
-        # The dynamic edges first, as the walk takes them (a tie keeps theirs, not
-        # reflective); each only against the rays that can meet it.
-        head = _approx_atan2(sh, ch)
-        for j in range(dstart[b], dstart[b + 1]):
-            _sweep_edge(dgeom[4 * j] - px, dgeom[4 * j + 1] - py, dgeom[4 * j + 2],
-                        dgeom[4 * j + 3], 0.0, head, a0, inv_step, 0, n_r - 1, dxs, dys, best,
-                        refl, amb)
-        dyn_best[:] = best
-        if inside:
-            s0 = seg_start[b]
-            met = np.zeros(seg_start[b + 1] - s0, dtype=np.bool_)
-            # Rays u_lo..u_hi are still open; they point between directions lo and hi.
-            u_lo, u_hi = 0, n_r - 1
-            k = 0
-            while True:
-                lx, ly = dxs[u_lo], dys[u_lo]
-                hx, hy = dxs[u_hi], dys[u_hi]
-                cx0, cx1, cy0, cy1 = ix0 - k, ix0 + k, iy0 - k, iy0 + k
-                # The open rays' points in this ring lie in a sector of radius
-                # (k + 1) cs sqrt(2) between their first and last directions: its bounding
-                # box (the robot, both ends, and any axis direction between them), in
-                # cells, one cell to spare.
-                fx0, fx1 = min(lx, hx, 0.0), max(lx, hx, 0.0)
-                fy0, fy1 = min(ly, hy, 0.0), max(ly, hy, 0.0)
-                if ly <= 0.0 <= hy:
-                    fx1 = 1.0
-                if ly >= 0.0 >= hy:
-                    fx0 = -1.0
-                if lx >= 0.0 >= hx:
-                    fy1 = 1.0
-                if lx <= 0.0 <= hx:
-                    fy0 = -1.0
-                rad = (k + 1) * cs * 1.5
-                bx_lo = max(cx0, int(math.floor((px + rad * fx0 - ox) / cs)) - 1, 0)
-                bx_hi = min(cx1, int(math.floor((px + rad * fx1 - ox) / cs)) + 1, nx - 1)
-                by_lo = max(cy0, int(math.floor((py + rad * fy0 - oy) / cs)) - 1, 0)
-                by_hi = min(cy1, int(math.floor((py + rad * fy1 - oy) / cs)) + 1, ny - 1)
-                for iy in range(by_lo, by_hi + 1):
-                    # A middle row of the ring holds its two end cells only.
-                    full = iy == cy0 or iy == cy1
-                    stride = 1 if full else 2 * k
-                    for ix in range(bx_lo if full else cx0, (bx_hi if full else cx1) + 1,
-                                    stride):
-                        if ix < bx_lo or ix > bx_hi:
-                            continue
-                        # Every ray points ahead, so a cell wholly behind the robot meets
-                        # none.
-                        bx0 = ox + ix * cs - SWEEP_RING_MARGIN - px
-                        by0 = oy + iy * cs - SWEEP_RING_MARGIN - py
-                        bx1 = bx0 + cs + 2.0 * SWEEP_RING_MARGIN
-                        by1 = by0 + cs + 2.0 * SWEEP_RING_MARGIN
-                        if max(bx0 * ch, bx1 * ch) + max(by0 * sh, by1 * sh) < 0.0:
-                            continue
-                        # Nor does a cell wholly clockwise of the first open ray or
-                        # anticlockwise of the last (the open rays span less than pi).
-                        if max(lx * by0, lx * by1) - min(ly * bx0, ly * bx1) < 0.0:
-                            continue
-                        if min(hx * by0, hx * by1) - max(hy * bx0, hy * bx1) > 0.0:
-                            continue
-                        c = cell_base[b] + iy * nx + ix
-                        for m in range(cell_start[c], cell_start[c + 1]):
-                            e = cell_seg[m] - s0
-                            if met[e]:
-                                continue
-                            met[e] = True
-                            _sweep_edge(geom[4 * m] - px, geom[4 * m + 1] - py,
-                                        geom[4 * m + 2], geom[4 * m + 3],
-                                        1.0 if geom_refl[m] else 0.0, head, a0, inv_step,
-                                        u_lo, u_hi, dxs, dys, best, refl, amb)
-                # The distance from the robot to the nearest cell outside the square.
-                gap = np.inf
-                if cx0 > 0:
-                    gap = min(gap, px - (ox + cx0 * cs))
-                if cx1 < nx - 1:
-                    gap = min(gap, ox + (cx1 + 1) * cs - px)
-                if cy0 > 0:
-                    gap = min(gap, py - (oy + cy0 * cs))
-                if cy1 < ny - 1:
-                    gap = min(gap, oy + (cy1 + 1) * cs - py)
-                if gap == np.inf:
-                    break
-                # A ray whose range lies inside the square is final.
-                reach = gap - SWEEP_RING_MARGIN
-                while u_lo <= u_hi and best[u_lo] < reach:
-                    u_lo += 1
-                while u_hi >= u_lo and best[u_hi] < reach:
-                    u_hi -= 1
-                if u_lo > u_hi:
-                    break
-                k += 1
-        for r in range(n_r):
-            if inside and amb[r] == 0.0:
-                ranges[b, r] = best[r]
-                refl_out[b, r] = refl[r] != 0.0
-            else:
-                ranges[b, r], refl_out[b, r] = _dda_ray(
-                    px, py, dxs[r], dys[r], dyn_best[r], inside, ix0, iy0, nx, ny, ox, oy,
-                    gw, gh, cs, cell_base[b], cell_start, geom, geom_refl)
+            hit_refl = False
+            ix, iy = ix0, iy0
+            walk = inside
+            if not inside:
+                # A robot outside the indexed box (never in a valid episode) enters it later.
+                t_in, t_out = _grid_entry(px, py, dx, dy, ox, oy, gw, gh)
+                walk = t_in <= t_out and t_in <= best
+                ix = _cell_of(px + t_in * dx, ox, cs, nx)
+                iy = _cell_of(py + t_in * dy, oy, cs, ny)
+            if walk:
+                sx, tx, tdx = _axis_walk(ix, px, dx, ox, cs)
+                sy, ty, tdy = _axis_walk(iy, py, dy, oy, cs)
+                c = cell_base[b] + iy * nx + ix
+                while True:
+                    for m in range(cell_start[c], cell_start[c + 1]):
+                        t = _first_hit(px, py, dx, dy, geom[4 * m], geom[4 * m + 1],
+                                       geom[4 * m + 2], geom[4 * m + 3], best)
+                        if t < best:
+                            best = t
+                            hit_refl = geom_refl[m]
+                    # Stop only once the best hit lies within the visited cells: a hit beyond
+                    # this cell could still be beaten by an edge listed in a later cell.
+                    if tx < ty:
+                        if best <= tx:
+                            break
+                        ix += sx
+                        if ix < 0 or ix >= nx:
+                            break
+                        tx += tdx
+                        c += sx
+                    else:
+                        if best <= ty:
+                            break
+                        iy += sy
+                        if iy < 0 or iy >= ny:
+                            break
+                        ty += tdy
+                        c += sy * nx
+            ranges[b, r] = best
+            refl_out[b, r] = hit_refl
 
 
 @njit(cache=True, parallel=True, error_model="numpy")
