@@ -23,6 +23,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+from numba import njit
 
 from ucmesl_cli import seeds, streams
 from ucmesl_cli.config import Config, config_from_json
@@ -256,9 +257,13 @@ def _run_refilled(chunk: MissionChunk, cfg: Config, worlds: list[World], slots: 
     obs, g = mission.reset()
     controller.reset(mission)
     live = np.ones(slots, dtype=bool)
-    while live.any():
-        ended = live & (mission.done | (mission.sim.slot_steps >= horizon))
-        if ended.any():
+    ended = np.empty(slots, dtype=bool)
+    while True:
+        any_live, any_ended = _slot_ends(live, mission.done, mission.sim.slot_steps, horizon,
+                                         ended)
+        if not any_live:
+            break
+        if any_ended:
             rows = np.flatnonzero(ended)
             res = mission.results(rows)
             for k in EPISODE_KEYS:
@@ -284,6 +289,20 @@ def _run_refilled(chunk: MissionChunk, cfg: Config, worlds: list[World], slots: 
     out.update(controller_metrics(controller, n))
     out["robot_steps"] = robot_steps
     return out
+
+
+@njit(cache=True)
+def _slot_ends(live, done, slot_steps, horizon, ended):  # pragma: no cover
+    """``ended = live & (done | (slot_steps >= horizon))``; returns ``live.any()`` and
+    ``ended.any()``."""
+    any_live = False
+    any_ended = False
+    for b in range(live.size):
+        e = live[b] and (done[b] or slot_steps[b] >= horizon)
+        ended[b] = e
+        any_live = any_live or live[b]
+        any_ended = any_ended or e
+    return any_live, any_ended
 
 
 def make_chunks(cfg: Config, scenarios: ScenarioSet, controller: ControllerSpec, *,

@@ -20,6 +20,7 @@ from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
+from numba import njit
 
 from ucmesl_cli import streams
 from ucmesl_cli.config import Config
@@ -205,8 +206,8 @@ class Mission:
         safe, flags = self.safe_action(raw)
         self.flags = flags
         active = ~self.sim.done
-        for k, hit in flags.items():
-            self.overrides[k] += hit & active
+        o, (k0, k1, k2) = self.overrides, OVERRIDES
+        n_active = _tally(active, flags[k0], flags[k1], flags[k2], o[k0], o[k1], o[k2])
         n_confirmed = len(self.belief.confirmed)
         hazard_before = self.belief.hazard
         f = self.sim.step(safe)
@@ -214,11 +215,12 @@ class Mission:
         self.belief.update(f, active)
         new = relocate(self.belief.confirmed[n_confirmed:], self.belief.est_pose, f.true_pose)
         self.scored += new
-        # A finished episode's scan stands still (BatchSim), and so does its filtered copy.
-        self._filtered = (self.belief.filtered_ranges(f) if active.all() else
+        # A finished episode's scan stands still (BatchSim), and so does its filtered copy
+        # (filtered in place: the last step's filtered ranges are no longer read).
+        self._filtered = (self.belief.filtered_ranges(f) if n_active == self.n else
                           self.belief.filtered_ranges(f, rows=np.flatnonzero(active),
-                                                      out=self._filtered.copy()))
-        self.robot_steps += int(active.sum())
+                                                      out=self._filtered))
+        self.robot_steps += n_active
         self._acc.add(f.true_hazard, self.belief.h_local, f.true_pose[:, :2], self.sim.v,
                       self.sim.omega, self.belief.clearance(f, self._filtered), f.collided,
                       active)
@@ -335,6 +337,19 @@ class Mission:
         trace = ({k: np.array(v) for k, v in self._trace.items() if v} if self.record else None)
         return EpisodeResults(metrics=metrics, robot_steps=self.robot_steps, timings=timings,
                               trace=trace, robot=self.belief if self.record else None)
+
+
+@njit(cache=True)
+def _tally(active, f0, f1, f2, c0, c1, c2):  # pragma: no cover
+    """``c_k += f_k & active`` for the three override kinds; returns ``active.sum()``."""
+    n_active = 0
+    for b in range(active.size):
+        if active[b]:
+            n_active += 1
+            c0[b] += f0[b]
+            c1[b] += f1[b]
+            c2[b] += f2[b]
+    return n_active
 
 
 def run_mission(mission: Mission, controller: Controller,

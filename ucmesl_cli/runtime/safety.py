@@ -19,6 +19,7 @@ Each override is counted per episode when it changes the action.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -56,6 +57,23 @@ def _clip(x, lo, hi):  # pragma: no cover
     if x > hi:
         return hi
     return x
+
+
+@njit(cache=True)
+def _clip_actions(a, v_max, omega_max, v, w):  # pragma: no cover
+    """``np.clip`` of the (B, 2) actions to [0, v_max] and [-omega_max, omega_max] into
+    ``v`` and ``w``; False (nothing to trust) if a zero meets a zero bound: for a -0.0 there
+    numpy returns -0.0 in arrays shorter than 7 and +0.0 in longer ones, so numpy clips
+    (and where a bound is not positive)."""
+    if not (v_max > 0.0 and omega_max > 0.0):
+        return False
+    for b in range(a.shape[0]):
+        x = a[b, 0]
+        if x == 0.0 and math.copysign(1.0, x) < 0.0:
+            return False
+        v[b] = _clip(x, 0.0, v_max)
+        w[b] = _clip(a[b, 1], -omega_max, omega_max)
+    return True
 
 
 @njit(cache=True, inline="always")
@@ -308,10 +326,12 @@ class SafetyLayer:
             battery: (B,) battery fraction b_t.
         """
         c = self.cfg
-        a = np.asarray(action, dtype=np.float64).reshape(-1, 2)
-        v = np.clip(a[:, 0], 0.0, self.v_max)
-        w = np.clip(a[:, 1], -self.omega_max, self.omega_max)
-        n = len(v)
+        a = np.ascontiguousarray(action, dtype=np.float64).reshape(-1, 2)
+        n = a.shape[0]
+        v, w = np.empty(n), np.empty(n)
+        if not _clip_actions(a, float(self.v_max), float(self.omega_max), v, w):
+            v = np.clip(a[:, 0], 0.0, self.v_max)
+            w = np.clip(a[:, 1], -self.omega_max, self.omega_max)
         if self._escape is None or self._escape.shape != (n,):
             self._escape = np.zeros(n)
         safe, flags = _apply_kernel(

@@ -165,6 +165,10 @@ class BatchSim:
         self.detectors: VictimDetectors | None = None
         self._pack()
         self._rows = np.arange(self.n)
+        self._all_rows = np.ones(self.n, dtype=bool)
+        self._no_dynamic = (np.zeros((0, 4)), np.zeros(self.n + 1, dtype=np.int64))
+        self._angle_trig = (np.cos(self.angles), np.sin(self.angles))
+        self._trig: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
         self._alloc_state()
         self._state_reset(self._rows)
         self.steps = 0
@@ -212,6 +216,7 @@ class BatchSim:
 
     def _state_reset(self, rows: np.ndarray) -> None:
         """Episode state of ``rows`` at t = 0 (the robots at their start poses)."""
+        self._trig = None
         self.t[rows] = 0.0
         self.slot_steps[rows] = 0
         self.pose[rows] = self.physics.poses()[rows]
@@ -317,41 +322,46 @@ class BatchSim:
         """
         cfg = self.cfg
         r = cfg.robot
-        a = np.asarray(action, dtype=np.float64).reshape(self.n, 2)
-        v = np.clip(a[:, 0], 0.0, r.v_max)
-        omega = np.clip(a[:, 1], -r.omega_max, r.omega_max)
-        v[self.done] = 0.0
-        omega[self.done] = 0.0
+        a = np.ascontiguousarray(action, dtype=np.float64).reshape(self.n, 2)
+        v, omega = _clip_action(a, self.done, float(r.v_max), float(r.omega_max))
 
         t0 = time.perf_counter()
-        water = self._site(self._water, self.pose[:, :2])
-        terrain = self._site(self._terrain, self.pose[:, :2])
-        drag = np.clip(1.0 - cfg.hazards.water_drag * water, 0.2, 1.0)
+        xy = np.ascontiguousarray(self.pose[:, :2])
+        water = self._site(self._water, xy)
+        terrain = self._site(self._terrain, xy)
+        speed = _drive_speed(v, water, terrain, float(cfg.hazards.water_drag))
         t1 = time.perf_counter()
-        began = self.physics.step(v * drag * terrain, omega, self.t, self.dt)
+        began = self.physics.step(speed, omega, self.t, self.dt)
         new_pose = self.physics.poses()
         t2 = time.perf_counter()
         self.timings["world"] += t1 - t0
         self.timings["physics"] += t2 - t1
 
         # True motion in the previous robot frame (what the wheels should have measured).
-        d = new_pose[:, :2] - self.pose[:, :2]
-        c, s = np.cos(self.pose[:, 2]), np.sin(self.pose[:, 2])
+        # The heading's cos and sin are those the last frame's cast computed from this pose.
+        c, s = self._heading_trig()
         dth = np.angle(np.exp(1j * (new_pose[:, 2] - self.pose[:, 2])))
-        true_delta = np.stack([c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1], dth], 1)
+        true_delta = np.empty((self.n, 3))
+        collided = np.empty(self.n, dtype=np.bool_)
+        # Eq. 6/7: battery drain from the commanded action; the clocks advance.
+        _advance_kernel(self.pose, new_pose, c, s, dth, v, omega, self.done, began, self.t,
+                        float(self.dt), self.slot_steps, self.energy_used,
+                        float(cfg.reward.lambda_v), float(cfg.reward.lambda_omega),
+                        float(r.idle_drain), self.collisions, true_delta, collided)
         self.pose = new_pose
         self.v, self.omega = v, omega
-        self.t += self.dt
-        self.slot_steps += 1
         self.steps += 1
-
-        # Eq. 6/7: battery drain from the commanded action.
-        self.energy_used += (cfg.reward.lambda_v * v + cfg.reward.lambda_omega * np.abs(omega)
-                             + r.idle_drain) * (~self.done)
-        collided = began & ~self.done
-        self.collisions += collided
         # The wheels slipped in the water they drove through during this step.
-        return self._sense(collided, true_delta, water, np.ones(self.n, dtype=bool))
+        return self._sense(collided, true_delta, water, self._all_rows, stepped=True)
+
+    def _heading_trig(self) -> tuple[np.ndarray, np.ndarray]:
+        """``np.cos`` and ``np.sin`` of the current headings, kept from the latest frame
+        (the same numpy calls on the same (B, 3) column, so the same bits)."""
+        trig = self._trig
+        if trig is None or trig[0] is not self.pose:
+            heading = self.pose[:, 2]
+            trig = self._trig = (self.pose, np.cos(heading), np.sin(heading))
+        return trig[1], trig[2]
 
     def current_dynamic_segments(self) -> tuple[np.ndarray, np.ndarray]:
         """The dynamic obstacle edges and offsets of the latest frame (for line of sight)."""
@@ -359,22 +369,24 @@ class BatchSim:
 
     # ------------------------------------------------------------------ sensing
     def _sense(self, collided: np.ndarray, true_delta: np.ndarray, water: np.ndarray,
-               rows: np.ndarray) -> SensorFrame:
+               rows: np.ndarray, *, stepped: bool = False) -> SensorFrame:
         """The frame after a step (``rows`` all True) or after a slot reset (``rows`` the
         fresh slots: only they are sensed and change state; the other rows of the returned
         frame are the previous frame's).
 
         A finished episode's robot is switched off: its LiDAR scan (true and measured) stays
-        the one of its last step, and the casts and noise draws are not made for it."""
+        the one of its last step, and the casts and noise draws are not made for it.
+        ``stepped``: called by :meth:`step` (every row sensed, each past its t = 0)."""
         cfg = self.cfg
         # Before _terminate below, ``done`` marks the episodes that ended at an earlier step.
         scanned = rows & ~self.done
+        self._trig = None  # the poses may have changed in place (reset_slots)
         scan_rows = None if scanned.all() or self.frame is None else np.flatnonzero(scanned)
         t0 = time.perf_counter()
         if self._has_dynamic:
             dseg, dstart = dynamic_segments(self.worlds, self.t)
         else:
-            dseg, dstart = np.zeros((0, 4)), np.zeros(self.n + 1, dtype=np.int64)
+            dseg, dstart = self._no_dynamic
         self._dynamic = (dseg, dstart)
         hazard, harm = self.hazards.cost_and_harm(self.pose[:, :2], self.t)
         t1 = time.perf_counter()
@@ -383,7 +395,9 @@ class BatchSim:
                                                   self._reflective.copy())
             true_ranges, reflective = cast_rays(self.scene, self.pose, self.angles,
                                                 self.sensing.max_range, dseg, dstart,
-                                                rows=scan_rows, out=kept)
+                                                rows=scan_rows, out=kept,
+                                                heading_trig=self._heading_trig(),
+                                                angle_trig=self._angle_trig)
         else:
             true_ranges = cast_rays_pymunk(self.physics.space, self.pose, self.angles,
                                            self.sensing.max_range, self.physics.offsets,
@@ -399,13 +413,15 @@ class BatchSim:
                                                 self.frame.lidar_missing.copy()))
         odom, gyro = self.odometry.measure(true_delta, water, self.dt)
         # An episode's comms advance by a control period except at its own t = 0 frame.
-        comms = self.comms.step(np.where(rows & (self.slot_steps > 0), self.dt, 0.0))
+        # (After a step every row is past its t = 0: the same dt for all.)
+        comms = self.comms.step(self.dt if stepped else
+                                np.where(rows & (self.slot_steps > 0), self.dt, 0.0))
         decided = self.detectors.due(self.t) & scanned
         if decided.any():
-            # Sight lines only from the robots that decide (NaN targets are padding).
-            targets = (self._targets if decided.all()
-                       else np.where(decided[:, None, None], self._targets, np.nan))
-            los = line_of_sight(self.scene, self.pose[:, :2], targets, dseg, dstart)
+            # Sight lines only from the robots that decide (NaN targets are padding, and the
+            # other rows are False).
+            los = line_of_sight(self.scene, self.pose[:, :2], self._targets, dseg, dstart,
+                                rows=None if decided.all() else np.flatnonzero(decided))
             detections = self.detectors.detect(self.pose, self.t, los, ~self.done,
                                                rows=scanned)
         else:
@@ -414,8 +430,9 @@ class BatchSim:
             self.hazards, self.pose, self.t, true_ranges, self.angles, cfg.detectors, self.rng,
             rows=scan_rows, out=None if scan_rows is None else (
                 self.frame.thermal_points, self.frame.gas, self.frame.water))
+        true_pose = self.pose.copy()
         landmarks = LazyReading(partial(_landmark_sight, self.scene, self._landmarks,
-                                        self.pose.copy(), dseg, dstart,
+                                        true_pose, dseg, dstart,
                                         self.cfg.slam.landmark_range), by_rows=True)
         t3 = time.perf_counter()
         self.timings["world"] += t1 - t0
@@ -423,32 +440,130 @@ class BatchSim:
         self.timings["sensors"] += t3 - t2
 
         # The safety budget counts only what harms the robot (water slows, it does not burn).
-        self.hazard_integral += harm * self.dt * (~self.done & rows)
-        self._terminate(collided, rows)
-        battery = np.clip(1.0 - self.energy_used / cfg.robot.battery_capacity, 0.0, 1.0)
+        battery = self._terminate(collided, rows, harm)
         frame = SensorFrame(
             t=self.t.copy(), lidar_angles=self.angles, lidar_ranges=ranges,
             lidar_missing=missing, lidar_max_range=self.sensing.max_range.copy(),
             odom_delta=odom, gyro=gyro, detections=detections, thermal_points=thermal, gas=gas,
             water=water_reading, comms=comms, battery=battery, collided=collided,
-            done=self.done.copy(), true_pose=self.pose.copy(), true_hazard=hazard,
+            done=self.done.copy(), true_pose=true_pose, true_hazard=hazard,
             true_lidar=true_ranges, detector_decided=decided, landmark_visible=landmarks)
         if not rows.all():
             frame = _merge_frames(self.frame, frame, rows)
         self.frame = frame
         return frame
 
-    def _terminate(self, collided: np.ndarray, rows: np.ndarray) -> None:
-        """Sec. 5.3 early terminations, plus T_max (Eq. 8) and an empty battery (Eq. 7), of
-        the episodes ``rows``, each on its own clock (one compiled pass, ``_terminate_kernel``)."""
+    def _terminate(self, collided: np.ndarray, rows: np.ndarray,
+                   harm: np.ndarray) -> np.ndarray:
+        """The harm of this step joins the hazard integral of the running episodes of
+        ``rows``; then the Sec. 5.3 early terminations, plus T_max (Eq. 8) and an empty
+        battery (Eq. 7), of the episodes ``rows``, each on its own clock (one compiled pass,
+        ``_terminate_kernel``). Returns the (B,) battery fractions."""
         ep = self.cfg.episode
-        _terminate_kernel(self.t, self.pose, np.asarray(collided, dtype=np.bool_),
-                          np.asarray(rows, dtype=np.bool_), self.done, self.reason,
-                          self._recent_collisions, self._anchor, self._anchor_t,
-                          self.hazard_integral, self.energy_used, float(ep.t_max),
-                          float(ep.collision_window), float(ep.stuck_radius),
-                          float(ep.stuck_time), float(ep.hazard_budget),
-                          float(self.cfg.robot.battery_capacity))
+        battery = np.empty(self.n)
+        _close_step_kernel(self.t, self.pose, np.asarray(collided, dtype=np.bool_),
+                           np.asarray(rows, dtype=np.bool_), self.done, self.reason,
+                           self._recent_collisions, self._anchor, self._anchor_t,
+                           self.hazard_integral, self.energy_used, float(ep.t_max),
+                           float(ep.collision_window), float(ep.stuck_radius),
+                           float(ep.stuck_time), float(ep.hazard_budget),
+                           float(self.cfg.robot.battery_capacity),
+                           np.ascontiguousarray(harm, dtype=np.float64), float(self.dt),
+                           battery)
+        return battery
+
+
+@numba.njit(cache=True, inline="always")
+def _clip(x, lo, hi):  # pragma: no cover
+    # np.clip's bits where no bound is a signed zero and x is not a zero at a zero bound.
+    if x < lo:
+        return lo
+    if x > hi:
+        return hi
+    return x
+
+
+@numba.njit(cache=True)
+def _clip_kernel(a, done, v_max, omega_max, v, omega):  # pragma: no cover
+    """The action clip of :meth:`BatchSim.step` (finished rows stand still); False if a
+    zero sits at a zero bound somewhere (numpy's clip is then the reference)."""
+    if not (v_max > 0.0 and omega_max > 0.0):
+        return False
+    for b in range(a.shape[0]):
+        x = a[b, 0]
+        if x == 0.0 and math.copysign(1.0, x) < 0.0:
+            return False
+        if done[b]:
+            v[b] = 0.0
+            omega[b] = 0.0
+        else:
+            v[b] = _clip(x, 0.0, v_max)
+            omega[b] = _clip(a[b, 1], -omega_max, omega_max)
+    return True
+
+
+def _clip_action(a: np.ndarray, done: np.ndarray, v_max: float,
+                 omega_max: float) -> tuple[np.ndarray, np.ndarray]:
+    """(v, omega) of (B, 2) actions clipped to the robot limits, 0 for finished rows.
+
+    For a -0.0 at a zero bound numpy's clip returns -0.0 in arrays shorter than 7 and +0.0
+    in longer ones; such actions keep numpy's clip."""
+    n = a.shape[0]
+    v, omega = np.empty(n), np.empty(n)
+    if not _clip_kernel(a, done, v_max, omega_max, v, omega):
+        v = np.clip(a[:, 0], 0.0, v_max)
+        omega = np.clip(a[:, 1], -omega_max, omega_max)
+        v[done] = 0.0
+        omega[done] = 0.0
+    return v, omega
+
+
+@numba.njit(cache=True)
+def _drive_speed(v, water, terrain, water_drag):  # pragma: no cover
+    """``v * np.clip(1 - water_drag * water, 0.2, 1) * terrain``, row by row."""
+    out = np.empty(v.size)
+    for b in range(v.size):
+        drag = _clip(1.0 - water_drag * water[b], 0.2, 1.0)
+        out[b] = v[b] * drag * terrain[b]
+    return out
+
+
+@numba.njit(cache=True)
+def _advance_kernel(pose, new_pose, c, s, dth, v, omega, done, began, t, dt, slot_steps,
+                    energy_used, lambda_v, lambda_omega, idle_drain, collisions, true_delta,
+                    collided):  # pragma: no cover
+    """After the physics step, per row: the true motion in the previous robot frame, the
+    clocks, the battery drain of the commanded action (none once finished) and the
+    collisions that began (the array forms' operations, in their order)."""
+    for b in range(t.size):
+        d0 = new_pose[b, 0] - pose[b, 0]
+        d1 = new_pose[b, 1] - pose[b, 1]
+        true_delta[b, 0] = c[b] * d0 + s[b] * d1
+        true_delta[b, 1] = -s[b] * d0 + c[b] * d1
+        true_delta[b, 2] = dth[b]
+        t[b] += dt
+        slot_steps[b] += 1
+        live = 0.0 if done[b] else 1.0
+        energy_used[b] += (lambda_v * v[b] + lambda_omega * abs(omega[b]) + idle_drain) * live
+        hit = began[b] and not done[b]
+        collided[b] = hit
+        collisions[b] += hit
+
+
+@numba.njit(cache=True)
+def _close_step_kernel(t, pose, collided, rows, done, reason, recent, anchor, anchor_t,
+                       hazard_integral, energy_used, t_max, window, stuck_radius, stuck_time,
+                       hazard_budget, capacity, harm, dt, battery):  # pragma: no cover
+    """``hazard_integral += harm * dt * (~done & rows)``, then ``_terminate_kernel``, then
+    ``battery = np.clip(1 - energy_used / capacity, 0, 1)`` (1 - x is never -0.0)."""
+    for b in range(t.size):
+        live = 1.0 if rows[b] and not done[b] else 0.0
+        hazard_integral[b] += harm[b] * dt * live
+    _terminate_kernel(t, pose, collided, rows, done, reason, recent, anchor, anchor_t,
+                      hazard_integral, energy_used, t_max, window, stuck_radius, stuck_time,
+                      hazard_budget, capacity)
+    for b in range(t.size):
+        battery[b] = _clip(1.0 - energy_used[b] / capacity, 0.0, 1.0)
 
 
 @numba.njit(cache=True)

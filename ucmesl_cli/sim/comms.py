@@ -14,6 +14,7 @@ link and larger lambda means more frequent outages of the same length.
 from __future__ import annotations
 
 import numpy as np
+from numba import njit
 
 from ucmesl_cli.config import CommsConfig
 from ucmesl_cli.streams import RowStreams, as_streams
@@ -155,7 +156,17 @@ class CommsProcess:
     def step(self, dt: float | np.ndarray) -> np.ndarray:
         """Advance by ``dt`` s (one for all or (n,) per episode; 0 leaves an episode as it
         is); returns (n,) float c_t in {0, 1} at the end of the step."""
-        self._remaining -= dt
+        available = np.empty(self.n)
+        if isinstance(dt, float | int):
+            expired = _tick(self._remaining, _NO_DT, float(dt), self._outage, available)
+        elif isinstance(dt, np.ndarray) and dt.shape == (self.n,) and dt.dtype == np.float64:
+            expired = _tick(self._remaining, np.ascontiguousarray(dt), 0.0, self._outage,
+                            available)
+        else:
+            self._remaining -= dt
+            expired = True
+        if not expired:
+            return available
         expired = self._remaining <= 0.0
         while expired.any():
             idx = np.flatnonzero(expired)
@@ -163,3 +174,21 @@ class CommsProcess:
             self._remaining[idx] += self._draw(self._outage, idx)
             expired = self._remaining <= 0.0
         return (~self._outage).astype(np.float64)
+
+
+_NO_DT = np.zeros(0)
+
+
+@njit(cache=True)
+def _tick(remaining, dt_rows, dt, outage, available):  # pragma: no cover
+    """``remaining -= dt`` (``dt_rows`` (n,) if given, else the scalar ``dt``) and the
+    availability ``(~outage).astype(float64)``; True if some period expired (the caller then
+    draws and recomputes the availability)."""
+    expired = False
+    per_row = dt_rows.size > 0
+    for b in range(remaining.size):
+        remaining[b] -= dt_rows[b] if per_row else dt
+        if remaining[b] <= 0.0:
+            expired = True
+        available[b] = 0.0 if outage[b] else 1.0
+    return expired

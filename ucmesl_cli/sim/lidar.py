@@ -126,9 +126,24 @@ class LidarScene:
 
 def _edge_form(seg: np.ndarray) -> np.ndarray:
     """(S, 4) x0, y0, x1, y1 -> contiguous (S, 4) x0, y0, ex, ey."""
+    if len(seg) == 0:
+        return _NO_EDGES
     out = np.array(seg, dtype=np.float64, order="C", copy=True)
     out[:, 2:] -= out[:, :2]
     return out
+
+
+_NO_EDGES = np.zeros((0, 4))
+"""The edge form of no edges (shared; nothing writes it)."""
+
+
+def _per_episode(x: np.ndarray | float, n: int) -> np.ndarray:
+    """``np.ascontiguousarray(np.broadcast_to(x, (n,)), dtype=np.float64)``, without the
+    broadcast for a (n,) contiguous float64 array."""
+    if isinstance(x, np.ndarray) and x.dtype == np.float64 and x.shape == (n,) \
+            and x.flags.c_contiguous:
+        return x
+    return np.ascontiguousarray(np.broadcast_to(x, (n,)), dtype=np.float64)
 
 
 @dataclass
@@ -250,7 +265,9 @@ def _check_batch(scene: LidarScene, n: int, dstart: np.ndarray) -> None:
 def cast_rays(scene: LidarScene, poses: np.ndarray, angles: np.ndarray,
               max_range: np.ndarray, dseg: np.ndarray, dstart: np.ndarray, *,
               rows: np.ndarray | None = None,
-              out: tuple[np.ndarray, np.ndarray] | None = None
+              out: tuple[np.ndarray, np.ndarray] | None = None,
+              heading_trig: tuple[np.ndarray, np.ndarray] | None = None,
+              angle_trig: tuple[np.ndarray, np.ndarray] | None = None,
               ) -> tuple[np.ndarray, np.ndarray]:
     """Noiseless ranges of R rays from each of B robot centres.
 
@@ -264,6 +281,9 @@ def cast_rays(scene: LidarScene, poses: np.ndarray, angles: np.ndarray,
         rows: cast from these robots only (default: all); the other rows of the result are
             ``out``'s.
         out: (B, R) ranges and reflective flags to write into (needed with ``rows``).
+        heading_trig: ``np.cos`` and ``np.sin`` of ``poses[:, 2]``, if the caller has them
+            (default: computed here).
+        angle_trig: ``np.cos`` and ``np.sin`` of ``angles``, likewise.
 
     Returns:
         ranges: (B, R) float64, ``max_range`` where nothing is hit within range (NaN for
@@ -274,17 +294,19 @@ def cast_rays(scene: LidarScene, poses: np.ndarray, angles: np.ndarray,
     angles = np.asarray(angles, dtype=np.float64)
     n = poses.shape[0]
     _check_batch(scene, n, dstart)
-    max_range = np.ascontiguousarray(np.broadcast_to(max_range, poses.shape[:1]),
-                                     dtype=np.float64)
+    max_range = _per_episode(max_range, n)
     shape = (n, angles.shape[0])
     sel, ranges = selected_rows(n, rows, None if out is None else out[0], shape, np.float64,
                                 "cast_rays")
     _, refl = selected_rows(n, rows, None if out is None else out[1], shape, np.bool_,
                             "cast_rays")
+    cos_h, sin_h = ((np.cos(poses[:, 2]), np.sin(poses[:, 2])) if heading_trig is None
+                    else heading_trig)
+    cos_a, sin_a = (np.cos(angles), np.sin(angles)) if angle_trig is None else angle_trig
     _cast_kernel(scene.cell_size, scene.grid_shape, scene.grid_origin, scene.cell_base,
                  scene.cell_start, scene.cell_geom.reshape(-1), scene.cell_refl, poses,
-                 np.cos(poses[:, 2]), np.sin(poses[:, 2]), np.cos(angles), np.sin(angles),
-                 max_range, _edge_form(dseg).reshape(-1), dstart, sel, ranges, refl)
+                 cos_h, sin_h, cos_a, sin_a, max_range, _edge_form(dseg).reshape(-1), dstart,
+                 sel, ranges, refl)
     return ranges, refl
 
 

@@ -45,20 +45,47 @@ def _columns(fields: pymunk.batch.BodyFields) -> tuple[int, dict[str, int]]:
 
 
 @numba.njit(cache=True)
-def _drive_kernel(motion: np.ndarray, rows: np.ndarray, v: np.ndarray, omega: np.ndarray,
-                  dt: float, c_angle: int, c_vel: int, c_omega: int) -> None:
-    """Write each robot's drive into its motion record (columns ``c_*``), in place.
+def _drive_kernel(motion: np.ndarray, drive: np.ndarray, drive_from: np.ndarray,
+                  rows: np.ndarray, v: np.ndarray, omega: np.ndarray, dt: float, c_angle: int,
+                  c_vel: int, c_omega: int) -> None:  # pragma: no cover
+    """The drive records of every body (``drive[k, j] = motion[k, drive_from[j]]``), with
+    each robot's drive written in (``rows[b]`` is robot b's record; columns ``c_*`` of the
+    motion record).
 
     The velocity is along the chord of the arc driven in ``dt``, not the heading at its
-    start; ``rows[b]`` is robot b's record.
+    start.
     """
+    for k in range(drive.shape[0]):
+        for j in range(drive_from.size):
+            drive[k, j] = motion[k, drive_from[j]]
     for b in range(rows.size):
         k = rows[b]
         w = omega[b]
         a = motion[k, c_angle] + 0.5 * w * dt
-        motion[k, c_vel] = v[b] * math.cos(a)
-        motion[k, c_vel + 1] = v[b] * math.sin(a)
-        motion[k, c_omega] = w
+        vx = v[b] * math.cos(a)
+        vy = v[b] * math.sin(a)
+        for j in range(drive_from.size):
+            src = drive_from[j]
+            if src == c_vel:
+                drive[k, j] = vx
+            elif src == c_vel + 1:
+                drive[k, j] = vy
+            elif src == c_omega:
+                drive[k, j] = w
+
+
+@numba.njit(cache=True)
+def _pose_kernel(rec: np.ndarray, rows: np.ndarray, c_xy: int, c_angle: int,
+                 offsets: np.ndarray) -> np.ndarray:  # pragma: no cover
+    """(B, 3) robot poses from the pose records (robot b's at ``rows[b]``), in each world's
+    own frame."""
+    out = np.empty((rows.size, 3))
+    for b in range(rows.size):
+        k = rows[b]
+        out[b, 0] = rec[k, c_xy] - offsets[b, 0]
+        out[b, 1] = rec[k, c_xy + 1] - offsets[b, 1]
+        out[b, 2] = rec[k, c_angle]
+    return out
 
 
 def world_offsets(worlds: Sequence[World]) -> np.ndarray:
@@ -248,13 +275,8 @@ class BatchPhysics:
     # ----------------------------------------------------------------- stepping
     def poses(self) -> np.ndarray:
         """(B, 3) robot poses in each world's own frame."""
-        rec = self._read(_POSE, self._pose_w)[self._robot_rec]
-        xy, angle = self._pose_c["POSITION"], self._pose_c["ANGLE"]
-        out = np.empty((self.n, 3))
-        out[:, :2] = rec[:, xy:xy + 2]
-        out[:, 2] = rec[:, angle]
-        out[:, :2] -= self.offsets
-        return out
+        return _pose_kernel(self._read(_POSE, self._pose_w), self._robot_rec,
+                            self._pose_c["POSITION"], self._pose_c["ANGLE"], self.offsets)
 
     def step(self, v: np.ndarray, omega: np.ndarray, t: float | np.ndarray,
              dt: float) -> np.ndarray:
@@ -288,11 +310,10 @@ class BatchPhysics:
             self._dyn_state = state
         # Every body's record is written back: the other bodies' velocities as read.
         c = self._motion_c
-        motion = self._read(_MOTION, self._motion_w).copy()
-        _drive_kernel(motion, self._robot_rec, np.asarray(v, dtype=np.float64),
-                      np.asarray(omega, dtype=np.float64), float(dt), c["ANGLE"],
+        _drive_kernel(self._read(_MOTION, self._motion_w), self._drive, self._drive_from,
+                      self._robot_rec, np.ascontiguousarray(v, dtype=np.float64),
+                      np.ascontiguousarray(omega, dtype=np.float64), float(dt), c["ANGLE"],
                       c["VELOCITY"], c["ANGULAR_VELOCITY"])
-        self._drive[:] = motion[:, self._drive_from]
         pymunk.batch.set_space_bodies(self.space, _DRIVE, self._write)
         self._began[:] = False
         h = dt / self.substeps

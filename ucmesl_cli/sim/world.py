@@ -129,6 +129,7 @@ class World:
     """(K, 3) x, y, modality (``sim.frame.MOD_*``): clutter that fools one victim detector
     (warm debris, settling rubble, human-shaped clutter, decaying matter; Sec. 4.4, 7.2)."""
     _victim_paths: tuple | None = field(default=None, repr=False, compare=False)
+    _segments: tuple | None = field(default=None, repr=False, compare=False)
 
     def victim_paths(self) -> tuple[np.ndarray, float]:
         """(V, cy, cx) free-path distances from each victim (``sim.geodesic``), cell size.
@@ -148,18 +149,35 @@ class World:
     def segments(self) -> tuple[np.ndarray, np.ndarray]:
         """All static polygon edges.
 
+        Computed once and kept with the world while ``obstacles`` and
+        ``obstacle_reflective`` are the same objects of the same lengths (worlds are treated
+        as immutable once a simulation uses them; a generator that replaces the list gets
+        fresh edges). The arrays returned are read-only.
+
         Returns:
             seg: (S, 4) x0, y0, x1, y1.
             reflective: (S,) bool, inherited from the polygon.
         """
+        key = (self.obstacles, self.obstacle_reflective, len(self.obstacles),
+               len(self.obstacle_reflective))
+        cached = self._segments
+        if cached is not None and all(a is b for a, b in zip(cached[0][:2], key[:2],
+                                                             strict=True)) \
+                and cached[0][2:] == key[2:]:
+            return cached[1], cached[2]
         segs, refl = [], []
         for poly, r in zip(self.obstacles, self.obstacle_reflective, strict=True):
             nxt = np.roll(poly, -1, axis=0)
             segs.append(np.hstack([poly, nxt]))
             refl.append(np.full(len(poly), bool(r)))
         if not segs:
-            return np.zeros((0, 4)), np.zeros(0, dtype=bool)
-        return np.vstack(segs), np.concatenate(refl)
+            seg, reflective = np.zeros((0, 4)), np.zeros(0, dtype=bool)
+        else:
+            seg, reflective = np.vstack(segs), np.concatenate(refl)
+        seg.flags.writeable = False
+        reflective.flags.writeable = False
+        self._segments = (key, seg, reflective)
+        return seg, reflective
 
     def grid_value(self, grid: np.ndarray, points: np.ndarray) -> np.ndarray:
         """Nearest-cell lookup of a ``water_res`` grid at (N, 2) points (outside -> edge)."""
