@@ -19,14 +19,15 @@ def selected_rows(n: int, rows: np.ndarray | Sequence[int] | None, out: np.ndarr
     array to write them into: ``out`` (checked: C-contiguous, ``shape``, ``dtype``), or a new
     one when ``out`` is None, which needs ``rows`` None. ``what`` names the caller in errors.
     """
-    shape = tuple(map(int, shape))
-    dtype = np.dtype(dtype)
+    if type(shape) is not tuple:
+        shape = tuple(shape)
     if out is None:
         if rows is not None:
             raise ValueError(f"{what}(rows=...) writes into out: give the other rows' values")
         out = np.empty(shape, dtype=dtype)
     elif out.shape != shape or out.dtype != dtype or not out.flags.c_contiguous:
-        raise ValueError(f"{what}: out must be a C-contiguous {dtype.name} {shape} array")
+        raise ValueError(f"{what}: out must be a C-contiguous {np.dtype(dtype).name} "
+                         f"{tuple(int(s) for s in shape)} array")
     if rows is None:
         which = np.arange(n, dtype=np.int64)
     elif isinstance(rows, np.ndarray) and rows.dtype == np.int64 and rows.ndim == 1 \

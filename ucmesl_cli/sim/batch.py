@@ -340,7 +340,9 @@ class BatchSim:
         # True motion in the previous robot frame (what the wheels should have measured).
         # The heading's cos and sin are those the last frame's cast computed from this pose.
         c, s = self._heading_trig()
-        dth = np.angle(np.exp(1j * (new_pose[:, 2] - self.pose[:, 2])))
+        # np.angle(np.exp(1j * dtheta)), as np.angle computes it.
+        turn = np.exp(1j * (new_pose[:, 2] - self.pose[:, 2]))
+        dth = np.arctan2(turn.imag, turn.real)
         true_delta = np.empty((self.n, 3))
         collided = np.empty(self.n, dtype=np.bool_)
         # Eq. 6/7: battery drain from the commanded action; the clocks advance.
@@ -379,9 +381,11 @@ class BatchSim:
         ``stepped``: called by :meth:`step` (every row sensed, each past its t = 0)."""
         cfg = self.cfg
         # Before _terminate below, ``done`` marks the episodes that ended at an earlier step.
-        scanned = rows & ~self.done
+        scanned = np.empty(self.n, dtype=np.bool_)
+        n_scanned = _scanned_kernel(rows, self.done, scanned)
         self._trig = None  # the poses may have changed in place (reset_slots)
-        scan_rows = None if scanned.all() or self.frame is None else np.flatnonzero(scanned)
+        scan_rows = (None if n_scanned == self.n or self.frame is None
+                     else np.flatnonzero(scanned))
         t0 = time.perf_counter()
         if self._has_dynamic:
             dseg, dstart = dynamic_segments(self.worlds, self.t)
@@ -416,12 +420,13 @@ class BatchSim:
         # (After a step every row is past its t = 0: the same dt for all.)
         comms = self.comms.step(self.dt if stepped else
                                 np.where(rows & (self.slot_steps > 0), self.dt, 0.0))
-        decided = self.detectors.due(self.t) & scanned
-        if decided.any():
+        decided = np.empty(self.n, dtype=np.bool_)
+        n_decided = _and_kernel(self.detectors.due(self.t), scanned, decided)
+        if n_decided:
             # Sight lines only from the robots that decide (NaN targets are padding, and the
             # other rows are False).
             los = line_of_sight(self.scene, self.pose[:, :2], self._targets, dseg, dstart,
-                                rows=None if decided.all() else np.flatnonzero(decided))
+                                rows=None if n_decided == self.n else np.flatnonzero(decided))
             detections = self.detectors.detect(self.pose, self.t, los, ~self.done,
                                                rows=scanned)
         else:
@@ -516,6 +521,28 @@ def _clip_action(a: np.ndarray, done: np.ndarray, v_max: float,
         v[done] = 0.0
         omega[done] = 0.0
     return v, omega
+
+
+@numba.njit(cache=True)
+def _scanned_kernel(rows, done, scanned):  # pragma: no cover
+    """``scanned = rows & ~done``; returns ``scanned.sum()``."""
+    count = 0
+    for b in range(done.size):
+        hit = rows[b] and not done[b]
+        scanned[b] = hit
+        count += hit
+    return count
+
+
+@numba.njit(cache=True)
+def _and_kernel(a, b, out):  # pragma: no cover
+    """``out = a & b``; returns ``out.sum()``."""
+    count = 0
+    for i in range(out.size):
+        hit = a[i] and b[i]
+        out[i] = hit
+        count += hit
+    return count
 
 
 @numba.njit(cache=True)

@@ -339,13 +339,22 @@ def line_of_sight(scene: LidarScene, origins: np.ndarray, targets: np.ndarray,
         sel, out = np.arange(n, dtype=np.int64), np.empty(targets.shape[:2], dtype=np.bool_)
     else:
         sel = np.ascontiguousarray(rows, dtype=np.int64).reshape(-1)
-        if sel.size and (sel.min() < 0 or sel.max() >= n):
+        if not _rows_within(sel, n):
             raise ValueError(f"rows must lie in [0, {n})")
         out = np.zeros(targets.shape[:2], dtype=np.bool_)
     _los_kernel(scene.cell_size, scene.grid_shape, scene.grid_origin, scene.cell_base,
                 scene.cell_start, scene.cell_geom.reshape(-1), origins, targets,
                 _edge_form(dseg).reshape(-1), dstart, float(reach), sel, out)
     return out
+
+
+@njit(cache=True)
+def _rows_within(rows: np.ndarray, n: int) -> bool:  # pragma: no cover
+    """Every entry of ``rows`` lies in [0, n)."""
+    for i in range(rows.size):
+        if rows[i] < 0 or rows[i] >= n:
+            return False
+    return True
 
 
 # --- slow references --------------------------------------------------------------------

@@ -36,6 +36,7 @@ _FIELDS = pymunk.batch.BodyFields
 _MOTION = _FIELDS.ANGLE | _FIELDS.VELOCITY | _FIELDS.ANGULAR_VELOCITY
 _DRIVE = _FIELDS.VELOCITY | _FIELDS.ANGULAR_VELOCITY
 _POSE = _FIELDS.ANGLE | _FIELDS.POSITION
+_STATE = _POSE | _MOTION
 
 
 def _columns(fields: pymunk.batch.BodyFields) -> tuple[int, dict[str, int]]:
@@ -142,6 +143,17 @@ class BatchPhysics:
             np.argsort([drive_c["VELOCITY"], drive_c["VELOCITY"] + 1,
                         drive_c["ANGULAR_VELOCITY"]])]
         self._pose_w, self._pose_c = _columns(_POSE)
+        self._state_w, self._state_c = _columns(_STATE)
+        self._drive_from_state = np.array([self._state_c["VELOCITY"],
+                                           self._state_c["VELOCITY"] + 1,
+                                           self._state_c["ANGULAR_VELOCITY"]])[
+            np.argsort([drive_c["VELOCITY"], drive_c["VELOCITY"] + 1,
+                        drive_c["ANGULAR_VELOCITY"]])]
+        self._dyn_written = False
+        self._state_buf = pymunk.batch.Buffer()
+        self._state: np.ndarray | None = None
+        """Every body's pose and motion as :meth:`poses` last read them, while no body has
+        been written since (the next :meth:`step` then reads its motion from them)."""
         self._index_records()
         self.space.on_collision(ROBOT_CT, OBSTACLE_CT, begin=self._on_begin,
                                 separate=self._on_separate)
@@ -236,6 +248,7 @@ class BatchPhysics:
     def _index_records(self) -> None:
         """Which ``pymunk.batch`` record is each robot's (pymunk's body order changes when
         bodies are added or removed)."""
+        self._state = None
         buf = self._batch
         buf.clear()
         pymunk.batch.get_space_bodies(self.space, pymunk.batch.BodyFields.BODY_ID, buf)
@@ -275,8 +288,15 @@ class BatchPhysics:
     # ----------------------------------------------------------------- stepping
     def poses(self) -> np.ndarray:
         """(B, 3) robot poses in each world's own frame."""
-        return _pose_kernel(self._read(_POSE, self._pose_w), self._robot_rec,
-                            self._pose_c["POSITION"], self._pose_c["ANGLE"], self.offsets)
+        # Pose and motion in one read: the next step's drive starts from this motion.
+        buf = self._state_buf
+        buf.clear()
+        pymunk.batch.get_space_bodies(self.space, _STATE, buf)
+        state = np.frombuffer(buf.float_buf(), dtype=np.float64).reshape(self._records,
+                                                                          self._state_w)
+        self._state = state
+        return _pose_kernel(state, self._robot_rec, self._state_c["POSITION"],
+                            self._state_c["ANGLE"], self.offsets)
 
     def step(self, v: np.ndarray, omega: np.ndarray, t: float | np.ndarray,
              dt: float) -> np.ndarray:
@@ -301,16 +321,26 @@ class BatchPhysics:
             # A kinematic body at rest stays where it was put (nothing pushes it): only
             # bodies whose pose or rates differ from what was last written are touched.
             state = np.concatenate([p0, rate], axis=1)
-            for k in np.flatnonzero(~(state == self._dyn_state).all(axis=1)).tolist():
+            moved = np.flatnonzero(~(state == self._dyn_state).all(axis=1)).tolist()
+            self._dyn_written = bool(moved)
+            for k in moved:
                 body = self._dyn[k][2]
                 body.position = (p0[k, 0], p0[k, 1])
                 body.angle = p0[k, 2]
                 body.velocity = (rate[k, 0], rate[k, 1])
                 body.angular_velocity = rate[k, 2]
             self._dyn_state = state
-        # Every body's record is written back: the other bodies' velocities as read.
-        c = self._motion_c
-        _drive_kernel(self._read(_MOTION, self._motion_w), self._drive, self._drive_from,
+            if self._dyn_written:
+                self._state = None
+        # Every body's record is written back: the other bodies' velocities as read (or as
+        # the last read of the poses found them, when no body was written since).
+        if self._state is None:
+            motion, c, drive_from = (self._read(_MOTION, self._motion_w), self._motion_c,
+                                     self._drive_from)
+        else:
+            motion, c, drive_from = self._state, self._state_c, self._drive_from_state
+        self._state = None
+        _drive_kernel(motion, self._drive, drive_from,
                       self._robot_rec, np.ascontiguousarray(v, dtype=np.float64),
                       np.ascontiguousarray(omega, dtype=np.float64), float(dt), c["ANGLE"],
                       c["VELOCITY"], c["ANGULAR_VELOCITY"])
