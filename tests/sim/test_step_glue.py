@@ -284,8 +284,8 @@ def _frames_equal(a, b):
 
 @pytest.mark.parametrize("family", ["rubble", "urban"])
 def test_kept_heading_trigonometry_and_body_records_change_nothing(family, monkeypatch):
-    """A BatchSim that recomputes the headings' cos and sin and rereads the bodies' motion
-    at every step (what the step did before it kept them) gives the same frames, across
+    """A BatchSim that recomputes the headings' cos and sin and the positions and rereads
+    the bodies' motion at every step (what the step did before it kept them) gives the same frames, across
     slot resets."""
     cfg = load_config("smoke", overrides={"episode": {"t_max": 30.0}})
     worlds = [generate_world(family, 20 + i, cfg) for i in range(3)]
@@ -301,6 +301,8 @@ def test_kept_heading_trigonometry_and_body_records_change_nothing(family, monke
         return np.cos(heading), np.sin(heading)
 
     monkeypatch.setattr(fresh, "_heading_trig", recompute.__get__(fresh))
+    monkeypatch.setattr(fresh, "_position",
+                        lambda: np.ascontiguousarray(fresh.pose[:, :2]))
     step = type(fresh.physics).step
     monkeypatch.setattr(fresh.physics, "step",
                         lambda *a, **k: (setattr(fresh.physics, "_state", None),

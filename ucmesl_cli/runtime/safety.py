@@ -342,4 +342,5 @@ class SafetyLayer:
             self._cos, self._abs_sin, *self._sectors, self.v_max, self.omega_max, c.b_min,
             c.energy_speed_fraction, c.h_scale, self.length / 2, self.width / 2 + c.d_min,
             c.d_min, c.omega_esc_max, c.escape_window)
-        return SafetyOutput(action=safe, flags=dict(zip(OVERRIDES, flags, strict=True)))
+        k0, k1, k2 = OVERRIDES
+        return SafetyOutput(action=safe, flags={k0: flags[0], k1: flags[1], k2: flags[2]})

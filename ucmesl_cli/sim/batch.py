@@ -169,6 +169,7 @@ class BatchSim:
         self._no_dynamic = (np.zeros((0, 4)), np.zeros(self.n + 1, dtype=np.int64))
         self._angle_trig = (np.cos(self.angles), np.sin(self.angles))
         self._trig: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+        self._xy: tuple[np.ndarray, np.ndarray] | None = None
         self._alloc_state()
         self._state_reset(self._rows)
         self.steps = 0
@@ -216,7 +217,7 @@ class BatchSim:
 
     def _state_reset(self, rows: np.ndarray) -> None:
         """Episode state of ``rows`` at t = 0 (the robots at their start poses)."""
-        self._trig = None
+        self._trig = self._xy = None
         self.t[rows] = 0.0
         self.slot_steps[rows] = 0
         self.pose[rows] = self.physics.poses()[rows]
@@ -326,7 +327,7 @@ class BatchSim:
         v, omega = _clip_action(a, self.done, float(r.v_max), float(r.omega_max))
 
         t0 = time.perf_counter()
-        xy = np.ascontiguousarray(self.pose[:, :2])
+        xy = self._position()
         water = self._site(self._water, xy)
         terrain = self._site(self._terrain, xy)
         speed = _drive_speed(v, water, terrain, float(cfg.hazards.water_drag))
@@ -356,6 +357,13 @@ class BatchSim:
         # The wheels slipped in the water they drove through during this step.
         return self._sense(collided, true_delta, water, self._all_rows, stepped=True)
 
+    def _position(self) -> np.ndarray:
+        """(B, 2) contiguous copy of the robots' positions, kept with the current poses."""
+        kept = self._xy
+        if kept is None or kept[0] is not self.pose:
+            kept = self._xy = (self.pose, np.ascontiguousarray(self.pose[:, :2]))
+        return kept[1]
+
     def _heading_trig(self) -> tuple[np.ndarray, np.ndarray]:
         """``np.cos`` and ``np.sin`` of the current headings, kept from the latest frame
         (the same numpy calls on the same (B, 3) column, so the same bits)."""
@@ -383,7 +391,7 @@ class BatchSim:
         # Before _terminate below, ``done`` marks the episodes that ended at an earlier step.
         scanned = np.empty(self.n, dtype=np.bool_)
         n_scanned = _scanned_kernel(rows, self.done, scanned)
-        self._trig = None  # the poses may have changed in place (reset_slots)
+        self._trig = self._xy = None  # the poses may have changed in place (reset_slots)
         scan_rows = (None if n_scanned == self.n or self.frame is None
                      else np.flatnonzero(scanned))
         t0 = time.perf_counter()
@@ -392,7 +400,8 @@ class BatchSim:
         else:
             dseg, dstart = self._no_dynamic
         self._dynamic = (dseg, dstart)
-        hazard, harm = self.hazards.cost_and_harm(self.pose[:, :2], self.t)
+        xy = self._position()
+        hazard, harm = self.hazards.cost_and_harm(xy, self.t)
         t1 = time.perf_counter()
         if self.lidar_backend == "kernel":
             kept = None if scan_rows is None else (self.frame.true_lidar.copy(),
@@ -425,7 +434,7 @@ class BatchSim:
         if n_decided:
             # Sight lines only from the robots that decide (NaN targets are padding, and the
             # other rows are False).
-            los = line_of_sight(self.scene, self.pose[:, :2], self._targets, dseg, dstart,
+            los = line_of_sight(self.scene, xy, self._targets, dseg, dstart,
                                 rows=None if n_decided == self.n else np.flatnonzero(decided))
             detections = self.detectors.detect(self.pose, self.t, los, ~self.done,
                                                rows=scanned)

@@ -106,8 +106,12 @@ def apply_lidar_degradation(true_ranges: np.ndarray, hit_reflective: np.ndarray,
         raise ValueError(f"true_ranges must be (B, R), got shape {true_ranges.shape}")
     n_batch = true_ranges.shape[0]
     hit_reflective = np.ascontiguousarray(hit_reflective, dtype=np.bool_)
-    per_episode = [np.ascontiguousarray(a, dtype=np.float64) for a in (max_range, dropout, noise)]
-    if hit_reflective.shape != true_ranges.shape or any(a.shape != (n_batch,) for a in per_episode):
+    per_episode = (np.ascontiguousarray(max_range, dtype=np.float64),
+                   np.ascontiguousarray(dropout, dtype=np.float64),
+                   np.ascontiguousarray(noise, dtype=np.float64))
+    want = (n_batch,)
+    if hit_reflective.shape != true_ranges.shape or per_episode[0].shape != want \
+            or per_episode[1].shape != want or per_episode[2].shape != want:
         raise ValueError("hit_reflective must match true_ranges and max_range, dropout, noise "
                          f"must be ({n_batch},)")
     sel, ranges = selected_rows(n_batch, rows, None if out is None else out[0],
