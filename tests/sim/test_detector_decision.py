@@ -115,11 +115,28 @@ def reference_decide(self, poses, los, active, dis_los=None):
     return rows[order]
 
 
-def worlds(rng, n):
+def reference_detect(self, poses, t, los, active, rows=None):
+    """VictimDetectors.detect as array code: the due test, then the decision."""
+    due = np.asarray(t, dtype=np.float64) + 1e-6 >= self._next
+    if rows is not None:
+        due = due & np.asarray(rows, dtype=bool)
+    if not due.any():
+        return np.zeros((0, DET_COLUMNS))
+    clock = np.broadcast_to(np.asarray(t, dtype=np.float64), (self.n,))
+    self._next[due] = clock[due] + self.period
+    v = self.victims.shape[1]
+    los = np.asarray(los, dtype=bool)
+    if los.shape == (self.n, v):
+        los = np.concatenate([los, np.zeros((self.n, self.distractors.shape[1]), bool)], axis=1)
+    return reference_decide(self, poses, los[:, :v] & self._valid, active & due,
+                            los[:, v:] & self._dis_valid)
+
+
+def worlds(rng, n, max_victims=5):
     wall = box(9.9, 0.0, 10.1, 12.0)
     out = []
     for b in range(n):
-        v, k = int(rng.integers(0, 5)), int(rng.integers(0, 6))
+        v, k = int(rng.integers(0, max_victims)), int(rng.integers(0, 6))
         victims = rng.uniform(1, 19, (v, 2))
         distractors = np.column_stack([rng.uniform(1, 19, (k, 2)), rng.integers(0, 4, k)])
         out.append(make_world(victims=victims, signature=rng.uniform(0.2, 1.5, (v, 3)),
@@ -128,30 +145,42 @@ def worlds(rng, n):
     return out
 
 
-@pytest.mark.parametrize("n", [1, 12])
-def test_the_decision_equals_its_array_definition_bit_for_bit(n):
+@pytest.mark.parametrize(("n", "max_victims"), [(1, 5), (12, 5), (7, 12), (5, 1)])
+def test_the_decision_equals_its_array_definition_bit_for_bit(n, max_victims):
     rng = np.random.default_rng(n)
-    ws = worlds(rng, n)
-    cfg = DetectorConfig(thermal_fp=0.3, acoustic_fp=0.3, visual_fp=0.3, co2_fp=0.3)
+    ws = worlds(rng, n, max_victims)
+    cfg = DetectorConfig(thermal_fp=0.3, acoustic_fp=0.3, visual_fp=0.3, co2_fp=0.3,
+                         rate_hz=1.0)
     scale = rng.uniform(0.5, 2.0, n)
     got = VictimDetectors(ws, cfg, HazardConfig(), scale, 0.5, np.random.default_rng(7))
     want = VictimDetectors(ws, cfg, HazardConfig(), scale, 0.5, np.random.default_rng(7))
     v, k = got.victims.shape[1], got.distractors.shape[1]
     fired = 0
-    for step in range(60):
+    clock = np.zeros(n)
+    for step in range(90):
         poses = np.column_stack([rng.uniform(0, 20, (n, 2)), rng.uniform(-4, 4, n)])
         if step % 3 == 0 and v:  # robots right at a victim, facing it along an FOV edge
             poses[:, :2] = np.nan_to_num(got.victims[:, 0], nan=5.0) - [1.0, 0.0]
             poses[:, 2] = rng.choice([0.0, THERMAL_FOV / 2, -VISUAL_FOV / 2], n)
-        los = rng.random((n, v)) < 0.7
-        dis_los = rng.random((n, k)) < 0.7
+        if step % 7 == 1 and v:  # on a victim: range 0
+            poses[:, :2] = np.nan_to_num(got.victims[:, 0], nan=5.0)
+        # Per-episode clocks, some episodes not due, some not sensed; or one clock for all.
+        clock += rng.choice([0.0, 0.5, 1.0], n)
+        t = float(clock[0]) if step % 5 == 4 else clock.copy()
+        full = step % 2 == 0
+        los = rng.random((n, v + k) if full else (n, v)) < 0.7
         active = rng.random(n) < 0.8
-        a = got._decide(poses, los & got._valid, active, dis_los & got._dis_valid)
-        b = reference_decide(want, poses, los & want._valid, active, dis_los & want._dis_valid)
-        assert a.shape[1] == DET_COLUMNS
+        sensed = None if step % 4 == 0 else rng.random(n) < 0.8
+        a = got.detect(poses, t, los, active, rows=sensed)
+        b = reference_detect(want, poses, t, los, active, rows=sensed)
+        assert a.shape[1] == DET_COLUMNS and a.flags.c_contiguous
         np.testing.assert_array_equal(a, b)
+        np.testing.assert_array_equal(np.signbit(a), np.signbit(b))
+        np.testing.assert_array_equal(got._next, want._next)
+        np.testing.assert_array_equal(got._rng.state, want._rng.state)
         fired += len(a)
-    assert fired > 20
+    # max_victims 1: no victim at all (V = 0), false positives only.
+    assert fired > (20 if max_victims > 1 else 0)
 
 
 def test_the_compiled_wrap_is_numpys_floored_modulo():

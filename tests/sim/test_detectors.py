@@ -397,11 +397,11 @@ def test_path_distance_is_the_geodesic_lookup():
     rng = np.random.default_rng(1)
     for _ in range(20):
         poses = np.column_stack([rng.uniform(-1, 21, (3, 2)), np.zeros(3)])
-        active = rng.random(3) < 0.7
-        got = det._path_distance(poses, active)
-        want = np.full(got.shape, np.inf)
-        for b in np.flatnonzero(active):
+        rows = np.flatnonzero(rng.random(3) < 0.7)
+        got = det._path_distance(poses, rows)
+        want = np.full((rows.size, det.victims.shape[1]), np.inf)
+        for i, b in enumerate(rows):
             if worlds[b].n_victims:
                 dist, cres = worlds[b].victim_paths()
-                want[b, :worlds[b].n_victims] = geodesic.lookup(dist, cres, poses[b:b + 1, :2])[0]
+                want[i, :worlds[b].n_victims] = geodesic.lookup(dist, cres, poses[b:b + 1, :2])[0]
         np.testing.assert_array_equal(got, want)

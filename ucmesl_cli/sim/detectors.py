@@ -46,7 +46,7 @@ from ucmesl_cli.sim.frame import (
     MOD_THERMAL,
     MOD_VISUAL,
 )
-from ucmesl_cli.sim.hazards import GAS, HazardField, PackedGrids
+from ucmesl_cli.sim.hazards import HazardField, PackedGrids
 from ucmesl_cli.sim.world import World
 from ucmesl_cli.streams import RowStreams, as_streams
 
@@ -75,22 +75,6 @@ def _wrap(angle: np.ndarray) -> np.ndarray:
     return (angle + np.pi) % (2.0 * np.pi) - np.pi
 
 
-@njit(cache=True)
-def _relative(points, poses, valid):  # pragma: no cover
-    """Offsets (B, P) dx, dy from each robot to its episode's points (B, P, 2), and their
-    length (inf where not ``valid``)."""
-    n, k = valid.shape
-    dx = np.empty((n, k))
-    dy = np.empty((n, k))
-    dist = np.empty((n, k))
-    for b in range(n):
-        for j in range(k):
-            dx[b, j] = points[b, j, 0] - poses[b, 0]
-            dy[b, j] = points[b, j, 1] - poses[b, 1]
-            dist[b, j] = np.hypot(dx[b, j], dy[b, j]) if valid[b, j] else np.inf
-    return dx, dy, dist
-
-
 @njit(cache=True, inline="always")
 def _wrap_one(angle):  # pragma: no cover
     # _wrap's bits: numba's float % is Python's (and numpy's) floored modulo.
@@ -104,72 +88,177 @@ def _unit(x):  # pragma: no cover
 
 
 @njit(cache=True)
-def _robot_bearings(angle, poses):  # pragma: no cover
-    """(B, K) world-frame directions ``angle`` turned into the robot's frame, wrapped."""
-    n, k = angle.shape
-    bearing = np.empty((n, k))
+def _due_rows(clock, next_t, sensed, active, eps, period):  # pragma: no cover
+    """The episodes that decide now: due (``clock + eps >= next_t``) among ``sensed``, their
+    next decision time moved one period on; returns the due and ``active`` ones (ascending)
+    and whether any was due."""
+    n = clock.size
+    idx = np.empty(n, dtype=np.int64)
+    k = 0
+    any_due = False
     for b in range(n):
-        for j in range(k):
-            bearing[b, j] = _wrap_one(angle[b, j] - poses[b, 2])
-    return bearing
-
-
-def _range_bearing(points: np.ndarray, poses: np.ndarray,
-                   valid: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(B, K) range (inf at invalid points) and robot-frame bearing of each point.
-
-    arctan2 stays numpy's: its SIMD version can round differently from the libm one a
-    kernel calls, and the results are kept to the bit."""
-    dx, dy, dist = _relative(points, poses, valid)
-    with np.errstate(invalid="ignore"):
-        angle = np.arctan2(dy, dx)
-    return dist, _robot_bearings(angle, poses)
+        if sensed[b] and clock[b] + eps >= next_t[b]:
+            any_due = True
+            next_t[b] = clock[b] + period
+            if active[b]:
+                idx[k] = b
+                k += 1
+    return idx[:k], any_due
 
 
 @njit(cache=True)
-def _victim_probabilities(bearing, dist, los, thermal_ok, acoustic_sig, smoke_robot,
-                          smoke_victim, smoke_loss, thermal_tp, thermal_range, acoustic_tp,
-                          acoustic_range, acoustic_occluded, visual_tp,
-                          visual_range):  # pragma: no cover
-    """The per-modality detection probabilities (B, V, 3) of Sec. 4.4."""
-    n, v = dist.shape
-    p = np.zeros((n, v, 3))
-    for b in range(n):
-        for j in range(v):
-            br = bearing[b, j]
-            d = dist[b, j]
-            seen = los[b, j]
-            p[b, j, MOD_THERMAL] = thermal_tp * (
+def _decide_geometry(points, poses, valid, rows, arg, co2_sig, two_l_sq):  # pragma: no cover
+    """Offsets dx, dy and range (inf where not ``valid``; dx = dy = 0 there) from each robot of
+    ``rows`` to its episode's victims then distractors -> (3, k, V + K); in place, the path
+    distances ``arg[0]`` (k, V) become the CO2 exponent ``-(g ** 2) / (2 L^2)`` and ``arg[1]``
+    the victims' CO2 signatures."""
+    k, p = rows.size, points.shape[1]
+    geo = np.empty((3, k, p))
+    for i in range(k):
+        b = rows[i]
+        for j in range(p):
+            if valid[b, j]:
+                dx = points[b, j, 0] - poses[b, 0]
+                dy = points[b, j, 1] - poses[b, 1]
+                geo[0, i, j] = dx
+                geo[1, i, j] = dy
+                geo[2, i, j] = np.hypot(dx, dy)
+            else:
+                geo[0, i, j] = 0.0
+                geo[1, i, j] = 0.0
+                geo[2, i, j] = np.inf
+        for j in range(arg.shape[2]):
+            g = arg[0, i, j]
+            arg[0, i, j] = -(g * g) / two_l_sq
+            arg[1, i, j] = co2_sig[b, j]
+    return geo
+
+
+@njit(cache=True)
+def _decide_kernel(rows, poses, angle, geo, los, valid, n_vic, thermal_ok, acoustic_sig,
+                   smoke_values, smoke_res, smoke_shape, smoke_victim, conc, reading, gas_z,
+                   n_victims, dis_mod, fov, reach, fp, fp_scale, u, fu, thermal_tp,
+                   thermal_range, acoustic_tp, acoustic_range, acoustic_occluded, visual_tp,
+                   visual_range, smoke_loss, gas_noise, co2_threshold):  # pragma: no cover
+    """The detections of the deciding robots ``rows`` before measurement noise, each row's
+    in the order true detections (victim, then modality), CO2, false positives (distractor):
+    (n, 5) episode, modality, victim (-1 for a false positive), true range and bearing; and
+    the (n,) episode of each."""
+    k, p = angle.shape
+    out = np.empty((k * (3 * n_vic + 1 + p), 5))
+    owner = np.empty(out.shape[0], dtype=np.int64)
+    n = 0
+    for i in range(k):
+        b = rows[i]
+        # PackedGrids.lookup's nearest cell (World.grid_value), the smoke at the robot.
+        ix = min(max(int(poses[b, 0] / smoke_res[b]), 0), smoke_shape[b, 1] - 1)
+        iy = min(max(int(poses[b, 1] / smoke_res[b]), 0), smoke_shape[b, 0] - 1)
+        smoke_robot = smoke_values[b, iy, ix]
+        for j in range(n_vic):
+            br = _wrap_one(angle[i, j] - poses[b, 2])
+            d = geo[2, i, j]
+            seen = los[b, j] and valid[b, j]
+            p_thermal = thermal_tp * (
                 1.0 if seen and thermal_ok[b, j] and abs(br) <= THERMAL_FOV / 2
                 and d < thermal_range else 0.0)
-            p[b, j, MOD_ACOUSTIC] = (acoustic_tp * acoustic_sig[b, j]
-                                     * _unit(1.0 - d / acoustic_range)
-                                     * (1.0 if seen else acoustic_occluded))
-            smoke = 0.5 * (smoke_robot[b] + smoke_victim[b, j])
-            p[b, j, MOD_VISUAL] = (visual_tp * _unit(1.0 - smoke_loss * smoke)
-                                   * (1.0 if seen and abs(br) <= VISUAL_FOV / 2
-                                      and d < visual_range else 0.0))
-    return p
+            p_acoustic = (acoustic_tp * acoustic_sig[b, j] * _unit(1.0 - d / acoustic_range)
+                          * (1.0 if seen else acoustic_occluded))
+            smoke = 0.5 * (smoke_robot + smoke_victim[b, j])
+            p_visual = (visual_tp * _unit(1.0 - smoke_loss * smoke)
+                        * (1.0 if seen and abs(br) <= VISUAL_FOV / 2
+                           and d < visual_range else 0.0))
+            for m in range(3):
+                pm = (p_thermal if m == MOD_THERMAL
+                      else (p_acoustic if m == MOD_ACOUSTIC else p_visual))
+                if u[i, j * 3 + m] < pm:
+                    out[n, 0] = b
+                    out[n, 1] = m
+                    out[n, 2] = j
+                    out[n, 3] = d
+                    out[n, 4] = br
+                    owner[n] = b
+                    n += 1
+        if reading[i] + gas_noise * gas_z[i] > co2_threshold and n_victims[b] > 0:
+            best = 0
+            for j in range(1, n_vic):
+                if conc[i, j] > conc[i, best]:
+                    best = j
+            out[n, 0] = b
+            out[n, 1] = MOD_CO2
+            out[n, 2] = best
+            out[n, 3] = geo[2, i, best]
+            out[n, 4] = _wrap_one(angle[i, best] - poses[b, 2])
+            owner[n] = b
+            n += 1
+        for j in range(n_vic, p):
+            q = j - n_vic
+            m = dis_mod[b, q]
+            d = geo[2, i, j]
+            br = _wrap_one(angle[i, j] - poses[b, 2])
+            seen = los[b, j] and valid[b, j]
+            if m == MOD_ACOUSTIC:
+                s = _unit(1.0 - d / acoustic_range) * (1.0 if seen else acoustic_occluded)
+            else:
+                s = 1.0 if seen and abs(br) <= fov[m] / 2 and d < reach[m] else 0.0
+            if fu[i, q] < fp[m] * fp_scale[b] * s and valid[b, j]:
+                out[n, 0] = b
+                out[n, 1] = m
+                out[n, 2] = -1
+                out[n, 3] = d
+                out[n, 4] = br
+                owner[n] = b
+                n += 1
+    return out[:n], owner[:n]
 
 
 @njit(cache=True)
-def _distractor_odds(bearing, dist, los, mod, fov, reach, fp, fp_scale, acoustic_range,
-                     acoustic_occluded):  # pragma: no cover
-    """Each distractor's firing probability (B, K)."""
-    n, k = dist.shape
-    odds = np.empty((n, k))
-    for b in range(n):
-        for j in range(k):
-            br = bearing[b, j]
-            m = mod[b, j]
-            d = dist[b, j]
-            if m == MOD_ACOUSTIC:
-                seen = _unit(1.0 - d / acoustic_range) * (1.0 if los[b, j] else acoustic_occluded)
-            else:
-                seen = (1.0 if los[b, j] and abs(br) <= fov[m] / 2 and d < reach[m]
-                        else 0.0)
-            odds[b, j] = fp[m] * fp_scale[b] * seen
-    return odds
+def _measure(found, z, range_noise_frac, bearing_noise, two_l_sq, thermal_tp, acoustic_tp,
+             acoustic_range, visual_tp):  # pragma: no cover
+    """The detections ``found`` (grouped by episode, ascending) with their measured range and
+    bearing and confidence, sorted by episode then modality (stably) -> (n, DET_COLUMNS);
+    and each one's CO2 confidence exponent ``-r * r / (2 L^2)`` (n,), which the caller turns
+    into the CO2 rows' confidence."""
+    n = found.shape[0]
+    rows = np.empty((n, DET_COLUMNS))
+    arg = np.empty(n)
+    order = np.arange(n)
+    # Insertion sort by (episode, modality), stable: equal keys keep their order.
+    for i in range(1, n):
+        o = order[i]
+        j = i - 1
+        while j >= 0 and (found[order[j], 0] > found[o, 0] or (
+                found[order[j], 0] == found[o, 0] and found[order[j], 1] > found[o, 1])):
+            order[j + 1] = order[j]
+            j -= 1
+        order[j + 1] = o
+    for i in range(n):
+        s = order[i]
+        r = found[s, 3] * (1.0 + range_noise_frac * z[s, 0])
+        r = r if (r > 0.0 or r != r) else 0.0  # np.maximum(r, 0.0): NaN kept, -0.0 -> 0.0
+        m = int(found[s, 1])
+        rows[i, DET_BATCH] = found[s, 0]
+        rows[i, DET_MODALITY] = found[s, 1]
+        rows[i, DET_VICTIM] = found[s, 2]
+        rows[i, DET_RANGE] = r
+        rows[i, DET_BEARING] = _wrap_one(found[s, 4] + bearing_noise * z[s, 1])
+        if m == MOD_THERMAL:
+            rows[i, DET_CONFIDENCE] = thermal_tp
+        elif m == MOD_ACOUSTIC:
+            rows[i, DET_CONFIDENCE] = acoustic_tp * _unit(1.0 - r / acoustic_range)
+        elif m == MOD_VISUAL:
+            rows[i, DET_CONFIDENCE] = visual_tp
+        else:
+            rows[i, DET_CONFIDENCE] = np.nan
+        arg[i] = -r * r / two_l_sq
+    return rows, arg
+
+
+@njit(cache=True)
+def _co2_confidence(rows, conf):  # pragma: no cover
+    """The CO2 rows' confidence from ``conf`` (n,)."""
+    for i in range(rows.shape[0]):
+        if rows[i, DET_MODALITY] == MOD_CO2:
+            rows[i, DET_CONFIDENCE] = conf[i]
 
 
 class VictimDetectors:
@@ -233,6 +322,13 @@ class VictimDetectors:
         self._fov = np.array([THERMAL_FOV, 2 * np.pi, VISUAL_FOV, 2 * np.pi])
         self._reach = np.array([cfg.thermal_range, cfg.acoustic_range, cfg.visual_range,
                                 co2_range(cfg)])
+        self._points = np.ascontiguousarray(np.concatenate([self.victims, self.distractors], axis=1))
+        self._point_valid = np.ascontiguousarray(np.concatenate([self._valid, self._dis_valid],
+                                                                axis=1))
+        self._paths_at = [None if p is None else (p[0], float(p[1]), p[0].shape[1],
+                                                  p[0].shape[2], int(m))
+                          for p, m in zip(self._paths, self.n_victims.tolist(), strict=True)]
+        self._sensed_all = np.ones(n, dtype=bool)
         self.period = 1.0 / cfg.rate_hz
         # Each episode decides at its first call, then every period after it.
         self._next = np.full(n, -np.inf)
@@ -281,106 +377,82 @@ class VictimDetectors:
             (N, DET_COLUMNS) rows sorted by episode then modality; (0, DET_COLUMNS) when no
             episode decides.
         """
-        due = self.due(t)
-        if rows is not None:
-            due = due & np.asarray(rows, dtype=bool)
-        if not due.any():
-            return np.zeros((0, DET_COLUMNS))
         clock = np.asarray(t, dtype=np.float64)
-        if clock.shape != (self.n,):
-            clock = np.broadcast_to(clock, (self.n,))
-        self._next[due] = clock[due] + self.period
-        poses = np.asarray(poses, dtype=np.float64)
+        if clock.shape != (self.n,) or not clock.flags.c_contiguous:
+            clock = np.ascontiguousarray(np.broadcast_to(clock, (self.n,)))
+        sensed = (self._sensed_all if rows is None
+                  else np.ascontiguousarray(np.broadcast_to(np.asarray(rows, dtype=bool),
+                                                            (self.n,))))
+        poses = np.ascontiguousarray(poses, dtype=np.float64)
         los = np.asarray(los, dtype=bool)
-        active = np.asarray(active, dtype=bool)
+        active = np.ascontiguousarray(active, dtype=bool)
         v, k = self.victims.shape[1], self.distractors.shape[1]
+        if active.shape != (self.n,):
+            raise ValueError(f"active must be ({self.n},); got {active.shape}")
+        # The due episodes among the sensed ones move their decision time, running or not.
+        idx, any_due = _due_rows(clock, self._next, sensed, active, _TIME_EPS, self.period)
+        if not any_due:
+            return np.zeros((0, DET_COLUMNS))
         if los.shape == (self.n, v):
             los = np.concatenate([los, np.zeros((self.n, k), dtype=bool)], axis=1)
-        if poses.shape != (self.n, 3) or los.shape != (self.n, v + k) or active.shape != (self.n,):
+        if poses.shape != (self.n, 3) or los.shape != (self.n, v + k):
             raise ValueError(f"poses, los, active must be ({self.n}, 3), ({self.n}, {v + k}), "
                              f"({self.n},); got {poses.shape}, {los.shape}, {active.shape}")
-        active = active & due
-        return self._decide(poses, los[:, :v] & self._valid, active,
-                            los[:, v:] & self._dis_valid)
+        if idx.size == 0:
+            return np.zeros((0, DET_COLUMNS))
+        return self._decide(poses, np.ascontiguousarray(los), idx)
 
-    def _path_distance(self, poses: np.ndarray, active: np.ndarray) -> np.ndarray:
-        """(B, V) free-path distance from each ``active`` robot to each victim (inf if none,
-        and for the other robots)."""
-        out = np.full(self.victims.shape[:2], np.inf)
-        for b in np.flatnonzero(active).tolist():
-            paths = self._paths[b]
-            if paths is not None:
+    def _path_distance(self, poses: np.ndarray, rows: np.ndarray) -> np.ndarray:
+        """(k, V) free-path distance from the robot of each of ``rows`` to each victim (inf if
+        none)."""
+        out = np.full((rows.size, self.victims.shape[1]), np.inf)
+        for i, b in enumerate(rows.tolist()):
+            at = self._paths_at[b]
+            if at is not None:
                 # sim.geodesic.lookup's nearest coarse cell, on scalars (one point each).
-                dist, cres = paths
-                cy, cx = dist.shape[1:]
+                dist, cres, cy, cx, m = at
                 ix = min(max(int(float(poses[b, 0]) / cres), 0), cx - 1)
                 iy = min(max(int(float(poses[b, 1]) / cres), 0), cy - 1)
-                out[b, : self.n_victims[b]] = dist[:, iy, ix]
+                out[i, :m] = dist[:, iy, ix]
         return out
 
-    def _false_positives(self, poses: np.ndarray, los: np.ndarray,
-                         active: np.ndarray) -> tuple[np.ndarray, ...]:
-        """Distractor firings: episode, modality, true range and bearing of each."""
-        c = self.cfg
-        poses = np.ascontiguousarray(poses, dtype=np.float64)
-        dist, bearing = _range_bearing(self.distractors, poses, self._dis_valid)
-        mod = self._dis_mod
-        odds = _distractor_odds(bearing, dist, np.ascontiguousarray(los), mod, self._fov,
-                                self._reach, self._fp, self.fp_scale, c.acoustic_range,
-                                c.acoustic_occluded)
-        idx = np.flatnonzero(active)
-        u = np.ones(dist.shape)
-        u[idx] = self._rng.random(dist.shape[1], rows=idx)
-        hit = (u < odds) & active[:, None] & self._dis_valid
-        fb, fk = np.nonzero(hit)
-        return fb, mod[fb, fk], dist[fb, fk], bearing[fb, fk]
-
-    def _decide(self, poses: np.ndarray, los: np.ndarray, active: np.ndarray,
-                dis_los: np.ndarray | None = None) -> np.ndarray:
+    def _decide(self, poses: np.ndarray, los: np.ndarray, rows: np.ndarray) -> np.ndarray:
+        """The detections of the deciding robots ``rows`` (k,) ascending; ``los`` (B, V + K)
+        sight lines to the victims then the distractors (padding is ignored)."""
         c, rng = self.cfg, self._rng
         v = self.victims.shape[1]
-        poses = np.ascontiguousarray(poses, dtype=np.float64)
-        dist, bearing = _range_bearing(self.victims, poses, self._valid)
-        p = _victim_probabilities(
-            bearing, dist, np.ascontiguousarray(los), self._thermal_ok, self._acoustic_sig,
-            self._smoke.lookup(self._rows, poses[:, :2]), self._smoke_victim, self.smoke_loss,
-            c.thermal_tp, c.thermal_range, c.acoustic_tp, c.acoustic_range,
-            c.acoustic_occluded, c.visual_tp, c.visual_range)
-        # exp stays numpy's, as arctan2 does (``_range_bearing``).
-        with np.errstate(invalid="ignore"):
-            path = self._path_distance(poses, active)
-            conc = self._co2_sig * np.exp(-(path ** 2) / (2.0 * c.co2_diffusion ** 2))
+        two_l_sq = 2.0 * c.co2_diffusion ** 2
+        # Path distances, then in place the CO2 exponents and the victims' signatures.
+        arg = np.empty((2, rows.size, v))
+        arg[0] = self._path_distance(poses, rows)
+        geo = _decide_geometry(self._points, poses, self._point_valid, rows, arg,
+                               self._co2_sig, two_l_sq)
+        # arctan2 and exp stay numpy's: their SIMD versions can round differently from the
+        # libm ones a kernel calls, and the results are kept to the bit.
+        angle = np.arctan2(geo[1], geo[0])
+        conc = np.exp(arg[0])
+        conc *= arg[1]
+        reading = conc.sum(axis=1)
         # Every deciding episode draws from its own stream only (its result does not
-        # depend on the batch): v * 3 detection coins, one gas normal.
-        idx = np.flatnonzero(active)
-        u = np.ones((self.n, v, 3))
-        u[idx] = rng.random(v * 3, rows=idx).reshape(idx.size, v, 3)
-        hit = (u < p) & active[:, None, None]
-        tb, tv, tm = np.nonzero(hit)
-        gas_noise = np.zeros(self.n)
-        gas_noise[idx] = rng.standard_normal(None, rows=idx)
-        reading = conc.sum(axis=1) + c.gas_noise * gas_noise
-        co2_b = np.flatnonzero((reading > c.co2_threshold) & active & (self.n_victims > 0))
-        co2_v = np.argmax(conc[co2_b], axis=1) if v else np.zeros(0, dtype=np.int64)
-        if dis_los is None:
-            dis_los = np.zeros(self.distractors.shape[:2], dtype=bool)
-        fb, fm, f_range, f_bearing = self._false_positives(poses, dis_los, active)
-        n_true, n_fp = tb.size + co2_b.size, fb.size
-        rows = np.empty((n_true + n_fp, DET_COLUMNS))
-        rows[:, DET_BATCH] = np.concatenate([tb, co2_b, fb])
-        rows[:, DET_MODALITY] = np.concatenate([tm, np.full(co2_b.size, MOD_CO2), fm])
-        rows[:, DET_VICTIM] = np.concatenate([tv, co2_v, np.full(n_fp, -1)])
-        rows[:, DET_RANGE] = np.concatenate([dist[tb, tv], dist[co2_b, co2_v], f_range])
-        rows[:, DET_BEARING] = np.concatenate([bearing[tb, tv], bearing[co2_b, co2_v],
-                                               f_bearing])
-        z = rng.normal_items(rows[:, DET_BATCH].astype(np.int64), 2, among=idx)
-        # True and false detections get the same measurement noise.
-        rows[:, DET_RANGE] = np.maximum(rows[:, DET_RANGE] * (1.0 + c.range_noise_frac * z[:, 0]),
-                                        0.0)
-        rows[:, DET_BEARING] = _wrap(rows[:, DET_BEARING] + c.bearing_noise * z[:, 1])
-        rows[:, DET_CONFIDENCE] = self.confidence(rows[:, DET_MODALITY], rows[:, DET_RANGE])
-        order = np.lexsort((rows[:, DET_MODALITY], rows[:, DET_BATCH]))
-        return rows[order]
+        # depend on the batch): v * 3 detection coins, one gas normal, a coin per
+        # distractor, then two normals per detection.
+        u = rng.random(v * 3, rows=rows)
+        gas_z = rng.standard_normal(None, rows=rows)
+        fu = rng.random(self.distractors.shape[1], rows=rows)
+        found, owner = _decide_kernel(
+            rows, poses, angle, geo, los, self._point_valid, v, self._thermal_ok,
+            self._acoustic_sig, self._smoke.values, self._smoke.res, self._smoke.shape,
+            self._smoke_victim, conc, reading, gas_z, self.n_victims, self._dis_mod, self._fov,
+            self._reach, self._fp, self.fp_scale, u, fu, c.thermal_tp, c.thermal_range,
+            c.acoustic_tp, c.acoustic_range, c.acoustic_occluded, c.visual_tp, c.visual_range,
+            self.smoke_loss, c.gas_noise, c.co2_threshold)
+        z = rng.normal_items(owner, 2, among=rows)
+        if owner.size == 0:
+            return np.zeros((0, DET_COLUMNS))
+        out, exponent = _measure(found, z, c.range_noise_frac, c.bearing_noise, two_l_sq,
+                                 c.thermal_tp, c.acoustic_tp, c.acoustic_range, c.visual_tp)
+        _co2_confidence(out, np.exp(exponent))
+        return out
 
 
 def thermal_sample_points(cfg: DetectorConfig) -> np.ndarray:
@@ -437,7 +509,7 @@ def hazard_readings(field: HazardField, poses: np.ndarray, t: float | np.ndarray
         gas: (B,) gas reading at the robot in [0, 1], with ``gas_noise``.
         water: (B,) water depth at the robot in m.
     """
-    poses = np.asarray(poses, dtype=np.float64)
+    poses = np.ascontiguousarray(poses, dtype=np.float64)
     n = poses.shape[0]
     if poses.shape != (field.n, 3) or lidar_true.shape[0] != n:
         raise ValueError(f"poses must be ({field.n}, 3) and lidar_true ({field.n}, R)")
@@ -445,52 +517,18 @@ def hazard_readings(field: HazardField, poses: np.ndarray, t: float | np.ndarray
     m = ranges.size
     if rows is not None and out is None:
         raise ValueError("hazard_readings(rows=...) needs out: the other rows' readings")
-    idx = None if rows is None else np.asarray(rows, dtype=np.int64).reshape(-1)
-    which = np.arange(n, dtype=np.int64) if idx is None else idx
-    lidar_true = np.ascontiguousarray(lidar_true, dtype=np.float64)
-    # Only the heat of the samples in sight is read, and of the robot's own point all of it.
-    visible = _visible_samples(ranges, ray, lidar_true, which)
-    heat = field.heat_local(poses, local[:m], which, visible)
-    site = field.evaluate_local(poses, local[m:], t, rows=idx)[:, 0]
+    idx = None if rows is None else np.ascontiguousarray(rows, dtype=np.int64).reshape(-1)
     noise = as_streams(rng, n).standard_normal(None, rows=idx)
     if idx is None:
         thermal, gas, water = np.empty((n, m, 3)), np.empty(n), np.empty(n)
     else:
-        thermal, gas, water = (np.array(a, dtype=np.float64, copy=True) for a in out)
-    _assemble_readings(visible, heat, site, local, which, noise, cfg.gas_noise, thermal, gas,
-                       water)
+        thermal = np.array(out[0], dtype=np.float64, copy=True)
+        gas = np.array(out[1], dtype=np.float64, copy=True)
+        water = np.array(out[2], dtype=np.float64, copy=True)
+    # Only the heat of the samples in sight is computed, and at the robot's own point only
+    # the gas and the water depth (the components read).
+    field.sensor_readings(poses, t, local, ranges, ray,
+                          np.ascontiguousarray(lidar_true, dtype=np.float64),
+                          np.arange(n, dtype=np.int64) if idx is None else idx, noise,
+                          cfg.gas_noise, (thermal, gas, water))
     return thermal, gas, water
-
-
-@njit(cache=True)
-def _visible_samples(ranges, ray, lidar_true, rows):  # pragma: no cover
-    """(k, M) bool: a thermal sample no farther than its nearest ray's true range (else it
-    is occluded; a NaN range hides nothing)."""
-    out = np.empty((rows.size, ranges.size), dtype=np.bool_)
-    for i in range(rows.size):
-        for j in range(ranges.size):
-            out[i, j] = not ranges[j] > lidar_true[rows[i], ray[j]]
-    return out
-
-
-@njit(cache=True)
-def _assemble_readings(visible, heat, site, local, rows, noise, gas_noise, thermal, gas,
-                       water):  # pragma: no cover
-    """Write the readings of robots ``rows`` (heat (k, M) at the samples, read where
-    ``visible``; site (k, 5) the components at the robot) into thermal (B, M, 3), gas and
-    water (B,): an occluded sample is a NaN row."""
-    m = heat.shape[1]
-    for i in range(rows.size):
-        b = rows[i]
-        for j in range(m):
-            if not visible[i, j]:
-                thermal[b, j, 0] = np.nan
-                thermal[b, j, 1] = np.nan
-                thermal[b, j, 2] = np.nan
-            else:
-                thermal[b, j, 0] = local[j, 0]
-                thermal[b, j, 1] = local[j, 1]
-                thermal[b, j, 2] = heat[i, j]
-        g = site[i, GAS] + gas_noise * noise[i]
-        gas[b] = 0.0 if g < 0.0 else (1.0 if g > 1.0 else g)  # np.clip (g is never -0.0)
-        water[b] = site[i, 4]
