@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from ucmesl_cli.config import HazardConfig
-from ucmesl_cli.sim.hazards import HAZARD_COMPONENTS, UNSTABLE_EDGE, HazardField
+from ucmesl_cli.sim.hazards import HAZARD_COMPONENTS, UNSTABLE_EDGE, HazardField, PackedGrids
 from ucmesl_cli.sim.world import World, box
 
 
@@ -258,3 +258,19 @@ def test_heat_local_is_evaluate_locals_heat_column_where_asked(cfg):
         want = field.evaluate_local(poses, local, 30.0, rows=rows)[..., 0]
         np.testing.assert_array_equal(got[where], want[where])
         assert np.isnan(got[~where]).all() and (want[where] > 0).any()
+
+
+def test_sensor_readings_reject_rows_outside_the_batch(cfg):
+    from ucmesl_cli.config import DetectorConfig
+    from ucmesl_cli.sim.detectors import _thermal_geometry
+
+    field = HazardField([np.zeros((0, 4))] * 2, [np.zeros((0, 4))] * 2, [np.zeros((0, 4))] * 2,
+                        PackedGrids([np.zeros((4, 4))] * 2, np.full(2, 0.5)), cfg)
+    angles = np.linspace(-1.0, 1.0, 9)
+    local, ranges, ray = _thermal_geometry(DetectorConfig(), angles)
+    out = (np.zeros((2, ranges.size, 3)), np.zeros(2), np.zeros(2))
+    for rows in ([2], [-1], [0, 5]):
+        with pytest.raises(ValueError, match="rows"):
+            field.sensor_readings(np.zeros((2, 3)), 0.0, local, ranges, ray, np.ones((2, 9)),
+                                  np.array(rows, dtype=np.int64), np.zeros(len(rows)), 0.0, out)
+    np.testing.assert_array_equal(out[0], 0.0)

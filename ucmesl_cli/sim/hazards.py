@@ -106,6 +106,26 @@ def _heat_at(heat: np.ndarray, n_heat: np.ndarray, b: int, x: float, y: float) -
     return 1.0 - keep
 
 
+@njit(cache=True, inline="always")
+def _gas_at(plumes: np.ndarray, n_plumes: np.ndarray, r0_sq: float, diffusion: float,
+            t: float, b: int, x: float, y: float) -> float:
+    """The gas component at (x, y) of episode b at its time t (noisy-or of its plumes)."""
+    keep = 1.0
+    for k in range(n_plumes[b]):
+        age = t - plumes[b, k, 3]
+        if age < 0.0:
+            continue
+        # Sec. 3.1 hazard diffusion: sigma^2 grows linearly, mass r0^2 * peak conserved.
+        var = r0_sq + 2.0 * diffusion * age
+        dx = x - plumes[b, k, 0]
+        dy = y - plumes[b, k, 1]
+        d_sq = dx * dx + dy * dy
+        if d_sq < _NEGLIGIBLE * 2.0 * var:
+            h = plumes[b, k, 2] * (r0_sq / var) * np.exp(-d_sq / (2.0 * var))
+            keep *= 1.0 - min(max(h, 0.0), 1.0)
+    return 1.0 - keep
+
+
 @njit(cache=True)
 def _points_kernel(heat: np.ndarray, n_heat: np.ndarray, unstable: np.ndarray,
                    n_unstable: np.ndarray, plumes: np.ndarray, n_plumes: np.ndarray,
@@ -122,20 +142,7 @@ def _points_kernel(heat: np.ndarray, n_heat: np.ndarray, unstable: np.ndarray,
         x = points[i, 0]
         y = points[i, 1]
         out[i, 0] = _heat_at(heat, n_heat, b, x, y)
-        keep = 1.0
-        for k in range(n_plumes[b]):
-            age = t[b] - plumes[b, k, 3]
-            if age < 0.0:
-                continue
-            # Sec. 3.1 hazard diffusion: sigma^2 grows linearly, mass r0^2 * peak conserved.
-            var = r0_sq + 2.0 * diffusion * age
-            dx = x - plumes[b, k, 0]
-            dy = y - plumes[b, k, 1]
-            d_sq = dx * dx + dy * dy
-            if d_sq < _NEGLIGIBLE * 2.0 * var:
-                h = plumes[b, k, 2] * (r0_sq / var) * np.exp(-d_sq / (2.0 * var))
-                keep *= 1.0 - min(max(h, 0.0), 1.0)
-        out[i, 1] = 1.0 - keep
+        out[i, 1] = _gas_at(plumes, n_plumes, r0_sq, diffusion, t[b], b, x, y)
         depth = _grid_lookup(water, water_res, water_shape, b, x, y)
         out[i, 2] = min(max(depth / water_depth_ref, 0.0), 1.0) * water_weight
         out[i, 4] = depth
@@ -219,6 +226,46 @@ def _heat_local_kernel(heat: np.ndarray, n_heat: np.ndarray, poses: np.ndarray,
                 y = poses[b, 1] + s * local[j, 0] + c * local[j, 1]
                 out[i, j] = _heat_at(heat, n_heat, b, x, y)
     return out
+
+
+@njit(cache=True)
+def _readings_kernel(heat, n_heat, plumes, n_plumes, water, water_res, water_shape, params, t,
+                     poses, local, rows, ranges, ray, lidar_true, noise, gas_noise, thermal,
+                     gas, depth):  # pragma: no cover
+    """The point hazard sensors of the robots ``rows`` (k,), written into their rows of
+    thermal (B, M, 3), gas and depth (B,). A thermal sample (robot-frame ``local[j]``,
+    ``j < M``) farther than its nearest ray's true range ``lidar_true[b, ray[j]]`` is
+    occluded (a NaN row; a NaN range hides nothing), the others read x, y and the heat
+    there; the robot's own point ``local[M]`` gives the gas reading (plus ``gas_noise *
+    noise``, clipped to [0, 1]) and the water depth. The points are placed as in
+    :func:`_local_kernel`. Returns False (and writes nothing) if a row is out of range."""
+    n, m = poses.shape[0], ranges.size
+    for i in range(rows.size):
+        if rows[i] < 0 or rows[i] >= n:
+            return False
+    r0_sq = params[0] * params[0]
+    diffusion = params[1]
+    for i in range(rows.size):
+        b = rows[i]
+        c = np.cos(poses[b, 2])
+        s = np.sin(poses[b, 2])
+        for j in range(m):
+            if ranges[j] > lidar_true[b, ray[j]]:
+                thermal[b, j, 0] = np.nan
+                thermal[b, j, 1] = np.nan
+                thermal[b, j, 2] = np.nan
+            else:
+                x = poses[b, 0] + c * local[j, 0] - s * local[j, 1]
+                y = poses[b, 1] + s * local[j, 0] + c * local[j, 1]
+                thermal[b, j, 0] = local[j, 0]
+                thermal[b, j, 1] = local[j, 1]
+                thermal[b, j, 2] = _heat_at(heat, n_heat, b, x, y)
+        x = poses[b, 0] + c * local[m, 0] - s * local[m, 1]
+        y = poses[b, 1] + s * local[m, 0] + c * local[m, 1]
+        g = _gas_at(plumes, n_plumes, r0_sq, diffusion, t[b], b, x, y) + gas_noise * noise[i]
+        gas[b] = 0.0 if g < 0.0 else (1.0 if g > 1.0 else g)  # np.clip (g is never -0.0)
+        depth[b] = _grid_lookup(water, water_res, water_shape, b, x, y)
+    return True
 
 
 def _pack_sources(arrays: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
@@ -341,6 +388,35 @@ class HazardField:
         if rows.size and (rows.min() < 0 or rows.max() >= self.n):
             raise ValueError(f"rows must be episode indices in [0, {self.n})")
         return _heat_local_kernel(self._heat, self._n_heat, poses, local, rows, where)
+
+    def sensor_readings(self, poses: np.ndarray, t: float | np.ndarray, local: np.ndarray,
+                        ranges: np.ndarray, ray: np.ndarray, lidar_true: np.ndarray,
+                        rows: np.ndarray, noise: np.ndarray, gas_noise: float,
+                        out: tuple[np.ndarray, np.ndarray, np.ndarray]) -> None:
+        """The thermal samples, gas and water readings of robots ``rows``, written into their
+        rows of ``out`` (thermal (B, M, 3), gas (B,), water (B,), C-contiguous float64).
+
+        Args:
+            poses: (B, 3) true robot poses.
+            t: time in s, one for all or (B,) per episode.
+            local: (M + 1, 2) robot-frame thermal sample points, then the robot's own point.
+            ranges: (M,) each sample's range; ray: (M,) its nearest LiDAR ray.
+            lidar_true: (B, R) noiseless ranges: a sample beyond its ray's is occluded (NaN).
+            rows: (k,) the robots (episode indices).
+            noise: (k,) standard normals of the gas sensor; gas_noise: their std.
+
+        The heat column is :meth:`heat_local`'s (:meth:`evaluate_local`'s) at the samples in
+        sight, the gas and water depth :meth:`evaluate_local`'s at the robot's point.
+        """
+        poses = np.ascontiguousarray(poses, dtype=np.float64)
+        thermal, gas, water = out
+        if poses.shape != (self.n, 3) or lidar_true.shape[0] != self.n:
+            raise ValueError(f"poses must be ({self.n}, 3) and lidar_true ({self.n}, R)")
+        if not _readings_kernel(self._heat, self._n_heat, self._plumes, self._n_plumes,
+                                self._water.values, self._water.res, self._water.shape,
+                                self._params, self.clock(t), poses, local, rows, ranges, ray,
+                                lidar_true, noise, gas_noise, thermal, gas, water):
+            raise ValueError(f"rows must be episode indices in [0, {self.n})")
 
     def evaluate(self, bidx: np.ndarray, points: np.ndarray, t: float | np.ndarray) -> np.ndarray:
         """Components at arbitrary (episode, point) pairs.
