@@ -98,67 +98,122 @@ def _noisy_or(t, g, w, water_weight):  # pragma: no cover
     return 1.0 - ((1.0 - t) * (1.0 - g) * (1.0 - water_weight * w))
 
 
-@njit(cache=True)
-def _project_thermal(layer, count, haz, gas, water, bare, water_weight, shapes, res, poses,
-                     points, max_range, memory, active):  # pragma: no cover
-    """Running-mean update of the thermal layer from robot-frame points (B, M, 3); the
+@njit(cache=True, inline="always")
+def _project_row(layer, count, haz, gas, water, bare, water_weight, shapes, res, poses,
+                 points, max_range, memory, b):  # pragma: no cover
+    """Running-mean update of row b's thermal layer from its robot-frame points (M, 3); the
     composite ``haz`` follows where the cell's value changed or was first read (elsewhere the
     noisy-or of the same three values is the one kept). In a ``bare`` row every gas and water
     value is 0, so the noisy-or takes 0 for them instead of reading them."""
-    for b in range(points.shape[0]):
-        if not active[b]:
+    c, s = np.cos(poses[b, 2]), np.sin(poses[b, 2])
+    for k in range(points.shape[1]):
+        px, py, val = points[b, k, 0], points[b, k, 1], points[b, k, 2]
+        if not (np.isfinite(px) and np.isfinite(py) and np.isfinite(val)):
             continue
-        c, s = np.cos(poses[b, 2]), np.sin(poses[b, 2])
-        for k in range(points.shape[1]):
-            px, py, val = points[b, k, 0], points[b, k, 1], points[b, k, 2]
-            if not (np.isfinite(px) and np.isfinite(py) and np.isfinite(val)):
-                continue
-            if px * px + py * py > max_range * max_range:
-                continue
-            wx = poses[b, 0] + c * px - s * py
-            wy = poses[b, 1] + s * px + c * py
-            ix, iy = int(np.floor(wx / res)), int(np.floor(wy / res))
-            if ix < 0 or iy < 0 or ix >= shapes[b, 1] or iy >= shapes[b, 0]:
+        if px * px + py * py > max_range * max_range:
+            continue
+        wx = poses[b, 0] + c * px - s * py
+        wy = poses[b, 1] + s * px + c * py
+        ix, iy = int(np.floor(wx / res)), int(np.floor(wy / res))
+        if ix < 0 or iy < 0 or ix >= shapes[b, 1] or iy >= shapes[b, 0]:
+            continue
+        n_old, old = count[b, iy, ix], layer[b, iy, ix]
+        nc = min(n_old + 1, memory)
+        count[b, iy, ix] = nc
+        t = old + (min(max(val, 0.0), 1.0) - old) / nc
+        layer[b, iy, ix] = t
+        if n_old == 0 or t != old:
+            if bare[b]:
+                haz[b, iy, ix] = _noisy_or(t, 0.0, 0.0, water_weight)
+            else:
+                haz[b, iy, ix] = _noisy_or(t, gas[b, iy, ix], water[b, iy, ix], water_weight)
+
+
+@njit(cache=True, inline="always")
+def _splat_row(layer, count, haz, thermal, gas, bare, water_weight, shapes, res, poses,
+               level, radius, memory, b):  # pragma: no cover
+    """Running-mean update of row b's water layer with its normalised depth reading
+    ``level``; the composite ``haz`` follows where a cell's value changed or was first read,
+    and a row that writes a water value other than 0 is no longer ``bare``."""
+    x, y = poses[b, 0], poses[b, 1]
+    for iy in range(max(int((y - radius) / res), 0), min(int((y + radius) / res) + 1,
+                                                         shapes[b, 0])):
+        for ix in range(max(int((x - radius) / res), 0), min(int((x + radius) / res) + 1,
+                                                             shapes[b, 1])):
+            if ((ix + 0.5) * res - x) ** 2 + ((iy + 0.5) * res - y) ** 2 > radius * radius:
                 continue
             n_old, old = count[b, iy, ix], layer[b, iy, ix]
             nc = min(n_old + 1, memory)
             count[b, iy, ix] = nc
-            t = old + (min(max(val, 0.0), 1.0) - old) / nc
-            layer[b, iy, ix] = t
-            if n_old == 0 or t != old:
-                if bare[b]:
-                    haz[b, iy, ix] = _noisy_or(t, 0.0, 0.0, water_weight)
-                else:
-                    haz[b, iy, ix] = _noisy_or(t, gas[b, iy, ix], water[b, iy, ix],
-                                               water_weight)
+            w = old + (level - old) / nc
+            layer[b, iy, ix] = w
+            if w != 0.0:
+                bare[b] = False
+            if n_old == 0 or w != old:
+                haz[b, iy, ix] = _noisy_or(thermal[b, iy, ix], gas[b, iy, ix], w, water_weight)
+
+
+@njit(cache=True, inline="always")
+def _sample_row(samples, n_samples, next_slot, last_sample, dirty, last_krige, gas_layer,
+                shapes, res, x, y, value, b):  # pragma: no cover
+    """Keep the gas reading ``value`` at (x, y) as a sample of row b: it replaces a kept
+    sample within GAS_MERGE_RADIUS (the nearest, the first of equals), else it is added, or
+    it replaces the oldest when GAS_MAX_SAMPLES are kept; one that differs from the layer by
+    more than GAS_SURPRISE makes kriging due at once."""
+    m = n_samples[b]
+    best, best_d = -1, np.inf
+    for j in range(m):
+        d = np.hypot(samples[b, j, 0] - x, samples[b, j, 1] - y)
+        if best < 0 or d < best_d:
+            best, best_d = j, d
+    if m and best_d < GAS_MERGE_RADIUS:
+        slot = best
+    elif m < GAS_MAX_SAMPLES:
+        slot = m
+        n_samples[b] = m + 1
+    else:
+        slot = next_slot[b]
+        next_slot[b] = (slot + 1) % GAS_MAX_SAMPLES
+    samples[b, slot, 0] = x
+    samples[b, slot, 1] = y
+    samples[b, slot, 2] = value
+    last_sample[b, 0] = x
+    last_sample[b, 1] = y
+    dirty[b] = True
+    ix = min(max(int(x / res), 0), shapes[b, 1] - 1)
+    iy = min(max(int(y / res), 0), shapes[b, 0] - 1)
+    if abs(gas_layer[b, iy, ix] - value) > GAS_SURPRISE:
+        last_krige[b] = -np.inf
 
 
 @njit(cache=True)
-def _splat_water(layer, count, haz, thermal, gas, bare, water_weight, shapes, res, poses,
-                 level, radius, memory, active):  # pragma: no cover
-    """Running-mean update of the water layer with each robot's normalised depth reading; the
-    composite ``haz`` follows where a cell's value changed or was first read, and a row that
-    writes a water value other than 0 is no longer ``bare``."""
+def _update_kernel(thermal, thermal_n, haz, gas_layer, water_layer, water_n, bare,
+                   water_weight, shapes, res, poses, points, max_range, memory, water,
+                   water_depth, radius, gas, samples, n_samples, next_slot, last_sample, dirty,
+                   last_krige, clock, active):  # pragma: no cover
+    """One step of hazard readings for the ``active`` rows, row by row: the thermal points
+    (B, M, 3), the water depth (B,) normalised by ``water_depth`` and clipped to [0, 1], and a
+    gas sample (B,) every GAS_SAMPLE_SPACING m travelled. Returns the rows whose kriging is
+    due (ascending): a new sample since the last kriging, KRIGE_PERIOD s after it."""
+    due = np.empty(poses.shape[0], dtype=np.int64)
+    n_due = 0
     for b in range(poses.shape[0]):
         if not active[b]:
             continue
+        _project_row(thermal, thermal_n, haz, gas_layer, water_layer, bare, water_weight,
+                     shapes, res, poses, points, max_range, memory, b)
+        level = water[b] / water_depth
+        level = 0.0 if level < 0.0 else (1.0 if level > 1.0 else level)
+        _splat_row(water_layer, water_n, haz, thermal, gas_layer, bare, water_weight, shapes,
+                   res, poses, level, radius, memory, b)
         x, y = poses[b, 0], poses[b, 1]
-        for iy in range(max(int((y - radius) / res), 0), min(int((y + radius) / res) + 1,
-                                                             shapes[b, 0])):
-            for ix in range(max(int((x - radius) / res), 0), min(int((x + radius) / res) + 1,
-                                                                 shapes[b, 1])):
-                if ((ix + 0.5) * res - x) ** 2 + ((iy + 0.5) * res - y) ** 2 > radius * radius:
-                    continue
-                n_old, old = count[b, iy, ix], layer[b, iy, ix]
-                nc = min(n_old + 1, memory)
-                count[b, iy, ix] = nc
-                w = old + (level[b] - old) / nc
-                layer[b, iy, ix] = w
-                if w != 0.0:
-                    bare[b] = False
-                if n_old == 0 or w != old:
-                    haz[b, iy, ix] = _noisy_or(thermal[b, iy, ix], gas[b, iy, ix], w,
-                                               water_weight)
+        if np.hypot(x - last_sample[b, 0], y - last_sample[b, 1]) >= GAS_SAMPLE_SPACING:
+            _sample_row(samples, n_samples, next_slot, last_sample, dirty, last_krige,
+                        gas_layer, shapes, res, x, y, gas[b], b)
+        if dirty[b] and clock[b] - last_krige[b] >= KRIGE_PERIOD:
+            due[n_due] = b
+            n_due += 1
+    return due[:n_due]
 
 
 @njit(cache=True)
@@ -282,50 +337,27 @@ class HazardMap:
             active: (B,) bool; inactive episodes are left untouched.
         """
         n = self.n
-        active = np.ones(n, dtype=bool) if active is None else np.asarray(active, dtype=bool)
+        active = (np.ones(n, dtype=bool) if active is None
+                  else np.ascontiguousarray(active, dtype=bool))
         poses = np.ascontiguousarray(est_poses, dtype=np.float64)
         pts = np.asarray(thermal_points, dtype=np.float64)
-        if pts.size:
-            _project_thermal(self.thermal, self._thermal_n, self._haz, self.gas, self.water,
-                             self._bare, self.water_weight, self.shapes, self.res, poses, pts,
-                             self.thermal_range, THERMAL_MEMORY, active)
-        level = np.clip(np.asarray(water, dtype=np.float64) / self.water_depth, 0.0, 1.0)
-        _splat_water(self.water, self._water_n, self._haz, self.thermal, self.gas, self._bare,
-                     self.water_weight, self.shapes, self.res, poses, level, WATER_RADIUS,
-                     THERMAL_MEMORY, active)
-        self._sample_gas(poses, np.asarray(gas, dtype=np.float64), active)
-        clock = per_episode(t, self.n)
-        due = active & self._dirty & (clock - self._last_krige >= KRIGE_PERIOD)
-        if due.any():
-            for b in np.flatnonzero(due):
-                self._krige(int(b), poses[b])
+        if pts.size == 0:
+            pts = np.zeros((n, 0, 3))
+        # The water level's clip keeps a -0.0 that np.clip may turn into 0.0: the running
+        # mean gives the same value either way (level - old is -old, or a zero of either
+        # sign with old = 0, and 0 + -0.0 is 0.0).
+        due = _update_kernel(self.thermal, self._thermal_n, self._haz, self.gas, self.water,
+                             self._water_n, self._bare, self.water_weight, self.shapes,
+                             self.res, poses, pts, self.thermal_range, THERMAL_MEMORY,
+                             np.ascontiguousarray(water, dtype=np.float64), self.water_depth,
+                             WATER_RADIUS, np.ascontiguousarray(gas, dtype=np.float64),
+                             self.samples, self.n_samples, self._next, self._last_sample,
+                             self._dirty, self._last_krige, per_episode(t, n), active)
+        if due.size:
+            clock = per_episode(t, n)
+            for b in due.tolist():
+                self._krige(b, poses[b])
                 self._last_krige[b] = clock[b]
-
-    def _sample_gas(self, poses: np.ndarray, gas: np.ndarray, active: np.ndarray) -> None:
-        """Keep a sample every GAS_SAMPLE_SPACING m travelled (bounded set, oldest dropped)."""
-        moved = np.hypot(*(poses[:, :2] - self._last_sample).T)
-        far = active & (moved >= GAS_SAMPLE_SPACING)
-        if not far.any():
-            return
-        for b in np.flatnonzero(far):
-            x, y = poses[b, :2]
-            m = self.n_samples[b]
-            d = np.hypot(self.samples[b, :m, 0] - x, self.samples[b, :m, 1] - y)
-            if m and d.min() < GAS_MERGE_RADIUS:
-                slot = int(np.argmin(d))
-            elif m < GAS_MAX_SAMPLES:
-                slot = m
-                self.n_samples[b] = m + 1
-            else:
-                slot = int(self._next[b])
-                self._next[b] = (slot + 1) % GAS_MAX_SAMPLES
-            self.samples[b, slot] = (x, y, gas[b])
-            self._last_sample[b] = (x, y)
-            self._dirty[b] = True
-            ix = min(max(int(x / self.res), 0), self.shapes[b, 1] - 1)
-            iy = min(max(int(y / self.res), 0), self.shapes[b, 0] - 1)
-            if abs(self.gas[b, iy, ix] - gas[b]) > GAS_SURPRISE:
-                self._last_krige[b] = -np.inf
 
     def _krige(self, b: int, pose: np.ndarray) -> None:
         """Re-estimate the gas layer of episode b on the window around ``pose``."""
