@@ -380,9 +380,9 @@ class VictimDetectors:
         clock = np.asarray(t, dtype=np.float64)
         if clock.shape != (self.n,) or not clock.flags.c_contiguous:
             clock = np.ascontiguousarray(np.broadcast_to(clock, (self.n,)))
-        sensed = (self._sensed_all if rows is None
-                  else np.ascontiguousarray(np.broadcast_to(np.asarray(rows, dtype=bool),
-                                                            (self.n,))))
+        sensed = self._sensed_all if rows is None else np.asarray(rows, dtype=bool)
+        if sensed.shape != (self.n,) or not sensed.flags.c_contiguous:
+            sensed = np.ascontiguousarray(np.broadcast_to(sensed, (self.n,)))
         poses = np.ascontiguousarray(poses, dtype=np.float64)
         los = np.asarray(los, dtype=bool)
         active = np.ascontiguousarray(active, dtype=bool)
@@ -402,10 +402,12 @@ class VictimDetectors:
             return np.zeros((0, DET_COLUMNS))
         return self._decide(poses, np.ascontiguousarray(los), idx)
 
-    def _path_distance(self, poses: np.ndarray, rows: np.ndarray) -> np.ndarray:
+    def _path_distance(self, poses: np.ndarray, rows: np.ndarray,
+                       out: np.ndarray | None = None) -> np.ndarray:
         """(k, V) free-path distance from the robot of each of ``rows`` to each victim (inf if
-        none)."""
-        out = np.full((rows.size, self.victims.shape[1]), np.inf)
+        none), written into ``out`` (k, V) if given."""
+        if out is None:
+            out = np.full((rows.size, self.victims.shape[1]), np.inf)
         for i, b in enumerate(rows.tolist()):
             at = self._paths_at[b]
             if at is not None:
@@ -423,8 +425,8 @@ class VictimDetectors:
         v = self.victims.shape[1]
         two_l_sq = 2.0 * c.co2_diffusion ** 2
         # Path distances, then in place the CO2 exponents and the victims' signatures.
-        arg = np.empty((2, rows.size, v))
-        arg[0] = self._path_distance(poses, rows)
+        arg = np.full((2, rows.size, v), np.inf)
+        self._path_distance(poses, rows, out=arg[0])
         geo = _decide_geometry(self._points, poses, self._point_valid, rows, arg,
                                self._co2_sig, two_l_sq)
         # arctan2 and exp stay numpy's: their SIMD versions can round differently from the
