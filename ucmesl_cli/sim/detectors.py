@@ -314,7 +314,6 @@ class VictimDetectors:
             self._dis_mod[b, :d] = w.distractors[:, 2].astype(np.int64)
             self._dis_valid[b, :d] = True
         self._smoke = PackedGrids.from_worlds(worlds, "smoke")
-        self._rows = np.arange(n, dtype=np.int64)
         bidx = np.repeat(np.arange(n), v)
         self._smoke_victim = self._smoke.lookup(
             bidx, np.nan_to_num(self.victims.reshape(-1, 2))).reshape(n, v)
