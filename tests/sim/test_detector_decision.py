@@ -149,13 +149,15 @@ def worlds(rng, n, max_victims=5):
 def test_the_decision_equals_its_array_definition_bit_for_bit(n, max_victims):
     rng = np.random.default_rng(n)
     ws = worlds(rng, n, max_victims)
+    # A range noise this large makes some measured ranges negative (clipped to 0) and, for
+    # a robot on a victim, -0.0 (np.maximum gives 0.0).
     cfg = DetectorConfig(thermal_fp=0.3, acoustic_fp=0.3, visual_fp=0.3, co2_fp=0.3,
-                         rate_hz=1.0)
+                         rate_hz=1.0, range_noise_frac=0.6)
     scale = rng.uniform(0.5, 2.0, n)
     got = VictimDetectors(ws, cfg, HazardConfig(), scale, 0.5, np.random.default_rng(7))
     want = VictimDetectors(ws, cfg, HazardConfig(), scale, 0.5, np.random.default_rng(7))
     v, k = got.victims.shape[1], got.distractors.shape[1]
-    fired = 0
+    fired = zeros = 0
     clock = np.zeros(n)
     for step in range(90):
         poses = np.column_stack([rng.uniform(0, 20, (n, 2)), rng.uniform(-4, 4, n)])
@@ -179,8 +181,9 @@ def test_the_decision_equals_its_array_definition_bit_for_bit(n, max_victims):
         np.testing.assert_array_equal(got._next, want._next)
         np.testing.assert_array_equal(got._rng.state, want._rng.state)
         fired += len(a)
+        zeros += int(np.count_nonzero(a[:, DET_RANGE] == 0.0))
     # max_victims 1: no victim at all (V = 0), false positives only.
-    assert fired > (20 if max_victims > 1 else 0)
+    assert fired > (20 if max_victims > 1 else 0) and zeros >= (max_victims > 1)
 
 
 def test_the_compiled_wrap_is_numpys_floored_modulo():
