@@ -64,6 +64,21 @@ def window_median(ranges: np.ndarray, missing: np.ndarray, window: int, *,
     return out
 
 
+def window_median_capped(ranges: np.ndarray, missing: np.ndarray, window: int,
+                         rows: np.ndarray, cap: np.ndarray) -> np.ndarray:
+    """(B, R) ``np.minimum(window_median(ranges, missing, window, rows=rows, out=inf),
+    cap[:, None])``, the same floats, in one compiled pass: the scans of ``rows``
+    (indices) filtered and capped at their row's ``cap`` (B,), every other row ``cap``."""
+    if window < 1 or window % 2 == 0:
+        raise ValueError(f"window must be odd and positive, got {window}")
+    out = np.empty(ranges.shape, dtype=np.float64)
+    _window_median_capped(np.ascontiguousarray(ranges, dtype=np.float64),
+                          np.ascontiguousarray(missing, dtype=np.bool_), window,
+                          np.ascontiguousarray(rows, dtype=np.int64).reshape(-1),
+                          np.ascontiguousarray(cap, dtype=np.float64), out)
+    return out
+
+
 @njit(cache=True, inline="always")
 def _cx(a, b):  # pragma: no cover
     return (a, b) if a <= b else (b, a)
@@ -158,6 +173,22 @@ def _window_median(ranges, missing, window, rows, out):  # pragma: no cover
         else:
             for k in range(r):
                 out[i, k] = _median_at(v, k, window, buf)
+
+
+@njit(cache=True)
+def _window_median_capped(ranges, missing, window, rows, cap, out):  # pragma: no cover
+    """:func:`window_median_capped`: every row ``cap`` (numpy's minimum of inf and it), the
+    medians of ``rows``, then numpy's minimum with the cap (``a < c or isnan(a)``: a,
+    else c)."""
+    for b in range(out.shape[0]):
+        out[b, :] = cap[b]
+    _window_median(ranges, missing, window, rows, out)
+    for row in range(rows.size):
+        i = rows[row]
+        c = cap[i]
+        for k in range(out.shape[1]):
+            a = out[i, k]
+            out[i, k] = a if (a < c or a != a) else c
 
 
 @njit(cache=True)

@@ -151,17 +151,23 @@ def test_speed_history_shifts_only_the_active_rows():
     from ucmesl_cli.runtime.robot import _push_history
 
     rng = np.random.default_rng(4)
-    v_hist, w_hist = rng.random((5, 3)), rng.random((5, 3))
-    steps = np.arange(5, dtype=np.int64)
-    v, gyro = rng.random(5), rng.normal(size=5)
-    active = np.array([True, False, True, True, False])
+    v_hist, w_hist = rng.random((6, 3)), rng.random((6, 3))
+    steps = np.arange(6, dtype=np.int64)
+    odom, gyro = rng.normal(size=(6, 3)) * 0.05, rng.normal(size=6)
+    odom[0, :2] = [-0.0, 0.0]
+    odom[2, 0] = np.inf
+    odom[3, 1] = np.nan
+    dt = 0.1
+    active = np.array([True, False, True, True, False, True])
+    # The numpy form the kernel replaces: the speed from the odometry increment.
+    v = np.hypot(odom[:, 0], odom[:, 1]) / dt
     live = active[:, None]
     want_v = np.where(live, np.column_stack([v, v_hist[:, :2]]), v_hist)
     want_w = np.where(live, np.column_stack([gyro, w_hist[:, :2]]), w_hist)
-    _push_history(v_hist, w_hist, v, gyro, active, steps)
+    _push_history(v_hist, w_hist, odom, dt, gyro, active, steps)
     np.testing.assert_array_equal(v_hist, want_v)
     np.testing.assert_array_equal(w_hist, want_w)
-    np.testing.assert_array_equal(steps, np.arange(5) + active)
+    np.testing.assert_array_equal(steps, np.arange(6) + active)
 
 
 def test_goal_cadence_masks_are_the_numpy_expressions():

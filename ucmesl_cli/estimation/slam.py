@@ -39,6 +39,7 @@ from ucmesl_cli.config import OdometryConfig, SlamConfig
 from ucmesl_cli.sim.odometry import HEADING_PER_METRE, SCALE_BIAS_FRACTION, WATER_SLIP_BIAS
 from ucmesl_cli.streams import RowStreams, as_streams, call_key, element_normal, element_uniform
 
+_NO_WATER = np.zeros(0)
 PRIOR_SIGMA = np.array([1e-3, 1e-3, 1e-3])
 """Sigmas of the prior on the known start pose, m, m, rad (ours)."""
 GYRO_BIAS_TIME = 60.0
@@ -155,33 +156,39 @@ def _propagate(cov, px, py, c, s, q, out):  # pragma: no cover
 
 
 @njit(cache=True)
-def _dead_reckon(rel, rel_cov, odom, gyro, dt, k_t, k_r, slip, gyro_var,
+def _dead_reckon(rel, rel_cov, odom, gyro, dt, k_t, k_r, water, water_slip, gyro_var,
                  active):  # pragma: no cover
     """Compose one odometry step into the keyframe-relative pose and covariance, in place.
 
     rel (B, 3), rel_cov (B, 3, 3), odom (B, 3), gyro (B,) in rad/s; per episode (B,): k_t and
-    k_r the drift model's slip and rotational stds, slip the water slip std
-    ``water_slip * depth``, gyro_var the gyro variance in rad^2/s^2 per sample; active (B,).
+    k_r the drift model's slip and rotational stds, water the depth at the robot (empty:
+    none), whose slip std is ``water_slip * np.maximum(depth, 0)``; gyro_var the gyro
+    variance in rad^2/s^2 per sample; active (B,).
     The variances follow the wheel-slip model of ``ucmesl_cli.sim.odometry`` (the robot's
     calibrated sensor model), biases as in GYRO_BIAS_TIME.
     """
     q = np.zeros((3, 3))  # its (0, 2) and (1, 2) terms stay 0
     before = np.empty((3, 3))
+    has_water = water.shape[0] > 0
     for b in range(rel.shape[0]):
         if not active[b]:
             continue
+        slip_b = 0.0
+        if has_water:
+            w = water[b]
+            slip_b = water_slip * (w if (w >= 0.0 or w != w) else 0.0)
         # Water makes the wheels over-read (drag slows the body): undo the expected part.
-        scale = 1.0 / (1.0 + WATER_SLIP_BIAS * slip[b])
+        scale = 1.0 / (1.0 + WATER_SLIP_BIAS * slip_b)
         dx, dy, dth_o = odom[b, 0] * scale, odom[b, 1] * scale, odom[b, 2]
         d = np.sqrt(dx * dx + dy * dy)
         # Heading: inverse-variance fusion of wheel odometry and gyro (Sec. 4.3 "IMU").
         turn = abs(dth_o)
         var_o = k_r[b] ** 2 * (turn + HEADING_PER_METRE * d + turn * ROT_BIAS_ANGLE) + 1e-12
-        var_g = gyro_var[b] * dt * dt
+        var_g = gyro_var * dt * dt
         w = var_g / (var_o + var_g)
         dth = w * dth_o + (1.0 - w) * gyro[b] * dt
         # Slip acts along the motion; its variance grows with the distance of the step.
-        var_along = ((k_t[b] + slip[b]) ** 2 * d
+        var_along = ((k_t[b] + slip_b) ** 2 * d
                      + (SCALE_BIAS_FRACTION * k_t[b]) ** 2 * d * ODOM_BIAS_DISTANCE)
         var_lat = ODOM_STEP_FLOOR ** 2
         ux, uy = (dx / d, dy / d) if d > 0.0 else (1.0, 0.0)
@@ -591,7 +598,8 @@ class PoseGraphSlam:
              scan_quality: np.ndarray, true_pose: np.ndarray,
              landmark_visible: np.ndarray | Callable[[np.ndarray], np.ndarray] | None = None,
              active: np.ndarray | None = None,
-             water: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+             water: np.ndarray | None = None, covariance: bool = True,
+             ) -> tuple[np.ndarray, np.ndarray | None]:
         """Advance every episode by one control step.
 
         Args:
@@ -609,20 +617,22 @@ class PoseGraphSlam:
                 episodes; None means no landmark is visible.
             active: (B,) bool; inactive (finished) episodes are left untouched.
             water: (B,) water depth in m at the robot; extra wheel slip (Sec. 7.1).
+            covariance: return the covariance too (else None; :attr:`cov` holds it).
 
         Returns:
             est_pose: (B, 3) estimated pose.
-            cov: (B, 3, 3) its covariance, world frame.
+            cov: (B, 3, 3) its covariance, world frame (a copy, as est_pose).
         """
         n = self.n
         active = np.ones(n, dtype=bool) if active is None else np.asarray(active, dtype=bool)
-        slip = (np.zeros(n) if water is None
-                else self.water_slip * np.maximum(np.asarray(water, dtype=np.float64), 0.0))
-        gyro_var = np.full(n, self.gyro_noise2 + self.gyro_bias2 * GYRO_BIAS_TIME / dt)
+        depth = (_NO_WATER if water is None
+                 else np.ascontiguousarray(np.broadcast_to(np.asarray(water, dtype=np.float64),
+                                                           (n,))))
+        gyro_var = self.gyro_noise2 + self.gyro_bias2 * GYRO_BIAS_TIME / dt
         t0 = time.perf_counter()
         _dead_reckon(self.rel, self.rel_cov, np.ascontiguousarray(odom_delta, dtype=np.float64),
                      np.ascontiguousarray(gyro, dtype=np.float64), float(dt), self.k_t, self.k_r,
-                     slip, gyro_var, active)
+                     depth, float(self.water_slip), float(gyro_var), active)
         t1 = time.perf_counter()
         rows = _due_rows(self.rel, active, float(self.cfg.keyframe_distance),
                          float(self.cfg.keyframe_angle))
@@ -633,7 +643,7 @@ class PoseGraphSlam:
         t2 = time.perf_counter()
         _compose_cov(self.kf_pose, self.kf_cov, self.rel, self.rel_cov, self.est_pose, self.cov)
         self.timing["dead_reckon"] += (t1 - t0) + (time.perf_counter() - t2)
-        return self.est_pose.copy(), self.cov.copy()
+        return self.est_pose.copy(), self.cov.copy() if covariance else None
 
     def _keyframes(self, rows: np.ndarray, q: np.ndarray, true_now: np.ndarray,
                    landmark_visible: np.ndarray | Callable[[np.ndarray], np.ndarray] | None,
@@ -749,13 +759,15 @@ class PoseGraphSlam:
         graph, values = self._graph_values(b)
         t_built = time.perf_counter()
         isam.update(graph, values)
+        key = X0 + k  # X(k), without a gtsam call
         # iSAM2 back-substitutes lazily, so reading the estimate is part of the update's cost.
-        pose = isam.calculateEstimatePose2(X(k))
+        pose = isam.calculateEstimatePose2(key)
         t1 = time.perf_counter()
-        cov_body = isam.marginalCovariance(X(k))
+        cov_body = isam.marginalCovariance(key)
         t2 = time.perf_counter()
-        self.kf_pose[b] = (pose.x(), pose.y(), pose.theta())
-        c, s = np.cos(pose.theta()), np.sin(pose.theta())
+        theta = pose.theta()
+        self.kf_pose[b] = (pose.x(), pose.y(), theta)
+        c, s = np.cos(theta), np.sin(theta)
         r = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
         self.kf_cov[b] = r @ cov_body @ r.T
         self.pending[b] = 0
@@ -800,7 +812,7 @@ class PoseGraphSlam:
                 if init is not None:
                     values.insert(L0 + j, init)
             if loop is not None:
-                graph.add(between(X(loop[0]), key, pose2(*loop[1]), sigmas(loop[2])))
+                graph.add(between(X0 + loop[0], key, pose2(*loop[1]), sigmas(loop[2])))
         self._kf_pending[b] = []
         return graph, values
 

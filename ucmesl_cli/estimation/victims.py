@@ -27,6 +27,7 @@ from ucmesl_cli.rowsel import selected_rows
 from ucmesl_cli.sim.frame import (
     DET_BATCH,
     DET_BEARING,
+    DET_COLUMNS,
     DET_CONFIDENCE,
     DET_MODALITY,
     DET_RANGE,
@@ -47,6 +48,8 @@ KERNEL_MAX = 4.0
 """... but never farther than this many metres (ours; bounds the cost of far detections)."""
 NEGATIVE_WEIGHT = 0.1
 """Exponent tempering the no-detection likelihood ratio in :meth:`observe_empty` (ours)."""
+STEPS_KEPT = 4096
+"""At most this many no-detection log-odds steps are kept for reuse (ours)."""
 
 
 def detection_positions(est_poses: np.ndarray, detections: np.ndarray) -> np.ndarray:
@@ -147,6 +150,61 @@ def _local_stats(v, shapes, res, positions, radius, prior, rows, out):  # pragma
             out[b, 0], out[b, 1], out[b, 2], out[b, 3] = vmax, total / count, pxm, pym
 
 
+@njit(cache=True)
+def _footprint_counts(decided, det_mod, det_b, modalities, fp_scale, counts,
+                      means):  # pragma: no cover
+    """counts[m, b] = 1 for the ``decided`` episodes b in which modality ``modalities[m]``
+    detected nothing (no detection row of it), else 0; means[m] = ``np.mean`` of
+    ``fp_scale`` over those episodes in order, the same float (numpy's pairwise sum, plain
+    below 8 terms, else eight partial sums, up to 128 terms; NaN beyond, for numpy to
+    take). Returns whether any count is set."""
+    n_m, n = counts.shape
+    hit = np.zeros((n_m, n), dtype=np.bool_)
+    for d in range(det_mod.shape[0]):
+        for m in range(n_m):
+            if modalities[m] == det_mod[d]:
+                hit[m, det_b[d]] = True
+    buf = np.empty(n)
+    found = False
+    for m in range(n_m):
+        k = 0
+        for b in range(n):
+            c = decided[b] and not hit[m, b]
+            counts[m, b] = c
+            if c:
+                buf[k] = fp_scale[b]
+                k += 1
+        found |= k > 0
+        if k == 0 or k > 128:
+            means[m] = np.nan
+            continue
+        if k < 8:
+            res = 0.0
+            for i in range(k):
+                res += buf[i]
+        else:
+            r0, r1, r2, r3 = buf[0], buf[1], buf[2], buf[3]
+            r4, r5, r6, r7 = buf[4], buf[5], buf[6], buf[7]
+            i = 8
+            top = k - k % 8
+            while i < top:
+                r0 += buf[i]
+                r1 += buf[i + 1]
+                r2 += buf[i + 2]
+                r3 += buf[i + 3]
+                r4 += buf[i + 4]
+                r5 += buf[i + 5]
+                r6 += buf[i + 6]
+                r7 += buf[i + 7]
+                i += 8
+            res = ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))
+            while i < k:
+                res += buf[i]
+                i += 1
+        means[m] = (0.0 + res) / np.float64(k)
+    return found
+
+
 def grow_rows(a: np.ndarray, ny: int, nx: int, fill: float = 0.0) -> np.ndarray:
     """(B, NY, NX, ...) padded grids enlarged to at least (ny, nx), new cells ``fill``."""
     if ny <= a.shape[1] and nx <= a.shape[2]:
@@ -191,6 +249,8 @@ class VictimLikelihood:
             det.thermal_fp, det.acoustic_fp, det.visual_fp, det.co2_fp)
         self.bearing_noise, self.range_noise_frac = det.bearing_noise, det.range_noise_frac
         self._suppressed: list[tuple[int, float, float, float]] = []
+        self._steps: dict[tuple, tuple[float, float]] = {}
+        """No-detection log-odds steps by (modality, FP rate, occluded factor, scan, TP)."""
 
     def reset_rows(self, rows: np.ndarray, sizes: np.ndarray) -> None:
         """Episodes ``rows`` start again in arenas of ``sizes`` (one (W, H) per row)."""
@@ -240,7 +300,8 @@ class VictimLikelihood:
         return np.maximum(np.asarray(tp) / fp, 1.0)
 
     def update(self, est_poses: np.ndarray, detections: np.ndarray,
-               fp_scale: np.ndarray | None = None, pos_var: np.ndarray | None = None) -> None:
+               fp_scale: np.ndarray | None = None, pos_var: np.ndarray | None = None,
+               positions: np.ndarray | None = None) -> None:
         """Fuse one step's detections (Sec. 4.4): v_i odds *= 1 + w_i (TP / FP - 1).
 
         The TP rate of a detection is its DET_CONFIDENCE, the detector's nominal detection
@@ -254,6 +315,8 @@ class VictimLikelihood:
             fp_scale: (B,) factor on every modality's FP rate (``DegradationConfig.fp_scale``).
             pos_var: (B,) optional isotropic position variance in m^2 added to the kernel
                 (e.g. ``PoseGraphSlam.trace_pp() / 2``).
+            positions: the (N, 2) ``detection_positions(est_poses, detections)``, if the
+                caller has them already.
         """
         if len(detections) == 0:
             return
@@ -263,7 +326,7 @@ class VictimLikelihood:
         scale = 1.0 if fp_scale is None else np.asarray(fp_scale, dtype=np.float64)[b]
         tp = np.clip(det[:, DET_CONFIDENCE], 0.0, 1.0)
         gain = self.likelihood_ratio(mod, tp, scale) - 1.0
-        pos = detection_positions(est_poses, det)
+        pos = detection_positions(est_poses, det) if positions is None else positions
         ang = est_poses[b, 2] + det[:, DET_BEARING]
         r = np.abs(det[:, DET_RANGE])
         extra = 0.0 if pos_var is None else np.asarray(pos_var, dtype=np.float64)[b]
@@ -313,23 +376,73 @@ class VictimLikelihood:
             rows = np.asarray(rows, dtype=np.int64)
             if rows.size == 0:
                 continue
-            fp = float(self.fp[modality] * np.mean(fp_scale))
-            fp = min(max(fp, 0.0), 0.99)  # np.clip of one float (a NaN stays NaN)
-
-            def step(tp: float, fp: float = fp) -> float:
-                ratio = (1.0 - tp) / (1.0 - fp)
-                return NEGATIVE_WEIGHT * float(np.log(min(max(ratio, 1e-6), 1.0)))
-
-            delta[m] = step(self.tp[modality])
-            if scan is None:
-                delta_occ[m] = delta[m]
-            else:
-                delta_occ[m] = (step(self.tp[modality] * occluded_tp) if occluded_tp > 0
-                                else 0.0)
+            delta[m], delta_occ[m] = self._empty_steps(
+                modality, float(self.fp[modality] * np.mean(fp_scale)), occluded_tp,
+                scan is not None)
             np.add.at(counts[m], rows, 1)  # a row listed twice gets the evidence twice
             radius[m], half_fov[m] = float(rad), 0.5 * fov
-        if not counts.any():
+        if counts.any():
+            self._observe_counts(est_poses, counts, radius, half_fov, delta, delta_occ, scan)
+
+    def observe_empty_decided(self, est_poses: np.ndarray, decided: np.ndarray,
+                              detections: np.ndarray,
+                              footprints: Sequence[tuple[int, float, float, float]],
+                              fp_scale: np.ndarray,
+                              scan: tuple[np.ndarray, np.ndarray] | None = None) -> None:
+        """:meth:`observe_empty_footprints` for the ``decided`` (B,) episodes: footprint
+        ``(modality, radius, fov, occluded_tp)`` for each of them in which ``modality`` has
+        no row in ``detections`` (this step's), with the episodes' (B,) ``fp_scale``."""
+        n_m = len(footprints)
+        det = np.asarray(detections, dtype=np.float64).reshape(-1, DET_COLUMNS)
+        counts = np.empty((n_m, self.n), dtype=np.int64)
+        means = np.empty(n_m)
+        modalities = np.array([f[0] for f in footprints], dtype=np.int64)
+        scale = per_episode(fp_scale, self.n)
+        if not _footprint_counts(np.ascontiguousarray(decided, dtype=np.bool_),
+                                 det[:, DET_MODALITY].astype(np.int64),
+                                 det[:, DET_BATCH].astype(np.int64), modalities, scale,
+                                 counts, means):
             return
+        radius, half_fov = np.zeros(n_m), np.zeros(n_m)
+        delta, delta_occ = np.zeros(n_m), np.zeros(n_m)
+        for m, (modality, rad, fov, occluded_tp) in enumerate(footprints):
+            if not counts[m].any():
+                continue
+            mean = means[m]
+            if np.isnan(mean):  # beyond the compiled sum (or a NaN scale): numpy's mean
+                mean = np.mean(scale[counts[m] > 0])
+            delta[m], delta_occ[m] = self._empty_steps(
+                modality, float(self.fp[modality] * mean), occluded_tp, scan is not None)
+            radius[m], half_fov[m] = float(rad), 0.5 * fov
+        self._observe_counts(est_poses, counts, radius, half_fov, delta, delta_occ, scan)
+
+    def _empty_steps(self, modality: int, fp: float, occluded_tp: float,
+                     with_scan: bool) -> tuple[float, float]:
+        """The log-odds steps of a no-detection of ``modality`` at FP rate ``fp``: in view,
+        and (with a scan) where the scan does not show the cell."""
+        key = (modality, fp, occluded_tp, with_scan, float(self.tp[modality]))
+        got = self._steps.get(key)
+        if got is not None:
+            return got
+        fp = min(max(fp, 0.0), 0.99)  # np.clip of one float (a NaN stays NaN)
+
+        def step(tp: float, fp: float = fp) -> float:
+            ratio = (1.0 - tp) / (1.0 - fp)
+            return NEGATIVE_WEIGHT * float(np.log(min(max(ratio, 1e-6), 1.0)))
+
+        d = step(self.tp[modality])
+        if not with_scan:
+            d_occ = d
+        else:
+            d_occ = step(self.tp[modality] * occluded_tp) if occluded_tp > 0 else 0.0
+        if len(self._steps) >= STEPS_KEPT:
+            self._steps.clear()
+        self._steps[key] = (d, d_occ)
+        return d, d_occ
+
+    def _observe_counts(self, est_poses: np.ndarray, counts: np.ndarray, radius: np.ndarray,
+                        half_fov: np.ndarray, delta: np.ndarray, delta_occ: np.ndarray,
+                        scan: tuple[np.ndarray, np.ndarray] | None) -> None:
         if scan is None:
             ranges, a0, da = np.zeros((0, 0)), 0.0, 1.0
         else:
@@ -407,14 +520,16 @@ class VictimConfirmation:
             self.confirmed[b] = []
 
     def update(self, est_poses: np.ndarray, detections: np.ndarray,
-               t: float | np.ndarray) -> list[tuple[int, float, float, float]]:
+               t: float | np.ndarray, positions: np.ndarray | None = None
+               ) -> list[tuple[int, float, float, float]]:
         """Add one step's detections at time ``t`` (one for all or (B,) per episode clock);
-        return the places newly confirmed as (b, x, y, t)."""
+        return the places newly confirmed as (b, x, y, t). ``positions``: the (N, 2)
+        ``detection_positions(est_poses, detections)``, if the caller has them already."""
         if len(detections) == 0:
             return []
         clock = np.broadcast_to(np.asarray(t, dtype=np.float64), (self.n,)).tolist()
         det = np.asarray(detections, dtype=np.float64)
-        pos = detection_positions(est_poses, det)
+        pos = detection_positions(est_poses, det) if positions is None else positions
         cfg, r2 = self.cfg, self.cfg.confirm_radius ** 2
         new = []
         for (x, y), b, m in zip(pos.tolist(), det[:, DET_BATCH].astype(int).tolist(),

@@ -23,6 +23,9 @@ import numpy as np
 
 from ucmesl_cli.qd.quality import collision_score, quality, victim_scores
 
+_accumulate_step = None
+"""The compiled step of :meth:`EpisodeAccumulator.add`, imported on its first call."""
+
 DESCRIPTOR_NAMES = ("rho", "eta", "kappa")
 """Names of the three descriptor components, in grid-axis order (Sec. 5.2.1)."""
 
@@ -280,10 +283,11 @@ class EpisodeAccumulator:
         pos = np.ascontiguousarray(pos, dtype=np.float64)
         if pos.shape != (self.n, 2):
             raise ValueError(f"pos must have shape ({self.n}, 2), got {pos.shape}")
-        # Imported here: reading archives (and the CLI's help) loads no numba.
-        from ucmesl_cli.qd.accumulator_step import accumulate_step
-
-        accumulate_step(np.ascontiguousarray(c_haz, dtype=np.float64),
+        global _accumulate_step
+        if _accumulate_step is None:
+            # Imported here: reading archives (and the CLI's help) loads no numba.
+            from ucmesl_cli.qd.accumulator_step import accumulate_step as _accumulate_step
+        _accumulate_step(np.ascontiguousarray(c_haz, dtype=np.float64),
                         np.ascontiguousarray(h_local, dtype=np.float64), pos,
                         np.ascontiguousarray(v, dtype=np.float64),
                         np.ascontiguousarray(omega, dtype=np.float64),

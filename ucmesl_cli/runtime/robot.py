@@ -18,6 +18,7 @@ victim matching) is the Mission's business.
 from __future__ import annotations
 
 import time
+from collections import OrderedDict
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -31,13 +32,21 @@ from ucmesl_cli.estimation.hazard_map import HazardMap
 from ucmesl_cli.estimation.infogain import goal_direction, information_gain
 from ucmesl_cli.estimation.occupancy import OccupancyGrid
 from ucmesl_cli.estimation.semantic import SEM_FACTOR, SemanticMap, confusion_matrix, semantic_truth
-from ucmesl_cli.estimation.slam import PoseGraphSlam, scan_quality
-from ucmesl_cli.estimation.victims import VictimConfirmation, VictimLikelihood
-from ucmesl_cli.features import assemble_features, blank_groups, window_median
+from ucmesl_cli.estimation.slam import SCAN_NOISE_REF, PoseGraphSlam
+from ucmesl_cli.estimation.victims import (
+    VictimConfirmation,
+    VictimLikelihood,
+    detection_positions,
+)
+from ucmesl_cli.features import (
+    assemble_features,
+    blank_groups,
+    window_median,
+    window_median_capped,
+)
 from ucmesl_cli.sim.detectors import THERMAL_FOV, VISUAL_FOV, co2_range
 from ucmesl_cli.sim.frame import (
     DET_BATCH,
-    DET_MODALITY,
     MOD_ACOUSTIC,
     MOD_CO2,
     MOD_THERMAL,
@@ -47,6 +56,7 @@ from ucmesl_cli.sim.frame import (
 from ucmesl_cli.sim.world import World
 from ucmesl_cli.streams import RowStreams, as_episode_seeds
 
+_NO_ROWS = np.zeros(0, dtype=np.bool_)
 COMPONENTS = ("slam", "occupancy", "semantic", "victims", "hazard_map", "features")
 
 
@@ -114,15 +124,39 @@ class EpisodeSpec:
     def from_world(cls, cfg: Config, world: World, *, lidar_max_range: float,
                    lidar_noise: float, fp_scale: float, drift: str) -> EpisodeSpec:
         """The spec of an episode in ``world`` with the given sensor configuration."""
-        res = cfg.maps.resolution
         return cls(size=(float(world.size[0]), float(world.size[1])),
                    start_pose=np.asarray(world.start_pose, dtype=np.float64).copy(),
                    grid_shape=tuple(int(v) for v in world.free_mask.shape),
                    lidar_max_range=float(lidar_max_range), lidar_noise=float(lidar_noise),
                    fp_scale=float(fp_scale), drift=str(drift),
-                   prior=MissionPrior(semantic_truth=semantic_truth(world, res * SEM_FACTOR),
-                                      landmarks=np.asarray(world.landmarks, dtype=np.float64),
-                                      observable=observable_cells(world.free_mask, res)))
+                   prior=mission_prior(world, float(cfg.maps.resolution)))
+
+
+_PRIORS: OrderedDict[tuple[int, float], tuple[World, MissionPrior]] = OrderedDict()
+PRIORS_KEPT = 8
+"""The mission priors of this many worlds are kept (ours: an evolution chunk runs each of
+its few scenarios' worlds many times)."""
+
+
+def mission_prior(world: World, res: float) -> MissionPrior:
+    """The :class:`MissionPrior` of ``world`` at occupancy resolution ``res``, computed once
+    per world object and kept for the last ``PRIORS_KEPT`` worlds (read-only arrays; a world
+    is not changed once generated)."""
+    key = (id(world), res)
+    got = _PRIORS.get(key)
+    if got is not None and got[0] is world:
+        _PRIORS.move_to_end(key)
+        return got[1]
+    prior = MissionPrior(semantic_truth=semantic_truth(world, res * SEM_FACTOR),
+                         landmarks=np.asarray(world.landmarks, dtype=np.float64),
+                         observable=observable_cells(world.free_mask, res))
+    for a in (prior.semantic_truth, prior.observable):
+        a.flags.writeable = False
+    _PRIORS[key] = (world, prior)
+    _PRIORS.move_to_end(key)
+    while len(_PRIORS) > PRIORS_KEPT:
+        _PRIORS.popitem(last=False)
+    return prior
 
 
 def episode_specs(cfg: Config, worlds: Sequence[World], sensing) -> list[EpisodeSpec]:
@@ -156,19 +190,95 @@ def _missing_fraction(missing, out):  # pragma: no cover
 
 
 @njit(cache=True)
-def _push_history(v_hist, w_hist, v, gyro, active, slot_steps):  # pragma: no cover
+def _push_history(v_hist, w_hist, odom, dt, gyro, active, slot_steps):  # pragma: no cover
     """For each active row: the speed and yaw-rate histories [t, t-1, t-2] shift by one
-    with ``v`` and ``gyro`` in front, and the row's step count goes up by one."""
+    with the odometry speed ``hypot(odom[b, 0], odom[b, 1]) / dt`` and ``gyro`` in front,
+    and the row's step count goes up by one."""
     for b in range(v_hist.shape[0]):
         if not active[b]:
             continue
         v_hist[b, 2] = v_hist[b, 1]
         v_hist[b, 1] = v_hist[b, 0]
-        v_hist[b, 0] = v[b]
+        v_hist[b, 0] = np.hypot(odom[b, 0], odom[b, 1]) / dt
         w_hist[b, 2] = w_hist[b, 1]
         w_hist[b, 1] = w_hist[b, 0]
         w_hist[b, 0] = gyro[b]
         slot_steps[b] += 1
+
+
+@njit(cache=True)
+def _update_masks(missing, lidar_noise, slot_steps, last_water, water, active, decided,
+                  map_every, quality, water_before, mapping, negative,
+                  touched):  # pragma: no cover
+    """The per-row inputs of one estimator update, in one pass (``decided`` empty: none).
+
+    quality: ``scan_quality(missing.mean(axis=1), lidar_noise)``, the same floats;
+    water_before: the water read before this step (``last_water`` once the episode has
+    stepped, else ``water``), then ``last_water`` takes ``water`` where active; mapping:
+    active rows on the map cadence; negative: active rows whose detectors decided; touched
+    |= active. Returns whether any row maps and any decided."""
+    r = missing.shape[1]
+    has_decided = decided.shape[0] > 0
+    any_map = any_neg = False
+    for b in range(missing.shape[0]):
+        k = 0
+        for j in range(r):
+            k += missing[b, j]
+        mf = np.float64(k) / np.float64(r) if r else np.nan
+        quality[b] = (1.0 - mf) / (1.0 + lidar_noise[b] / SCAN_NOISE_REF)
+        water_before[b] = last_water[b] if slot_steps[b] > 0 else water[b]
+        a = active[b]
+        if a:
+            last_water[b] = water[b]
+            touched[b] = True
+        mapping[b] = a and slot_steps[b] % map_every == 0
+        negative[b] = a and has_decided and decided[b]
+        any_map |= mapping[b]
+        any_neg |= negative[b]
+    return any_map, any_neg
+
+
+@njit(cache=True)
+def _stale_rows(touched, est, local_pose, rows):  # pragma: no cover
+    """The rows whose position moved from ``local_pose`` (``!=``, so NaN counts as moved)
+    or whose maps were ``touched``, into ``rows``; returns their count. Their local pose
+    takes the position, and every touched flag is cleared."""
+    k = 0
+    for b in range(touched.shape[0]):
+        x, y = est[b, 0], est[b, 1]
+        if touched[b] or x != local_pose[b, 0] or y != local_pose[b, 1]:
+            rows[k] = b
+            k += 1
+            local_pose[b, 0] = x
+            local_pose[b, 1] = y
+        touched[b] = False
+    return k
+
+
+@njit(cache=True)
+def _clearance(ranges, offset, out):  # pragma: no cover
+    """out[b] = ``(ranges[b] - offset).min()``: numpy's minimum, NaN winning (the first
+    NaN of the row is returned)."""
+    for b in range(ranges.shape[0]):
+        m = np.inf
+        for j in range(ranges.shape[1]):
+            d = ranges[b, j] - offset[j]
+            if d != d:
+                m = d
+                break
+            if d < m:
+                m = d
+        out[b] = m if ranges.shape[1] else np.nan
+
+
+@njit(cache=True)
+def _goal_angles(g, atan, heading, due, goal_angle):  # pragma: no cover
+    """For the due rows: ``atan + heading`` where the goal vector ``g`` is not zero
+    (``hypot(g) > 0``), else NaN, into ``goal_angle``."""
+    for b in range(g.shape[0]):
+        if due[b]:
+            goal_angle[b] = (atan[b] + heading[b] if np.hypot(g[b, 0], g[b, 1]) > 0
+                             else np.nan)
 
 
 @njit(cache=True)
@@ -229,10 +339,12 @@ class OnboardEstimator:
         self.confirm = VictimConfirmation(n, cfg.quality)
         det = cfg.detectors
         # What each modality would have seen had a victim been there: range and FOV.
-        self._footprints = ((MOD_THERMAL, det.thermal_range, THERMAL_FOV),
-                            (MOD_ACOUSTIC, det.acoustic_range, 2 * np.pi),
-                            (MOD_VISUAL, det.visual_range, VISUAL_FOV),
-                            (MOD_CO2, co2_range(det), 2 * np.pi))
+        # (the acoustic sensor hears through walls at ``acoustic_occluded`` of its rate).
+        self._footprints = ((MOD_THERMAL, det.thermal_range, THERMAL_FOV, 0.0),
+                            (MOD_ACOUSTIC, det.acoustic_range, 2 * np.pi,
+                             det.acoustic_occluded),
+                            (MOD_VISUAL, det.visual_range, VISUAL_FOV, 0.0),
+                            (MOD_CO2, co2_range(det), 2 * np.pi, 0.0))
         self.hazmap = HazardMap(n, sizes, cfg)
         self.confirmed: list[tuple[int, float, float, float]] = []
         self.est_pose = starts.copy()
@@ -361,17 +473,24 @@ class OnboardEstimator:
         cfg, t = self.cfg, self.timings
         t0 = time.perf_counter()
         self._integrated = active.copy()
-        quality = scan_quality(missing_fraction(frame.lidar_missing), self.lidar_noise)
-        # The odometry of this step slipped in the water read before it (Sec. 7.1).
-        water_before = np.where(self.slot_steps > 0, self._last_water, frame.water)
+        n = self.n
+        quality, water_before = np.empty(n), np.empty(n)
+        mapping, negative = np.empty(n, dtype=bool), np.empty(n, dtype=bool)
+        decided = frame.detector_decided
+        # The odometry of this step slipped in the water read before it (Sec. 7.1); the
+        # active rows' maps may change (their local features are recomputed).
+        any_map, any_neg = _update_masks(
+            np.ascontiguousarray(frame.lidar_missing, dtype=np.bool_), self.lidar_noise,
+            self.slot_steps, self._last_water, np.asarray(frame.water, dtype=np.float64),
+            active, _NO_ROWS if decided is None else np.asarray(decided, dtype=np.bool_),
+            cfg.maps.map_update_every, quality, water_before, mapping, negative,
+            self._local_touched)
         est, _ = self.slam.step(frame.odom_delta, frame.gyro, cfg.episode.dt, quality,
                                 frame.true_pose, landmark_visible=self._landmarks_seen(frame),
-                                active=active, water=water_before)
-        self._last_water = np.where(active, frame.water, self._last_water)
+                                active=active, water=water_before, covariance=False)
         self.est_pose = est
         t1 = time.perf_counter()
-        mapping = active & (self.slot_steps % cfg.maps.map_update_every == 0)
-        if mapping.any():
+        if any_map:
             self.occ.integrate(est, frame.lidar_angles, frame.lidar_ranges, frame.lidar_missing,
                                frame.lidar_max_range, mapping, ray_stride=cfg.maps.ray_stride)
             t2 = time.perf_counter()
@@ -381,15 +500,14 @@ class OnboardEstimator:
         else:
             t2 = time.perf_counter()
         t3 = time.perf_counter()
-        decided = frame.detector_decided
-        if decided is not None and (decided & active).any():
-            self._negative_evidence(est, frame, active & decided)
-        self._local_touched |= active
+        if any_neg:
+            self._negative_evidence(est, frame, negative)
         if len(frame.detections):
             self._local_touched[frame.detections[:, DET_BATCH].astype(np.int64)] = True
+            pos = detection_positions(est, np.asarray(frame.detections, dtype=np.float64))
             self.victims.update(est, frame.detections, self.fp_scale,
-                                pos_var=self.slam.trace_pp() / 2.0)
-            new = self.confirm.update(est, frame.detections, frame.t)
+                                pos_var=self.slam.trace_pp() / 2.0, positions=pos)
+            new = self.confirm.update(est, frame.detections, frame.t, positions=pos)
             for b, x, y, _ in new:
                 self.victims.suppress(b, x, y, cfg.quality.confirm_radius)
             self.confirmed += new
@@ -400,24 +518,22 @@ class OnboardEstimator:
             # Map-rate quantities that do not depend on the heading (Sec. 4.2, 4.4), for
             # every row whose position or maps may have changed since they were computed;
             # the others' (finished episodes) would come out the same.
-            pos = est[:, :2]
-            stale = self._local_touched | (pos != self._local_pose).any(axis=1)
-            if stale.all():
-                self.h_local = self.occ.entropy_local(pos, cfg.maps.local_radius)
+            rows = np.empty(n, dtype=np.int64)
+            k = _stale_rows(self._local_touched, est, self._local_pose, rows)
+            if k == n:
+                self.h_local = self.occ.entropy_local(est, cfg.maps.local_radius)
                 self._victim_stats = self.victims.local_stats(est)
-            elif stale.any():
-                rows = np.flatnonzero(stale)
-                self.h_local = self.occ.entropy_local(pos, cfg.maps.local_radius, rows=rows,
+            elif k:
+                rows = rows[:k]
+                self.h_local = self.occ.entropy_local(est, cfg.maps.local_radius, rows=rows,
                                                       out=self.h_local.copy())
                 self.victims.local_stats(est, rows=rows, out=self._victim_stats)
-            self._local_pose[stale] = pos[stale]
-            self._local_touched[:] = False
             self._cached_version = self._map_version
         t5 = time.perf_counter()
         # Odometry-derived speeds for the o_t history (Sec. 5.1).
-        dt = cfg.episode.dt
-        v = np.hypot(frame.odom_delta[:, 0], frame.odom_delta[:, 1]) / dt
-        _push_history(self.v_hist, self.w_hist, v, np.asarray(frame.gyro, dtype=np.float64),
+        _push_history(self.v_hist, self.w_hist,
+                      np.ascontiguousarray(frame.odom_delta, dtype=np.float64),
+                      float(cfg.episode.dt), np.asarray(frame.gyro, dtype=np.float64),
                       active, self.slot_steps)
         if advance:
             self.steps += 1
@@ -432,25 +548,15 @@ class OnboardEstimator:
         """A modality that decided and detected nothing lowers v_i in its footprint (Sec. 4.4),
         where the de-noised scan shows that it could have seen (the acoustic sensor, which hears
         through walls at ``acoustic_occluded`` of its rate, at that rate behind them)."""
-        scale = self.fp_scale
-        detections = frame.detections
-        # Only the rows that decided read their scan (the others' stay inf).
-        filtered = self.filtered_ranges(frame, rows=np.flatnonzero(active),
-                                        out=np.full(frame.lidar_ranges.shape, np.inf))
-        ranges = np.minimum(filtered, frame.lidar_max_range[:, None])
-        scan = (frame.lidar_angles, ranges)
-        # hit[m, b]: modality m of episode b detected something this step.
-        hit = np.zeros((4, self.n), dtype=bool)
-        hit[detections[:, DET_MODALITY].astype(np.int64),
-            detections[:, DET_BATCH].astype(np.int64)] = True
-        footprints = []
-        for modality, radius, fov in self._footprints:
-            rows = np.flatnonzero(active & ~hit[modality])
-            if rows.size:
-                occluded = self.cfg.detectors.acoustic_occluded if modality == MOD_ACOUSTIC else 0.0
-                footprints.append((rows, modality, radius, fov, scale[rows], occluded))
-        # One pass over the cells for the four modalities, in this order.
-        self.victims.observe_empty_footprints(est, footprints, scan=scan)
+        # Only the rows that decided read their scan, capped at the rated range (the others'
+        # read the cap: they are not read).
+        ranges = window_median_capped(frame.lidar_ranges, frame.lidar_missing,
+                                      CLEARANCE_WINDOW, np.flatnonzero(active),
+                                      np.asarray(frame.lidar_max_range, dtype=np.float64))
+        # A modality that detected something in an episode this step gives it no footprint;
+        # one pass over the cells for the four modalities, in this order.
+        self.victims.observe_empty_decided(est, active, frame.detections, self._footprints,
+                                           self.fp_scale, scan=(frame.lidar_angles, ranges))
         self._map_version += 1
 
     # ------------------------------------------------------------------ features
@@ -475,7 +581,9 @@ class OnboardEstimator:
         the least of :meth:`filtered_ranges` (or ``filtered``, already computed for ``frame``)
         minus the footprint distance along each ray."""
         r = self.filtered_ranges(frame) if filtered is None else filtered
-        return (r - self._clearance_offset).min(axis=1)
+        out = np.empty(r.shape[0])
+        _clearance(np.ascontiguousarray(r, dtype=np.float64), self._clearance_offset, out)
+        return out
 
     def _goal(self, h_global: np.ndarray, done: np.ndarray) -> np.ndarray:
         """(B,) world-frame goal heading (Sec. 5.1, 5.4.4), refreshed at map updates; NaN
@@ -501,9 +609,8 @@ class OnboardEstimator:
         if any_due:
             g = goal_direction(self.occ, est, search, ig=self._ig[0], candidates=self._ig[1],
                                active=due)
-            ok = np.hypot(g[:, 0], g[:, 1]) > 0
-            angle = np.where(ok, np.arctan2(g[:, 1], g[:, 0]) + est[:, 2], np.nan)
-            self._goal_angle[due] = angle[due]
+            _goal_angles(g, np.arctan2(g[:, 1], g[:, 0]), np.ascontiguousarray(est[:, 2]), due,
+                         self._goal_angle)
         return self._goal_angle
 
     def features(self, frame: SensorFrame) -> tuple[np.ndarray, np.ndarray]:
