@@ -147,12 +147,14 @@ def test_footprint_counts_and_means_are_numpys(n):
         det_mod = rng.integers(0, 4, n_det).astype(np.int64)
         det_b = rng.integers(0, n, n_det).astype(np.int64)
         counts = np.empty((4, n), dtype=np.int64)
-        means = np.empty(4)
-        found = _footprint_counts(decided, det_mod, det_b, modalities, scale, counts, means)
+        means, sizes = np.empty(4), np.empty(4, dtype=np.int64)
+        found = _footprint_counts(decided, det_mod, det_b, modalities, scale, counts, means,
+                                  sizes)
         want = _numpy_footprints(decided, det_mod, det_b, modalities, scale)
         assert found == any(rows.size for rows, _ in want)
         for m, (rows, mean) in enumerate(want):
             np.testing.assert_array_equal(np.flatnonzero(counts[m]), rows)
+            assert sizes[m] == rows.size
             assert counts[m].max(initial=0) <= 1
             if rows.size == 0 or rows.size > 128:
                 assert np.isnan(means[m])

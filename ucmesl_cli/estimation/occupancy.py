@@ -512,6 +512,8 @@ class OccupancyGrid:
         """(B, NY * NX / LEAF) runs of cells whose entropy a scan changed since H_global."""
         self._obs_sum = np.zeros(n)
         """(B,) running total of the observable cells' entropies (exact: see EXACT_LOW)."""
+        self._h_denom = np.ones(n, dtype=np.int64)
+        """(B,) ``np.maximum(count, 1)`` of the observable-cell counts behind H_global."""
 
         if observable is not None:
             if len(observable) != n:
@@ -620,7 +622,7 @@ class OccupancyGrid:
             raise ValueError(f"ray_stride must be >= 1, got {ray_stride}")
         n = self.n
         active = np.ones(n, dtype=bool) if active is None else np.asarray(active, dtype=bool)
-        self.scan_id[active] += 1
+        np.add(self.scan_id, active, out=self.scan_id)  # scan_id[active] += 1
         lines = (n, -(-(self.cell_h.shape[1] * self.cell_h.shape[2]) // LEAF))
         if self._lines.shape != lines:  # the grids grew: H_global is summed anew
             self._lines = np.zeros(lines, dtype=bool)
@@ -703,6 +705,7 @@ class OccupancyGrid:
                 _chunk_sums(np.ascontiguousarray(self.cell_h),
                             np.ascontiguousarray(self.observable), bufsize, chunks[2],
                             chunks[3], self._lines, full, total, count)
+                self._h_denom = np.maximum(count, 1)
                 if full:
                     # Exact: numpy's sum, so the running total of changes continues it.
                     self._inexact[0] = (self._inexact[1]
@@ -712,7 +715,7 @@ class OccupancyGrid:
                 # Every sum of these entropies is exact: the running total is numpy's sum
                 # (the flagged leaves wait for a pairwise sum should one be needed).
                 total = self._obs_sum
-            self._h_cache = (key, total / np.maximum(count, 1))
+            self._h_cache = (key, total / self._h_denom)
         return self._h_cache[1].copy()
 
     def entropy_local(self, positions: np.ndarray, radius: float,

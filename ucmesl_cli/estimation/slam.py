@@ -625,9 +625,10 @@ class PoseGraphSlam:
         """
         n = self.n
         active = np.ones(n, dtype=bool) if active is None else np.asarray(active, dtype=bool)
-        depth = (_NO_WATER if water is None
-                 else np.ascontiguousarray(np.broadcast_to(np.asarray(water, dtype=np.float64),
-                                                           (n,))))
+        depth = _NO_WATER if water is None else np.asarray(water, dtype=np.float64)
+        if depth.shape != (n,) and water is not None:
+            depth = np.full(n, depth)
+        depth = np.ascontiguousarray(depth)
         gyro_var = self.gyro_noise2 + self.gyro_bias2 * GYRO_BIAS_TIME / dt
         t0 = time.perf_counter()
         _dead_reckon(self.rel, self.rel_cov, np.ascontiguousarray(odom_delta, dtype=np.float64),
@@ -674,6 +675,8 @@ class PoseGraphSlam:
         z_o_l, z_s_l, kf_l = z_o.tolist(), z_s.tolist(), kf.tolist()
         poses, lm_seen = self.kf_pose[rows].tolist(), self.lm_seen
         scan_l, loops_l = (sig_s[:, 0] > 0.0).tolist(), loops.tolist()
+        every = self.cfg.optimize_every
+        due = [i for i, p in enumerate(self.pending[rows].tolist()) if loops_l[i] or p >= every]
         for i, b in enumerate(rows.tolist()):
             p, obs, loop = poses[i], [], None
             for j, bearing, rng_meas, scale in lm_obs[i]:
@@ -696,8 +699,9 @@ class PoseGraphSlam:
                                         obs, loop))
         elapsed = time.perf_counter() - t0 - (self.timing["visibility"] - vis_before)
         self.timing["keyframe"] += elapsed
-        for i in np.flatnonzero(loops | (self.pending[rows] >= self.cfg.optimize_every)):
-            self._optimise(int(rows[i]), kf_l[i])
+        rows_l = rows.tolist()
+        for i in due:
+            self._optimise(rows_l[i], kf_l[i])
 
     def _landmark_measurements(self, rows: np.ndarray, kf: np.ndarray, true_now: np.ndarray,
                                landmark_visible: np.ndarray | Callable | None,
@@ -801,7 +805,7 @@ class PoseGraphSlam:
                 if noise is None:
                     noise = models[tag] = sigmas(sig_s)
                 graph.add(between(key - 1, key, pose2(*z_s), noise))
-            values.insert(key, pose2(*p))
+            values.insert(key, pose2=pose2(*p))  # by keyword: no overload tried before it
             for j, bearing, rng_meas, scale, init in obs:
                 # A keyframe's observations share their sigmas (one scan quality).
                 noise = models.get(scale)

@@ -151,13 +151,13 @@ def _local_stats(v, shapes, res, positions, radius, prior, rows, out):  # pragma
 
 
 @njit(cache=True)
-def _footprint_counts(decided, det_mod, det_b, modalities, fp_scale, counts,
-                      means):  # pragma: no cover
+def _footprint_counts(decided, det_mod, det_b, modalities, fp_scale, counts, means,
+                      sizes):  # pragma: no cover
     """counts[m, b] = 1 for the ``decided`` episodes b in which modality ``modalities[m]``
     detected nothing (no detection row of it), else 0; means[m] = ``np.mean`` of
     ``fp_scale`` over those episodes in order, the same float (numpy's pairwise sum, plain
     below 8 terms, else eight partial sums, up to 128 terms; NaN beyond, for numpy to
-    take). Returns whether any count is set."""
+    take); sizes[m] the number of those episodes. Returns whether any count is set."""
     n_m, n = counts.shape
     hit = np.zeros((n_m, n), dtype=np.bool_)
     for d in range(det_mod.shape[0]):
@@ -175,6 +175,7 @@ def _footprint_counts(decided, det_mod, det_b, modalities, fp_scale, counts,
                 buf[k] = fp_scale[b]
                 k += 1
         found |= k > 0
+        sizes[m] = k
         if k == 0 or k > 128:
             means[m] = np.nan
             continue
@@ -250,6 +251,7 @@ class VictimLikelihood:
         self.bearing_noise, self.range_noise_frac = det.bearing_noise, det.range_noise_frac
         self._suppressed: list[tuple[int, float, float, float]] = []
         self._steps: dict[tuple, tuple[float, float]] = {}
+        self._modalities: dict[tuple, np.ndarray] = {}
         """No-detection log-odds steps by (modality, FP rate, occluded factor, scan, TP)."""
 
     def reset_rows(self, rows: np.ndarray, sizes: np.ndarray) -> None:
@@ -396,20 +398,24 @@ class VictimLikelihood:
         det = np.asarray(detections, dtype=np.float64).reshape(-1, DET_COLUMNS)
         counts = np.empty((n_m, self.n), dtype=np.int64)
         means = np.empty(n_m)
-        modalities = np.array([f[0] for f in footprints], dtype=np.int64)
+        modalities = self._modalities.get(footprints)
+        if modalities is None:
+            modalities = np.array([f[0] for f in footprints], dtype=np.int64)
+            self._modalities = {footprints: modalities}
         scale = per_episode(fp_scale, self.n)
+        sizes = np.empty(n_m, dtype=np.int64)
         if not _footprint_counts(np.ascontiguousarray(decided, dtype=np.bool_),
                                  det[:, DET_MODALITY].astype(np.int64),
                                  det[:, DET_BATCH].astype(np.int64), modalities, scale,
-                                 counts, means):
+                                 counts, means, sizes):
             return
         radius, half_fov = np.zeros(n_m), np.zeros(n_m)
         delta, delta_occ = np.zeros(n_m), np.zeros(n_m)
-        for m, (modality, rad, fov, occluded_tp) in enumerate(footprints):
-            if not counts[m].any():
+        for m, ((modality, rad, fov, occluded_tp), size, mean) in enumerate(
+                zip(footprints, sizes.tolist(), means.tolist(), strict=True)):
+            if size == 0:
                 continue
-            mean = means[m]
-            if np.isnan(mean):  # beyond the compiled sum (or a NaN scale): numpy's mean
+            if mean != mean:  # beyond the compiled sum (or a NaN scale): numpy's mean
                 mean = np.mean(scale[counts[m] > 0])
             delta[m], delta_occ[m] = self._empty_steps(
                 modality, float(self.fp[modality] * mean), occluded_tp, scan is not None)

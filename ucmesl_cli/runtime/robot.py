@@ -256,6 +256,30 @@ def _stale_rows(touched, est, local_pose, rows):  # pragma: no cover
 
 
 @njit(cache=True)
+def _copy_rows(rows, ig, cand, ig_out, cand_out):  # pragma: no cover
+    """``ig_out[rows], cand_out[rows] = ig[rows], cand[rows]`` for the (B,) bool ``rows``."""
+    for b in range(rows.shape[0]):
+        if rows[b]:
+            ig_out[b, :] = ig[b, :]
+            cand_out[b, :, :] = cand[b, :, :]
+
+
+@njit(cache=True)
+def _target_rows(targets):  # pragma: no cover
+    """(k,) the rows of ``targets`` (B, L, 2) with a target whose x is not NaN:
+    ``np.flatnonzero(~np.isnan(targets[..., 0]).all(axis=1))``."""
+    rows = np.empty(targets.shape[0], dtype=np.int64)
+    k = 0
+    for b in range(targets.shape[0]):
+        for j in range(targets.shape[1]):
+            if targets[b, j, 0] == targets[b, j, 0]:
+                rows[k] = b
+                k += 1
+                break
+    return rows[:k]
+
+
+@njit(cache=True)
 def _clearance(ranges, offset, out):  # pragma: no cover
     """out[b] = ``(ranges[b] - offset).min()``: numpy's minimum, NaN winning (the first
     NaN of the row is returned)."""
@@ -458,7 +482,9 @@ class OnboardEstimator:
             width = self.slam.landmarks.shape[1]
             # Only the episodes with a target to look at (the others are NaN padding) are
             # traced; SLAM reads no other row.
-            got = seen(np.flatnonzero(~np.isnan(targets[..., 0]).all(axis=1)))
+            got = seen(_target_rows(np.ascontiguousarray(targets, dtype=np.float64)))
+            if got.shape == (self.n, width) and got.dtype == np.bool_:
+                return got  # SLAM only reads it
             out = np.zeros((self.n, width), dtype=bool)
             k = min(width, got.shape[1])
             out[:, :k] = got[:, :k]
@@ -605,7 +631,7 @@ class OnboardEstimator:
             self._ig = information_gain(self.occ, est, self.max_range, active=search & ~done)
         elif any_wanted:
             ig, cand = information_gain(self.occ, est, self.max_range, active=wanted)
-            self._ig[0][wanted], self._ig[1][wanted] = ig[wanted], cand[wanted]
+            _copy_rows(wanted, ig, cand, self._ig[0], self._ig[1])
         if any_due:
             g = goal_direction(self.occ, est, search, ig=self._ig[0], candidates=self._ig[1],
                                active=due)
