@@ -242,3 +242,54 @@ def test_mission_prior_is_kept_per_world():
     np.testing.assert_array_equal(p1.observable, observable_cells(w1.free_mask, res))
     np.testing.assert_array_equal(p1.semantic_truth, semantic_truth(w1, res * SEM_FACTOR))
     assert not p1.observable.flags.writeable and not p1.semantic_truth.flags.writeable
+
+
+def test_keyframe_inputs_are_the_numpy_expressions():
+    from ucmesl_cli.estimation.slam import SCAN_MIN_QUALITY, _keyframe_inputs
+
+    rng = np.random.default_rng(14)
+    n = 12
+    quality = rng.choice([-0.5, 0.0, 0.02, 0.3, 1.0, 1.7, np.nan, np.inf], n)
+    true_pose = rng.normal(size=(n, 3))
+    kf_count = rng.integers(1, 8, n).astype(np.int64)
+    kf_true = rng.normal(size=(n, 8, 3))
+    for rows in (np.arange(n), np.array([3]), np.array([7, 0, 5]), np.zeros(0, np.int64)):
+        k = rows.size
+        out = [np.empty(k), np.empty(k), np.empty(k, np.int64), np.empty((k, 3)),
+               np.empty((k, 3))]
+        top = _keyframe_inputs(rows, quality, true_pose, kf_count, kf_true, *out)
+        q = np.clip(quality[rows], 0.0, 1.0)
+        kf = kf_count[rows]
+        want = [q, np.clip(q, SCAN_MIN_QUALITY, 1.0), kf, true_pose[rows], kf_true[rows, kf - 1]]
+        for got, w in zip(out, want, strict=True):
+            np.testing.assert_array_equal(got, w)
+        assert top == (kf.max() if k else -1)
+
+
+def test_candidate_grid_and_goal_masks_are_the_numpy_expressions():
+    from ucmesl_cli.estimation.infogain import (
+        _and_rows,
+        _grid_offsets,
+        _rest_rows,
+        _take_rows,
+        candidate_grid,
+    )
+
+    rng = np.random.default_rng(15)
+    for n in (1, 9):
+        poses = rng.normal(size=(n, 3)) * rng.choice([1e-3, 1.0, 1e3])
+        poses[0, 0] = -0.0
+        _bits_equal(candidate_grid(poses), poses[:, None, :2] + _grid_offsets(1.0, 5)[None])
+        a, b, c = (rng.random(n) < 0.5 for _ in range(3))
+        out = np.empty(n, dtype=bool)
+        assert _and_rows(a, b, out) == (a & b).any()
+        np.testing.assert_array_equal(out, a & b)
+        assert _rest_rows(a, b, c, out) == ((~a | ~b) & c).any()
+        np.testing.assert_array_equal(out, (~a | ~b) & c)
+        t, ok = rng.normal(size=(n, 2)), rng.random(n) < 0.5
+        targets, valid = rng.normal(size=(n, 2)), rng.random(n) < 0.5
+        want_t, want_v = targets.copy(), valid.copy()
+        want_t[c], want_v[c] = t[c], ok[c]
+        _take_rows(c, t, ok, targets, valid)
+        _bits_equal(targets, want_t)
+        np.testing.assert_array_equal(valid, want_v)

@@ -176,7 +176,19 @@ def candidate_grid(poses: np.ndarray, spacing: float = IG_SPACING,
                    size: int = IG_GRID) -> np.ndarray:
     """(B, size^2, 2) world-aligned candidate viewpoints centred on each robot, row-major."""
     grid = _grid_offsets(float(spacing), int(size))
-    return np.asarray(poses, dtype=np.float64)[:, None, :2] + grid[None]
+    poses = np.asarray(poses, dtype=np.float64)
+    out = np.empty((poses.shape[0], grid.shape[0], 2))
+    _candidate_kernel(poses, grid, out)
+    return out
+
+
+@njit(cache=True)
+def _candidate_kernel(poses, grid, out):  # pragma: no cover
+    """out[b, k] = poses[b, :2] + grid[k]: the broadcast sum, float for float."""
+    for b in range(poses.shape[0]):
+        for k in range(grid.shape[0]):
+            out[b, k, 0] = poses[b, 0] + grid[k, 0]
+            out[b, k, 1] = poses[b, 1] + grid[k, 1]
 
 
 def information_gain(occ: OccupancyGrid, poses: np.ndarray, max_range: np.ndarray | float, *,
@@ -324,13 +336,14 @@ def goal_direction(occ: OccupancyGrid, poses: np.ndarray, search_mode: np.ndarra
     Returns:
         (B, 2) unit vectors, zeros where there is no valid target.
     """
-    search_mode = np.asarray(search_mode, dtype=bool)
-    active = (np.ones(occ.n, dtype=bool) if active is None
-              else np.asarray(active, dtype=bool))
-    search_mode = search_mode & active
-    targets = np.zeros((occ.n, 2), dtype=np.float64)
-    valid = np.zeros(occ.n, dtype=bool)
-    if search_mode.any():
+    n = occ.n
+    active = np.ones(n, dtype=bool) if active is None else np.asarray(active, dtype=bool)
+    search = np.empty(n, dtype=bool)
+    any_search = _and_rows(np.asarray(search_mode, dtype=bool), active, search)
+    search_mode = search
+    targets = np.zeros((n, 2), dtype=np.float64)
+    valid = np.zeros(n, dtype=bool)
+    if any_search:
         if ig is not None and candidates is None:
             raise ValueError("pass the candidates returned with ig")
         if ig is None:
@@ -343,9 +356,38 @@ def goal_direction(occ: OccupancyGrid, poses: np.ndarray, search_mode: np.ndarra
                      np.ascontiguousarray(poses, dtype=np.float64), search_mode,
                      FRONTIER_MIN_DISTANCE, targets, valid)
     # Search-mode robots with no scoring viewpoint head for the nearest frontier instead.
-    rest = (~search_mode | ~valid) & active
-    if rest.any():
+    rest = np.empty(n, dtype=bool)
+    if _rest_rows(search_mode, valid, active, rest):
         t, ok = nearest_frontier(occ, poses, radius=radius, active=rest)
-        targets[rest] = t[rest]
-        valid[rest] = ok[rest]
+        _take_rows(rest, t, ok, targets, valid)
     return direction_to(poses, targets, valid)
+
+
+@njit(cache=True)
+def _and_rows(a, b, out):  # pragma: no cover
+    """out = a & b, (B,) bool; returns out.any()."""
+    found = False
+    for i in range(out.shape[0]):
+        out[i] = a[i] and b[i]
+        found |= out[i]
+    return found
+
+
+@njit(cache=True)
+def _rest_rows(search, valid, active, out):  # pragma: no cover
+    """out = (~search | ~valid) & active, (B,) bool; returns out.any()."""
+    found = False
+    for i in range(out.shape[0]):
+        out[i] = (not search[i] or not valid[i]) and active[i]
+        found |= out[i]
+    return found
+
+
+@njit(cache=True)
+def _take_rows(rows, t, ok, targets, valid):  # pragma: no cover
+    """targets[rows], valid[rows] = t[rows], ok[rows] for the (B,) bool ``rows``."""
+    for i in range(rows.shape[0]):
+        if rows[i]:
+            targets[i, 0] = t[i, 0]
+            targets[i, 1] = t[i, 1]
+            valid[i] = ok[i]

@@ -734,7 +734,8 @@ class OccupancyGrid:
             (B,) mean entropy in bits; 1 where no map cell lies in the disc.
         """
         which, out = selected_rows(self.n, rows, out, (self.n,), np.float64, "entropy_local")
-        pos = np.ascontiguousarray(np.asarray(positions, dtype=np.float64)[:, :2])
+        # The kernel reads columns 0 and 1 only: a (B, 3) pose array is taken as it is.
+        pos = np.ascontiguousarray(positions, dtype=np.float64)
         # Off the exact set (``_inexact``) only the cell-by-cell sum is numpy's.
         _disc_mean_kernel(self.cell_h, self.seg_h, self.shapes, pos, self.res, float(radius),
                           not self._inexact[1], which, out)

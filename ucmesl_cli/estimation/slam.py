@@ -279,6 +279,32 @@ def _close_keyframes(rows, q, true_now, true_prev, state, rel, rel_cov, kf_pose,
 
 
 @njit(cache=True)
+def _keyframe_inputs(rows, quality, true_pose, kf_count, kf_true, q, q_lm, kf, true_now,
+                     true_prev):  # pragma: no cover
+    """The per-row inputs of :meth:`PoseGraphSlam._keyframes` for episodes ``rows``, in one
+    pass: q = ``np.clip(quality[rows], 0, 1)`` and q_lm = ``np.clip(q, SCAN_MIN_QUALITY,
+    1)`` (NaN stays NaN; the sign of a zero q reaches no result, so either is fine), the
+    keyframe counts, the true poses now and at each episode's last keyframe. Returns the
+    largest count (-1 for no row)."""
+    top = -1
+    for i in range(rows.shape[0]):
+        b = rows[i]
+        x = quality[b]
+        x = x if (x >= 0.0 or x != x) else 0.0
+        x = x if (x <= 1.0 or x != x) else 1.0
+        q[i] = x
+        y = x if (x >= SCAN_MIN_QUALITY or x != x) else SCAN_MIN_QUALITY
+        q_lm[i] = y if (y <= 1.0 or y != y) else 1.0
+        k = kf_count[b]
+        kf[i] = k
+        top = max(top, k)
+        for j in range(3):
+            true_now[i, j] = true_pose[b, j]
+            true_prev[i, j] = kf_true[b, k - 1, j]
+    return top
+
+
+@njit(cache=True)
 def _loop_candidates(kf_true, kf_count, rows, true_now, gap):  # pragma: no cover
     """Nearest old keyframe (at least ``gap`` keyframes back) of each row by true distance.
 
@@ -638,25 +664,25 @@ class PoseGraphSlam:
         rows = _due_rows(self.rel, active, float(self.cfg.keyframe_distance),
                          float(self.cfg.keyframe_angle))
         if rows.size:
-            self._keyframes(rows, np.asarray(scan_quality, dtype=np.float64)[rows],
-                            np.ascontiguousarray(np.asarray(true_pose, dtype=np.float64)[rows]),
-                            landmark_visible)
+            self._keyframes(rows, np.ascontiguousarray(scan_quality, dtype=np.float64),
+                            np.ascontiguousarray(true_pose, dtype=np.float64), landmark_visible)
         t2 = time.perf_counter()
         _compose_cov(self.kf_pose, self.kf_cov, self.rel, self.rel_cov, self.est_pose, self.cov)
         self.timing["dead_reckon"] += (t1 - t0) + (time.perf_counter() - t2)
         return self.est_pose.copy(), self.cov.copy() if covariance else None
 
-    def _keyframes(self, rows: np.ndarray, q: np.ndarray, true_now: np.ndarray,
+    def _keyframes(self, rows: np.ndarray, quality: np.ndarray, true_pose: np.ndarray,
                    landmark_visible: np.ndarray | Callable[[np.ndarray], np.ndarray] | None,
                    ) -> None:
-        """Close a keyframe in each episode of ``rows``: add its factors, optimise when due."""
+        """Close a keyframe in each episode of ``rows``: add its factors, optimise when due.
+        ``quality`` (B,) and ``true_pose`` (B, 3) are every episode's."""
         t0, vis_before = time.perf_counter(), self.timing["visibility"]
         k = rows.size
-        q = np.clip(q, 0.0, 1.0)
-        kf = self.kf_count[rows]
-        if kf.max() >= self._kf_true.shape[1]:
+        q, q_lm, kf = np.empty(k), np.empty(k), np.empty(k, dtype=np.int64)
+        true_now, true_prev = np.empty((k, 3)), np.empty((k, 3))
+        if _keyframe_inputs(rows, quality, true_pose, self.kf_count, self._kf_true, q, q_lm, kf,
+                            true_now, true_prev) >= self._kf_true.shape[1]:
             self._kf_true = np.concatenate([self._kf_true, np.zeros_like(self._kf_true)], axis=1)
-        true_prev = self._kf_true[rows, kf - 1]
         z_o, cov_o, z_s, sig_s = (np.zeros((k, 3)), np.zeros((k, 3, 3)), np.zeros((k, 3)),
                                   np.zeros((k, 3)))
         # The draws of each row (scan match, place recognition, loop noise) are its streams'
@@ -670,7 +696,8 @@ class PoseGraphSlam:
         cand, cand_dist, loops, eps_loop = _loop_closures(
             self._kf_true, self.kf_count, self.pending, self.last_loop, rows, kf, true_now, q,
             state, LOOP_MIN_GAP, float(radius), LOOP_COOLDOWN)
-        lm_obs = self._landmark_measurements(rows, kf, true_now, landmark_visible, q)
+        lm_obs = self._landmark_measurements(rows, kf, true_now, landmark_visible, q_lm,
+                                             clipped=True)
         # Only the measurements are kept here; _optimise turns them into gtsam factors.
         z_o_l, z_s_l, kf_l = z_o.tolist(), z_s.tolist(), kf.tolist()
         poses, lm_seen = self.kf_pose[rows].tolist(), self.lm_seen
@@ -705,17 +732,21 @@ class PoseGraphSlam:
 
     def _landmark_measurements(self, rows: np.ndarray, kf: np.ndarray, true_now: np.ndarray,
                                landmark_visible: np.ndarray | Callable | None,
-                               q: np.ndarray | None = None,
+                               q: np.ndarray | None = None, *, clipped: bool = False,
                                ) -> list[list[tuple[int, float, float, float]]]:
         """Noisy (landmark, bearing, range, sigma scale) of visible landmarks in range, per row.
 
         The front end degrades with the scan quality q (Sec. 4.3, 7.2): a landmark in view is
         detected with a probability rising linearly over ``LANDMARK_DETECTION``, its sigmas
         scale with 1 / sqrt(max(q, LANDMARK_QUALITY_FLOOR)), and with probability ``LANDMARK_MISASSOCIATION * (1 - q)`` it is
-        associated with a look-alike within ``LANDMARK_CONFUSION_RADIUS``.
+        associated with a look-alike within ``LANDMARK_CONFUSION_RADIUS``. ``clipped``: q is
+        clipped to [SCAN_MIN_QUALITY, 1] already.
         """
         out: list[list[tuple[int, float, float, float]]] = [[] for _ in range(rows.size)]
-        q = np.ones(rows.size) if q is None else np.clip(q, SCAN_MIN_QUALITY, 1.0)
+        if q is None:
+            q = np.ones(rows.size)
+        elif not clipped:
+            q = np.clip(q, SCAN_MIN_QUALITY, 1.0)
         n_lm = self.landmarks.shape[1]
         if landmark_visible is None or n_lm == 0:
             return out

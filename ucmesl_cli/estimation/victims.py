@@ -472,7 +472,7 @@ class VictimLikelihood:
         n = positions.shape[0]
         which, out = selected_rows(n, rows, out, (n, 4), np.float64, "local_stats")
         _local_stats(self.v, self.shapes, self.res,
-                     np.ascontiguousarray(positions[:, :2], dtype=np.float64),
+                     np.ascontiguousarray(positions, dtype=np.float64),  # reads x, y only
                      float(radius), self.prior, which, out)
         return out
 
