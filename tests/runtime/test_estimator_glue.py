@@ -268,6 +268,8 @@ def test_keyframe_inputs_are_the_numpy_expressions():
 
 def test_candidate_grid_and_goal_masks_are_the_numpy_expressions():
     from ucmesl_cli.estimation.infogain import (
+        IG_GRID,
+        IG_SPACING,
         _and_rows,
         _grid_offsets,
         _rest_rows,
@@ -279,7 +281,7 @@ def test_candidate_grid_and_goal_masks_are_the_numpy_expressions():
     for n in (1, 9):
         poses = rng.normal(size=(n, 3)) * rng.choice([1e-3, 1.0, 1e3])
         poses[0, 0] = -0.0
-        _bits_equal(candidate_grid(poses), poses[:, None, :2] + _grid_offsets(1.0, 5)[None])
+        _bits_equal(candidate_grid(poses), poses[:, None, :2] + _grid_offsets(IG_SPACING, IG_GRID)[None])
         a, b, c = (rng.random(n) < 0.5 for _ in range(3))
         out = np.empty(n, dtype=bool)
         assert _and_rows(a, b, out) == (a & b).any()
