@@ -295,3 +295,44 @@ def test_candidate_grid_and_goal_masks_are_the_numpy_expressions():
         _take_rows(c, t, ok, targets, valid)
         _bits_equal(targets, want_t)
         np.testing.assert_array_equal(valid, want_v)
+
+
+@pytest.mark.parametrize("n_det", [0, 1, 5, 12])
+def test_detection_kernels_are_the_numpy_expressions(n_det):
+    from ucmesl_cli.estimation.victims import _detection_kernels
+    from ucmesl_cli.sim.frame import (
+        DET_BATCH,
+        DET_BEARING,
+        DET_COLUMNS,
+        DET_CONFIDENCE,
+        DET_MODALITY,
+        DET_RANGE,
+    )
+
+    rng = np.random.default_rng(16 + n_det)
+    n = 4
+    det = np.zeros((n_det, DET_COLUMNS))
+    det[:, DET_BATCH] = rng.integers(0, n, n_det)
+    det[:, DET_MODALITY] = rng.integers(0, 4, n_det)
+    det[:, DET_BEARING] = rng.normal(size=n_det)
+    det[:, DET_RANGE] = rng.choice([-2.0, -0.0, 0.0, 0.01, 3.0, np.nan], n_det)
+    det[:, DET_CONFIDENCE] = rng.choice([-0.2, -0.0, 0.0, 0.3, 1.0, 1.4, np.nan], n_det)
+    est = rng.normal(size=(n, 3))
+    fp = np.array([0.05, 0.1, 0.0, 0.2])
+    scale = rng.choice([0.0, 1.0, 3.5999999999999996, np.nan], n)
+    pos_var = rng.choice([0.0, 1e-3, 0.5], n)
+    b = det[:, DET_BATCH].astype(np.int64)
+    out = [np.empty(n_det) for _ in range(4)]
+    _detection_kernels(det, b, est, fp, scale, pos_var, 0.05, 0.03, 0.125, *out)
+    # VictimLikelihood.update's numpy form before it was compiled.
+    with np.errstate(invalid="ignore", divide="ignore"):
+        mod = det[:, DET_MODALITY].astype(np.int64)
+        tp = np.clip(det[:, DET_CONFIDENCE], 0.0, 1.0)
+        f = np.clip(fp[mod] * scale[b], 1e-6, 1.0)
+        gain = np.maximum(tp / f, 1.0) - 1.0
+        r = np.abs(det[:, DET_RANGE])
+        sig_a = np.sqrt(np.maximum(0.05 * r, 0.125) ** 2 + pos_var[b])
+        sig_c = np.sqrt(np.maximum(0.03 * r, 0.125) ** 2 + pos_var[b])
+    for got, want in zip(out, [est[b, 2] + det[:, DET_BEARING], gain, sig_a, sig_c],
+                         strict=True):
+        _bits_equal(got, want)

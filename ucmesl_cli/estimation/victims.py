@@ -65,7 +65,10 @@ def detection_positions(est_poses: np.ndarray, detections: np.ndarray) -> np.nda
     b = detections[:, DET_BATCH].astype(np.int64)
     ang = est_poses[b, 2] + detections[:, DET_BEARING]
     r = detections[:, DET_RANGE]
-    return np.stack([est_poses[b, 0] + r * np.cos(ang), est_poses[b, 1] + r * np.sin(ang)], axis=1)
+    out = np.empty((b.size, 2))
+    out[:, 0] = est_poses[b, 0] + r * np.cos(ang)
+    out[:, 1] = est_poses[b, 1] + r * np.sin(ang)
+    return out
 
 
 def per_episode(value: np.ndarray | float, n: int) -> np.ndarray:
@@ -117,6 +120,34 @@ def _fuse_detections(log_odds, v, shapes, res, b_idx, px, py, ux, uy, sig_a, sig
                 lv = min(max(log_odds[b, iy, ix] + np.log1p(w * gain[d]), lo), hi)
                 log_odds[b, iy, ix] = lv
                 v[b, iy, ix] = 1.0 / (1.0 + np.exp(-lv))
+
+
+@njit(cache=True)
+def _detection_kernels(det, b_idx, est_poses, fp, fp_scale, pos_var, range_frac, bearing_noise,
+                       floor, ang, gain, sig_a, sig_c):  # pragma: no cover
+    """Per detection d of episode b: its bearing ``est[b, 2] + bearing``, its likelihood
+    gain ``np.maximum(np.clip(conf, 0, 1) / np.clip(fp[m] fp_scale[b], 1e-6, 1), 1) - 1``
+    and kernel sigmas ``sqrt(np.maximum(k |range|, floor)^2 + pos_var[b])``: numpy's floats
+    (NaN stays NaN through each clip and maximum; a zero TP's sign reaches no result)."""
+    for d in range(det.shape[0]):
+        b = b_idx[d]
+        ang[d] = est_poses[b, 2] + det[d, DET_BEARING]
+        tp = det[d, DET_CONFIDENCE]
+        tp = tp if (tp >= 0.0 or tp != tp) else 0.0
+        tp = tp if (tp <= 1.0 or tp != tp) else 1.0
+        f = fp[int(det[d, DET_MODALITY])] * fp_scale[b]
+        f = f if (f >= 1e-6 or f != f) else 1e-6
+        f = f if (f <= 1.0 or f != f) else 1.0
+        ratio = tp / f
+        gain[d] = (ratio if (ratio >= 1.0 or ratio != ratio) else 1.0) - 1.0
+        r = abs(det[d, DET_RANGE])
+        extra = pos_var[b]
+        a = range_frac * r
+        a = a if (a >= floor or a != a) else floor
+        sig_a[d] = np.sqrt(a * a + extra)
+        c = bearing_noise * r
+        c = c if (c >= floor or c != c) else floor
+        sig_c[d] = np.sqrt(c * c + extra)
 
 
 @njit(cache=True)
@@ -324,17 +355,15 @@ class VictimLikelihood:
             return
         det = np.asarray(detections, dtype=np.float64)
         b = det[:, DET_BATCH].astype(np.int64)
-        mod = det[:, DET_MODALITY].astype(np.int64)
-        scale = 1.0 if fp_scale is None else np.asarray(fp_scale, dtype=np.float64)[b]
-        tp = np.clip(det[:, DET_CONFIDENCE], 0.0, 1.0)
-        gain = self.likelihood_ratio(mod, tp, scale) - 1.0
         pos = detection_positions(est_poses, det) if positions is None else positions
-        ang = est_poses[b, 2] + det[:, DET_BEARING]
-        r = np.abs(det[:, DET_RANGE])
-        extra = 0.0 if pos_var is None else np.asarray(pos_var, dtype=np.float64)[b]
-        floor = 0.5 * self.res
-        sig_a = np.sqrt(np.maximum(self.range_noise_frac * r, floor) ** 2 + extra)
-        sig_c = np.sqrt(np.maximum(self.bearing_noise * r, floor) ** 2 + extra)
+        n_det = b.size
+        ang, gain, sig_a, sig_c = (np.empty(n_det), np.empty(n_det), np.empty(n_det),
+                                   np.empty(n_det))
+        _detection_kernels(det, b, np.ascontiguousarray(est_poses, dtype=np.float64),
+                           self.fp, per_episode(1.0 if fp_scale is None else fp_scale, self.n),
+                           per_episode(0.0 if pos_var is None else pos_var, self.n),
+                           float(self.range_noise_frac), float(self.bearing_noise),
+                           0.5 * self.res, ang, gain, sig_a, sig_c)
         _fuse_detections(self.log_odds, self.v, self.shapes, self.res, b, pos[:, 0], pos[:, 1],
                          np.cos(ang), np.sin(ang), sig_a, sig_c, gain, self.lo, self.hi)
         if self._suppressed:
@@ -533,7 +562,8 @@ class VictimConfirmation:
         ``detection_positions(est_poses, detections)``, if the caller has them already."""
         if len(detections) == 0:
             return []
-        clock = np.broadcast_to(np.asarray(t, dtype=np.float64), (self.n,)).tolist()
+        clock = np.asarray(t, dtype=np.float64)
+        clock = clock.tolist() if clock.shape == (self.n,) else [float(clock)] * self.n
         det = np.asarray(detections, dtype=np.float64)
         pos = detection_positions(est_poses, det) if positions is None else positions
         cfg, r2 = self.cfg, self.cfg.confirm_radius ** 2
