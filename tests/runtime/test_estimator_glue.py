@@ -187,6 +187,9 @@ def test_window_median_capped_is_the_numpy_form(n):
         with np.errstate(invalid="ignore"):
             want = _numpy_median_capped(ranges, missing, 9, rows, cap)
         _bits_equal(window_median_capped(ranges, missing, 9, rows, cap), want)
+        mask = np.zeros(n, dtype=bool)
+        mask[rows] = True
+        _bits_equal(window_median_capped(ranges, missing, 9, mask, cap), want)
 
 
 def test_observe_empty_decided_is_the_footprint_list():

@@ -688,8 +688,12 @@ class OccupancyGrid:
         if self._h_cache is None or self._h_cache[0] != key:
             # Only the pairwise leaves holding a cell that a scan changed since the last call
             # are summed again (``integrate`` flags them); the totals are numpy's masked sums.
-            bufsize, shape = np.getbufsize(), self.cell_h.shape
-            chunks = self._chunks
+            shape, chunks = self.cell_h.shape, self._chunks
+            # numpy's buffer size shapes only the pairwise leaves: while every entropy is in
+            # the exact set the running totals stand for any of them (a full sum of exact
+            # cells gives the same totals and stays exact), so it is read only for those.
+            bufsize = (np.getbufsize() if chunks is None or self._inexact[0]
+                       else chunks[0])
             full = (chunks is None or chunks[0] != bufsize or chunks[1] != shape
                     or self._lines.shape != (self.n, -(-(shape[1] * shape[2]) // LEAF)))
             if full:

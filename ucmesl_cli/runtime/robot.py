@@ -577,7 +577,7 @@ class OnboardEstimator:
         # Only the rows that decided read their scan, capped at the rated range (the others'
         # read the cap: they are not read).
         ranges = window_median_capped(frame.lidar_ranges, frame.lidar_missing,
-                                      CLEARANCE_WINDOW, np.flatnonzero(active),
+                                      CLEARANCE_WINDOW, active,
                                       np.asarray(frame.lidar_max_range, dtype=np.float64))
         # A modality that detected something in an episode this step gives it no footprint;
         # one pass over the cells for the four modalities, in this order.
