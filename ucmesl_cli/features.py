@@ -197,7 +197,8 @@ def _window_median_capped(ranges, missing, window, rows, cap, out):  # pragma: n
     medians of ``rows``, then numpy's minimum with the cap (``a < c or isnan(a)``: a,
     else c)."""
     for b in range(out.shape[0]):
-        out[b, :] = cap[b]
+        for k in range(out.shape[1]):
+            out[b, k] = cap[b]
     _window_median(ranges, missing, window, rows, out)
     for row in range(rows.size):
         i = rows[row]

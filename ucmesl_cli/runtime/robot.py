@@ -260,8 +260,10 @@ def _copy_rows(rows, ig, cand, ig_out, cand_out):  # pragma: no cover
     """``ig_out[rows], cand_out[rows] = ig[rows], cand[rows]`` for the (B,) bool ``rows``."""
     for b in range(rows.shape[0]):
         if rows[b]:
-            ig_out[b, :] = ig[b, :]
-            cand_out[b, :, :] = cand[b, :, :]
+            for k in range(ig.shape[1]):
+                ig_out[b, k] = ig[b, k]
+                cand_out[b, k, 0] = cand[b, k, 0]
+                cand_out[b, k, 1] = cand[b, k, 1]
 
 
 @njit(cache=True)
