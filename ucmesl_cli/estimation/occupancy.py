@@ -512,6 +512,8 @@ class OccupancyGrid:
         """(B, NY * NX / LEAF) runs of cells whose entropy a scan changed since H_global."""
         self._obs_sum = np.zeros(n)
         """(B,) running total of the observable cells' entropies (exact: see EXACT_LOW)."""
+        self._h_denom = np.ones(n, dtype=np.int64)
+        """(B,) ``np.maximum(count, 1)`` of the observable-cell counts behind H_global."""
 
         if observable is not None:
             if len(observable) != n:
@@ -620,7 +622,7 @@ class OccupancyGrid:
             raise ValueError(f"ray_stride must be >= 1, got {ray_stride}")
         n = self.n
         active = np.ones(n, dtype=bool) if active is None else np.asarray(active, dtype=bool)
-        self.scan_id[active] += 1
+        np.add(self.scan_id, active, out=self.scan_id)  # scan_id[active] += 1
         lines = (n, -(-(self.cell_h.shape[1] * self.cell_h.shape[2]) // LEAF))
         if self._lines.shape != lines:  # the grids grew: H_global is summed anew
             self._lines = np.zeros(lines, dtype=bool)
@@ -686,8 +688,12 @@ class OccupancyGrid:
         if self._h_cache is None or self._h_cache[0] != key:
             # Only the pairwise leaves holding a cell that a scan changed since the last call
             # are summed again (``integrate`` flags them); the totals are numpy's masked sums.
-            bufsize, shape = np.getbufsize(), self.cell_h.shape
-            chunks = self._chunks
+            shape, chunks = self.cell_h.shape, self._chunks
+            # numpy's buffer size shapes only the pairwise leaves: while every entropy is in
+            # the exact set the running totals stand for any of them (a full sum of exact
+            # cells gives the same totals and stays exact), so it is read only for those.
+            bufsize = (np.getbufsize() if chunks is None or self._inexact[0]
+                       else chunks[0])
             full = (chunks is None or chunks[0] != bufsize or chunks[1] != shape
                     or self._lines.shape != (self.n, -(-(shape[1] * shape[2]) // LEAF)))
             if full:
@@ -703,6 +709,7 @@ class OccupancyGrid:
                 _chunk_sums(np.ascontiguousarray(self.cell_h),
                             np.ascontiguousarray(self.observable), bufsize, chunks[2],
                             chunks[3], self._lines, full, total, count)
+                self._h_denom = np.maximum(count, 1)
                 if full:
                     # Exact: numpy's sum, so the running total of changes continues it.
                     self._inexact[0] = (self._inexact[1]
@@ -712,7 +719,7 @@ class OccupancyGrid:
                 # Every sum of these entropies is exact: the running total is numpy's sum
                 # (the flagged leaves wait for a pairwise sum should one be needed).
                 total = self._obs_sum
-            self._h_cache = (key, total / np.maximum(count, 1))
+            self._h_cache = (key, total / self._h_denom)
         return self._h_cache[1].copy()
 
     def entropy_local(self, positions: np.ndarray, radius: float,
@@ -731,7 +738,8 @@ class OccupancyGrid:
             (B,) mean entropy in bits; 1 where no map cell lies in the disc.
         """
         which, out = selected_rows(self.n, rows, out, (self.n,), np.float64, "entropy_local")
-        pos = np.ascontiguousarray(np.asarray(positions, dtype=np.float64)[:, :2])
+        # The kernel reads columns 0 and 1 only: a (B, 3) pose array is taken as it is.
+        pos = np.ascontiguousarray(positions, dtype=np.float64)
         # Off the exact set (``_inexact``) only the cell-by-cell sum is numpy's.
         _disc_mean_kernel(self.cell_h, self.seg_h, self.shapes, pos, self.res, float(radius),
                           not self._inexact[1], which, out)

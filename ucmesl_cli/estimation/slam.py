@@ -39,6 +39,7 @@ from ucmesl_cli.config import OdometryConfig, SlamConfig
 from ucmesl_cli.sim.odometry import HEADING_PER_METRE, SCALE_BIAS_FRACTION, WATER_SLIP_BIAS
 from ucmesl_cli.streams import RowStreams, as_streams, call_key, element_normal, element_uniform
 
+_NO_WATER = np.zeros(0)
 PRIOR_SIGMA = np.array([1e-3, 1e-3, 1e-3])
 """Sigmas of the prior on the known start pose, m, m, rad (ours)."""
 GYRO_BIAS_TIME = 60.0
@@ -155,33 +156,39 @@ def _propagate(cov, px, py, c, s, q, out):  # pragma: no cover
 
 
 @njit(cache=True)
-def _dead_reckon(rel, rel_cov, odom, gyro, dt, k_t, k_r, slip, gyro_var,
+def _dead_reckon(rel, rel_cov, odom, gyro, dt, k_t, k_r, water, water_slip, gyro_var,
                  active):  # pragma: no cover
     """Compose one odometry step into the keyframe-relative pose and covariance, in place.
 
     rel (B, 3), rel_cov (B, 3, 3), odom (B, 3), gyro (B,) in rad/s; per episode (B,): k_t and
-    k_r the drift model's slip and rotational stds, slip the water slip std
-    ``water_slip * depth``, gyro_var the gyro variance in rad^2/s^2 per sample; active (B,).
+    k_r the drift model's slip and rotational stds, water the depth at the robot (empty:
+    none), whose slip std is ``water_slip * np.maximum(depth, 0)``; gyro_var the gyro
+    variance in rad^2/s^2 per sample; active (B,).
     The variances follow the wheel-slip model of ``ucmesl_cli.sim.odometry`` (the robot's
     calibrated sensor model), biases as in GYRO_BIAS_TIME.
     """
     q = np.zeros((3, 3))  # its (0, 2) and (1, 2) terms stay 0
     before = np.empty((3, 3))
+    has_water = water.shape[0] > 0
     for b in range(rel.shape[0]):
         if not active[b]:
             continue
+        slip_b = 0.0
+        if has_water:
+            w = water[b]
+            slip_b = water_slip * (w if (w >= 0.0 or w != w) else 0.0)
         # Water makes the wheels over-read (drag slows the body): undo the expected part.
-        scale = 1.0 / (1.0 + WATER_SLIP_BIAS * slip[b])
+        scale = 1.0 / (1.0 + WATER_SLIP_BIAS * slip_b)
         dx, dy, dth_o = odom[b, 0] * scale, odom[b, 1] * scale, odom[b, 2]
         d = np.sqrt(dx * dx + dy * dy)
         # Heading: inverse-variance fusion of wheel odometry and gyro (Sec. 4.3 "IMU").
         turn = abs(dth_o)
         var_o = k_r[b] ** 2 * (turn + HEADING_PER_METRE * d + turn * ROT_BIAS_ANGLE) + 1e-12
-        var_g = gyro_var[b] * dt * dt
+        var_g = gyro_var * dt * dt
         w = var_g / (var_o + var_g)
         dth = w * dth_o + (1.0 - w) * gyro[b] * dt
         # Slip acts along the motion; its variance grows with the distance of the step.
-        var_along = ((k_t[b] + slip[b]) ** 2 * d
+        var_along = ((k_t[b] + slip_b) ** 2 * d
                      + (SCALE_BIAS_FRACTION * k_t[b]) ** 2 * d * ODOM_BIAS_DISTANCE)
         var_lat = ODOM_STEP_FLOOR ** 2
         ux, uy = (dx / d, dy / d) if d > 0.0 else (1.0, 0.0)
@@ -269,6 +276,32 @@ def _close_keyframes(rows, q, true_now, true_prev, state, rel, rel_cov, kf_pose,
         kf_pose[b, 2] = _wrap(th + fused[2])
         rel[b] = 0.0
         rel_cov[b] = 0.0
+
+
+@njit(cache=True)
+def _keyframe_inputs(rows, quality, true_pose, kf_count, kf_true, q, q_lm, kf, true_now,
+                     true_prev):  # pragma: no cover
+    """The per-row inputs of :meth:`PoseGraphSlam._keyframes` for episodes ``rows``, in one
+    pass: q = ``np.clip(quality[rows], 0, 1)`` and q_lm = ``np.clip(q, SCAN_MIN_QUALITY,
+    1)`` (NaN stays NaN; the sign of a zero q reaches no result, so either is fine), the
+    keyframe counts, the true poses now and at each episode's last keyframe. Returns the
+    largest count (-1 for no row)."""
+    top = -1
+    for i in range(rows.shape[0]):
+        b = rows[i]
+        x = quality[b]
+        x = x if (x >= 0.0 or x != x) else 0.0
+        x = x if (x <= 1.0 or x != x) else 1.0
+        q[i] = x
+        y = x if (x >= SCAN_MIN_QUALITY or x != x) else SCAN_MIN_QUALITY
+        q_lm[i] = y if (y <= 1.0 or y != y) else 1.0
+        k = kf_count[b]
+        kf[i] = k
+        top = max(top, k)
+        for j in range(3):
+            true_now[i, j] = true_pose[b, j]
+            true_prev[i, j] = kf_true[b, k - 1, j]
+    return top
 
 
 @njit(cache=True)
@@ -591,7 +624,8 @@ class PoseGraphSlam:
              scan_quality: np.ndarray, true_pose: np.ndarray,
              landmark_visible: np.ndarray | Callable[[np.ndarray], np.ndarray] | None = None,
              active: np.ndarray | None = None,
-             water: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+             water: np.ndarray | None = None, covariance: bool = True,
+             ) -> tuple[np.ndarray, np.ndarray | None]:
         """Advance every episode by one control step.
 
         Args:
@@ -609,43 +643,46 @@ class PoseGraphSlam:
                 episodes; None means no landmark is visible.
             active: (B,) bool; inactive (finished) episodes are left untouched.
             water: (B,) water depth in m at the robot; extra wheel slip (Sec. 7.1).
+            covariance: return the covariance too (else None; :attr:`cov` holds it).
 
         Returns:
             est_pose: (B, 3) estimated pose.
-            cov: (B, 3, 3) its covariance, world frame.
+            cov: (B, 3, 3) its covariance, world frame (a copy, as est_pose).
         """
         n = self.n
         active = np.ones(n, dtype=bool) if active is None else np.asarray(active, dtype=bool)
-        slip = (np.zeros(n) if water is None
-                else self.water_slip * np.maximum(np.asarray(water, dtype=np.float64), 0.0))
-        gyro_var = np.full(n, self.gyro_noise2 + self.gyro_bias2 * GYRO_BIAS_TIME / dt)
+        depth = _NO_WATER if water is None else np.asarray(water, dtype=np.float64)
+        if depth.shape != (n,) and water is not None:
+            depth = np.full(n, depth)
+        depth = np.ascontiguousarray(depth)
+        gyro_var = self.gyro_noise2 + self.gyro_bias2 * GYRO_BIAS_TIME / dt
         t0 = time.perf_counter()
         _dead_reckon(self.rel, self.rel_cov, np.ascontiguousarray(odom_delta, dtype=np.float64),
                      np.ascontiguousarray(gyro, dtype=np.float64), float(dt), self.k_t, self.k_r,
-                     slip, gyro_var, active)
+                     depth, float(self.water_slip), float(gyro_var), active)
         t1 = time.perf_counter()
         rows = _due_rows(self.rel, active, float(self.cfg.keyframe_distance),
                          float(self.cfg.keyframe_angle))
         if rows.size:
-            self._keyframes(rows, np.asarray(scan_quality, dtype=np.float64)[rows],
-                            np.ascontiguousarray(np.asarray(true_pose, dtype=np.float64)[rows]),
-                            landmark_visible)
+            self._keyframes(rows, np.ascontiguousarray(scan_quality, dtype=np.float64),
+                            np.ascontiguousarray(true_pose, dtype=np.float64), landmark_visible)
         t2 = time.perf_counter()
         _compose_cov(self.kf_pose, self.kf_cov, self.rel, self.rel_cov, self.est_pose, self.cov)
         self.timing["dead_reckon"] += (t1 - t0) + (time.perf_counter() - t2)
-        return self.est_pose.copy(), self.cov.copy()
+        return self.est_pose.copy(), self.cov.copy() if covariance else None
 
-    def _keyframes(self, rows: np.ndarray, q: np.ndarray, true_now: np.ndarray,
+    def _keyframes(self, rows: np.ndarray, quality: np.ndarray, true_pose: np.ndarray,
                    landmark_visible: np.ndarray | Callable[[np.ndarray], np.ndarray] | None,
                    ) -> None:
-        """Close a keyframe in each episode of ``rows``: add its factors, optimise when due."""
+        """Close a keyframe in each episode of ``rows``: add its factors, optimise when due.
+        ``quality`` (B,) and ``true_pose`` (B, 3) are every episode's."""
         t0, vis_before = time.perf_counter(), self.timing["visibility"]
         k = rows.size
-        q = np.clip(q, 0.0, 1.0)
-        kf = self.kf_count[rows]
-        if kf.max() >= self._kf_true.shape[1]:
+        q, q_lm, kf = np.empty(k), np.empty(k), np.empty(k, dtype=np.int64)
+        true_now, true_prev = np.empty((k, 3)), np.empty((k, 3))
+        if _keyframe_inputs(rows, quality, true_pose, self.kf_count, self._kf_true, q, q_lm, kf,
+                            true_now, true_prev) >= self._kf_true.shape[1]:
             self._kf_true = np.concatenate([self._kf_true, np.zeros_like(self._kf_true)], axis=1)
-        true_prev = self._kf_true[rows, kf - 1]
         z_o, cov_o, z_s, sig_s = (np.zeros((k, 3)), np.zeros((k, 3, 3)), np.zeros((k, 3)),
                                   np.zeros((k, 3)))
         # The draws of each row (scan match, place recognition, loop noise) are its streams'
@@ -659,11 +696,14 @@ class PoseGraphSlam:
         cand, cand_dist, loops, eps_loop = _loop_closures(
             self._kf_true, self.kf_count, self.pending, self.last_loop, rows, kf, true_now, q,
             state, LOOP_MIN_GAP, float(radius), LOOP_COOLDOWN)
-        lm_obs = self._landmark_measurements(rows, kf, true_now, landmark_visible, q)
+        lm_obs = self._landmark_measurements(rows, kf, true_now, landmark_visible, q_lm,
+                                             clipped=True)
         # Only the measurements are kept here; _optimise turns them into gtsam factors.
         z_o_l, z_s_l, kf_l = z_o.tolist(), z_s.tolist(), kf.tolist()
         poses, lm_seen = self.kf_pose[rows].tolist(), self.lm_seen
         scan_l, loops_l = (sig_s[:, 0] > 0.0).tolist(), loops.tolist()
+        every = self.cfg.optimize_every
+        due = [i for i, p in enumerate(self.pending[rows].tolist()) if loops_l[i] or p >= every]
         for i, b in enumerate(rows.tolist()):
             p, obs, loop = poses[i], [], None
             for j, bearing, rng_meas, scale in lm_obs[i]:
@@ -686,22 +726,27 @@ class PoseGraphSlam:
                                         obs, loop))
         elapsed = time.perf_counter() - t0 - (self.timing["visibility"] - vis_before)
         self.timing["keyframe"] += elapsed
-        for i in np.flatnonzero(loops | (self.pending[rows] >= self.cfg.optimize_every)):
-            self._optimise(int(rows[i]), kf_l[i])
+        rows_l = rows.tolist()
+        for i in due:
+            self._optimise(rows_l[i], kf_l[i])
 
     def _landmark_measurements(self, rows: np.ndarray, kf: np.ndarray, true_now: np.ndarray,
                                landmark_visible: np.ndarray | Callable | None,
-                               q: np.ndarray | None = None,
+                               q: np.ndarray | None = None, *, clipped: bool = False,
                                ) -> list[list[tuple[int, float, float, float]]]:
         """Noisy (landmark, bearing, range, sigma scale) of visible landmarks in range, per row.
 
         The front end degrades with the scan quality q (Sec. 4.3, 7.2): a landmark in view is
         detected with a probability rising linearly over ``LANDMARK_DETECTION``, its sigmas
         scale with 1 / sqrt(max(q, LANDMARK_QUALITY_FLOOR)), and with probability ``LANDMARK_MISASSOCIATION * (1 - q)`` it is
-        associated with a look-alike within ``LANDMARK_CONFUSION_RADIUS``.
+        associated with a look-alike within ``LANDMARK_CONFUSION_RADIUS``. ``clipped``: q is
+        clipped to [SCAN_MIN_QUALITY, 1] already.
         """
         out: list[list[tuple[int, float, float, float]]] = [[] for _ in range(rows.size)]
-        q = np.ones(rows.size) if q is None else np.clip(q, SCAN_MIN_QUALITY, 1.0)
+        if q is None:
+            q = np.ones(rows.size)
+        elif not clipped:
+            q = np.clip(q, SCAN_MIN_QUALITY, 1.0)
         n_lm = self.landmarks.shape[1]
         if landmark_visible is None or n_lm == 0:
             return out
@@ -749,13 +794,15 @@ class PoseGraphSlam:
         graph, values = self._graph_values(b)
         t_built = time.perf_counter()
         isam.update(graph, values)
+        key = X0 + k  # X(k), without a gtsam call
         # iSAM2 back-substitutes lazily, so reading the estimate is part of the update's cost.
-        pose = isam.calculateEstimatePose2(X(k))
+        pose = isam.calculateEstimatePose2(key)
         t1 = time.perf_counter()
-        cov_body = isam.marginalCovariance(X(k))
+        cov_body = isam.marginalCovariance(key)
         t2 = time.perf_counter()
-        self.kf_pose[b] = (pose.x(), pose.y(), pose.theta())
-        c, s = np.cos(pose.theta()), np.sin(pose.theta())
+        theta = pose.theta()
+        self.kf_pose[b] = (pose.x(), pose.y(), theta)
+        c, s = np.cos(theta), np.sin(theta)
         r = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
         self.kf_cov[b] = r @ cov_body @ r.T
         self.pending[b] = 0
@@ -789,7 +836,7 @@ class PoseGraphSlam:
                 if noise is None:
                     noise = models[tag] = sigmas(sig_s)
                 graph.add(between(key - 1, key, pose2(*z_s), noise))
-            values.insert(key, pose2(*p))
+            values.insert(key, pose2=pose2(*p))  # by keyword: no overload tried before it
             for j, bearing, rng_meas, scale, init in obs:
                 # A keyframe's observations share their sigmas (one scan quality).
                 noise = models.get(scale)
@@ -800,7 +847,7 @@ class PoseGraphSlam:
                 if init is not None:
                     values.insert(L0 + j, init)
             if loop is not None:
-                graph.add(between(X(loop[0]), key, pose2(*loop[1]), sigmas(loop[2])))
+                graph.add(between(X0 + loop[0], key, pose2(*loop[1]), sigmas(loop[2])))
         self._kf_pending[b] = []
         return graph, values
 
