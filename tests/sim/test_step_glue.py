@@ -15,10 +15,10 @@ import pytest
 
 from tests.sim.helpers import open_loop_actions
 from ucmesl_cli.config import load_config
+from ucmesl_cli.numerics import clip_actions
 from ucmesl_cli.rowsel import selected_rows
 from ucmesl_cli.runtime.evaluation import _slot_ends
 from ucmesl_cli.runtime.mission import _tally
-from ucmesl_cli.runtime.safety import _clip_actions
 from ucmesl_cli.sim import comms as comms_mod
 from ucmesl_cli.sim.batch import (
     BatchSim,
@@ -76,9 +76,9 @@ def test_action_clip_is_numpys(n):
         v, w = _clip_action(a, done, v_max, omega_max)
         _same(v, ref_v, "v")
         _same(w, ref_w, "omega")
-        # The safety layer's clip (no finished-row rule there).
+        # The safety layer's clip (no finished row there).
         sv, sw = np.empty(n), np.empty(n)
-        if _clip_actions(a, v_max, omega_max, sv, sw):
+        if clip_actions(a, np.zeros(n, dtype=np.bool_), v_max, omega_max, sv, sw):
             _same(sv, np.clip(a[:, 0], 0.0, v_max), "safety v")
             _same(sw, np.clip(a[:, 1], -omega_max, omega_max), "safety omega")
         else:
@@ -91,7 +91,8 @@ def test_action_clip_falls_back_for_a_negative_zero_speed():
         a[0, 0] = -0.0
         v, _ = _clip_action(a, np.zeros(n, dtype=bool), 0.8, 1.2)
         _same(v, np.clip(a[:, 0], 0.0, 0.8))
-        assert not _clip_actions(a, 0.8, 1.2, np.empty(n), np.empty(n))
+        assert not clip_actions(a, np.zeros(n, dtype=np.bool_), 0.8, 1.2, np.empty(n),
+                                np.empty(n))
 
 
 @pytest.mark.parametrize("n", SIZES)

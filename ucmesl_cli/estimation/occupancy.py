@@ -44,6 +44,7 @@ from ucmesl_cli.estimation.entropy import (
     prob,
 )
 from ucmesl_cli.estimation.victims import per_episode
+from ucmesl_cli.numerics import pairwise_leaf
 from ucmesl_cli.rowsel import selected_rows
 from ucmesl_cli.sim.raster import dda_start
 
@@ -221,36 +222,6 @@ def _integrate_kernel(logodds_, cell_h, stamp, free, block_gain, block_occ, shap
 
 
 @njit(cache=True)
-def _pairwise_leaf(a, lo, n):  # pragma: no cover
-    """numpy's pairwise_sum for n <= 128 terms: plain below 8, else eight partial sums."""
-    if n < 8:
-        res = 0.0
-        for i in range(lo, lo + n):
-            res += a[i]
-        return res
-    r0, r1, r2, r3 = a[lo], a[lo + 1], a[lo + 2], a[lo + 3]
-    r4, r5, r6, r7 = a[lo + 4], a[lo + 5], a[lo + 6], a[lo + 7]
-    i = 8
-    m = n - n % 8
-    while i < m:
-        j = lo + i
-        r0 += a[j]
-        r1 += a[j + 1]
-        r2 += a[j + 2]
-        r3 += a[j + 3]
-        r4 += a[j + 4]
-        r5 += a[j + 5]
-        r6 += a[j + 6]
-        r7 += a[j + 7]
-        i += 8
-    res = ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))
-    while i < n:
-        res += a[lo + i]
-        i += 1
-    return res
-
-
-@njit(cache=True)
 def _cached_pairwise(flat_v, flat_m, base, n, lines, line0, leaves, full, buf, stack_lo,
                      stack_n, stack_stage, stack_left):  # pragma: no cover
     """numpy's pairwise sum of the masked cells ``[base, base + n)`` (as float64, 0 off the mask)
@@ -280,7 +251,7 @@ def _cached_pairwise(flat_v, flat_m, base, n, lines, line0, leaves, full, buf, s
             for i in range(m):
                 k = base + lo + i
                 buf[i] = np.float64(flat_v[k]) if flat_m[k] else 0.0
-            leaves[leaf] = _pairwise_leaf(buf, 0, m)
+            leaves[leaf] = pairwise_leaf(buf, 0, m)
         ret = leaves[leaf]
         leaf += 1
         if n <= 128:

@@ -23,6 +23,7 @@ from numba import njit
 
 from ucmesl_cli.config import Config, QualityConfig
 from ucmesl_cli.estimation.negative_evidence import _observe_empty
+from ucmesl_cli.numerics import pairwise_leaf
 from ucmesl_cli.rowsel import selected_rows
 from ucmesl_cli.sim.frame import (
     DET_BATCH,
@@ -210,29 +211,7 @@ def _footprint_counts(decided, det_mod, det_b, modalities, fp_scale, counts, mea
         if k == 0 or k > 128:
             means[m] = np.nan
             continue
-        if k < 8:
-            res = 0.0
-            for i in range(k):
-                res += buf[i]
-        else:
-            r0, r1, r2, r3 = buf[0], buf[1], buf[2], buf[3]
-            r4, r5, r6, r7 = buf[4], buf[5], buf[6], buf[7]
-            i = 8
-            top = k - k % 8
-            while i < top:
-                r0 += buf[i]
-                r1 += buf[i + 1]
-                r2 += buf[i + 2]
-                r3 += buf[i + 3]
-                r4 += buf[i + 4]
-                r5 += buf[i + 5]
-                r6 += buf[i + 6]
-                r7 += buf[i + 7]
-                i += 8
-            res = ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))
-            while i < k:
-                res += buf[i]
-                i += 1
+        res = pairwise_leaf(buf, 0, k)
         means[m] = (0.0 + res) / np.float64(k)
     return found
 

@@ -19,13 +19,13 @@ Each override is counted per episode when it changes the action.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
 from numba import njit
 
 from ucmesl_cli.config import RobotConfig, SafetyConfig
+from ucmesl_cli.numerics import clip_actions, clip_scalar
 
 OVERRIDES = ("emergency_stop", "hazard_cap", "energy_saving")
 """Override kinds, in the order they are applied."""
@@ -45,35 +45,6 @@ class SafetyOutput:
     """(B, 2) safe (v, omega)."""
     flags: dict[str, np.ndarray]
     """(B,) bool per override kind: it changed this step's action."""
-
-
-@njit(cache=True, inline="always")
-def _clip(x, lo, hi):  # pragma: no cover
-    # np.clip's bits where no bound is a signed zero (NaN stays NaN); at a zero bound numpy
-    # itself keeps -0.0 in short arrays and not in long ones, so the actions are clipped by
-    # numpy before the kernel.
-    if x < lo:
-        return lo
-    if x > hi:
-        return hi
-    return x
-
-
-@njit(cache=True)
-def _clip_actions(a, v_max, omega_max, v, w):  # pragma: no cover
-    """``np.clip`` of the (B, 2) actions to [0, v_max] and [-omega_max, omega_max] into
-    ``v`` and ``w``; False (nothing to trust) if a zero meets a zero bound: for a -0.0 there
-    numpy returns -0.0 in arrays shorter than 7 and +0.0 in longer ones, so numpy clips
-    (and where a bound is not positive)."""
-    if not (v_max > 0.0 and omega_max > 0.0):
-        return False
-    for b in range(a.shape[0]):
-        x = a[b, 0]
-        if x == 0.0 and math.copysign(1.0, x) < 0.0:
-            return False
-        v[b] = _clip(x, 0.0, v_max)
-        w[b] = _clip(a[b, 1], -omega_max, omega_max)
-    return True
 
 
 @njit(cache=True, inline="always")
@@ -172,12 +143,12 @@ def _apply_kernel(v_in, w_in, ranges, max_range, hazard, battery, escape, angles
         # Energy saving (App. A.3), then the hazard cap (Eq. 17, second case).
         if battery[b] <= b_min:
             v = _minimum(v, v_low)
-            w = _clip(w, -w_low, w_low)
+            w = clip_scalar(w, -w_low, w_low)
             flags[2, b] = (v != raw_v) or (w != raw_w)
         h = hazard[b]
         if h >= h_scale:
             before = v
-            v = _minimum(v, v_max * _clip(1.0 - h, 0.0, 1.0))
+            v = _minimum(v, v_max * clip_scalar(1.0 - h, 0.0, 1.0))
             flags[1, b] = v < before
         # Emergency stop and escape turn (Eq. 17 first case, Eq. 18): it has the last word.
         if gap[b] < d_min:
@@ -329,7 +300,8 @@ class SafetyLayer:
         a = np.ascontiguousarray(action, dtype=np.float64).reshape(-1, 2)
         n = a.shape[0]
         v, w = np.empty(n), np.empty(n)
-        if not _clip_actions(a, float(self.v_max), float(self.omega_max), v, w):
+        if not clip_actions(a, np.zeros(n, dtype=np.bool_), float(self.v_max),
+                            float(self.omega_max), v, w):
             v = np.clip(a[:, 0], 0.0, self.v_max)
             w = np.clip(a[:, 1], -self.omega_max, self.omega_max)
         if self._escape is None or self._escape.shape != (n,):

@@ -21,6 +21,7 @@ import numpy as np
 
 from ucmesl_cli import seeds
 from ucmesl_cli.config import Config
+from ucmesl_cli.numerics import clip_actions, clip_scalar
 from ucmesl_cli.sim.comms import CommsProcess
 from ucmesl_cli.sim.detectors import VictimDetectors, hazard_readings
 from ucmesl_cli.sim.frame import DET_COLUMNS, LazyReading, SensorFrame
@@ -487,35 +488,6 @@ class BatchSim:
         return battery
 
 
-@numba.njit(cache=True, inline="always")
-def _clip(x, lo, hi):  # pragma: no cover
-    # np.clip's bits where no bound is a signed zero and x is not a zero at a zero bound.
-    if x < lo:
-        return lo
-    if x > hi:
-        return hi
-    return x
-
-
-@numba.njit(cache=True)
-def _clip_kernel(a, done, v_max, omega_max, v, omega):  # pragma: no cover
-    """The action clip of :meth:`BatchSim.step` (finished rows stand still); False if a
-    zero sits at a zero bound somewhere (numpy's clip is then the reference)."""
-    if not (v_max > 0.0 and omega_max > 0.0):
-        return False
-    for b in range(a.shape[0]):
-        x = a[b, 0]
-        if x == 0.0 and math.copysign(1.0, x) < 0.0:
-            return False
-        if done[b]:
-            v[b] = 0.0
-            omega[b] = 0.0
-        else:
-            v[b] = _clip(x, 0.0, v_max)
-            omega[b] = _clip(a[b, 1], -omega_max, omega_max)
-    return True
-
-
 def _clip_action(a: np.ndarray, done: np.ndarray, v_max: float,
                  omega_max: float) -> tuple[np.ndarray, np.ndarray]:
     """(v, omega) of (B, 2) actions clipped to the robot limits, 0 for finished rows.
@@ -524,7 +496,7 @@ def _clip_action(a: np.ndarray, done: np.ndarray, v_max: float,
     in longer ones; such actions keep numpy's clip."""
     n = a.shape[0]
     v, omega = np.empty(n), np.empty(n)
-    if not _clip_kernel(a, done, v_max, omega_max, v, omega):
+    if not clip_actions(a, done, v_max, omega_max, v, omega):
         v = np.clip(a[:, 0], 0.0, v_max)
         omega = np.clip(a[:, 1], -omega_max, omega_max)
         v[done] = 0.0
@@ -559,7 +531,7 @@ def _drive_speed(v, water, terrain, water_drag):  # pragma: no cover
     """``v * np.clip(1 - water_drag * water, 0.2, 1) * terrain``, row by row."""
     out = np.empty(v.size)
     for b in range(v.size):
-        drag = _clip(1.0 - water_drag * water[b], 0.2, 1.0)
+        drag = clip_scalar(1.0 - water_drag * water[b], 0.2, 1.0)
         out[b] = v[b] * drag * terrain[b]
     return out
 
@@ -599,7 +571,7 @@ def _close_step_kernel(t, pose, collided, rows, done, reason, recent, anchor, an
                       hazard_integral, energy_used, t_max, window, stuck_radius, stuck_time,
                       hazard_budget, capacity)
     for b in range(t.size):
-        battery[b] = _clip(1.0 - energy_used[b] / capacity, 0.0, 1.0)
+        battery[b] = clip_scalar(1.0 - energy_used[b] / capacity, 0.0, 1.0)
 
 
 @numba.njit(cache=True)
