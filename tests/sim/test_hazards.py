@@ -245,21 +245,6 @@ def test_evaluate_local_is_evaluate_at_the_rotated_points_bit_for_bit(cfg):
         field.evaluate_local(poses, local, t, rows=np.array([5]))
 
 
-def test_heat_local_is_evaluate_locals_heat_column_where_asked(cfg):
-    rng = np.random.default_rng(4)
-    worlds = [make_world(heat=rng.uniform([0, 0, 0.5, 0.2], [20, 20, 3, 1], (4, 4)),
-                         plumes=[[4, 6, 0.9, 0.0]]) for _ in range(3)] + [make_world()]
-    field = HazardField.from_worlds(worlds, cfg)
-    poses = np.column_stack([rng.uniform(2, 18, (4, 2)), rng.uniform(-4, 4, 4)])
-    local = rng.uniform(-4, 4, (48, 2))
-    for rows in (np.arange(4), np.array([2, 0])):
-        where = rng.random((rows.size, 48)) < 0.6
-        got = field.heat_local(poses, local, rows, where)
-        want = field.evaluate_local(poses, local, 30.0, rows=rows)[..., 0]
-        np.testing.assert_array_equal(got[where], want[where])
-        assert np.isnan(got[~where]).all() and (want[where] > 0).any()
-
-
 def test_sensor_readings_reject_rows_outside_the_batch(cfg):
     from ucmesl_cli.config import DetectorConfig
     from ucmesl_cli.sim.detectors import _thermal_geometry

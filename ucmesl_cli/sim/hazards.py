@@ -210,25 +210,6 @@ def _local_kernel(heat: np.ndarray, n_heat: np.ndarray, unstable: np.ndarray,
 
 
 @njit(cache=True)
-def _heat_local_kernel(heat: np.ndarray, n_heat: np.ndarray, poses: np.ndarray,
-                       local: np.ndarray, rows: np.ndarray, where: np.ndarray) -> np.ndarray:
-    """(k, M) heat at robot-frame points (M, 2) around the robots ``rows`` (k,) where
-    ``where`` (k, M) holds, NaN elsewhere; the points are placed as in :func:`_local_kernel`."""
-    k, m = rows.size, local.shape[0]
-    out = np.full((k, m), np.nan)
-    for i in range(k):
-        b = rows[i]
-        c = np.cos(poses[b, 2])
-        s = np.sin(poses[b, 2])
-        for j in range(m):
-            if where[i, j]:
-                x = poses[b, 0] + c * local[j, 0] - s * local[j, 1]
-                y = poses[b, 1] + s * local[j, 0] + c * local[j, 1]
-                out[i, j] = _heat_at(heat, n_heat, b, x, y)
-    return out
-
-
-@njit(cache=True)
 def _readings_kernel(heat, n_heat, plumes, n_plumes, water, water_res, water_shape, params, t,
                      poses, local, rows, ranges, ray, lidar_true, noise, gas_noise, thermal,
                      gas, depth):  # pragma: no cover
@@ -364,31 +345,6 @@ class HazardField:
                 raise ValueError(f"rows must be episode indices in [0, {self.n})")
         return _local_kernel(*self._sources(), self.clock(t), poses, local, rows)
 
-    def heat_local(self, poses: np.ndarray, local: np.ndarray, rows: np.ndarray,
-                   where: np.ndarray) -> np.ndarray:
-        """The heat component alone at robot-frame points, the same bits as
-        :meth:`evaluate_local`'s heat column, computed only where asked.
-
-        Args:
-            poses: (B, 3) robot poses x, y, theta.
-            local: (M, 2) points in the robot frame.
-            rows: (k,) the robots (episode indices).
-            where: (k, M) bool, the points wanted (NaN at the others).
-
-        Returns:
-            (k, M) heat in [0, 1] (NaN where not wanted).
-        """
-        poses = np.ascontiguousarray(poses, dtype=np.float64)
-        local = np.ascontiguousarray(local, dtype=np.float64).reshape(-1, 2)
-        rows = np.ascontiguousarray(rows, dtype=np.int64).reshape(-1)
-        where = np.ascontiguousarray(where, dtype=np.bool_)
-        if poses.shape != (self.n, 3) or where.shape != (rows.size, local.shape[0]):
-            raise ValueError(f"poses must be ({self.n}, 3) and where ({rows.size}, "
-                             f"{local.shape[0]}); got {poses.shape}, {where.shape}")
-        if rows.size and (rows.min() < 0 or rows.max() >= self.n):
-            raise ValueError(f"rows must be episode indices in [0, {self.n})")
-        return _heat_local_kernel(self._heat, self._n_heat, poses, local, rows, where)
-
     def sensor_readings(self, poses: np.ndarray, t: float | np.ndarray, local: np.ndarray,
                         ranges: np.ndarray, ray: np.ndarray, lidar_true: np.ndarray,
                         rows: np.ndarray, noise: np.ndarray, gas_noise: float,
@@ -405,8 +361,8 @@ class HazardField:
             rows: (k,) the robots (episode indices).
             noise: (k,) standard normals of the gas sensor; gas_noise: their std.
 
-        The heat column is :meth:`heat_local`'s (:meth:`evaluate_local`'s) at the samples in
-        sight, the gas and water depth :meth:`evaluate_local`'s at the robot's point.
+        The heat column is :meth:`evaluate_local`'s at the samples in sight, the gas and
+        water depth :meth:`evaluate_local`'s at the robot's point.
         """
         poses = np.ascontiguousarray(poses, dtype=np.float64)
         thermal, gas, water = out
