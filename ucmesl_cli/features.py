@@ -72,7 +72,7 @@ def window_median_capped(ranges: np.ndarray, missing: np.ndarray, window: int,
     other row ``cap``."""
     rows = np.asarray(rows)
     if rows.dtype == np.bool_:
-        rows = _mask_rows(np.ascontiguousarray(rows))
+        rows = np.flatnonzero(rows)
     if window < 1 or window % 2 == 0:
         raise ValueError(f"window must be odd and positive, got {window}")
     out = np.empty(ranges.shape, dtype=np.float64)
@@ -177,18 +177,6 @@ def _window_median(ranges, missing, window, rows, out):  # pragma: no cover
         else:
             for k in range(r):
                 out[i, k] = _median_at(v, k, window, buf)
-
-
-@njit(cache=True)
-def _mask_rows(mask):  # pragma: no cover
-    """``np.flatnonzero(mask)`` of a (B,) bool mask."""
-    rows = np.empty(mask.shape[0], dtype=np.int64)
-    k = 0
-    for b in range(mask.shape[0]):
-        if mask[b]:
-            rows[k] = b
-            k += 1
-    return rows[:k]
 
 
 @njit(cache=True)

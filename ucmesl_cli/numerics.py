@@ -50,6 +50,17 @@ def clip_actions(a, done, v_max, omega_max, v, omega):  # pragma: no cover
 
 
 @njit(cache=True)
+def and_rows(a, b, out):  # pragma: no cover
+    """``out = a & b`` of two (B,) bool masks; returns ``out.sum()``."""
+    count = 0
+    for i in range(out.size):
+        hit = a[i] and b[i]
+        out[i] = hit
+        count += hit
+    return count
+
+
+@njit(cache=True)
 def pairwise_leaf(a, lo, n):  # pragma: no cover
     """numpy's pairwise sum of ``a[lo:lo + n]`` for n <= 128 terms (one leaf of its
     recursion): a plain sum below 8 terms, else eight partial sums combined as numpy does."""

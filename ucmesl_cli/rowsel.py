@@ -36,3 +36,12 @@ def selected_rows(n: int, rows: np.ndarray | Sequence[int] | None, out: np.ndarr
     else:
         which = np.ascontiguousarray(rows, dtype=np.int64).reshape(-1)
     return which, out
+
+
+def per_episode(value: np.ndarray | float, n: int) -> np.ndarray:
+    """(n,) C-contiguous float64: ``value`` itself if it is one already (read only, never
+    written), else one per episode as ``np.broadcast_to(value, (n,))`` gives them."""
+    a = np.asarray(value, dtype=np.float64)
+    if a.shape == (n,) and a.flags.c_contiguous:
+        return a
+    return np.ascontiguousarray(np.broadcast_to(a, (n,)))

@@ -213,7 +213,7 @@ def test_a_suppressed_place_stays_at_the_lower_clip():
 
 
 def test_per_episode_values():
-    from ucmesl_cli.estimation.victims import per_episode
+    from ucmesl_cli.rowsel import per_episode
 
     own = np.array([1.0, 2.0, 3.0])
     assert per_episode(own, 3) is own

@@ -7,6 +7,7 @@ import pytest
 from numpy.lib.stride_tricks import sliding_window_view
 
 from ucmesl_cli.estimation.slam import SCAN_NOISE_REF
+from ucmesl_cli.numerics import and_rows
 
 
 def _bits_equal(got, want):
@@ -273,7 +274,6 @@ def test_candidate_grid_and_goal_masks_are_the_numpy_expressions():
     from ucmesl_cli.estimation.infogain import (
         IG_GRID,
         IG_SPACING,
-        _and_rows,
         _grid_offsets,
         _rest_rows,
         _take_rows,
@@ -287,7 +287,7 @@ def test_candidate_grid_and_goal_masks_are_the_numpy_expressions():
         _bits_equal(candidate_grid(poses), poses[:, None, :2] + _grid_offsets(IG_SPACING, IG_GRID)[None])
         a, b, c = (rng.random(n) < 0.5 for _ in range(3))
         out = np.empty(n, dtype=bool)
-        assert _and_rows(a, b, out) == (a & b).any()
+        assert (and_rows(a, b, out) > 0) == (a & b).any()
         np.testing.assert_array_equal(out, a & b)
         assert _rest_rows(a, b, c, out) == ((~a | ~b) & c).any()
         np.testing.assert_array_equal(out, (~a | ~b) & c)

@@ -15,7 +15,7 @@ import pytest
 
 from tests.sim.helpers import open_loop_actions
 from ucmesl_cli.config import load_config
-from ucmesl_cli.numerics import clip_actions
+from ucmesl_cli.numerics import and_rows, clip_actions
 from ucmesl_cli.rowsel import selected_rows
 from ucmesl_cli.runtime.evaluation import _slot_ends
 from ucmesl_cli.runtime.mission import _tally
@@ -24,7 +24,6 @@ from ucmesl_cli.sim.batch import (
     BatchSim,
     Sensing,
     _advance_kernel,
-    _and_kernel,
     _clip_action,
     _close_step_kernel,
     _drive_speed,
@@ -177,7 +176,7 @@ def test_row_masks_and_counts(n):
         out = np.empty(n, dtype=bool)
         assert _scanned_kernel(a, b, out) == int((a & ~b).sum())
         _same(out, a & ~b)
-        assert _and_kernel(a, b, out) == int((a & b).sum())
+        assert and_rows(a, b, out) == int((a & b).sum())
         _same(out, a & b)
         live, done = rng.random(n) < 0.7, rng.random(n) < 0.3
         steps = rng.integers(0, 12, n)

@@ -27,8 +27,8 @@ from numba import njit
 from pykrige.ok import OrdinaryKriging
 
 from ucmesl_cli.config import Config
-from ucmesl_cli.estimation.victims import grid_shapes, grow_rows, per_episode
-from ucmesl_cli.rowsel import selected_rows
+from ucmesl_cli.estimation.victims import grid_shapes, grow_rows
+from ucmesl_cli.rowsel import per_episode, selected_rows
 
 HAZARD_RES = 0.25
 """Cell size of the hazard layers in m (ours; the occupancy grid is 0.1 m)."""
@@ -346,15 +346,15 @@ class HazardMap:
         # The water level's clip keeps a -0.0 that np.clip may turn into 0.0: the running
         # mean gives the same value either way (level - old is -old, or a zero of either
         # sign with old = 0, and 0 + -0.0 is 0.0).
+        clock = per_episode(t, n)
         due = _update_kernel(self.thermal, self._thermal_n, self._haz, self.gas, self.water,
                              self._water_n, self._bare, self.water_weight, self.shapes,
                              self.res, poses, pts, self.thermal_range, THERMAL_MEMORY,
                              np.ascontiguousarray(water, dtype=np.float64), self.water_depth,
                              WATER_RADIUS, np.ascontiguousarray(gas, dtype=np.float64),
                              self.samples, self.n_samples, self._next, self._last_sample,
-                             self._dirty, self._last_krige, per_episode(t, n), active)
+                             self._dirty, self._last_krige, clock, active)
         if due.size:
-            clock = per_episode(t, n)
             for b in due.tolist():
                 self._krige(b, poses[b])
                 self._last_krige[b] = clock[b]

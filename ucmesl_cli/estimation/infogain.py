@@ -36,7 +36,8 @@ import numpy as np
 from numba import njit, prange
 
 from ucmesl_cli.estimation.occupancy import GAIN_BLOCK, OccupancyGrid
-from ucmesl_cli.estimation.victims import per_episode
+from ucmesl_cli.numerics import and_rows
+from ucmesl_cli.rowsel import per_episode
 from ucmesl_cli.sim.raster import dda_start
 
 IG_GRID = 5
@@ -339,7 +340,7 @@ def goal_direction(occ: OccupancyGrid, poses: np.ndarray, search_mode: np.ndarra
     n = occ.n
     active = np.ones(n, dtype=bool) if active is None else np.asarray(active, dtype=bool)
     search = np.empty(n, dtype=bool)
-    any_search = _and_rows(np.asarray(search_mode, dtype=bool), active, search)
+    any_search = and_rows(np.asarray(search_mode, dtype=bool), active, search) > 0
     search_mode = search
     targets = np.zeros((n, 2), dtype=np.float64)
     valid = np.zeros(n, dtype=bool)
@@ -361,16 +362,6 @@ def goal_direction(occ: OccupancyGrid, poses: np.ndarray, search_mode: np.ndarra
         t, ok = nearest_frontier(occ, poses, radius=radius, active=rest)
         _take_rows(rest, t, ok, targets, valid)
     return direction_to(poses, targets, valid)
-
-
-@njit(cache=True)
-def _and_rows(a, b, out):  # pragma: no cover
-    """out = a & b, (B,) bool; returns out.any()."""
-    found = False
-    for i in range(out.shape[0]):
-        out[i] = a[i] and b[i]
-        found |= out[i]
-    return found
 
 
 @njit(cache=True)

@@ -43,9 +43,8 @@ from ucmesl_cli.estimation.entropy import (
     lookup_linear,
     prob,
 )
-from ucmesl_cli.estimation.victims import per_episode
 from ucmesl_cli.numerics import pairwise_leaf
-from ucmesl_cli.rowsel import selected_rows
+from ucmesl_cli.rowsel import per_episode, selected_rows
 from ucmesl_cli.sim.raster import dda_start
 
 LOGODDS_CLAMP = 4.0
@@ -483,8 +482,6 @@ class OccupancyGrid:
         """(B, NY * NX / LEAF) runs of cells whose entropy a scan changed since H_global."""
         self._obs_sum = np.zeros(n)
         """(B,) running total of the observable cells' entropies (exact: see EXACT_LOW)."""
-        self._h_denom = np.ones(n, dtype=np.int64)
-        """(B,) ``np.maximum(count, 1)`` of the observable-cell counts behind H_global."""
 
         if observable is not None:
             if len(observable) != n:
@@ -680,7 +677,6 @@ class OccupancyGrid:
                 _chunk_sums(np.ascontiguousarray(self.cell_h),
                             np.ascontiguousarray(self.observable), bufsize, chunks[2],
                             chunks[3], self._lines, full, total, count)
-                self._h_denom = np.maximum(count, 1)
                 if full:
                     # Exact: numpy's sum, so the running total of changes continues it.
                     self._inexact[0] = (self._inexact[1]
@@ -690,7 +686,7 @@ class OccupancyGrid:
                 # Every sum of these entropies is exact: the running total is numpy's sum
                 # (the flagged leaves wait for a pairwise sum should one be needed).
                 total = self._obs_sum
-            self._h_cache = (key, total / self._h_denom)
+            self._h_cache = (key, total / np.maximum(count, 1))
         return self._h_cache[1].copy()
 
     def entropy_local(self, positions: np.ndarray, radius: float,

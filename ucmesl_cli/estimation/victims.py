@@ -24,7 +24,7 @@ from numba import njit
 from ucmesl_cli.config import Config, QualityConfig
 from ucmesl_cli.estimation.negative_evidence import _observe_empty
 from ucmesl_cli.numerics import pairwise_leaf
-from ucmesl_cli.rowsel import selected_rows
+from ucmesl_cli.rowsel import per_episode, selected_rows
 from ucmesl_cli.sim.frame import (
     DET_BATCH,
     DET_BEARING,
@@ -70,15 +70,6 @@ def detection_positions(est_poses: np.ndarray, detections: np.ndarray) -> np.nda
     out[:, 0] = est_poses[b, 0] + r * np.cos(ang)
     out[:, 1] = est_poses[b, 1] + r * np.sin(ang)
     return out
-
-
-def per_episode(value: np.ndarray | float, n: int) -> np.ndarray:
-    """(n,) C-contiguous float64: ``value`` itself if it is one already (read only, never
-    written), else one per episode as ``np.broadcast_to(value, (n,))`` gives them."""
-    a = np.asarray(value, dtype=np.float64)
-    if a.shape == (n,) and a.flags.c_contiguous:
-        return a
-    return np.ascontiguousarray(np.broadcast_to(a, (n,)))
 
 
 def grid_shapes(n: int, sizes: np.ndarray | Sequence, res: float) -> np.ndarray:
@@ -128,7 +119,8 @@ def _detection_kernels(det, b_idx, est_poses, fp, fp_scale, pos_var, range_frac,
                        floor, ang, gain, sig_a, sig_c):  # pragma: no cover
     """Per detection d of episode b: its bearing ``est[b, 2] + bearing``, its likelihood
     gain ``np.maximum(np.clip(conf, 0, 1) / np.clip(fp[m] fp_scale[b], 1e-6, 1), 1) - 1``
-    and kernel sigmas ``sqrt(np.maximum(k |range|, floor)^2 + pos_var[b])``: numpy's floats
+    (the peak likelihood ratio TP / FP, at least 1: a detection whose scaled FP rate reaches
+    its TP rate carries no evidence) and kernel sigmas ``sqrt(np.maximum(k |range|, floor)^2 + pos_var[b])``: numpy's floats
     (NaN stays NaN through each clip and maximum; a zero TP's sign reaches no result)."""
     for d in range(det.shape[0]):
         b = b_idx[d]
@@ -261,7 +253,6 @@ class VictimLikelihood:
         self.bearing_noise, self.range_noise_frac = det.bearing_noise, det.range_noise_frac
         self._suppressed: list[tuple[int, float, float, float]] = []
         self._steps: dict[tuple, tuple[float, float]] = {}
-        self._modalities: dict[tuple, np.ndarray] = {}
         """No-detection log-odds steps by (modality, FP rate, occluded factor, scan, TP)."""
 
     def reset_rows(self, rows: np.ndarray, sizes: np.ndarray) -> None:
@@ -301,15 +292,6 @@ class VictimLikelihood:
             lo_v = 1.0 / (1.0 + np.exp(-self.lo))
             self.log_odds[b, y0:y1, x0:x1][inside] = self.lo
             self.v[b, y0:y1, x0:x1][inside] = lo_v
-
-    def likelihood_ratio(self, modality: np.ndarray, tp: np.ndarray,
-                         fp_scale: np.ndarray | float = 1.0) -> np.ndarray:
-        """Peak likelihood ratio TP / FP of detections of ``modality``; at least 1.
-
-        A detection whose scaled FP rate reaches its TP rate carries no evidence.
-        """
-        fp = np.clip(self.fp[modality] * fp_scale, 1e-6, 1.0)
-        return np.maximum(np.asarray(tp) / fp, 1.0)
 
     def update(self, est_poses: np.ndarray, detections: np.ndarray,
                fp_scale: np.ndarray | None = None, pos_var: np.ndarray | None = None,
@@ -406,10 +388,7 @@ class VictimLikelihood:
         det = np.asarray(detections, dtype=np.float64).reshape(-1, DET_COLUMNS)
         counts = np.empty((n_m, self.n), dtype=np.int64)
         means = np.empty(n_m)
-        modalities = self._modalities.get(footprints)
-        if modalities is None:
-            modalities = np.array([f[0] for f in footprints], dtype=np.int64)
-            self._modalities = {footprints: modalities}
+        modalities = np.array([f[0] for f in footprints], dtype=np.int64)
         scale = per_episode(fp_scale, self.n)
         sizes = np.empty(n_m, dtype=np.int64)
         if not _footprint_counts(np.ascontiguousarray(decided, dtype=np.bool_),

@@ -179,14 +179,20 @@ def missing_fraction(missing: np.ndarray) -> np.ndarray:
     return out
 
 
+@njit(cache=True, inline="always")
+def _row_missing_fraction(missing, b):  # pragma: no cover
+    """``missing[b].mean()``: a count of ones is exact in any order (NaN for no rays)."""
+    r = missing.shape[1]
+    k = 0
+    for j in range(r):
+        k += missing[b, j]
+    return np.float64(k) / np.float64(r) if r else np.nan
+
+
 @njit(cache=True)
 def _missing_fraction(missing, out):  # pragma: no cover
-    r = missing.shape[1]
     for b in range(missing.shape[0]):
-        k = 0
-        for j in range(r):
-            k += missing[b, j]
-        out[b] = np.float64(k) / np.float64(r) if r else np.nan
+        out[b] = _row_missing_fraction(missing, b)
 
 
 @njit(cache=True)
@@ -217,14 +223,10 @@ def _update_masks(missing, lidar_noise, slot_steps, last_water, water, active, d
     stepped, else ``water``), then ``last_water`` takes ``water`` where active; mapping:
     active rows on the map cadence; negative: active rows whose detectors decided; touched
     |= active. Returns whether any row maps and any decided."""
-    r = missing.shape[1]
     has_decided = decided.shape[0] > 0
     any_map = any_neg = False
     for b in range(missing.shape[0]):
-        k = 0
-        for j in range(r):
-            k += missing[b, j]
-        mf = np.float64(k) / np.float64(r) if r else np.nan
+        mf = _row_missing_fraction(missing, b)
         quality[b] = (1.0 - mf) / (1.0 + lidar_noise[b] / SCAN_NOISE_REF)
         water_before[b] = last_water[b] if slot_steps[b] > 0 else water[b]
         a = active[b]

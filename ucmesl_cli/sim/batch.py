@@ -21,7 +21,7 @@ import numpy as np
 
 from ucmesl_cli import seeds
 from ucmesl_cli.config import Config
-from ucmesl_cli.numerics import clip_actions, clip_scalar
+from ucmesl_cli.numerics import and_rows, clip_actions, clip_scalar
 from ucmesl_cli.sim.comms import CommsProcess
 from ucmesl_cli.sim.detectors import VictimDetectors, hazard_readings
 from ucmesl_cli.sim.frame import DET_COLUMNS, LazyReading, SensorFrame
@@ -431,7 +431,7 @@ class BatchSim:
         comms = self.comms.step(self.dt if stepped else
                                 np.where(rows & (self.slot_steps > 0), self.dt, 0.0))
         decided = np.empty(self.n, dtype=np.bool_)
-        n_decided = _and_kernel(self.detectors.due(self.t), scanned, decided)
+        n_decided = and_rows(self.detectors.due(self.t), scanned, decided)
         if n_decided:
             # Sight lines only from the robots that decide (NaN targets are padding, and the
             # other rows are False).
@@ -511,17 +511,6 @@ def _scanned_kernel(rows, done, scanned):  # pragma: no cover
     for b in range(done.size):
         hit = rows[b] and not done[b]
         scanned[b] = hit
-        count += hit
-    return count
-
-
-@numba.njit(cache=True)
-def _and_kernel(a, b, out):  # pragma: no cover
-    """``out = a & b``; returns ``out.sum()``."""
-    count = 0
-    for i in range(out.size):
-        hit = a[i] and b[i]
-        out[i] = hit
         count += hit
     return count
 

@@ -321,7 +321,7 @@ class VictimDetectors:
         self._fov = np.array([THERMAL_FOV, 2 * np.pi, VISUAL_FOV, 2 * np.pi])
         self._reach = np.array([cfg.thermal_range, cfg.acoustic_range, cfg.visual_range,
                                 co2_range(cfg)])
-        self._points = np.ascontiguousarray(np.concatenate([self.victims, self.distractors], axis=1))
+        self._points = self.targets()  # victims then distractors, C-contiguous
         self._point_valid = np.ascontiguousarray(np.concatenate([self._valid, self._dis_valid],
                                                                 axis=1))
         self._paths_at = [None if p is None else (p[0], float(p[1]), p[0].shape[1],

@@ -25,7 +25,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 from numba import njit, prange
 
-from ucmesl_cli.rowsel import selected_rows
+from ucmesl_cli.rowsel import per_episode, selected_rows
 from ucmesl_cli.sim.world import DYN_DOOR, DynamicObstacle, World, dynamic_poses
 
 if TYPE_CHECKING:
@@ -135,15 +135,6 @@ def _edge_form(seg: np.ndarray) -> np.ndarray:
 
 _NO_EDGES = np.zeros((0, 4))
 """The edge form of no edges (shared; nothing writes it)."""
-
-
-def _per_episode(x: np.ndarray | float, n: int) -> np.ndarray:
-    """``np.ascontiguousarray(np.broadcast_to(x, (n,)), dtype=np.float64)``, without the
-    broadcast for a (n,) contiguous float64 array."""
-    if isinstance(x, np.ndarray) and x.dtype == np.float64 and x.shape == (n,) \
-            and x.flags.c_contiguous:
-        return x
-    return np.ascontiguousarray(np.broadcast_to(x, (n,)), dtype=np.float64)
 
 
 @dataclass
@@ -294,7 +285,7 @@ def cast_rays(scene: LidarScene, poses: np.ndarray, angles: np.ndarray,
     angles = np.asarray(angles, dtype=np.float64)
     n = poses.shape[0]
     _check_batch(scene, n, dstart)
-    max_range = _per_episode(max_range, n)
+    max_range = per_episode(max_range, n)
     shape = (n, angles.shape[0])
     sel, ranges = selected_rows(n, rows, None if out is None else out[0], shape, np.float64,
                                 "cast_rays")

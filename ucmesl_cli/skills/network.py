@@ -237,13 +237,10 @@ class NetworkBatch:
         out = np.empty((n, N_ACTIONS), dtype=np.float64)
         if parallel is None:
             parallel = obs.shape[0] >= PARALLEL_MIN_ROWS
-        args = (obs, genome_index, self.node_offset, self.node_act, self.node_bias,
-                self.edge_ptr, self.edge_src, self.edge_weight, self.out_local, self.v_max,
-                self.omega_max, scratch, out)
-        if parallel:
-            _forward_parallel(*args)
-        else:
-            _forward_serial(*args)
+        kernel = _forward_parallel if parallel else _forward_serial
+        kernel(obs, genome_index, self.node_offset, self.node_act, self.node_bias, self.edge_ptr,
+               self.edge_src, self.edge_weight, self.out_local, self.v_max, self.omega_max,
+               scratch, out)
         return out
 
 
