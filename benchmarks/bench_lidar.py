@@ -76,24 +76,23 @@ def free_pose(world: World, rng: np.random.Generator, clearance: float = 0.35) -
             return np.array([p[0], p[1], rng.uniform(-np.pi, np.pi)])
 
 
-def pymunk_space(worlds: list[World], poses: np.ndarray, gap: float = 10.0
-                 ) -> tuple[pymunk.Space, np.ndarray]:
-    """Every episode's polygons in one space, episode b shifted by b * (W + gap) along x."""
-    space = pymunk.Space()
-    offsets = np.zeros((len(worlds), 2))
+def pymunk_spaces(worlds: list[World], poses: np.ndarray) -> list[pymunk.Space]:
+    """Every episode's polygons and robot in a space of its own, as the simulator has them."""
+    spaces = []
     for b, w in enumerate(worlds):
-        offsets[b, 0] = b * (w.size[0] + gap)
+        space = pymunk.Space()
         for poly in w.obstacles:
-            shape = pymunk.Poly(space.static_body, [tuple(v) for v in poly + offsets[b]])
+            shape = pymunk.Poly(space.static_body, [tuple(v) for v in poly])
             shape.filter = pymunk.ShapeFilter(categories=0b1)
             space.add(shape)
         robot = pymunk.Body(body_type=pymunk.Body.KINEMATIC)
-        robot.position = tuple(poses[b, :2] + offsets[b])
+        robot.position = tuple(poses[b, :2])
         robot.angle = float(poses[b, 2])
         body_shape = pymunk.Poly.create_box(robot, (0.6, 0.4))
         body_shape.filter = pymunk.ShapeFilter(categories=0b10)
         space.add(robot, body_shape)
-    return space, offsets
+        spaces.append(space)
+    return spaces
 
 
 def main() -> None:
@@ -140,11 +139,11 @@ def main() -> None:
                         args.calls)
     print(f"line_of_sight B x 4 targets: {t_los * 1e6:.1f} us")
 
-    space, offsets = pymunk_space(worlds, poses)
+    spaces = pymunk_spaces(worlds, poses)
     shape_filter = pymunk.ShapeFilter(mask=0b1)
-    t_pm = median_seconds(lambda: cast_rays_pymunk(space, poses, angles, max_range, offsets,
+    t_pm = median_seconds(lambda: cast_rays_pymunk(spaces, poses, angles, max_range,
                                                 shape_filter), args.pymunk_calls)
-    ref = cast_rays_pymunk(space, poses, angles, max_range, offsets, shape_filter)
+    ref = cast_rays_pymunk(spaces, poses, angles, max_range, shape_filter)
     print(f"pymunk segment_query_first: {t_pm * 1e3:.1f} ms (median of {args.pymunk_calls}), "
           f"{n_rays / t_pm / 1e3:.0f} krays/s; max |kernel - pymunk| = "
           f"{np.abs(ranges - ref).max():.2e} m")

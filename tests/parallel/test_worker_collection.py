@@ -30,7 +30,7 @@ def _drive(episodes: int) -> int:
     hits = 0
     for k in range(40):  # into the wall: the collision callbacks run
         hits += int(ph.step(np.full(episodes, 0.5), np.zeros(episodes), 0.1 * k, 0.1).sum())
-    _LAST.append(weakref.ref(ph.space))
+    _LAST.append(weakref.ref(ph.spaces[0]))
     return hits
 
 

@@ -270,20 +270,22 @@ def test_line_of_sight_endpoints_on_edges_are_not_blocked():
     assert got[0].tolist() == [True, False, True, True, False]
 
 
-def _pymunk_space(worlds, poses, offsets):
-    space = pymunk.Space()
-    for w, p, off in zip(worlds, poses, offsets, strict=True):
+def _pymunk_spaces(worlds, poses):
+    spaces = []
+    for w, p in zip(worlds, poses, strict=True):
+        space = pymunk.Space()
         for poly in w.obstacles:
-            shape = pymunk.Poly(space.static_body, [tuple(v) for v in poly + off], radius=0.0)
+            shape = pymunk.Poly(space.static_body, [tuple(v) for v in poly], radius=0.0)
             shape.filter = pymunk.ShapeFilter(categories=0b1)
             space.add(shape)
         robot = pymunk.Body(body_type=pymunk.Body.KINEMATIC)
-        robot.position = tuple(p[:2] + off)
+        robot.position = tuple(p[:2])
         robot.angle = float(p[2])
         hull = pymunk.Poly.create_box(robot, (0.6, 0.4))
         hull.filter = pymunk.ShapeFilter(categories=0b10)
         space.add(robot, hull)
-    return space
+        spaces.append(space)
+    return spaces
 
 
 def test_pymunk_reference_agrees_with_the_kernel():
@@ -295,11 +297,9 @@ def test_pymunk_reference_agrees_with_the_kernel():
     second = make_world(boundary(12.0, 9.0) + [box(2.0, 2.0, 3.0, 7.0)], (12.0, 9.0))
     worlds = [first, second]
     poses = np.array([[1.0, 1.0, 0.4], [6.0, 4.5, -2.0]])
-    offsets = np.array([[0.0, 0.0], [20.0, -3.0]])
     angles = ray_angles(180, 2 * np.pi)
     max_range = np.array([10.0, 4.0])
-    space = _pymunk_space(worlds, poses, offsets)
-    got = cast_rays_pymunk(space, poses, angles, max_range, offsets,
+    got = cast_rays_pymunk(_pymunk_spaces(worlds, poses), poses, angles, max_range,
                            pymunk.ShapeFilter(mask=0b1))
     ranges, _ = cast_rays(LidarScene.from_worlds(worlds), poses, angles, max_range,
                           *dynamic_segments(worlds, 0.0))

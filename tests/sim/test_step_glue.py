@@ -31,7 +31,7 @@ from ucmesl_cli.sim.batch import (
     _terminate_kernel,
 )
 from ucmesl_cli.sim.generate import generate_world
-from ucmesl_cli.sim.physics import _drive_kernel, _pose_kernel
+from ucmesl_cli.sim.physics import _drive_kernel
 
 pytestmark = pytest.mark.filterwarnings("ignore::RuntimeWarning")  # NaN and inf inputs
 
@@ -216,34 +216,19 @@ def test_comms_tick(n):
         _same(available, (~outage).astype(np.float64))
 
 
-@pytest.mark.parametrize("records,robots", [(1, 1), (5, 3), (40, 32)])
-def test_drive_and_pose_records(records, robots):
-    rng = np.random.default_rng(700 + records)
-    width, c_angle, c_vel, c_omega = 4, 0, 1, 3  # a record: angle, vx, vy, omega
-    motion = _values(rng, (records, width))
-    motion[:, c_angle] = rng.uniform(-4.0, 4.0, records)  # finite headings (math.cos)
-    rows = rng.permutation(records)[:robots]
+@pytest.mark.parametrize("robots,stepped", [(1, 1), (5, 3), (40, 32)])
+def test_drive_velocities(robots, stepped):
+    rng = np.random.default_rng(700 + robots)
+    angle = rng.uniform(-4.0, 4.0, robots)  # finite headings (math.cos)
+    rows = rng.permutation(robots)[:stepped]
     v, omega = _values(rng, robots), rng.uniform(-2.0, 2.0, robots)
     omega[:1] = -0.0
-    drive_from = np.array([c_omega, c_vel, c_vel + 1])  # another packing order
-    # The old form: copy, write each robot's drive, gather the drive columns.
-    ref = motion.copy()
-    for b in range(robots):
-        k = rows[b]
-        a = ref[k, c_angle] + 0.5 * omega[b] * 0.1
-        ref[k, c_vel] = v[b] * math.cos(a)
-        ref[k, c_vel + 1] = v[b] * math.sin(a)
-        ref[k, c_omega] = omega[b]
-    drive = np.empty((records, 3))
-    _drive_kernel(motion, drive, drive_from, rows, v, omega, 0.1, c_angle, c_vel, c_omega)
-    _same(drive, ref[:, drive_from])
-    offsets = _values(rng, (robots, 2))
-    rec = _values(rng, (records, 5))  # angle, x, y, ...
-    out = np.empty((robots, 3))
-    out[:, :2] = rec[rows][:, 1:3]
-    out[:, 2] = rec[rows][:, 0]
-    out[:, :2] -= offsets
-    _same(_pose_kernel(rec, rows, 1, 0, offsets), out)
+    # Along the chord of the arc: the heading half a step on.
+    ref = np.empty((stepped, 3))
+    for i, b in enumerate(rows):
+        a = angle[b] + 0.5 * omega[b] * 0.1
+        ref[i] = v[b] * math.cos(a), v[b] * math.sin(a), omega[b]
+    _same(_drive_kernel(angle, rows, v, omega, 0.1), ref)
 
 
 def test_selected_rows_checks_and_passes_rows_through():
@@ -283,10 +268,9 @@ def _frames_equal(a, b):
 
 
 @pytest.mark.parametrize("family", ["rubble", "urban"])
-def test_kept_heading_trigonometry_and_body_records_change_nothing(family, monkeypatch):
-    """A BatchSim that recomputes the headings' cos and sin and the positions and rereads
-    the bodies' motion at every step (what the step did before it kept them) gives the same frames, across
-    slot resets."""
+def test_kept_heading_trigonometry_and_positions_change_nothing(family, monkeypatch):
+    """A BatchSim that recomputes the headings' cos and sin and the positions at every step
+    (what the step did before it kept them) gives the same frames, across slot resets."""
     cfg = load_config("smoke", overrides={"episode": {"t_max": 30.0}})
     worlds = [generate_world(family, 20 + i, cfg) for i in range(3)]
     new = [generate_world(family, 60, cfg)]
@@ -303,10 +287,6 @@ def test_kept_heading_trigonometry_and_body_records_change_nothing(family, monke
     monkeypatch.setattr(fresh, "_heading_trig", recompute.__get__(fresh))
     monkeypatch.setattr(fresh, "_position",
                         lambda: np.ascontiguousarray(fresh.pose[:, :2]))
-    step = type(fresh.physics).step
-    monkeypatch.setattr(fresh.physics, "step",
-                        lambda *a, **k: (setattr(fresh.physics, "_state", None),
-                                         step(fresh.physics, *a, **k))[1])
     actions = open_loop_actions(40, 3, 4, v=(0.0, 0.6), omega=(-0.9, 0.9))
     _frames_equal(kept.reset(), fresh.reset())
     for k, a in enumerate(actions):
@@ -314,4 +294,4 @@ def test_kept_heading_trigonometry_and_body_records_change_nothing(family, monke
             args = ([1], new, Sensing.for_level(cfg, new, "high"), np.array([77], np.uint64))
             _frames_equal(kept.reset_slots(*args), fresh.reset_slots(*args))
         _frames_equal(kept.step(a), fresh.step(a))
-    assert kept.physics._state is not None  # the kept record was in use
+    assert kept._trig is not None and kept._xy is not None  # the kept values were in use

@@ -333,7 +333,8 @@ class BatchSim:
         terrain = self._site(self._terrain, xy)
         speed = _drive_speed(v, water, terrain, float(cfg.hazards.water_drag))
         t1 = time.perf_counter()
-        began = self.physics.step(speed, omega, self.t, self.dt)
+        # A finished episode's robot stands where it ended: its space is not stepped.
+        began = self.physics.step(speed, omega, self.t, self.dt, rows=~self.done)
         new_pose = self.physics.poses()
         t2 = time.perf_counter()
         self.timings["world"] += t1 - t0
@@ -413,9 +414,8 @@ class BatchSim:
                                                 heading_trig=self._heading_trig(),
                                                 angle_trig=self._angle_trig)
         else:
-            true_ranges = cast_rays_pymunk(self.physics.space, self.pose, self.angles,
-                                           self.sensing.max_range, self.physics.offsets,
-                                           QUERY_FILTER)
+            true_ranges = cast_rays_pymunk(self.physics.spaces, self.pose, self.angles,
+                                           self.sensing.max_range, QUERY_FILTER)
             reflective = np.zeros(true_ranges.shape, dtype=bool)
             scan_rows = None  # the reference casts every robot, and so degrades every scan
         self._reflective = reflective

@@ -439,21 +439,19 @@ def line_of_sight_reference(world: World, origin: np.ndarray, targets: np.ndarra
     return out
 
 
-def cast_rays_pymunk(space: pymunk.Space, poses: np.ndarray, angles: np.ndarray,
-                     max_range: np.ndarray, offsets: np.ndarray,
-                     shape_filter: pymunk.ShapeFilter) -> np.ndarray:
+def cast_rays_pymunk(spaces: Sequence[pymunk.Space], poses: np.ndarray, angles: np.ndarray,
+                     max_range: np.ndarray, shape_filter: pymunk.ShapeFilter) -> np.ndarray:
     """The same cast done with one pymunk ``Space.segment_query_first`` per ray.
 
-    Episode b's geometry lives in the shared ``space`` translated by ``offsets[b]``; obstacle
-    shapes use category 0b1 and robots 0b10, so ``shape_filter`` (mask 0b1) skips the robots.
-    Moving obstacles are hit where the space last indexed them (after its last step).
+    Episode b's geometry is ``spaces[b]``, in its world's frame; obstacle shapes use category
+    0b1 and robots 0b10, so ``shape_filter`` (mask 0b1) skips the robot. Moving obstacles are
+    hit where the space last indexed them (after its last step).
 
     Args:
-        space: a ``pymunk.Space`` holding every episode's obstacles.
+        spaces: (B,) one ``pymunk.Space`` per episode, holding its obstacles.
         poses: (B, 3) x, y, theta in each episode's own frame.
         angles: (R,) ray angles relative to the heading.
         max_range: (B,) maximum range in m.
-        offsets: (B, 2) translation of each episode in the space.
         shape_filter: a ``pymunk.ShapeFilter`` for the query.
 
     Returns:
@@ -463,12 +461,12 @@ def cast_rays_pymunk(space: pymunk.Space, poses: np.ndarray, angles: np.ndarray,
     max_range = np.broadcast_to(np.asarray(max_range, dtype=np.float64), poses.shape[:1])
     out = np.empty((poses.shape[0], len(angles)))
     for b in range(poses.shape[0]):
-        sx, sy = poses[b, 0] + offsets[b, 0], poses[b, 1] + offsets[b, 1]
+        sx, sy = poses[b, 0], poses[b, 1]
         mr = float(max_range[b])
         th = poses[b, 2] + np.asarray(angles, dtype=np.float64)
         ex, ey = sx + mr * np.cos(th), sy + mr * np.sin(th)
         for r in range(len(th)):
-            info = space.segment_query_first((sx, sy), (ex[r], ey[r]), 0.0, shape_filter)
+            info = spaces[b].segment_query_first((sx, sy), (ex[r], ey[r]), 0.0, shape_filter)
             out[b, r] = mr if info is None else info.alpha * mr
     return out
 
