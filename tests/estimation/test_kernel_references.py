@@ -46,9 +46,10 @@ def _observe_empty_rows(log_odds, v, shapes, res, rows, poses, radius, half_fov,
     calls it."""
     counts = np.zeros((1, log_odds.shape[0]), dtype=np.int64)
     np.add.at(counts[0], rows, 1)
+    n = log_odds.shape[0]
     ne._observe_empty(log_odds, v, shapes, res, counts, poses, np.array([radius]),
-                      np.array([half_fov]), np.array([delta]), np.array([delta_occ]), ranges,
-                      a0, da, margin, lo, hi)
+                      np.array([half_fov]), np.full((1, n), delta), np.full((1, n), delta_occ),
+                      ranges, a0, da, margin, lo, hi)
 
 
 def _observe_empty_reference(log_odds, v, shapes, res, rows, poses, radius, half_fov, delta,

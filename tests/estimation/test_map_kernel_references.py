@@ -354,6 +354,8 @@ def _observe_empty_many(log_odds, v, shapes, res, footprints, poses, ranges, a0,
         np.add.at(counts[m], fp[0], 1)
     radius, half_fov, delta, delta_occ = (np.array([fp[i] for fp in footprints], dtype=float)
                                           for i in range(1, 5))
+    n = log_odds.shape[0]
+    delta, delta_occ = (np.repeat(d[:, None], n, axis=1) for d in (delta, delta_occ))
     ne._observe_empty(log_odds, v, shapes, res, counts, poses, radius, half_fov, delta,
                       delta_occ, ranges, a0, da, margin, lo, hi)
 

@@ -59,14 +59,17 @@ def test_stale_rows_are_the_numpy_expressions():
         flip = rng.random((n, 2)) < 0.3
         local[flip] = rng.choice([0.0, -0.0, 2.0, np.nan], flip.sum())
         touched = rng.random(n) < 0.3
-        stale = touched | (est[:, :2] != local).any(axis=1)
+        changed = rng.random(n) < 0.7
+        stale = changed & (touched | (est[:, :2] != local).any(axis=1))
         want_local = local.copy()
         want_local[stale] = est[:, :2][stale]
+        want_touched = touched & ~changed
         rows = np.empty(n, dtype=np.int64)
-        k = _stale_rows(touched, est, local, rows)
+        k = _stale_rows(changed, touched, est, local, rows)
         np.testing.assert_array_equal(rows[:k], np.flatnonzero(stale))
         _bits_equal(local, want_local)
-        assert not touched.any()
+        np.testing.assert_array_equal(touched, want_touched)
+        assert not changed.any()
 
 
 def test_clearance_is_numpys_row_minimum():
@@ -118,49 +121,31 @@ def test_speed_history_hypot_matches_numpy_on_many_values():
     _bits_equal(v_hist[:, 0], np.hypot(odom[:, 0], odom[:, 1]) / 0.1)
 
 
-def _numpy_footprints(decided, det_mod, det_b, modalities, scale):
-    """The numpy bookkeeping of ``OnboardEstimator._negative_evidence`` before it was
-    compiled: the rows of each modality and their np.mean scale."""
+def _numpy_footprints(decided, det_mod, det_b, modalities):
+    """The rows of each modality that decided and detected nothing, in numpy."""
     hit = np.zeros((4, decided.size), dtype=bool)
     hit[det_mod, det_b] = True
-    out = []
-    for m in modalities:
-        rows = np.flatnonzero(decided & ~hit[m])
-        out.append((rows, np.mean(scale[rows]) if rows.size else None))
-    return out
+    return [np.flatnonzero(decided & ~hit[m]) for m in modalities]
 
 
-@pytest.mark.parametrize("n", [1, 2, 7, 8, 9, 16, 17, 64, 127, 128, 129, 200])
-def test_footprint_counts_and_means_are_numpys(n):
+@pytest.mark.parametrize("n", [1, 2, 7, 64, 200])
+def test_footprint_counts_are_numpys(n):
     from ucmesl_cli.estimation.victims import _footprint_counts
 
     rng = np.random.default_rng(n)
     modalities = np.array([0, 1, 2, 3], dtype=np.int64)
     for trial in range(6):
         decided = rng.random(n) < (1.0 if trial == 0 else 0.8)
-        scale = rng.random(n) * rng.choice([1e-3, 1.0, 1e3]) + rng.choice([0.0, 1.0])
-        if trial == 1:
-            scale[:] = rng.choice([1.0, 1.5, 3.5999999999999996])
-        if trial == 2:
-            scale[rng.random(n) < 0.5] = -0.0
-            scale[rng.random(n) < 0.5] = 0.0
         n_det = int(rng.integers(0, 6))
         det_mod = rng.integers(0, 4, n_det).astype(np.int64)
         det_b = rng.integers(0, n, n_det).astype(np.int64)
         counts = np.empty((4, n), dtype=np.int64)
-        means, sizes = np.empty(4), np.empty(4, dtype=np.int64)
-        found = _footprint_counts(decided, det_mod, det_b, modalities, scale, counts, means,
-                                  sizes)
-        want = _numpy_footprints(decided, det_mod, det_b, modalities, scale)
-        assert found == any(rows.size for rows, _ in want)
-        for m, (rows, mean) in enumerate(want):
+        found = _footprint_counts(decided, det_mod, det_b, modalities, counts)
+        want = _numpy_footprints(decided, det_mod, det_b, modalities)
+        assert found == any(rows.size for rows in want)
+        for m, rows in enumerate(want):
             np.testing.assert_array_equal(np.flatnonzero(counts[m]), rows)
-            assert sizes[m] == rows.size
             assert counts[m].max(initial=0) <= 1
-            if rows.size == 0 or rows.size > 128:
-                assert np.isnan(means[m])
-            else:
-                _bits_equal(means[m], mean)
 
 
 def _numpy_median_capped(ranges, missing, window, rows, cap):

@@ -167,14 +167,15 @@ def _octant_spans(x, dy, w, res, c0, c1, oct_sq, spans):  # pragma: no cover
 def _observe_empty(log_odds, v, shapes, res, counts, poses, radius, half_fov, delta, delta_occ,
                    ranges, a0, da, margin, lo, hi):  # pragma: no cover
     """Negative evidence of M modalities in turn (footprint m: ``radius[m]``, ``half_fov[m]``,
-    ``delta[m]`` < 0 and ``delta_occ[m]``), episode b getting footprint m ``counts[m, b]``
-    times: what M passes over the cells, one per footprint and episode, would give.
+    and in episode b the steps ``delta[m, b]`` < 0 and ``delta_occ[m, b]``), episode b
+    getting footprint m ``counts[m, b]`` times: what M passes over the cells, one per
+    footprint and episode, would give.
 
-    Footprint m adds ``delta[m]`` to the log odds of the cells within its radius and FOV of
-    the pose. With a scan (``ranges`` of shape (B, R), rays at ``a0 + k da`` in the robot
-    frame), a cell gets ``delta[m]`` only if it lies within ``margin`` beyond the range of
-    the ray nearest its bearing, else ``delta_occ[m]`` (0: no evidence where nothing could
-    be seen); with an empty ``ranges`` every cell gets ``delta[m]``.
+    Footprint m adds ``delta[m, b]`` to the log odds of the cells within its radius and FOV
+    of the pose. With a scan (``ranges`` of shape (B, R), rays at ``a0 + k da`` in the robot
+    frame), a cell gets ``delta[m, b]`` only if it lies within ``margin`` beyond the range of
+    the ray nearest its bearing, else ``delta_occ[m, b]`` (0: no evidence where nothing
+    could be seen); with an empty ``ranges`` every cell gets ``delta[m, b]``.
 
     A cell's bearing ``rel = (arctan2(dy, dx) - th + pi) mod 2 pi - pi`` decides its FOV
     tests and its ray. The kernel takes it from :func:`_fast_atan2` and runs ``arctan2``
@@ -182,7 +183,7 @@ def _observe_empty(log_odds, v, shapes, res, counts, poses, radius, half_fov, de
     boundary, the wrap at +-pi), so every decision is the one the exact bearing gives.
     Before any bearing, a cell whose direction's cosine to the heading lies more than
     ``BEARING_GUARD`` below cos(half_fov[m]) is outside footprint m's FOV, and with
-    ``delta_occ[m]`` = 0 a cell beyond the longest ray (plus margin) of its direction's
+    ``delta_occ[m, b]`` = 0 a cell beyond the longest ray (plus margin) of its direction's
     octant gets nothing from m whatever its bearing. A full-circle FOV (>= pi) passes every
     cell.
 
@@ -209,7 +210,6 @@ def _observe_empty(log_odds, v, shapes, res, counts, poses, radius, half_fov, de
         hw[m] = np.pi
         if not full[m] and cos_edge[m] > -1.0:
             hw[m] = np.arccos(cos_edge[m]) + WEDGE_MARGIN
-        by_octant[m] = use_scan and delta_occ[m] == 0.0
     oct_sq = np.empty(8)
     oct_any = np.empty(8)
     lim_sq = np.empty(n_m)
@@ -222,6 +222,8 @@ def _observe_empty(log_odds, v, shapes, res, counts, poses, radius, half_fov, de
             chosen = chosen or counts[m, b] > 0
         if not chosen:
             continue
+        for m in range(n_m):
+            by_octant[m] = use_scan and delta_occ[m, b] == 0.0
         ny, nx = shapes[b, 0], shapes[b, 1]
         x, y, th = poses[b, 0], poses[b, 1], poses[b, 2]
         hx, hy = np.cos(th), np.sin(th)
@@ -327,7 +329,7 @@ def _observe_empty(log_odds, v, shapes, res, counts, poses, radius, half_fov, de
                     for m in range(n_m):
                         if not ok[m] or (not full[m] and abs(rel) > half_fov[m]):
                             continue
-                        step = delta[m] if seen else delta_occ[m]
+                        step = delta[m, b] if seen else delta_occ[m, b]
                         if step == 0.0:
                             continue
                         for _ in range(counts[m, b]):

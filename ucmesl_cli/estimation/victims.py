@@ -23,7 +23,6 @@ from numba import njit
 
 from ucmesl_cli.config import Config, QualityConfig
 from ucmesl_cli.estimation.negative_evidence import _observe_empty
-from ucmesl_cli.numerics import pairwise_leaf
 from ucmesl_cli.rowsel import per_episode, selected_rows
 from ucmesl_cli.sim.frame import (
     DET_BATCH,
@@ -175,36 +174,21 @@ def _local_stats(v, shapes, res, positions, radius, prior, rows, out):  # pragma
 
 
 @njit(cache=True)
-def _footprint_counts(decided, det_mod, det_b, modalities, fp_scale, counts, means,
-                      sizes):  # pragma: no cover
+def _footprint_counts(decided, det_mod, det_b, modalities, counts):  # pragma: no cover
     """counts[m, b] = 1 for the ``decided`` episodes b in which modality ``modalities[m]``
-    detected nothing (no detection row of it), else 0; means[m] = ``np.mean`` of
-    ``fp_scale`` over those episodes in order, the same float (numpy's pairwise sum, plain
-    below 8 terms, else eight partial sums, up to 128 terms; NaN beyond, for numpy to
-    take); sizes[m] the number of those episodes. Returns whether any count is set."""
+    detected nothing (no detection row of it), else 0. Returns whether any count is set."""
     n_m, n = counts.shape
     hit = np.zeros((n_m, n), dtype=np.bool_)
     for d in range(det_mod.shape[0]):
         for m in range(n_m):
             if modalities[m] == det_mod[d]:
                 hit[m, det_b[d]] = True
-    buf = np.empty(n)
     found = False
     for m in range(n_m):
-        k = 0
         for b in range(n):
             c = decided[b] and not hit[m, b]
             counts[m, b] = c
-            if c:
-                buf[k] = fp_scale[b]
-                k += 1
-        found |= k > 0
-        sizes[m] = k
-        if k == 0 or k > 128:
-            means[m] = np.nan
-            continue
-        res = pairwise_leaf(buf, 0, k)
-        means[m] = (0.0 + res) / np.float64(k)
+            found |= c
     return found
 
 
@@ -359,18 +343,24 @@ class VictimLikelihood:
                                  scan: tuple[np.ndarray, np.ndarray] | None = None) -> None:
         """:meth:`observe_empty` for each ``(rows, modality, radius, fov, fp_scale,
         occluded_tp)`` of ``footprints`` in turn, with one ``scan``, in one pass over the
-        cells: the same log odds and v as the calls one after the other."""
+        cells: the same log odds and v as the calls one after the other. ``fp_scale`` is one
+        for all of ``rows`` or one per row: each episode gets the evidence at its own FP
+        rate, whatever the other episodes of the batch."""
         n_m = len(footprints)
         counts = np.zeros((n_m, self.n), dtype=np.int64)
         radius, half_fov = np.zeros(n_m), np.zeros(n_m)
-        delta, delta_occ = np.zeros(n_m), np.zeros(n_m)
+        delta, delta_occ = np.zeros((n_m, self.n)), np.zeros((n_m, self.n))
         for m, (rows, modality, rad, fov, fp_scale, occluded_tp) in enumerate(footprints):
-            rows = np.asarray(rows, dtype=np.int64)
+            rows = np.asarray(rows, dtype=np.int64).reshape(-1)
             if rows.size == 0:
                 continue
-            delta[m], delta_occ[m] = self._empty_steps(
-                modality, float(self.fp[modality] * np.mean(fp_scale)), occluded_tp,
-                scan is not None)
+            scale = np.broadcast_to(np.asarray(fp_scale, dtype=np.float64), rows.shape)
+            steps = {}
+            for b, sc in zip(rows.tolist(), scale.tolist(), strict=True):
+                if steps.setdefault(b, sc) != sc:
+                    raise ValueError(f"row {b} is listed twice with different fp_scale")
+            self._fill_steps(modality, occluded_tp, steps, scan is not None, delta[m],
+                             delta_occ[m])
             np.add.at(counts[m], rows, 1)  # a row listed twice gets the evidence twice
             radius[m], half_fov[m] = float(rad), 0.5 * fov
         if counts.any():
@@ -383,31 +373,35 @@ class VictimLikelihood:
                               scan: tuple[np.ndarray, np.ndarray] | None = None) -> None:
         """:meth:`observe_empty_footprints` for the ``decided`` (B,) episodes: footprint
         ``(modality, radius, fov, occluded_tp)`` for each of them in which ``modality`` has
-        no row in ``detections`` (this step's), with the episodes' (B,) ``fp_scale``."""
+        no row in ``detections`` (this step's), each episode at its own ``fp_scale`` (B,)."""
         n_m = len(footprints)
         det = np.asarray(detections, dtype=np.float64).reshape(-1, DET_COLUMNS)
         counts = np.empty((n_m, self.n), dtype=np.int64)
-        means = np.empty(n_m)
         modalities = np.array([f[0] for f in footprints], dtype=np.int64)
         scale = per_episode(fp_scale, self.n)
-        sizes = np.empty(n_m, dtype=np.int64)
         if not _footprint_counts(np.ascontiguousarray(decided, dtype=np.bool_),
                                  det[:, DET_MODALITY].astype(np.int64),
-                                 det[:, DET_BATCH].astype(np.int64), modalities, scale,
-                                 counts, means, sizes):
+                                 det[:, DET_BATCH].astype(np.int64), modalities, counts):
             return
         radius, half_fov = np.zeros(n_m), np.zeros(n_m)
-        delta, delta_occ = np.zeros(n_m), np.zeros(n_m)
-        for m, ((modality, rad, fov, occluded_tp), size, mean) in enumerate(
-                zip(footprints, sizes.tolist(), means.tolist(), strict=True)):
-            if size == 0:
+        delta, delta_occ = np.zeros((n_m, self.n)), np.zeros((n_m, self.n))
+        for m, (modality, rad, fov, occluded_tp) in enumerate(footprints):
+            rows = np.flatnonzero(counts[m]).tolist()
+            if not rows:
                 continue
-            if mean != mean:  # beyond the compiled sum (or a NaN scale): numpy's mean
-                mean = np.mean(scale[counts[m] > 0])
-            delta[m], delta_occ[m] = self._empty_steps(
-                modality, float(self.fp[modality] * mean), occluded_tp, scan is not None)
+            self._fill_steps(modality, occluded_tp, {b: float(scale[b]) for b in rows},
+                             scan is not None, delta[m], delta_occ[m])
             radius[m], half_fov[m] = float(rad), 0.5 * fov
         self._observe_counts(est_poses, counts, radius, half_fov, delta, delta_occ, scan)
+
+    def _fill_steps(self, modality: int, occluded_tp: float, scales: dict[int, float],
+                    with_scan: bool, delta: np.ndarray, delta_occ: np.ndarray) -> None:
+        """``delta[b]``, ``delta_occ[b]``: the log-odds steps of a no-detection of
+        ``modality`` in episode b, at that episode's FP rate ``fp * scales[b]``."""
+        fp = float(self.fp[modality])
+        for b, sc in scales.items():
+            delta[b], delta_occ[b] = self._empty_steps(modality, fp * sc, occluded_tp,
+                                                       with_scan)
 
     def _empty_steps(self, modality: int, fp: float, occluded_tp: float,
                      with_scan: bool) -> tuple[float, float]:
