@@ -299,8 +299,10 @@ class HazardMap:
         self.n_samples = np.zeros(n, dtype=np.int64)
         self._next = np.zeros(n, dtype=np.int64)
         self._last_sample = np.full((n, 2), np.inf)
-        # Staggered so that the episodes of a lockstep batch do not all krige on one step.
-        self._last_krige = -KRIGE_PERIOD * np.arange(n) / max(n, 1)
+        # Every episode's kriging clock starts at its own t = 0, whatever its slot: an
+        # episode krige at the times it would alone (docs/deviations.md, "One random stream
+        # per episode").
+        self._last_krige = np.zeros(n)
         self._dirty = np.zeros(n, dtype=bool)
         self.krige_calls = 0
         """Kriging solves so far (for profiling)."""
@@ -320,7 +322,7 @@ class HazardMap:
         self.n_samples[rows] = 0
         self._next[rows] = 0
         self._last_sample[rows] = np.inf
-        self._last_krige[rows] = -KRIGE_PERIOD * rows / max(self.n, 1)
+        self._last_krige[rows] = 0.0
         self._dirty[rows] = False
 
     def update(self, est_poses: np.ndarray, thermal_points: np.ndarray, gas: np.ndarray,
