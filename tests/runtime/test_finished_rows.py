@@ -129,9 +129,11 @@ def test_row_subset_kernels_compute_those_rows_and_keep_the_rest():
     check(full, belief.hazmap.local_hazard(est, rows=rows, out=out.copy()), out)
 
 
-def test_map_features_of_a_finished_episode_are_kept_not_recomputed():
-    """h_local and the victim statistics are recomputed only for the rows whose position or
-    maps moved; at every map change they equal a recomputation of every row."""
+def test_map_features_of_a_finished_episode_are_kept_not_recomputed(monkeypatch):
+    """h_local and the victim statistics are recomputed only for the rows whose maps changed
+    this step; those rows then equal a recomputation, and a finished episode's are kept."""
+    import ucmesl_cli.runtime.robot as robot
+
     steps = int(round(CFG.episode.t_max / CFG.episode.dt))
     actions = open_loop_actions(steps, 3, seed=8, v=(0.2, 0.5), omega=(-0.4, 0.4))
     actions[:, 1] = 0.0  # episode 1 gets stuck and finishes early
@@ -140,18 +142,29 @@ def test_map_features_of_a_finished_episode_are_kept_not_recomputed():
     m = Mission(CFG, worlds, Sensing.for_level(CFG, worlds, "high"), seed=4)
     m.reset()
     belief = m.belief
+    seen = []
+    stale_rows = robot._stale_rows
+
+    def spy(changed, *args):
+        seen.append(changed.copy())
+        return stale_rows(changed, *args)
+
+    monkeypatch.setattr(robot, "_stale_rows", spy)
     checked = finished = 0
     for a in actions:
-        version = belief._map_version
+        seen.clear()
+        before = (belief.h_local.copy(), belief._victim_stats.copy())
         _, _, done, _ = m.step(a)
-        if belief._map_version != version:
-            est = belief.est_pose
-            want_h = belief.occ.entropy_local(est[:, :2], CFG.maps.local_radius)
-            want_v = belief.victims.local_stats(est)
-            assert belief.h_local.tobytes() == want_h.tobytes()
-            assert belief._victim_stats.tobytes() == want_v.tobytes()
-            checked += 1
-            finished += bool(done.any())
+        changed = seen[0] if seen else np.zeros(3, dtype=bool)
+        est = belief.est_pose
+        want_h = belief.occ.entropy_local(est[:, :2], CFG.maps.local_radius)
+        want_v = belief.victims.local_stats(est)
+        assert belief.h_local[changed].tobytes() == want_h[changed].tobytes()
+        assert belief._victim_stats[changed].tobytes() == want_v[changed].tobytes()
+        assert belief.h_local[~changed].tobytes() == before[0][~changed].tobytes()
+        assert belief._victim_stats[~changed].tobytes() == before[1][~changed].tobytes()
+        checked += int(changed.any())
+        finished += int(done.any() and changed[~done].any())
         if done.all():
             break
     assert checked > 10 and finished > 5

@@ -241,12 +241,15 @@ def _update_masks(missing, lidar_noise, slot_steps, last_water, water, active, d
 
 
 @njit(cache=True)
-def _stale_rows(touched, est, local_pose, rows):  # pragma: no cover
-    """The rows whose position moved from ``local_pose`` (``!=``, so NaN counts as moved)
-    or whose maps were ``touched``, into ``rows``; returns their count. Their local pose
-    takes the position, and every touched flag is cleared."""
+def _stale_rows(changed, touched, est, local_pose, rows):  # pragma: no cover
+    """Of the rows whose maps ``changed``, those whose position moved from ``local_pose``
+    (``!=``, so NaN counts as moved) or whose maps were ``touched``, into ``rows``; returns
+    their count. Their local pose takes the position; the changed rows' flags are cleared."""
     k = 0
     for b in range(touched.shape[0]):
+        if not changed[b]:
+            continue
+        changed[b] = False
         x, y = est[b, 0], est[b, 1]
         if touched[b] or x != local_pose[b, 0] or y != local_pose[b, 1]:
             rows[k] = b
@@ -385,9 +388,10 @@ class OnboardEstimator:
                                                     cfg.robot.width)
         self._goal_angle = np.full(n, np.nan)
         self._ig: tuple[np.ndarray, np.ndarray] | None = None
-        # Map-derived features change only when a map does: they are recomputed then.
-        self._map_version = 0
-        self._cached_version = -1
+        # Map-derived features change only when the episode's maps do: they are recomputed
+        # then, row by row, so an episode gets them at the steps it would alone.
+        self._maps_changed = np.ones(n, dtype=bool)
+        """(B,) rows whose maps changed this step (mapped, decided, detected or reset)."""
         self._local_pose = np.full((n, 2), np.nan)
         """(B, 2) the position h_local and the victim statistics were last computed at."""
         self._local_touched = np.ones(n, dtype=bool)
@@ -462,7 +466,7 @@ class OnboardEstimator:
         self.hazard[idx] = 0.0
         self._last_water[idx] = 0.0
         self._local_touched[idx] = True
-        self._map_version += 1
+        self._maps_changed[idx] = True
         if frame is not None:
             fresh = np.zeros(self.n, dtype=bool)
             fresh[idx] = True
@@ -526,7 +530,7 @@ class OnboardEstimator:
             t2 = time.perf_counter()
             self.sem.observe(est, self.occ, self.confusion, self.rng, mapping,
                              true_poses=frame.true_pose)
-            self._map_version += 1
+            self._maps_changed |= mapping
         else:
             t2 = time.perf_counter()
         t3 = time.perf_counter()
@@ -541,15 +545,16 @@ class OnboardEstimator:
             for b, x, y, _ in new:
                 self.victims.suppress(b, x, y, cfg.quality.confirm_radius)
             self.confirmed += new
-            self._map_version += 1
+            self._maps_changed[frame.detections[:, DET_BATCH].astype(np.int64)] = True
         t4 = time.perf_counter()
         self.hazmap.update(est, frame.thermal_points, frame.gas, frame.water, frame.t, active)
-        if self._cached_version != self._map_version:
+        if self._maps_changed.any():
             # Map-rate quantities that do not depend on the heading (Sec. 4.2, 4.4), for
-            # every row whose position or maps may have changed since they were computed;
-            # the others' (finished episodes) would come out the same.
+            # every row whose maps changed this step and whose position or maps may have
+            # changed since they were computed; the others' would come out the same.
             rows = np.empty(n, dtype=np.int64)
-            k = _stale_rows(self._local_touched, est, self._local_pose, rows)
+            k = _stale_rows(self._maps_changed, self._local_touched, est, self._local_pose,
+                            rows)
             if k == n:
                 self.h_local = self.occ.entropy_local(est, cfg.maps.local_radius)
                 self._victim_stats = self.victims.local_stats(est)
@@ -558,7 +563,6 @@ class OnboardEstimator:
                 self.h_local = self.occ.entropy_local(est, cfg.maps.local_radius, rows=rows,
                                                       out=self.h_local.copy())
                 self.victims.local_stats(est, rows=rows, out=self._victim_stats)
-            self._cached_version = self._map_version
         t5 = time.perf_counter()
         # Odometry-derived speeds for the o_t history (Sec. 5.1).
         _push_history(self.v_hist, self.w_hist,
@@ -587,7 +591,7 @@ class OnboardEstimator:
         # one pass over the cells for the four modalities, in this order.
         self.victims.observe_empty_decided(est, active, frame.detections, self._footprints,
                                            self.fp_scale, scan=(frame.lidar_angles, ranges))
-        self._map_version += 1
+        self._maps_changed |= active
 
     # ------------------------------------------------------------------ features
     def filtered_ranges(self, frame: SensorFrame, rows: np.ndarray | None = None,
