@@ -629,7 +629,7 @@ class FrontierPIDConfig:
     """Extra cost per metre at the hard inflation edge, falling linearly to 0 at soft_radius
     (ours)."""
     replan_every: int = 10
-    """Control steps between replans of one episode (1 s; staggered over the batch) (ours)."""
+    """Control steps between replans of one episode, counted on its own clock (1 s) (ours)."""
     goal_tolerance: float = 0.5
     """The frontier goal counts as reached within this distance, in m (ours)."""
     blacklist_radius: float = 0.8

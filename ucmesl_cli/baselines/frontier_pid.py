@@ -11,8 +11,8 @@ grid) and its latest LiDAR scan, never the world's ground truth:
    that stayed a frontier after the robot reached and faced it is blacklisted.
 2. **Path planning**: Dijkstra on the belief grid inflated by the robot's half width plus a
    margin, with a soft cost near obstacles; the path is replanned every ``replan_every``
-   control steps (staggered over the batch so the cost is spread), at once when the map
-   shows an obstacle on the path ahead, and whenever the goal changes.
+   control steps of the episode's own clock (so in any slot and batch as alone), at once
+   when the map shows an obstacle on the path ahead, and whenever the goal changes.
 3. **Control**: a PID on the heading error to a lookahead point on the path, and a speed
    law that slows for large heading errors (turning on the spot above ``turn_in_place``)
    and for small forward LiDAR clearance, within the platform's ``v_max`` and ``omega_max``.
@@ -167,6 +167,8 @@ class FrontierPID:
         self.d_min = float(cfg.safety.d_min)
         self.tracks: list[_Track] = []
         self.steps = 0
+        self.episode_steps = np.zeros(n, dtype=np.int64)
+        """(B,) steps of each slot's episode so far (its replan clock)."""
         self.integral = np.zeros(n)
         self.prev_error = np.full(n, np.nan)
         self.plan_time = 0.0
@@ -188,6 +190,7 @@ class FrontierPID:
         self._offset = footprint_distance(mission.scan.angles, self.cfg.robot.length,
                                           self.cfg.robot.width)
         self.steps = 0
+        self.episode_steps[:] = 0
         self.integral[:] = 0.0
         self.prev_error[:] = np.nan
 
@@ -201,6 +204,7 @@ class FrontierPID:
         """Forget the plans of the slots ``rows``, where new episodes have just started."""
         for b in np.asarray(rows, dtype=np.int64).tolist():
             self.tracks[b] = self._fresh_track(mission.belief.occ, b)
+            self.episode_steps[b] = 0
             self.integral[b] = 0.0
             self.prev_error[b] = np.nan
             self.heading_error[b] = 0.0
@@ -229,7 +233,7 @@ class FrontierPID:
                     creep[b] = True
                 continue
             self._check_progress(b, tr, est[b], t, logodds[b])
-            if tr.need_plan or (self.steps + b) % self.p.replan_every == 0:
+            if tr.need_plan or self.episode_steps[b] % self.p.replan_every == 0:
                 t0 = time.perf_counter()
                 self._plan(b, tr, mission, est[b], t)
                 self.plan_time += time.perf_counter() - t0
@@ -246,6 +250,7 @@ class FrontierPID:
                 error[b] = wrap(math.atan2(ly - est[b, 1], lx - est[b, 0]) - est[b, 2])
                 drive[b] = True
         self.steps += 1
+        self.episode_steps += 1
         self.heading_error = error
         return self._command(error, drive, spin, creep, front, active)
 
