@@ -725,14 +725,13 @@ class ComputeConfig:
 
     batch: int = 64
     """Episodes stepped in lockstep in one simulator (ours). Every episode draws its noise
-    from streams of its own, so it does not change what an episode is dealt; it still lays
-    the worlds out in the shared physics space, whose rounding (~1e-16 m) contacts can
-    amplify, so it stays part of the recorded experiment."""
+    from streams of its own and moves in a physics space of its own, so it changes nothing an
+    episode scores: only speed and memory."""
     chunk: int = 0
     """Evolution and pilot episodes per worker task (ours; 0: ``batch``). A chunk larger than
     ``batch`` keeps the batch full: a finished episode's slot takes the chunk's next pending
     one, instead of stepping finished robots until the longest episode ends. Like ``batch`` it
-    sets which slot runs an episode."""
+    sets which slot runs an episode, which changes nothing the episode scores."""
     workers: int = 0
     """Worker processes; 0 means every core (ours); never changes the results."""
     backend: str = "process"

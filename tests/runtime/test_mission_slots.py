@@ -128,9 +128,9 @@ def test_run_chunk_keeps_the_batch_full_in_episode_order():
 
 
 def test_an_episode_scores_the_same_in_any_chunk_layout():
-    """Each episode draws from its own streams: one batch of six, six batches of one and six
-    episodes refilled through two slots give each episode the same outcome (counts exactly;
-    continuous metrics up to the rounding of where a world sits in the shared physics space)."""
+    """Each episode draws from its own streams and steps in its own physics space: one batch
+    of six, six batches of one and six episodes refilled through two slots give each episode
+    the same outcome, bit for bit."""
     from ucmesl_cli.runtime.controllers import ControllerSpec
     from ucmesl_cli.runtime.evaluation import ScenarioSet, concat, make_chunks, run_chunk
 
@@ -146,10 +146,9 @@ def test_an_episode_scores_the_same_in_any_chunk_layout():
     assert np.ptp(alone["coverage"]) > 0.01  # six different episodes
     for size, slots in ((6, 6), (6, 2)):
         other = layout(size, slots)
-        for k in ("steps", "victims", "collisions", "termination", "false_confirmations"):
+        for k in ("steps", "victims", "collisions", "termination", "false_confirmations", "rho",
+                  "kappa", "eta", "coverage", "hazard", "mean_speed", "Q"):
             np.testing.assert_array_equal(other[k], alone[k], err_msg=k)
-        for k in ("rho", "kappa", "eta", "coverage", "hazard", "mean_speed", "Q"):
-            np.testing.assert_allclose(other[k], alone[k], rtol=1e-9, atol=1e-9, err_msg=k)
     # A different episode seed deals different noise: the layout test is not vacuous.
     shifted = concat([run_chunk(c) for c in make_chunks(
         cfg, scen, ControllerSpec(kind="random"), seed=6, stream=2, chunk_size=6, slots=6)])

@@ -4,9 +4,9 @@ Evolution, normalisation, evaluation and benchmarks all cut their episodes into
 :class:`MissionChunk` s, in a fixed order, and map :func:`run_chunk` over them with an
 executor. Every episode is seeded from (run seed, stream, its index in the stream) alone
 (:func:`ucmesl_cli.streams.episode_seeds`) and draws from streams of its own, so its noise
-does not depend on the chunk size, ``compute.batch`` or the slot it ran in; the layout only
-sets where its world sits in the shared physics space (a rounding of ~1e-16 m that contacts
-can amplify), and it never depends on the backend or the number of workers. A chunk larger
+does not depend on the chunk size, ``compute.batch`` or the slot it ran in: an episode
+scores the same, bit for bit, in any layout, and the layout never depends on the backend or
+the number of workers. A chunk larger
 than its batch keeps the batch full: a finished episode's slot takes the chunk's next
 pending episode.
 
