@@ -19,6 +19,7 @@ from collections.abc import Sequence
 import numba
 import numpy as np
 import pymunk
+from pymunk._chipmunk_cffi import lib as _chipmunk
 
 from ucmesl_cli.config import RobotConfig
 from ucmesl_cli.sim.world import DYN_DOOR, World, dynamic_pose, dynamic_poses
@@ -74,6 +75,8 @@ class BatchPhysics:
         self.contacts = np.zeros(n, dtype=np.int64)
         self._began = np.zeros(n, dtype=bool)
         self._pose = np.zeros((n, 3))
+        self._c_space: list[object] = [None] * n
+        self._c_body: list[object] = [None] * n
         for b in range(n):
             self._build(b)
         self._pack_dynamic()
@@ -121,6 +124,9 @@ class BatchPhysics:
                            separate=self._on_separate, data=b)
         self.spaces[b] = space
         self.bodies[b] = body
+        # Chipmunk's own handles, for the per-step calls (see ``step``).
+        self._c_space[b] = space._space
+        self._c_body[b] = body._body
         self.contacts[b] = 0
         self._began[b] = False
         self._pose[b] = self._read(body)
@@ -206,15 +212,26 @@ class BatchPhysics:
                 self._dyn_state[k] = state[k]
         drive = _drive_kernel(self._pose[:, 2], run, np.ascontiguousarray(v, dtype=np.float64),
                               np.ascontiguousarray(omega, dtype=np.float64), float(dt))
+        # Chipmunk's functions are called directly: they are what pymunk's ``Body.velocity``,
+        # ``Body.angular_velocity``, ``Space.step``, ``Body.position`` and ``Body.angle`` call,
+        # without their Python bookkeeping (deferred adds and removes, post-step callbacks:
+        # none are used here), which with a space per episode would cost more than the
+        # physics (tests/sim/test_physics.py checks the bits against the public calls).
         h = dt / self.substeps
         substeps = range(self.substeps)
-        spaces, bodies, pose, read = self.spaces, self.bodies, self._pose, self._read
+        c_space, c_body = self._c_space, self._c_body
+        set_velocity, set_omega = _chipmunk.cpBodySetVelocity, _chipmunk.cpBodySetAngularVelocity
+        space_step = _chipmunk.cpSpaceStep
+        get_position, get_angle = _chipmunk.cpBodyGetPosition, _chipmunk.cpBodyGetAngle
+        out = []
         for b, (vx, vy, w) in zip(run.tolist(), drive.tolist(), strict=True):
-            body = bodies[b]
-            body.velocity = (vx, vy)
-            body.angular_velocity = w
-            space = spaces[b]
+            body = c_body[b]
+            set_velocity(body, (vx, vy))
+            set_omega(body, w)
+            space = c_space[b]
             for _ in substeps:
-                space.step(h)
-            pose[b] = read(body)
+                space_step(space, h)
+            p = get_position(body)
+            out.append((p.x, p.y, get_angle(body)))
+        self._pose[run] = out
         return self._began.copy()
