@@ -97,6 +97,24 @@ def test_observe_empty_lowers_cells_in_view_only():
     assert behind == prior
 
 
+def test_negative_evidence_of_an_episode_is_at_its_own_fp_scale():
+    """A batch of three that all decided and saw nothing: each row's v is that of the same
+    episode alone at its FP scale, whatever its neighbours' scales."""
+    cfg = Config()
+    pose = np.array([[5.0, 5.0, 0.3]])
+    scales = np.array([0.5, 1.0, 3.0])
+    footprints = [(MOD_THERMAL, 3.0, np.pi / 2, 0.0), (MOD_ACOUSTIC, 4.0, 2 * np.pi, 0.0)]
+    batch = VictimLikelihood(3, (10.0, 10.0), cfg)
+    batch.observe_empty_decided(np.repeat(pose, 3, axis=0), np.ones(3, dtype=bool),
+                                np.zeros((0, DET_COLUMNS)), footprints, scales)
+    for b, scale in enumerate(scales):
+        alone = VictimLikelihood(1, (10.0, 10.0), cfg)
+        alone.observe_empty_decided(pose, np.ones(1, dtype=bool), np.zeros((0, DET_COLUMNS)),
+                                    footprints, np.array([scale]))
+        assert batch.v[b].tobytes() == alone.v[0].tobytes()
+    assert not np.array_equal(batch.v[0], batch.v[2])  # the scale matters
+
+
 def test_observe_empty_with_a_scan_stops_at_the_returns():
     cfg = Config()
     prior = cfg.maps.victim_prior
