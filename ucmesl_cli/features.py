@@ -9,8 +9,8 @@ from __future__ import annotations
 from collections.abc import Iterable
 
 import numpy as np
-from numba import njit
 
+from ucmesl_cli._jit import njit
 from ucmesl_cli.layout import G_DIM, G_INDEX, OBS_DIM, OBS_GROUPS, OBS_SLICES
 from ucmesl_cli.rowsel import selected_rows
 

@@ -1,15 +1,14 @@
 """Compiled scalar helpers that give numpy's bits, shared by the kernels of several modules.
 
-numba inlines them into their callers. A cached kernel's index is keyed on its own source
-file only, so after editing this file in a development checkout, empty the numba cache
-(docs/performance.md, "Fewer cells per robot (sixth pass)").
+numba inlines them into their callers; an edit of this file recompiles every kernel of the
+package (``ucmesl_cli/_jit.py``, ``HELPER_MODULES``).
 """
 
 from __future__ import annotations
 
 import math
 
-from numba import njit
+from ucmesl_cli._jit import njit
 
 
 @njit(cache=True, inline="always")

@@ -19,7 +19,8 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 import numpy as np
-from numba import njit
+
+from ucmesl_cli._jit import njit
 
 _GAMMA = np.uint64(0x9E3779B97F4A7C15)
 """SplitMix64's increment (the golden ratio in 64 bits): one per call."""

@@ -25,8 +25,9 @@ import heapq
 import math
 
 import numpy as np
-from numba import njit
 from scipy import ndimage
+
+from ucmesl_cli._jit import njit
 
 EIGHT = np.ones((3, 3), dtype=bool)
 """8-connectivity structuring element."""

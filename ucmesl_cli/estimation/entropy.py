@@ -16,7 +16,8 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
+
+from ucmesl_cli._jit import njit
 
 _LN2 = math.log(2.0)
 

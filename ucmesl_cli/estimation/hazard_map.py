@@ -23,9 +23,9 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 import numpy as np
-from numba import njit
 from pykrige.ok import OrdinaryKriging
 
+from ucmesl_cli._jit import njit
 from ucmesl_cli.config import Config
 from ucmesl_cli.estimation.victims import grid_shapes, grow_rows
 from ucmesl_cli.rowsel import per_episode, selected_rows

@@ -33,8 +33,8 @@ import functools
 import math
 
 import numpy as np
-from numba import njit, prange
 
+from ucmesl_cli._jit import njit, prange
 from ucmesl_cli.estimation.occupancy import GAIN_BLOCK, OccupancyGrid
 from ucmesl_cli.numerics import and_rows
 from ucmesl_cli.rowsel import per_episode

@@ -11,7 +11,8 @@ calls, and numba's cache notices a change only in the kernel's own module).
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
+
+from ucmesl_cli._jit import njit
 
 BEARING_GUARD = 1e-6
 """Margin in rad within which :func:`_observe_empty` decides a cell with the exact arctan2

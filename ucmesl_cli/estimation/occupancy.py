@@ -33,8 +33,8 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit, prange
 
+from ucmesl_cli._jit import njit, prange
 from ucmesl_cli.config import MapConfig
 from ucmesl_cli.estimation.entropy import (
     entropy_table,

@@ -22,8 +22,8 @@ import math
 
 import numba
 import numpy as np
-from numba import njit, prange
 
+from ucmesl_cli._jit import njit, prange
 from ucmesl_cli.config import DetectorConfig, MapConfig
 from ucmesl_cli.estimation.occupancy import OccupancyGrid
 from ucmesl_cli.rowsel import selected_rows

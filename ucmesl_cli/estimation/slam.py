@@ -33,8 +33,8 @@ from collections.abc import Callable, Sequence
 import gtsam
 import numpy as np
 from gtsam.symbol_shorthand import L, X
-from numba import njit
 
+from ucmesl_cli._jit import njit
 from ucmesl_cli.config import OdometryConfig, SlamConfig
 from ucmesl_cli.sim.odometry import HEADING_PER_METRE, SCALE_BIAS_FRACTION, WATER_SLIP_BIAS
 from ucmesl_cli.streams import RowStreams, as_streams, call_key, element_normal, element_uniform

@@ -19,8 +19,8 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
-from numba import njit
 
+from ucmesl_cli._jit import njit
 from ucmesl_cli.config import Config, QualityConfig
 from ucmesl_cli.estimation.negative_evidence import _observe_empty
 from ucmesl_cli.rowsel import per_episode, selected_rows

@@ -7,7 +7,8 @@ the descriptors, as the CLI's help does) loads no numba.
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
+
+from ucmesl_cli._jit import njit
 
 
 @njit(cache=True)

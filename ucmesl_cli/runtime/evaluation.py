@@ -23,9 +23,9 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
-from numba import njit
 
 from ucmesl_cli import seeds, streams
+from ucmesl_cli._jit import njit
 from ucmesl_cli.config import Config, config_from_json
 from ucmesl_cli.parallel.executors import Executor
 from ucmesl_cli.runtime.controllers import (

@@ -20,9 +20,9 @@ from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
-from numba import njit
 
 from ucmesl_cli import streams
+from ucmesl_cli._jit import njit
 from ucmesl_cli.config import Config
 from ucmesl_cli.estimation.coverage import coverage
 from ucmesl_cli.estimation.victims import match_confirmations, relocate

@@ -23,10 +23,10 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
-from numba import njit
 from scipy import ndimage
 
 from ucmesl_cli import seeds
+from ucmesl_cli._jit import njit
 from ucmesl_cli.config import Config
 from ucmesl_cli.estimation.hazard_map import HazardMap
 from ucmesl_cli.estimation.infogain import goal_direction, information_gain

@@ -22,8 +22,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from numba import njit
 
+from ucmesl_cli._jit import njit
 from ucmesl_cli.config import RobotConfig, SafetyConfig
 from ucmesl_cli.numerics import clip_actions, clip_scalar
 

@@ -16,10 +16,10 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from functools import partial
 
-import numba
 import numpy as np
 
 from ucmesl_cli import seeds
+from ucmesl_cli._jit import njit
 from ucmesl_cli.config import Config
 from ucmesl_cli.numerics import and_rows, clip_actions, clip_scalar
 from ucmesl_cli.sim.comms import CommsProcess
@@ -504,7 +504,7 @@ def _clip_action(a: np.ndarray, done: np.ndarray, v_max: float,
     return v, omega
 
 
-@numba.njit(cache=True)
+@njit(cache=True)
 def _scanned_kernel(rows, done, scanned):  # pragma: no cover
     """``scanned = rows & ~done``; returns ``scanned.sum()``."""
     count = 0
@@ -515,7 +515,7 @@ def _scanned_kernel(rows, done, scanned):  # pragma: no cover
     return count
 
 
-@numba.njit(cache=True)
+@njit(cache=True)
 def _drive_speed(v, water, terrain, water_drag):  # pragma: no cover
     """``v * np.clip(1 - water_drag * water, 0.2, 1) * terrain``, row by row."""
     out = np.empty(v.size)
@@ -525,7 +525,7 @@ def _drive_speed(v, water, terrain, water_drag):  # pragma: no cover
     return out
 
 
-@numba.njit(cache=True)
+@njit(cache=True)
 def _advance_kernel(pose, new_pose, c, s, dth, v, omega, done, began, t, dt, slot_steps,
                     energy_used, lambda_v, lambda_omega, idle_drain, collisions, true_delta,
                     collided):  # pragma: no cover
@@ -547,7 +547,7 @@ def _advance_kernel(pose, new_pose, c, s, dth, v, omega, done, began, t, dt, slo
         collisions[b] += hit
 
 
-@numba.njit(cache=True)
+@njit(cache=True)
 def _close_step_kernel(t, pose, collided, rows, done, reason, recent, anchor, anchor_t,
                        hazard_integral, energy_used, t_max, window, stuck_radius, stuck_time,
                        hazard_budget, capacity, harm, dt, battery):  # pragma: no cover
@@ -563,7 +563,7 @@ def _close_step_kernel(t, pose, collided, rows, done, reason, recent, anchor, an
         battery[b] = clip_scalar(1.0 - energy_used[b] / capacity, 0.0, 1.0)
 
 
-@numba.njit(cache=True)
+@njit(cache=True)
 def _terminate_kernel(t, pose, collided, rows, done, reason, recent, anchor, anchor_t,
                       hazard_integral, energy_used, t_max, window, stuck_radius, stuck_time,
                       hazard_budget, capacity):

@@ -14,8 +14,8 @@ link and larger lambda means more frequent outages of the same length.
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
 
+from ucmesl_cli._jit import njit
 from ucmesl_cli.config import CommsConfig
 from ucmesl_cli.streams import RowStreams, as_streams
 

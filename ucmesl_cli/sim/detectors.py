@@ -30,8 +30,8 @@ same function for true and false positives, so it carries no ground truth.
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
 
+from ucmesl_cli._jit import njit
 from ucmesl_cli.config import DetectorConfig, HazardConfig
 from ucmesl_cli.sim.frame import (
     DET_BATCH,

@@ -22,8 +22,8 @@ set of (episode, point) pairs: the robots' positions each step, the thermal samp
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
 
+from ucmesl_cli._jit import njit
 from ucmesl_cli.config import HazardConfig
 from ucmesl_cli.sim.world import World
 

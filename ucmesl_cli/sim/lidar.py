@@ -23,8 +23,8 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 import numpy as np
-from numba import njit, prange
 
+from ucmesl_cli._jit import njit, prange
 from ucmesl_cli.rowsel import per_episode, selected_rows
 from ucmesl_cli.sim.world import DYN_DOOR, DynamicObstacle, World, dynamic_poses
 

@@ -23,8 +23,8 @@ test), and a ray that keeps its true range adds the normal made of uniforms ``3r
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
 
+from ucmesl_cli._jit import njit
 from ucmesl_cli.config import Config, LidarConfig
 from ucmesl_cli.rowsel import selected_rows
 from ucmesl_cli.sim.comms import default_outage_rate

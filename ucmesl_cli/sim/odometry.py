@@ -18,8 +18,8 @@ All stds come from :class:`ucmesl_cli.config.OdometryConfig` for the episode's d
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
 
+from ucmesl_cli._jit import njit
 from ucmesl_cli.config import OdometryConfig
 from ucmesl_cli.streams import RowStreams, as_streams
 

@@ -16,11 +16,11 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 
-import numba
 import numpy as np
 import pymunk
 from pymunk._chipmunk_cffi import lib as _chipmunk
 
+from ucmesl_cli._jit import njit
 from ucmesl_cli.config import RobotConfig
 from ucmesl_cli.sim.world import DYN_DOOR, World, dynamic_pose, dynamic_poses
 
@@ -34,7 +34,7 @@ ROBOT_FILTER = pymunk.ShapeFilter(categories=ROBOT_CATEGORY, mask=OBSTACLE_CATEG
 QUERY_FILTER = pymunk.ShapeFilter(mask=OBSTACLE_CATEGORY)
 
 
-@numba.njit(cache=True)
+@njit(cache=True)
 def _drive_kernel(angle: np.ndarray, rows: np.ndarray, v: np.ndarray, omega: np.ndarray,
                   dt: float) -> np.ndarray:  # pragma: no cover
     """(k, 3) velocity (vx, vy) and yaw rate of the robots ``rows`` for one control step.

@@ -5,7 +5,8 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
+
+from ucmesl_cli._jit import njit
 
 
 def rasterize_polygons(polygons: list[np.ndarray], shape: tuple[int, int], res: float,

@@ -19,8 +19,8 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit, prange
 
+from ucmesl_cli._jit import njit, prange
 from ucmesl_cli.skills.genome import (
     ACT_ELU,
     ACT_IDENTITY,
