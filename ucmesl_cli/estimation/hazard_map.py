@@ -299,9 +299,9 @@ class HazardMap:
         self.n_samples = np.zeros(n, dtype=np.int64)
         self._next = np.zeros(n, dtype=np.int64)
         self._last_sample = np.full((n, 2), np.inf)
-        # Every episode's kriging clock starts at its own t = 0, whatever its slot: an
-        # episode krige at the times it would alone (docs/deviations.md, "One random stream
-        # per episode").
+        # Every episode's kriging clock starts at its own t = 0, whatever its slot, so its
+        # gas layer is kriged when it would be alone (docs/deviations.md, "An episode is the
+        # same in any chunk layout").
         self._last_krige = np.zeros(n)
         self._dirty = np.zeros(n, dtype=bool)
         self.krige_calls = 0
