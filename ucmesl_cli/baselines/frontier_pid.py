@@ -166,7 +166,6 @@ class FrontierPID:
         self.half_width = cfg.robot.width / 2.0
         self.d_min = float(cfg.safety.d_min)
         self.tracks: list[_Track] = []
-        self.steps = 0
         self.episode_steps = np.zeros(n, dtype=np.int64)
         """(B,) steps of each slot's episode so far (its replan clock)."""
         self.integral = np.zeros(n)
@@ -189,7 +188,6 @@ class FrontierPID:
         self.tracks = [self._fresh_track(occ, b) for b in range(self.n)]
         self._offset = footprint_distance(mission.scan.angles, self.cfg.robot.length,
                                           self.cfg.robot.width)
-        self.steps = 0
         self.episode_steps[:] = 0
         self.integral[:] = 0.0
         self.prev_error[:] = np.nan
@@ -249,7 +247,6 @@ class FrontierPID:
                 lx, ly = self._lookahead(tr, est[b])
                 error[b] = wrap(math.atan2(ly - est[b, 1], lx - est[b, 0]) - est[b, 2])
                 drive[b] = True
-        self.steps += 1
         self.episode_steps += 1
         self.heading_error = error
         return self._command(error, drive, spin, creep, front, active)
