@@ -129,7 +129,7 @@ class BatchPhysics:
         self._c_body[b] = body._body
         self.contacts[b] = 0
         self._began[b] = False
-        self._pose[b] = self._read(body)
+        self._pose[b] = (body.position.x, body.position.y, body.angle)
 
     def _pack_dynamic(self) -> None:
         """Flat schedule parameters of every dynamic obstacle, episode by episode."""
@@ -152,11 +152,6 @@ class BatchPhysics:
             self.worlds[b] = world
             self._build(b)
         self._pack_dynamic()
-
-    @staticmethod
-    def _read(body: pymunk.Body) -> tuple[float, float, float]:
-        p = body.position
-        return p.x, p.y, body.angle
 
     # ----------------------------------------------------------------- callbacks
     def _on_begin(self, arbiter: pymunk.Arbiter, space: pymunk.Space, b: int) -> None:
