@@ -19,6 +19,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from numba import uint64
 
 from ucmesl_cli._jit import njit, prange
 from ucmesl_cli.skills.genome import (
@@ -49,7 +50,7 @@ def _activate(code: int, x: float) -> float:
     return x
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")  # LLVM kept it a call: inlined, it is ~10% faster
 def _forward_row(r, obs, genome_index, node_offset, node_act, node_bias, edge_ptr, edge_src,
                  edge_weight, out_local, v_max, omega_max, scratch, out):
     n_in = obs.shape[1]
@@ -63,8 +64,13 @@ def _forward_row(r, obs, genome_index, node_offset, node_act, node_bias, edge_pt
     for k in range(n_in + 1, n_nodes):
         gk = base + k
         s = node_bias[gk]
-        for e in range(edge_ptr[gk], edge_ptr[gk + 1]):
+        # Unsigned edge positions and sources: numba guards every signed index against a
+        # negative value (wraparound), a compare and select per gather that these skip
+        # (docs/performance.md, ninth pass). The sum's order is the edges', as before.
+        e, e_end = uint64(edge_ptr[gk]), uint64(edge_ptr[gk + 1])
+        while e < e_end:
             s += edge_weight[e] * val[edge_src[e]]
+            e += uint64(1)
         val[k] = _activate(node_act[gk], s)
     # Sec. 5.1: tanh outputs scaled onto [0, v_max] x [-omega_max, omega_max].
     out[r, 0] = 0.5 * (val[out_local[g, 0]] + 1.0) * v_max
@@ -128,7 +134,7 @@ class NetworkBatch:
         node_act: (total_nodes,) activation code of each flat node.
         node_bias: (total_nodes,) node bias added before the activation.
         edge_ptr: (total_nodes + 1,) incoming-edge range of each flat node.
-        edge_src: (total_edges,) local (within-genome) position of each edge's source.
+        edge_src: (total_edges,) uint32 local (within-genome) position of each edge's source.
         edge_weight: (total_edges,) weights of the enabled connections.
         out_local: (G, 2) local positions of the v and omega outputs.
         max_nodes: nodes of the largest genome (row scratch size).
@@ -202,7 +208,7 @@ class NetworkBatch:
             node_offset=np.asarray(offsets, dtype=np.int64), node_id=np.concatenate(ids),
             node_level=np.concatenate(levels), node_act=np.concatenate(acts),
             node_bias=np.concatenate(biases).astype(np.float64), edge_ptr=edge_ptr,
-            edge_src=np.concatenate(srcs).astype(np.int64),
+            edge_src=np.concatenate(srcs).astype(np.uint32),
             edge_weight=np.concatenate(weights).astype(np.float64),
             out_local=np.stack(outs).astype(np.int64), n_in=n_in, v_max=v_max,
             omega_max=omega_max)
