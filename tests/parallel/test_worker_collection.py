@@ -36,10 +36,12 @@ def _drive(episodes: int) -> int:
 
 def _worker_task(kind: str) -> bool | int:
     """``"build"``: automatic collection off, then a physics batch; ``"check"``: whether the
-    last batch built in this worker is gone."""
+    last batch built in this worker is gone; ``"frozen"``: the objects this worker froze."""
     if kind == "build":
         gc.disable()
         return _drive(2)
+    if kind == "frozen":
+        return gc.get_freeze_count()
     return _LAST[-1]() is None
 
 
@@ -79,5 +81,22 @@ def test_a_process_worker_frees_the_previous_chunks_physics():
     # One worker runs both tasks, in order; its automatic collector is off after the first.
     with ProcessExecutor(1) as ex:
         hits, gone = ex.map(_worker_task, ["build", "check"])
+    assert hits == 2
+    assert gone is True
+
+
+def test_run_task_in_this_process_freezes_nothing(no_automatic_gc):
+    before = gc.get_freeze_count()
+    assert run_task(_drive, 1) == 1
+    assert gc.get_freeze_count() == before
+
+
+def test_a_worker_freezes_its_heap_after_the_first_task_and_still_frees_later_chunks():
+    # The first task sees nothing frozen; its survivors are frozen after it. A physics batch
+    # built after that is still freed by the collection that follows its task.
+    with ProcessExecutor(1) as ex:
+        first, hits, gone, later = ex.map(_worker_task, ["frozen", "build", "check", "frozen"])
+    assert first == 0
+    assert later > 1000  # the imported modules at least
     assert hits == 2
     assert gone is True

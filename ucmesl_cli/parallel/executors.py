@@ -108,8 +108,13 @@ def _init_worker() -> None:
                          name="ucmesl-parent-watchdog", daemon=True).start()
 
 
-def run_task(fn: Callable[[Any], Any], chunk: Any) -> Any:
-    """``fn(chunk)`` as a worker runs it: then a full garbage collection.
+_FROZEN = [False]
+"""Whether this process has moved its heap to the permanent generation (``gc.freeze``)."""
+
+
+def run_task(fn: Callable[[Any], Any], chunk: Any, freeze: bool = False) -> Any:
+    """``fn(chunk)``, then a full garbage collection (and with ``freeze``, the first time,
+    a ``gc.freeze``).
 
     The physics of a finished chunk is cyclic garbage (every pymunk ``Body`` and ``Shape``
     holds a cffi handle to itself, and the collision callbacks tie the ``Space`` to its
@@ -119,11 +124,27 @@ def run_task(fn: Callable[[Any], Any], chunk: Any) -> Any:
     chunks), so without this it kept every finished chunk's physics until then and grew by
     2-11 MB per chunk (docs/performance.md, "Evolve worker growth"). Results are untouched:
     the collection runs after ``fn`` returns.
+
+    A worker process (:func:`run_worker_task`) freezes what survives its first task
+    (imported modules, compiled kernels, caches: a few hundred thousand objects) with
+    ``gc.freeze``, so each later collection traverses only what was allocated since: a few
+    milliseconds instead of tens to hundreds (docs/performance.md, ninth pass). A frozen
+    object is never collected as cyclic garbage, so what that can hold back is bounded by
+    the survivors of one task; the worlds a worker caches are freed by reference counting.
     """
     try:
         return fn(chunk)
     finally:
         gc.collect()
+        if freeze and not _FROZEN[0]:
+            gc.freeze()
+            _FROZEN[0] = True
+
+
+def run_worker_task(fn: Callable[[Any], Any], chunk: Any) -> Any:
+    """:func:`run_task` in a worker process (of the process pool or of Ray): it freezes its
+    heap after its first task."""
+    return run_task(fn, chunk, freeze=True)
 
 
 class ProcessExecutor(Executor):
@@ -148,7 +169,7 @@ class ProcessExecutor(Executor):
     def map(self, fn: Callable[[Any], Any], chunks: Sequence[Any]) -> list[Any]:
         if len(chunks) <= 1:
             return [fn(c) for c in chunks]
-        return list(self._ensure().map(run_task, [fn] * len(chunks), chunks))
+        return list(self._ensure().map(run_worker_task, [fn] * len(chunks), chunks))
 
     def close(self) -> None:
         if self._pool is not None:
@@ -235,11 +256,11 @@ class RayExecutor(Executor):
                 self._reaper = _start_ray_reaper(ray)
         self.workers = int(ray.cluster_resources().get("CPU", 1))
         self._task: Any = None
-        """``run_task`` as a Ray remote function (made on first use)."""
+        """``run_worker_task`` as a Ray remote function (made on first use)."""
 
     def map(self, fn: Callable[[Any], Any], chunks: Sequence[Any]) -> list[Any]:
         if self._task is None:
-            self._task = self._ray.remote(num_cpus=1)(run_task)
+            self._task = self._ray.remote(num_cpus=1)(run_worker_task)
         return self._ray.get([self._task.remote(fn, c) for c in chunks])
 
     def close(self) -> None:
