@@ -10,9 +10,9 @@ out and not got back, ``mallinfo2``; ``gen-2 gc``: the worker's full collections
 
 Options for finding what a worker keeps:
 
-* ``--collect``: ``gc.collect()`` after each chunk; prints what it freed and its time.
-* ``--freeze``: with ``--collect``, ``gc.freeze()`` after the first chunk's collection (what
-  later collections would cost if they skipped everything alive after the first chunk).
+* ``--collect``: ``gc.collect()`` after each chunk, inside the measured wrapper; prints what
+  it freed and its time (the collection the worker then runs, ``run_worker_task``'s, finds
+  nothing left; from its second chunk on a worker collects with its heap frozen).
 * ``--trim``: ``malloc_trim(0)`` after each chunk (after the ``--collect`` collection): what
   the C allocator kept of freed memory goes back to the system.
 * ``--types``: live objects of a few types (pymunk spaces, bodies and shapes, worlds,
@@ -120,8 +120,6 @@ def probe(job: tuple[dict[str, Any], Any]) -> dict[str, Any]:
         t0 = time.perf_counter()
         info["collected"] = gc.collect()
         info["collect_s"] = round(time.perf_counter() - t0, 4)
-        if opts["freeze"] and _STATE["chunks"] == 1:
-            gc.freeze()
     if opts["trim"]:
         _libc().malloc_trim(0)
     info["malloc_MB"] = round(malloc_in_use_mb(), 1)
@@ -179,7 +177,6 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--world-cache", type=int, default=None)
     ap.add_argument("--collect", action="store_true")
-    ap.add_argument("--freeze", action="store_true")
     ap.add_argument("--trim", action="store_true")
     ap.add_argument("--types", action="store_true")
     ap.add_argument("--trace", type=int, default=0)
@@ -196,8 +193,7 @@ def main() -> None:
     from ucmesl_cli.qd.map_elites import MapElites
 
     cfg = dataclasses.replace(load_config(args.preset), seed=args.seed)
-    opts = {"world_cache": args.world_cache, "collect": args.collect, "freeze": args.freeze,
-            "trim": args.trim,
+    opts = {"world_cache": args.world_cache, "collect": args.collect, "trim": args.trim,
             "types": args.types,
             "trace": args.trace, "depth": args.depth}
     executor = ProbingExecutor(args.workers, opts)
