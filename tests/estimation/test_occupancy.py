@@ -219,6 +219,32 @@ def test_reset_clears_and_grows(cfg):
         OccupancyGrid(2, [(5, 5)], cfg)
 
 
+def test_a_reset_is_a_recompute_of_the_cleared_grid_bit_for_bit(cfg):
+    """A reset takes the cleared grid's entropies, segment sums, blocks and counters from a
+    copy kept per grid shape: the same bits as rebuilding them from the cleared log odds."""
+    rng = np.random.default_rng(3)
+    shapes = [(30, 40), (25, 33), (30, 40)]
+    grid = OccupancyGrid(3, shapes, cfg, free_masks=[rng.random(s) < 0.7 for s in shapes])
+    angles = np.linspace(-1.5, 1.5, 60)
+    for _ in range(5):
+        poses = np.column_stack([rng.uniform(1, 2.4, 3), rng.uniform(1, 2.4, 3),
+                                 rng.uniform(-3, 3, 3)])
+        grid.integrate(poses, angles, rng.uniform(0.3, 3.0, (3, 60)),
+                       rng.random((3, 60)) < 0.1, np.full(3, 4.0), ray_stride=1)
+    grid.entropy_global()
+    for b, shape in ((0, None), (2, None), (1, (30, 40)), (0, (25, 33))):
+        mask = rng.random(shape or shapes[b]) < 0.5
+        grid.reset(b, shape=shape, free_mask=mask)
+        slow = copy.deepcopy(grid)
+        slow.recompute(b)
+        for name in ("logodds", "cell_h", "seg_h", "block_gain", "block_occ", "h_sum",
+                     "n_known", "n_known_free", "n_free", "_inexact"):
+            np.testing.assert_array_equal(getattr(grid, name), getattr(slow, name), err_msg=name)
+        assert grid.entropy_global().tobytes() == slow.entropy_global().tobytes()
+        assert grid.entropy_local(np.full((3, 2), 1.5), 1.0).tobytes() == \
+            slow.entropy_local(np.full((3, 2), 1.5), 1.0).tobytes()
+
+
 def test_probability_and_known_mask(cfg):
     grid = OccupancyGrid(1, [(40, 50)], cfg)
     one_ray(grid, (1.05, 1.05, 0.0), 0.0, 2.0)

@@ -464,6 +464,8 @@ class OccupancyGrid:
         table = self._h_table.astype(np.float32)
         table_exact = bool(table.min() >= 2 * EXACT_LOW and table.max() <= 1.0)
         self._inexact = np.array([True, not table_exact])
+        self._fresh_rows: dict[tuple[int, ...], tuple] = {}
+        """What :meth:`recompute` gives an all-zero grid, per grid and padded shape."""
         """Some entropy may lie outside the exact set (:data:`EXACT_LOW`): [0] since the last
         full H_global sum (then H_global takes the pairwise leaves instead of ``_obs_sum``),
         [1] ever (then H_local sums cell by cell instead of by ``seg_h``). Only ``recompute``
@@ -520,7 +522,34 @@ class OccupancyGrid:
         self.n_free[b] = int(self.free[b].sum())
         self._h_cache = None
         self._chunks = None
-        self.recompute(b)
+        self._recompute_fresh(b)
+
+    def _recompute_fresh(self, b: int) -> None:
+        """:meth:`recompute` of episode ``b``'s all-zero log odds (a reset), whose result
+        depends on its grid shape alone: computed once per shape, then copied (every episode
+        of a world resets to the same rows; a ``quick`` chunk resets 32 grids of 2 worlds)."""
+        key = (*(int(v) for v in self.shapes[b]), *self.cell_h.shape[1:],
+               *self.seg_h.shape[2:], *self.block_gain.shape[1:])
+        rows = self._fresh_rows.get(key)
+        if rows is None:
+            inexact = self._inexact.copy()
+            self._inexact[:] = False
+            self.recompute(b)
+            rows = (self.cell_h[b].copy(), self.seg_h[b].copy(), float(self.h_sum[b]),
+                    self.block_gain[b].copy(), self._inexact.copy())
+            self._inexact |= inexact
+            self._fresh_rows[key] = rows
+            return
+        cell_h, seg_h, h_sum, block_gain, inexact = rows
+        self.cell_h[b] = cell_h
+        self.seg_h[b] = seg_h
+        self.h_sum[b] = h_sum
+        self.block_gain[b] = block_gain
+        self.block_occ[b] = 0
+        self.n_known[b] = 0
+        self.n_known_free[b] = 0
+        self._inexact |= inexact
+        self._chunks = None
 
     def set_free_mask(self, b: int, free_mask: np.ndarray) -> None:
         """Keep the scoring counter ``n_known_free`` of episode ``b`` against ``free_mask``
