@@ -464,12 +464,12 @@ class OccupancyGrid:
         table = self._h_table.astype(np.float32)
         table_exact = bool(table.min() >= 2 * EXACT_LOW and table.max() <= 1.0)
         self._inexact = np.array([True, not table_exact])
-        self._fresh_rows: dict[tuple[int, ...], tuple] = {}
-        """What :meth:`recompute` gives an all-zero grid, per grid and padded shape."""
         """Some entropy may lie outside the exact set (:data:`EXACT_LOW`): [0] since the last
         full H_global sum (then H_global takes the pairwise leaves instead of ``_obs_sum``),
         [1] ever (then H_local sums cell by cell instead of by ``seg_h``). Only ``recompute``
         (a loaded map) and a table that reaches below it (a wider log-odds clamp) set them."""
+        self._fresh_rows: dict[tuple[int, ...], tuple] = {}
+        """What :meth:`recompute` gives an all-zero grid, per grid and padded shape."""
         for b in range(n):
             self.reset(b, free_mask=None if free_masks is None else free_masks[b])
         self.observable: np.ndarray | None = None
