@@ -108,10 +108,6 @@ def _init_worker() -> None:
                          name="ucmesl-parent-watchdog", daemon=True).start()
 
 
-_FROZEN = [False]
-"""Whether this process has moved its heap to the permanent generation (``gc.freeze``)."""
-
-
 def run_task(fn: Callable[[Any], Any], chunk: Any, freeze: bool = False) -> Any:
     """``fn(chunk)``, then a full garbage collection (and with ``freeze``, the first time,
     a ``gc.freeze``).
@@ -136,9 +132,8 @@ def run_task(fn: Callable[[Any], Any], chunk: Any, freeze: bool = False) -> Any:
         return fn(chunk)
     finally:
         gc.collect()
-        if freeze and not _FROZEN[0]:
+        if freeze and gc.get_freeze_count() == 0:  # the first task of this process
             gc.freeze()
-            _FROZEN[0] = True
 
 
 def run_worker_task(fn: Callable[[Any], Any], chunk: Any) -> Any:
