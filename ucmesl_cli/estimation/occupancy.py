@@ -527,7 +527,8 @@ class OccupancyGrid:
     def _recompute_fresh(self, b: int) -> None:
         """:meth:`recompute` of episode ``b``'s all-zero log odds (a reset), whose result
         depends on its grid shape alone: computed once per shape, then copied (every episode
-        of a world resets to the same rows; a ``quick`` chunk resets 32 grids of 2 worlds)."""
+        of a world resets to the same rows; a ``quick`` chunk resets 32 grids of 2 worlds).
+        Called by :meth:`reset` only, which has dropped the H_global caches already."""
         key = (*(int(v) for v in self.shapes[b]), *self.cell_h.shape[1:],
                *self.seg_h.shape[2:], *self.block_gain.shape[1:])
         rows = self._fresh_rows.get(key)
@@ -549,7 +550,6 @@ class OccupancyGrid:
         self.n_known[b] = 0
         self.n_known_free[b] = 0
         self._inexact |= inexact
-        self._chunks = None
 
     def set_free_mask(self, b: int, free_mask: np.ndarray) -> None:
         """Keep the scoring counter ``n_known_free`` of episode ``b`` against ``free_mask``
