@@ -23,23 +23,47 @@ ucmesl evolve --preset "$preset" "${workers[@]}" "${norm[@]}" --mode single --re
 
 # The selector lives in the archive; --resume continues one that is there (and refuses the
 # preset, which the archive's selector keeps).
-log "learned selector"
-if ucmesl inspect-archive "$out/skills.h5" --json \
-    | python3 -c 'import json, sys; sys.exit(0 if json.load(sys.stdin).get("selector") else 1)'
-then
-  ucmesl train-selector "$out/skills.h5" --resume
-else
-  ucmesl train-selector "$out/skills.h5" --preset "$preset"
-fi
-
-for algo in ppo sac; do
-  log "$algo"
-  if [ -s "$out/$algo.h5" ]; then
-    ucmesl train-baseline "$algo" --resume -o "$out/$algo.h5"
+selector() {
+  log "learned selector"
+  if ucmesl inspect-archive "$out/skills.h5" --json \
+      | python3 -c 'import json, sys; sys.exit(0 if json.load(sys.stdin).get("selector") else 1)'
+  then
+    ucmesl train-selector "$out/skills.h5" --resume
   else
-    ucmesl train-baseline "$algo" --preset "$preset" -o "$out/$algo.h5"
+    ucmesl train-selector "$out/skills.h5" --preset "$preset"
   fi
-done
+}
+
+baselines() {
+  for algo in ppo sac; do
+    log "$algo"
+    if [ -s "$out/$algo.h5" ]; then
+      ucmesl train-baseline "$algo" --resume -o "$out/$algo.h5"
+    else
+      ucmesl train-baseline "$algo" --preset "$preset" -o "$out/$algo.h5"
+    fi
+  done
+}
+
+# Each training runs on one core. PPO and SAC never read the archive, so unless WORKERS=1
+# they train beside the selector, their output going to OUT/baselines.log.
+if [ "${WORKERS:-0}" = 1 ] || [ "$(nproc)" -lt 2 ]; then
+  selector
+  baselines
+else
+  log "ppo and sac beside the selector: $out/baselines.log"
+  baselines > "$out/baselines.log" 2>&1 &
+  rl=$!
+  # Leaving early (a failed selector, Ctrl-C) asks the running training to stop at its next
+  # checkpoint, as Ctrl-C would, and waits for it.
+  trap 'pkill -TERM -P "$rl" 2>/dev/null || true; wait "$rl" 2>/dev/null || true' EXIT
+  selector
+  if ! wait "$rl"; then
+    echo "error: a baseline's training failed; see $out/baselines.log" >&2
+    exit 1
+  fi
+  trap - EXIT
+fi
 
 log "Tables 1-2: every method at every degradation level"
 if [ ! -s "$out/all.h5" ]; then

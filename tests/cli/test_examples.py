@@ -93,3 +93,38 @@ def test_full_study_runs_every_stage_and_a_second_run_continues(tmp_path):
     assert again.returncode == 0, again.stderr
     assert (tmp_path / "all.h5").stat().st_mtime_ns == before  # a finished stage is skipped
     assert check_archive(tmp_path / "skills.h5").iterations == 3
+
+
+@pytest.mark.slow
+def test_full_study_trains_the_baselines_beside_the_selector(tmp_path):
+    res = _run("full-study.sh", tmp_path, WORKERS="2")
+    assert res.returncode == 0, res.stderr
+    assert "ppo and sac beside the selector" in res.stdout
+    log = (tmp_path / "baselines.log").read_text()
+    assert "] ppo" in log and "] sac" in log
+    for name in ("ppo.h5", "sac.h5", "all.h5", "ablate.h5"):
+        assert (tmp_path / name).stat().st_size > 0, name
+
+
+def test_full_study_stops_the_baselines_when_the_selector_fails(tmp_path):
+    # Stand-in `ucmesl`: the baseline's training runs until it is signalled; the selector's
+    # fails once that training has started. The script must fail, and only after it has
+    # asked the baseline to stop and waited for it.
+    fake, mark = tmp_path / "bin", tmp_path / "mark"
+    fake.mkdir()
+    (fake / "ucmesl").write_text(
+        "#!/usr/bin/env bash\n"
+        "case \"$1\" in\n"
+        "  inspect-archive) echo '{}' ;;\n"
+        "  train-selector) while [ ! -e \"$MARK.started\" ]; do sleep 0.05; done; exit 3 ;;\n"
+        "  train-baseline)\n"
+        "    trap 'kill \"$pid\"; echo stopped >> \"$MARK\"; exit 130' TERM\n"
+        "    sleep 60 & pid=$!; touch \"$MARK.started\"; wait \"$pid\" ;;\n"
+        "esac\n")
+    (fake / "ucmesl").chmod(0o755)
+    path = f"{fake}{os.pathsep}{Path(sys.executable).parent}{os.pathsep}{os.environ['PATH']}"
+    res = _run("full-study.sh", tmp_path / "out", WORKERS="2", PATH=path, MARK=str(mark))
+    assert res.returncode != 0
+    assert mark.read_text() == "stopped\n"
+    assert "Tables 1-2" not in res.stdout
+
