@@ -801,11 +801,11 @@ _PRESET_OVERRIDES: dict[str, dict[str, Any]] = {
         # The paper's 600 s episodes in evolution, selector and RL training; budgets sized to
         # about two hours on 2 cores (README "Presets"; docs/performance.md "The lab preset").
         "neat": {"population": 64},
-        "map_elites": {"iterations": 40, "episodes_per_eval": 2, "log_every": 2,
+        "map_elites": {"iterations": 160, "episodes_per_eval": 2, "log_every": 4,
                        "checkpoint_every": 2},
         "descriptor": {"pilot_episodes": 64},
-        "selector": {"total_steps": 12_288, "n_steps": 512, "batch_size": 256,
-                     "n_envs": 4, "checkpoint_every": 2048},
+        "selector": {"total_steps": 65_536, "n_steps": 512, "batch_size": 256,
+                     "n_envs": 4, "checkpoint_every": 8192},
         # PPO runs ~750 and SAC ~140-220 steps/s here: 300k and 100k took 6.8 and 7.6 min,
         # and the 8 environments finish 600 s missions (53 and 16; 20k SAC steps made none).
         "baselines": {"ppo_steps": 300_000, "sac_steps": 100_000, "n_envs": 8,
