@@ -240,6 +240,71 @@ def test_ctrl_c_keeps_the_partial_selector_and_a_rerun_continues_it(made, tmp_pa
     assert selectors["full"].complete and len(data) == 4
 
 
+def _process_args(archive, toml, out, workers="2"):
+    argv = args(archive, toml, out)
+    argv[argv.index("serial")] = "process"
+    return [*argv, "--workers", workers]
+
+
+def test_with_worker_processes_the_selectors_train_side_by_side_to_the_same_models(
+        made, tmp_path, capsys, monkeypatch):
+    # The trainings must run in the workers: this process's trainer refuses.
+    def not_here(*a, **k):
+        raise AssertionError("a selector was trained in the calling process")
+
+    monkeypatch.setattr(ab, "train_variant_selector", not_here)
+    out = tmp_path / "ablate.h5"
+    rc, _, err = run(capsys, _process_args(made["archive"], made["toml"], out))
+    assert rc == 0, err
+    data, selectors = load_ablation(out)
+    ref, ref_selectors = load_ablation(made["out"])
+    assert set(selectors) == set(ref_selectors) == {"full", "no-uncertainty"}
+    for key, model in selectors.items():
+        other = ref_selectors[key]
+        assert model.trained_steps == other.trained_steps == model.target_steps
+        assert model.weights.keys() == other.weights.keys()
+        for name, w in model.weights.items():
+            np.testing.assert_array_equal(w, other.weights[name], err_msg=f"{key} {name}")
+        assert model.extra["blank"] == other.extra["blank"]
+    for k in ("method", "seed", "victims", "hazard", "coverage", "switches"):
+        np.testing.assert_array_equal(data.rows[k], ref.rows[k], err_msg=k)
+
+
+class _StopOnceCheckpointed:
+    """A stop request that arrives once the output file holds a first checkpoint."""
+
+    out = None
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        return None
+
+    @property
+    def requested(self) -> bool:
+        return _StopOnceCheckpointed.out.exists()
+
+
+def test_ctrl_c_stops_every_training_worker_and_keeps_their_selectors(made, tmp_path, capsys,
+                                                                      monkeypatch):
+    out = tmp_path / "ablate.h5"
+    monkeypatch.setattr(_StopOnceCheckpointed, "out", out)
+    monkeypatch.setattr(ablate_cmd, "StopRequest", _StopOnceCheckpointed)
+    rc, _, err = run(capsys, _process_args(made["archive"], made["toml"], out))
+    assert rc == 130 and "stopped: 0 of 3 variants finished" in err
+    data, selectors = load_ablation(out)
+    assert len(data) == 0 and data.meta["complete"] is False
+    # both stopped early, their models so far kept (the first checkpoint is at 32 of 64)
+    assert set(selectors) == {"full", "no-uncertainty"}
+    assert any(0 < m.trained_steps < m.target_steps for m in selectors.values())
+    monkeypatch.undo()
+    rc, _, err = run(capsys, _process_args(made["archive"], made["toml"], out))
+    assert rc == 0, err
+    data, selectors = load_ablation(out)
+    assert all(m.complete for m in selectors.values()) and len(data) == 6
+
+
 # ------------------------------------------------------------------- the blanked inputs
 
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 from typing import TYPE_CHECKING, Annotated, Any
 
@@ -84,8 +85,9 @@ def ablate(
     """Table 3: full UC-MESL (learned) against its ablations on one family and level.
 
     Variants whose inputs differ from full UC-MESL's (no-semantics, no-uncertainty) get their
-    own selector, trained with the same budget on the blanked inputs and cached in the output.
-    Without --preset/--config the preset is the one the archive was evolved with. Ctrl-C
+    own selector, trained with the same budget on the blanked inputs and cached in the output;
+    with the process backend the trainings run side by side, one per worker, to the same
+    models. Without --preset/--config the preset is the one the archive was evolved with. Ctrl-C
     keeps the selectors trained so far and the finished variants (exit 130).
     """
     from ucmesl_cli.experiments import ablation as ab
@@ -168,23 +170,21 @@ def ablate(
     run = None
     with StopRequest() as stop, Progress(*columns, console=console,
                                          disable=json_out) as progress:
-        for source in train:
-            start = source.model.trained_steps if source.model is not None else 0
-            task = progress.add_task(f"selector {source.key}", total=budget,
-                                     completed=start, unit="steps")
+        tasks = {s.key: progress.add_task(
+            f"selector {s.key}", total=budget, unit="steps",
+            completed=s.model.trained_steps if s.model is not None else 0) for s in train}
 
-            def checkpoint(model: SelectorModel, key: str = source.key) -> None:
-                selectors[key] = model
-                write(kept, False)
+        def checkpoint(key: str, model: SelectorModel) -> None:
+            selectors[key] = model
+            write(kept, False)
 
-            model = ab.train_variant_selector(
-                cfg, data, source, checkpoint=checkpoint,
-                on_progress=lambda info, t=task: progress.update(
-                    t, completed=min(info["steps"], budget)),
-                should_stop=lambda: stop.requested)
-            selectors[source.key] = model
-            if stop.requested:
-                break
+        # Each training runs on one core: with the process backend they run side by side.
+        processes = (nw or os.cpu_count() or 1) if be == "process" else 1
+        selectors.update(ab.train_variant_selectors(
+            cfg, data, train, processes=processes, checkpoint=checkpoint,
+            on_progress=lambda key, steps: progress.update(tasks[key],
+                                                           completed=min(steps, budget)),
+            should_stop=lambda: stop.requested))
         if not stop.requested and todo:
             plan = ab.ablation_plan(cfg, data, identity, todo, selectors, family=family,
                                     level=degradation, episodes=n, seed_offset=seed_offset)

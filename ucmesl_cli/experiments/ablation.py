@@ -222,6 +222,86 @@ def train_variant_selector(cfg: Config, data: ArchiveData, source: SelectorSourc
                           should_stop=should_stop, blank=SELECTOR_INPUTS[source.key])
 
 
+def _train_in_worker(cfg: Config, data: ArchiveData, source: SelectorSource, queue: Any,
+                     stop: Any) -> SelectorModel:
+    key = source.key
+    return train_variant_selector(
+        cfg, data, source, checkpoint=lambda m: queue.put(("checkpoint", key, m)),
+        on_progress=lambda info: queue.put(("progress", key, int(info["steps"]))),
+        should_stop=stop.is_set)
+
+
+def train_variant_selectors(cfg: Config, data: ArchiveData, sources: list[SelectorSource], *,
+                            processes: int = 1,
+                            checkpoint: Callable[[str, SelectorModel], None] | None = None,
+                            on_progress: Callable[[str, int], None] | None = None,
+                            should_stop: Callable[[], bool] | None = None,
+                            ) -> dict[str, SelectorModel]:
+    """:func:`train_variant_selector` for each source, in up to ``processes`` worker processes
+    at once (one training per core: each runs numba and torch on one thread); the models are
+    the same whatever the count.
+
+    ``checkpoint(key, model)`` and ``on_progress(key, steps)`` are called in this process;
+    once ``should_stop()`` is true every training stops at its next step, checkpointed.
+    """
+    from queue import Empty
+
+    from ucmesl_cli.parallel.executors import worker_context, worker_pool
+
+    models: dict[str, SelectorModel] = {}
+    stop_now = should_stop or (lambda: False)
+    if processes < 2 or len(sources) < 2:
+        for source in sources:
+            key = source.key
+            models[key] = train_variant_selector(
+                cfg, data, source,
+                checkpoint=None if checkpoint is None else (lambda m, k=key: checkpoint(k, m)),
+                on_progress=None if on_progress is None else (
+                    lambda info, k=key: on_progress(k, int(info["steps"]))),
+                should_stop=should_stop)
+            if stop_now():
+                break
+        return models
+
+    latest: dict[str, SelectorModel] = {}
+
+    def handle(kind: str, key: str, value: Any) -> None:
+        if kind == "progress":
+            if on_progress is not None:
+                on_progress(key, value)
+        elif key not in latest or value.trained_steps >= latest[key].trained_steps:
+            latest[key] = value
+            if checkpoint is not None:
+                checkpoint(key, value)
+
+    # A manager's queue: a worker's put returns once the message is delivered, so a worker
+    # never waits at its exit for the parent to read what it sent (a plain multiprocessing
+    # queue's pipe fills with checkpoints).
+    with worker_context().Manager() as manager, \
+            worker_pool(min(processes, len(sources))) as pool:
+        queue, stop = manager.Queue(), manager.Event()
+        pending = {pool.submit(_train_in_worker, cfg, data, s, queue, stop): s.key
+                   for s in sources}
+        while pending:
+            if stop_now():
+                stop.set()
+            try:
+                handle(*queue.get(timeout=0.2))
+            except Empty:
+                pass
+            for future in [f for f in pending if f.done()]:
+                models[pending.pop(future)] = future.result()
+        while True:  # what the workers sent before they returned
+            try:
+                handle(*queue.get_nowait())
+            except Empty:
+                break
+    for key, model in models.items():  # a training checkpoints its end itself
+        if key not in latest or latest[key].trained_steps < model.trained_steps:
+            handle("checkpoint", key, model)
+    return models
+
+
 # ---------------------------------------------------------------------------- evaluation
 
 
@@ -314,4 +394,4 @@ def as_variants(summary: dict[str, Any]) -> dict[str, Any]:
 __all__ = ["LABELS", "REFERENCE", "SELECTOR_INPUTS", "VARIANTS", "SelectorSource", "Variant",
            "ablation_meta", "as_variants", "ablation_plan", "builders", "find_selectors", "merge_rows",
            "needed_selectors", "group_mismatch", "selector_problem", "summarize_ablation",
-           "train_variant_selector", "with_reference"]
+           "train_variant_selector", "train_variant_selectors", "with_reference"]

@@ -142,6 +142,21 @@ def run_worker_task(fn: Callable[[Any], Any], chunk: Any) -> Any:
     return run_task(fn, chunk, freeze=True)
 
 
+def worker_context() -> mp.context.SpawnContext:
+    """The multiprocessing context of the worker processes (spawned, with ``WORKER_ENV``),
+    e.g. for a manager whose queues a :func:`worker_pool`'s tasks receive."""
+    return _WorkerContext()
+
+
+def worker_pool(workers: int) -> ProcessPoolExecutor:
+    """A pool of ``workers`` local processes as :class:`ProcessExecutor` runs them: spawned,
+    started with ``WORKER_ENV``, deaf to Ctrl-C (the caller stops them) and gone within a
+    second of their parent."""
+    # The pool starts its processes lazily, on submit: the context makes each of them start
+    # with WORKER_ENV whenever that happens.
+    return ProcessPoolExecutor(workers, mp_context=_WorkerContext(), initializer=_init_worker)
+
+
 class ProcessExecutor(Executor):
     """A pool of ``workers`` local processes (every core by default).
 
@@ -155,10 +170,7 @@ class ProcessExecutor(Executor):
 
     def _ensure(self) -> ProcessPoolExecutor:
         if self._pool is None:
-            # The pool starts its processes lazily, on submit: the context makes each of them
-            # start with WORKER_ENV whenever that happens.
-            self._pool = ProcessPoolExecutor(self.workers, mp_context=_WorkerContext(),
-                                             initializer=_init_worker)
+            self._pool = worker_pool(self.workers)
         return self._pool
 
     def map(self, fn: Callable[[Any], Any], chunks: Sequence[Any]) -> list[Any]:
