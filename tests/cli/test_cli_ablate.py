@@ -8,6 +8,7 @@ import json
 import numpy as np
 import pytest
 
+from tests.cli.stop_requests import ScriptedStop
 from tests.runtime.learned_helpers import save_crafted
 from tests.runtime.skill_helpers import ROWS, skill_genomes
 from ucmesl_cli.cli import ablate_cmd
@@ -205,16 +206,10 @@ def test_the_archives_own_selector_serves_full_uc_mesl(made, tmp_path):
         load_ablation(made["out"])[1]["no-uncertainty"], data, cfg, "no-semantics")
 
 
-class _StopDuringTraining:
+class _StopDuringTraining(ScriptedStop):
     """A stop request that arrives once the first selector's training is under way."""
 
     polls = 0
-
-    def __enter__(self):
-        return self
-
-    def __exit__(self, *exc):
-        return None
 
     @property
     def requested(self) -> bool:
@@ -270,16 +265,10 @@ def test_with_worker_processes_the_selectors_train_side_by_side_to_the_same_mode
         np.testing.assert_array_equal(data.rows[k], ref.rows[k], err_msg=k)
 
 
-class _StopOnceCheckpointed:
+class _StopOnceCheckpointed(ScriptedStop):
     """A stop request that arrives once the output file holds a first checkpoint."""
 
     out = None
-
-    def __enter__(self):
-        return self
-
-    def __exit__(self, *exc):
-        return None
 
     @property
     def requested(self) -> bool:

@@ -10,6 +10,7 @@ import math
 import numpy as np
 import pytest
 
+from tests.cli.stop_requests import ScriptedStop
 from ucmesl_cli.cli import evaluate_cmd
 from ucmesl_cli.cli.main import main
 from ucmesl_cli.config import load_config
@@ -222,17 +223,11 @@ def test_table_and_trace(models, tmp_path, capsys):
         assert trace["action"].dtype == np.float32
 
 
-class _StopAfterFirstWave:
+class _StopAfterFirstWave(ScriptedStop):
     """A stop request that arrives while the first wave of chunks runs."""
 
     def __init__(self) -> None:
         self.checks = 0
-
-    def __enter__(self):
-        return self
-
-    def __exit__(self, *exc):
-        return None
 
     @property
     def requested(self) -> bool:
