@@ -282,15 +282,21 @@ def train_variant_selectors(cfg: Config, data: ArchiveData, sources: list[Select
         queue, stop = manager.Queue(), manager.Event()
         pending = {pool.submit(_train_in_worker, cfg, data, s, queue, stop): s.key
                    for s in sources}
-        while pending:
-            if stop_now():
-                stop.set()
-            try:
-                handle(*queue.get(timeout=0.2))
-            except Empty:
-                pass
-            for future in [f for f in pending if f.done()]:
-                models[pending.pop(future)] = future.result()
+        try:
+            while pending:
+                if stop_now():
+                    stop.set()
+                try:
+                    handle(*queue.get(timeout=0.2))
+                except Empty:
+                    pass
+                for future in [f for f in pending if f.done()]:
+                    models[pending.pop(future)] = future.result()
+        except BaseException:
+            # A failed training (or a second Ctrl-C) stops the others at their next step, so
+            # the pool's shutdown does not wait for them to finish.
+            stop.set()
+            raise
         while True:  # what the workers sent before they returned
             try:
                 handle(*queue.get_nowait())
