@@ -106,6 +106,8 @@ def test_full_study_trains_the_baselines_beside_the_selector(tmp_path):
         assert (tmp_path / name).stat().st_size > 0, name
 
 
+@pytest.mark.skipif(len(os.sched_getaffinity(0)) < 2,
+                    reason="on one core the script trains one model after the other")
 def test_full_study_stops_the_baselines_when_the_selector_fails(tmp_path):
     # Stand-in `ucmesl`: the baseline's training runs until it is signalled; the selector's
     # fails once that training has started. The script must fail, and only after it has
