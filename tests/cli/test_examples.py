@@ -95,7 +95,12 @@ def test_full_study_runs_every_stage_and_a_second_run_continues(tmp_path):
     assert check_archive(tmp_path / "skills.h5").iterations == 3
 
 
+TWO_CORES = pytest.mark.skipif(len(os.sched_getaffinity(0)) < 2,
+                               reason="on one core the script trains one model after the other")
+
+
 @pytest.mark.slow
+@TWO_CORES
 def test_full_study_trains_the_baselines_beside_the_selector(tmp_path):
     res = _run("full-study.sh", tmp_path, WORKERS="2")
     assert res.returncode == 0, res.stderr
@@ -106,8 +111,7 @@ def test_full_study_trains_the_baselines_beside_the_selector(tmp_path):
         assert (tmp_path / name).stat().st_size > 0, name
 
 
-@pytest.mark.skipif(len(os.sched_getaffinity(0)) < 2,
-                    reason="on one core the script trains one model after the other")
+@TWO_CORES
 def test_full_study_stops_the_baselines_when_the_selector_fails(tmp_path):
     # Stand-in `ucmesl`: the baseline's training runs until it is signalled; the selector's
     # fails once that training has started. The script must fail, and only after it has
