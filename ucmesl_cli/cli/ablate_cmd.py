@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 from typing import TYPE_CHECKING, Annotated, Any
 
@@ -27,7 +26,7 @@ from ucmesl_cli.cli.common import (
 from ucmesl_cli.config import config_from_json
 from ucmesl_cli.errors import UcmeslError
 from ucmesl_cli.experiments.names import ABLATION_VARIANTS
-from ucmesl_cli.parallel.executors import BACKENDS
+from ucmesl_cli.parallel.executors import BACKENDS, local_workers
 
 if TYPE_CHECKING:
     from ucmesl_cli.storage.selector_file import SelectorModel
@@ -179,7 +178,7 @@ def ablate(
             write(kept, False)
 
         # Each training runs on one core: with the process backend they run side by side.
-        processes = (nw or os.cpu_count() or 1) if be == "process" else 1
+        processes = local_workers(nw) if be == "process" else 1
         selectors.update(ab.train_variant_selectors(
             cfg, data, train, processes=processes, checkpoint=checkpoint,
             on_progress=lambda key, steps: progress.update(tasks[key],

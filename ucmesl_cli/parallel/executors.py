@@ -142,6 +142,11 @@ def run_worker_task(fn: Callable[[Any], Any], chunk: Any) -> Any:
     return run_task(fn, chunk, freeze=True)
 
 
+def local_workers(workers: int = 0) -> int:
+    """The number of local worker processes that ``workers`` asks for: 0 means every core."""
+    return workers or os.cpu_count() or 1
+
+
 def worker_context() -> mp.context.SpawnContext:
     """The multiprocessing context of the worker processes (spawned, with ``WORKER_ENV``),
     e.g. for a manager whose queues a :func:`worker_pool`'s tasks receive."""
@@ -165,7 +170,7 @@ class ProcessExecutor(Executor):
     """
 
     def __init__(self, workers: int = 0) -> None:
-        self.workers = workers or os.cpu_count() or 1
+        self.workers = local_workers(workers)
         self._pool: ProcessPoolExecutor | None = None
 
     def _ensure(self) -> ProcessPoolExecutor:
@@ -252,7 +257,7 @@ class RayExecutor(Executor):
             if address:
                 kwargs["address"] = address
             else:
-                kwargs["num_cpus"] = workers or os.cpu_count() or 1
+                kwargs["num_cpus"] = local_workers(workers)
             try:
                 ray.init(**kwargs)
             except (ConnectionError, ValueError, RuntimeError) as exc:
