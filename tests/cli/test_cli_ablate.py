@@ -3,6 +3,7 @@ refusals that leave the output alone, Ctrl-C, and what the blanked variants' sel
 
 from __future__ import annotations
 
+import dataclasses
 import json
 
 import numpy as np
@@ -292,6 +293,35 @@ def test_ctrl_c_stops_every_training_worker_and_keeps_their_selectors(made, tmp_
     assert rc == 0, err
     data, selectors = load_ablation(out)
     assert all(m.complete for m in selectors.values()) and len(data) == 6
+
+
+def test_a_training_that_fails_in_its_worker_stops_the_others(made):
+    """The failure reaches the caller as it happens: the healthy training, whose budget is
+    far beyond what this test waits for, is stopped rather than run to its end."""
+    import threading
+
+    from ucmesl_cli.errors import UcmeslError
+
+    data = load_archive(made["archive"])
+    cfg = load_config("smoke", overrides={"selector": {"total_steps": 10_000_000}})
+    _, trained = load_ablation(made["out"])
+    hollow = dataclasses.replace(trained["no-uncertainty"], policy_state={})  # cannot resume
+    sources = [ab.SelectorSource("no-uncertainty", hollow, "resume", ""),
+               ab.SelectorSource("no-semantics", None, "train", "")]
+    outcome: list[BaseException] = []
+
+    def call() -> None:
+        try:
+            ab.train_variant_selectors(cfg, data, sources, processes=2)
+        except BaseException as exc:  # noqa: BLE001 - handed to the test thread
+            outcome.append(exc)
+
+    caller = threading.Thread(target=call, daemon=True)
+    caller.start()
+    caller.join(timeout=600)  # a liveness bound only: the call returns within seconds
+    assert not caller.is_alive(), "the healthy training was not stopped"
+    assert len(outcome) == 1 and isinstance(outcome[0], UcmeslError)
+    assert "no training state to resume from" in str(outcome[0])
 
 
 # ------------------------------------------------------------------- the blanked inputs
