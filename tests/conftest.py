@@ -2,9 +2,13 @@
 
 from __future__ import annotations
 
-import pytest
+from ucmesl_cli.machine import pin_kernels
 
-from ucmesl_cli.config import Config, load_config
+pin_kernels()  # as the ``ucmesl`` command does, before anything loads numpy
+
+import pytest  # noqa: E402
+
+from ucmesl_cli.config import Config, load_config  # noqa: E402
 
 
 @pytest.fixture(scope="session")

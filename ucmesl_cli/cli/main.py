@@ -119,4 +119,7 @@ def main(argv: list[str] | None = None) -> int:
 
 def entry() -> None:
     """``ucmesl`` console script."""
+    from ucmesl_cli.machine import pin_kernels
+
+    pin_kernels()  # before any command loads numpy
     sys.exit(main())

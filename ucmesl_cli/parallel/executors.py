@@ -23,6 +23,7 @@ from contextlib import contextmanager
 from typing import Any
 
 from ucmesl_cli.errors import UcmeslError
+from ucmesl_cli.machine import pinned_environment
 
 BACKENDS = ("serial", "process", "ray")
 
@@ -252,8 +253,9 @@ class RayExecutor(Executor):
         self._owns = False
         self._reaper: subprocess.Popen | None = None
         if not ray.is_initialized():
+            env = {"NUMBA_NUM_THREADS": "1", **pinned_environment()}
             kwargs: dict[str, Any] = {"include_dashboard": False, "log_to_driver": False,
-                                      "runtime_env": {"env_vars": {"NUMBA_NUM_THREADS": "1"}}}
+                                      "runtime_env": {"env_vars": env}}
             if address:
                 kwargs["address"] = address
             else:

@@ -1,0 +1,55 @@
+"""The same BLAS kernels on every x86-64 machine with AVX2 and FMA (ours).
+
+OpenBLAS, the BLAS of numpy and scipy, picks its kernels by the CPU it loads on: Haswell
+kernels on an AVX2 machine (AMD's Zen included), SkylakeX kernels on an AVX-512 one. The
+kernels round differently, and the SLAM's 3 x 3 algebra, the world geometry and the kriging
+of the hazard map go through them, so the same seed gave different archives on machines of
+different kinds (``docs/deviations.md``, "Machines of different kinds"). :func:`pin_kernels`
+asks OpenBLAS for its Haswell kernels wherever they run, before numpy loads it. Worker
+processes inherit the setting with the rest of the environment, and Ray workers get it in
+their runtime environment.
+"""
+
+from __future__ import annotations
+
+import os
+import platform
+import sys
+
+BLAS_CORE = "Haswell"
+"""The OpenBLAS core asked for: its kernels need AVX2 and FMA (most x86-64 CPUs made since
+2015 have both), and are the ones OpenBLAS picks by itself on an AVX2 machine."""
+PINNED = ("OPENBLAS_CORETYPE",)
+"""The environment variables :func:`pin_kernels` sets, and which workers carry on."""
+
+
+def _cpu_flags(path: str = "/proc/cpuinfo") -> set[str]:
+    """The CPU's feature flags as Linux lists them (empty where it does not)."""
+    try:
+        with open(path, encoding="ascii", errors="replace") as f:
+            for line in f:
+                if line.startswith("flags"):
+                    return set(line.partition(":")[2].split())
+    except OSError:
+        pass
+    return set()
+
+
+def pin_kernels(flags: set[str] | None = None) -> dict[str, str]:
+    """Ask OpenBLAS for its Haswell kernels, unless the user chose a core, numpy is loaded
+    already (then it is too late), or this is not an x86-64 CPU with AVX2 and FMA.
+
+    Returns what was set (empty when nothing was)."""
+    if "OPENBLAS_CORETYPE" in os.environ or "numpy" in sys.modules:
+        return {}
+    if platform.machine().lower() not in ("x86_64", "amd64"):
+        return {}
+    if not {"avx2", "fma"} <= (_cpu_flags() if flags is None else flags):
+        return {}
+    os.environ["OPENBLAS_CORETYPE"] = BLAS_CORE
+    return {"OPENBLAS_CORETYPE": BLAS_CORE}
+
+
+def pinned_environment() -> dict[str, str]:
+    """The pinned variables as this process has them, for workers started elsewhere."""
+    return {k: os.environ[k] for k in PINNED if k in os.environ}
