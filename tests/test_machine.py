@@ -87,3 +87,21 @@ def test_cpu_flags_are_read_from_the_flags_line(tmp_path):
     info.write_text("processor\t: 0\nflags\t\t: fpu sse2 avx avx2 fma\nbugs\t\t: none\n")
     assert _cpu_flags(str(info)) == {"fpu", "sse2", "avx", "avx2", "fma"}
     assert _cpu_flags(str(tmp_path / "absent")) == set()
+
+
+
+def test_ray_workers_are_started_with_the_pinned_kernels(monkeypatch):
+    """A Ray worker on another node does not inherit this process's environment: the
+    runtime environment carries the pin (and a local instance's workers get it too)."""
+    import ray
+
+    from ucmesl_cli.parallel.executors import RayExecutor
+
+    seen = {}
+    monkeypatch.setenv("OPENBLAS_CORETYPE", BLAS_CORE)  # as pin_kernels leaves it
+    monkeypatch.setattr(ray, "is_initialized", lambda: False)
+    monkeypatch.setattr(ray, "init", lambda **kw: seen.update(kw))
+    monkeypatch.setattr(ray, "cluster_resources", lambda: {"CPU": 4})
+    RayExecutor(workers=1, address="head:6379")
+    assert seen["runtime_env"]["env_vars"] == {"NUMBA_NUM_THREADS": "1",
+                                               "OPENBLAS_CORETYPE": BLAS_CORE}
