@@ -1,10 +1,11 @@
 """The same BLAS kernels on every x86-64 machine with AVX2 and FMA (ours).
 
 OpenBLAS, the BLAS of numpy and scipy, picks its kernels by the CPU it loads on: Haswell
-kernels on an AVX2 machine (AMD's Zen included), SkylakeX kernels on an AVX-512 one. The
-kernels round differently, and the SLAM's 3 x 3 algebra, the world geometry and the kriging
-of the hazard map go through them, so the same seed gave different archives on machines of
-different kinds (``docs/deviations.md``, "Machines of different kinds"). :func:`pin_kernels`
+kernels on an AVX2 machine (AMD's Zen included), others (SkylakeX) on an Intel AVX-512 one.
+The kernels round differently, and the SLAM's 3 x 3 algebra, the world geometry and the
+kriging of the hazard map go through them, so the same seed would give different bits on
+machines of different kinds (``docs/deviations.md``, "Machines of different kinds").
+:func:`pin_kernels`
 asks OpenBLAS for its Haswell kernels wherever they run, before numpy loads it. Worker
 processes inherit the setting with the rest of the environment, and Ray workers get it in
 their runtime environment.
