@@ -5,10 +5,9 @@ kernels on an AVX2 machine (AMD's Zen included), others (SkylakeX) on an Intel A
 The kernels round differently, and the SLAM's 3 x 3 algebra, the world geometry and the
 kriging of the hazard map go through them, so the same seed would give different bits on
 machines of different kinds (``docs/deviations.md``, "Machines of different kinds").
-:func:`pin_kernels`
-asks OpenBLAS for its Haswell kernels wherever they run, before numpy loads it. Worker
-processes inherit the setting with the rest of the environment, and Ray workers get it in
-their runtime environment.
+:func:`pin_kernels` asks OpenBLAS for its Haswell kernels wherever they run, before numpy
+loads it. Worker processes inherit the setting with the rest of the environment, and Ray
+workers get it in their runtime environment.
 """
 
 from __future__ import annotations
