@@ -53,3 +53,42 @@ def pin_kernels(flags: set[str] | None = None) -> dict[str, str]:
 def pinned_environment() -> dict[str, str]:
     """The pinned variables as this process has them, for workers started elsewhere."""
     return {k: os.environ[k] for k in PINNED if k in os.environ}
+
+
+LIBRARIES = ("numpy", "scipy", "numba", "llvmlite", "gtsam", "pymunk", "ribs", "h5py",
+             "pykrige", "torch", "stable-baselines3", "sb3-contrib")
+"""The libraries whose versions a file's ``machine`` attribute records: the ones its
+numbers are computed with."""
+
+
+def _cpu_model(path: str = "/proc/cpuinfo") -> str:
+    try:
+        with open(path, encoding="ascii", errors="replace") as f:
+            for line in f:
+                if line.startswith("model name"):
+                    return line.partition(":")[2].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
+def machine_info() -> dict[str, object]:
+    """What the bits of a result depend on beyond the seed and the config: the CPU, the
+    kernels OpenBLAS runs in this process and the libraries' versions (every file's
+    ``machine`` attribute; ``docs/archive-format.md``)."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    from threadpoolctl import threadpool_info  # installed with pyribs
+
+    libraries = {}
+    for name in LIBRARIES:
+        try:
+            libraries[name] = version(name)
+        except PackageNotFoundError:
+            pass
+    blas = sorted({f"{i.get('internal_api')} {i.get('version')} {i.get('architecture')}"
+                   for i in threadpool_info() if i.get("user_api") == "blas"})
+    flags = _cpu_flags()
+    return {"cpu": _cpu_model(), "machine": platform.machine(),
+            "simd": [f for f in ("avx", "avx2", "fma", "avx512f") if f in flags],
+            "blas": blas, "libraries": libraries}

@@ -335,6 +335,22 @@ def test_open_checked_and_error_type(saved):
         assert h5.attrs["python"] and h5.attrs["platform"]
 
 
+def test_every_file_records_the_machine_its_bits_came_from(saved):
+    from importlib.metadata import version
+
+    from threadpoolctl import threadpool_info
+
+    with open_checked(saved[0], "ucmesl-archive", ARCHIVE_VERSION, ("elites",)) as h5:
+        machine = json.loads(h5.attrs["machine"])
+    assert machine["libraries"]["numpy"] == np.__version__
+    assert machine["libraries"]["gtsam"] == version("gtsam")
+    assert machine["machine"] and machine["cpu"]
+    # the kernels numpy's OpenBLAS runs here (pinned on an AVX2 machine, tests/conftest.py)
+    cores = {i["architecture"] for i in threadpool_info() if i.get("internal_api") == "openblas"}
+    assert cores and all(any(b.endswith(" " + c) for b in machine["blas"]) for c in cores)
+    assert set(machine["simd"]) <= {"avx", "avx2", "fma", "avx512f"}
+
+
 def test_real_neat_genomes_and_tracker_round_trip(tmp_path):
     from ucmesl_cli.skills.innovation import InnovationTracker
     from ucmesl_cli.skills.variation import minimal_genome, mutate_add_node, validate_genome

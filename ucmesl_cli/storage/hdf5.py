@@ -30,6 +30,7 @@ import numpy as np
 
 import ucmesl_cli
 from ucmesl_cli.errors import UcmeslError
+from ucmesl_cli.machine import machine_info
 
 
 class ArchiveError(UcmeslError, ValueError):
@@ -115,6 +116,7 @@ def write_header(h5file: h5py.File, format_name: str, format_version: int, cfg_j
     attrs["config"] = cfg_json
     attrs["python"] = sys.version.split()[0]
     attrs["platform"] = platform.platform()
+    attrs["machine"] = json.dumps(machine_info(), sort_keys=True)
     for key, value in (extra_attrs or {}).items():
         attrs[key] = json.dumps(value, sort_keys=True) if isinstance(value, dict | list) else value
 
@@ -123,7 +125,7 @@ def read_header(h5file: h5py.File) -> dict[str, Any]:
     """The header attributes of an open file as plain Python values (missing ones omitted)."""
     out: dict[str, Any] = {}
     for key in ("format", "format_version", "ucmesl_version", "created", "config", "python",
-                "platform"):
+                "platform", "machine"):
         if key in h5file.attrs:
             out[key] = attr_value(h5file.attrs[key])
     return out
