@@ -89,7 +89,6 @@ def test_cpu_flags_are_read_from_the_flags_line(tmp_path):
     assert _cpu_flags(str(tmp_path / "absent")) == set()
 
 
-
 def test_ray_workers_are_started_with_the_pinned_kernels(monkeypatch):
     """A Ray worker on another node does not inherit this process's environment: the
     runtime environment carries the pin (and a local instance's workers get it too)."""
