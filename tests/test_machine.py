@@ -84,7 +84,8 @@ def test_nothing_is_set_once_numpy_is_loaded_or_without_avx2(monkeypatch):
 
 def test_cpu_flags_are_read_from_the_flags_line(tmp_path):
     info = tmp_path / "cpuinfo"
-    info.write_text("processor\t: 0\nflags\t\t: fpu sse2 avx avx2 fma\nbugs\t\t: none\n")
+    info.write_text("processor\t: 0\nflags\t\t: fpu sse2 avx avx2 fma\nbugs\t\t: none\n\n"
+                    "processor\t: 1\nflags\t\t: fpu sse2\n")  # the first processor counts
     assert _cpu_flags(str(info)) == {"fpu", "sse2", "avx", "avx2", "fma"}
     assert _cpu_flags(str(tmp_path / "absent")) == set()
 

@@ -23,16 +23,24 @@ PINNED = ("OPENBLAS_CORETYPE",)
 """The environment variables :func:`pin_kernels` sets, and which workers carry on."""
 
 
-def _cpu_flags(path: str = "/proc/cpuinfo") -> set[str]:
-    """The CPU's feature flags as Linux lists them (empty where it does not)."""
+def _cpuinfo(path: str = "/proc/cpuinfo") -> dict[str, str]:
+    """The first processor's fields as Linux lists them (empty where it does not)."""
+    fields: dict[str, str] = {}
     try:
         with open(path, encoding="ascii", errors="replace") as f:
             for line in f:
-                if line.startswith("flags"):
-                    return set(line.partition(":")[2].split())
+                if not line.strip():
+                    break  # the end of the first processor's block
+                key, _, value = line.partition(":")
+                fields.setdefault(key.strip(), value.strip())
     except OSError:
         pass
-    return set()
+    return fields
+
+
+def _cpu_flags(path: str = "/proc/cpuinfo") -> set[str]:
+    """The CPU's feature flags as Linux lists them (empty where it does not)."""
+    return set(_cpuinfo(path).get("flags", "").split())
 
 
 def pin_kernels(flags: set[str] | None = None) -> dict[str, str]:
@@ -61,17 +69,6 @@ LIBRARIES = ("numpy", "scipy", "numba", "llvmlite", "gtsam", "pymunk", "ribs", "
 numbers are computed with."""
 
 
-def _cpu_model(path: str = "/proc/cpuinfo") -> str:
-    try:
-        with open(path, encoding="ascii", errors="replace") as f:
-            for line in f:
-                if line.startswith("model name"):
-                    return line.partition(":")[2].strip()
-    except OSError:
-        pass
-    return platform.processor() or platform.machine()
-
-
 def machine_info() -> dict[str, object]:
     """What the bits of a result depend on beyond the seed and the config: the CPU, the
     kernels OpenBLAS runs in this process and the libraries' versions (every file's
@@ -88,7 +85,9 @@ def machine_info() -> dict[str, object]:
             pass
     blas = sorted({f"{i.get('internal_api')} {i.get('version')} {i.get('architecture')}"
                    for i in threadpool_info() if i.get("user_api") == "blas"})
-    flags = _cpu_flags()
-    return {"cpu": _cpu_model(), "machine": platform.machine(),
+    cpu = _cpuinfo()
+    flags = set(cpu.get("flags", "").split())
+    return {"cpu": cpu.get("model name") or platform.processor() or platform.machine(),
+            "machine": platform.machine(),
             "simd": [f for f in ("avx", "avx2", "fma", "avx512f") if f in flags],
             "blas": blas, "libraries": libraries}
