@@ -13,8 +13,9 @@ activation as compiled here, the bias node fed as an extra input of 1.0) and
 activation scales its input by 2.5, so the plain ``math.tanh`` is passed to it instead, and
 its actions are checked against the kernel's.
 
-The floor of the kernel is printed too: one ``math.tanh`` per hidden and output node, timed
-alone in a compiled loop over as many values.
+Two floors of the kernel are printed too: one ``math.tanh`` per hidden and output node, timed
+alone in a compiled loop over as many values; and the kernel itself on the same 64 rows with
+every activation the identity, i.e. what the connections' sums alone cost.
 
 Run: ``python benchmarks/bench_forward.py [--calls 50] [--threads 2]``.
 """
@@ -22,6 +23,7 @@ Run: ``python benchmarks/bench_forward.py [--calls 50] [--threads 2]``.
 from __future__ import annotations
 
 import argparse
+import copy
 import math
 import time
 
@@ -31,7 +33,7 @@ import numpy as np
 from ucmesl_cli.bench import median_seconds
 from ucmesl_cli.config import NeatConfig, RobotConfig
 from ucmesl_cli.layout import OBS_DIM
-from ucmesl_cli.skills.genome import ACT_ELU, ACT_TANH
+from ucmesl_cli.skills.genome import ACT_ELU, ACT_IDENTITY, ACT_TANH
 from ucmesl_cli.skills.innovation import InnovationTracker
 from ucmesl_cli.skills.network import NetworkBatch, forward_reference
 from ucmesl_cli.skills.variation import minimal_genome, mutate_add_connection, mutate_add_node
@@ -114,6 +116,18 @@ def main() -> None:
     sec = median_seconds(lambda: _tanh_loop(xs, ys), args.calls)
     print(f"math.tanh alone, {n_act} calls (one per hidden/output node of the 64 rows): "
           f"{sec * 1e6:.1f} us, a floor of {64 / sec:,.0f} genome-steps/s")
+    # The same kernel with every node's activation the identity: what the sums alone cost.
+    linear = copy.copy(batch)
+    linear.node_act = np.full_like(batch.node_act, ACT_IDENTITY)
+    obs = rng.random((64, OBS_DIM))
+    index = np.arange(64, dtype=np.int64)
+    linear.forward(obs, index, parallel=False)
+    sec_lin = median_seconds(lambda: linear.forward(obs, index, parallel=False), args.calls)
+    sec_act = median_seconds(lambda: batch.forward(obs, index, parallel=False), args.calls)
+    print(f"the kernel with identity activations, N=64 serial: {sec_lin * 1e6:.1f} us/call, "
+          f"{64 / sec_lin:,.0f} genome-steps/s (with them, in the same run: "
+          f"{64 / sec_act:,.0f}; {int(batch.edge_ptr[-1]) / 64:.0f} "
+          f"connections per genome)")
     nets = neat_python_networks(batch)
     if nets is None:
         print("neat-python: not installed (pip install neat-python), comparison skipped")
