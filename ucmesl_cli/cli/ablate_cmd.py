@@ -7,7 +7,7 @@ from typing import TYPE_CHECKING, Annotated, Any
 
 import typer
 from rich.console import Console
-from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+from rich.progress import BarColumn, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
 from ucmesl_cli.cli.common import (
     BackendOpt,
@@ -23,6 +23,7 @@ from ucmesl_cli.cli.common import (
     echo_json,
     resolve_config,
 )
+from ucmesl_cli.cli.progress import CliProgress
 from ucmesl_cli.config import config_from_json
 from ucmesl_cli.errors import UcmeslError
 from ucmesl_cli.experiments.names import ABLATION_VARIANTS
@@ -167,8 +168,8 @@ def ablate(
     be = backend or cfg.compute.backend
     nw = cfg.compute.workers if workers is None else workers
     run = None
-    with StopRequest() as stop, Progress(*columns, console=console,
-                                         disable=json_out) as progress:
+    with StopRequest() as stop, CliProgress(*columns, console=console,
+                                            disable=json_out) as progress:
         tasks = {s.key: progress.add_task(
             f"selector {s.key}", total=budget, unit="steps",
             completed=s.model.trained_steps if s.model is not None else 0) for s in train}

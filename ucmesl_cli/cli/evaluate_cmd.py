@@ -67,14 +67,9 @@ def evaluate(
 
     Without --preset/--config the preset is the one the archive was evolved with.
     """
-    from rich.progress import (
-        BarColumn,
-        Progress,
-        TextColumn,
-        TimeElapsedColumn,
-        TimeRemainingColumn,
-    )
+    from rich.progress import BarColumn, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
+    from ucmesl_cli.cli.progress import CliProgress
     from ucmesl_cli.experiments.evaluate import (
         EvaluationPlan,
         check_selection,
@@ -127,7 +122,7 @@ def evaluate(
     columns = (TextColumn("[bold]evaluate"), BarColumn(), TextColumn("{task.completed}/"
                "{task.total} episodes"), TimeElapsedColumn(), TimeRemainingColumn())
     with (make_executor(be, nw) as executor, StopRequest() as stop,
-          Progress(*columns, console=console, disable=json_out) as progress):
+          CliProgress(*columns, console=console, disable=json_out) as progress):
         task = progress.add_task("evaluate", total=total)
         run = run_evaluation(plan, executor,
                              progress=lambda done: progress.update(task, completed=done),

@@ -70,12 +70,11 @@ def pilot_percentiles(cfg: Config, executor: Executor, console: Console, episode
     Returns:
         (3, 2) percentiles of raw rho, eta, kappa, and the (episodes, 3) raw samples.
     """
-    from rich.progress import Progress
-
+    from ucmesl_cli.cli.progress import CliProgress
     from ucmesl_cli.qd.descriptors import descriptor_ranges, percentile_ranges
     from ucmesl_cli.qd.evaluation import pilot_descriptors
 
-    with Progress(console=console, disable=not show_progress) as progress:
+    with CliProgress(console=console, disable=not show_progress) as progress:
         task = progress.add_task("pilot episodes", total=episodes)
 
         def done(count: int) -> None:
@@ -184,14 +183,9 @@ def evolve(
     json_out: JsonOpt = False,
 ) -> None:
     """MAP-Elites + NEAT skill discovery (Alg. 1) into a versioned HDF5 archive."""
-    from rich.progress import (
-        BarColumn,
-        Progress,
-        TextColumn,
-        TimeElapsedColumn,
-        TimeRemainingColumn,
-    )
+    from rich.progress import BarColumn, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
+    from ucmesl_cli.cli.progress import CliProgress
     from ucmesl_cli.layout import OBS_DIM
     from ucmesl_cli.parallel.executors import make_executor
     from ucmesl_cli.qd.archive import SkillArchive
@@ -291,7 +285,7 @@ def evolve(
         columns = (TextColumn("[bold]evolve"), BarColumn(), TextColumn("{task.completed}/"
                    "{task.total}"), TextColumn("{task.fields[info]}"), TimeElapsedColumn(),
                    TimeRemainingColumn())
-        with Progress(*columns, console=console, disable=json_out) as progress:
+        with CliProgress(*columns, console=console, disable=json_out) as progress:
             task = progress.add_task("evolve", total=total, completed=loop.state.iteration,
                                      info="")
 

@@ -8,7 +8,7 @@ from typing import Annotated, Any
 
 import typer
 from rich.console import Console
-from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+from rich.progress import BarColumn, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
 from ucmesl_cli.cli.common import (
     ConfigOpt,
@@ -20,6 +20,7 @@ from ucmesl_cli.cli.common import (
     fmt_number,
     resolve_config,
 )
+from ucmesl_cli.cli.progress import CliProgress
 from ucmesl_cli.config import config_from_json
 from ucmesl_cli.errors import UcmeslError
 from ucmesl_cli.storage.archive_file import load_archive
@@ -106,7 +107,7 @@ def train_selector(
     columns = (TextColumn("[bold]train-selector"), BarColumn(),
                TextColumn("{task.completed}/{task.total}"), TextColumn("{task.fields[info]}"),
                TimeElapsedColumn(), TimeRemainingColumn())
-    with StopRequest() as stop, Progress(*columns, console=console, disable=json_out) as progress:
+    with StopRequest() as stop, CliProgress(*columns, console=console, disable=json_out) as progress:
         task = progress.add_task("train", total=total,
                                  completed=previous.trained_steps if previous else 0, info="")
 

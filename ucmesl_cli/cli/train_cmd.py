@@ -8,7 +8,7 @@ from typing import Annotated, Any
 
 import typer
 from rich.console import Console
-from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+from rich.progress import BarColumn, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
 from ucmesl_cli.cli.common import (
     ConfigOpt,
@@ -22,6 +22,7 @@ from ucmesl_cli.cli.common import (
     fmt_number,
     resolve_config,
 )
+from ucmesl_cli.cli.progress import CliProgress
 from ucmesl_cli.errors import UcmeslError
 
 ALGOS = ("ppo", "sac")
@@ -96,7 +97,7 @@ def train_baseline(
     columns = (TextColumn(f"[bold]{algo}"), BarColumn(),
                TextColumn("{task.completed:,}/{task.total:,} steps"),
                TextColumn("{task.fields[info]}"), TimeElapsedColumn(), TimeRemainingColumn())
-    with StopRequest() as stop, Progress(*columns, console=console, disable=json_out) as progress:
+    with StopRequest() as stop, CliProgress(*columns, console=console, disable=json_out) as progress:
         task = progress.add_task(algo, total=total, info="")
 
         def on_progress(s: dict[str, Any]) -> None:
