@@ -108,7 +108,7 @@ def train_selector(
                TextColumn("{task.completed}/{task.total}"), TextColumn("{task.fields[info]}"),
                TimeElapsedColumn(), TimeRemainingColumn())
     with StopRequest() as stop, CliProgress(*columns, console=console, disable=json_out) as progress:
-        task = progress.add_task("train", total=total,
+        task = progress.add_task("train-selector", total=total,
                                  completed=previous.trained_steps if previous else 0, info="")
 
         def on_progress(info: dict[str, Any]) -> None:
