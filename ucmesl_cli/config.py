@@ -10,7 +10,7 @@ Four presets:
 * ``smoke``: a whole episode batch in seconds; for tests.
 * ``quick``: the README's main job; minutes on a 2-core machine (60 s training episodes).
 * ``lab``: the paper's 600 s episodes everywhere, with evolution, selector and baseline
-  budgets that finish in under two hours on a 2-core machine.
+  budgets sized to about two hours on a 2-core machine.
 * ``paper``: the paper's numbers (a cluster job).
 """
 
@@ -799,7 +799,7 @@ _PRESET_OVERRIDES: dict[str, dict[str, Any]] = {
     },
     "lab": {
         # The paper's 600 s episodes in evolution, selector and RL training; budgets sized to
-        # under two hours on 2 cores (README "Presets"; docs/performance.md "The lab study at
+        # about two hours on 2 cores (README "Presets"; docs/performance.md "The lab study at
         # this speed").
         "neat": {"population": 64},
         "map_elites": {"iterations": 160, "episodes_per_eval": 2, "log_every": 4,
