@@ -7,9 +7,10 @@ Every file ucmesl writes is an HDF5 file whose root carries
 * ``ucmesl_version``, ``created`` (ISO 8601, UTC), ``config`` (the producing config as
   JSON), ``python`` and ``platform``.
 
-Files are written to a temporary file beside the target and renamed into place only once
-complete and synced, so a crash or an exception never leaves a half-written file and never
-damages the previous one. Readers go through :func:`open_checked`, which turns every way a
+Files are built in memory, written to a temporary file beside the target and renamed into
+place only once complete and synced, so a crash, an exception or a full disk never leaves a
+half-written file and never damages the previous one; one process at a time writes a given
+file (``storage/lock.py``). Readers go through :func:`open_checked`, which turns every way a
 file can be unusable into an :class:`ArchiveError` with a one-line message.
 """
 
@@ -20,6 +21,7 @@ import os
 import platform
 import sys
 import tempfile
+import uuid
 from collections.abc import Callable, Sequence
 from datetime import UTC, datetime
 from pathlib import Path
@@ -37,13 +39,26 @@ class ArchiveError(UcmeslError, ValueError):
     """A ucmesl file that is missing, damaged, foreign or too new; the message is one line."""
 
 
+class WriteError(UcmeslError):
+    """An output could not be written (a full disk, a quota, a read-only filesystem, an I/O
+    error); the previous file is intact and the temporary file removed. One line."""
+
+
 def atomic_write(path: str | os.PathLike, writer_fn: Callable[[h5py.File], None]) -> Path:
     """Write an HDF5 file so that ``path`` is either the old file or the complete new one.
 
-    ``writer_fn`` fills an open, empty, writable ``h5py.File`` that lives in a temporary
-    file in the target's directory. After it returns, the file is closed, fsynced and renamed
-    over ``path`` with ``os.replace``. If ``writer_fn`` raises, the temporary file is removed,
-    ``path`` is left untouched and the exception propagates.
+    ``writer_fn`` fills an open, empty, writable ``h5py.File``. The file is built in memory
+    (HDF5's core driver) and only its finished image is written, with plain ``os.write``
+    calls, to a temporary file in the target's directory, which is fsynced and renamed over
+    ``path`` with ``os.replace``. HDF5 itself never meets a failing write: after one (a full
+    disk, ``EFBIG`` under a file-size limit) the library is left unable to close the file and
+    the process could crash at exit. A failing write raises :class:`WriteError` (one line)
+    instead; if ``writer_fn`` raises, that exception propagates. Either way the temporary
+    file is removed and ``path`` left untouched. Peak memory is about twice the file's size.
+
+    The write holds the output's lock (:func:`~ucmesl_cli.storage.lock.output_lock`), which
+    a command usually holds already for its whole run; if another process holds it, the
+    write is refused with :class:`~ucmesl_cli.storage.lock.OutputLockedError`.
 
     Args:
         path: the target file.
@@ -52,21 +67,37 @@ def atomic_write(path: str | os.PathLike, writer_fn: Callable[[h5py.File], None]
     Returns:
         The target path.
     """
+    from ucmesl_cli.storage.lock import output_lock
+
     target = Path(path)
+    with output_lock(target):
+        image = _build_image(writer_fn)
+        _write_image(target, image)
+    return target
+
+
+def _build_image(writer_fn: Callable[[h5py.File], None]) -> bytes:
+    # v1.10 object headers carry checksums, so damaged metadata is detected on open.
+    # The name is never created on disk (no backing store).
+    with h5py.File(f"ucmesl-image-{uuid.uuid4().hex}.h5", "w", driver="core", backing_store=False,
+                   libver=("v110", "latest")) as h5:
+        writer_fn(h5)
+        h5.flush()
+        return h5.id.get_file_image()
+
+
+def _write_image(target: Path, image: bytes) -> None:
     directory = target.parent if str(target.parent) else Path(".")
     try:
         fd, tmp_name = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=directory)
     except OSError as exc:
-        raise ArchiveError(f"cannot write {target}: {exc.strerror or exc}") from None
-    os.close(fd)
+        raise WriteError(f"cannot write {target}: {exc.strerror or exc}") from None
     tmp = Path(tmp_name)
     try:
-        # v1.10 object headers carry checksums, so damaged metadata is detected on open.
-        with h5py.File(tmp, "w", libver=("v110", "latest")) as h5:
-            writer_fn(h5)
-            h5.flush()
-        fd = os.open(tmp, os.O_RDONLY)
         try:
+            view = memoryview(image)
+            while view:
+                view = view[os.write(fd, view):]
             os.fsync(fd)
         finally:
             os.close(fd)
@@ -75,11 +106,14 @@ def atomic_write(path: str | os.PathLike, writer_fn: Callable[[h5py.File], None]
         os.umask(umask)
         os.chmod(tmp, 0o666 & ~umask)
         os.replace(tmp, target)
+    except OSError as exc:
+        tmp.unlink(missing_ok=True)
+        kept = "the previous file is unchanged" if target.exists() else "nothing written"
+        raise WriteError(f"cannot write {target}: {exc.strerror or exc} ({kept})") from None
     except BaseException:
         tmp.unlink(missing_ok=True)
         raise
     _fsync_dir(directory)
-    return target
 
 
 def _fsync_dir(directory: Path) -> None:
