@@ -98,3 +98,15 @@ def test_degradation_delta_is_undefined_when_the_clean_run_found_nothing():
     # a single clean victim is enough to define it: (1/3 - 1) / (1/3)
     d = st.degradation_delta([1.0, 0.0, 0.0], [1.0, 1.0, 1.0])
     assert d["delta"] == pytest.approx(-2.0, rel=1e-5)
+
+
+def test_degradation_delta_gives_the_paired_difference_beside_the_ratio():
+    d = st.degradation_delta([2.0, 4.0, 3.0], [1.0, 2.0, 1.5])
+    assert d["difference"] == pytest.approx(1.5)  # mean of the pairs' clean - degraded
+    lo, hi = d["difference_ci"]
+    assert 1.0 <= lo <= 1.5 <= hi <= 2.0
+    # no clean victim: the ratio is undefined, the difference is not
+    d = st.degradation_delta([0.0, 0.0, 0.0], [1.0, 0.0, 2.0])
+    assert math.isnan(d["delta"]) and d["difference"] == pytest.approx(-1.0)
+    assert all(math.isfinite(v) for v in d["difference_ci"])
+    assert math.isnan(st.degradation_delta([], [])["difference"])

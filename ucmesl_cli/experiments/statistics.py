@@ -7,7 +7,10 @@ Pure functions over 1-D samples (one value per evaluation episode):
 * :func:`censored_ttfv`: time to first victim with "no victim found" counted as the
   mission length (right-censored at T_max);
 * :func:`degradation_delta`: Table 2's Delta = (clean - degraded) / (clean + eps) of the mean
-  victims, with a paired bootstrap interval over scenarios;
+  victims (a ratio of means), with a paired bootstrap interval over scenarios, and the
+  absolute paired difference mean(clean - degraded) with its own interval;
+* :func:`offset_qd_score`, :func:`qd_offset`: the QD-score with pyribs' ``qd_score_offset``
+  subtracted per elite, which only grows as cells fill or improve (Sec. 7.10);
 * :func:`compare`: the relative difference of two methods' means and a two-sided
   Mann-Whitney U test;
 * :func:`rank_marks`: best / second-best per column, direction-aware.
@@ -96,19 +99,27 @@ def degradation_delta(clean: Sequence[float] | np.ndarray,
                       eps: float = DELTA_EPS) -> dict[str, object]:
     """Delta of the means of paired samples (same scenarios clean and degraded).
 
-    Returns ``delta``, ``ci`` (paired percentile bootstrap over scenarios, fixed seed) and
-    ``n``. Delta is a ratio of means, not a mean of per-episode ratios: one episode without
-    a victim in the clean run would otherwise divide by eps. When no clean episode found a
-    victim (a clean mean of 0) there is nothing to lose: Delta and its interval are NaN
-    (undefined), not -degraded / eps.
+    Returns ``delta``, ``ci`` (paired percentile bootstrap over scenarios, fixed seed),
+    ``difference`` = mean(clean - degraded) with ``difference_ci`` (the same resamples'
+    scheme) and ``n``. Delta is a ratio of means, not a mean of per-episode ratios: one
+    episode without a victim in the clean run would otherwise divide by eps. When no clean
+    episode found a victim (a clean mean of 0) there is nothing to lose: Delta and its
+    interval are NaN (undefined), not -degraded / eps; the difference stays defined.
     """
     c = np.asarray(clean, dtype=np.float64)
     d = np.asarray(degraded, dtype=np.float64)
     if c.shape != d.shape:
         raise ValueError(f"paired samples must have one shape, got {c.shape} and {d.shape}")
     n = len(c)
-    if n == 0 or float(c.mean()) == 0.0:
-        return {"delta": float("nan"), "ci": [float("nan"), float("nan")], "n": n}
+    nan2 = [float("nan"), float("nan")]
+    if n == 0:
+        return {"delta": float("nan"), "ci": nan2, "difference": float("nan"),
+                "difference_ci": nan2, "n": 0}
+    difference = float((c - d).mean())
+    difference_ci = list(bootstrap_ci(c - d))
+    if float(c.mean()) == 0.0:
+        return {"delta": float("nan"), "ci": nan2, "difference": difference,
+                "difference_ci": difference_ci, "n": n}
     value = delta(float(c.mean()), float(d.mean()), eps)
     ci = (float("nan"), float("nan"))
     if n >= 2:
@@ -120,7 +131,45 @@ def degradation_delta(clean: Sequence[float] | np.ndarray,
                 paired=True, vectorized=True, confidence_level=CONFIDENCE,
                 n_resamples=N_RESAMPLES, method="percentile", rng=_rng())
             ci = (float(res.confidence_interval.low), float(res.confidence_interval.high))
-    return {"delta": value, "ci": list(ci), "n": n}
+    return {"delta": value, "ci": list(ci), "difference": difference,
+            "difference_ci": difference_ci, "n": n}
+
+
+def qd_offset(quality: Sequence[float] | np.ndarray,
+              history: dict[str, np.ndarray] | None = None, cells: int | None = None) -> float:
+    """The QD-score offset of an archive: a lower bound of every Q it ever held (<= 0).
+
+    pyribs subtracts ``qd_score_offset`` from every elite's objective before summing, so
+    that an elite with a negative objective still adds to the score; it asks for a lower
+    bound of the objective. Q (Sec. 5.2.2) has none a priori (collisions are unbounded),
+    so this takes the lowest bound the archive's own record shows: the lowest elite Q and,
+    per logged history step, the mean Q of the cells filled in it (Delta QD / Delta filled,
+    a bound the step's new elites cannot all lie above), rounded down to an integer.
+
+    Args:
+        quality: (n,) Q of the elites now in the archive.
+        history: the archive's ``/history`` (``qd_score``, ``coverage``), or None.
+        cells: cells of the grid (for ``coverage`` -> filled), with ``history``.
+
+    Returns:
+        A non-positive whole number; 0 when no Q was ever negative.
+    """
+    q = _finite(quality)
+    low = float(q.min()) if len(q) else 0.0
+    if history is not None and cells and len(history.get("qd_score", [])) > 1:
+        qd = np.asarray(history["qd_score"], dtype=np.float64)
+        filled = np.rint(np.asarray(history["coverage"], dtype=np.float64) * cells)
+        grew = np.diff(filled) > 0
+        if grew.any():
+            low = min(low, float(np.min(np.diff(qd)[grew] / np.diff(filled)[grew])))
+    return float(min(0.0, np.floor(low)))
+
+
+def offset_qd_score(qd_score: float | np.ndarray, filled: float | np.ndarray,
+                    offset: float) -> float | np.ndarray:
+    """QD-score with ``offset`` subtracted per elite: sum(Q - offset) = sum(Q) - offset n."""
+    return np.asarray(qd_score, dtype=np.float64) - offset * np.asarray(filled,
+                                                                         dtype=np.float64)
 
 
 def relative_difference(value: float, reference: float) -> float:
