@@ -22,6 +22,7 @@ def summarize(path: Path) -> tuple[dict[str, Any], Archive]:
     import numpy as np
 
     from ucmesl_cli.api import load_archive
+    from ucmesl_cli.experiments.statistics import qd_offset
     from ucmesl_cli.qd.skill_types import distribution
     from ucmesl_cli.storage.selector_file import read_selector
 
@@ -30,6 +31,7 @@ def summarize(path: Path) -> tuple[dict[str, Any], Archive]:
     info = archive.info
     grid = archive.grid
     cells = archive.cells
+    offset = qd_offset(archive.quality, archive.history, info.cells)
     fill = {name: np.bincount(cells[:, d], minlength=grid[d]).tolist()
             for d, name in enumerate(("rho", "eta", "kappa"))}
     report = {
@@ -44,6 +46,8 @@ def summarize(path: Path) -> tuple[dict[str, Any], Archive]:
         "filled": info.filled,
         "coverage": info.coverage,
         "qd_score": info.qd_score,
+        "qd_offset": offset,
+        "qd_score_offset": info.qd_score - offset * info.filled,
         "mean_q": info.mean_q,
         "max_q": info.max_q,
         "min_q": info.min_q,
@@ -98,7 +102,9 @@ def inspect_archive(
     table.add_column("value", justify="right")
     table.add_row("archive coverage", f"{report['coverage']:.1%} "
                   f"({report['filled']}/{report['cells']})")
-    for key, label in (("qd_score", "QD-score"), ("mean_q", "mean elite quality"),
+    for key, label in (("qd_score", "QD-score (plain sum)"),
+                       ("qd_score_offset", f"QD-score (offset {report['qd_offset']:g})"),
+                       ("mean_q", "mean elite quality"),
                        ("max_q", "max elite quality"), ("min_q", "min elite quality"),
                        ("mean_hidden_nodes", "mean hidden nodes"),
                        ("mean_connections", "mean connections")):

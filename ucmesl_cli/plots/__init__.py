@@ -8,6 +8,11 @@ from pathlib import Path
 
 from matplotlib.figure import Figure
 
+DPI = 200
+"""Resolution of raster figures (PNG); PDF and SVG are vector and ignore it."""
+FIGURE_SUFFIXES = (".png", ".pdf", ".svg")
+"""Output formats of the figures, picked by the file's suffix."""
+
 
 def save_figure(fig: Figure, path: str | os.PathLike, *, dpi: int, **kwargs) -> Path:
     """Save ``fig`` to ``path`` atomically: a temporary file in the same folder, renamed."""

@@ -1,0 +1,105 @@
+"""Hand-made study files (results, ablation, archives, policy) for the figure and report tests.
+
+The rows are drawn from known distributions, not simulated, so they cost nothing and every
+statistic a test checks has an expected value: method m's victims at level l have mean
+``VICTIMS[m] - DROP[m] * level_index`` (so Delta grows with the level).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from tests.storage.skill_archives import write_skill_archive
+from ucmesl_cli.config import load_config
+from ucmesl_cli.experiments.evaluate import TTFV_CENSORING
+from ucmesl_cli.runtime.evaluation import EPISODE_KEYS
+from ucmesl_cli.storage.ablation_file import save_ablation
+from ucmesl_cli.storage.archive_file import read_archive, save_archive
+from ucmesl_cli.storage.results_file import save_results
+
+T_MAX = 60.0
+VICTIMS = {"learned": 2.4, "rule": 2.2, "ppo": 1.9, "frontier-pid": 1.7}
+DROP = {"learned": 0.1, "rule": 0.15, "ppo": 0.3, "frontier-pid": 0.35}
+LEVELS = ("none", "low", "medium", "high")
+
+
+def _rows(methods, families, levels, n: int, seed: int,
+          victims: dict[str, float], drop: dict[str, float]) -> dict[str, np.ndarray]:
+    rng = np.random.default_rng(seed)
+    cols: dict[str, list] = {k: [] for k in ("method", "family", "degradation", "seed",
+                                             "episode", "episode_seed", *EPISODE_KEYS,
+                                             "switches", "switch_cooccurrence")}
+    for family in families:
+        for j, level in enumerate(levels):
+            for method in methods:
+                for e in range(n):
+                    mean = victims[method] - drop[method] * j
+                    v = float(np.clip(np.round(rng.normal(mean, 0.5)), 0, 4))
+                    row = {k: float(rng.uniform(0, 1)) for k in EPISODE_KEYS}
+                    row |= {"victims": v, "coverage": float(rng.uniform(0.5, 0.9)),
+                            "ttfv": float(rng.uniform(5, T_MAX)) if v else np.nan,
+                            "collisions": float(rng.poisson(0.3)),
+                            "hazard": float(rng.uniform(0.05, 0.12))}
+                    switching = method in ("learned", "rule")
+                    row["switches"] = float(rng.integers(1, 5)) if switching else np.nan
+                    row["switch_cooccurrence"] = float(rng.uniform(0.6, 1)) if switching \
+                        else np.nan
+                    for k, val in row.items():
+                        cols[k].append(val)
+                    cols["method"].append(method)
+                    cols["family"].append(family)
+                    cols["degradation"].append(level)
+                    cols["seed"].append(1000 + e)
+                    cols["episode"].append(e)
+                    cols["episode_seed"].append(e)
+    return {k: (np.array(v, dtype=object) if k in ("method", "family", "degradation")
+                else np.array(v, dtype=np.int64) if k in ("seed", "episode", "episode_seed")
+                else np.array(v, dtype=np.float64)) for k, v in cols.items()}
+
+
+def _meta(methods, families, levels, n: int) -> dict:
+    return {"methods": list(methods), "missing": {}, "models": {}, "families": list(families),
+            "levels": list(levels), "episodes": n, "seed_offset": 0, "t_max": T_MAX,
+            "complete": True, "ttfv_censoring": TTFV_CENSORING}
+
+
+def write_results(path: Path, *, methods=tuple(VICTIMS), families=("rubble", "flood"),
+                  levels=LEVELS, n: int = 8, seed: int = 0) -> Path:
+    """A results file of ``n`` episodes per (method, family, level)."""
+    rows = _rows(methods, families, levels, n, seed, VICTIMS, DROP)
+    return save_results(path, rows, load_config("smoke").to_json(),
+                        _meta(methods, families, levels, n))
+
+
+ABLATION_VICTIMS = {"full": 2.4, "no-semantics": 1.8, "no-uncertainty": 2.0,
+                    "fixed-best": 1.9, "fixed-random": 1.4, "rule-only": 2.2, "no-dwell": 2.1}
+
+
+def write_ablation(path: Path, *, n: int = 8) -> Path:
+    """An ablation file: every Table 3 variant on rubble at level low."""
+    variants = tuple(ABLATION_VICTIMS)
+    rows = _rows(variants, ("rubble",), ("low",), n, 1, ABLATION_VICTIMS,
+                 dict.fromkeys(variants, 0.0))
+    meta = _meta(variants, ("rubble",), ("low",), n) | {"reference": "full", "selectors": {}}
+    return save_ablation(path, rows, load_config("smoke").to_json(), meta, {})
+
+
+def write_grown_archive(path: Path, *, seed: int = 0, k: int = 9) -> Path:
+    """A skill archive whose history has 20 rows: coverage rising to the archive's, the
+    plain QD-score falling (new cells with negative Q), as in a short real run."""
+    write_skill_archive(path, k=k, seed=seed)
+    data, _ = read_archive(path)
+    cells = int(np.prod(data.archive.grid))
+    rng = np.random.default_rng(seed)
+    filled = np.maximum(1, np.round(np.linspace(1, k, 20))).astype(int)
+    per_cell = -1.0 + np.cumsum(rng.uniform(0, 0.05, 20))
+    history = {"iteration": np.arange(1, 21), "coverage": filled / cells,
+               "qd_score": filled * per_cell, "max_q": per_cell + 1, "mean_q": per_cell,
+               "evaluations": np.arange(1, 21) * 10, "robot_steps": np.arange(1, 21) * 100,
+               "wall_time": np.linspace(0.1, 2.0, 20)}
+    save_archive(path.with_suffix(".tmp.h5"), data.archive, data.config_json,
+                 data.normalization, history, data.loop_state)
+    path.with_suffix(".tmp.h5").replace(path)
+    return path
