@@ -17,11 +17,12 @@ def check_png(path: Path, *, min_width: int = 600, min_height: int = 300,
         width, height = im.size
         if dpi is not None:
             assert round(im.info["dpi"][0]) == dpi
-        rgb = np.asarray(im.convert("RGB"), dtype=np.int16)
+        rgb = np.asarray(im.convert("RGB"), dtype=np.int32)
     assert width >= min_width and height >= min_height, (width, height)
     ink = np.any(rgb < 235, axis=2).mean()  # share of pixels that are not (near) white
     assert ink > 0.02, f"{path} is (nearly) blank: {ink:.3%} ink"
-    assert len(np.unique(rgb.reshape(-1, 3), axis=0)) > 20, f"{path} has almost no colours"
+    packed = (rgb[::3, ::3, 0] << 16) | (rgb[::3, ::3, 1] << 8) | rgb[::3, ::3, 2]
+    assert len(np.unique(packed)) > 20, f"{path} has almost no colours"
     return rgb
 
 

@@ -39,6 +39,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "bench": ("ucmesl_cli.cli.bench", "app"),
     "render": ("ucmesl_cli.cli.render", "app"),
     "plot": ("ucmesl_cli.cli.plot_cmd", "app"),
+    "report": ("ucmesl_cli.cli.report_cmd", "report"),
 }
 """Subcommand -> (module, attribute): a command function or a ``typer.Typer`` group.
 
