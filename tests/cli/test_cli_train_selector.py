@@ -56,7 +56,7 @@ def test_refusals_leave_the_file_alone(trained, capsys):
     rc, _, err = run(capsys, path, "--steps", "8")
     assert rc == 1 and "already holds a selector" in err and "--force" in err
     rc, _, err = run(capsys, path, "--resume", "--seed", "3")
-    assert rc == 1 and "--seed cannot change" in err
+    assert rc == 1 and "--seed 3 cannot change" in err
     rc, _, err = run(capsys, path, "--resume", "--steps", "8")
     assert rc == 1 and "below the 32 steps" in err
     rc, _, err = run(capsys, path, "--resume", "--force")
@@ -69,19 +69,20 @@ def test_missing_and_foreign_files(tmp_path, capsys):
     rc, _, err = run(capsys, tmp_path / "none.h5")
     assert rc == 1 and "no such file" in err
     path = save_crafted(tmp_path / "fresh.h5", genomes=GENOMES)
-    rc, _, err = run(capsys, path, "--resume")
-    assert rc == 1 and "nothing to resume" in err
     rc, _, err = run(capsys, path, "--steps", "0")
     assert rc == 1 and "--steps must be >= 1" in err
 
 
-def test_resume_continues_and_a_stale_selector_is_refused(tmp_path, capsys):
+def test_resume_starts_continues_and_a_stale_selector_is_refused(tmp_path, capsys):
     path = save_crafted(tmp_path / "skills.h5", genomes=GENOMES)
-    rc, _, err = run(capsys, path, "--preset", "smoke", "--steps", "16")
+    # nothing to resume: --resume starts a training, as evolve --resume does
+    rc, _, err = run(capsys, path, "--resume", "--preset", "smoke", "--steps", "16")
     assert rc == 0, err
+    assert "holds no selector yet; starting a new training" in err
     first = load_selector(path)
     assert first.trained_steps == 16
-    rc, out, err = run(capsys, path, "--resume", "--steps", "32", "--json")
+    # the preset it was started with may be repeated, as the study script does
+    rc, out, err = run(capsys, path, "--resume", "--preset", "smoke", "--steps", "32", "--json")
     assert rc == 0, err
     assert json.loads(out)["resumed"] is True
     second = load_selector(path)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import os
@@ -84,6 +85,40 @@ def check_output(path: Path, overwrite: bool = False, *,
     if suffixes is not None and path.suffix.lower() not in suffixes:
         raise UcmeslError(f"output {path} must end in one of {', '.join(suffixes)}")
     return path
+
+
+def _flat(obj: Any, prefix: str = "") -> dict[str, Any]:
+    if isinstance(obj, dict):
+        out: dict[str, Any] = {}
+        for k, v in obj.items():
+            out |= _flat(v, f"{prefix}{k}.")
+        return out
+    return {prefix[:-1]: obj}
+
+
+def check_resume_options(output: Path, stored: Config, preset: str | None,
+                         config: Path | None, seed: int | None) -> None:
+    """Refuse a resume whose options really differ from the ones ``output`` was started with.
+
+    An option left out is not compared; one given must resolve to the stored value.
+    """
+    if seed is not None and seed != stored.seed:
+        raise UcmeslError(f"{output} was started with --seed {stored.seed}; --seed {seed} "
+                          "cannot change a run being resumed")
+    if preset is not None and preset != stored.preset:
+        raise UcmeslError(f"{output} was started with --preset {stored.preset}; --preset "
+                          f"{preset} cannot change a run being resumed")
+    if config is None:
+        return
+    given = dataclasses.replace(resolve_config(preset or stored.preset, config),
+                                seed=stored.seed)
+    a, b = _flat(json.loads(stored.to_json())), _flat(json.loads(given.to_json()))
+    diff = sorted(k for k in a.keys() | b.keys() if a.get(k) != b.get(k))
+    if diff:
+        shown = "; ".join(f"{k}: stored {a.get(k)!r}, given {b.get(k)!r}" for k in diff[:3])
+        more = f" (and {len(diff) - 3} more)" if len(diff) > 3 else ""
+        raise UcmeslError(f"--config {config} differs from the configuration {output} was "
+                          f"started with: {shown}{more}")
 
 
 def parse_cell(text: str, grid: tuple[int, ...]) -> tuple[int, int, int]:

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import dataclasses
-import json
 import time
 from pathlib import Path
 from typing import TYPE_CHECKING, Annotated, Any
@@ -19,6 +18,7 @@ from ucmesl_cli.cli.common import (
     StopRequest,
     check_output,
     check_positive,
+    check_resume_options,
     echo_json,
     resolve_config,
 )
@@ -109,40 +109,6 @@ def _norm_from_option(norm: str, cfg: Config) -> dict[str, Any]:
     return load_normalization(Path(norm)).as_dict() | {"source": norm}
 
 
-def _flat(obj: Any, prefix: str = "") -> dict[str, Any]:
-    if isinstance(obj, dict):
-        out: dict[str, Any] = {}
-        for k, v in obj.items():
-            out |= _flat(v, f"{prefix}{k}.")
-        return out
-    return {prefix[:-1]: obj}
-
-
-def _check_resume_options(output: Path, stored: Config, preset: str | None,
-                          config: Path | None, seed: int | None) -> None:
-    """Refuse a resume whose options really differ from the ones ``output`` was started with.
-
-    An option left out is not compared; one given must resolve to the stored value.
-    """
-    if seed is not None and seed != stored.seed:
-        raise UcmeslError(f"{output} was started with --seed {stored.seed}; --seed {seed} "
-                          "cannot change a run being resumed")
-    if preset is not None and preset != stored.preset:
-        raise UcmeslError(f"{output} was started with --preset {stored.preset}; --preset "
-                          f"{preset} cannot change a run being resumed")
-    if config is None:
-        return
-    given = dataclasses.replace(resolve_config(preset or stored.preset, config),
-                                seed=stored.seed)
-    a, b = _flat(json.loads(stored.to_json())), _flat(json.loads(given.to_json()))
-    diff = sorted(k for k in a.keys() | b.keys() if a.get(k) != b.get(k))
-    if diff:
-        shown = "; ".join(f"{k}: stored {a.get(k)!r}, given {b.get(k)!r}" for k in diff[:3])
-        more = f" (and {len(diff) - 3} more)" if len(diff) > 3 else ""
-        raise UcmeslError(f"--config {config} differs from the configuration {output} was "
-                          f"started with: {shown}{more}")
-
-
 def _check_resume_norm(output: Path, stored: dict[str, Any], given: dict[str, Any],
                        option: str) -> None:
     import numpy as np
@@ -192,6 +158,7 @@ def evolve(
     from ucmesl_cli.qd.evaluation import GenomeEvaluator
     from ucmesl_cli.qd.map_elites import MapElites
     from ucmesl_cli.storage.archive_file import load_archive, normalization_dict, save_archive
+    from ucmesl_cli.storage.lock import output_lock
 
     if mode not in MODES:
         raise UcmeslError(f"unknown --mode {mode!r}; choose one of {', '.join(MODES)}")
@@ -206,108 +173,109 @@ def evolve(
     if ray_address and (backend or "") != "ray":
         raise UcmeslError("--ray-address needs --backend ray")
 
-    console = Console(stderr=True)
-    if resume and not output.exists():
-        _note(console, f"note: {output} does not exist yet; starting a new run in it")
-        resume = False
-    normalization: dict[str, Any] | None
-    if resume:
-        data = load_archive(output)
-        cfg = config_from_json(data.config_json)
-        _check_resume_options(output, cfg, preset, config, seed)
-        if data.loop_state.get("mode", "map-elites") != mode:
-            raise UcmeslError(f"{output} holds a {data.loop_state.get('mode')!r} run, "
-                              f"not {mode!r}")
-        normalization = data.normalization
-        if norm is not None:
-            _check_resume_norm(output, normalization, _norm_from_option(norm, cfg), norm)
-        seed = cfg.seed
-        state = MapElites.state_from(data.loop_state, data.history)
-        archive: SkillArchive | None = data.archive
-    else:
-        check_output(output, hint="pass --resume to continue it, or choose another -o")
-        cfg = resolve_config(preset, config)
-        if seed is not None:
-            cfg = dataclasses.replace(cfg, seed=seed)
-        seed = cfg.seed
-        normalization = None if norm is None else _norm_from_option(norm, cfg)
-        state, archive = None, None
-    total = cfg.map_elites.iterations if iters is None else iters
-    if resume and total < state.iteration:
-        raise UcmeslError(f"--iters {total} is below the {state.iteration} iterations "
-                          f"already in {output}")
-    if resume and state.iteration == total:
-        # Nothing to run: the file is left as it is (a rewrite would change what later
-        # stages recorded of it, e.g. an ablation's archive digest).
-        if json_out:
-            echo_json({"output": str(output), "iteration": state.iteration,
-                       "target_iterations": total, "already_complete": True, "mode": mode})
+    with output_lock(output):  # one writer; also checks the folder is writable
+        console = Console(stderr=True)
+        if resume and not output.exists():
+            _note(console, f"note: {output} does not exist yet; starting a new run in it")
+            resume = False
+        normalization: dict[str, Any] | None
+        if resume:
+            data = load_archive(output)
+            cfg = config_from_json(data.config_json)
+            check_resume_options(output, cfg, preset, config, seed)
+            if data.loop_state.get("mode", "map-elites") != mode:
+                raise UcmeslError(f"{output} holds a {data.loop_state.get('mode')!r} run, "
+                                  f"not {mode!r}")
+            normalization = data.normalization
+            if norm is not None:
+                _check_resume_norm(output, normalization, _norm_from_option(norm, cfg), norm)
+            seed = cfg.seed
+            state = MapElites.state_from(data.loop_state, data.history)
+            archive: SkillArchive | None = data.archive
         else:
-            console.print(f"already complete: {output} holds {state.iteration}/{total} "
-                          "iterations; nothing to do")
-        return
-    every = checkpoint_every or cfg.map_elites.checkpoint_every
-    be = backend or cfg.compute.backend
-    nw = cfg.compute.workers if workers is None else workers
+            check_output(output, hint="pass --resume to continue it, or choose another -o")
+            cfg = resolve_config(preset, config)
+            if seed is not None:
+                cfg = dataclasses.replace(cfg, seed=seed)
+            seed = cfg.seed
+            normalization = None if norm is None else _norm_from_option(norm, cfg)
+            state, archive = None, None
+        total = cfg.map_elites.iterations if iters is None else iters
+        if resume and total < state.iteration:
+            raise UcmeslError(f"--iters {total} is below the {state.iteration} iterations "
+                              f"already in {output}")
+        if resume and state.iteration == total:
+            # Nothing to run: the file is left as it is (a rewrite would change what later
+            # stages recorded of it, e.g. an ablation's archive digest).
+            if json_out:
+                echo_json({"output": str(output), "iteration": state.iteration,
+                           "target_iterations": total, "already_complete": True, "mode": mode})
+            else:
+                console.print(f"already complete: {output} holds {state.iteration}/{total} "
+                              "iterations; nothing to do")
+            return
+        every = checkpoint_every or cfg.map_elites.checkpoint_every
+        be = backend or cfg.compute.backend
+        nw = cfg.compute.workers if workers is None else workers
 
-    cfg_json = cfg.to_json()
+        cfg_json = cfg.to_json()
 
-    with make_executor(be, nw, ray_address) as executor, StopRequest() as stop:
-        if normalization is None:
-            n = cfg.descriptor.pilot_episodes
-            _note(console, f"normalisation: {n} pilot episodes of uniform random policies "
-                  "(App. A.1) in this simulator; `--norm paper` would use the published "
-                  "percentiles")
-            try:
-                pct, _ = pilot_percentiles(cfg, executor, console, n,
-                                           show_progress=not json_out,
-                                           should_stop=lambda: stop.requested)
-            except _PilotStopped:
-                _note(console, f"stopped during the pilot episodes; nothing written to {output}")
-                raise typer.Exit(130) from None
-            normalization = normalization_dict(pct) | {
-                "source": f"pilot: {n} random-policy episodes, seed {cfg.seed}",
-                "episodes": n}
-            _note(console, "normalisation p1/p99: " + ", ".join(
-                f"{k} [{lo:.4g}, {hi:.4g}]" for k, (lo, hi) in zip(
-                    ("rho", "eta", "kappa"), pct, strict=True)) + f" -> stored in {output}")
+        with make_executor(be, nw, ray_address) as executor, StopRequest() as stop:
+            if normalization is None:
+                n = cfg.descriptor.pilot_episodes
+                _note(console, f"normalisation: {n} pilot episodes of uniform random policies "
+                      "(App. A.1) in this simulator; `--norm paper` would use the published "
+                      "percentiles")
+                try:
+                    pct, _ = pilot_percentiles(cfg, executor, console, n,
+                                               show_progress=not json_out,
+                                               should_stop=lambda: stop.requested)
+                except _PilotStopped:
+                    _note(console, f"stopped during the pilot episodes; nothing written to {output}")
+                    raise typer.Exit(130) from None
+                normalization = normalization_dict(pct) | {
+                    "source": f"pilot: {n} random-policy episodes, seed {cfg.seed}",
+                    "episodes": n}
+                _note(console, "normalisation p1/p99: " + ", ".join(
+                    f"{k} [{lo:.4g}, {hi:.4g}]" for k, (lo, hi) in zip(
+                        ("rho", "eta", "kappa"), pct, strict=True)) + f" -> stored in {output}")
 
-        def checkpoint(loop) -> None:
-            ls = loop.loop_state() | {"target_iterations": total}
-            save_archive(output, loop.archive, cfg_json, normalization, loop.state.history,
-                         ls)
+            def checkpoint(loop) -> None:
+                ls = loop.loop_state() | {"target_iterations": total}
+                save_archive(output, loop.archive, cfg_json, normalization, loop.state.history,
+                             ls)
 
-        evaluator = GenomeEvaluator(cfg, seed=seed, ranges=_ranges(normalization),
-                                    executor=executor)
-        loop = MapElites(cfg, evaluator, n_in=OBS_DIM, seed=seed, mode=mode,
-                         archive=archive, state=state)
-        start_steps, t0 = loop.state.robot_steps, time.perf_counter()
-        columns = (TextColumn("[bold]evolve"), BarColumn(), TextColumn("{task.completed}/"
-                   "{task.total}"), TextColumn("{task.fields[info]}"), TimeElapsedColumn(),
-                   TimeRemainingColumn())
-        with CliProgress(*columns, console=console, disable=json_out) as progress:
-            task = progress.add_task("evolve", total=total, completed=loop.state.iteration,
-                                     info="")
+            evaluator = GenomeEvaluator(cfg, seed=seed, ranges=_ranges(normalization),
+                                        executor=executor)
+            loop = MapElites(cfg, evaluator, n_in=OBS_DIM, seed=seed, mode=mode,
+                             archive=archive, state=state)
+            start_steps, t0 = loop.state.robot_steps, time.perf_counter()
+            columns = (TextColumn("[bold]evolve"), BarColumn(), TextColumn("{task.completed}/"
+                       "{task.total}"), TextColumn("{task.fields[info]}"), TimeElapsedColumn(),
+                       TimeRemainingColumn())
+            with CliProgress(*columns, console=console, disable=json_out) as progress:
+                task = progress.add_task("evolve", total=total, completed=loop.state.iteration,
+                                         info="")
 
-            def on_iteration(s: dict[str, Any]) -> None:
-                rate = (s["robot_steps"] - start_steps) / max(time.perf_counter() - t0, 1e-9)
-                progress.update(task, completed=s["iteration"], info=(
-                    f"cov {s['coverage']:.1%}  QD {s['qd_score']:.1f}  "
-                    f"best Q {s['max_q']:.2f}  {rate:,.0f} robot-steps/s"))
+                def on_iteration(s: dict[str, Any]) -> None:
+                    rate = (s["robot_steps"] - start_steps) / max(time.perf_counter() - t0, 1e-9)
+                    progress.update(task, completed=s["iteration"], info=(
+                        f"cov {s['coverage']:.1%}  QD {s['qd_score']:.1f}  "
+                        f"best Q {s['max_q']:.2f}  {rate:,.0f} robot-steps/s"))
 
-            summary = loop.run(total, on_iteration=on_iteration, checkpoint=checkpoint,
-                               checkpoint_every=every, should_stop=lambda: stop.requested)
-    summary = summary | {"output": str(output), "target_iterations": total,
-                         "interrupted": bool(stop.requested), "mode": mode, "backend": be}
-    if json_out:
-        echo_json(summary)
-    else:
-        status = "stopped (checkpoint written)" if stop.requested else "done"
-        console.print(f"{status}: {summary['iteration']}/{total} iterations, coverage "
-                      f"{summary['coverage']:.1%}, QD-score {summary['qd_score']:.2f}, "
-                      f"max Q {summary['max_q']:.3f} -> {output}")
-    if stop.requested:
-        raise typer.Exit(130)
+                summary = loop.run(total, on_iteration=on_iteration, checkpoint=checkpoint,
+                                   checkpoint_every=every, should_stop=lambda: stop.requested)
+        summary = summary | {"output": str(output), "target_iterations": total,
+                             "interrupted": bool(stop.requested), "mode": mode, "backend": be}
+        if json_out:
+            echo_json(summary)
+        else:
+            status = "stopped (checkpoint written)" if stop.requested else "done"
+            console.print(f"{status}: {summary['iteration']}/{total} iterations, coverage "
+                          f"{summary['coverage']:.1%}, QD-score {summary['qd_score']:.2f}, "
+                          f"max Q {summary['max_q']:.3f} -> {output}")
+        if stop.requested:
+            raise typer.Exit(130)
 
 
 def normalize(
@@ -327,28 +295,30 @@ def normalize(
     """Pilot episodes of uniform random policies -> descriptor p1/p99 (App. A.1)."""
     from ucmesl_cli.parallel.executors import make_executor
     from ucmesl_cli.storage.archive_file import normalization_dict, save_normalization
+    from ucmesl_cli.storage.lock import output_lock
 
     if backend is not None and backend not in BACKENDS:
         raise UcmeslError(f"unknown --backend {backend!r}; choose one of {', '.join(BACKENDS)}")
-    check_output(output, force)
-    cfg = resolve_config(preset, config)
-    if seed is not None:
-        cfg = dataclasses.replace(cfg, seed=seed)
-    n = cfg.descriptor.pilot_episodes if episodes is None else episodes
-    check_positive(n, "--episodes")
-    be = backend or cfg.compute.backend
-    nw = cfg.compute.workers if workers is None else workers
-    console = Console(stderr=True)
-    with make_executor(be, nw) as executor:
-        pct, raw = pilot_percentiles(cfg, executor, console, n, show_progress=not json_out)
-    save_normalization(output, pct, cfg.to_json(), n, samples=raw)
-    result = {"output": str(output), "episodes": n, **normalization_dict(pct)}
-    if json_out:
-        echo_json(result)
-    else:
-        for name, (lo, hi) in zip(("rho", "eta", "kappa"), pct, strict=True):
-            console.print(f"{name}: p1 {lo:.4f}  p99 {hi:.4f}")
-        console.print(f"-> {output}")
+    with output_lock(output):
+        check_output(output, force)
+        cfg = resolve_config(preset, config)
+        if seed is not None:
+            cfg = dataclasses.replace(cfg, seed=seed)
+        n = cfg.descriptor.pilot_episodes if episodes is None else episodes
+        check_positive(n, "--episodes")
+        be = backend or cfg.compute.backend
+        nw = cfg.compute.workers if workers is None else workers
+        console = Console(stderr=True)
+        with make_executor(be, nw) as executor:
+            pct, raw = pilot_percentiles(cfg, executor, console, n, show_progress=not json_out)
+        save_normalization(output, pct, cfg.to_json(), n, samples=raw)
+        result = {"output": str(output), "episodes": n, **normalization_dict(pct)}
+        if json_out:
+            echo_json(result)
+        else:
+            for name, (lo, hi) in zip(("rho", "eta", "kappa"), pct, strict=True):
+                console.print(f"{name}: p1 {lo:.4f}  p99 {hi:.4f}")
+            console.print(f"-> {output}")
 
 
 __all__ = ["evolve", "normalize"]

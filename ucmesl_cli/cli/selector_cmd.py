@@ -16,6 +16,7 @@ from ucmesl_cli.cli.common import (
     PresetOpt,
     RunSeedOpt,
     StopRequest,
+    check_resume_options,
     echo_json,
     fmt_number,
     resolve_config,
@@ -24,6 +25,7 @@ from ucmesl_cli.cli.progress import CliProgress
 from ucmesl_cli.config import config_from_json
 from ucmesl_cli.errors import UcmeslError
 from ucmesl_cli.storage.archive_file import load_archive
+from ucmesl_cli.storage.lock import output_lock
 from ucmesl_cli.storage.selector_file import load_selector, read_selector, write_selector
 
 
@@ -37,7 +39,8 @@ def train_selector(
                         "rollouts; default selector.total_steps.")] = None,
     seed: RunSeedOpt = None,
     resume: Annotated[bool, typer.Option(
-        "--resume", help="Continue the selector stored in the archive.")] = False,
+        "--resume", help="Continue the selector stored in the archive (start one if it holds "
+                        "none).")] = False,
     force: Annotated[bool, typer.Option(
         "--force", help="Replace a selector the archive already holds.")] = False,
     json_out: JsonOpt = False,
@@ -46,29 +49,35 @@ def train_selector(
 
     Without --preset or --config the archive's own config is used. Checkpoints and the
     result are written into the archive file; Ctrl-C stops at the next step with a
-    checkpoint (exit 130), --resume continues it.
+    checkpoint (exit 130), --resume continues it (and starts one if there is none).
     """
-    from ucmesl_cli.runtime.learned_selector import parameter_count
-    from ucmesl_cli.runtime.learned_selector import train_selector as train
-
     if steps is not None and steps < 1:
         raise UcmeslError(f"--steps must be >= 1, got {steps}")
     if resume and force:
         raise UcmeslError("--resume and --force exclude each other")
+    with output_lock(archive):  # one writer; also checks the folder is writable
+        _train(archive, preset, config, steps, seed, resume, force, json_out)
+
+
+def _train(archive: Path, preset: str | None, config: Path | None, steps: int | None,
+           seed: int | None, resume: bool, force: bool, json_out: bool) -> None:
+    from ucmesl_cli.runtime.learned_selector import parameter_count
+    from ucmesl_cli.runtime.learned_selector import train_selector as train
+
+    console = Console(stderr=True)
     data = load_archive(archive)
     if len(data.archive) == 0:
         raise UcmeslError(f"{archive} holds no elites to select from")
     existing = read_selector(archive)
     previous = None
+    if resume and existing is None:
+        console.print(f"note: {archive} holds no selector yet; starting a new training",
+                      soft_wrap=True, markup=False, highlight=False)
+        resume = False
     if resume:
-        if existing is None:
-            raise UcmeslError(f"nothing to resume: {archive} holds no selector")
-        for flag, value in (("--preset", preset), ("--config", config), ("--seed", seed)):
-            if value is not None:
-                raise UcmeslError(f"{flag} cannot change a selector being resumed: {archive} "
-                                  "keeps the settings it was started with")
         previous = load_selector(archive, data)  # refuses a stale selector
         cfg = config_from_json(previous.config_json)
+        check_resume_options(archive, cfg, preset, config, seed)
         seed = previous.seed
         total = previous.target_steps if steps is None else steps
         if total < previous.trained_steps:
@@ -80,9 +89,8 @@ def train_selector(
                 echo_json({"archive": str(archive), "steps": previous.trained_steps,
                            "target_steps": total, "already_complete": True})
             else:
-                Console(stderr=True).print(f"already complete: the selector in {archive} has "
-                                           f"{previous.trained_steps}/{total} steps; nothing "
-                                           "to do")
+                console.print(f"already complete: the selector in {archive} has "
+                              f"{previous.trained_steps}/{total} steps; nothing to do")
             return
     else:
         if existing is not None and not force:
@@ -99,7 +107,6 @@ def train_selector(
         raise UcmeslError(f"the config's descriptor grid {tuple(cfg.descriptor.grid)} is not "
                           f"the archive's {tuple(data.archive.grid)}")
 
-    console = Console(stderr=True)
     k = len(data.archive)
     last: dict[str, Any] = {"mean_reward": float("nan"), "mean_victims": float("nan"),
                             "episodes": 0, "steps_per_s": float("nan"),

@@ -23,7 +23,9 @@ from ucmesl_cli.cli.common import (
     resolve_config,
 )
 from ucmesl_cli.cli.progress import CliProgress
+from ucmesl_cli.config import config_from_json
 from ucmesl_cli.errors import UcmeslError
+from ucmesl_cli.storage.lock import output_lock
 
 ALGOS = ("ppo", "sac")
 
@@ -72,6 +74,17 @@ def train_baseline(
                           "you made yourself or fully trust")
     if from_sb3 is not None and not from_sb3.is_file():
         raise UcmeslError(f"{from_sb3}: no such file")
+    with output_lock(output):  # one writer; also checks the folder is writable
+        _train(algo, preset, config, steps, seed, resume, envs, output, force, export_sb3,
+               from_sb3, trust, json_out)
+
+
+def _train(algo: str, preset: str | None, config: Path | None, steps: int | None,
+           seed: int | None, resume: bool, envs: int | None, output: Path, force: bool,
+           export_sb3: Path | None, from_sb3: Path | None, trust: bool, json_out: bool) -> None:
+    from ucmesl_cli.storage.policy_file import load_policy_file
+
+    stored_target = None
     if resume:
         if not output.exists():
             raise UcmeslError(f"nothing to resume: {output} does not exist")
@@ -79,7 +92,12 @@ def train_baseline(
             if value is not None:
                 raise UcmeslError(f"{flag} cannot change a run being resumed: {output} keeps "
                                   "the settings it was started with")
-        cfg = resolve_config(None, None)
+        # Read (and so check) the file before anything is shown: its budget is the bar's.
+        stored = load_policy_file(output)
+        if stored.algo != algo:
+            raise UcmeslError(f"{output} holds a {stored.algo} policy, not {algo}")
+        cfg = config_from_json(stored.config_json)
+        stored_target = stored.target_steps
     else:
         check_output(output, force, hint="pass --force to overwrite, or --resume to continue")
         cfg = resolve_config(preset, config)
@@ -93,7 +111,8 @@ def train_baseline(
     from ucmesl_cli.baselines.rl import budget, train  # torch and SB3 load only here
 
     console = Console(stderr=True)
-    total = budget(algo, cfg) if steps is None else steps
+    total = (steps if steps is not None else stored_target if stored_target
+             else budget(algo, cfg))
     columns = (TextColumn(f"[bold]{algo}"), BarColumn(),
                TextColumn("{task.completed:,}/{task.total:,} steps"),
                TextColumn("{task.fields[info]}"), TimeElapsedColumn(), TimeRemainingColumn())
