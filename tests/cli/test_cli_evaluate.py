@@ -235,15 +235,47 @@ class _StopAfterFirstWave(ScriptedStop):
         return self.checks > 1
 
 
-def test_stop_keeps_finished_groups(models, tmp_path, capsys, monkeypatch):
-    monkeypatch.setattr(evaluate_cmd, "StopRequest", _StopAfterFirstWave)
+def test_a_stopped_evaluation_continues_to_the_uninterrupted_results(models, tmp_path, capsys,
+                                                                      monkeypatch):
+    whole = tmp_path / "whole.h5"
+    argv = ("--methods", "best-elite,random-elite", "--seeds", "2", "--trace", "--json")
+    code, whole_json, _ = run(evaluate(models, whole, *argv), capsys)
+    assert code == 0
     out = tmp_path / "results.h5"
-    code, _, err = run(evaluate(models, out, "--methods", "best-elite,random-elite",
-                                "--seeds", "2"), capsys)
-    assert code == 130 and "stopped: 1 finished" in err
+    with monkeypatch.context() as m:
+        m.setattr(evaluate_cmd, "StopRequest", _StopAfterFirstWave)
+        code, _, err = run(evaluate(models, out, *argv), capsys)
+    assert code == 130 and "stopped: 2 of 4 episodes written" in err
     res = load_results(out)
     assert set(res.rows["method"].tolist()) == {"best-elite"} and len(res) == 2
     assert res.meta["complete"] is False
+    # the same command continues the file: only the missing chunks run
+    code, resumed_json, err = run(evaluate(models, out, *argv), capsys)
+    assert code == 0 and "continuing" in err and "2 finished episodes kept" in err
+    a, b = load_results(whole), load_results(out)
+    assert b.meta == a.meta and b.meta["complete"] is True
+    assert a.rows.keys() == b.rows.keys()
+    for key in a.rows:
+        np.testing.assert_array_equal(a.rows[key], b.rows[key])
+    assert len(a.traces) == len(b.traces) == 4
+    for ta, tb in zip(a.traces, b.traces, strict=True):
+        for key in ta:
+            np.testing.assert_array_equal(ta[key], tb[key])
+    first, again = json.loads(whole_json), json.loads(resumed_json)
+    first.pop("output"), again.pop("output")
+    assert first == again
+    # once complete, the same command shows the file again and runs nothing
+    before = out.read_bytes()
+    code, shown_json, err = run(evaluate(models, out, *argv), capsys)
+    assert code == 0 and "already holds this evaluation, complete" in err
+    shown = json.loads(shown_json)
+    shown.pop("output")
+    assert shown == first and out.read_bytes() == before
+    # another evaluation in the same file is refused, the file left alone
+    code, _, err = run(evaluate(models, out, "--methods", "best-elite", "--seeds", "2",
+                                "--trace"), capsys)
+    assert code == 1 and "output file exists" in err and "methods differ" in err
+    assert out.read_bytes() == before
 
 
 def test_ppo_policy_is_evaluated_beside_the_skills(models, tmp_path, capsys):

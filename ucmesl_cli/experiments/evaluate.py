@@ -148,63 +148,149 @@ def _trace_rows(trace: dict[str, np.ndarray], steps: np.ndarray) -> list[dict[st
     return rows
 
 
+Block = tuple[dict[str, np.ndarray], list[dict[str, np.ndarray]] | None]
+"""The rows of one chunk's episodes (columns of ``EvaluationRun.rows``) and their traces."""
+STRING_KEYS = ("method", "family", "degradation")
+INT_KEYS = ("seed", "episode", "episode_seed")
+
+
+def _row_keys() -> tuple[str, ...]:
+    return (*STRING_KEYS, *INT_KEYS, *EPISODE_KEYS, *SWITCHING_KEYS)
+
+
+def _chunk_block(group: tuple[str, str, str], chunk: MissionChunk, first: int,
+                 result: dict[str, Any], trace: bool) -> Block:
+    method, family, level = group
+    n = len(chunk.scenarios)
+    rows: dict[str, np.ndarray] = {
+        "method": np.array([method] * n, dtype=object),
+        "family": np.array([family] * n, dtype=object),
+        "degradation": np.array([level] * n, dtype=object),
+        "seed": np.asarray(chunk.scenarios.seeds, dtype=np.int64),
+        "episode": np.arange(first, first + n, dtype=np.int64),
+        "episode_seed": chunk.episode_seeds.view(np.int64).astype(np.int64)}
+    for key in (*EPISODE_KEYS, *SWITCHING_KEYS):
+        rows[key] = np.asarray(result[key], dtype=np.float64)
+    traces = _trace_rows(result["trace"], np.asarray(result["steps"])) if trace else None
+    return rows, traces
+
+
+def _previous_block(index: dict[tuple[str, str, str, int], int], previous: EvaluationRun,
+                    group: tuple[str, str, str], chunk: MissionChunk, first: int,
+                    trace: bool) -> Block | None:
+    """The rows of an earlier run for exactly this chunk's episodes, or None."""
+    n = len(chunk.scenarios)
+    at = [index.get((*group, e)) for e in range(first, first + n)]
+    if any(i is None for i in at):
+        return None
+    rows = {k: np.asarray(v)[at] for k, v in previous.rows.items() if k in _row_keys()}
+    same = (np.array_equal(rows["seed"], np.asarray(chunk.scenarios.seeds, dtype=np.int64))
+            and np.array_equal(rows["episode_seed"], chunk.episode_seeds.view(np.int64)))
+    if not same or (trace and previous.traces is None):
+        return None
+    return rows, [previous.traces[i] for i in at] if trace else None
+
+
+def _assemble(blocks: dict[tuple[int, int], Block], groups: list, trace: bool,
+              complete: bool) -> EvaluationRun:
+    order = sorted(blocks)
+    keys = _row_keys()
+    if order:
+        rows = {k: np.concatenate([blocks[o][0][k] for o in order]) for k in keys}
+    else:
+        rows = {k: (np.zeros(0, dtype=object) if k in STRING_KEYS else
+                    np.zeros(0, dtype=np.int64) if k in INT_KEYS else np.zeros(0))
+                for k in keys}
+    for k in STRING_KEYS:
+        rows[k] = np.asarray(rows[k], dtype=object)
+    traces = [t for o in order for t in blocks[o][1]] if trace else None
+    finished = [name for g, (name, chunks) in enumerate(groups)
+                if all((g, k) in blocks for k in range(len(chunks)))]
+    return EvaluationRun(rows=rows, traces=traces, complete=complete, groups=finished)
+
+
 def run_evaluation(plan: EvaluationPlan, executor: Executor, *,
                    progress: Callable[[int], None] | None = None,
-                   should_stop: Callable[[], bool] | None = None) -> EvaluationRun:
+                   should_stop: Callable[[], bool] | None = None,
+                   previous: EvaluationRun | None = None,
+                   checkpoint: Callable[[EvaluationRun], None] | None = None) -> EvaluationRun:
     """Run every (method, family, level) group of ``plan``.
 
     Chunks run in waves of ``executor.workers``; ``progress(episodes_done)`` after each
-    wave. When ``should_stop()`` turns true, the run ends after the current wave and keeps
-    the groups whose chunks all finished.
+    wave, and ``checkpoint(run)`` with the rows of every chunk finished so far (``complete``
+    False). When ``should_stop()`` turns true, the run ends after the current wave.
+
+    ``previous`` is an earlier, unfinished run of the same plan (e.g. read back from its
+    checkpoint): every chunk whose episodes it holds, with the same scenario and episode
+    seeds, is taken from it instead of run again. Episodes draw from streams of their own,
+    so the rows are the same as an uninterrupted run's, in the same order.
+
+    Returns:
+        The rows of every finished chunk, in plan order (family, level, method, episode);
+        ``groups`` lists the groups whose chunks all finished.
     """
     eval_cfg = evaluation_config(plan.cfg)
     cfg_json = eval_cfg.to_json()
     groups = _group_chunks(plan, eval_cfg, cfg_json)
-    flat = [(g, k, c) for g, (_, chunks) in enumerate(groups) for k, c in enumerate(chunks)]
-    results: dict[tuple[int, int], dict[str, Any]] = {}
-    wave = max(1, executor.workers)
+    index: dict[tuple[str, str, str, int], int] = {}
+    if previous is not None and len(previous.rows.get("method", ())):
+        r = previous.rows
+        index = {(str(m), str(f), str(d), int(e)): i for i, (m, f, d, e) in enumerate(zip(
+            r["method"], r["family"], r["degradation"], r["episode"], strict=True))}
+    blocks: dict[tuple[int, int], Block] = {}
+    flat = []
     done = 0
+    for g, (name, chunks) in enumerate(groups):
+        first = 0
+        for k, chunk in enumerate(chunks):
+            block = (_previous_block(index, previous, name, chunk, first, plan.trace)
+                     if index else None)
+            if block is None:
+                flat.append((g, k, chunk, first))
+            else:
+                blocks[(g, k)] = block
+                done += len(chunk.scenarios)
+            first += len(chunk.scenarios)
+    if progress is not None and done:
+        progress(done)
+    wave = max(1, executor.workers)
     stopped = False
     for start in range(0, len(flat), wave):
         if should_stop is not None and should_stop():
             stopped = True
             break
         part = flat[start: start + wave]
-        out = run_chunks(executor, [c for _, _, c in part])
-        for (g, k, _), r in zip(part, out, strict=True):
-            results[(g, k)] = r
-        done += sum(len(c.scenarios) for _, _, c in part)
+        out = run_chunks(executor, [c for _, _, c, _ in part])
+        for (g, k, c, first), r in zip(part, out, strict=True):
+            blocks[(g, k)] = _chunk_block(groups[g][0], c, first, r, plan.trace)
+        done += sum(len(c.scenarios) for _, _, c, _ in part)
         if progress is not None:
             progress(done)
-    columns: dict[str, list[Any]] = {k: [] for k in ("method", "family", "degradation", "seed",
-                                                     "episode", "episode_seed", *EPISODE_KEYS,
-                                                     *SWITCHING_KEYS)}
-    traces: list[dict[str, np.ndarray]] | None = [] if plan.trace else None
-    finished = []
-    for g, ((method, family, level), chunks) in enumerate(groups):
-        if not all((g, k) in results for k in range(len(chunks))):
-            continue
-        finished.append((method, family, level))
-        episode = 0
-        for k, chunk in enumerate(chunks):
-            r = results[(g, k)]
-            n = len(chunk.scenarios)
-            columns["method"] += [method] * n
-            columns["family"] += [family] * n
-            columns["degradation"] += [level] * n
-            columns["seed"] += list(chunk.scenarios.seeds)
-            columns["episode"] += list(range(episode, episode + n))
-            columns["episode_seed"] += chunk.episode_seeds.view(np.int64).tolist()
-            for key in (*EPISODE_KEYS, *SWITCHING_KEYS):
-                columns[key] += list(np.asarray(r[key], dtype=np.float64))
-            if traces is not None:
-                traces += _trace_rows(r["trace"], np.asarray(r["steps"]))
-            episode += n
-    rows = {k: (np.array(v, dtype=object) if k in ("method", "family", "degradation")
-                else np.array(v, dtype=np.int64) if k in ("seed", "episode", "episode_seed")
-                else np.array(v, dtype=np.float64)) for k, v in columns.items()}
-    return EvaluationRun(rows=rows, traces=traces, complete=not stopped and
-                         len(finished) == len(groups), groups=finished)
+        if checkpoint is not None and start + wave < len(flat):
+            checkpoint(_assemble(blocks, groups, plan.trace, complete=False))
+    total = sum(len(chunks) for _, chunks in groups)
+    return _assemble(blocks, groups, plan.trace, complete=not stopped and len(blocks) == total)
+
+
+def previous_run(rows: dict[str, np.ndarray], traces: list[dict[str, np.ndarray]] | None
+                 ) -> EvaluationRun:
+    """An earlier run as read back from its results file, for ``run_evaluation(previous=)``."""
+    return EvaluationRun(rows=rows, traces=traces, complete=False)
+
+
+def resume_problem(meta: dict[str, Any], config_json: str, has_traces: bool,
+                   plan: EvaluationPlan, new_meta: dict[str, Any]) -> str | None:
+    """Why a results file with ``meta`` cannot be continued by ``plan`` (None: it can): it
+    must come from the same config, models, methods, groups, seeds and ``--trace``."""
+    if config_json != plan.cfg.to_json():
+        return "it was made with another config"
+    if has_traces != plan.trace:
+        return "it was made with" + ("out" if plan.trace else "") + " --trace"
+    for key in ("methods", "missing", "models", "families", "levels", "episodes",
+                "seed_offset", "t_max"):
+        if meta.get(key) != new_meta.get(key):
+            return f"it holds another evaluation ({key} differ)"
+    return None
 
 
 # ------------------------------------------------------------------------------- summaries
