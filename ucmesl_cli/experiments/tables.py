@@ -29,6 +29,11 @@ def _style(text: str, mark: str) -> str:
         mark, text)
 
 
+def _ci(fmt: str, ci: list[float] | tuple[float, float]) -> str:
+    """An interval without inner spaces, so Table 1 fits 100 columns."""
+    return f"[{_num(fmt, ci[0])},{_num(fmt, ci[1])}]"
+
+
 def _label(method: str, labels: dict[str, str] | None) -> str:
     if labels is not None and method in labels:
         return labels[method]
@@ -52,7 +57,7 @@ def table1(results: list[dict[str, Any]], level: str, t_max: float, *,
                             f"degradation {level!r}: mean ± std "
                             f"[95% bootstrap CI], n = {rows[0]['n']}",
                       caption=TTFV_NOTE.format(t_max=t_max), box=box.SIMPLE_HEAD,
-                      padding=(0, 1))
+                      padding=(0, 0, 0, 1), pad_edge=False)
         table.add_column("Method")
         for _, header, _ in TABLE1:
             table.add_column(header, justify="right")
@@ -66,7 +71,7 @@ def table1(results: list[dict[str, Any]], level: str, t_max: float, *,
             for m, _, fmt in TABLE1:
                 s = r[m]
                 text = f"{_num(fmt, s['mean'])} ± {_num(fmt, s['std'])}"
-                ci = f"[{_num(fmt, s['ci'][0])}, {_num(fmt, s['ci'][1])}]"
+                ci = _ci(fmt, s["ci"])
                 cells.append(_style(text, marks[m][i]) + "\n" + ci)
             name = _label(r["method"], labels)
             if r["method"] == underline:
@@ -102,35 +107,41 @@ def switching_table(results: list[dict[str, Any]], *,
 
 
 def table2(robustness: list[dict[str, Any]]) -> Table:
-    """Table 2: Delta of victims per level (rows) and method (columns), per family; lower is
-    more robust, best bold."""
-    methods = list(dict.fromkeys(r["method"] for r in robustness))
-    table = Table(title="Robustness: Δ = (clean − degraded) / (clean + ε) of victims "
-                        "(lower is more robust; [95% paired bootstrap CI])",
-                  box=box.SIMPLE_HEAD, padding=(0, 1))
+    """Table 2: a row per (family, method), a column per degraded level; each cell holds
+    Delta of victims with its paired 95% CI and, below, the absolute paired difference
+    clean - degraded (victims per episode) with its CI. Lowest Delta per (family, level)
+    bold."""
+    levels = list(dict.fromkeys(r["degradation"] for r in robustness))
+    table = Table(title="Robustness of victims: Δ = (mean clean − mean degraded) / (mean "
+                        "clean + ε) [95% paired CI]; below, clean − degraded per episode",
+                  caption="Lower Δ is more robust (best bold); Δ is undefined (–) when no "
+                          "clean episode confirmed a victim. The paper's Table 2 is Δ.",
+                  box=box.SIMPLE_HEAD, padding=(0, 0, 0, 1), pad_edge=False)
     table.add_column("Scenario")
-    table.add_column("Degradation")
-    for m in methods:
-        table.add_column(METHODS[m].label, justify="right")
+    table.add_column("Method")
+    for level in levels:
+        table.add_column(level.capitalize(), justify="right")
     families = list(dict.fromkeys(r["family"] for r in robustness))
     for family in families:
-        levels = list(dict.fromkeys(r["degradation"] for r in robustness
-                                    if r["family"] == family))
-        for i, level in enumerate(levels):
-            by = {r["method"]: r for r in robustness
-                  if r["family"] == family and r["degradation"] == level}
-            marks = rank_marks([by[m]["delta"] if m in by else math.nan for m in methods],
-                               higher_is_better=False)
+        methods = list(dict.fromkeys(r["method"] for r in robustness if r["family"] == family))
+        by = {(r["method"], r["degradation"]): r for r in robustness if r["family"] == family}
+        marks = {lv: dict(zip(methods, rank_marks(
+            [by[(m, lv)]["delta"] if (m, lv) in by else math.nan for m in methods],
+            higher_is_better=False), strict=True)) for lv in levels}
+        for i, method in enumerate(methods):
             cells = []
-            for m, mark in zip(methods, marks, strict=True):
-                if m not in by:
+            for level in levels:
+                d = by.get((method, level))
+                if d is None:
                     cells.append("–")
                     continue
-                d = by[m]
-                text = _style(_num("{:.3f}", d["delta"]), "best" if mark == "best" else "")
-                cells.append(f"{text}\n[{_num('{:.3f}', d['ci'][0])}, "
-                             f"{_num('{:.3f}', d['ci'][1])}]")
-            table.add_row(family.capitalize() if i == 0 else "", level.capitalize(), *cells)
+                text = _style(_num("{:.3f}", d["delta"]),
+                              "best" if marks[level][method] == "best" else "")
+                diff = d.get("difference", math.nan)
+                dci = d.get("difference_ci", [math.nan, math.nan])
+                cells.append(f"{text} {_ci('{:.3f}', d['ci'])}\n"
+                             f"{_num('{:+.2f}', diff)} {_ci('{:+.2f}', dci)}")
+            table.add_row(family.capitalize() if i == 0 else "", _label(method, None), *cells)
     return table
 
 
