@@ -385,3 +385,34 @@ def test_the_variants_selector_trains_on_blanked_inputs(made):
                                   np.delete(plain, cols, axis=1))
     obs, *_ = blanked_env.step(np.zeros(2, dtype=np.int64))
     assert (obs[:, cols] == 0).all()
+
+
+def test_a_stopped_evaluation_continues_to_the_uninterrupted_rows(made, tmp_path, capsys,
+                                                                  monkeypatch):
+    from ucmesl_cli.experiments import evaluate as ev
+
+    toml = tmp_path / "one.toml"  # one episode per chunk: a variant takes two chunks
+    toml.write_text(f"[evaluation]\nt_max = {T_MAX}\n[compute]\nbatch = 1\n")
+    whole, out = tmp_path / "whole.h5", tmp_path / "ablate.h5"
+    assert main(args(made["archive"], toml, whole, variants="fixed-best")) == 0
+    capsys.readouterr()
+    real = ev.run_evaluation
+
+    def stop_after_the_first_wave(plan, executor, **kw):
+        polls = []
+        return real(plan, executor, **{**kw, "should_stop": lambda: polls.append(1) or
+                                       len(polls) > 1})
+
+    with monkeypatch.context() as m:
+        m.setattr(ev, "run_evaluation", stop_after_the_first_wave)
+        rc, _, err = run(capsys, args(made["archive"], toml, out, variants="fixed-best"))
+    assert rc == 130 and "stopped: 0 of 2 variants finished" in err
+    data, _ = load_ablation(out)
+    assert data.rows["method"].tolist() == ["full"] and data.meta["complete"] is False
+    rc, _, err = run(capsys, args(made["archive"], toml, out, variants="fixed-best"))
+    assert rc == 0, err
+    assert "continuing full from the finished episodes" in err
+    a, b = load_ablation(whole)[0], load_ablation(out)[0]
+    assert b.meta["complete"] is True
+    for key in a.rows:
+        np.testing.assert_array_equal(a.rows[key], b.rows[key])

@@ -91,11 +91,8 @@ def ablate(
     keeps the selectors trained so far and the finished variants (exit 130).
     """
     from ucmesl_cli.experiments import ablation as ab
-    from ucmesl_cli.experiments.evaluate import TEST_NAME, check_selection, run_evaluation
-    from ucmesl_cli.experiments.methods import MODEL_FILES, sha256_file
-    from ucmesl_cli.experiments.tables import comparison_table, switching_table, table1
-    from ucmesl_cli.parallel.executors import make_executor
-    from ucmesl_cli.storage.ablation_file import save_ablation
+    from ucmesl_cli.experiments.evaluate import check_selection
+    from ucmesl_cli.storage.lock import output_lock
 
     if backend is not None and backend not in BACKENDS:
         raise UcmeslError(f"unknown --backend {backend!r}; choose one of {', '.join(BACKENDS)}")
@@ -110,6 +107,23 @@ def ablate(
     names = ab.with_reference(names)
     if not archive.exists():
         raise UcmeslError(f"no such file: {archive}")
+    with output_lock(output):  # one writer; also checks the folder is writable
+        _ablate(archive, family, degradation, seeds, seed_offset, names, preset, config,
+                backend, workers, output, json_out)
+
+
+def _ablate(archive: Path, family: str, degradation: str, seeds: int | None,
+            seed_offset: int, names: list[str], preset: str | None, config: Path | None,
+            backend: str | None, workers: int | None, output: Path, json_out: bool) -> None:
+    import numpy as np
+
+    from ucmesl_cli.experiments import ablation as ab
+    from ucmesl_cli.experiments.evaluate import TEST_NAME, previous_run, run_evaluation
+    from ucmesl_cli.experiments.methods import MODEL_FILES, sha256_file
+    from ucmesl_cli.experiments.tables import comparison_table, switching_table, table1
+    from ucmesl_cli.parallel.executors import make_executor
+    from ucmesl_cli.storage.ablation_file import save_ablation
+
     data = MODEL_FILES["archive"].load(archive)
     sha = sha256_file(archive)
     if preset is None and config is None:
@@ -140,10 +154,15 @@ def ablate(
         mismatch = ab.group_mismatch(old_meta, plan)
         if mismatch:  # its rows would be lost: refuse, leave the file alone
             raise UcmeslError(f"-o {output} {mismatch}; choose another -o")
-    done = [v for v in names if (kept["method"] == v).any()]
+    # A variant is one group of n episodes; fewer rows are a checkpoint of an unfinished one.
+    done = [v for v in names if int((kept["method"] == v).sum()) == n]
     if done:
         console.print(f"note: reusing the finished rows of {', '.join(done)} from {output}",
                       soft_wrap=True)
+    partial = [v for v in names if v not in done and (kept["method"] == v).any()]
+    if partial:
+        console.print(f"note: continuing {', '.join(partial)} from the finished episodes in "
+                      f"{output}", soft_wrap=True)
 
     def cache_of() -> dict[str, SelectorModel]:
         # the output keeps the selectors it trained (never the archive's own)
@@ -189,14 +208,18 @@ def ablate(
             plan = ab.ablation_plan(cfg, data, identity, todo, selectors, family=family,
                                     level=degradation, episodes=n, seed_offset=seed_offset)
             task = progress.add_task("ablate", total=n * len(todo), unit="episodes")
+            earlier = {k: np.asarray(v)[np.isin(kept["method"], todo)]
+                       for k, v in kept.items()}
             with make_executor(be, nw) as executor:
-                run = run_evaluation(plan, executor,
-                                     progress=lambda d: progress.update(task, completed=d),
-                                     should_stop=lambda: stop.requested)
+                run = run_evaluation(
+                    plan, executor, progress=lambda d: progress.update(task, completed=d),
+                    should_stop=lambda: stop.requested, previous=previous_run(earlier, None),
+                    checkpoint=lambda part: write(
+                        ab.merge_rows(kept, part.rows, list(ab.VARIANTS)), False))
     plan = ab.ablation_plan(cfg, data, identity, names, selectors, family=family,
                             level=degradation, episodes=n, seed_offset=seed_offset)
     rows = ab.merge_rows(kept, run.rows, list(ab.VARIANTS)) if run is not None else kept
-    finished = [v for v in names if (rows["method"] == v).any()]
+    finished = [v for v in names if int((rows["method"] == v).sum()) == n]
     complete = not stop.requested and set(finished) == set(names)
     if len(rows["method"]) or cache_of():
         write(rows, complete)
