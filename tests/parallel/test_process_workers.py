@@ -9,6 +9,9 @@ import sys
 import time
 from pathlib import Path
 
+import pytest
+
+from tests.runtime.learned_helpers import save_crafted
 from ucmesl_cli.storage.archive_file import check_archive
 
 SCRIPT = """import sys
@@ -88,3 +91,73 @@ def test_workers_exit_when_the_parent_is_killed(tmp_path):
     for w in left:  # do not leave them behind on a failure
         os.kill(w, signal.SIGKILL)
     assert not left, f"workers {left} outlived their parent"
+
+
+def _in_session(sid: int) -> list[int]:
+    """Live processes of the session ``sid``: a command started in its own session and every
+    process it started (none of them starts a session of its own)."""
+    out = []
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit():
+            continue
+        try:
+            fields = (entry / "stat").read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        if int(fields[3]) == sid and fields[0] != "Z":
+            out.append(int(entry.name))
+    return out
+
+
+def _kill_when_written(argv: list[str], out: Path, helpers: int) -> list[int]:
+    """Run ``argv`` in a session of its own; once ``out`` holds its first checkpoint and at
+    least ``helpers`` processes run beside it, kill -9 it. Returns the processes still alive
+    in its session 10 s later (killed on the way out)."""
+    proc = subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                            start_new_session=True)
+    try:
+        deadline = time.time() + 300
+        while time.time() < deadline and not (out.exists() and out.stat().st_size > 0
+                                              and len(_in_session(proc.pid)) > helpers):
+            assert proc.poll() is None, f"exited early: {proc.stderr.read().decode()[-2000:]}"
+            time.sleep(0.2)
+        assert len(_in_session(proc.pid)) > helpers, "no helper processes started"
+    finally:
+        os.kill(proc.pid, signal.SIGKILL)
+        proc.wait()
+    deadline = time.time() + 10
+    while time.time() < deadline and _in_session(proc.pid):
+        time.sleep(0.2)
+    left = _in_session(proc.pid)
+    for pid in left:  # do not leave them behind on a failure
+        os.kill(pid, signal.SIGKILL)
+    return left
+
+
+@pytest.mark.slow
+def test_ablate_leaves_no_process_behind_when_killed(tmp_path):
+    # Two selector trainings in two pool workers, fed through a multiprocessing manager;
+    # beside them the resource tracker: four helpers, none of which may outlive ablate.
+    archive = save_crafted(tmp_path / "skills.h5")
+    toml = tmp_path / "long.toml"
+    toml.write_text("[selector]\ntotal_steps = 100000\n")
+    out = tmp_path / "ablate.h5"
+    left = _kill_when_written(_cli(tmp_path, "ablate", str(archive), "--preset", "smoke",
+                                   "--config", str(toml), "--variants", "no-semantics",
+                                   "--backend", "process", "--workers", "2", "-o", str(out)),
+                              out, helpers=3)
+    assert not left, f"processes {left} outlived ablate"
+
+
+@pytest.mark.slow
+def test_evaluate_leaves_no_process_behind_when_killed(tmp_path):
+    archive = save_crafted(tmp_path / "skills.h5")
+    toml = tmp_path / "one.toml"
+    toml.write_text("[evaluation]\nt_max = 2.0\n[compute]\nbatch = 1\n")
+    out = tmp_path / "results.h5"
+    left = _kill_when_written(_cli(tmp_path, "evaluate", "--archive", str(archive), "--preset",
+                                   "smoke", "--config", str(toml), "--methods",
+                                   "best-elite,random-elite", "--seeds", "40", "--backend",
+                                   "process", "--workers", "2", "-o", str(out)),
+                              out, helpers=2)
+    assert not left, f"processes {left} outlived evaluate"

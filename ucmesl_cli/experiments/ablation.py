@@ -246,7 +246,7 @@ def train_variant_selectors(cfg: Config, data: ArchiveData, sources: list[Select
     """
     from queue import Empty
 
-    from ucmesl_cli.parallel.executors import worker_context, worker_pool
+    from ucmesl_cli.parallel.executors import worker_manager, worker_pool
 
     models: dict[str, SelectorModel] = {}
     stop_now = should_stop or (lambda: False)
@@ -277,7 +277,7 @@ def train_variant_selectors(cfg: Config, data: ArchiveData, sources: list[Select
     # A manager's queue: a worker's put returns once the message is delivered, so a worker
     # never waits at its exit for the parent to read what it sent (a plain multiprocessing
     # queue's pipe fills with checkpoints).
-    with worker_context().Manager() as manager, \
+    with worker_manager() as manager, \
             worker_pool(min(processes, len(sources))) as pool:
         queue, stop = manager.Queue(), manager.Event()
         pending = {pool.submit(_train_in_worker, cfg, data, s, queue, stop): s.key

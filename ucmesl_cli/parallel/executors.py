@@ -20,6 +20,7 @@ import time
 from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import ProcessPoolExecutor
 from contextlib import contextmanager
+from multiprocessing.managers import SyncManager
 from typing import Any
 
 from ucmesl_cli.errors import UcmeslError
@@ -149,9 +150,20 @@ def local_workers(workers: int = 0) -> int:
 
 
 def worker_context() -> mp.context.SpawnContext:
-    """The multiprocessing context of the worker processes (spawned, with ``WORKER_ENV``),
-    e.g. for a manager whose queues a :func:`worker_pool`'s tasks receive."""
+    """The multiprocessing context of the worker processes (spawned, with ``WORKER_ENV``)."""
     return _WorkerContext()
+
+
+def worker_manager() -> SyncManager:
+    """A started multiprocessing manager (e.g. for queues a :func:`worker_pool`'s tasks
+    receive) whose server process is spawned as the workers are, is deaf to Ctrl-C and exits
+    by itself within a second of its parent's death.
+
+    ``multiprocessing.Manager()`` starts a server without that watchdog: after a ``kill -9``
+    of its parent it stayed alive, and with it the resource tracker it holds open."""
+    manager = SyncManager(ctx=_WorkerContext())
+    manager.start(initializer=_init_worker)
+    return manager
 
 
 def worker_pool(workers: int) -> ProcessPoolExecutor:
