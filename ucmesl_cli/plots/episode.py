@@ -39,16 +39,38 @@ def _grid(ax, grid: np.ndarray, world: World, res: float, cmap: str, title: str,
     return im
 
 
+END_REASONS = ("running", "time up", "collisions", "stuck", "hazard budget", "battery")
+"""``termination`` codes of the episode metrics (``sim.batch.REASON_NAMES``), in words."""
+
+
+def episode_title(world: World, result: EpisodeResults, b: int = 0, *, level: str = "",
+                  policy: str = "") -> str:
+    """One line: family, seed, level, policy; victims, TTFV, coverage, collisions, Q and why
+    the episode ended."""
+    m = {k: float(np.asarray(v)[b]) for k, v in result.metrics.items()}
+    code = int(m.get("termination", 0))
+    reason = END_REASONS[code] if 0 <= code < len(END_REASONS) else f"code {code}"
+    ttfv = m.get("ttfv", float("nan"))
+    head = ", ".join(x for x in (f"{world.family} seed {world.seed}",
+                                 f"degradation {level}" if level else "", policy) if x)
+    return (f"{head}: victims {m['victims']:.0f}/{world.n_victims}, TTFV "
+            f"{'none' if not np.isfinite(ttfv) else f'{ttfv:.1f} s'}, coverage "
+            f"{m['S_coverage']:.2f}, collisions {m['collisions']:.0f}, Q {m['Q']:.2f}; "
+            f"ended: {reason}")
+
+
 def render_episode(world: World, result: EpisodeResults, path: str | Path, *, b: int = 0,
-                   dpi: int = 110) -> Path:
-    """Draw episode ``b`` of a recorded :func:`run_episodes` result into ``path``."""
+                   dpi: int = 200, level: str = "", policy: str = "") -> Path:
+    """Draw episode ``b`` of a recorded :func:`run_episodes` result into ``path``.
+
+    ``level`` and ``policy`` (e.g. ``"skill at cell (3, 4, 1)"``) go into the title."""
     if result.trace is None or result.robot is None:
         raise ValueError("render_episode needs a result recorded with record=True")
     trace, robot = result.trace, result.robot
-    fig = Figure(figsize=(16, 9), constrained_layout=True)
+    fig = Figure(figsize=(17, 7.6), constrained_layout=True)
     FigureCanvasAgg(fig)
     axes = fig.subplot_mosaic([["truth", "occ", "haz", "vic"], ["sig", "sig", "sig", "sig"]],
-                              height_ratios=[2.2, 1])
+                              height_ratios=[2.4, 1])
     draw_world(axes["truth"], world, legend=False)
     _paths(axes["truth"], trace, b)
     axes["truth"].legend(loc="upper right", fontsize=7)
@@ -58,8 +80,11 @@ def render_episode(world: World, result: EpisodeResults, path: str | Path, *, b:
     im = _grid(axes["occ"], occ, world, robot.occ.res, "Greys", "occupancy belief p(occ)")
     _paths(axes["occ"], trace, b)
     fig.colorbar(im, ax=axes["occ"], shrink=0.7)
-    im = _grid(axes["haz"], robot.hazmap.composite()[b], world, robot.hazmap.res, "inferno",
-               "hazard map H_haz")
+    haz = robot.hazmap.composite()[b]
+    # The map's own range: a room with one weak source would otherwise be all black.
+    top = float(np.nanmax(haz)) if np.isfinite(haz).any() else 0.0
+    im = _grid(axes["haz"], haz, world, robot.hazmap.res, "YlOrRd",
+               f"hazard map H_haz (max {top:.2f})", vmax=max(top, 1e-3))
     fig.colorbar(im, ax=axes["haz"], shrink=0.7)
     im = _grid(axes["vic"], robot.victims.v[b], world, robot.victims.res, "viridis",
                "victim likelihood v_i")
@@ -85,8 +110,5 @@ def render_episode(world: World, result: EpisodeResults, path: str | Path, *, b:
     ax.set_ylabel("g_t (normalised)")
     ax.set_ylim(-0.02, 1.02)
     ax.legend(loc="upper right", ncol=5, fontsize=8)
-    m = {k: float(np.asarray(v)[b]) for k, v in result.metrics.items()}
-    fig.suptitle(f"{world.family} seed {world.seed}: victims {m['victims']:.0f}/"
-                 f"{world.n_victims}, coverage {m['S_coverage']:.2f}, collisions "
-                 f"{m['collisions']:.0f}, Q {m['Q']:.2f}", fontsize=12)
+    fig.suptitle(episode_title(world, result, b, level=level, policy=policy), fontsize=12)
     return save_figure(fig, path, dpi=dpi)
