@@ -67,7 +67,7 @@ def render_episode(world: World, result: EpisodeResults, path: str | Path, *, b:
     if result.trace is None or result.robot is None:
         raise ValueError("render_episode needs a result recorded with record=True")
     trace, robot = result.trace, result.robot
-    fig = Figure(figsize=(17, 7.6), constrained_layout=True)
+    fig = Figure(figsize=(17, 6.6), constrained_layout=True)
     FigureCanvasAgg(fig)
     axes = fig.subplot_mosaic([["truth", "occ", "haz", "vic"], ["sig", "sig", "sig", "sig"]],
                               height_ratios=[2.4, 1])
@@ -84,7 +84,7 @@ def render_episode(world: World, result: EpisodeResults, path: str | Path, *, b:
     # The map's own range: a room with one weak source would otherwise be all black.
     top = float(np.nanmax(haz)) if np.isfinite(haz).any() else 0.0
     im = _grid(axes["haz"], haz, world, robot.hazmap.res, "YlOrRd",
-               f"hazard map H_haz (max {top:.2f})", vmax=max(top, 1e-3))
+               f"hazard map H_haz (max {top:.2f})", vmax=top if top > 0.01 else 1.0)
     fig.colorbar(im, ax=axes["haz"], shrink=0.7)
     im = _grid(axes["vic"], robot.victims.v[b], world, robot.victims.res, "viridis",
                "victim likelihood v_i")
