@@ -134,6 +134,12 @@ def _evaluate(archive: Path, single: Path | None, ppo: Path | None, sac: Path | 
                      "of the same evaluation is continued")
     resolved = resolve_methods(method_list, {"archive": archive, "single": single,
                                              "ppo": ppo, "sac": sac})
+    if method_list is None and not resolved.models:
+        # Without any model file only the model-free baseline would run, at the config's
+        # full length: almost always a mistyped or missing --archive.
+        raise UcmeslError(f"no model file found (no {archive}, and no --single, --ppo or "
+                          "--sac): pass --archive FILE, or --methods frontier-pid to run the "
+                          "baseline alone")
 
     source = resolved.models.get("archive") or resolved.models.get("single")
     if preset is None and config is None and source is not None:

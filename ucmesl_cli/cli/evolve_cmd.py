@@ -164,8 +164,8 @@ def evolve(
         raise UcmeslError(f"unknown --mode {mode!r}; choose one of {', '.join(MODES)}")
     if backend is not None and backend not in BACKENDS:
         raise UcmeslError(f"unknown --backend {backend!r}; choose one of {', '.join(BACKENDS)}")
-    if iters is not None and iters < 0:
-        raise UcmeslError(f"--iters must be >= 0, got {iters}")
+    if iters is not None and iters < 1:
+        raise UcmeslError(f"--iters must be >= 1, got {iters}")
     if checkpoint_every is not None:
         check_positive(checkpoint_every, "--checkpoint-every")
     if workers is not None and workers < 0:
