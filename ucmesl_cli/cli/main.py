@@ -35,11 +35,11 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "train-baseline": ("ucmesl_cli.cli.train_cmd", "train_baseline"),
     "train-selector": ("ucmesl_cli.cli.selector_cmd", "train_selector"),
     "ablate": ("ucmesl_cli.cli.ablate_cmd", "ablate"),
+    "report": ("ucmesl_cli.cli.report_cmd", "report"),
     "config": ("ucmesl_cli.cli.config_cmd", "app"),
     "bench": ("ucmesl_cli.cli.bench", "app"),
     "render": ("ucmesl_cli.cli.render", "app"),
     "plot": ("ucmesl_cli.cli.plot_cmd", "app"),
-    "report": ("ucmesl_cli.cli.report_cmd", "report"),
 }
 """Subcommand -> (module, attribute): a command function or a ``typer.Typer`` group.
 
