@@ -55,6 +55,7 @@ def _alive(pid: int) -> bool:
     return state != "Z"
 
 
+@pytest.mark.slow  # compiles every kernel in each process; .ci/run runs this job on every run
 def test_default_backend_runs_with_an_empty_numba_cache(tmp_path):
     # A fresh install has no compiled numba cache: every worker compiles on its first chunk.
     env = os.environ | {"NUMBA_CACHE_DIR": str(tmp_path / "numba-cache")}
