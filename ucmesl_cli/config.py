@@ -447,6 +447,15 @@ class QualityConfig:
     """lambda weighting |omega| in S_energy (Sec. 5.2.2)."""
     near_miss_beta: float = 0.3
     """beta weighting near misses in S_collision (Sec. 5.2.2)."""
+    near_miss_rearm: float = 0.5
+    """Clearance in m the robot must regain, for ``safety.n_near`` steps, before another near
+    miss counts (ours; Sec. 5.2.2 defines one near miss, not when the next begins): one
+    encounter with an obstacle is one event. At most ``safety.d_near``: re-armed as soon as
+    the range is back at d_near (docs/deviations.md, "Near miss")."""
+    score_horizon: bool = True
+    """Score every episode over its horizon T_max: an episode ended early has its collision
+    and near-miss counts scaled to T_max at its own rate, so ending early never raises Q
+    (ours; docs/deviations.md, "Episodes that end early")."""
     confirm_detections: int = 2
     """Detections needed to confirm a victim (Sec. 5.2.2; Sec. 8.3 variant: 3)."""
     confirm_modalities: int = 2
@@ -467,6 +476,11 @@ class DescriptorConfig:
     """epsilon in the tortuosity denominator in m (Sec. 5.2.1)."""
     nu: float = 0.3
     """Weight of Var(omega) in the tortuosity (Sec. 5.2.1)."""
+    eta_mean: str = "path"
+    """How eta averages H_N(x_t): "path", over the path, each step weighted by the distance
+    moved (ours: the places a policy visits; a robot that never moves has eta = 0), or
+    "time", over the steps as Sec. 5.2.1 prints it (docs/deviations.md, "Uncertainty
+    preference")."""
     rho_range: tuple[float, float] = (0.003, 0.52)
     """p1/p99 of raw rho from pilot episodes (App. A.1)."""
     eta_range: tuple[float, float] = (0.041, 0.89)
@@ -495,8 +509,14 @@ class NeatConfig:
     """Delete-connection probability (App. A.4)."""
     p_crossover: float = 0.2
     """Crossover probability (App. A.4)."""
-    init_weight_std: float = 0.5
-    """Std of initial weights of the minimal genomes (ours)."""
+    init_weight_std: float = 0.2
+    """Std of initial weights of the minimal genomes (ours; measured on o_t of 600 steps in
+    each family: at 0.5, |omega| > 0.9 on 54% of steps and 44% of random genomes only spin
+    or stand; at 0.2, 6% and 9%, and one sigma_w mutation moves an output's pre-activation
+    by 12% of the spread between genomes instead of 4%; docs/deviations.md)."""
+    init_connection_fraction: float = 1.0
+    """Share of the input -> output connections each initial genome has, drawn at random per
+    genome (App. A.4: 1, fully connected; the bias -> output connections are always there)."""
     activation: str = "tanh"
     """Hidden-node activation, "tanh" or "elu" (App. A.4, Sec. 5.1); outputs are always tanh."""
 
@@ -509,6 +529,15 @@ class MapElitesConfig:
     """Total iterations N (Alg. 1)."""
     episodes_per_eval: int = 12
     """Episodes E per genome (Sec. 5.3)."""
+    reevaluations: int = 0
+    """Archive elites evaluated again each iteration, beside the offspring and on the same
+    episodes; their Q, descriptor and metrics become running means over all their episodes
+    (ours, after re-evaluation MAP-Elites; 0: Alg. 1 as printed, each genome evaluated once).
+    Those with the fewest episodes go first."""
+    episode_t_max: float = 0.0
+    """Length in s of the episodes that evaluate a genome (and of the pilot); 0: the mission
+    length ``episode.t_max`` (Sec. 5.3). A skill acts for a dwell period or a few, not a whole
+    mission, so a shorter episode can score it (ours; the default keeps the paper's)."""
     parent_selection: str = "uniform"
     """"uniform" over filled cells (Alg. 1) or "quality" (Sec. 5.3, temperature tau)."""
     temperature: float = 1.5
@@ -597,6 +626,13 @@ class SelectorConfig:
     """Learned selector: seconds of control one decision (one environment step) holds its
     skill; tau_dwell (1 - p_stay), so sticky decisions hold a skill for tau_dwell on
     average (ours)."""
+    min_mean_speed: float = 0.05
+    """Elites whose mean speed over their evaluation episodes is below this (m/s) are never
+    chosen, by a rule or by the learned selector (ours: a skill that does not move rescues
+    no one; 10% of v_max). Archives without the metric keep every elite."""
+    max_stuck_rate: float = 0.25
+    """Elites whose evaluation episodes the stuck rule ended more often than this share are
+    never chosen (ours; archives without ``stuck_rate`` keep every elite)."""
     mask_rho: float = 0.30
     """Action mask: while h_t >= h_crit only elites with normalised rho below this may be
     chosen (the Rule 4 bound; ours)."""
@@ -787,8 +823,8 @@ _PRESET_OVERRIDES: dict[str, dict[str, Any]] = {
     "quick": {
         "episode": {"t_max": 60.0},
         "neat": {"population": 32},
-        "map_elites": {"iterations": 200, "episodes_per_eval": 2, "log_every": 10,
-                       "checkpoint_every": 20},
+        "map_elites": {"iterations": 200, "episodes_per_eval": 2, "log_every": 1,
+                       "checkpoint_every": 20, "reevaluations": 8},
         "descriptor": {"pilot_episodes": 64},
         "selector": {"total_steps": 4096, "n_steps": 512, "batch_size": 128,
                      "n_envs": 4, "checkpoint_every": 1024},
@@ -802,8 +838,8 @@ _PRESET_OVERRIDES: dict[str, dict[str, Any]] = {
         # about two hours on 2 cores (README "Presets"; docs/performance.md "The lab study at
         # this speed").
         "neat": {"population": 64},
-        "map_elites": {"iterations": 160, "episodes_per_eval": 2, "log_every": 4,
-                       "checkpoint_every": 2},
+        "map_elites": {"iterations": 160, "episodes_per_eval": 2, "log_every": 1,
+                       "checkpoint_every": 2, "reevaluations": 16},
         "descriptor": {"pilot_episodes": 64},
         "selector": {"total_steps": 65_536, "n_steps": 512, "batch_size": 256,
                      "n_envs": 4, "checkpoint_every": 8192},
@@ -896,6 +932,15 @@ def validate(cfg: Config) -> Config:
         (cfg.neat.population >= 1, "neat.population must be >= 1"),
         (cfg.map_elites.iterations >= 0, "map_elites.iterations must be >= 0"),
         (cfg.map_elites.episodes_per_eval >= 1, "map_elites.episodes_per_eval must be >= 1"),
+        (cfg.descriptor.eta_mean in ("path", "time"),
+         "descriptor.eta_mean must be 'path' or 'time'"),
+        (cfg.selector.min_mean_speed >= 0, "selector.min_mean_speed must be >= 0"),
+        (0.0 <= cfg.selector.max_stuck_rate <= 1.0, "selector.max_stuck_rate must be in [0, 1]"),
+        (cfg.map_elites.reevaluations >= 0, "map_elites.reevaluations must be >= 0"),
+        (cfg.map_elites.episode_t_max >= 0, "map_elites.episode_t_max must be >= 0"),
+        (0.0 < cfg.neat.init_connection_fraction <= 1.0,
+         "neat.init_connection_fraction must be in (0, 1]"),
+        (cfg.quality.near_miss_rearm >= 0, "quality.near_miss_rearm must be >= 0"),
         (cfg.map_elites.parent_selection in ("uniform", "quality"),
          "map_elites.parent_selection must be 'uniform' or 'quality'"),
         (cfg.map_elites.train_family in FAMILIES,

@@ -136,3 +136,25 @@ def test_importing_the_module_does_not_load_pyribs():
                          check=True).stdout
     assert out.strip() == "False"
     assert _archive().ribs_archive is not None
+
+
+def test_update_replaces_estimates_and_moves_an_elite_whose_descriptor_left_its_cell():
+    from ucmesl_cli.config import load_config
+    from ucmesl_cli.qd.archive import SkillArchive
+
+    archive = SkillArchive.from_config(load_config("smoke"), ("m",))
+    d = np.array([[0.05, 0.05, 0.05], [0.55, 0.55, 0.55], [0.95, 0.95, 0.95]])
+    archive.add(["a", "b", "c"], d, np.array([1.0, 2.0, 3.0]), {"m": np.zeros(3)})
+    cells = {e.genome: e.index for e in archive.elites()}
+    # "a" is re-estimated in place; "b" moved onto "c"'s cell with a lower Q (loses, its
+    # old cell empties); "c" untouched
+    archive.update([cells["a"], cells["b"]], ["a", "b"],
+                   np.array([[0.06, 0.06, 0.06], [0.95, 0.95, 0.95]]),
+                   np.array([0.5, 2.5]), {"m": np.array([7.0, 8.0])})
+    got = {e.genome: e for e in archive.elites()}
+    assert set(got) == {"a", "c"}
+    assert got["a"].quality == 0.5 and got["a"].metrics["m"] == 7.0
+    assert got["a"].index == cells["a"]
+    assert got["c"].quality == 3.0
+    with pytest.raises(ValueError, match="holds no elite"):
+        archive.update([cells["b"]], ["b"], d[1:2], np.array([1.0]), {"m": np.zeros(1)})

@@ -23,10 +23,10 @@ EPS = CFG.descriptor.epsilon
 NU = CFG.descriptor.nu
 
 
-def _run(positions: np.ndarray, omega: np.ndarray, **series: np.ndarray) -> dict:
+def _run(positions: np.ndarray, omega: np.ndarray, cfg=None, **series: np.ndarray) -> dict:
     """Feed one trajectory (positions[0] is the start) through a 1-episode accumulator."""
     t = len(omega)
-    acc = EpisodeAccumulator.from_config(1, CFG, start=positions[:1])
+    acc = EpisodeAccumulator.from_config(1, CFG if cfg is None else cfg, start=positions[:1])
     get = {k: np.asarray(v, dtype=float) for k, v in series.items()}
     for i in range(t):
         acc.add(c_haz=get.get("c_haz", np.zeros(t))[i:i + 1],
@@ -103,19 +103,55 @@ def test_means_of_hazard_and_entropy():
 
 
 def test_near_miss_counts_one_per_run_of_at_least_n_near():
-    d = CFG.safety.d_near
-    assert CFG.safety.n_near == 3
+    # Re-armed at d_near itself, after n_near steps out of the zone; episode scored as run.
+    cfg = load_config("smoke", overrides={"quality": {"near_miss_rearm": 0.0,
+                                                      "score_horizon": False}})
+    d = cfg.safety.d_near
+    assert cfg.safety.n_near == 3
     lo, hi = d - 0.05, d + 0.05
-    clearance = np.array([hi, lo, lo, lo, lo, hi,  # run of 4 -> 1
+    clearance = np.array([hi, lo, lo, lo, lo, hi, hi, hi,  # run of 4 -> 1, then 3 out
                           lo, lo, hi,              # run of 2 -> 0
-                          lo, lo, lo,              # run of 3 -> 1
+                          lo, lo, lo, hi, hi, hi,  # run of 3 -> 1
                           np.nan, lo, lo, hi,      # NaN breaks the run: 0
                           d, d, d, d])             # exactly d_near is not "< d_near": 0
     t = len(clearance)
     positions = np.zeros((t + 1, 2))
-    out = _run(positions, np.zeros(t), clearance=clearance)
+    out = _run(positions, np.zeros(t), cfg, clearance=clearance)
     assert out["near_misses"][0] == 2
-    assert out["S_collision"][0] == pytest.approx(CFG.quality.near_miss_beta * 2)
+    assert out["S_collision"][0] == pytest.approx(cfg.quality.near_miss_beta * 2)
+
+
+def test_one_encounter_is_one_near_miss_however_noise_crosses_d_near():
+    # A robot beside a wall whose range flickers across d_near: one event until it has
+    # been back beyond near_miss_rearm for n_near steps, then a second encounter counts.
+    cfg = load_config("smoke", overrides={"quality": {"score_horizon": False}})
+    d, rearm = cfg.safety.d_near, cfg.quality.near_miss_rearm
+    assert rearm > d + 0.1
+    lo, mid, far = d - 0.05, d + 0.05, rearm + 0.05
+    flicker = [lo, lo, lo, mid, lo, lo, lo, mid, mid, lo, lo, lo, lo]
+    clearance = np.array(flicker + [far, far, lo, lo, lo]    # out for 2 steps: same event
+                         + [far, far, far] + [lo, lo, lo])   # out for 3: a second one
+    t = len(clearance)
+    out = _run(np.zeros((t + 1, 2)), np.zeros(t), cfg, clearance=clearance)
+    assert out["near_misses"][0] == 2
+
+
+def test_an_episode_ended_early_is_charged_its_events_over_the_horizon():
+    cfg = load_config("smoke")
+    horizon = cfg.steps_per_episode
+    d = cfg.safety.d_near
+    t = horizon // 4
+    clearance = np.full(t, 5.0)
+    clearance[2:5] = d - 0.05  # one near miss in a quarter of the horizon
+    early = _run(np.zeros((t + 1, 2)), np.zeros(t), cfg, clearance=clearance)
+    assert early["near_misses"][0] == 1
+    assert early["S_collision"][0] == pytest.approx(cfg.quality.near_miss_beta * horizon / t)
+    # the same steps run to the horizon (nothing more happens) pay the count once
+    full_clear = np.concatenate([clearance, np.full(horizon - t, 5.0)])
+    full = _run(np.zeros((horizon + 1, 2)), np.zeros(horizon), cfg, clearance=full_clear)
+    assert full["S_collision"][0] == pytest.approx(cfg.quality.near_miss_beta)
+    # stopping early never pays: the early episode's Q is below the full one's
+    assert early["Q"][0] < full["Q"][0]
 
 
 def test_accumulator_matches_reference_with_ragged_episodes():
@@ -146,7 +182,9 @@ def test_accumulator_matches_reference_with_ragged_episodes():
         traj = np.vstack([start[e], pos[e, :k]])
         assert out["steps"][e] == k
         assert out["rho"][e] == pytest.approx(c[e, :k].mean())
-        assert out["eta"][e] == pytest.approx(h[e, :k].mean())
+        steps = np.linalg.norm(np.diff(traj, axis=0), axis=1)
+        # eta over the path (descriptor.eta_mean = "path"): H_N weighted by distance moved
+        assert out["eta"][e] == pytest.approx((h[e, :k] * steps).sum() / steps.sum())
         assert out["kappa"][e] == pytest.approx(tortuosity(traj, w[e, :k], EPS, NU), rel=1e-9)
         assert out["S_energy"][e] == pytest.approx(np.mean(np.abs(v[e, :k]) + lam * np.abs(w[e, :k])))
         assert out["collisions"][e] == col[e, :k].sum()
@@ -159,6 +197,21 @@ def test_accumulator_matches_reference_with_ragged_episodes():
     q = quality(out["S_victim"], cov, out["rho_norm"], out["S_energy"], out["S_collision"],
                 CFG.quality.weights)
     np.testing.assert_allclose(out["Q"], q)
+
+
+def test_eta_over_time_is_the_printed_mean_and_a_still_robot_has_eta_zero_over_the_path():
+    t = 20
+    h = np.linspace(0.2, 0.9, t)
+    still = np.zeros((t + 1, 2))
+    path_still = _run(still, np.zeros(t), h_local=h)
+    assert path_still["eta"][0] == 0.0
+    timed = load_config("smoke", overrides={"descriptor": {"eta_mean": "time"}})
+    assert _run(still, np.zeros(t), timed, h_local=h)["eta"][0] == pytest.approx(h.mean())
+    # a robot that moves only in the second half is judged by where it moved
+    moving = np.zeros((t + 1, 2))
+    moving[t // 2 + 1:, 0] = np.arange(1, t - t // 2 + 1) * 0.05
+    out = _run(moving, np.zeros(t), h_local=h)
+    assert out["eta"][0] == pytest.approx(h[t // 2:].mean())
 
 
 def test_accumulator_without_start_uses_first_position():
@@ -211,16 +264,31 @@ def _reference_add(acc, c_haz, h_local, pos, v, omega, min_clearance, collided, 
     acc.sum_c_haz[a] += c_haz[a]
     acc.sum_h_local[a] += h_local[a]
     acc.sum_energy[a] += np.abs(v[a]) + acc.energy_lambda * np.abs(omega[a])
-    acc.path_length[a] += np.linalg.norm(pos[a] - acc.last_pos[a], axis=1)
+    ds = np.linalg.norm(pos[a] - acc.last_pos[a], axis=1)
+    acc.path_length[a] += ds
+    acc.sum_h_path[a] += h_local[a] * ds
     acc.last_pos[a] = pos[a]
     k = acc.steps[a]
     delta = omega[a] - acc.omega_mean[a]
     acc.omega_mean[a] += delta / k
     acc.omega_m2[a] += delta * (omega[a] - acc.omega_mean[a])
     acc.collisions[a] += collided[a]
+    # armed rows (near_run >= 0) count consecutive steps in the near zone; an event disarms
+    # them until n_near consecutive steps at or beyond d_rearm (or with no return)
+    armed = a & (acc.near_run >= 0)
     run = np.where(min_clearance < acc.d_near, acc.near_run + 1, 0)
-    acc.near_misses[a] += run[a] == acc.n_near
-    acc.near_run[a] = run[a]
+    hit = armed & (run == acc.n_near)
+    acc.near_misses[hit] += 1
+    acc.near_run[armed] = np.where(hit[armed], -1, run[armed])
+    acc.clear_run[hit] = 0
+    disarmed = a & ~armed
+    out = np.where(np.isnan(min_clearance) | (min_clearance >= acc.d_rearm),
+                   acc.clear_run + 1, 0)
+    back = disarmed & (out >= acc.n_near)
+    acc.near_run[back] = 0
+    acc.clear_run[back] = 0
+    stay = disarmed & ~back
+    acc.clear_run[stay] = out[stay]
 
 
 @pytest.mark.parametrize("n", [1, 32])

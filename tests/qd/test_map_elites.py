@@ -45,9 +45,10 @@ def test_loop_fills_archive_and_logs_history():
     assert np.all(np.diff(h["coverage"]) >= 0)  # cells never empty
 
 
-@pytest.mark.parametrize("selection", ["uniform", "quality"])
-def test_resume_through_a_file_equals_uninterrupted(tmp_path, selection):
-    cfg = _cfg(parent_selection=selection)
+@pytest.mark.parametrize("selection,revisits", [("uniform", 0), ("quality", 0),
+                                                ("uniform", 4)])
+def test_resume_through_a_file_equals_uninterrupted(tmp_path, selection, revisits):
+    cfg = _cfg(parent_selection=selection, reevaluations=revisits)
     norm = {"rho": [0, 1], "eta": [0, 1], "kappa": [0, 1]}
     straight = MapElites(cfg, _synthetic, n_in=132, seed=3)
     straight.run(12)
@@ -65,6 +66,52 @@ def test_resume_through_a_file_equals_uninterrupted(tmp_path, selection):
     assert np.array_equal(a["quality"], b["quality"])
     assert straight.state.tracker.state()["next_innovation"] == \
         resumed.state.tracker.state()["next_innovation"]
+
+
+def _noisy(genomes, iteration):
+    """Q = a genome's true value (its first weight) + noise that depends on the iteration's
+    worlds only; descriptors fixed per genome, so every genome keeps its cell."""
+    n = len(genomes)
+    true = np.array([g.conns["weight"][0] for g in genomes])
+    noise = np.random.default_rng(1000 + iteration).normal(0.0, 1.0)
+    d = np.array([[(abs(g.conns["weight"][1]) * 7) % 1, (abs(g.conns["weight"][2]) * 7) % 1,
+                   0.5] for g in genomes])
+    metrics = {k: np.zeros(n) for k in METRIC_NAMES}
+    metrics["victims"] = true + noise
+    return Evaluation(d, true + noise, metrics, 10 * n)
+
+
+def test_reevaluated_elites_hold_the_running_mean_of_their_evaluations():
+    cfg = _cfg(reevaluations=4, log_every=1)
+    loop = MapElites(cfg, _noisy, n_in=8, seed=2)
+    loop.run(1)
+    first = {e.index: e for e in loop.archive.elites()}
+    loop.run(2)
+    s = loop.summary()
+    assert loop.state.history["reevaluated"][-1] == 4
+    assert s["evaluations"] == 16 + 16 + 4
+    e = cfg.map_elites.episodes_per_eval
+    noise = [np.random.default_rng(1000 + i).normal(0.0, 1.0) for i in (0, 1)]
+    twice = [el for el in loop.archive.elites() if el.metrics["episodes"] == 2 * e]
+    # the 4 revisited elites (an offspring of the same iteration may have taken a cell)
+    assert 1 <= len(twice) <= 4
+    for el in twice:
+        true = el.genome.conns["weight"][0]
+        assert el.index in first  # re-evaluated in place (its descriptor did not move)
+        assert el.quality == pytest.approx(true + np.mean(noise))
+        assert el.metrics["victims"] == pytest.approx(true + np.mean(noise))
+        assert el.metrics["generation"] == first[el.index].metrics["generation"]
+    # offspring of the second iteration are one generation older than their parents
+    gens = loop.archive.as_arrays()["metrics"]["generation"]
+    assert set(np.unique(gens)) <= {1.0, 2.0} and 2.0 in gens
+
+
+def test_without_reevaluation_a_lucky_elite_keeps_its_first_score():
+    cfg = _cfg(reevaluations=0)
+    loop = MapElites(cfg, _noisy, n_in=8, seed=2)
+    loop.run(3)
+    assert all(el.metrics["episodes"] == cfg.map_elites.episodes_per_eval
+               for el in loop.archive.elites())
 
 
 def test_single_mode_keeps_the_best_population():

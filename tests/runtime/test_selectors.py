@@ -144,3 +144,51 @@ def test_bad_libraries_are_refused():
         selector(no_energy)
     with pytest.raises(UcmeslError, match="grid"):
         SkillLibrary.from_elites(ELITES, (2, 2, 2))
+
+
+def _with_metrics(elites, **metrics):
+    """Copies of ``elites`` with per-elite metric values (name -> list, one per elite)."""
+    out = []
+    for i, e in enumerate(elites):
+        m = dict(e.metrics)
+        m.update({k: float(v[i]) for k, v in metrics.items()})
+        out.append(Elite(cell=e.cell, index=e.index, descriptor=e.descriptor,
+                         quality=e.quality, metrics=m, genome=e.genome))
+    return out
+
+
+def test_no_rule_chooses_an_elite_that_does_not_move_or_gets_stuck():
+    # The elites each rule chose on the crafted archive (1: 0, 2: 6, 4: 3, 5: 5, 6: 4, and
+    # Rule 3's region 1 and 2) now stand still or end stuck; every rule must look elsewhere.
+    speed = [0.0, 0.2, 0.2, 0.01, 0.0, 0.2, 0.2]
+    stuck = [0.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.5]
+    sel = RuleSelector(SEL, SkillLibrary.from_elites(
+        _with_metrics(ELITES, mean_speed=speed, stuck_rate=stuck), GRID))
+    usable = {1, 2}
+    assert set(np.flatnonzero(sel.usable)) == usable
+    assert set(sel.choice.values()) <= usable
+    assert set(sel.approach.tolist()) <= usable
+    before = RuleSelector(SEL, SkillLibrary.from_elites(ELITES, GRID))
+    assert before.choice[5] == 5 and before.choice[1] == 0  # what the filter changed
+
+
+def test_a_library_where_nothing_moves_keeps_its_fastest_elite():
+    speed = [0.01, 0.0, 0.02, 0.0, 0.0, 0.03, 0.0]
+    sel = RuleSelector(SEL, SkillLibrary.from_elites(_with_metrics(ELITES, mean_speed=speed),
+                                                     GRID))
+    assert np.flatnonzero(sel.usable).tolist() == [5]
+    assert set(sel.choice.values()) == {5}
+
+
+def test_the_learned_selector_mask_never_admits_an_immobile_elite():
+    from ucmesl_cli.runtime.learned_selector import SafetyMask
+
+    speed = [0.2, 0.2, 0.0, 0.2, 0.2, 0.2, 0.0]
+    lib = SkillLibrary.from_elites(_with_metrics(ELITES, mean_speed=speed), GRID)
+    mask = SafetyMask(SEL, lib)
+    g = np.stack([g_state(), g_state(hazard=0.8), g_state(battery=0.1),
+                  g_state(hazard=0.8, battery=0.1)])
+    m = mask(g)
+    assert m.shape == (4, len(ELITES))
+    assert not m[:, [2, 6]].any()
+    assert m.any(axis=1).all()

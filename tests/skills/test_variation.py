@@ -400,9 +400,10 @@ def test_loop_draws_parents_through_reproduce(monkeypatch):
     seen = []
     real = me.reproduce
 
-    def spy(parents, quality, n, cfg, tracker, rng, *, temperature=None):
+    def spy(parents, quality, n, cfg, tracker, rng, *, temperature=None, lineage=None):
         seen.append((len(parents), np.asarray(quality, dtype=float).copy(), temperature))
-        return real(parents, quality, n, cfg, tracker, rng, temperature=temperature)
+        return real(parents, quality, n, cfg, tracker, rng, temperature=temperature,
+                    lineage=lineage)
 
     monkeypatch.setattr(me, "reproduce", spy)
     base = load_config("smoke")

@@ -138,7 +138,7 @@ class SelectorEpisodes:
         self.net = NetworkBatch.from_genomes(library.genomes, v_max=cfg.robot.v_max,
                                              omega_max=cfg.robot.omega_max)
         self.mask = SafetyMask(sc, library)
-        self.default = default_elite(library, sc)
+        self.default = default_elite(library, sc, library.usable(sc))
         self.hold = max(1, int(round(sc.decision_period / cfg.episode.dt)))
         """Control steps per decision."""
         self.p_stay = float(sc.p_stay)

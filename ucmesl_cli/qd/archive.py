@@ -149,6 +149,39 @@ class SkillArchive:
         info = self._archive.add(solutions, quality, descriptors, **fields)
         return info["status"]
 
+    def update(self, cells: Sequence[int], genomes: Sequence[Any], descriptors: np.ndarray,
+               quality: np.ndarray, metrics: dict[str, np.ndarray]) -> None:
+        """Replace the elites of the flat cells ``cells`` by new estimates of themselves.
+
+        Used after a re-evaluation: each elite's running-mean Q, descriptor and metrics
+        replace the stored ones. An elite whose new descriptor lies in another cell leaves its
+        own (which is then empty) and competes in the new one by the Sec. 5.2.3 rule; every
+        other elite stays as it was.
+
+        Args:
+            cells: N flat indices of filled cells (``Elite.index``), distinct.
+            genomes, descriptors, quality, metrics: the N updated elites, as for :meth:`add`.
+        """
+        cells = np.asarray(cells, dtype=np.int64).reshape(-1)
+        if len(set(cells.tolist())) != len(cells):
+            raise ValueError("cells to update must be distinct")
+        data = self._sorted()
+        pos = np.searchsorted(data["index"], cells)
+        if np.any(pos >= len(data["index"])) or np.any(data["index"][np.minimum(
+                pos, len(data["index"]) - 1)] != cells):
+            raise ValueError("update names a cell that holds no elite")
+        keep = np.ones(len(data["index"]), dtype=bool)
+        keep[pos] = False
+        rest_genomes = list(data["solution"][keep])
+        rest_metrics = {m: data[m][keep] for m in self.metric_names}
+        self._archive.clear()
+        # The untouched elites go back first and alone (one per cell, so all are taken); the
+        # updated ones then compete like any candidate.
+        if keep.any():
+            self.add(rest_genomes, data["measures"][keep], data["objective"][keep],
+                     rest_metrics)
+        self.add(list(genomes), descriptors, quality, metrics)
+
     def _sorted(self) -> dict[str, np.ndarray]:
         data = self._archive.data()
         order = np.argsort(data["index"], kind="stable")

@@ -183,6 +183,17 @@ class EpisodeAccumulator:
         alpha: discovery-time decay in 1/s (``cfg.quality.alpha``).
         near_miss_beta: beta of S_collision (``cfg.quality.near_miss_beta``).
         weights: w1..w5 of Q (``cfg.quality.weights``).
+        d_rearm: clearance in m the robot must regain (for ``n_near`` steps) before another
+            near miss counts (``cfg.quality.near_miss_rearm``; at most ``d_near`` re-arms as
+            soon as the range is back at ``d_near``).
+        horizon: the episode horizon in control steps (``cfg.steps_per_episode``); 0 scores
+            every episode over the steps it ran. With a horizon, the event counts of an
+            episode that ended early (S_collision's collisions and near misses) are scaled to
+            the horizon at the episode's own rate (Sec. 5.2.2 read over T_max; see
+            :meth:`horizon_scale`).
+        eta_mean: ``"time"``: eta is the mean of H_N over the steps (Sec. 5.2.1 as printed);
+            ``"path"``: over the path, each step weighted by the distance moved
+            (``cfg.descriptor.eta_mean``).
         ranges: (3, 2) [p1, p99] of rho, eta, kappa used for the normalised descriptor and
             for the rho term of Q.
         start: optional (n, 2) start positions. Without it the position of the first active
@@ -192,7 +203,8 @@ class EpisodeAccumulator:
     def __init__(self, n: int, *, epsilon: float, nu: float, energy_lambda: float,
                  d_near: float, n_near: int, alpha: float, near_miss_beta: float,
                  weights: Sequence[float], ranges: np.ndarray,
-                 start: np.ndarray | None = None) -> None:
+                 start: np.ndarray | None = None, d_rearm: float = 0.0,
+                 horizon: int = 0, eta_mean: str = "time") -> None:
         if n < 1:
             raise ValueError(f"n must be >= 1, got {n}")
         if n_near < 1:
@@ -205,6 +217,13 @@ class EpisodeAccumulator:
         self.n_near = int(n_near)
         self.alpha = float(alpha)
         self.near_miss_beta = float(near_miss_beta)
+        self.d_rearm = max(float(d_rearm), self.d_near)
+        if horizon < 0:
+            raise ValueError(f"horizon must be >= 0, got {horizon}")
+        self.horizon = int(horizon)
+        if eta_mean not in ("time", "path"):
+            raise ValueError(f"eta_mean must be 'time' or 'path', got {eta_mean!r}")
+        self.eta_mean = eta_mean
         self.weights = tuple(float(w) for w in weights)
         if len(self.weights) != 5:
             raise ValueError(f"weights must hold w1..w5, got {len(self.weights)} values")
@@ -214,6 +233,7 @@ class EpisodeAccumulator:
         self.steps = np.zeros(n, dtype=np.int64)
         self.sum_c_haz = np.zeros(n)
         self.sum_h_local = np.zeros(n)
+        self.sum_h_path = np.zeros(n)
         self.sum_energy = np.zeros(n)
         self.path_length = np.zeros(n)
         self.start = np.full((n, 2), np.nan)
@@ -223,6 +243,7 @@ class EpisodeAccumulator:
         self.collisions = np.zeros(n, dtype=np.int64)
         self.near_misses = np.zeros(n, dtype=np.int64)
         self.near_run = np.zeros(n, dtype=np.int64)
+        self.clear_run = np.zeros(n, dtype=np.int64)
         if start is not None:
             start = np.asarray(start, dtype=np.float64)
             if start.shape != (n, 2):
@@ -247,7 +268,9 @@ class EpisodeAccumulator:
                    energy_lambda=cfg.quality.energy_lambda, d_near=cfg.safety.d_near,
                    n_near=cfg.safety.n_near, alpha=cfg.quality.alpha,
                    near_miss_beta=cfg.quality.near_miss_beta, weights=cfg.quality.weights,
-                   ranges=ranges, start=start)
+                   ranges=ranges, start=start, d_rearm=cfg.quality.near_miss_rearm,
+                   horizon=cfg.steps_per_episode if cfg.quality.score_horizon else 0,
+                   eta_mean=cfg.descriptor.eta_mean)
 
     def assign_rows(self, rows: np.ndarray, fresh: EpisodeAccumulator) -> None:
         """Episodes ``rows`` start again with ``fresh``'s state (an accumulator of
@@ -293,16 +316,23 @@ class EpisodeAccumulator:
                         np.ascontiguousarray(omega, dtype=np.float64),
                         np.ascontiguousarray(min_clearance, dtype=np.float64),
                         np.ascontiguousarray(collided, dtype=np.bool_), active,
-                        self.energy_lambda, self.d_near, self.n_near, self.steps,
-                        self.sum_c_haz, self.sum_h_local, self.sum_energy, self.path_length,
+                        self.energy_lambda, self.d_near, self.n_near, self.d_rearm, self.steps,
+                        self.sum_c_haz, self.sum_h_local, self.sum_h_path, self.sum_energy,
+                        self.path_length,
                         self.start, self.last_pos, self.omega_mean, self.omega_m2,
-                        self.collisions, self.near_misses, self.near_run)
+                        self.collisions, self.near_misses, self.near_run, self.clear_run)
 
     def raw_descriptors(self) -> np.ndarray:
         """(n, 3) raw rho, eta, kappa so far; zeros for an episode with no active step."""
         steps = np.maximum(self.steps, 1)
         rho = self.sum_c_haz / steps
-        eta = self.sum_h_local / steps
+        if self.eta_mean == "path":
+            # mean of H_N over the path (docs/deviations.md, "Uncertainty preference"): 0
+            # for a robot that never moved, which visited no uncertain place
+            eta = np.where(self.path_length > 0,
+                           self.sum_h_path / np.maximum(self.path_length, 1e-300), 0.0)
+        else:
+            eta = self.sum_h_local / steps
         has = self.steps > 0
         displacement = np.where(
             has, np.linalg.norm(np.nan_to_num(self.last_pos - self.start), axis=1), 0.0)
@@ -310,6 +340,21 @@ class EpisodeAccumulator:
         # raw kappa = L / (D + eps) + nu Var(omega) (Sec. 5.2.1, PAPER-NOTES 2)
         kappa = self.path_length / (displacement + self.epsilon) + self.nu * var_omega
         return np.stack([rho, eta, kappa], axis=1)
+
+    def horizon_scale(self) -> np.ndarray:
+        """(n,) factor from the steps an episode ran to the horizon: T_max / T_run for an
+        episode that ended early (at least 1; 1 without a horizon).
+
+        Sec. 5.2.2 scores a policy over its episode of T_max. An episode that the stuck,
+        collision, hazard or battery rule ends early stops earning (victims and coverage
+        freeze), and its per-step means (rho, S_energy) keep their value; its event counts
+        would freeze too, so that a robot that stops early would escape the collision term
+        a robot that carries on the same way must pay. Scaling its counts to the horizon at
+        its own rate charges it what it would have collected, so ending early never raises Q.
+        """
+        if self.horizon == 0:
+            return np.ones(self.n)
+        return np.maximum(self.horizon / np.maximum(self.steps, 1), 1.0)
 
     def finish(self, victim_times: Sequence[np.ndarray], coverage: np.ndarray
                ) -> dict[str, np.ndarray]:
@@ -336,7 +381,8 @@ class EpisodeAccumulator:
         times = [np.asarray(t, dtype=np.float64).reshape(-1) for t in victim_times]
         s_victim = victim_scores(times, self.alpha)
         s_energy = self.sum_energy / np.maximum(self.steps, 1)
-        s_collision = collision_score(self.collisions, self.near_misses, self.near_miss_beta)
+        s_collision = collision_score(self.collisions, self.near_misses,
+                                      self.near_miss_beta) * self.horizon_scale()
         q = quality(s_victim, coverage, b[:, 0], s_energy, s_collision, self.weights)
         return {
             "rho": raw[:, 0], "eta": raw[:, 1], "kappa": raw[:, 2],

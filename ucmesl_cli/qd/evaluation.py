@@ -10,6 +10,8 @@ numbers.
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 
 from ucmesl_cli import seeds
@@ -27,12 +29,14 @@ from ucmesl_cli.runtime.evaluation import (
     training_scenario_seeds,
     training_world_config,
 )
+from ucmesl_cli.sim.batch import STUCK
 from ucmesl_cli.skills.genome import Genome
 
 PILOT_STREAM = seeds.PILOT
 """Stream of the pilot episodes' seeds (never an evolution iteration)."""
 
 __all__ = ["GenomeEvaluator", "PILOT_STREAM", "pilot_descriptors", "scenario_seeds",
+           "skill_episode_config",
            "training_world_config"]
 
 
@@ -42,6 +46,15 @@ def full_batches(cfg: Config) -> dict[str, int]:
     the chunk's next pending episode. The layout comes from the config alone, never from the
     backend or the number of workers."""
     return {"chunk_size": max(cfg.compute.batch, cfg.compute.chunk), "slots": cfg.compute.batch}
+
+
+def skill_episode_config(cfg: Config) -> Config:
+    """The config a genome's (and the pilot's) episodes run with: ``cfg`` with its episode
+    length set to ``map_elites.episode_t_max`` when that is > 0, else ``cfg`` itself."""
+    t_max = cfg.map_elites.episode_t_max
+    if t_max <= 0 or t_max == cfg.episode.t_max:
+        return cfg
+    return dataclasses.replace(cfg, episode=dataclasses.replace(cfg.episode, t_max=t_max))
 
 
 def scenario_seeds(cfg: Config, seed: int, iteration: int, count: int,
@@ -62,8 +75,8 @@ class GenomeEvaluator:
 
     def __init__(self, cfg: Config, *, seed: int, ranges: np.ndarray,
                  executor: Executor) -> None:
-        self.cfg = cfg
-        self.cfg_json = cfg.to_json()
+        self.cfg = skill_episode_config(cfg)
+        self.cfg_json = self.cfg.to_json()
         self.seed = int(seed)
         self.ranges = np.asarray(ranges, dtype=np.float64)
         self.executor = executor
@@ -103,6 +116,8 @@ class GenomeEvaluator:
             "victims": mean("victims"), "collisions": mean("collisions"),
             "near_misses": mean("near_misses"), "steps": mean("steps"), "ttfv": ttfv_mean,
             "mean_speed": mean("mean_speed"),
+            "stuck_rate": (per["termination"] == STUCK).astype(np.float64).reshape(n, e).mean(
+                axis=1),
         }
         assert set(metrics) == set(METRIC_NAMES)
         descriptors = np.clip(np.column_stack(
@@ -121,6 +136,7 @@ def pilot_descriptors(cfg: Config, *, seed: int, episodes: int,
     Returns:
         (episodes, 3) raw descriptors.
     """
+    cfg = skill_episode_config(cfg)
     scenarios = ScenarioSet.for_training(cfg, seed, PILOT_STREAM, episodes)
     chunks = make_chunks(cfg, scenarios, ControllerSpec(kind="random"), seed=seed,
                          stream=PILOT_STREAM, ranges=descriptor_ranges(cfg.descriptor),

@@ -19,7 +19,9 @@ immediately override the skill are masked out"), the same in training and at eva
 * b_t <= b_min (energy saving): only elites with S_energy at or below the
   ``mask_energy_quantile`` quantile of the archive;
 * both: elites meeting both, else the hazard mask alone (safety first);
-* a mask never empties: if no elite meets the rho bound, the minimum-rho elite(s) stay.
+* a mask never empties: if no elite meets the rho bound, the minimum-rho elite(s) stay;
+* every mask admits only elites that move (``SkillLibrary.usable``: mean speed and stuck
+  rate), whatever g_t, as the rule selector does.
 """
 
 from __future__ import annotations
@@ -76,16 +78,21 @@ class SafetyMask:
     def __init__(self, cfg: SelectorConfig, library: SkillLibrary) -> None:
         self.h_crit = float(cfg.h_crit)
         self.b_min = float(cfg.b_min)
-        rho = library.descriptors[:, RHO]
-        low = rho < cfg.mask_rho
+        self.usable = library.usable(cfg)
+        """(K,) elites allowed at all: those that move."""
+        u = self.usable
+        rho = np.where(u, library.descriptors[:, RHO], np.inf)
+        low = (rho < cfg.mask_rho) & u
         self.low_rho = low if low.any() else rho <= rho.min() + TIE
         """(K,) elites allowed while h_t >= h_crit."""
         energy = library.metrics.get("S_energy")
         if energy is None:
-            self.low_energy = np.ones(len(library), dtype=bool)
+            self.low_energy = u.copy()
         else:
-            self.low_energy = energy <= np.quantile(energy, cfg.mask_energy_quantile) + TIE
-        """(K,) elites allowed while b_t <= b_min (all, if the archive lacks S_energy)."""
+            low_e = (energy <= np.quantile(energy[u], cfg.mask_energy_quantile) + TIE) & u
+            self.low_energy = low_e if low_e.any() else u.copy()
+        """(K,) elites allowed while b_t <= b_min (all usable ones, if the archive lacks
+        S_energy)."""
         both = self.low_rho & self.low_energy
         self.both = both if both.any() else self.low_rho
         """(K,) elites allowed when both hold."""
@@ -95,7 +102,7 @@ class SafetyMask:
         g = np.asarray(g, dtype=np.float64).reshape(-1, G_DIM)
         hazard = g[:, G_INDEX["hazard"]] >= self.h_crit
         battery = g[:, G_INDEX["battery"]] <= self.b_min
-        out = np.ones((len(g), len(self.low_rho)), dtype=bool)
+        out = np.repeat(self.usable[None, :], len(g), axis=0)
         out[hazard & ~battery] = self.low_rho
         out[battery & ~hazard] = self.low_energy
         out[hazard & battery] = self.both

@@ -98,6 +98,27 @@ class SkillLibrary:
     def __len__(self) -> int:
         return len(self.cells)
 
+    def usable(self, cfg: SelectorConfig) -> np.ndarray:
+        """(K,) bool: the elites a selector may choose, those that move.
+
+        An elite qualifies when its mean speed is at least ``cfg.min_mean_speed`` and the
+        stuck rule ended at most ``cfg.max_stuck_rate`` of its evaluation episodes (a metric
+        the library lacks does not filter). If no elite qualifies, the fastest one(s) stay,
+        so a selector always has a choice.
+        """
+        ok = np.ones(len(self), dtype=bool)
+        speed = self.metrics.get("mean_speed")
+        if speed is not None:
+            ok &= speed >= cfg.min_mean_speed
+        stuck = self.metrics.get("stuck_rate")
+        if stuck is not None:
+            ok &= stuck <= cfg.max_stuck_rate + TIE
+        if ok.any():
+            return ok
+        if speed is None:
+            return np.ones(len(self), dtype=bool)
+        return speed >= speed.max() - TIE
+
     @classmethod
     def from_elites(cls, elites: Iterable[Elite],
                     grid: Sequence[int] | None = None) -> SkillLibrary:
@@ -152,27 +173,34 @@ def _best(key: np.ndarray, quality: np.ndarray, candidates: np.ndarray) -> int:
 
 
 def _region(lib: SkillLibrary, inside: np.ndarray, lo: Sequence[float],
-            hi: Sequence[float]) -> np.ndarray:
-    """Elites of a rule's region; if it is empty, the filled cells nearest to its box."""
+            hi: Sequence[float], usable: np.ndarray | None = None) -> np.ndarray:
+    """Usable elites of a rule's region; if there are none, the usable elites nearest to its
+    box (``usable`` None: every elite is)."""
+    usable = np.ones(len(lib), dtype=bool) if usable is None else usable
+    inside = inside & usable
     if inside.any():
         return inside
-    dist = box_distance(lib.descriptors, lo, hi)
+    dist = np.where(usable, box_distance(lib.descriptors, lo, hi), np.inf)
     return dist <= dist.min() + TIE
 
 
-def minimum_risk_elite(lib: SkillLibrary) -> int:
-    """Rule 1: the elite of minimum rho (ties: higher Q)."""
-    return _best(lib.descriptors[:, RHO], lib.quality, np.ones(len(lib), dtype=bool))
+def minimum_risk_elite(lib: SkillLibrary, usable: np.ndarray | None = None) -> int:
+    """Rule 1: the (usable) elite of minimum rho (ties: higher Q)."""
+    usable = np.ones(len(lib), dtype=bool) if usable is None else usable
+    return _best(lib.descriptors[:, RHO], lib.quality, usable)
 
 
-def most_efficient_elite(lib: SkillLibrary) -> int:
-    """Rule 2: the elite of minimum S_energy, the per-step mean of |v| + lambda |omega|."""
+def most_efficient_elite(lib: SkillLibrary, usable: np.ndarray | None = None) -> int:
+    """Rule 2: the (usable) elite of minimum S_energy, the per-step mean of
+    |v| + lambda |omega|."""
     if "S_energy" not in lib.metrics:
         raise UcmeslError("Rule 2 needs each elite's S_energy: the archive lacks that metric")
-    return _best(lib.metrics["S_energy"], lib.quality, np.ones(len(lib), dtype=bool))
+    usable = np.ones(len(lib), dtype=bool) if usable is None else usable
+    return _best(lib.metrics["S_energy"], lib.quality, usable)
 
 
-def approach_elites(lib: SkillLibrary, cfg: SelectorConfig) -> np.ndarray:
+def approach_elites(lib: SkillLibrary, cfg: SelectorConfig,
+                    usable: np.ndarray | None = None) -> np.ndarray:
     """Rule 3: (K,) the elite to switch to from each running elite.
 
     Among the elites with rho < 0.25 and eta < 0.35, the one nearest (Euclidean, all three
@@ -181,44 +209,48 @@ def approach_elites(lib: SkillLibrary, cfg: SelectorConfig) -> np.ndarray:
     """
     d = lib.descriptors
     lo, hi = (0.0, 0.0, 0.0), (cfg.approach_rho, cfg.approach_eta, 1.0)
-    cand = _region(lib, (d[:, RHO] < hi[RHO]) & (d[:, ETA] < hi[ETA]), lo, hi)
+    cand = _region(lib, (d[:, RHO] < hi[RHO]) & (d[:, ETA] < hi[ETA]), lo, hi, usable)
     out = np.empty(len(lib), dtype=np.int64)
     for k in range(len(lib)):
         out[k] = _best(np.linalg.norm(d - d[k], axis=1), lib.quality, cand)
     return out
 
 
-def confirm_elite(lib: SkillLibrary, cfg: SelectorConfig) -> int:
+def confirm_elite(lib: SkillLibrary, cfg: SelectorConfig,
+                  usable: np.ndarray | None = None) -> int:
     """Rule 4: the highest-Q elite with rho < 0.30 and eta < 0.50."""
     d = lib.descriptors
     lo, hi = (0.0, 0.0, 0.0), (cfg.confirm_rho, cfg.confirm_eta, 1.0)
-    cand = _region(lib, (d[:, RHO] < hi[RHO]) & (d[:, ETA] < hi[ETA]), lo, hi)
+    cand = _region(lib, (d[:, RHO] < hi[RHO]) & (d[:, ETA] < hi[ETA]), lo, hi, usable)
     return _best(-lib.quality, lib.quality, cand)
 
 
-def search_elite(lib: SkillLibrary, cfg: SelectorConfig) -> int:
+def search_elite(lib: SkillLibrary, cfg: SelectorConfig,
+                 usable: np.ndarray | None = None) -> int:
     """Rule 5: the highest-Q frontier-exploration elite, eta >= 0.65."""
     d = lib.descriptors
     lo, hi = (0.0, cfg.eta_search, 0.0), (1.0, 1.0, 1.0)
-    cand = _region(lib, d[:, ETA] >= cfg.eta_search, lo, hi)
+    cand = _region(lib, d[:, ETA] >= cfg.eta_search, lo, hi, usable)
     return _best(-lib.quality, lib.quality, cand)
 
 
-def default_elite(lib: SkillLibrary, cfg: SelectorConfig) -> int:
-    """Rule 6: the elite of b*'s cell, else the filled cell nearest b* (Euclidean descriptor).
+def default_elite(lib: SkillLibrary, cfg: SelectorConfig,
+                  usable: np.ndarray | None = None) -> int:
+    """Rule 6: the elite of b*'s cell, else the filled cell nearest b* (Euclidean descriptor),
+    among the usable elites.
 
     This is also the initial skill k_0 of Alg. 2 line 2, whatever the selector.
     """
     if lib.grid is None:
         raise UcmeslError("Rule 6 needs the descriptor grid of the skill library")
+    usable = np.ones(len(lib), dtype=bool) if usable is None else usable
     b = np.asarray(cfg.default_descriptor, dtype=np.float64)
     grid = np.asarray(lib.grid)
     cell = np.minimum(np.floor(b * grid).astype(np.int64), grid - 1)
-    same = np.all(lib.cells == cell, axis=1)
+    same = np.all(lib.cells == cell, axis=1) & usable
     if same.any():
         return int(np.flatnonzero(same)[0])
-    return _best(np.linalg.norm(lib.descriptors - b, axis=1), lib.quality,
-                 np.ones(len(lib), dtype=bool))
+    return _best(np.linalg.norm(lib.descriptors - b, axis=1), lib.quality, usable)
 
 
 # --- the rule selector -------------------------------------------------------------------
@@ -258,10 +290,13 @@ class RuleSelector:
     def __init__(self, cfg: SelectorConfig, library: SkillLibrary) -> None:
         self.cfg = cfg
         self.library = library
-        self.choice = {1: minimum_risk_elite(library), 2: most_efficient_elite(library),
-                       4: confirm_elite(library, cfg), 5: search_elite(library, cfg),
-                       6: default_elite(library, cfg)}
-        self.approach = approach_elites(library, cfg)
+        self.usable = library.usable(cfg)
+        """(K,) the elites the rules choose among (:meth:`SkillLibrary.usable`)."""
+        u = self.usable
+        self.choice = {1: minimum_risk_elite(library, u), 2: most_efficient_elite(library, u),
+                       4: confirm_elite(library, cfg, u), 5: search_elite(library, cfg, u),
+                       6: default_elite(library, cfg, u)}
+        self.approach = approach_elites(library, cfg, u)
         self._table = np.array([self.choice.get(r, -1) for r in RULES], dtype=np.int64)
 
     def reset(self, n: int) -> None:

@@ -78,7 +78,7 @@ class SwitchingController:
         self.h_crit = float(cfg.selector.h_crit)
         self.net = NetworkBatch.from_genomes(library.genomes, v_max=cfg.robot.v_max,
                                              omega_max=cfg.robot.omega_max)
-        self.default = default_elite(library, cfg.selector)
+        self.default = default_elite(library, cfg.selector, library.usable(cfg.selector))
         """Alg. 2 line 2: k_0, the Rule 6 default skill (for any selector)."""
         self.keep_trace = bool(trace)
         self.dt = float(cfg.episode.dt)

@@ -173,24 +173,37 @@ def _conn_rows(tracker: InnovationTracker, pairs: Sequence[tuple[int, int]],
 
 
 def minimal_genome(n_in: int, n_out: int, tracker: InnovationTracker, rng: np.random.Generator,
-                   weight_std: float) -> Genome:
-    """The App. A.4 initial genome: inputs and bias fully connected to the outputs, no hidden.
+                   weight_std: float, connection_fraction: float = 1.0) -> Genome:
+    """The App. A.4 initial genome: inputs and bias connected to the outputs, no hidden.
 
     Args:
         n_in: observation inputs (``OBS_DIM`` for skills).
         n_out: outputs (2: v and omega).
         tracker: innovation tracker of the run (every minimal genome shares its numbers).
-        rng: source of the initial weights.
+        rng: source of the initial weights (and of the connections kept).
         weight_std: std of the N(0, weight_std) initial weights (``NeatConfig.init_weight_std``).
+        connection_fraction: share of the input -> output pairs connected, drawn at random
+            for this genome (``NeatConfig.init_connection_fraction``; 1 is App. A.4's fully
+            connected start). The bias -> output connections are always there.
 
     Returns:
-        A genome with ``(n_in + 1) * n_out`` enabled connections.
+        A genome with ``round(connection_fraction * n_in) * n_out + n_out`` enabled
+        connections (``(n_in + 1) * n_out`` when fully connected).
     """
     if tracker.n_in != n_in or tracker.n_out != n_out:
         raise ValueError(f"tracker is for n_in={tracker.n_in}, n_out={tracker.n_out}, "
                          f"not {n_in}, {n_out}")
+    if not 0.0 < connection_fraction <= 1.0:
+        raise ValueError(f"connection_fraction must be in (0, 1], got {connection_fraction}")
     nodes = _fixed_nodes(n_in, n_out)
-    pairs = [(s, n_in + 1 + o) for o in range(n_out) for s in range(n_in + 1)]
+    if connection_fraction >= 1.0:
+        pairs = [(s, n_in + 1 + o) for o in range(n_out) for s in range(n_in + 1)]
+    else:
+        k = max(1, int(round(connection_fraction * n_in)))
+        pairs = []
+        for o in range(n_out):
+            chosen = np.sort(rng.choice(n_in, size=k, replace=False))
+            pairs += [(int(s), n_in + 1 + o) for s in chosen] + [(n_in, n_in + 1 + o)]
     conns = _conn_rows(tracker, pairs, rng.normal(0.0, weight_std, len(pairs)))
     return _genome(nodes, conns, Genome(nodes, conns, n_in, n_out))
 
@@ -400,7 +413,8 @@ def selection_probabilities(quality: np.ndarray, temperature: float | None) -> n
 
 def reproduce(parents: list[Genome], parent_quality: Sequence[float] | np.ndarray,
               n_offspring: int, cfg: NeatConfig, tracker: InnovationTracker,
-              rng: np.random.Generator, *, temperature: float | None = None) -> list[Genome]:
+              rng: np.random.Generator, *, temperature: float | None = None,
+              lineage: list[tuple[int, int]] | None = None) -> list[Genome]:
     """Generate offspring by NEAT variation (Alg. 1 line 9, App. A.4 probabilities).
 
     For each offspring: draw a parent; with ``cfg.p_crossover`` draw a second, different parent
@@ -417,6 +431,8 @@ def reproduce(parents: list[Genome], parent_quality: Sequence[float] | np.ndarra
         rng: the only source of randomness.
         temperature: None draws parents uniformly (Alg. 1 line 7); a value tau draws them with
             probability softmax(Q / tau) (Sec. 5.3).
+        lineage: if given, one ``(i, j)`` per offspring is appended: the indices of its
+            parents in ``parents`` (``j == i`` without crossover).
 
     Returns:
         ``n_offspring`` new genomes; the parents are not modified.
@@ -442,7 +458,10 @@ def reproduce(parents: list[Genome], parent_quality: Sequence[float] | np.ndarra
             j = int(rng.choice(len(parents), p=p_mate / p_mate.sum()))
             child = crossover(parents[i], parents[j], quality[i], quality[j], rng)
         else:
+            j = i
             child = parents[i].copy()
+        if lineage is not None:
+            lineage.append((i, j))
         if rng.random() < cfg.p_weight:
             child = mutate_weights(child, rng, cfg.sigma_weight)
         if rng.random() < cfg.p_add_node:
