@@ -630,6 +630,10 @@ class SelectorConfig:
     """Elites whose mean speed over their evaluation episodes is below this (m/s) are never
     chosen, by a rule or by the learned selector (ours: a skill that does not move rescues
     no one; 10% of v_max). Archives without the metric keep every elite."""
+    min_quality: float = 0.0
+    """Elites whose Q is below this are never chosen (ours: Sec. 7.5's archive has no elite
+    below Q = 0.87, so every skill the paper's selectors chose had positive quality; ours keeps
+    elites of negative Q in cells nothing better reached)."""
     max_stuck_rate: float = 0.25
     """Elites whose evaluation episodes the stuck rule ended more often than this share are
     never chosen (ours; archives without ``stuck_rate`` keep every elite)."""

@@ -153,14 +153,16 @@ class MapElites:
 
     def _revisits(self) -> list[Elite]:
         """The elites to evaluate again this iteration: ``map_elites.reevaluations`` of them,
-        those with the fewest episodes first (ties in a random order from the loop's rng)."""
+        those with the fewest episodes first and, among those, the highest Q first (the
+        elites a selector would run, and the likeliest to owe their Q to luck); remaining ties
+        go to the lower cell."""
         r = self.cfg.map_elites.reevaluations
         if r <= 0 or self.mode == "single" or self.archive.empty:
             return []
         elites = list(self.archive.elites())
-        tie = self.state.rng.permutation(len(elites))
         episodes = np.array([e.metrics["episodes"] for e in elites])
-        order = np.lexsort((tie, episodes))[:r]
+        quality = np.array([e.quality for e in elites])
+        order = np.lexsort((-quality, episodes))[:r]
         return [elites[i] for i in np.sort(order)]
 
     def step(self) -> dict[str, Any]:

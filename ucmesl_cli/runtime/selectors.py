@@ -99,14 +99,14 @@ class SkillLibrary:
         return len(self.cells)
 
     def usable(self, cfg: SelectorConfig) -> np.ndarray:
-        """(K,) bool: the elites a selector may choose, those that move.
+        """(K,) bool: the elites a selector may choose: those that move and are worth running.
 
-        An elite qualifies when its mean speed is at least ``cfg.min_mean_speed`` and the
-        stuck rule ended at most ``cfg.max_stuck_rate`` of its evaluation episodes (a metric
-        the library lacks does not filter). If no elite qualifies, the fastest one(s) stay,
-        so a selector always has a choice.
+        An elite qualifies when its Q is at least ``cfg.min_quality``, its mean speed at least
+        ``cfg.min_mean_speed`` and the stuck rule ended at most ``cfg.max_stuck_rate`` of its
+        evaluation episodes (a metric the library lacks does not filter). If no elite
+        qualifies, the fastest one(s) stay, so a selector always has a choice.
         """
-        ok = np.ones(len(self), dtype=bool)
+        ok = self.quality >= cfg.min_quality
         speed = self.metrics.get("mean_speed")
         if speed is not None:
             ok &= speed >= cfg.min_mean_speed
