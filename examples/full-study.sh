@@ -21,17 +21,11 @@ log "Single NEAT"
 ucmesl evolve --preset "$preset" "${workers[@]}" "${norm[@]}" --mode single --resume \
   -o "$out/single.h5"
 
-# The selector lives in the archive; --resume continues one that is there (and refuses the
-# preset, which the archive's selector keeps).
+# The selector lives in the archive; --resume continues one that is there and starts one
+# that is not.
 selector() {
   log "learned selector"
-  if ucmesl inspect-archive "$out/skills.h5" --json \
-      | python3 -c 'import json, sys; sys.exit(0 if json.load(sys.stdin).get("selector") else 1)'
-  then
-    ucmesl train-selector "$out/skills.h5" --resume
-  else
-    ucmesl train-selector "$out/skills.h5" --preset "$preset"
-  fi
+  ucmesl train-selector "$out/skills.h5" --preset "$preset" --resume
 }
 
 baselines() {
@@ -66,12 +60,13 @@ else
 fi
 
 log "Tables 1-2: every method at every degradation level"
-if [ ! -s "$out/all.h5" ]; then
-  ucmesl evaluate --preset "$preset" "${workers[@]}" --archive "$out/skills.h5" \
-    --single "$out/single.h5" --ppo "$out/ppo.h5" --sac "$out/sac.h5" \
-    --degradation all -o "$out/all.h5" --json > "$out/all.json"
-fi
+# The same command continues an unfinished all.h5 and only shows a complete one.
+ucmesl evaluate --preset "$preset" "${workers[@]}" --archive "$out/skills.h5" \
+  --single "$out/single.h5" --ppo "$out/ppo.h5" --sac "$out/sac.h5" \
+  --degradation all -o "$out/all.h5" --json > "$out/all.json.tmp"
+mv "$out/all.json.tmp" "$out/all.json"
 log "Table 3: ablations"
 ucmesl ablate "$out/skills.h5" --preset "$preset" "${workers[@]}" -o "$out/ablate.h5" \
-  --json > "$out/ablate.json"
+  --json > "$out/ablate.json.tmp"
+mv "$out/ablate.json.tmp" "$out/ablate.json"
 log "done: $out"
