@@ -89,10 +89,10 @@ def test_nearest_frontier_and_direction():
     assert targets[0, 0] == pytest.approx(4.95)
     assert targets[0, 1] == pytest.approx(5.0, abs=0.06)
     d = goal_direction(grid, np.array([[3.0, 5.0, 0.0]]), np.array([False]))
-    np.testing.assert_allclose(d, [[1.0, 0.0]], atol=0.05)
+    np.testing.assert_allclose(d, [[1.0, 0.0]], atol=0.15)  # along a 0.2 m grid path
     # Robot-frame: facing north, the frontier to the east is on the right (-y).
     d = goal_direction(grid, np.array([[3.0, 5.0, np.pi / 2]]), np.array([False]))
-    np.testing.assert_allclose(d, [[0.0, -1.0]], atol=0.05)
+    np.testing.assert_allclose(d, [[0.0, -1.0]], atol=0.15)
     assert np.linalg.norm(d) == pytest.approx(1.0)
 
 
@@ -110,10 +110,17 @@ def test_nearest_frontier_prefers_the_closer_one():
 def test_search_mode_without_a_free_viewpoint_heads_for_the_nearest_frontier():
     grid = half_mapped(known_below_x=5.0)
     grid.logodds[0, :, :15] = 0.0  # unknown west of 1.5 m too
+    # Every candidate around a robot at (4, 5) is in unknown space or on a believed-occupied
+    # cell (but the robot's own, too near to be a goal).
+    pose = np.array([[4.0, 5.0, 0.0]])
+    for x, y in candidate_grid(pose)[0]:
+        if 0 <= x < 5.0 and 0 <= y < 10.0 and (x, y) != (4.0, 5.0):
+            grid.logodds[0, int(y / grid.res), int(x / grid.res)] = LOGODDS_CLAMP
     grid.recompute(0)
-    # Every candidate around a robot at x = 8 m is in unknown space.
-    d = goal_direction(grid, np.array([[8.0, 5.0, 0.0]]), np.array([True]), max_range=4.0)
-    np.testing.assert_allclose(d, [[-1.0, 0.0]], atol=0.05)
+    assert not np.isfinite(information_gain(grid, pose, 4.0)[0][0, np.arange(25) != 12]).any()
+    # The nearest frontier is the known half's edge, 1 m east.
+    d = goal_direction(grid, pose, np.array([True]), max_range=4.0)
+    np.testing.assert_allclose(d, [[1.0, 0.0]], atol=0.15)
 
 
 def test_no_frontier_gives_zeros():

@@ -260,8 +260,6 @@ def test_candidate_grid_and_goal_masks_are_the_numpy_expressions():
         IG_GRID,
         IG_SPACING,
         _grid_offsets,
-        _rest_rows,
-        _take_rows,
         candidate_grid,
     )
 
@@ -270,19 +268,10 @@ def test_candidate_grid_and_goal_masks_are_the_numpy_expressions():
         poses = rng.normal(size=(n, 3)) * rng.choice([1e-3, 1.0, 1e3])
         poses[0, 0] = -0.0
         _bits_equal(candidate_grid(poses), poses[:, None, :2] + _grid_offsets(IG_SPACING, IG_GRID)[None])
-        a, b, c = (rng.random(n) < 0.5 for _ in range(3))
+        a, b = (rng.random(n) < 0.5 for _ in range(2))
         out = np.empty(n, dtype=bool)
         assert (and_rows(a, b, out) > 0) == (a & b).any()
         np.testing.assert_array_equal(out, a & b)
-        assert _rest_rows(a, b, c, out) == ((~a | ~b) & c).any()
-        np.testing.assert_array_equal(out, (~a | ~b) & c)
-        t, ok = rng.normal(size=(n, 2)), rng.random(n) < 0.5
-        targets, valid = rng.normal(size=(n, 2)), rng.random(n) < 0.5
-        want_t, want_v = targets.copy(), valid.copy()
-        want_t[c], want_v[c] = t[c], ok[c]
-        _take_rows(c, t, ok, targets, valid)
-        _bits_equal(targets, want_t)
-        np.testing.assert_array_equal(valid, want_v)
 
 
 @pytest.mark.parametrize("n_det", [0, 1, 5, 12])

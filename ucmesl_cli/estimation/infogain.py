@@ -21,10 +21,13 @@ biased alike. About 0.8 ms for B = 64 on two threads, so callers refresh the sco
 ``IG_EVERY`` control steps and re-aim at the cached target every step with
 :func:`direction_to` (or pass the cached ``ig`` to :func:`goal_direction`).
 
-``goal_direction`` gives the robot-frame unit vector of o_t: towards the argmax-IG candidate
-in search mode (Sec. 5.4.4), otherwise towards the nearest frontier cell (a known-free cell
-4-adjacent to an unknown cell, Sec. 5.1), searched outward in square rings up to
-``FRONTIER_RADIUS``; zeros when there is none.
+``goal_direction`` gives the robot-frame unit vector of o_t along a grid path
+(:mod:`ucmesl_cli.estimation.goalpath`): to a look-ahead waypoint on the path to the
+argmax-IG candidate among those reachable from the robot in search mode (Sec. 5.4.4; the
+unreachable ones score -inf), otherwise, or when no candidate is reachable, on the path to the
+nearest reachable frontier (Sec. 5.1); zeros when there is none. A straight line to the target
+would run through walls. :func:`nearest_frontier` and :func:`best_candidate` are the
+straight-line searches (no reachability), kept for inspection.
 """
 
 from __future__ import annotations
@@ -35,6 +38,7 @@ import math
 import numpy as np
 
 from ucmesl_cli._jit import njit, prange
+from ucmesl_cli.estimation.goalpath import GoalPlanner
 from ucmesl_cli.estimation.occupancy import GAIN_BLOCK, OccupancyGrid
 from ucmesl_cli.numerics import and_rows
 from ucmesl_cli.rowsel import per_episode
@@ -320,9 +324,11 @@ def best_candidate(ig: np.ndarray, candidates: np.ndarray,
 def goal_direction(occ: OccupancyGrid, poses: np.ndarray, search_mode: np.ndarray, *,
                    max_range: np.ndarray | float | None = None,
                    ig: np.ndarray | None = None, candidates: np.ndarray | None = None,
-                   radius: float = FRONTIER_RADIUS,
                    active: np.ndarray | None = None) -> np.ndarray:
     """(B, 2) robot-frame unit vector of o_t's goal direction (Sec. 5.1, 5.4.4).
+
+    It points at the look-ahead waypoint of a grid path (:class:`GoalPlanner`) to the best
+    reachable IG candidate (search mode) or to the nearest reachable frontier.
 
     Args:
         occ: the belief maps.
@@ -331,54 +337,23 @@ def goal_direction(occ: OccupancyGrid, poses: np.ndarray, search_mode: np.ndarra
         max_range: sensor range for the IG rays; needed unless ``ig`` is given.
         ig: optional (B, 25) precomputed scores (from a lower-rate refresh).
         candidates: their (B, 25, 2) positions, with ``ig``.
-        radius: nearest-frontier search radius in m for the other episodes.
         active: (B,) bool episodes to aim (default all); the others get zeros.
 
     Returns:
-        (B, 2) unit vectors, zeros where there is no valid target.
+        (B, 2) unit vectors, zeros where there is no reachable target.
     """
     n = occ.n
     active = np.ones(n, dtype=bool) if active is None else np.asarray(active, dtype=bool)
     search = np.empty(n, dtype=bool)
     any_search = and_rows(np.asarray(search_mode, dtype=bool), active, search) > 0
-    search_mode = search
-    targets = np.zeros((n, 2), dtype=np.float64)
-    valid = np.zeros(n, dtype=bool)
-    if any_search:
-        if ig is not None and candidates is None:
-            raise ValueError("pass the candidates returned with ig")
-        if ig is None:
-            if max_range is None:
-                raise ValueError("goal_direction needs max_range (or a precomputed ig) in "
-                                 "search mode")
-            ig, candidates = information_gain(occ, poses, max_range, active=search_mode)
-        _best_kernel(np.ascontiguousarray(ig, dtype=np.float64),
-                     np.ascontiguousarray(candidates, dtype=np.float64),
-                     np.ascontiguousarray(poses, dtype=np.float64), search_mode,
-                     FRONTIER_MIN_DISTANCE, targets, valid)
-    # Search-mode robots with no scoring viewpoint head for the nearest frontier instead.
-    rest = np.empty(n, dtype=bool)
-    if _rest_rows(search_mode, valid, active, rest):
-        t, ok = nearest_frontier(occ, poses, radius=radius, active=rest)
-        _take_rows(rest, t, ok, targets, valid)
-    return direction_to(poses, targets, valid)
-
-
-@njit(cache=True)
-def _rest_rows(search, valid, active, out):  # pragma: no cover
-    """out = (~search | ~valid) & active, (B,) bool; returns out.any()."""
-    found = False
-    for i in range(out.shape[0]):
-        out[i] = (not search[i] or not valid[i]) and active[i]
-        found |= out[i]
-    return found
-
-
-@njit(cache=True)
-def _take_rows(rows, t, ok, targets, valid):  # pragma: no cover
-    """targets[rows], valid[rows] = t[rows], ok[rows] for the (B,) bool ``rows``."""
-    for i in range(rows.shape[0]):
-        if rows[i]:
-            targets[i, 0] = t[i, 0]
-            targets[i, 1] = t[i, 1]
-            valid[i] = ok[i]
+    if ig is not None and candidates is None:
+        raise ValueError("pass the candidates returned with ig")
+    if any_search and ig is None:
+        if max_range is None:
+            raise ValueError("goal_direction needs max_range (or a precomputed ig) in "
+                             "search mode")
+        ig, candidates = information_gain(occ, poses, max_range, active=search)
+    planner = GoalPlanner(n, occ.res)
+    planner.plan(occ, poses, active, search, ig, candidates)
+    waypoints, found = planner.aim(occ, poses, active)
+    return direction_to(poses, waypoints, found)

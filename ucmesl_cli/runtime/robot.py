@@ -29,7 +29,8 @@ from ucmesl_cli import seeds
 from ucmesl_cli._jit import njit
 from ucmesl_cli.config import Config
 from ucmesl_cli.estimation.hazard_map import HazardMap
-from ucmesl_cli.estimation.infogain import goal_direction, information_gain
+from ucmesl_cli.estimation.goalpath import GoalPlanner
+from ucmesl_cli.estimation.infogain import direction_to, information_gain
 from ucmesl_cli.estimation.occupancy import OccupancyGrid
 from ucmesl_cli.estimation.semantic import SEM_FACTOR, SemanticMap, confusion_matrix, semantic_truth
 from ucmesl_cli.estimation.slam import SCAN_NOISE_REF, PoseGraphSlam
@@ -330,6 +331,17 @@ def _cadence(h_global, h_search, done, slot_steps, ig_every, map_every, search, 
     return any_wanted, any_due
 
 
+@njit(cache=True)
+def _replan_rows(done, slot_steps, every, out):  # pragma: no cover
+    """Per row: a new goal path due (not done, on the IG cadence of its own step count);
+    returns whether any is."""
+    found = False
+    for b in range(done.shape[0]):
+        out[b] = not done[b] and (slot_steps[b] - 1) % every == 0
+        found |= out[b]
+    return found
+
+
 class OnboardEstimator:
     """Everything the robot knows, for B episodes.
 
@@ -388,6 +400,7 @@ class OnboardEstimator:
                                                     cfg.robot.width)
         self._goal_angle = np.full(n, np.nan)
         self._ig: tuple[np.ndarray, np.ndarray] | None = None
+        self.goal_planner = GoalPlanner(n, cfg.maps.resolution)
         # Map-derived features change only when the episode's maps do: they are recomputed
         # then, row by row, so an episode gets them at the steps it would alone.
         self._maps_changed = np.ones(n, dtype=bool)
@@ -461,6 +474,7 @@ class OnboardEstimator:
         if self._ig is not None:
             # No viewpoint of the old world is a goal; the next IG refresh scores the new one.
             self._ig[0][idx] = -np.inf
+        self.goal_planner.reset(idx)
         self._victim_stats[idx] = 0.0
         self.h_local[idx] = 1.0
         self.hazard[idx] = 0.0
@@ -620,11 +634,14 @@ class OnboardEstimator:
         return out
 
     def _goal(self, h_global: np.ndarray, done: np.ndarray) -> np.ndarray:
-        """(B,) world-frame goal heading (Sec. 5.1, 5.4.4), refreshed at map updates; NaN
+        """(B,) world-frame goal heading (Sec. 5.1, 5.4.4), re-aimed at map updates; NaN
         where there is none.
 
-        Each episode keeps its own cadence (its own step count), so a slot that started later
-        than the others refreshes exactly as a batch of its own would."""
+        On the IG cadence the IG scores and the grid path to the goal (``GoalPlanner``) are
+        refreshed; at every map update the heading is re-aimed at the path's look-ahead
+        waypoint from the current estimate. Each episode keeps its own cadence (its own step
+        count), so a slot that started later than the others refreshes exactly as a batch of
+        its own would."""
         cfg, est = self.cfg, self.est_pose
         # Only episodes in search mode aim at the IG argmax (Sec. 5.4.4). A finished
         # episode's step count stands still: it would be due at every step.
@@ -640,9 +657,13 @@ class OnboardEstimator:
         elif any_wanted:
             ig, cand = information_gain(self.occ, est, self.max_range, active=wanted)
             _copy_rows(wanted, ig, cand, self._ig[0], self._ig[1])
+        replan = np.empty(n, dtype=bool)
+        if _replan_rows(np.asarray(done, dtype=np.bool_), self.slot_steps,
+                        cfg.maps.infogain_every, replan):
+            self.goal_planner.plan(self.occ, est, replan, search, self._ig[0], self._ig[1])
         if any_due:
-            g = goal_direction(self.occ, est, search, ig=self._ig[0], candidates=self._ig[1],
-                               active=due)
+            waypoints, found = self.goal_planner.aim(self.occ, est, due)
+            g = direction_to(est, waypoints, found)
             _goal_angles(g, np.arctan2(g[:, 1], g[:, 0]), np.ascontiguousarray(est[:, 2]), due,
                          self._goal_angle)
         return self._goal_angle
