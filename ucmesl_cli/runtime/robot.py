@@ -28,8 +28,8 @@ from scipy import ndimage
 from ucmesl_cli import seeds
 from ucmesl_cli._jit import njit
 from ucmesl_cli.config import Config
-from ucmesl_cli.estimation.hazard_map import HazardMap
 from ucmesl_cli.estimation.goalpath import GoalPlanner
+from ucmesl_cli.estimation.hazard_map import HazardMap
 from ucmesl_cli.estimation.infogain import direction_to, information_gain
 from ucmesl_cli.estimation.occupancy import OccupancyGrid
 from ucmesl_cli.estimation.semantic import SEM_FACTOR, SemanticMap, confusion_matrix, semantic_truth
