@@ -105,7 +105,9 @@ def _open_locked(target: Path) -> int:
 def _record_pid(fd: int, sidecar: Path) -> None:
     try:
         os.ftruncate(fd, 0)
-        os.write(fd, f"{os.getpid()}\n".encode())
+        view = memoryview(f"{os.getpid()}\n".encode())
+        while view:  # a write that reaches a size limit is short; the next one fails
+            view = view[os.write(fd, view):]
     except OSError as exc:  # a full disk: the lock holds all the same, but say so early
         os.close(fd)
         sidecar.unlink(missing_ok=True)
