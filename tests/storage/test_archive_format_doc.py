@@ -16,7 +16,7 @@ import pytest
 
 from tests.storage.skill_archives import NORM, OMEGA_MAX, V_MAX, skill_config, write_skill_archive
 from ucmesl_cli.layout import OBS_DIM
-from ucmesl_cli.qd.map_elites import METRIC_NAMES, Evaluation, MapElites
+from ucmesl_cli.qd.map_elites import ARCHIVE_METRICS, METRIC_NAMES, Evaluation, MapElites
 from ucmesl_cli.skills.network import NetworkBatch
 from ucmesl_cli.storage.archive_file import load_archive, save_archive
 
@@ -160,7 +160,7 @@ def test_every_documented_name_is_written(loop_file):
                 assert name in g or name in g.attrs, f"{group}: {name} is documented, not written"
         assert "next_node_id" in f["state/innovation"] and "next_node" not in f[
             "state/innovation"]
-        assert json.loads(f["elites"].attrs["metric_names"]) == list(METRIC_NAMES)
+        assert json.loads(f["elites"].attrs["metric_names"]) == list(ARCHIVE_METRICS)
 
 
 def test_selector_names_are_written(loop_file, tmp_path):
