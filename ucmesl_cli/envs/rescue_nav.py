@@ -48,6 +48,7 @@ from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices
 
 from ucmesl_cli import seeds
 from ucmesl_cli.config import FAMILIES, Config, load_config
+from ucmesl_cli.envs.render import RENDER_FPS, RENDER_MODES, EpisodeFrames, check_render_mode
 from ucmesl_cli.layout import OBS_DIM
 from ucmesl_cli.runtime.evaluation import ScenarioSet, make_sensing
 from ucmesl_cli.runtime.mission import MATCH_RADIUS, Mission
@@ -302,16 +303,16 @@ class RescueNav(gym.Env):
         index: which sub-mission stream of the run this environment draws from.
         safety: apply the safety layer (default ``cfg.safety.enabled``).
         blank: ablation groups zeroed in o_t.
-        render_mode: only None (plots come from ``ucmesl render``).
+        render_mode: None or ``"rgb_array"`` (:meth:`render` returns an (H, W, 3) uint8
+            frame of the world, the path so far, the robot and g_t; ``envs/render.py``).
     """
 
-    metadata = {"render_modes": []}
+    metadata = {"render_modes": RENDER_MODES, "render_fps": RENDER_FPS}
 
     def __init__(self, cfg: Config | None = None, *, preset: str | None = None,
                  seed: int | None = None, index: int = 0, safety: bool | None = None,
                  blank: Sequence[str] = (), render_mode: str | None = None) -> None:
-        if render_mode is not None:
-            raise ValueError("RescueNav has no render modes")
+        check_render_mode(render_mode, "RescueNav")
         self.cfg = _config(cfg, preset)
         self.render_mode = render_mode
         self.observation_space = observation_space()
@@ -321,6 +322,7 @@ class RescueNav(gym.Env):
         self._backing = BatchedMissions(self.cfg, 1, safety=safety, blank=blank)
         self._sampler: ScenarioSampler | None = None
         self._ended = True
+        self._frames = EpisodeFrames() if render_mode == "rgb_array" else None
 
     @property
     def mission(self) -> Mission | None:
@@ -336,6 +338,8 @@ class RescueNav(gym.Env):
         scenario = self._sampler.draw()
         obs = self._backing.start_all([scenario])
         self._ended = False
+        if self._frames is not None:
+            self._frames.start(self._backing.mission)
         return obs[0], {"family": scenario.family, "world_seed": scenario.world_seed}
 
     def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
@@ -346,10 +350,20 @@ class RescueNav(gym.Env):
         obs, reward, reason, infos = self._backing.step(raw)
         terminated, truncated = _split(int(reason[0]))
         self._ended = terminated or truncated
+        if self._frames is not None:
+            self._frames.note(self._backing.mission)
         return obs[0], float(reward[0]), terminated, truncated, infos[0]
+
+    def render(self) -> np.ndarray | None:
+        """The current frame with ``render_mode="rgb_array"`` (None without a render mode)."""
+        if self._frames is None:
+            return None
+        return self._frames.frame(self._backing._running())
 
     def close(self) -> None:
         self._backing.close()
+        if self._frames is not None:
+            self._frames.close()
 
 
 class RescueNavVec(VecEnv):

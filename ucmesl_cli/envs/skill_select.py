@@ -50,6 +50,7 @@ from stable_baselines3.common.vec_env import VecEnv
 
 from ucmesl_cli import seeds
 from ucmesl_cli.config import Config, config_from_json, load_config
+from ucmesl_cli.envs.render import RENDER_FPS, RENDER_MODES, EpisodeFrames, check_render_mode
 from ucmesl_cli.errors import UcmeslError
 from ucmesl_cli.estimation.victims import match_confirmations
 from ucmesl_cli.layout import G_DIM
@@ -384,18 +385,23 @@ class SkillSelect(gym.Env):
             ``SkillLibrary`` with genomes (then ``cfg`` is needed).
         cfg: config or preset name (default: the archive's own config).
         seed: run seed of the scenario stream (``reset(seed=...)`` restarts it).
+        render_mode: None or ``"rgb_array"`` (:meth:`render` returns an (H, W, 3) uint8
+            frame of the world, the path so far, the robot, g_t and the running elite's cell).
 
     Observation: g_t, ``Box(0, 1, (8,), float32)``. Action: ``Discrete(K)``, the archive's
     filled cells in ``archive.elites()`` order.
     """
 
-    metadata = {"render_modes": []}
-    render_mode = None
+    metadata = {"render_modes": RENDER_MODES, "render_fps": RENDER_FPS}
 
-    def __init__(self, archive: Any, cfg: Config | str | None = None, *, seed: int = 0) -> None:
+    def __init__(self, archive: Any, cfg: Config | str | None = None, *, seed: int = 0,
+                 render_mode: str | None = None) -> None:
+        check_render_mode(render_mode, "SkillSelect")
+        self.render_mode = render_mode
         cfg, library, ranges = _resolve(archive, cfg)
         self.episodes = SelectorEpisodes(cfg, library, 1, seed, ranges)
         self.observation_space, self.action_space = _spaces(len(library))
+        self._frames = EpisodeFrames() if render_mode == "rgb_array" else None
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None
               ) -> tuple[np.ndarray, dict[str, Any]]:
@@ -403,10 +409,28 @@ class SkillSelect(gym.Env):
         if seed is not None:
             self.episodes.reseed(seed)
         obs = self.episodes.reset_slot(0)
+        if self._frames is not None:
+            self._frames.start(self.episodes.mission)
         return obs, {"skill": self.episodes.slots[0].skill}
 
     def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
-        return self.episodes.step_slot(0, int(action))
+        out = self.episodes.step_slot(0, int(action))
+        if self._frames is not None:
+            self._frames.note(self.episodes.mission)
+        return out
+
+    def render(self) -> np.ndarray | None:
+        """The current frame with ``render_mode="rgb_array"`` (None without a render mode).
+
+        A decision spans ``decision_period`` of control, so the path between two frames is
+        the straight line between the poses at the decisions."""
+        if self._frames is None:
+            return None
+        ep = self.episodes
+        mission = ep._running()
+        slot = ep._slot(0)
+        cell = tuple(int(c) for c in ep.library.cells[slot.skill])
+        return self._frames.frame(mission, skill=f"elite {slot.skill} cell {cell}")
 
     def action_masks(self) -> np.ndarray:
         """(K,) bool: True where the elite may be chosen now."""
@@ -414,6 +438,8 @@ class SkillSelect(gym.Env):
 
     def close(self) -> None:
         self.episodes.close()
+        if self._frames is not None:
+            self._frames.close()
 
 
 class SkillSelectVecEnv(VecEnv):
