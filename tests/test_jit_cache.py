@@ -83,3 +83,27 @@ def test_editing_a_helper_recompiles_the_kernels_that_call_it(tmp_path):
     assert text.count("        return hi\n") == 1
     numerics.write_text(text.replace("        return hi\n", "        return hi + 1.0\n"))
     assert run() == ["2.0", "0"]  # the helper changed: compiled again, not the stale kernel
+
+
+def test_kernels_cached_is_false_for_an_empty_cache_and_true_once_an_index_is_there(
+        tmp_path, monkeypatch, capsys):
+    from numba.core import config
+
+    from ucmesl_cli import _jit
+    from ucmesl_cli.cli.common import compile_note
+
+    monkeypatch.setattr(config, "CACHE_DIR", str(tmp_path / "numba"))
+    assert not _jit.kernels_cached()
+    assert compile_note()
+    err = capsys.readouterr().err
+    assert err.startswith("compiling kernels (first run, about") and err.count("\n") == 1
+    locator = _jit.PackageUserProvidedLocator.from_function(
+        _jit._probe, str(PACKAGE / _jit.PROBE_MODULE))
+    cache = Path(locator.get_cache_path())
+    assert cache.is_relative_to(tmp_path)
+    (cache / "other._kernel-10.py311.nbi").write_bytes(b"")  # another module's kernel
+    assert not _jit.kernels_cached()
+    (cache / "batch._advance_kernel-528.py311.nbi").write_bytes(b"")
+    assert _jit.kernels_cached()
+    assert not compile_note()
+    assert capsys.readouterr().err == ""

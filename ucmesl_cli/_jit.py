@@ -23,7 +23,7 @@ import os
 from numba import njit, prange
 from numba.core import caching
 
-__all__ = ["HELPER_MODULES", "helper_stamp", "njit", "prange"]
+__all__ = ["HELPER_MODULES", "helper_stamp", "kernels_cached", "njit", "prange"]
 
 PACKAGE_DIR = os.path.dirname(os.path.abspath(__file__))
 
@@ -77,6 +77,36 @@ class PackageInTreeLocator(_PackageStamp, caching.InTreeCacheLocator):
 
 class PackageUserWideLocator(_PackageStamp, caching.UserWideCacheLocator):
     """The user-wide cache directory (a read-only install), for the package's kernels."""
+
+
+PROBE_MODULE = "sim/batch.py"
+"""The module whose cached kernels stand for the package's: every simulating command compiles
+the simulator's kernels first."""
+
+
+def _probe() -> None:  # pragma: no cover - only its code object is read
+    pass
+
+
+def kernels_cached(module: str = PROBE_MODULE) -> bool:
+    """Whether the numba cache numba would use for ``module`` holds any of its kernels.
+
+    False on a first run (a fresh install, an empty ``NUMBA_CACHE_DIR``), when every kernel
+    is compiled before any work. One directory listing; whether the cached kernels are still
+    current (numba checks the source stamps when it loads them) is not looked at.
+    """
+    py_file = os.path.join(PACKAGE_DIR, module)
+    stem = os.path.splitext(os.path.basename(py_file))[0] + "."
+    for cls in (PackageUserProvidedLocator, PackageInTreeLocator, PackageUserWideLocator):
+        locator = cls.from_function(_probe, py_file)
+        if locator is None:
+            continue
+        try:
+            names = os.listdir(locator.get_cache_path())
+        except OSError:
+            return False
+        return any(n.startswith(stem) and n.endswith(".nbi") for n in names)
+    return False
 
 
 def _install() -> None:

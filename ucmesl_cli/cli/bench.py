@@ -17,6 +17,7 @@ from ucmesl_cli.cli.common import (
     check_family,
     check_level,
     check_positive,
+    compile_note,
     echo_json,
     resolve_config,
 )
@@ -58,6 +59,7 @@ def sim(
     if reference not in (None, "pymunk-rays"):
         raise UcmeslError(f"unknown --reference {reference!r}; the only one is 'pymunk-rays'")
     cfg = resolve_config(preset, config)
+    compile_note()
     result = bench_sim(cfg, family=family, batch=batch, steps=steps, level=degradation,
                        repeats=repeats, workers=workers, reference=reference, seed=seed,
                        full=full)
@@ -102,6 +104,7 @@ def evolve(
     if backend not in BACKENDS:
         raise UcmeslError(f"unknown --backend {backend!r}; choose one of {', '.join(BACKENDS)}")
     cfg = resolve_config(preset, config, default="quick")
+    compile_note()
     result = bench_evolve(cfg, iters=iters, workers=workers, backend=backend, seed=seed)
     if json_out:
         echo_json(result)
@@ -139,6 +142,7 @@ def runtime(
     if archive is not None and not archive.exists():
         raise UcmeslError(f"no such file: {archive}")
     cfg = resolve_config(preset, config)
+    compile_note()
     result = bench_runtime(cfg, archive=archive, batches=None if batch is None else (batch,),
                            calls=calls, seed=seed)
     if json_out:
@@ -191,6 +195,7 @@ def memory(
     if len(sizes) != 2 or not 0 < sizes[0] < sizes[1]:
         raise UcmeslError(f"--batches must be two increasing positive sizes, got {batches!r}")
     cfg = resolve_config(preset, config)
+    compile_note()
     result = bench_memory(cfg, families=families, batches=sizes, steps=steps,
                           level=degradation, seed=seed)
     if json_out:

@@ -87,6 +87,23 @@ def check_output(path: Path, overwrite: bool = False, *,
     return path
 
 
+COMPILE_SECONDS = 60
+"""About how long a first run compiles the kernels (52-56 s in one process on a Xeon;
+docs/performance.md, "Compilation and the numba cache")."""
+
+
+def compile_note() -> bool:
+    """On a first run (no cached kernels of the package), one stderr line saying the kernels
+    are being compiled; whether it was printed."""
+    from ucmesl_cli._jit import kernels_cached
+
+    if kernels_cached():
+        return False
+    typer.echo(f"compiling kernels (first run, about {COMPILE_SECONDS} s; later runs load "
+               "them from the cache)...", err=True)
+    return True
+
+
 def _flat(obj: Any, prefix: str = "") -> dict[str, Any]:
     if isinstance(obj, dict):
         out: dict[str, Any] = {}

@@ -18,6 +18,7 @@ from ucmesl_cli.cli.common import (
     WorkersOpt,
     check_output,
     check_positive,
+    compile_note,
     echo_json,
     resolve_config,
 )
@@ -183,6 +184,7 @@ def _evaluate(archive: Path, single: Path | None, ppo: Path | None, sac: Path | 
         save_results(output, partial.rows, cfg_json, results_meta(plan, partial),
                      partial.traces)
 
+    compile_note()
     with (make_executor(be, nw) as executor, StopRequest() as stop,
           CliProgress(*columns, console=console, disable=json_out) as progress):
         task = progress.add_task("evaluate", total=total)

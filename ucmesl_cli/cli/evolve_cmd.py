@@ -19,6 +19,7 @@ from ucmesl_cli.cli.common import (
     check_output,
     check_positive,
     check_resume_options,
+    compile_note,
     echo_json,
     resolve_config,
 )
@@ -219,6 +220,7 @@ def evolve(
         nw = cfg.compute.workers if workers is None else workers
 
         cfg_json = cfg.to_json()
+        compile_note()
 
         with make_executor(be, nw, ray_address) as executor, StopRequest() as stop:
             if normalization is None:
