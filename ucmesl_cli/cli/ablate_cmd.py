@@ -18,6 +18,7 @@ from ucmesl_cli.cli.common import (
     StopRequest,
     WorkersOpt,
     check_family,
+    check_h5_output,
     check_level,
     check_positive,
     echo_json,
@@ -107,6 +108,7 @@ def ablate(
     names = ab.with_reference(names)
     if not archive.exists():
         raise UcmeslError(f"no such file: {archive}")
+    check_h5_output(output)
     with output_lock(output):  # one writer; also checks the folder is writable
         _ablate(archive, family, degradation, seeds, seed_offset, names, preset, config,
                 backend, workers, output, json_out)

@@ -104,6 +104,20 @@ def compile_note() -> bool:
     return True
 
 
+H5_SUFFIXES = (".h5", ".hdf5")
+"""Suffixes of the HDF5 files the commands write (archives, results, policies)."""
+
+
+def check_h5_output(path: Path, option: str = "-o") -> Path:
+    """Refuse an HDF5 output named with another suffix (``-o x.txt``), before any work."""
+    if path.suffix.lower() not in H5_SUFFIXES:
+        stem = Path(path.stem)
+        example = stem.name if stem.suffix.lower() in H5_SUFFIXES else f"{stem.name}.h5"
+        raise UcmeslError(f"{option} {path}: the output is an HDF5 file, its name must end "
+                          f"in {' or '.join(H5_SUFFIXES)} (e.g. {example})")
+    return path
+
+
 def _flat(obj: Any, prefix: str = "") -> dict[str, Any]:
     if isinstance(obj, dict):
         out: dict[str, Any] = {}

@@ -16,6 +16,7 @@ from ucmesl_cli.cli.common import (
     SeedOffsetOpt,
     StopRequest,
     WorkersOpt,
+    check_h5_output,
     check_output,
     check_positive,
     compile_note,
@@ -86,6 +87,7 @@ def evaluate(
         method_list = check_selection(method_list, tuple(METHODS), "method")
     if degradation is not None and degradation != "all":
         check_selection([degradation], (*DEGRADATION_LEVELS, "all"), "degradation level")
+    check_h5_output(output)
     with output_lock(output):  # one writer; also checks the folder is writable
         _evaluate(archive, single, ppo, sac, method_list, fams, degradation, seeds,
                   seed_offset, preset, config, backend, workers, trace, force, output,

@@ -16,6 +16,7 @@ from ucmesl_cli.cli.common import (
     PresetOpt,
     RunSeedOpt,
     StopRequest,
+    check_h5_output,
     check_output,
     check_positive,
     check_resume_options,
@@ -174,6 +175,7 @@ def evolve(
     if ray_address and (backend or "") != "ray":
         raise UcmeslError("--ray-address needs --backend ray")
 
+    check_h5_output(output)
     with output_lock(output):  # one writer; also checks the folder is writable
         console = Console(stderr=True)
         if resume and not output.exists():
@@ -301,6 +303,7 @@ def normalize(
 
     if backend is not None and backend not in BACKENDS:
         raise UcmeslError(f"unknown --backend {backend!r}; choose one of {', '.join(BACKENDS)}")
+    check_h5_output(output)
     with output_lock(output):
         check_output(output, force)
         cfg = resolve_config(preset, config)

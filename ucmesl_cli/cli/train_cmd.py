@@ -16,6 +16,7 @@ from ucmesl_cli.cli.common import (
     PresetOpt,
     RunSeedOpt,
     StopRequest,
+    check_h5_output,
     check_output,
     check_positive,
     echo_json,
@@ -74,6 +75,7 @@ def train_baseline(
                           "you made yourself or fully trust")
     if from_sb3 is not None and not from_sb3.is_file():
         raise UcmeslError(f"{from_sb3}: no such file")
+    check_h5_output(output)
     with output_lock(output):  # one writer; also checks the folder is writable
         _train(algo, preset, config, steps, seed, resume, envs, output, force, export_sb3,
                from_sb3, trust, json_out)
