@@ -32,8 +32,9 @@ def _cli(tmp_path: Path, *args: str) -> list[str]:
     return [sys.executable, str(script), *args]
 
 
-def _children(pid: int) -> list[int]:
-    """Live processes whose parent is ``pid`` (read from /proc)."""
+def _live(field: int, value: int) -> list[int]:
+    """Live (not zombie) processes whose /proc stat field ``field`` (counted after the
+    command name: 0 state, 1 parent pid, 3 session id) equals ``value``."""
     out = []
     for entry in Path("/proc").iterdir():
         if not entry.name.isdigit():
@@ -42,9 +43,14 @@ def _children(pid: int) -> list[int]:
             fields = (entry / "stat").read_text().rsplit(")", 1)[1].split()
         except OSError:
             continue
-        if int(fields[1]) == pid and fields[0] != "Z":
+        if int(fields[field]) == value and fields[0] != "Z":
             out.append(int(entry.name))
     return out
+
+
+def _children(pid: int) -> list[int]:
+    """Live processes whose parent is ``pid`` (read from /proc)."""
+    return _live(1, pid)
 
 
 def _alive(pid: int) -> bool:
@@ -97,17 +103,7 @@ def test_workers_exit_when_the_parent_is_killed(tmp_path):
 def _in_session(sid: int) -> list[int]:
     """Live processes of the session ``sid``: a command started in its own session and every
     process it started (none of them starts a session of its own)."""
-    out = []
-    for entry in Path("/proc").iterdir():
-        if not entry.name.isdigit():
-            continue
-        try:
-            fields = (entry / "stat").read_text().rsplit(")", 1)[1].split()
-        except OSError:
-            continue
-        if int(fields[3]) == sid and fields[0] != "Z":
-            out.append(int(entry.name))
-    return out
+    return _live(3, sid)
 
 
 def _kill_when_written(argv: list[str], out: Path, helpers: int) -> list[int]:

@@ -14,17 +14,23 @@ FIGURE_SUFFIXES = (".png", ".pdf", ".svg")
 """Output formats of the figures, picked by the file's suffix."""
 
 
-def save_figure(fig: Figure, path: str | os.PathLike, *, dpi: int, **kwargs) -> Path:
-    """Save ``fig`` to ``path`` atomically: a temporary file in the same folder, renamed."""
+def atomic_write(path: str | os.PathLike, write) -> Path:
+    """Call ``write(tmp)`` on a temporary file beside ``path``, then rename it into place, so
+    that a crash never leaves a half-written figure; the temporary file goes on failure."""
     target = Path(path)
     directory = target.parent if str(target.parent) else Path(".")
     fd, tmp = tempfile.mkstemp(prefix=f".{target.stem}.", suffix=target.suffix, dir=directory)
     os.close(fd)
     try:
-        fig.savefig(tmp, dpi=dpi, **kwargs)
+        write(tmp)
         os.chmod(tmp, 0o644)
         os.replace(tmp, target)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
     return target
+
+
+def save_figure(fig: Figure, path: str | os.PathLike, *, dpi: int, **kwargs) -> Path:
+    """Save ``fig`` to ``path`` atomically (:func:`atomic_write`)."""
+    return atomic_write(path, lambda tmp: fig.savefig(tmp, dpi=dpi, **kwargs))

@@ -8,8 +8,6 @@ time, and in the title the running skill's cell when a switching controller ran.
 
 from __future__ import annotations
 
-import os
-import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -18,6 +16,7 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
 from ucmesl_cli.layout import G_NAMES
+from ucmesl_cli.plots import atomic_write
 from ucmesl_cli.plots.world import draw_world
 from ucmesl_cli.runtime.episode import EpisodeResults
 from ucmesl_cli.sim.world import World
@@ -95,15 +94,4 @@ def render_animation(world: World, result: EpisodeResults, path: str | Path, *, 
         return [true_line, robot, est_line, est_robot, *gauges, progress, head]
 
     anim = FuncAnimation(fig, draw, frames=len(idx), blit=False)
-    target = Path(path)
-    directory = target.parent if str(target.parent) else Path(".")
-    fd, tmp = tempfile.mkstemp(prefix=f".{target.stem}.", suffix=target.suffix, dir=directory)
-    os.close(fd)
-    try:
-        anim.save(tmp, writer=PillowWriter(fps=fps), dpi=dpi)
-        os.chmod(tmp, 0o644)
-        os.replace(tmp, target)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return target
+    return atomic_write(path, lambda tmp: anim.save(tmp, writer=PillowWriter(fps=fps), dpi=dpi))
