@@ -142,10 +142,7 @@ class MapElites:
         s = self.state
         if self.mode == "single" or self.archive.empty:
             q = np.where(np.isfinite(s.population_q), s.population_q, 0.0)
-            gen = s.population_generation
-            if len(gen) != len(s.population):
-                gen = np.zeros(len(s.population))
-            return s.population, q, gen
+            return s.population, q, s.population_generation
         # Alg. 1 line 7 (uniform) or Sec. 5.3 (quality-proportional): both over filled cells.
         elites = list(self.archive.elites())
         return ([e.genome for e in elites], np.array([e.quality for e in elites]),
@@ -244,9 +241,7 @@ class MapElites:
         s = self.state
         pool = s.population + offspring
         pool_q = np.concatenate([s.population_q, q])
-        gen = s.population_generation
-        pool_gen = np.concatenate([gen if len(gen) == len(s.population)
-                                   else np.zeros(len(s.population)), generation])
+        pool_gen = np.concatenate([s.population_generation, generation])
         order = np.argsort(-pool_q, kind="stable")[: self.cfg.neat.population]
         s.population = [pool[i] for i in order]
         s.population_q = pool_q[order]
@@ -255,8 +250,10 @@ class MapElites:
     def summary(self) -> dict[str, Any]:
         """Iteration, coverage, QD-score, max/mean Q, evaluations, robot-steps, wall time."""
         s = self.state
-        q = self.archive.qualities()
+        # One ordered read of the archive serves every figure (Q in cell order, so the
+        # QD-score is the same float as SkillArchive.qd_score()).
         arrays = self.archive.as_arrays() if len(self.archive) else None
+        q = arrays["quality"] if arrays is not None else np.zeros(0)
         extra = {"accepted": 0, "reevaluated": 0, "mean_episodes": float("nan"),
                  "mean_generation": float("nan"), "mean_hidden": float("nan"),
                  "mean_connections": float("nan")}
@@ -269,7 +266,7 @@ class MapElites:
         return {
             "iteration": s.iteration,
             "coverage": self.archive.coverage(),
-            "qd_score": self.archive.qd_score(),
+            "qd_score": float(np.sum(q)),
             "max_q": float(q.max()) if len(q) else float("nan"),
             "mean_q": float(q.mean()) if len(q) else float("nan"),
             "filled": len(self.archive),

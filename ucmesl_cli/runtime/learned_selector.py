@@ -81,8 +81,8 @@ class SafetyMask:
         self.usable = library.usable(cfg)
         """(K,) elites allowed at all: those that move."""
         u = self.usable
-        rho = np.where(u, library.descriptors[:, RHO], np.inf)
-        low = (rho < cfg.mask_rho) & u
+        rho = np.where(u, library.descriptors[:, RHO], np.inf)  # unusable: never low
+        low = rho < cfg.mask_rho
         self.low_rho = low if low.any() else rho <= rho.min() + TIE
         """(K,) elites allowed while h_t >= h_crit."""
         energy = library.metrics.get("S_energy")
