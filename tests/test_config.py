@@ -14,6 +14,7 @@ from ucmesl_cli.config import (
     config_from_json,
     load_config,
 )
+from ucmesl_cli.qd.evaluation import skill_episode_config
 
 
 def test_every_field_has_a_docstring():
@@ -63,14 +64,20 @@ def test_smoke_is_smaller_than_quick_is_smaller_than_paper():
     assert s.map_elites.iterations < q.map_elites.iterations < p.map_elites.iterations
 
 
-def test_lab_keeps_the_papers_episodes_with_a_budget_between_quick_and_paper():
+def test_lab_keeps_the_papers_missions_with_a_budget_between_quick_and_paper():
     q, lab, p = (load_config(n) for n in ("quick", "lab", "paper"))
+    # Missions (selector, RL, evaluation) keep the paper's length; skills are scored on
+    # shorter episodes, as at quick.
     assert lab.episode.t_max == p.episode.t_max == 600.0
     assert lab.steps_per_episode == p.steps_per_episode
+    assert lab.evaluation.t_max == p.evaluation.t_max
+    assert 0 < lab.map_elites.episode_t_max < lab.episode.t_max
+    assert skill_episode_config(lab).episode.t_max == lab.map_elites.episode_t_max
 
     def robot_steps(c):
+        per_episode = skill_episode_config(c).steps_per_episode
         return (c.map_elites.iterations * c.neat.population * c.map_elites.episodes_per_eval
-                * c.steps_per_episode)
+                * per_episode)
     assert robot_steps(q) < robot_steps(lab) < robot_steps(p)
     # Its chunks keep the batch full: a finished episode's slot takes a pending one.
     assert lab.compute.chunk > lab.compute.batch

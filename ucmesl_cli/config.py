@@ -9,8 +9,8 @@ Four presets:
 
 * ``smoke``: a whole episode batch in seconds; for tests.
 * ``quick``: the README's main job; minutes on a 2-core machine (60 s training episodes).
-* ``lab``: the paper's 600 s episodes everywhere, with evolution, selector and baseline
-  budgets sized to about two hours on a 2-core machine.
+* ``lab``: the paper's 600 s missions for the selector, the RL baselines and evaluation,
+  skills scored on 60 s episodes, budgets sized to about two hours on a 2-core machine.
 * ``paper``: the paper's numbers (a cluster job).
 """
 
@@ -838,12 +838,13 @@ _PRESET_OVERRIDES: dict[str, dict[str, Any]] = {
         "compute": {"batch": 32},
     },
     "lab": {
-        # The paper's 600 s episodes in evolution, selector and RL training; budgets sized to
-        # about two hours on 2 cores (README "Presets"; docs/performance.md "The lab study at
-        # this speed").
+        # The paper's 600 s missions for the selector, RL training and evaluation; skills are
+        # scored on 60 s episodes, as at quick (a skill acts for a dwell period, not a
+        # mission; docs/deviations.md "Skill episodes at lab"), which buys 400 iterations in
+        # the time 160 of 600 s took. About two hours on 2 cores (README "Presets").
         "neat": {"population": 64},
-        "map_elites": {"iterations": 160, "episodes_per_eval": 2, "log_every": 1,
-                       "checkpoint_every": 2, "reevaluations": 16},
+        "map_elites": {"iterations": 400, "episodes_per_eval": 2, "log_every": 1,
+                       "checkpoint_every": 10, "reevaluations": 16, "episode_t_max": 60.0},
         "descriptor": {"pilot_episodes": 64},
         "selector": {"total_steps": 65_536, "n_steps": 512, "batch_size": 256,
                      "n_envs": 4, "checkpoint_every": 8192},
