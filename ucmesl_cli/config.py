@@ -840,7 +840,7 @@ _PRESET_OVERRIDES: dict[str, dict[str, Any]] = {
     "lab": {
         # The paper's 600 s missions for the selector, RL training and evaluation; skills are
         # scored on 60 s episodes, as at quick (a skill acts for a dwell period, not a
-        # mission; docs/deviations.md "Skill episodes at lab"), which buys 400 iterations in
+        # mission; docs/deviations.md "Skill episodes"), which buys 400 iterations in
         # the time 160 of 600 s took. About two hours on 2 cores (README "Presets").
         "neat": {"population": 64},
         "map_elites": {"iterations": 400, "episodes_per_eval": 2, "log_every": 1,
