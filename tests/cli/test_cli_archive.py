@@ -10,6 +10,7 @@ import pytest
 
 from ucmesl_cli.cli.main import main
 from ucmesl_cli.config import load_config
+from ucmesl_cli.errors import UcmeslError
 from ucmesl_cli.qd.archive import SkillArchive
 from ucmesl_cli.qd.map_elites import METRIC_NAMES
 from ucmesl_cli.skills.innovation import InnovationTracker
@@ -136,3 +137,75 @@ def test_inspect_reads_through_the_python_api(archive_file, capsys, monkeypatch)
     labels = loaded.skill_types()
     assert data["skill_types"] == {t: labels.count(t) / len(labels)
                                    for t in api.SKILL_TYPES}
+
+
+def _with_selector(path):
+    """Write a selector (random weights) for the archive's elites into ``path``."""
+    from ucmesl_cli.storage.archive_file import load_archive
+    from ucmesl_cli.storage.selector_file import SelectorModel, elite_ids, write_selector
+
+    data = load_archive(path)
+    rng = np.random.default_rng(1)
+    sizes = (8, 16, len(data.archive))
+    weights = {}
+    for name, a, b in zip(("pi.0", "head"), sizes[:-1], sizes[1:], strict=True):
+        weights[f"{name}.weight"] = rng.normal(size=(b, a))
+        weights[f"{name}.bias"] = rng.normal(size=b)
+    write_selector(path, SelectorModel(
+        weights=weights, hidden=(16,), config_json=data.config_json,
+        elite_ids=elite_ids(data), trained_steps=8, target_steps=8, seed=0,
+        history={"steps": np.array([8.0])}))
+
+
+def _damage_selector(path, how: str) -> None:
+    """Damage only the ``/selector`` group of ``path``; every other group stays readable."""
+    if how == "flipped bytes":  # the checksummed bytes of a weight matrix on disk
+        with h5py.File(path, "r") as h5:
+            ds = h5["selector/weights/0000"]
+            chunk = ds.id.get_chunk_info(0)
+            offset, size = chunk.byte_offset, chunk.size
+        raw = bytearray(path.read_bytes())
+        for i in range(offset + size // 4, offset + size // 2):
+            raw[i] ^= 0xFF
+        path.write_bytes(bytes(raw))
+        return
+    with h5py.File(path, "r+") as h5:
+        if how == "missing weights":
+            del h5["selector/weights/0002"]
+        elif how == "wrong elites hash":
+            h5["selector"].attrs["elite_hash"] = "0" * 64
+
+
+READERS = {
+    "plot archive": lambda p, d: ["plot", "archive", str(p), "-o", str(d / "out.png")],
+    "plot growth": lambda p, d: ["plot", "growth", str(p), "-o", str(d / "out.png")],
+    "inspect-archive": lambda p, d: ["inspect-archive", str(p)],
+    "evaluate best-elite": lambda p, d: ["evaluate", "--archive", str(p), "--preset", "smoke",
+                                         "--methods", "best-elite", "--seeds", "1", "-o",
+                                         str(d / "out.h5")],
+}
+
+
+@pytest.mark.parametrize("how", ["missing weights", "flipped bytes", "wrong elites hash"])
+def test_a_damaged_selector_is_refused_by_every_reader(archive_file, tmp_path, capsys, how):
+    """``plot archive`` needs no selector, but reads the file as every other command does:
+    a damaged ``/selector`` group is one error line, and nothing is written."""
+    from ucmesl_cli.storage.archive_file import check_archive
+
+    path, _ = archive_file
+    _with_selector(path)
+    fine = tmp_path / "fine"
+    fine.mkdir()
+    code, _, err = run(READERS["plot archive"](path, fine), capsys)
+    assert code == 0, err  # a sound selector is no reason to refuse
+    _damage_selector(path, how)
+    with pytest.raises(UcmeslError, match="/selector"):
+        check_archive(path)
+    for name, argv in READERS.items():
+        out = tmp_path / name.replace(" ", "-")
+        out.mkdir()
+        code, stdout, err = run(argv(path, out), capsys)
+        assert code == 1, f"{name} accepted a damaged selector: {err}"
+        assert err.startswith(f"error: {path}: ") and "/selector" in err, err
+        assert err.count("\n") == 1 and stdout == "", f"{name}: {err}"
+        assert list(out.iterdir()) == [], f"{name} wrote {list(out.iterdir())}"

@@ -301,8 +301,9 @@ def check_archive(path: str | os.PathLike) -> ArchiveInfo:
 
     Checks the header (format, version), every dataset's presence, dtype and shape, that
     cell indices are unique, inside the grid and equal to floor(b * N) of the stored
-    descriptors, that Q is finite, the history columns, the loop state, and that every genome
-    passes :func:`genome_structure_problem`.
+    descriptors, that Q is finite, the history columns, the loop state, that every genome
+    passes :func:`genome_structure_problem`, and the ``/selector`` group if there is one
+    (readable, its weights an MLP of the stored shapes; not whether it fits the elites).
 
     Raises:
         ArchiveError: with a one-line message naming the first problem found.
@@ -382,6 +383,11 @@ def _read_archive_open(h5: h5py.File, p: Path) -> tuple[ArchiveData, ArchiveInfo
     _check_resume_state(rng_state, innovation, p)
     loop_state = {**extra, "iteration": _int_attr(st.attrs, "iteration", "/state", p),
                   "rng_state": rng_state, "innovation": innovation, "population": population}
+    # The selector is read (and dropped) here so that every reader refuses a damaged one,
+    # not only the commands that run it: a file is either whole or refused.
+    from ucmesl_cli.storage.selector_file import selector_in
+
+    selector_in(h5, p)
 
     archive = SkillArchive(grid=tuple(grid.tolist()), metric_names=metric_names)
     archive.add(genomes, descriptor, quality, metrics)

@@ -207,15 +207,27 @@ def read_selector(path: str | os.PathLike) -> SelectorModel | None:
     """
     p = Path(path)
     with open_checked(p, ARCHIVE_FORMAT, ARCHIVE_VERSION) as h5:
-        if SELECTOR_GROUP not in h5:
-            return None
-        try:
-            return _read_group(h5[SELECTOR_GROUP], p)
-        except ArchiveError:
-            raise
-        except (OSError, RuntimeError, KeyError, TypeError, ValueError) as exc:
-            first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
-            raise ArchiveError(f"{p}: damaged /selector group ({first})") from None
+        return selector_in(h5, p)
+
+
+def selector_in(h5: h5py.File, p: Path) -> SelectorModel | None:
+    """The selector of the open archive ``h5`` (read from ``p``), or None if it has none.
+
+    Every reader of an archive calls it (``archive_file.read_archive`` too), so a damaged
+    group is refused the same way whether or not the command runs the selector.
+
+    Raises:
+        ArchiveError: one line, if the selector group is damaged.
+    """
+    if SELECTOR_GROUP not in h5:
+        return None
+    try:
+        return _read_group(h5[SELECTOR_GROUP], p)
+    except ArchiveError:
+        raise
+    except (OSError, RuntimeError, KeyError, TypeError, ValueError) as exc:
+        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        raise ArchiveError(f"{p}: damaged /selector group ({first})") from None
 
 
 def _read_group(g: h5py.Group, p: Path) -> SelectorModel:
@@ -286,4 +298,4 @@ def load_selector(path: str | os.PathLike, data: ArchiveData | None = None) -> S
 
 __all__ = ["HISTORY_COLUMNS", "SELECTOR_LAYOUT", "SelectorModel", "StaleSelectorError",
            "elite_ids", "genome_digest", "has_selector", "ids_hash", "load_selector",
-           "read_selector", "staleness", "write_selector"]
+           "read_selector", "selector_in", "staleness", "write_selector"]
