@@ -538,6 +538,15 @@ class MapElitesConfig:
     """Length in s of the episodes that evaluate a genome (and of the pilot); 0: the mission
     length ``episode.t_max`` (Sec. 5.3). A skill acts for a dwell period or a few, not a whole
     mission, so a shorter episode can score it (ours; the default keeps the paper's)."""
+    emitter: str = "neat"
+    """How offspring are made: "neat" (Alg. 1: parents from the archive, NEAT variation) or
+    "cma-me" (ours, beyond the paper: ``es_emitters`` CMA-ME improvement emitters on the
+    weights of the minimal topology; ``ucmesl_cli/qd/es_emitter.py``)."""
+    es_emitters: int = 2
+    """CMA-ME emitters; the ``neat.population`` offspring are split evenly over them (ours)."""
+    es_sigma0: float = 0.2
+    """CMA-ME initial step size on the weights (ours: ``neat.init_weight_std``, the spread of
+    the random initial genomes)."""
     parent_selection: str = "uniform"
     """"uniform" over filled cells (Alg. 1) or "quality" (Sec. 5.3, temperature tau)."""
     temperature: float = 1.5
@@ -943,6 +952,11 @@ def validate(cfg: Config) -> Config:
         (0.0 <= cfg.selector.max_stuck_rate <= 1.0, "selector.max_stuck_rate must be in [0, 1]"),
         (cfg.map_elites.reevaluations >= 0, "map_elites.reevaluations must be >= 0"),
         (cfg.map_elites.episode_t_max >= 0, "map_elites.episode_t_max must be >= 0"),
+        (cfg.map_elites.emitter in ("neat", "cma-me"),
+         "map_elites.emitter must be neat or cma-me"),
+        (1 <= cfg.map_elites.es_emitters <= cfg.neat.population,
+         "map_elites.es_emitters must be in [1, neat.population]"),
+        (cfg.map_elites.es_sigma0 > 0, "map_elites.es_sigma0 must be > 0"),
         (0.0 < cfg.neat.init_connection_fraction <= 1.0,
          "neat.init_connection_fraction must be in (0, 1]"),
         (cfg.quality.near_miss_rearm >= 0, "quality.near_miss_rearm must be >= 0"),

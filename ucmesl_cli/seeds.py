@@ -23,6 +23,8 @@ RANDOM_POLICY = 0xA1
 """The uniform random pilot policy (App. A.1)."""
 EVOLUTION = 0xE1
 """The MAP-Elites loop's variation draws."""
+CMA_ME = 0xC3AE
+"""The CMA-ME emitters' draws (``map_elites.emitter = "cma-me"``)."""
 TRAINING_SENSING = 0x5E45
 """The Sec. 5.3 sensing randomisation of an iteration's episodes."""
 PILOT = 0xA1A1A1

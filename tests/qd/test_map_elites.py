@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from ucmesl_cli.config import load_config
+from ucmesl_cli.errors import UcmeslError
 from ucmesl_cli.parallel.executors import ProcessExecutor, RayExecutor, SerialExecutor
 from ucmesl_cli.qd.evaluation import GenomeEvaluator
 from ucmesl_cli.qd.map_elites import METRIC_NAMES, Evaluation, MapElites
@@ -153,3 +154,81 @@ def test_stop_in_the_last_iteration_still_checkpoints():
     loop.run(3, checkpoint=lambda lp: saved.append(lp.state.iteration), checkpoint_every=2,
              should_stop=lambda: loop.state.iteration == 3)
     assert saved[-1] == 3
+
+
+def _target(genomes, iteration):
+    """Q peaks at weights 0.3 on every connection; descriptors spread with the weights."""
+    d, q = [], []
+    for g in genomes:
+        w = g.conns["weight"][g.conns["enabled"]]
+        d.append([1 / (1 + np.exp(-4 * w[:40].mean())), 1 / (1 + np.exp(-4 * w[40:80].mean())),
+                  1 / (1 + np.exp(-4 * w[80:].mean()))])
+        q.append(-np.mean((w - 0.3) ** 2))
+    n = len(genomes)
+    return Evaluation(np.array(d), np.array(q), {k: np.zeros(n) for k in METRIC_NAMES}, 10 * n)
+
+
+def test_cma_me_offspring_are_minimal_genomes_drawn_around_the_emitters_means():
+    cfg = _cfg(emitter="cma-me", es_emitters=2, es_sigma0=0.2, log_every=1)
+    loop = MapElites(cfg, _target, n_in=132, seed=0)
+    offspring, generation = loop.es.ask()
+    assert len(offspring) == cfg.neat.population and np.all(generation == 1)
+    assert all(g.n_hidden == 0 and g.n_enabled == 133 * 2 for g in offspring)
+    w = np.array([g.conns["weight"] for g in offspring])
+    assert abs(w.mean()) < 0.05 and 0.15 < w.std() < 0.25  # N(0, sigma0) around x0 = 0
+    loop.es._asked = []
+    loop.run(1)
+    # The first generation fills empty cells, so every emitter moves its mean toward the
+    # offspring it ranked best.
+    assert all(np.abs(em._opt.mean).max() > 0 for em in loop.es.emitters)
+    loop.run(30)
+    arrays = loop.archive.as_arrays()
+    assert all(g.n_hidden == 0 and g.n_enabled == 133 * 2 for g in arrays["genomes"])
+    assert loop.state.evaluations == 30 * cfg.neat.population
+    assert loop.state.history["coverage"][-1] > loop.state.history["coverage"][0]
+    # Generations count the ES updates behind each offspring since the emitter's restart.
+    assert arrays["metrics"]["generation"].max() > 1
+
+
+def test_cma_me_differs_from_neat_variation_and_is_deterministic():
+    cfg_es = _cfg(emitter="cma-me")
+    a = MapElites(cfg_es, _target, n_in=132, seed=5)
+    a.run(6)
+    b = MapElites(cfg_es, _target, n_in=132, seed=5)
+    b.run(6)
+    c = MapElites(_cfg(), _target, n_in=132, seed=5)
+    c.run(6)
+    qa, qb, qc = (x.archive.as_arrays()["quality"] for x in (a, b, c))
+    assert np.array_equal(qa, qb)
+    assert not (len(qa) == len(qc) and np.array_equal(qa, qc))
+
+
+def test_cma_me_resume_through_a_file_equals_uninterrupted(tmp_path):
+    cfg = _cfg(emitter="cma-me", reevaluations=3)
+    norm = {"rho": [0, 1], "eta": [0, 1], "kappa": [0, 1]}
+    straight = MapElites(cfg, _target, n_in=132, seed=2)
+    straight.run(10)
+    first = MapElites(cfg, _target, n_in=132, seed=2)
+    first.run(4)
+    path = tmp_path / "es.h5"
+    save_archive(path, first.archive, cfg.to_json(), norm, first.state.history,
+                 first.loop_state())
+    data = load_archive(path)
+    resumed = MapElites(cfg, _target, n_in=132, seed=2, archive=data.archive,
+                        state=MapElites.state_from(data.loop_state, data.history))
+    resumed.run(10)
+    a, b = straight.archive.as_arrays(), resumed.archive.as_arrays()
+    assert np.array_equal(a["index"], b["index"])
+    assert np.array_equal(a["quality"], b["quality"])
+    # A cma-me archive is not continued with NEAT variation.
+    with pytest.raises(UcmeslError, match="cma-me"):
+        MapElites(_cfg(), _target, n_in=132, seed=2, archive=data.archive,
+                  state=MapElites.state_from(data.loop_state, data.history))
+
+
+def test_cma_me_config_is_checked():
+    from ucmesl_cli.config import ConfigError, validate
+    with pytest.raises(ConfigError, match="emitter"):
+        validate(_cfg(emitter="cmaes"))
+    with pytest.raises(ConfigError, match="es_emitters"):
+        validate(_cfg(emitter="cma-me", es_emitters=0))

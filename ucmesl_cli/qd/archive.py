@@ -71,6 +71,10 @@ class SkillArchive:
                                  f"other than {', '.join(sorted(_RESERVED))}")
         if len(set(self.metric_names)) != len(self.metric_names):
             raise ValueError(f"metric names must be unique, got {list(self.metric_names)}")
+        self.last_add_value = np.zeros(0)
+        """pyribs' ``value`` of the last :meth:`add` (the Q gained in each candidate's cell:
+        Q for a new cell, Q minus the old elite's for an improvement), for improvement
+        emitters."""
         # Imported here: pyribs takes seconds to import (it loads scikit-learn), which every
         # command that merely names this module, e.g. ``ucmesl --version``, would pay.
         from ribs.archives import GridArchive
@@ -147,6 +151,7 @@ class SkillArchive:
         if n == 0:
             return np.zeros(0, dtype=np.int32)
         info = self._archive.add(solutions, quality, descriptors, **fields)
+        self.last_add_value = np.asarray(info["value"], dtype=np.float64)
         return info["status"]
 
     def update(self, cells: Sequence[int], genomes: Sequence[Any], descriptors: np.ndarray,

@@ -25,6 +25,7 @@ from ucmesl_cli import seeds
 from ucmesl_cli.config import Config
 from ucmesl_cli.errors import UcmeslError
 from ucmesl_cli.qd.archive import Elite, SkillArchive
+from ucmesl_cli.qd.es_emitter import WeightEmitters
 from ucmesl_cli.skills.genome import Genome
 from ucmesl_cli.skills.innovation import InnovationTracker
 from ucmesl_cli.skills.variation import minimal_genome, reproduce
@@ -95,6 +96,8 @@ class LoopState:
     """Robot-steps simulated so far."""
     wall_time: float = 0.0
     """Seconds spent in the loop so far (over every resumed part)."""
+    es_state: dict[str, Any] | None = None
+    """The CMA-ME emitters' state (``map_elites.emitter = "cma-me"``), else None."""
 
 
 class MapElites:
@@ -135,6 +138,19 @@ class MapElites:
             state.population_q = np.full(len(state.population), -np.inf)
             state.population_generation = np.zeros(len(state.population))
         self.state = state
+        self.es: WeightEmitters | None = None
+        if mode == "map-elites" and cfg.map_elites.emitter == "cma-me":
+            # The fixed topology: App. A.4's minimal genome, fully connected (its weights are
+            # the emitters' to choose; the throw-away generator leaves the loop's untouched).
+            template = minimal_genome(n_in, 2, state.tracker, np.random.default_rng(0),
+                                      cfg.neat.init_weight_std, 1.0)
+            self.es = WeightEmitters(cfg, self.archive, template,
+                                     seeds.sequence(seed, seeds.CMA_ME))
+            if state.es_state is not None:
+                self.es.load_state(state.es_state)
+        elif state.es_state is not None:
+            raise UcmeslError("the archive was evolved with map_elites.emitter = cma-me; "
+                              "resume it with the same setting")
 
     # ---------------------------------------------------------------- one iteration
     def _parents(self) -> tuple[list[Genome], np.ndarray, np.ndarray]:
@@ -172,10 +188,14 @@ class MapElites:
         seeding = self.mode == "map-elites" and self.archive.empty
         by_quality = cfg.map_elites.parent_selection == "quality" and not seeding
         temperature = cfg.map_elites.temperature if by_quality else None
-        lineage: list[tuple[int, int]] = []
-        offspring = reproduce(parents, parent_q, cfg.neat.population, cfg.neat, s.tracker,
-                              s.rng, temperature=temperature, lineage=lineage)
-        generation = np.array([1.0 + max(parent_gen[i], parent_gen[j]) for i, j in lineage])
+        if self.es is not None:
+            offspring, generation = self.es.ask()
+        else:
+            lineage: list[tuple[int, int]] = []
+            offspring = reproduce(parents, parent_q, cfg.neat.population, cfg.neat, s.tracker,
+                                  s.rng, temperature=temperature, lineage=lineage)
+            generation = np.array([1.0 + max(parent_gen[i], parent_gen[j])
+                                   for i, j in lineage])
         revisit = self._revisits()
         # Offspring and re-evaluated elites run on the same E episodes of the iteration
         # (common random worlds), so they are compared on equal terms.
@@ -188,6 +208,9 @@ class MapElites:
         metrics["episodes"] = np.full(n, e)
         metrics["generation"] = generation
         status = self.archive.add(offspring, ev.descriptors[:n], ev.quality[:n], metrics)
+        if self.es is not None:
+            self.es.tell(ev.quality[:n], ev.descriptors[:n], status,
+                         self.archive.last_add_value)
         if self.mode == "single":
             self._select_single(offspring, ev.quality[:n], generation)
         s.iteration += 1
@@ -337,6 +360,7 @@ class MapElites:
             "robot_steps": int(s.robot_steps),
             "wall_time": float(s.wall_time),
             "mode": self.mode,
+            **({"es_state": self.es.state()} if self.es is not None else {}),
         }
 
     @staticmethod
@@ -356,4 +380,5 @@ class MapElites:
             history={k: np.asarray(v) for k, v in history.items()},
             evaluations=int(loop_state.get("evaluations", 0)),
             robot_steps=int(loop_state.get("robot_steps", 0)),
-            wall_time=float(loop_state.get("wall_time", 0.0)))
+            wall_time=float(loop_state.get("wall_time", 0.0)),
+            es_state=loop_state.get("es_state"))
