@@ -10,6 +10,7 @@ from __future__ import annotations
 import subprocess
 import sys
 import time
+import zipfile
 
 import pytest
 
@@ -125,6 +126,28 @@ def test_a_full_disk_is_a_one_line_error_and_the_file_is_kept(tmp_path, capsys, 
     assert "Traceback" not in res.stderr
     assert target.read_bytes() == before
     assert sorted(p.name for p in tmp_path.iterdir()) == [target.name]  # no .tmp, no .lock
+
+
+def test_a_full_disk_under_an_sb3_export_is_a_one_line_error_and_both_files_are_kept(tmp_path):
+    # A trained policy with its export; --resume has nothing left to train, so the policy
+    # file is not rewritten and the export is the only write, past a 4 KiB limit.
+    policy, export = tmp_path / "ppo.h5", tmp_path / "model.zip"
+    assert main(["train-baseline", "ppo", "--preset", "smoke", "--steps", "64", "-o",
+                 str(policy), "--export-sb3", str(export)]) == 0
+    before = policy.read_bytes(), export.read_bytes()
+    for target, kept in ((export, "previous file is unchanged"),
+                         (tmp_path / "new.zip", "nothing written")):
+        res = _limited(4096, "train-baseline", "ppo", "--resume", "-o", policy,
+                       "--export-sb3", target)
+        assert res.returncode == 1, res.stderr[-3000:]
+        assert "Traceback" not in res.stderr
+        last = res.stderr.strip().splitlines()[-1]
+        assert last.startswith(f"error: cannot write {target}: File too large"), last
+        assert kept in last
+        assert (policy.read_bytes(), export.read_bytes()) == before
+        assert sorted(p.name for p in tmp_path.iterdir()) == ["model.zip", "ppo.h5"]
+    with zipfile.ZipFile(export) as z:  # still SB3's own zip
+        assert "policy.pth" in z.namelist() and z.testzip() is None
 
 
 def test_a_full_disk_is_found_before_any_work(tmp_path):

@@ -18,6 +18,7 @@ Mission, acting deterministically on o_t.
 
 from __future__ import annotations
 
+import io
 import json
 import math
 import os
@@ -40,7 +41,7 @@ from ucmesl_cli.envs.rescue_nav import RescueNavVec, action_space, observation_s
 from ucmesl_cli.errors import UcmeslError
 from ucmesl_cli.layout import OBS_DIM
 from ucmesl_cli.parallel.threads import single_threaded
-from ucmesl_cli.storage.hdf5 import ArchiveError
+from ucmesl_cli.storage.hdf5 import ArchiveError, atomic_write_bytes
 from ucmesl_cli.storage.policy_file import (
     HISTORY_COLUMNS,
     PolicyData,
@@ -313,7 +314,10 @@ def train(algo: str, cfg: Config, *, output: str | os.PathLike, steps: int | Non
             checkpoint(model)
         # A resumed run with nothing left to train leaves its file as it is.
     if export_sb3 is not None:
-        model.save(str(export_sb3))
+        # Built in memory, then renamed into place: a full disk leaves the previous zip.
+        image = io.BytesIO()
+        model.save(image)
+        atomic_write_bytes(export_sb3, image.getvalue())
     venv.close()
     s = hooks.stats()
     return {"algo": algo, "output": str(out), "timesteps": int(model.num_timesteps),

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+from contextlib import ExitStack
 from pathlib import Path
 from typing import Annotated, Any
 
@@ -76,7 +77,9 @@ def train_baseline(
     if from_sb3 is not None and not from_sb3.is_file():
         raise UcmeslError(f"{from_sb3}: no such file")
     check_h5_output(output)
-    with output_lock(output):  # one writer; also checks the folder is writable
+    with output_lock(output), ExitStack() as export_lock:  # one writer; the folder writable
+        if export_sb3 is not None:  # the zip's folder may be another one
+            export_lock.enter_context(output_lock(export_sb3))
         _train(algo, preset, config, steps, seed, resume, envs, output, force, export_sb3,
                from_sb3, trust, json_out)
 

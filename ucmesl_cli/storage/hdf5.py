@@ -76,6 +76,22 @@ def atomic_write(path: str | os.PathLike, writer_fn: Callable[[h5py.File], None]
     return target
 
 
+def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> Path:
+    """Write ``data`` to ``path`` as :func:`atomic_write` writes an HDF5 image: under the
+    output's lock, to a temporary file beside it, synced and renamed into place. For the
+    files that are not HDF5 (a Stable-Baselines3 zip).
+
+    Raises:
+        WriteError: the write failed (one line); ``path`` is as it was, no temporary file left.
+    """
+    from ucmesl_cli.storage.lock import output_lock
+
+    target = Path(path)
+    with output_lock(target):
+        _write_image(target, data)
+    return target
+
+
 def _build_image(writer_fn: Callable[[h5py.File], None]) -> bytes:
     # v1.10 object headers carry checksums, so damaged metadata is detected on open.
     # The name is never created on disk (no backing store).
