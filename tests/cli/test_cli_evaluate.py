@@ -211,16 +211,55 @@ def test_refuses_existing_output_and_is_deterministic(models, tmp_path, capsys):
 
 def test_table_and_trace(models, tmp_path, capsys):
     out = tmp_path / "results.h5"
-    code, stdout, _ = run(evaluate(models, out, "--methods", "best-elite,random-elite",
+    code, stdout, _ = run(evaluate(models, out, "--methods", "best-elite,random-elite,rule",
                                    "--seeds", "2", "--trace"), capsys)
     assert code == 0
     assert "Rubble, degradation 'low'" in stdout and "Best" in stdout and "Random" in stdout
     assert "T_max = 1 s" in stdout
     res = load_results(out)
+    assert res.header["format_version"] == 3
     assert len(res.traces) == len(res)
-    for trace, steps in zip(res.traces, res.rows["steps"], strict=True):
+    for trace, steps, method in zip(res.traces, res.rows["steps"], res.rows["method"],
+                                    strict=True):
         assert trace["true_pose"].shape == (int(steps), 3)
         assert trace["action"].dtype == np.float32
+        assert trace["t"].shape == (int(steps),) and trace["t"][0] > 0
+        assert trace["confirmed"].dtype == bool
+        assert trace["elite"].dtype == np.int16 and trace["cell"].shape == (int(steps), 3)
+        if method == "rule":  # the running elite, its behaviour region and the rule
+            assert (trace["elite"] >= 0).all() and (trace["cell"] >= 0).all()
+            assert set(np.unique(trace["region"])) <= {0, 1, 2}
+            assert set(np.unique(trace["rule"])) <= {1, 2, 3, 4, 5, 6}
+            np.testing.assert_array_equal(trace["rule1"], trace["g"][:, 4] >= 0.75)
+        else:  # fixed skills: absent (-1 / NaN / False)
+            assert (trace["elite"] == -1).all() and (trace["rule"] == -1).all()
+            assert np.isnan(trace["descriptor"]).all() and not trace["switched"].any()
+    code, stdout, err = run(["plot", "skill-usage", str(out), "--method", "rule",
+                             "-o", str(tmp_path / "fig1.png")], capsys)
+    assert code == 0, err
+    assert (tmp_path / "fig1.png").stat().st_size > 10_000
+
+
+def test_continuing_a_file_whose_traces_lack_the_running_skill_is_refused(models, tmp_path,
+                                                                          capsys):
+    """A file of results format 2 (traces without the skill) is not mixed with new rows."""
+    import h5py
+
+    out = tmp_path / "results.h5"
+    argv = ("--methods", "best-elite", "--seeds", "1", "--trace")
+    assert run(evaluate(models, out, *argv), capsys)[0] == 0
+    with h5py.File(out, "a") as h5:
+        h5.attrs["format_version"] = 2
+        h5.attrs["complete"] = "false"
+        for key in ("elite", "cell", "descriptor", "region", "rule", "rule1", "queried",
+                    "switched", "confirmed", "t"):
+            del h5["traces"][key]
+        h5["traces"].attrs["keys"] = json.dumps(sorted(h5["traces"].keys() - {"offset"}))
+    before = out.read_bytes()
+    code, _, err = run(evaluate(models, out, *argv), capsys)
+    assert code == 1 and len(err.strip().splitlines()) == 1
+    assert "lack the running skill" in err and "--force" in err
+    assert out.read_bytes() == before
 
 
 class _StopAfterFirstWave(ScriptedStop):

@@ -9,7 +9,12 @@ import subprocess
 import pytest
 
 from tests.plots.figure_checks import check_png
-from tests.plots.study_files import write_ablation, write_grown_archive, write_results
+from tests.plots.study_files import (
+    write_ablation,
+    write_grown_archive,
+    write_results,
+    write_traced_results,
+)
 from ucmesl_cli.cli.main import main
 
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
@@ -50,6 +55,17 @@ def test_report_folder(report_dir, capsys):
     page = (report_dir / "report.html").read_text()
     assert page.count('src="data:image/png;base64,') == len(figures)
     assert not re.search(r'src="(?!data:)', page)  # nothing outside the file
+
+
+def test_a_traced_results_file_adds_figure_1(tmp_path, capsys):
+    traced = write_traced_results(tmp_path / "traced.h5")
+    out = tmp_path / "report"
+    assert main(["report", str(traced), "-o", str(out)]) == 0
+    figures = sorted(p.name for p in (out / "figures").iterdir())
+    # the file holds rule and Frontier+PID episodes: one Figure 1, of the rule selector
+    assert figures == ["results-traced.png", "skill-usage-traced-rule.png"]
+    check_png(out / "figures" / "skill-usage-traced-rule.png", min_width=2000)
+    assert "figures/skill-usage-traced-rule.png" in (out / "REPORT.md").read_text()
 
 
 def test_report_refuses_to_overwrite(report_dir, capsys):

@@ -103,3 +103,62 @@ def write_grown_archive(path: Path, *, seed: int = 0, k: int = 9) -> Path:
                  data.normalization, history, data.loop_state)
     path.with_suffix(".tmp.h5").replace(path)
     return path
+
+
+TRACE_STEPS = 200
+"""Steps (0.1 s each) of every episode of :func:`write_traced_results`."""
+RULE1_STEPS = (80, 100)
+"""Steps [a, b) on which h_t is above h_crit (0.75) in the switching episodes."""
+CONFIRM_STEP = 150
+
+
+def _switching_trace(e: int) -> dict[str, np.ndarray]:
+    """A rule-selector episode: frontier exploration, a heat pocket (Rule 1, the minimum-risk
+    skill), then a victim approach and a confirmation at ``CONFIRM_STEP``."""
+    s = TRACE_STEPS
+    t = (np.arange(s) + 1) * 0.1
+    g = np.zeros((s, 8), dtype=np.float32)
+    g[:, 1] = np.linspace(0.9, 0.4, s)  # H_global falls as the map fills
+    a, b = RULE1_STEPS
+    g[a:b, 4] = 0.85  # h_t over h_crit
+    g[120:, 5] = np.linspace(0.5, 0.9, s - 120)  # v_max rises toward the victim
+    elite = np.zeros(s, dtype=np.int16)
+    elite[a:b] = 1
+    elite[120:] = 2
+    descriptors = np.array([[0.2, 0.8, 0.5], [0.05, 0.5, 0.5], [0.2, 0.2, 0.5]], np.float32)
+    cells = np.array([[2, 8, 4], [0, 5, 4], [2, 2, 4]], dtype=np.int16)
+    rule = np.full(s, 5, dtype=np.int16)
+    rule[a:b] = 1
+    rule[120:] = 3
+    switched = np.zeros(s, dtype=bool)
+    switched[[a, b, 120]] = True
+    confirmed = np.zeros(s, dtype=bool)
+    confirmed[CONFIRM_STEP + e] = True
+    return {"t": t.astype(np.float32), "g": g, "elite": elite, "cell": cells[elite],
+            "descriptor": descriptors[elite], "region": np.array([0, 2, 1], np.int16)[elite],
+            "rule": rule, "rule1": g[:, 4] >= 0.75, "queried": switched.copy(),
+            "switched": switched, "confirmed": confirmed,
+            "true_pose": np.zeros((s, 3), np.float32)}
+
+
+def _fixed_trace() -> dict[str, np.ndarray]:
+    s = TRACE_STEPS
+    return {"t": ((np.arange(s) + 1) * 0.1).astype(np.float32),
+            "g": np.zeros((s, 8), np.float32), "elite": np.full(s, -1, np.int16),
+            "cell": np.full((s, 3), -1, np.int16), "descriptor": np.full((s, 3), np.nan,
+                                                                         np.float32),
+            "region": np.full(s, -1, np.int16), "rule": np.full(s, -1, np.int16),
+            "rule1": np.zeros(s, bool), "queried": np.zeros(s, bool),
+            "switched": np.zeros(s, bool), "confirmed": np.zeros(s, bool),
+            "true_pose": np.zeros((s, 3), np.float32)}
+
+
+def write_traced_results(path: Path, *, n: int = 2) -> Path:
+    """A results file with per-step traces (as ``evaluate --trace`` writes them) of the rule
+    selector and Frontier+PID (no skills), ``n`` episodes each, on rubble at level low."""
+    methods = ("rule", "frontier-pid")
+    rows = _rows(methods, ("rubble",), ("low",), n, 2, VICTIMS, DROP)
+    traces = [_switching_trace(e) if m == "rule" else _fixed_trace()
+              for m, e in zip(rows["method"], rows["episode"], strict=True)]
+    return save_results(path, rows, load_config("smoke").to_json(),
+                        _meta(methods, ("rubble",), ("low",), n), traces)

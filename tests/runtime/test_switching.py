@@ -20,7 +20,14 @@ from ucmesl_cli.layout import OBS_DIM
 from ucmesl_cli.runtime.controllers import CONTROLLERS, ControllerSpec, build_controller
 from ucmesl_cli.runtime.evaluation import EPISODE_KEYS, ScenarioSet, make_chunks, run_chunk
 from ucmesl_cli.runtime.mission import Mission, run_mission
-from ucmesl_cli.runtime.switching import SwitchingController, rule_spec, switching_analysis
+from ucmesl_cli.runtime.switching import (
+    SKILL_TRACE_KEYS,
+    SwitchingController,
+    behaviour_region,
+    rule_spec,
+    skill_trace,
+    switching_analysis,
+)
 from ucmesl_cli.sim.batch import Sensing
 from ucmesl_cli.sim.generate import generate_world
 from ucmesl_cli.skills.network import NetworkBatch, forward_reference
@@ -172,6 +179,12 @@ def test_trace_records_the_chosen_cell_and_mission_state():
                                        list(ELITES[0].cell)]
     np.testing.assert_array_equal(tr["descriptor"][-1, 1], ELITES[0].descriptor)
     assert tr["rule"][-1].tolist() == [3, 1, 1]
+    # The rule that chose the running skill: robot 0 is never due a query within 3.5 s (it
+    # keeps k_0, the Rule 6 default), robot 1 asks under Rule 1 from 3 s, robot 2 always.
+    assert tr["fired_rule"][-1].tolist() == [6, 1, 1]
+    assert tr["fired_rule"][:30, 1].tolist() == [6] * 30
+    assert tr["rule1"][:, 0].sum() == 0 and tr["rule1"][:, 2].all()
+    assert tr["rule1"][:, 1].nonzero()[0].tolist() == list(range(30, 35))
     assert tr["switched"][:, 1].nonzero()[0].tolist() == [30]
     np.testing.assert_array_equal(tr["hazard"], tr["g"][:, :, 4])
     np.testing.assert_array_equal(tr["victim_max"], tr["g"][:, :, 5])
@@ -338,3 +351,46 @@ def test_chunks_return_the_switching_figures_nan_for_a_fixed_skill():
     fixed = ControllerSpec(kind="skills", genomes=GENOMES[:1], rows=np.zeros(2, dtype=np.int64))
     out = run_chunk(make_chunks(cfg, sc, fixed, seed=0, stream=1)[0])
     assert np.isnan(out["switches"]).all() and np.isnan(out["switch_cooccurrence"]).all()
+
+
+def test_behaviour_regions_of_descriptors():
+    desc = np.array([[0.1, 0.9, 0.0], [0.1, 0.1, 0.5], [0.9, 0.5, 0.0], [0.34, 0.61, 1.0],
+                     [0.35, 0.9, 0.0]])
+    assert behaviour_region(desc).tolist() == [0, 1, 2, 0, 2]
+    assert behaviour_region(desc[None]).shape == (1, 5)
+
+
+def test_skill_trace_of_a_switching_and_of_a_fixed_controller():
+    c = SwitchingController(CFG, ELITES, trace=True)
+    drive(c, 12)
+    got = skill_trace(c, 12, 3)
+    assert set(got) == set(SKILL_TRACE_KEYS)
+    tr = c.trace()
+    np.testing.assert_array_equal(got["elite"], tr["skill"])
+    np.testing.assert_array_equal(got["cell"], c.library.cells[tr["skill"]])
+    np.testing.assert_array_equal(got["region"], behaviour_region(tr["descriptor"]))
+    np.testing.assert_array_equal(got["rule"], tr["fired_rule"])
+    assert got["rule1"][:, 2].all() and not got["rule1"][:, 0].any()
+    # a controller that keeps no skill trace: every entry is "absent"
+    fixed = skill_trace(object(), 4, 2)
+    assert (fixed["elite"] == -1).all() and fixed["cell"].shape == (4, 2, 3)
+    assert (fixed["rule"] == -1).all() and np.isnan(fixed["descriptor"]).all()
+    assert not fixed["switched"].any() and not fixed["rule1"].any()
+
+
+def test_a_recorded_chunk_carries_the_running_skill():
+    cfg = load_config("smoke", overrides={"selector": {"dwell_time": 0.5}})
+    archive = crafted_archive(GENOMES)
+    sc = ScenarioSet.for_level(cfg, "rubble", "low", 2)
+    out = run_chunk(make_chunks(cfg, sc, rule_spec(archive), seed=0, stream=1,
+                                record=True)[0])
+    tr = out["trace"]
+    n_t = len(tr["t"])
+    assert tr["elite"].shape == (n_t, 2) and tr["cell"].shape == (n_t, 2, 3)
+    cells = np.array([e.cell for e in archive.elites()])
+    np.testing.assert_array_equal(tr["cell"], cells[tr["elite"]])
+    assert set(np.unique(tr["rule"])) <= {1, 2, 3, 4, 5, 6}
+    assert tr["confirmed"].shape == (n_t, 2) and tr["confirmed"].dtype == bool
+    np.testing.assert_array_equal(tr["rule1"], tr["g"][:, :, 4] >= cfg.selector.h_crit)
+    # the switches of the trace are those the episode metrics count
+    np.testing.assert_array_equal(tr["switched"].sum(axis=0), out["switches"])

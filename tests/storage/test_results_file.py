@@ -10,7 +10,12 @@ from ucmesl_cli.config import load_config
 from ucmesl_cli.runtime.evaluation import EPISODE_KEYS
 from ucmesl_cli.storage.archive_file import save_normalization
 from ucmesl_cli.storage.hdf5 import ArchiveError
-from ucmesl_cli.storage.results_file import COLUMNS, load_results, save_results
+from ucmesl_cli.storage.results_file import (
+    COLUMNS,
+    RESULTS_VERSION,
+    load_results,
+    save_results,
+)
 
 META = {"methods": ["best-elite", "random-elite"], "missing": {"single-neat": "needs --single"},
         "models": {"archive": {"path": "skills.h5", "sha256": "ab" * 32}},
@@ -45,7 +50,7 @@ def test_round_trip_with_traces(tmp_path):
         else:
             np.testing.assert_array_equal(data.rows[c], rows[c])
     assert data.meta == META
-    assert data.header["format"] == "ucmesl-results" and data.header["format_version"] == 2
+    assert data.header["format"] == "ucmesl-results" and data.header["format_version"] == RESULTS_VERSION == 3
     assert [len(t["true_pose"]) for t in data.traces] == [3, 1, 5, 2]
     assert data.traces[2]["true_pose"][0, 0] == 5.0
 
@@ -119,4 +124,4 @@ def test_a_file_without_the_switching_columns_reads_them_as_nan(tmp_path):
     data = load_results(path)
     assert np.isnan(data.rows["switches"]).all() and len(data.rows["switches"]) == 4
     assert np.isnan(data.rows["switch_cooccurrence"]).all()
-    assert data.header["format_version"] == 2
+    assert data.header["format_version"] == RESULTS_VERSION == 3

@@ -158,7 +158,8 @@ def _evaluate(archive: Path, single: Path | None, ppo: Path | None, sac: Path | 
     if earlier is not None:
         planned = results_meta(plan, EvaluationRun(rows={}))
         problem = resume_problem(earlier.meta, earlier.config_json,
-                                 earlier.traces is not None, plan, planned)
+                                 earlier.traces is not None, plan, planned,
+                                 trace_keys=set(earlier.traces[0]) if earlier.traces else None)
         if problem:
             raise UcmeslError(f"output file exists: {output} ({problem}; pass --force to "
                               "overwrite it, or choose another -o)")

@@ -134,3 +134,48 @@ def training(
     if not runs:
         raise UcmeslError("none of the files holds a training history")
     typer.echo(str(render_training(runs, output, dpi=dpi)))
+
+
+@app.command("skill-usage",
+             short_help="Figure 1 (Sec. 7.9) of an episode stored by `evaluate --trace`.")
+def skill_usage(
+    path: Annotated[Path, typer.Argument(help="A results file of `ucmesl evaluate --trace`.")],
+    method: Annotated[str, typer.Option(
+        "--method", help="A switching method of the file: learned, rule (or an ablation "
+        "variant).")] = "learned",
+    episode: Annotated[int, typer.Option(
+        "--episode", help="Episode index in its (method, family, level) group.")] = 0,
+    family: Annotated[str | None, typer.Option(
+        "--family", help="rubble, flood or urban (default: the first the file holds).")
+                      ] = None,
+    degradation: Annotated[str | None, typer.Option(
+        "--degradation", help="none, low, medium or high (default: low if the file holds "
+        "it, else its first level).")] = None,
+    window: Annotated[float, typer.Option("--window", help="Sliding window of the top "
+                                          "panel in s.")] = 20.0,
+    output: Annotated[Path, typer.Option("-o", "--output", help="Figure (.png, .pdf, .svg).")
+                      ] = Path("skill-usage.png"),
+    dpi: DpiOpt = 200,
+    force: ForceOpt = False,
+) -> None:
+    """Figure 1 (Sec. 7.9) of one stored episode: time share per behaviour region, v_max
+    and H_global, h_t with h_crit, confirmations, Rule 1 overrides and (rule selector) the
+    rule that chose the running skill."""
+    from ucmesl_cli.cli.common import check_family, check_level
+    from ucmesl_cli.config import config_from_json
+    from ucmesl_cli.plots.skill_usage import render_skill_usage, results_episode
+    from ucmesl_cli.storage.results_file import load_results
+
+    if family is not None:
+        check_family(family)
+    if degradation is not None:
+        check_level(degradation)
+    if window <= 0:
+        raise UcmeslError(f"--window must be > 0, got {window}")
+    _out(output, force, dpi)
+    data = load_results(path)
+    trace, confirmations, title = results_episode(data, path, method=method, episode=episode,
+                                                  family=family, level=degradation)
+    h_crit = config_from_json(data.config_json).selector.h_crit
+    typer.echo(str(render_skill_usage(trace, output, h_crit=h_crit, confirmations=confirmations,
+                                      window_s=window, title=title, dpi=dpi)))

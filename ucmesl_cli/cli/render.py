@@ -160,7 +160,7 @@ def episode(
     typer.echo(str(path))
 
 
-@app.command("skill-usage")
+@app.command("skill-usage", short_help="Figure 1 (Sec. 7.9) of one episode it runs.")
 def skill_usage(
     family: FamilyOpt = "rubble",
     seed: SeedOpt = 0,

@@ -39,6 +39,7 @@ from ucmesl_cli.runtime.evaluation import (
     make_chunks,
     run_chunks,
 )
+from ucmesl_cli.runtime.switching import SKILL_TRACE_KEYS
 
 METRICS = ("victims", "ttfv", "hazard", "coverage", "collisions", "near_misses",
            "false_confirmations", "safety_overrides", "switches_per_min",
@@ -52,9 +53,14 @@ HIGHER_IS_BETTER = {"victims": True, "coverage": True, "ttfv": False, "hazard": 
 COMPARED = ("victims", "ttfv", "hazard", "collisions")
 """Metrics tested against the best single-policy baseline."""
 TEST_NAME = "mann-whitney-u (two-sided)"
-TRACE_KEYS = ("true_pose", "est_pose", "g", "action", "h_local_hazard", "emergency_stop",
-              "hazard_cap", "energy_saving")
-"""Per-step trace entries kept with ``--trace`` (float32 / bool, one row per control step)."""
+TRACE_KEYS = ("t", "true_pose", "est_pose", "g", "action", "h_local_hazard", "emergency_stop",
+              "hazard_cap", "energy_saving", "confirmed", *SKILL_TRACE_KEYS)
+"""Per-step trace entries kept with ``--trace`` (one row per control step; floats as
+float32, integers as int16, flags as bool): the mission's, ``confirmed`` and the running
+skill (``runtime/switching.py::skill_trace``; -1 / NaN / False for methods that do not
+switch). ``docs/results-format.md`` lists them."""
+SKILL_TRACE_SINCE = 3
+"""The results format version whose traces first hold the running skill."""
 
 
 def evaluation_config(cfg: Config) -> Config:
@@ -138,13 +144,19 @@ def _group_chunks(plan: EvaluationPlan, eval_cfg: Config, cfg_json: str
     return out
 
 
+def _compact(x: np.ndarray) -> np.ndarray:
+    if x.dtype == bool:
+        return x
+    if np.issubdtype(x.dtype, np.integer):
+        return x.astype(np.int16)
+    return x.astype(np.float32)
+
+
 def _trace_rows(trace: dict[str, np.ndarray], steps: np.ndarray) -> list[dict[str, np.ndarray]]:
     rows = []
     for b, n in enumerate(steps):
         t = int(min(max(n, 1), len(trace["t"])))
-        rows.append({k: (trace[k][:t, b] if trace[k].dtype == bool
-                         else trace[k][:t, b].astype(np.float32))
-                     for k in TRACE_KEYS if k in trace})
+        rows.append({k: _compact(trace[k][:t, b]) for k in TRACE_KEYS if k in trace})
     return rows
 
 
@@ -279,13 +291,18 @@ def previous_run(rows: dict[str, np.ndarray], traces: list[dict[str, np.ndarray]
 
 
 def resume_problem(meta: dict[str, Any], config_json: str, has_traces: bool,
-                   plan: EvaluationPlan, new_meta: dict[str, Any]) -> str | None:
+                   plan: EvaluationPlan, new_meta: dict[str, Any], *,
+                   trace_keys: set[str] | None = None) -> str | None:
     """Why a results file with ``meta`` cannot be continued by ``plan`` (None: it can): it
-    must come from the same config, models, methods, groups, seeds and ``--trace``."""
+    must come from the same config, models, methods, groups, seeds and ``--trace``, and its
+    traces (``trace_keys``, when it has any) must hold every ``TRACE_KEYS`` entry."""
     if config_json != plan.cfg.to_json():
         return "it was made with another config"
     if has_traces != plan.trace:
         return "it was made with" + ("out" if plan.trace else "") + " --trace"
+    if has_traces and trace_keys is not None and not set(TRACE_KEYS) <= set(trace_keys):
+        return ("its traces lack the running skill (written before results format version "
+                f"{SKILL_TRACE_SINCE})")
     for key in ("methods", "missing", "models", "families", "levels", "episodes",
                 "seed_offset", "t_max"):
         if meta.get(key) != new_meta.get(key):

@@ -219,6 +219,8 @@ def run_chunk(chunk: MissionChunk) -> dict[str, Any]:
                       ranges=chunk.ranges, blank=chunk.blank, safety=chunk.safety,
                       record=chunk.record)
     controller = build_controller(chunk.controller, cfg, len(worlds))
+    if chunk.record and hasattr(controller, "keep_trace"):
+        controller.keep_trace = True  # a switching controller: record the running skill
     res = run_mission(mission, controller, steps=chunk.steps)
     out: dict[str, Any] = {k: np.asarray(res.metrics[k], dtype=np.float64)
                            for k in EPISODE_KEYS}
@@ -226,8 +228,28 @@ def run_chunk(chunk: MissionChunk) -> dict[str, Any]:
     out["robot_steps"] = res.robot_steps
     out["extra"] = chunk.extra
     if chunk.record:
-        out["trace"] = res.trace
+        out["trace"] = recorded_trace(res, controller, len(worlds))
     return out
+
+
+def recorded_trace(res: Any, controller: Controller, n: int) -> dict[str, np.ndarray]:
+    """The mission's per-step trace (``record=True``) with what the controller ran on each
+    step (:func:`~ucmesl_cli.runtime.switching.skill_trace`) and ``confirmed``, (T, n): the
+    steps on which the robot confirmed a victim."""
+    from ucmesl_cli.runtime.switching import skill_trace
+
+    trace = dict(res.trace or {})
+    steps = len(trace["t"]) if "t" in trace else 0
+    trace.update(skill_trace(controller, steps, n))
+    confirmed = np.zeros((steps, n), dtype=bool)
+    if steps and res.robot is not None:
+        t = np.asarray(trace["t"], dtype=np.float64).reshape(steps, -1)
+        for b, _, _, when in res.robot.confirmed:
+            col = t[:, b if t.shape[1] > 1 else 0]
+            i = int(np.searchsorted(col, float(when) - 1e-9))
+            confirmed[min(i, steps - 1), int(b)] = True
+    trace["confirmed"] = confirmed
+    return trace
 
 
 def controller_metrics(controller: Controller, n: int) -> dict[str, np.ndarray]:

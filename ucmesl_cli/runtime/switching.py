@@ -45,6 +45,22 @@ CHANGE_THRESHOLD = 0.1
 (ours)."""
 CHANGE_SIGNALS = ("hazard", "victim_max", "h_global")
 """The Sec. 7.9 signals {h_t, v_t^max, H_global} (g_t names)."""
+REGIONS = ("frontier exploration", "confirmation / approach", "other / mixed")
+"""Behaviour regions of an elite's normalised descriptor (Sec. 7.9, Figure 1), by index:
+frontier exploration (eta > 0.60, rho < 0.35), confirmation and approach (eta < 0.40,
+rho < 0.35), everything else."""
+DEFAULT_RULE = 6
+"""The rule of the skill a robot starts on (Alg. 2 line 2: k_0 is the Rule 6 default)."""
+
+
+def behaviour_region(descriptor: np.ndarray) -> np.ndarray:
+    """(...,) ``REGIONS`` index of each (..., 3) normalised descriptor (rho, eta, kappa)."""
+    d = np.asarray(descriptor, dtype=np.float64)
+    rho, eta = d[..., 0], d[..., 1]
+    region = np.full(rho.shape, 2, dtype=np.int64)
+    region[(eta > 0.60) & (rho < 0.35)] = 0
+    region[(eta < 0.40) & (rho < 0.35)] = 1
+    return region
 
 
 class SwitchingController:
@@ -89,6 +105,8 @@ class SwitchingController:
         self._trace: dict[str, list[np.ndarray]] = {}
         self._signals: dict[str, list[np.ndarray]] = {}
         """What :meth:`episode_metrics` needs, kept on every step (a few (B,) rows)."""
+        self._fired = np.zeros(0, dtype=np.int64)
+        """(B,) the rule that chose each robot's running skill (rule selectors, traced)."""
 
     def reset(self, mission: Mission) -> None:
         n = mission.n
@@ -97,6 +115,7 @@ class SwitchingController:
         self.selector.reset(n)
         self._trace = {}
         self._signals = {}
+        self._fired = np.full(n, DEFAULT_RULE, dtype=np.int64)
 
     def act(self, obs: np.ndarray, g: np.ndarray, mission: Mission) -> np.ndarray:
         g = np.asarray(g, dtype=np.float64)
@@ -122,27 +141,34 @@ class SwitchingController:
         for k, v in row.items():
             self._signals.setdefault(k, []).append(np.array(v, copy=True))
         if self.keep_trace:
-            self._record(now, g, query, switched, active)
+            self._record(now, g, query, rule1, switched, active)
         return self.net.forward(obs, self.current)  # line 19
 
-    def _record(self, now: float, g: np.ndarray, query: np.ndarray, switched: np.ndarray,
-                active: np.ndarray) -> None:
+    def _record(self, now: float, g: np.ndarray, query: np.ndarray, rule1: np.ndarray,
+                switched: np.ndarray, active: np.ndarray) -> None:
         row = {"t": np.asarray(now), "active": active, "skill": self.current,
                "cell": self.library.cells[self.current],
                "descriptor": self.library.descriptors[self.current], "g": g,
-               "queried": query & active, "switched": switched & active}
+               "queried": query & active, "rule1": rule1 & active,
+               "switched": switched & active}
         for name in CHANGE_SIGNALS:
             row[name] = g[:, G_INDEX[name]]
         rule = getattr(self.selector, "rule", None)
         if callable(rule):
-            row["rule"] = np.asarray(rule(g))
+            holds = np.asarray(rule(g), dtype=np.int64)
+            row["rule"] = holds
+            self._fired = np.where(query, holds, self._fired)
+            row["fired_rule"] = self._fired
         for k, v in row.items():
             self._trace.setdefault(k, []).append(np.array(v, copy=True))
 
     def trace(self) -> dict[str, np.ndarray]:
-        """The per-step trace: ``t`` (T,), and (T, B, ...) ``active``, ``skill``, ``cell``,
-        ``descriptor``, ``g``, ``hazard`` (h_t), ``victim_max`` (v_t^max), ``h_global``,
-        ``queried``, ``switched`` and (rule selectors) ``rule``, the rule that fires on g_t."""
+        """The per-step trace: ``t`` (T,), and (T, B, ...) ``active``, ``skill`` (the running
+        elite's library row), ``cell``, ``descriptor``, ``g``, ``hazard`` (h_t),
+        ``victim_max`` (v_t^max), ``h_global``, ``queried``, ``rule1`` (h_t >= h_crit: Rule 1
+        made the robot query whatever the dwell time), ``switched`` and, for rule selectors,
+        ``rule`` (the rule that holds on g_t) and ``fired_rule`` (the rule that chose the
+        running skill at the latest query; ``DEFAULT_RULE`` before the first)."""
         if not self.keep_trace:
             raise UcmeslError("this controller keeps no trace: build it with trace=True")
         return {k: np.stack(v) for k, v in self._trace.items()}
@@ -213,6 +239,44 @@ def switching_analysis(trace: dict[str, np.ndarray], dt: float, *,
             "fraction_all": float(co.sum() / total) if total else float("nan")}
 
 
+SKILL_TRACE_KEYS = ("elite", "cell", "descriptor", "region", "rule", "rule1", "queried",
+                    "switched")
+"""The running skill's entries of an evaluation trace (:func:`skill_trace`)."""
+
+
+def skill_trace(controller: Any, steps: int, n: int) -> dict[str, np.ndarray]:
+    """What each robot ran on each step, (steps, n, ...) arrays for an evaluation trace.
+
+    ``elite`` (library row of the running elite, i.e. its position in
+    ``archive.elites()``), ``cell`` (3,), ``descriptor`` (3,) normalised, ``region``
+    (``REGIONS`` index of the descriptor), ``rule`` (the Sec. 5.4.2 rule that chose the
+    running skill: rule selector only), ``rule1`` (h_t >= h_crit: a Rule 1 query whatever
+    the dwell time), ``queried`` and ``switched``. A controller that keeps no skill trace
+    (it does not switch skills) gives -1 for the integers, NaN for the descriptor and False
+    for the flags; so does ``rule`` for a selector without rules (the learned one).
+    """
+    fill = {"elite": np.full((steps, n), -1, dtype=np.int64),
+            "cell": np.full((steps, n, 3), -1, dtype=np.int64),
+            "descriptor": np.full((steps, n, 3), np.nan),
+            "region": np.full((steps, n), -1, dtype=np.int64),
+            "rule": np.full((steps, n), -1, dtype=np.int64),
+            "rule1": np.zeros((steps, n), dtype=bool),
+            "queried": np.zeros((steps, n), dtype=bool),
+            "switched": np.zeros((steps, n), dtype=bool)}
+    if not getattr(controller, "keep_trace", False):
+        return fill
+    tr = controller.trace()
+    got = {"elite": tr.get("skill"), "cell": tr.get("cell"), "descriptor": tr.get("descriptor"),
+           "region": None if "descriptor" not in tr else behaviour_region(tr["descriptor"]),
+           "rule": tr.get("fired_rule"), "rule1": tr.get("rule1"), "queried": tr.get("queried"),
+           "switched": tr.get("switched")}
+    for key, value in got.items():
+        if value is not None:
+            m = min(steps, len(value))
+            fill[key][:m] = value[:m]
+    return fill
+
+
 # --- naming the controller for a worker ---------------------------------------------------
 
 
@@ -247,5 +311,6 @@ def rule_controller(spec: ControllerSpec, cfg: Config, n: int) -> SwitchingContr
                                dwell=bool(spec.params.get("dwell", True)))
 
 
-__all__ = ["CHANGE_LOOKBACK", "CHANGE_SIGNALS", "CHANGE_THRESHOLD", "SWITCH_WINDOW",
-           "SwitchingController", "rule_controller", "rule_spec", "switching_analysis"]
+__all__ = ["CHANGE_LOOKBACK", "CHANGE_SIGNALS", "CHANGE_THRESHOLD", "DEFAULT_RULE", "REGIONS",
+           "SKILL_TRACE_KEYS", "SWITCH_WINDOW", "SwitchingController", "behaviour_region",
+           "rule_controller", "rule_spec", "skill_trace", "switching_analysis"]

@@ -1,4 +1,4 @@
-"""The evaluation-results file (``ucmesl-results`` v1), documented in ``docs/results-format.md``.
+"""The evaluation-results file (``ucmesl-results`` v3), documented in ``docs/results-format.md``.
 
 One row per evaluation episode (method, family, degradation level, scenario seed, every
 per-episode metric), the producing config, the identity (sha256) of the model files, the
@@ -29,7 +29,10 @@ from ucmesl_cli.storage.hdf5 import (
 )
 
 RESULTS_FORMAT = "ucmesl-results"
-RESULTS_VERSION = 2
+RESULTS_VERSION = 3
+"""3: traces hold the running skill, the rule and the confirmations (``evaluate --trace``);
+2: ``episode_seed`` replaced ``chunk_seed``. Versions 1-3 are read (older traces lack the
+skill entries)."""
 STRING_COLUMNS = ("method", "family", "degradation")
 INT_COLUMNS = ("seed", "episode", "episode_seed")
 COLUMNS = (*STRING_COLUMNS, *INT_COLUMNS, *EPISODE_KEYS)
@@ -72,7 +75,7 @@ def _create(group: h5py.Group, name: str, data: np.ndarray) -> None:
 def save_results(path: str | os.PathLike, rows: dict[str, np.ndarray], cfg_json: str,
                  meta: dict[str, Any], traces: list[dict[str, np.ndarray]] | None = None,
                  *, extra: Callable[[h5py.File], None] | None = None) -> Path:
-    """Write the results atomically (``ucmesl-results`` v1).
+    """Write the results atomically (``ucmesl-results``, ``RESULTS_VERSION``).
 
     Args:
         path: the target file.
