@@ -58,6 +58,24 @@ def test_ppo_trains_checkpoints_and_resumes(tmp_path, capsys):
     assert out.read_bytes() == before
 
 
+def test_a_run_that_overshot_its_target_resumes_to_nothing(tmp_path, capsys):
+    # Two sub-missions of 32-step rollouts: 40 steps asked, 64 trained.
+    out = tmp_path / "ppo.h5"
+    code, stdout, err = run(["train-baseline", "ppo", "--preset", "smoke", "--steps", "40",
+                             "-o", str(out), "--json"], capsys)
+    assert code == 0, err
+    assert json.loads(stdout)["timesteps"] == 64 and load_policy_file(out).target_steps == 40
+    before = out.read_bytes()
+    code, stdout, err = run(["train-baseline", "ppo", "--resume", "-o", str(out), "--json"],
+                            capsys)
+    assert code == 0, err  # the study script resumes every training it finds
+    assert json.loads(stdout)["timesteps"] == 64 and out.read_bytes() == before
+    code, _, err = run(["train-baseline", "ppo", "--resume", "--steps", "48", "-o", str(out)],
+                       capsys)
+    assert code == 1 and "--steps 48 is below the 64 steps" in err  # asked for, refused
+    assert out.read_bytes() == before
+
+
 def test_sac_trains_and_exports_sb3(tmp_path, capsys):
     out, zip_path = tmp_path / "sac.h5", tmp_path / "sac.zip"
     code, stdout, _ = run(["train-baseline", "sac", "--preset", "smoke", "--steps", "40",

@@ -254,6 +254,7 @@ def train(algo: str, cfg: Config, *, output: str | os.PathLike, steps: int | Non
     history: dict[str, list[float]] = {c: [] for c in HISTORY_COLUMNS}
     train_state: dict[str, Any] = {"segment": 0, "wall_time": 0.0}
     data: PolicyData | None = None
+    asked = steps is not None
     if resume:
         data = load_policy_file(out)
         if data.algo != algo:
@@ -265,7 +266,9 @@ def train(algo: str, cfg: Config, *, output: str | os.PathLike, steps: int | Non
         if steps is None:
             steps = data.target_steps
     target = budget(algo, cfg) if steps is None else int(steps)
-    if data is not None and target < data.num_timesteps:
+    # PPO trains whole rollouts, so a run can end past its target; resuming it without
+    # --steps then has nothing left to do, as for one that ended on it.
+    if data is not None and asked and target < data.num_timesteps:
         raise UcmeslError(f"--steps {target} is below the {data.num_timesteps} steps already "
                           f"in {out}")
     k = int(train_state.get("n_envs", cfg.baselines.n_envs)) if n_envs is None else int(n_envs)
