@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import shutil
+import subprocess
+
 import numpy as np
 import pytest
 from PIL import Image
@@ -11,6 +14,7 @@ from tests.storage.skill_archives import write_skill_archive
 from ucmesl_cli.cli.main import main
 from ucmesl_cli.cli.render import _run_policy
 from ucmesl_cli.config import load_config
+from ucmesl_cli.errors import UcmeslError
 from ucmesl_cli.plots import episode as episode_plot
 from ucmesl_cli.plots import skill_usage
 from ucmesl_cli.plots.animation import render_animation
@@ -87,7 +91,7 @@ def test_render_episode_refuses_bad_requests(rule_episode, tmp_path, capsys):
                  "-o", str(tmp_path / "e.png")]) == 1
     assert "unknown --policy 'magic'" in capsys.readouterr().err
     assert main(["render", "episode", "--preset", "smoke", "--policy", "rule", "--archive", a,
-                 "-o", str(tmp_path / "e.mp4")]) == 1
+                 "-o", str(tmp_path / "e.avi")]) == 1
     assert ".gif" in capsys.readouterr().err
     assert main(["render", "skill-usage", "--preset", "smoke", "--policy", "best-elite",
                  "--archive", a, "-o", str(tmp_path / "f.png")]) == 1
@@ -101,3 +105,68 @@ def test_render_episode_cli_gif(rule_episode, tmp_path, capsys):
                  str(rule_episode["archive"]), "--frames", "4", "-o", str(out)]) == 0
     with Image.open(out) as im:
         assert im.n_frames == 4
+
+
+def _ffmpeg() -> str | None:
+    """An ffmpeg binary: the one on PATH, else the one the imageio-ffmpeg test dependency
+    ships (None: neither)."""
+    found = shutil.which("ffmpeg")
+    if found:
+        return found
+    try:
+        import imageio_ffmpeg
+    except ImportError:
+        return None
+    return imageio_ffmpeg.get_ffmpeg_exe()
+
+
+@pytest.fixture
+def ffmpeg_on_path(tmp_path, monkeypatch):
+    """PATH holding only a folder with `ffmpeg` in it."""
+    exe = _ffmpeg()
+    if exe is None:
+        pytest.skip("no ffmpeg binary (install ffmpeg or the imageio-ffmpeg test dependency)")
+    folder = tmp_path / "bin"
+    folder.mkdir()
+    (folder / "ffmpeg").symlink_to(exe)
+    monkeypatch.setenv("PATH", str(folder))
+    return folder / "ffmpeg"
+
+
+def test_episode_mp4_with_ffmpeg_on_path(rule_episode, tmp_path, ffmpeg_on_path):
+    out = render_animation(rule_episode["world"], rule_episode["result"], tmp_path / "ep.mp4",
+                           frames=6, skill_trace=rule_episode["controller"].trace(), title="t")
+    data = out.read_bytes()
+    assert data[4:8] == b"ftyp" and len(data) > 5000  # an MP4 container
+    assert not list(tmp_path.glob(".ep.*"))  # no temporary file left
+    probe = subprocess.run([str(ffmpeg_on_path), "-v", "error", "-i", str(out), "-map", "0:v:0",
+                            "-f", "framemd5", "-"], capture_output=True, text=True,
+                           timeout=120, check=True)
+    frames = [ln for ln in probe.stdout.splitlines() if ln and not ln.startswith("#")]
+    assert len(frames) == 6
+    assert len({ln.split(",")[-1] for ln in frames}) > 1  # the frames differ
+
+
+def test_episode_mp4_without_ffmpeg_is_a_one_line_error(rule_episode, tmp_path, monkeypatch,
+                                                         capsys):
+    empty = tmp_path / "bin"
+    empty.mkdir()
+    monkeypatch.setenv("PATH", str(empty))  # ffmpeg hidden
+    out = tmp_path / "ep.mp4"
+    assert main(["render", "episode", "--preset", "smoke", "--policy", "rule", "--archive",
+                 str(rule_episode["archive"]), "-o", str(out)]) == 1
+    err = capsys.readouterr().err
+    assert err.startswith("error: ") and len(err.strip().splitlines()) == 1, err
+    assert "ffmpeg" in err and "PATH" in err and ".gif" in err
+    assert not out.exists() and not list(tmp_path.glob(".ep.*"))
+    with pytest.raises(UcmeslError, match="ffmpeg"):
+        render_animation(rule_episode["world"], rule_episode["result"], out, frames=2)
+    assert not out.exists()
+
+
+@pytest.mark.slow
+def test_render_episode_cli_mp4(rule_episode, tmp_path, ffmpeg_on_path, capsys):
+    out = tmp_path / "ep.mp4"
+    assert main(["render", "episode", "--preset", "smoke", "--policy", "rule", "--archive",
+                 str(rule_episode["archive"]), "--frames", "4", "-o", str(out)]) == 0
+    assert out.read_bytes()[4:8] == b"ftyp"

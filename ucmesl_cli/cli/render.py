@@ -56,7 +56,7 @@ PpoOpt = Annotated[Path | None, typer.Option("--ppo", help="PPO policy file (ppo
 SacOpt = Annotated[Path | None, typer.Option("--sac", help="SAC policy file (sac).")]
 LevelOpt = Annotated[str, typer.Option("--degradation", help="none, low, medium, high.")]
 FamilyOpt = Annotated[str, typer.Option("--family", help="rubble, flood or urban.")]
-EPISODE_SUFFIXES = (".png", ".pdf", ".svg", ".gif")
+EPISODE_SUFFIXES = (".png", ".pdf", ".svg", ".gif", ".mp4")
 
 
 def _run_policy(policy: str, *, family: str, seed: int, degradation: str, cfg,
@@ -125,16 +125,17 @@ def episode(
     ppo: PpoOpt = None,
     sac: SacOpt = None,
     degradation: LevelOpt = "low",
-    frames: Annotated[int, typer.Option("--frames", help="Frames of a .gif (>= 2).")] = 60,
+    frames: Annotated[int, typer.Option(
+        "--frames", help="Frames of an animation (>= 2).")] = 60,
     output: Annotated[Path, typer.Option(
-        "-o", "--output", help="Picture (.png, .pdf, .svg) or animation (.gif).")
-                      ] = Path("episode.png"),
+        "-o", "--output", help="Picture (.png, .pdf, .svg) or animation (.gif; .mp4 with "
+        "ffmpeg on PATH).")] = Path("episode.png"),
     preset: PresetOpt = None,
     config: ConfigOpt = None,
     force: ForceOpt = False,
 ) -> None:
     """One episode: ground truth beside the robot's belief and the mission state over time,
-    or (-o *.gif) an animation of it."""
+    or (-o *.gif, *.mp4) an animation of it."""
     from ucmesl_cli.cli.common import check_level
     from ucmesl_cli.errors import UcmeslError
 
@@ -143,11 +144,18 @@ def episode(
     check_output(output, force, suffixes=EPISODE_SUFFIXES)
     if frames < 2:
         raise UcmeslError(f"--frames must be >= 2, got {frames}")
+    animated = output.suffix.lower() in (".gif", ".mp4")
+    if output.suffix.lower() == ".mp4":
+        from ucmesl_cli.plots.animation import mp4_unavailable
+
+        problem = mp4_unavailable()
+        if problem:  # before the episode runs
+            raise UcmeslError(f"cannot write {output}: {problem}")
     cfg = resolve_config(preset, config)
     world, result, controller, label = _run_policy(
         policy, family=family, seed=seed, degradation=degradation, cfg=cfg, archive=archive,
         cell=cell, single=single, ppo=ppo, sac=sac)
-    if output.suffix.lower() == ".gif":
+    if animated:
         from ucmesl_cli.plots.animation import render_animation
 
         skills = controller.trace() if getattr(controller, "keep_trace", False) else None

@@ -1,9 +1,14 @@
-"""One episode as an animated GIF: ground truth and robot, the belief, the g_t gauges.
+"""One episode as an animation (GIF, or MP4 through ffmpeg): ground truth and robot, the
+belief, the g_t gauges.
 
 Frames sample the recorded trace evenly. Left: the true world, the true path so far and
 the robot; middle: the estimated path so far over the final occupancy belief (the trace
 keeps poses per step, not maps); right: g_t as gauges. Under them a progress bar of mission
 time, and in the title the running skill's cell when a switching controller ran.
+
+A ``.gif`` is written by Pillow (always installed). An ``.mp4`` (H.264, yuv420p) needs
+matplotlib's ffmpeg writer, i.e. an ``ffmpeg`` binary on ``PATH``; without one
+:func:`mp4_unavailable` says so and :func:`render_animation` refuses in one line.
 """
 
 from __future__ import annotations
@@ -11,23 +16,42 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
-from matplotlib.animation import FuncAnimation, PillowWriter
+from matplotlib.animation import FFMpegWriter, FuncAnimation, PillowWriter
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
+from ucmesl_cli.errors import UcmeslError
 from ucmesl_cli.layout import G_NAMES
 from ucmesl_cli.plots import atomic_write
 from ucmesl_cli.plots.world import draw_world
 from ucmesl_cli.runtime.episode import EpisodeResults
 from ucmesl_cli.sim.world import World
 
-ANIMATION_SUFFIXES = (".gif",)
+ANIMATION_SUFFIXES = (".gif", ".mp4")
+
+
+def mp4_unavailable() -> str | None:
+    """Why an MP4 cannot be written on this machine (None: it can)."""
+    if FFMpegWriter.isAvailable():
+        return None
+    return ("MP4 needs matplotlib's ffmpeg writer, and no `ffmpeg` binary is on PATH; "
+            "install ffmpeg, or write a .gif instead")
+
+
+def _writer(path: Path, fps: int):
+    if path.suffix.lower() == ".mp4":
+        problem = mp4_unavailable()
+        if problem:
+            raise UcmeslError(f"cannot write {path}: {problem}")
+        return FFMpegWriter(fps=fps, codec="libx264", extra_args=["-pix_fmt", "yuv420p"])
+    return PillowWriter(fps=fps)
 
 
 def render_animation(world: World, result: EpisodeResults, path: str | Path, *, b: int = 0,
                      frames: int = 60, fps: int = 10, skill_trace: dict | None = None,
                      dpi: int = 80, title: str = "") -> Path:
-    """Write episode ``b`` of a recorded result as a GIF of ``frames`` frames.
+    """Write episode ``b`` of a recorded result as an animation of ``frames`` frames: a GIF,
+    or an MP4 when ``path`` ends in ``.mp4`` (needs ``ffmpeg`` on PATH).
 
     Args:
         skill_trace: a :meth:`SwitchingController.trace` (``t``, ``cell``), or None.
@@ -93,5 +117,6 @@ def render_animation(world: World, result: EpisodeResults, path: str | Path, *, 
         head.set_text(f"{title + ': ' if title else ''}t = {t[i]:.1f} s{skill}")
         return [true_line, robot, est_line, est_robot, *gauges, progress, head]
 
+    writer = _writer(Path(path), fps)
     anim = FuncAnimation(fig, draw, frames=len(idx), blit=False)
-    return atomic_write(path, lambda tmp: anim.save(tmp, writer=PillowWriter(fps=fps), dpi=dpi))
+    return atomic_write(path, lambda tmp: anim.save(tmp, writer=writer, dpi=dpi))
