@@ -209,13 +209,22 @@ def test_refuses_existing_output_and_is_deterministic(models, tmp_path, capsys):
     assert not np.array_equal(shifted["episode_seed"], first["episode_seed"])
 
 
-def test_table_and_trace(models, tmp_path, capsys):
+def test_table_and_trace(models, tmp_path, capsys, monkeypatch):
+    monkeypatch.setenv("COLUMNS", "80")  # a CI log: not a terminal, 80 columns
     out = tmp_path / "results.h5"
     code, stdout, _ = run(evaluate(models, out, "--methods", "best-elite,random-elite,rule",
                                    "--seeds", "2", "--trace"), capsys)
     assert code == 0
     assert "Rubble, degradation 'low'" in stdout and "Best" in stdout and "Random" in stdout
     assert "T_max = 1 s" in stdout
+    # Table 1 is printed 100 columns wide, so no cell wraps: each method's five values on
+    # its own line, the five CIs on the next
+    lines = stdout.splitlines()
+    assert max(map(len, lines)) <= 100
+    for label in ("Best elite", "Random elite", "UC-MESL (rule)"):
+        at = [i for i, ln in enumerate(lines) if ln.strip().startswith(label)]
+        assert len(at) == 1, (label, stdout)
+        assert lines[at[0]].count("±") == 5 and lines[at[0] + 1].count("[") == 5, stdout
     res = load_results(out)
     assert res.header["format_version"] == 3
     assert len(res.traces) == len(res)

@@ -61,3 +61,30 @@ def test_table2_undefined_delta_is_a_dash():
              "difference_ci": [-1.0, 0.0]}]
     text = "\n".join(_render(table2(rows), 200))
     assert "– [–,–]" in text and "-0.50 [-1.00,+0.00]" in text
+
+
+def test_compact_table1_fits_80_columns_one_line_per_method():
+    lines = _render(table1(_results(), "low", 600.0, compact=True)[0], 80)
+    assert max(len(line) for line in lines) <= 80
+    rows = [ln for ln in lines if ln.count("±") and "mean ± std" not in ln]
+    # every method's five numbers on one line (a long name may wrap, a number never)
+    assert len(rows) == len(METHODS) and all(ln.count("±") == 5 for ln in rows), lines
+    assert all(ln.rstrip().endswith("%") for ln in rows)
+    assert not any("[" in ln for ln in rows)  # no CI cells
+    assert "95% CIs left out" in " ".join(" ".join(lines).split())
+
+
+def test_the_tables_console_widens_a_log_and_compacts_a_narrow_terminal(monkeypatch):
+    from rich import console as rich_console
+
+    from ucmesl_cli.cli.common import table_console
+
+    monkeypatch.setenv("COLUMNS", "80")
+    out, compact = table_console()  # pytest's capture: not a terminal
+    assert out.width == 100 and compact is False
+    monkeypatch.setattr(rich_console.Console, "is_terminal", property(lambda self: True))
+    out, compact = table_console()
+    assert out.width == 80 and compact is True
+    monkeypatch.setenv("COLUMNS", "120")
+    out, compact = table_console()
+    assert out.width == 120 and compact is False

@@ -23,6 +23,7 @@ from ucmesl_cli.cli.common import (
     check_positive,
     echo_json,
     resolve_config,
+    table_console,
 )
 from ucmesl_cli.cli.progress import CliProgress
 from ucmesl_cli.config import config_from_json
@@ -236,9 +237,10 @@ def _ablate(archive: Path, family: str, degradation: str, seeds: int | None,
                    "models": {"archive": identity}, "complete": complete,
                    "output": str(output)})
     else:
-        out = Console()
+        out, compact = table_console()
         for table in table1(summary["results"], degradation, plan.t_max, labels=ab.LABELS,
-                            title="Ablation (Table 3)", underline=ab.REFERENCE):
+                            title="Ablation (Table 3)", underline=ab.REFERENCE,
+                            compact=compact):
             out.print(table)
         switching = switching_table(summary["results"], labels=ab.LABELS)
         if switching is not None:

@@ -178,6 +178,24 @@ def _json_safe(obj: Any) -> Any:
     return obj
 
 
+def table_console() -> tuple[Any, bool]:
+    """The rich console the result tables print on (stdout), and whether Table 1 takes its
+    compact layout.
+
+    A terminal keeps its width, and Table 1 goes compact when the terminal is narrower than
+    ``TABLE_WIDTH`` (100) columns. Output that is not a terminal (a log file, a pipe, a CI
+    job with ``COLUMNS=80``) has no width of its own to keep: the tables are printed at
+    least ``TABLE_WIDTH`` wide there, so no cell wraps."""
+    from rich.console import Console
+
+    from ucmesl_cli.experiments.tables import TABLE_WIDTH
+
+    console = Console()
+    if not console.is_terminal:
+        return Console(width=max(console.width, TABLE_WIDTH)), False
+    return console, console.width < TABLE_WIDTH
+
+
 def fmt_number(x: float | None, spec: str) -> str:
     """``x`` formatted with ``spec``, or ``-`` for a missing or non-finite value."""
     return "-" if x is None or not math.isfinite(x) else format(x, spec)

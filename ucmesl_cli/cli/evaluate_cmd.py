@@ -22,6 +22,7 @@ from ucmesl_cli.cli.common import (
     compile_note,
     echo_json,
     resolve_config,
+    table_console,
 )
 from ucmesl_cli.config import DEGRADATION_LEVELS, FAMILIES, config_from_json
 from ucmesl_cli.errors import UcmeslError
@@ -217,10 +218,10 @@ def _show(plan: EvaluationPlan, meta: dict[str, Any], rows: dict[str, Any],
     if json_out:
         echo_json(report(meta, summary) | {"output": None if output is None else str(output)})
     else:
-        out = Console()
+        out, compact = table_console()
         for level in levels:
             if any(r["degradation"] == level for r in summary["results"]):
-                for table in table1(summary["results"], level, plan.t_max):
+                for table in table1(summary["results"], level, plan.t_max, compact=compact):
                     out.print(table)
         switching = switching_table(summary["results"])
         if switching is not None:

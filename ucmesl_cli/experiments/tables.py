@@ -40,24 +40,33 @@ def _label(method: str, labels: dict[str, str] | None) -> str:
     return METHODS[method].label if method in METHODS else method
 
 
+TABLE_WIDTH = 100
+"""Columns Tables 1 and 2 fit without wrapping a cell; below, Table 1 has a compact layout."""
+COMPACT_NOTE = ("Compact layout (fewer than 100 columns): 95% CIs left out; they are in "
+                "--json, the results file and `ucmesl report`.")
+
+
 def table1(results: list[dict[str, Any]], level: str, t_max: float, *,
            labels: dict[str, str] | None = None, title: str | None = None,
-           underline: str | None = None) -> list[Table]:
+           underline: str | None = None, compact: bool = False) -> list[Table]:
     """Table 1 at one degradation level, one table per family: a row per method with
     mean ± std over the 95% bootstrap CI; best bold, second underlined, direction-aware.
 
     ``labels`` names the rows (default: the ``METHODS`` labels); ``title`` prefixes the
     title; ``underline`` is a row whose name is underlined (Table 3's full UC-MESL) instead
-    of the second-best marks."""
+    of the second-best marks. ``compact`` leaves the CIs out (one line per row, about 75
+    columns wide) for a terminal narrower than ``TABLE_WIDTH``."""
     tables = []
     families = list(dict.fromkeys(r["family"] for r in results if r["degradation"] == level))
     for family in families:
         rows = [r for r in results if r["family"] == family and r["degradation"] == level]
+        what = "mean ± std" if compact else "mean ± std [95% bootstrap CI]"
+        note = TTFV_NOTE.format(t_max=t_max) + (" " + COMPACT_NOTE if compact else "")
         table = Table(title=f"{title + ': ' if title else ''}{family.capitalize()}, "
-                            f"degradation {level!r}: mean ± std "
-                            f"[95% bootstrap CI], n = {rows[0]['n']}",
-                      caption=TTFV_NOTE.format(t_max=t_max), box=box.SIMPLE_HEAD,
-                      padding=(0, 0, 0, 1), pad_edge=False)
+                            f"degradation {level!r}: {what}, n = {rows[0]['n']}",
+                      caption=note, box=box.SIMPLE_HEAD,
+                      padding=0 if compact else (0, 0, 0, 1), pad_edge=False,
+                      show_edge=not compact)
         table.add_column("Method")
         for _, header, _ in TABLE1:
             table.add_column(header, justify="right")
@@ -70,6 +79,10 @@ def table1(results: list[dict[str, Any]], level: str, t_max: float, *,
             cells = []
             for m, _, fmt in TABLE1:
                 s = r[m]
+                if compact:
+                    text = f"{_num(fmt, s['mean'])}±{_num(fmt, s['std'])}"
+                    cells.append(_style(text, marks[m][i]))
+                    continue
                 text = f"{_num(fmt, s['mean'])} ± {_num(fmt, s['std'])}"
                 ci = _ci(fmt, s["ci"])
                 cells.append(_style(text, marks[m][i]) + "\n" + ci)
