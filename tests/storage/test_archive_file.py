@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import json
+import subprocess
+import sys
 from datetime import datetime
 from pathlib import Path
 
@@ -154,6 +156,26 @@ def test_round_trip_every_field(saved):
         kids.append(reproduce([e.genome for e in elites], [e.quality for e in elites], 20,
                               CFG.neat, tracker, np.random.default_rng(9), temperature=1.5))
     assert all(_genomes_equal(x, y) for x, y in zip(*kids, strict=True))
+
+
+def test_reading_an_archive_does_not_import_pyribs_and_adding_to_it_then_does(saved):
+    """pyribs (with torch and scikit-learn) is imported only when an archive is added to."""
+    path = saved[0]
+    code = ("import sys\n"
+            "from ucmesl_cli.storage.archive_file import load_archive\n"
+            f"d = load_archive({str(path)!r})\n"
+            "e = list(d.archive.elites())\n"
+            "print(len(e), 'ribs' in sys.modules, 'torch' in sys.modules)\n"
+            "best = max(e, key=lambda x: x.quality)\n"
+            "st = d.archive.add([best.genome], best.descriptor[None], [best.quality + 1.0],\n"
+            "                   {m: [best.metrics[m]] for m in d.archive.metric_names})\n"
+            "print(int(st[0]), len(d.archive), 'ribs' in sys.modules)\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         check=True).stdout.split("\n")
+    k = len(saved[1])
+    assert out[0] == f"{k} False False"
+    # The improved elite replaces its cell's (status 1); every other elite is still there.
+    assert out[1] == f"1 {k} True"
 
 
 def test_check_archive_summarises(saved):

@@ -1,9 +1,11 @@
 """The MAP-Elites skill archive (Sec. 5.2, 5.2.3), on top of pyribs' ``GridArchive``.
 
-pyribs stores the elites: the solution field has ``dtype=object`` so a cell holds a
+pyribs inserts the elites: the solution field has ``dtype=object`` so a cell holds a
 :class:`~ucmesl_cli.skills.genome.Genome` (or any object, e.g. a genome id), the objective is
 Q, the measures are the normalised descriptor, and each per-episode-mean metric is an extra
-float field. The measure space is ``[0, 1]^3`` with pyribs' index epsilon set to 0, so the
+float field. The archive keeps a copy of its rows in cell order, which every read serves, and
+builds pyribs' archive only on its first ``add``: a loaded archive is read, inspected and
+plotted without importing pyribs (which loads torch and scikit-learn). The measure space is ``[0, 1]^3`` with pyribs' index epsilon set to 0, so the
 cell of a descriptor is exactly ``floor(b * N)`` of Sec. 5.2.3 (b = 1 in the last bin), the
 same as :func:`ucmesl_cli.qd.descriptors.cell_index`.
 
@@ -75,23 +77,85 @@ class SkillArchive:
         """pyribs' ``value`` of the last :meth:`add` (the Q gained in each candidate's cell:
         Q for a new cell, Q minus the old elite's for an improvement), for improvement
         emitters."""
-        # Imported here: pyribs takes seconds to import (it loads scikit-learn), which every
-        # command that merely names this module, e.g. ``ucmesl --version``, would pay.
-        from ribs.archives import GridArchive
-
-        self._archive = GridArchive(
-            solution_dim=(), dims=list(self.grid), ranges=[(0.0, 1.0)] * 3, epsilon=0.0,
-            solution_dtype=object, extra_fields={m: ((), np.float64) for m in self.metric_names})
+        self._rows = self._empty_rows()
+        """The elites in flat-index order: ``index``, ``solution``, ``objective``,
+        ``measures`` and one column per metric (what every read serves)."""
+        self._ribs: GridArchive | None = None
+        """pyribs' archive, built on the first :meth:`add` (reading never needs it)."""
 
     @classmethod
     def from_config(cls, cfg: Any, metric_names: Sequence[str] = ()) -> SkillArchive:
         """An empty archive with the grid of ``cfg.descriptor``."""
         return cls(grid=cfg.descriptor.grid, metric_names=metric_names)
 
+    def _empty_rows(self) -> dict[str, np.ndarray]:
+        rows = {"index": np.zeros(0, dtype=np.int32), "solution": np.empty(0, dtype=object),
+                "objective": np.zeros(0), "measures": np.zeros((0, 3))}
+        rows.update({m: np.zeros(0) for m in self.metric_names})
+        return rows
+
+    def _pyribs(self) -> GridArchive:
+        """pyribs' archive holding exactly the current elites (built on first use).
+
+        Imported here: pyribs takes seconds to import (it loads torch and scikit-learn),
+        which reading, inspecting and plotting an archive never need.
+        """
+        if self._ribs is None:
+            from ribs.archives import GridArchive
+
+            self._ribs = GridArchive(
+                solution_dim=(), dims=list(self.grid), ranges=[(0.0, 1.0)] * 3, epsilon=0.0,
+                solution_dtype=object,
+                extra_fields={m: ((), np.float64) for m in self.metric_names})
+            if len(self):
+                # One elite per cell and empty thresholds: every row goes in unchanged.
+                r = self._rows
+                self._ribs.add(r["solution"], r["objective"], r["measures"],
+                               **{m: r[m] for m in self.metric_names})
+        return self._ribs
+
+    def _sync(self) -> None:
+        """Re-read the rows from pyribs after it changed them."""
+        data = self._ribs.data()
+        order = np.argsort(data["index"], kind="stable")
+        self._rows = {k: data[k][order] for k in ("index", "solution", "objective",
+                                                  "measures", *self.metric_names)}
+
+    @classmethod
+    def from_rows(cls, *, grid: Sequence[int], metric_names: Sequence[str],
+                  cells: np.ndarray, genomes: Sequence[Any], descriptors: np.ndarray,
+                  quality: np.ndarray, metrics: dict[str, np.ndarray]) -> SkillArchive:
+        """An archive holding the given elites as they are (a reader's constructor; no
+        insertion rule runs and pyribs is not imported).
+
+        Args:
+            grid: bins per axis.
+            metric_names: the metric columns.
+            cells: (K, 3) distinct grid cells, each ``floor(descriptor * grid)``.
+            genomes, descriptors, quality, metrics: the K elites, as for :meth:`add`.
+        """
+        out = cls(grid=grid, metric_names=metric_names)
+        k = len(genomes)
+        flat = (np.ravel_multi_index(np.asarray(cells, dtype=np.int64).reshape(-1, 3).T,
+                                     out.grid).astype(np.int32) if k
+                else np.zeros(0, dtype=np.int32))
+        if len(np.unique(flat)) != k:
+            raise ValueError("from_rows needs one elite per cell")
+        order = np.argsort(flat, kind="stable")
+        solutions = np.empty(k, dtype=object)
+        for i, g in enumerate(genomes):
+            solutions[i] = g
+        out._rows = {"index": flat[order], "solution": solutions[order],
+                     "objective": np.asarray(quality, dtype=np.float64).reshape(k)[order],
+                     "measures": np.asarray(descriptors, dtype=np.float64).reshape(k, 3)[order]}
+        out._rows.update({m: np.asarray(metrics[m], dtype=np.float64).reshape(k)[order]
+                          for m in out.metric_names})
+        return out
+
     @property
     def ribs_archive(self) -> GridArchive:
         """The underlying pyribs archive (for pyribs' plotting helpers; do not add to it)."""
-        return self._archive
+        return self._pyribs()
 
     @property
     def cells(self) -> int:
@@ -99,12 +163,12 @@ class SkillArchive:
         return int(np.prod(self.grid))
 
     def __len__(self) -> int:
-        return len(self._archive)
+        return len(self._rows["index"])
 
     @property
     def empty(self) -> bool:
         """True when no cell is filled."""
-        return len(self._archive) == 0
+        return len(self) == 0
 
     def add(self, genomes: Sequence[Any], descriptors: np.ndarray, quality: np.ndarray,
             metrics: dict[str, np.ndarray] | None = None) -> np.ndarray:
@@ -150,7 +214,8 @@ class SkillArchive:
             fields[name] = arr
         if n == 0:
             return np.zeros(0, dtype=np.int32)
-        info = self._archive.add(solutions, quality, descriptors, **fields)
+        info = self._pyribs().add(solutions, quality, descriptors, **fields)
+        self._sync()
         self.last_add_value = np.asarray(info["value"], dtype=np.float64)
         return info["status"]
 
@@ -179,7 +244,8 @@ class SkillArchive:
         keep[pos] = False
         rest_genomes = list(data["solution"][keep])
         rest_metrics = {m: data[m][keep] for m in self.metric_names}
-        self._archive.clear()
+        self._pyribs().clear()
+        self._rows = self._empty_rows()
         # The untouched elites go back first and alone (one per cell, so all are taken); the
         # updated ones then compete like any candidate.
         if keep.any():
@@ -188,14 +254,16 @@ class SkillArchive:
         self.add(list(genomes), descriptors, quality, metrics)
 
     def _sorted(self) -> dict[str, np.ndarray]:
-        data = self._archive.data()
-        order = np.argsort(data["index"], kind="stable")
-        return {k: v[order] for k, v in data.items()}
+        return self._rows
+
+    def _grid_index(self, flat: np.ndarray) -> np.ndarray:
+        """(N, 3) int32 grid indices of flat (row-major) cell indices, as pyribs numbers them."""
+        return np.column_stack(np.unravel_index(np.asarray(flat, dtype=np.int64),
+                                                self.grid)).astype(np.int32).reshape(-1, 3)
 
     def filled_cells(self) -> np.ndarray:
         """(K, 3) int32 grid indices of the filled cells, in flat-index order."""
-        flat = np.sort(self._archive.data("index"))
-        return self._archive.int_to_grid_index(flat).reshape(-1, 3)
+        return self._grid_index(self._rows["index"])
 
     def qualities(self) -> np.ndarray:
         """(K,) Q of the filled cells, in flat-index order."""
@@ -208,11 +276,11 @@ class SkillArchive:
 
     def coverage(self) -> float:
         """Filled cells / total cells (Sec. 5.2.3)."""
-        return len(self._archive) / self.cells
+        return len(self) / self.cells
 
     def summary(self) -> dict[str, float]:
         """Filled cells, coverage, QD-score and max/mean/min Q (NaN when empty)."""
-        q = self._archive.data("objective")
+        q = self._rows["objective"]
         return {
             "filled": float(len(q)), "coverage": self.coverage(), "qd_score": float(q.sum()),
             "max_q": float(q.max()) if len(q) else np.nan,
@@ -225,7 +293,7 @@ class SkillArchive:
         cell = np.asarray([cell], dtype=np.int64)
         if cell.shape != (1, 3) or np.any(cell < 0) or np.any(cell >= np.asarray(self.grid)):
             raise ValueError(f"cell must be three indices inside the grid {self.grid}")
-        flat = int(self._archive.grid_to_int_index(cell)[0])
+        flat = int(np.ravel_multi_index(cell[0], self.grid))
         data = self._sorted()
         i = int(np.searchsorted(data["index"], flat))
         if i == len(data["index"]) or data["index"][i] != flat:
@@ -239,7 +307,7 @@ class SkillArchive:
             yield self._elite({k: v[i] for k, v in data.items()}, int(data["index"][i]))
 
     def _elite(self, row: dict[str, Any], flat: int) -> Elite:
-        cell = self._archive.int_to_grid_index(np.asarray([flat]))[0]
+        cell = self._grid_index(np.asarray([flat]))[0]
         return Elite(cell=(int(cell[0]), int(cell[1]), int(cell[2])), index=flat,
                      descriptor=np.asarray(row["measures"], dtype=np.float64).copy(),
                      quality=float(row["objective"]),
@@ -255,7 +323,7 @@ class SkillArchive:
         """
         data = self._sorted()
         return {
-            "index": self._archive.int_to_grid_index(data["index"]).reshape(-1, 3),
+            "index": self._grid_index(data["index"]),
             "descriptor": data["measures"].astype(np.float64),
             "quality": data["objective"].astype(np.float64),
             "metrics": {m: data[m].astype(np.float64) for m in self.metric_names},

@@ -389,8 +389,11 @@ def _read_archive_open(h5: h5py.File, p: Path) -> tuple[ArchiveData, ArchiveInfo
 
     selector_in(h5, p)
 
-    archive = SkillArchive(grid=tuple(grid.tolist()), metric_names=metric_names)
-    archive.add(genomes, descriptor, quality, metrics)
+    # The checks above make the stored rows a valid archive as they are: no insertion rule
+    # (and no pyribs import) is needed to hold them.
+    archive = SkillArchive.from_rows(grid=tuple(grid.tolist()), metric_names=metric_names,
+                                     cells=index, genomes=genomes, descriptors=descriptor,
+                                     quality=quality, metrics=metrics)
     q = quality
     info = ArchiveInfo(
         path=str(p), format_version=int(header["format_version"]),
