@@ -1,8 +1,10 @@
 #!/usr/bin/env bash
 # The whole study at one preset (default lab): the MAP-Elites skill archive, the Single NEAT
-# baseline, the learned selector, PPO and SAC, then Tables 1-2 (`evaluate --degradation all`
-# with every method) and Table 3 (`ablate`). Run the same command again after an
-# interruption: the trainings continue from their checkpoints and finished stages are skipped.
+# baseline, the learned selector, PPO and SAC, then Tables 1-2 (`evaluate --degradation all
+# --trace` with every method), Table 3 (`ablate`), every figure and the report. Run the same
+# command again after an interruption: the trainings continue from their checkpoints and
+# finished stages are skipped. `ucmesl reproduce --preset P -o OUT_DIR` runs the same stages
+# into the same files in one process (one training after the other).
 # Usage: [PRESET=lab] [WORKERS=N] [NORM=paper|norm.h5] examples/full-study.sh OUT_DIR
 # NORM is evolve's --norm (default: the App. A.1 pilot episodes in this simulator).
 set -euo pipefail
@@ -63,10 +65,27 @@ log "Tables 1-2: every method at every degradation level"
 # The same command continues an unfinished all.h5 and only shows a complete one.
 ucmesl evaluate --preset "$preset" "${workers[@]}" --archive "$out/skills.h5" \
   --single "$out/single.h5" --ppo "$out/ppo.h5" --sac "$out/sac.h5" \
-  --degradation all -o "$out/all.h5" --json > "$out/all.json.tmp"
+  --degradation all --trace -o "$out/all.h5" --json > "$out/all.json.tmp"
 mv "$out/all.json.tmp" "$out/all.json"
 log "Table 3: ablations"
 ucmesl ablate "$out/skills.h5" --preset "$preset" "${workers[@]}" -o "$out/ablate.h5" \
   --json > "$out/ablate.json.tmp"
 mv "$out/ablate.json.tmp" "$out/ablate.json"
+
+log "figures: $out/figures"
+fig="$out/figures"
+mkdir -p "$fig"
+ucmesl plot archive "$out/skills.h5" -o "$fig/archive.png" --force > /dev/null
+ucmesl plot growth "$out/skills.h5" -o "$fig/growth.png" --force > /dev/null
+ucmesl plot results "$out/all.h5" -o "$fig/results.png" --force > /dev/null
+ucmesl plot ablation "$out/ablate.h5" -o "$fig/ablation.png" --force > /dev/null
+ucmesl plot training "$out/skills.h5" "$out/ppo.h5" "$out/sac.h5" "$out/ablate.h5" \
+  -o "$fig/training.png" --force > /dev/null
+for method in learned rule; do  # Figure 1: episode 0 on rubble at level low
+  ucmesl plot skill-usage "$out/all.h5" --method "$method" --family rubble \
+    --degradation low -o "$fig/skill-usage-$method.png" --force > /dev/null
+done
+log "report: $out/report"
+ucmesl report "$out/all.h5" "$out/ablate.h5" "$out/skills.h5" "$out/ppo.h5" "$out/sac.h5" \
+  -o "$out/report" --force > /dev/null
 log "done: $out"

@@ -88,6 +88,12 @@ def test_full_study_runs_every_stage_and_a_second_run_continues(tmp_path):
     assert read_selector(tmp_path / "skills.h5").trained_steps > 0
     table1 = json.loads((tmp_path / "all.json").read_text())
     assert table1 and (tmp_path / "ablate.json").read_text().strip()
+    # the same figures and report as `ucmesl reproduce` writes
+    from ucmesl_cli.cli.reproduce_cmd import STAGES  # noqa: F401 (the command exists)
+    for name in ("archive", "growth", "results", "ablation", "training",
+                 "skill-usage-learned", "skill-usage-rule"):
+        assert (tmp_path / "figures" / f"{name}.png").stat().st_size > 10_000, name
+    assert "### Table 3" in (tmp_path / "report" / "REPORT.md").read_text()
     before = (tmp_path / "all.h5").stat().st_mtime_ns
     again = _run("full-study.sh", tmp_path, WORKERS="1")
     assert again.returncode == 0, again.stderr

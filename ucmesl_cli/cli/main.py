@@ -36,6 +36,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "train-selector": ("ucmesl_cli.cli.selector_cmd", "train_selector"),
     "ablate": ("ucmesl_cli.cli.ablate_cmd", "ablate"),
     "report": ("ucmesl_cli.cli.report_cmd", "report"),
+    "reproduce": ("ucmesl_cli.cli.reproduce_cmd", "reproduce"),
     "config": ("ucmesl_cli.cli.config_cmd", "app"),
     "bench": ("ucmesl_cli.cli.bench", "app"),
     "render": ("ucmesl_cli.cli.render", "app"),
