@@ -603,6 +603,11 @@ class SelectorConfig:
     """Rule 6 b* (Sec. 5.4.2)."""
     dwell_time: float = 15.0
     """Minimum dwell time tau_dwell in s (Sec. 5.4.2, App. A.5)."""
+    recovery_time: float = 0.0
+    """Stuck recovery of the switching layer, off at 0: a robot whose estimated position has
+    moved less than ``episode.stuck_radius`` in this many s switches at once to the next
+    usable elite in order of Q, whatever the dwell time (ours, an option after a navigation
+    stack's recovery behaviour; docs/deviations.md "Stuck recovery")."""
     hidden: tuple[int, ...] = (64, 64)
     """Learned selector MLP sizes (App. A.5)."""
     learning_rate: float = 3e-4
@@ -975,6 +980,7 @@ def validate(cfg: Config) -> Config:
         (cfg.maps.resolution > 0, "maps.resolution must be > 0"),
         (cfg.quality.confirm_modalities >= 1, "quality.confirm_modalities must be >= 1"),
         (cfg.selector.dwell_time >= 0, "selector.dwell_time must be >= 0"),
+        (cfg.selector.recovery_time >= 0, "selector.recovery_time must be >= 0"),
         (0.0 <= cfg.selector.p_stay < 1.0, "selector.p_stay must be in [0, 1)"),
         (cfg.selector.decision_period >= cfg.episode.dt,
          "selector.decision_period must be >= episode.dt"),

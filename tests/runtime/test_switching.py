@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import dataclasses
 import pickle
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -47,6 +49,7 @@ class Clock:
         self.t = 0.0
         self.done = np.zeros(n, dtype=bool)
         self.switches = np.zeros(n, dtype=np.int64)
+        self.belief = SimpleNamespace(est_pose=np.zeros((n, 3)))
 
     def note_switches(self, switched: np.ndarray) -> None:
         self.switches += switched & ~self.done
@@ -98,16 +101,19 @@ def schedule(step: int) -> np.ndarray:
     ])
 
 
-def drive(controller, steps: int, n: int = 3) -> tuple[np.ndarray, Clock]:
-    """Skills run per step (steps, n) when ``schedule`` drives ``controller``."""
+def drive(controller, steps: int, n: int = 3, *, speed=0.3,
+          g=schedule) -> tuple[np.ndarray, Clock]:
+    """Skills run per step (steps, n) when ``g`` drives ``controller``, each robot's position
+    estimate moving at ``speed`` m/s (a scalar or one per robot) along x."""
     clock = Clock(n)
     controller.reset(clock)
     obs = np.random.default_rng(0).normal(size=(n, OBS_DIM))
     skills = []
     for k in range(steps):
-        controller.act(obs, schedule(k), clock)
+        controller.act(obs, g(k), clock)
         skills.append(controller.current.copy())
         clock.t += DT  # accumulated like the simulator's clock
+        clock.belief.est_pose[:, 0] += np.asarray(speed) * DT
     return np.array(skills), clock
 
 
@@ -394,3 +400,31 @@ def test_a_recorded_chunk_carries_the_running_skill():
     np.testing.assert_array_equal(tr["rule1"], tr["g"][:, :, 4] >= cfg.selector.h_crit)
     # the switches of the trace are those the episode metrics count
     np.testing.assert_array_equal(tr["switched"].sum(axis=0), out["switches"])
+
+
+def test_a_stuck_robot_switches_to_the_next_usable_elite_by_q():
+    """Stuck recovery: a robot whose position estimate stays within stuck_radius for
+    recovery_time s takes the usable elites in order of Q (never the one it runs), whatever
+    the dwell time; a moving robot, and a robot under Rule 1, never does."""
+    assert CFG.selector.recovery_time == 0.0  # an option, off by default
+    on = dataclasses.replace(CFG, selector=dataclasses.replace(CFG.selector,
+                                                               recovery_time=10.0))
+    c = SwitchingController(on, ELITES)
+    order = c.recovery_order
+    q = c.library.quality[order]
+    assert len(order) >= 2 and np.all(np.diff(q) <= 0)
+    assert c.library.usable(CFG.selector)[order].all()
+    quiet = lambda k: np.stack([g_state(), g_state(), g_state(hazard=0.9)])  # noqa: E731
+    steps = int(round(25.0 / DT))
+    skills, clock = drive(c, steps, speed=np.array([0.0, 0.3, 0.0]), g=quiet)
+    t10, t20 = int(round(10.0 / DT)), int(round(20.0 / DT))
+    first = order[0] if order[0] != skills[0, 0] else order[1]
+    assert (skills[:t10, 0] == skills[0, 0]).all() and skills[t10, 0] == first
+    # Ten seconds later, still stuck: the next one, although the dwell time has not passed.
+    assert skills[t20, 0] != first and skills[t20, 0] in order
+    assert c.recoveries.tolist() == [2, 0, 0]
+    assert (skills[:, 1] == skills[0, 1]).all()  # moving: Rule 6 default throughout
+    assert (skills[:, 2] == skills[0, 2]).all()  # Rule 1 holds: no recovery
+    off = SwitchingController(CFG, ELITES)
+    skills, _ = drive(off, steps, speed=0.0, g=quiet)
+    assert (skills[:, 0] == skills[0, 0]).all() and off.recoveries.tolist() == [0, 0, 0]

@@ -94,8 +94,20 @@ class SwitchingController:
         self.h_crit = float(cfg.selector.h_crit)
         self.net = NetworkBatch.from_genomes(library.genomes, v_max=cfg.robot.v_max,
                                              omega_max=cfg.robot.omega_max)
-        self.default = default_elite(library, cfg.selector, library.usable(cfg.selector))
+        usable = library.usable(cfg.selector)
+        self.default = default_elite(library, cfg.selector, usable)
         """Alg. 2 line 2: k_0, the Rule 6 default skill (for any selector)."""
+        self.recovery_time = float(cfg.selector.recovery_time)
+        self.stuck_radius = float(cfg.episode.stuck_radius)
+        idx = np.flatnonzero(usable)
+        self.recovery_order = idx[np.lexsort((idx, -library.quality[idx]))]
+        """Usable elites, best Q first: the skills a stuck robot tries in turn."""
+        self._anchor = np.zeros((0, 2))
+        """(B, 2) estimated position where each robot last moved stuck_radius away from."""
+        self._t_anchor = np.zeros(0)
+        self._tries = np.zeros(0, dtype=np.int64)
+        self.recoveries = np.zeros(0, dtype=np.int64)
+        """(B,) stuck recoveries of each robot's episode."""
         self.keep_trace = bool(trace)
         self.dt = float(cfg.episode.dt)
         self.current = np.zeros(0, dtype=np.int64)
@@ -116,6 +128,42 @@ class SwitchingController:
         self._trace = {}
         self._signals = {}
         self._fired = np.full(n, DEFAULT_RULE, dtype=np.int64)
+        self._anchor = np.array(mission.belief.est_pose[:, :2], dtype=np.float64, copy=True)
+        self._t_anchor = np.full(n, mission.t, dtype=np.float64)
+        self._tries = np.zeros(n, dtype=np.int64)
+        self.recoveries = np.zeros(n, dtype=np.int64)
+
+    def _recover(self, now: np.ndarray, mission: Mission, rule1: np.ndarray) -> np.ndarray:
+        """(B,) the elite each stuck robot switches to now, -1 for the others.
+
+        Stuck: the robot's own position estimate has stayed within ``stuck_radius`` of where
+        it was ``recovery_time`` s ago. Such a robot takes the next usable elite in order of
+        Q (never the one it runs), and its clock starts again. Rule 1 goes first: a robot whose
+        hazard reading makes it query keeps the Rule 1 choice.
+        """
+        n = len(self.current)
+        out = np.full(n, -1, dtype=np.int64)
+        if self.recovery_time <= 0 or len(self.recovery_order) < 2:
+            return out
+        pos = np.asarray(mission.belief.est_pose[:, :2], dtype=np.float64)
+        now = np.broadcast_to(np.asarray(now, dtype=np.float64), (n,))
+        moved = np.hypot(*(pos - self._anchor).T) >= self.stuck_radius
+        self._anchor[moved] = pos[moved]
+        self._t_anchor[moved] = now[moved]
+        stuck = (~moved & ~mission.done & ~rule1
+                 & (now - self._t_anchor >= self.recovery_time - CLOCK_TOLERANCE))
+        order = self.recovery_order
+        for b in np.flatnonzero(stuck):
+            k = order[self._tries[b] % len(order)]
+            if k == self.current[b]:
+                self._tries[b] += 1
+                k = order[self._tries[b] % len(order)]
+            self._tries[b] += 1
+            out[b] = k
+            self._anchor[b] = pos[b]
+            self._t_anchor[b] = now[b]
+            self.recoveries[b] += 1
+        return out
 
     def act(self, obs: np.ndarray, g: np.ndarray, mission: Mission) -> np.ndarray:
         g = np.asarray(g, dtype=np.float64)
@@ -130,6 +178,8 @@ class SwitchingController:
         if query.any():
             chosen = np.where(query, np.asarray(self.selector.select(g, self.current),
                                                 dtype=np.int64), self.current)
+        recover = self._recover(now, mission, rule1)
+        chosen = np.where(recover >= 0, recover, chosen)
         switched = chosen != self.current  # lines 13-15
         self.t_switch = np.where(switched, now, self.t_switch)
         self.current = chosen
