@@ -490,6 +490,8 @@ def _memory_child(cfg_json: str, family: str, batch: int, steps: int, level: str
 
 _MEMORY_SCRIPT = """
 import json, sys
+from ucmesl_cli.parallel.executors import exit_with_parent
+exit_with_parent(int(sys.argv[1]))  # a killed bench memory leaves no run behind
 from ucmesl_cli.bench import _memory_child
 args = json.load(sys.stdin)
 print(json.dumps(_memory_child(**args)))
@@ -506,7 +508,8 @@ def _run_memory_child(cfg: Config, family: str, batch: int, steps: int, level: s
 
     args = {"cfg_json": cfg.to_json(), "family": family, "batch": batch, "steps": steps,
             "level": level, "seed": seed}
-    proc = subprocess.run([sys.executable, "-c", _MEMORY_SCRIPT], input=json.dumps(args),
+    proc = subprocess.run([sys.executable, "-c", _MEMORY_SCRIPT, str(os.getpid())],
+                          input=json.dumps(args),
                           capture_output=True, text=True, env={**os.environ, **WORKER_ENV},
                           check=False)
     if proc.returncode != 0:

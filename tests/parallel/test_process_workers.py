@@ -74,51 +74,30 @@ def test_default_backend_runs_with_an_empty_numba_cache(tmp_path):
     assert check_archive(out).iterations == 2
 
 
-def test_workers_exit_when_the_parent_is_killed(tmp_path):
-    path = tmp_path / "k.h5"
-    proc = subprocess.Popen(_cli(tmp_path, "evolve", "--preset", "smoke", "--iters", "1000",
-                                 "--backend", "process", "--workers", "2", "--norm", "paper",
-                                 "--checkpoint-every", "1", "-o", str(path)),
-                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    try:
-        # Mid-run: the first checkpoint is on disk, so the workers have done real work.
-        deadline = time.time() + 300
-        while time.time() < deadline and not (path.exists() and path.stat().st_size > 0):
-            assert proc.poll() is None, "evolve exited early"
-            time.sleep(0.2)
-        workers = _children(proc.pid)
-        assert len(workers) >= 2, f"no worker processes: {workers}"
-    finally:
-        os.kill(proc.pid, signal.SIGKILL)
-        proc.wait()
-    deadline = time.time() + 15
-    while time.time() < deadline and any(_alive(w) for w in workers):
-        time.sleep(0.2)
-    left = [w for w in workers if _alive(w)]
-    for w in left:  # do not leave them behind on a failure
-        os.kill(w, signal.SIGKILL)
-    assert not left, f"workers {left} outlived their parent"
-
-
 def _in_session(sid: int) -> list[int]:
     """Live processes of the session ``sid``: a command started in its own session and every
     process it started (none of them starts a session of its own)."""
     return _live(3, sid)
 
 
-def _kill_when_written(argv: list[str], out: Path, helpers: int) -> list[int]:
-    """Run ``argv`` in a session of its own; once ``out`` holds its first checkpoint and at
-    least ``helpers`` processes run beside it, kill -9 it. Returns the processes still alive
-    in its session 10 s later (killed on the way out)."""
+def _kill_when(argv: list[str], helpers: int, out: Path | None = None) -> list[int]:
+    """Run ``argv`` in a session of its own; once at least ``helpers`` processes run beside
+    it (and ``out``, if given, holds its first checkpoint: the helpers have done real work),
+    kill -9 it. Returns the processes still alive in its session 10 s later (killed on the
+    way out)."""
     proc = subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
                             start_new_session=True)
     try:
         deadline = time.time() + 300
-        while time.time() < deadline and not (out.exists() and out.stat().st_size > 0
-                                              and len(_in_session(proc.pid)) > helpers):
+        while time.time() < deadline and not (
+                (out is None or (out.exists() and out.stat().st_size > 0))
+                and len(_in_session(proc.pid)) > helpers):
             assert proc.poll() is None, f"exited early: {proc.stderr.read().decode()[-2000:]}"
             time.sleep(0.2)
         assert len(_in_session(proc.pid)) > helpers, "no helper processes started"
+        if out is None:  # nothing to wait for: let the helpers get to work
+            time.sleep(3.0)
+            assert proc.poll() is None, f"exited early: {proc.stderr.read().decode()[-2000:]}"
     finally:
         os.kill(proc.pid, signal.SIGKILL)
         proc.wait()
@@ -131,7 +110,28 @@ def _kill_when_written(argv: list[str], out: Path, helpers: int) -> list[int]:
     return left
 
 
-@pytest.mark.slow
+# Every command that starts processes with the default (process) backend, killed mid-run:
+# its pool workers, the pool's resource tracker, ablate's manager and bench memory's fresh
+# interpreter must all be gone 10 s later. train-selector and train-baseline start none.
+
+
+def test_workers_exit_when_the_parent_is_killed(tmp_path):
+    # Two pool workers and the resource tracker.
+    out = tmp_path / "k.h5"
+    left = _kill_when(_cli(tmp_path, "evolve", "--preset", "smoke", "--iters", "1000",
+                           "--backend", "process", "--workers", "2", "--norm", "paper",
+                           "--checkpoint-every", "1", "-o", str(out)), helpers=3, out=out)
+    assert not left, f"processes {left} outlived evolve"
+
+
+def test_normalize_leaves_no_process_behind_when_killed(tmp_path):
+    # normalize writes only at the end: killed while its two workers run pilot episodes.
+    left = _kill_when(_cli(tmp_path, "normalize", "--preset", "smoke", "--episodes", "400",
+                           "--backend", "process", "--workers", "2", "-o",
+                           str(tmp_path / "norm.h5")), helpers=3)
+    assert not left, f"processes {left} outlived normalize"
+
+
 def test_ablate_leaves_no_process_behind_when_killed(tmp_path):
     # Two selector trainings in two pool workers, fed through a multiprocessing manager;
     # beside them the resource tracker: four helpers, none of which may outlive ablate.
@@ -139,22 +139,37 @@ def test_ablate_leaves_no_process_behind_when_killed(tmp_path):
     toml = tmp_path / "long.toml"
     toml.write_text("[selector]\ntotal_steps = 100000\n")
     out = tmp_path / "ablate.h5"
-    left = _kill_when_written(_cli(tmp_path, "ablate", str(archive), "--preset", "smoke",
-                                   "--config", str(toml), "--variants", "no-semantics",
-                                   "--backend", "process", "--workers", "2", "-o", str(out)),
-                              out, helpers=3)
+    left = _kill_when(_cli(tmp_path, "ablate", str(archive), "--preset", "smoke", "--config",
+                           str(toml), "--variants", "no-semantics", "--backend", "process",
+                           "--workers", "2", "-o", str(out)), helpers=3, out=out)
     assert not left, f"processes {left} outlived ablate"
 
 
-@pytest.mark.slow
 def test_evaluate_leaves_no_process_behind_when_killed(tmp_path):
     archive = save_crafted(tmp_path / "skills.h5")
     toml = tmp_path / "one.toml"
     toml.write_text("[evaluation]\nt_max = 2.0\n[compute]\nbatch = 1\n")
     out = tmp_path / "results.h5"
-    left = _kill_when_written(_cli(tmp_path, "evaluate", "--archive", str(archive), "--preset",
-                                   "smoke", "--config", str(toml), "--methods",
-                                   "best-elite,random-elite", "--seeds", "40", "--backend",
-                                   "process", "--workers", "2", "-o", str(out)),
-                              out, helpers=2)
+    left = _kill_when(_cli(tmp_path, "evaluate", "--archive", str(archive), "--preset",
+                           "smoke", "--config", str(toml), "--methods",
+                           "best-elite,random-elite", "--seeds", "40", "--backend",
+                           "process", "--workers", "2", "-o", str(out)), helpers=2, out=out)
     assert not left, f"processes {left} outlived evaluate"
+
+
+@pytest.mark.parametrize("argv", [
+    pytest.param(("bench", "sim", "--preset", "smoke", "--family", "rubble", "--batch", "4",
+                  "--steps", "100000", "--workers", "2", "--json"), id="bench-sim"),
+    pytest.param(("bench", "evolve", "--preset", "smoke", "--iters", "50", "--backend",
+                  "process", "--workers", "2", "--json"), id="bench-evolve")])
+def test_bench_leaves_no_process_behind_when_killed(tmp_path, argv):
+    left = _kill_when(_cli(tmp_path, *argv), helpers=3)
+    assert not left, f"processes {left} outlived bench {argv[1]}"
+
+
+def test_bench_memory_leaves_no_run_behind_when_killed(tmp_path):
+    # Each batch size runs in a fresh interpreter of its own, which must not finish its run
+    # alone once bench memory is gone.
+    left = _kill_when(_cli(tmp_path, "bench", "memory", "--preset", "smoke", "--steps",
+                           "5000", "--json"), helpers=1)
+    assert not left, f"processes {left} outlived bench memory"

@@ -99,6 +99,14 @@ def _watch_parent(parent_pid: int, period: float) -> None:
         time.sleep(period)
 
 
+def exit_with_parent(parent_pid: int) -> None:
+    """End this process within ``WATCHDOG_PERIOD`` seconds of ``parent_pid`` ceasing to be
+    its parent (it died, even by ``kill -9``), from a daemon thread. Pass the pid the
+    parent had when it started this process: if it died already, the process ends at once."""
+    threading.Thread(target=_watch_parent, args=(parent_pid, WATCHDOG_PERIOD),
+                     name="ucmesl-parent-watchdog", daemon=True).start()
+
+
 def _init_worker() -> None:
     # Ctrl-C reaches the whole process group: the parent checkpoints and stops, so the
     # workers must not die mid-chunk.
@@ -106,8 +114,7 @@ def _init_worker() -> None:
     # A worker whose parent died would otherwise sit idle, holding its memory, for ever.
     parent = mp.parent_process()
     if parent is not None and parent.pid is not None:
-        threading.Thread(target=_watch_parent, args=(parent.pid, WATCHDOG_PERIOD),
-                         name="ucmesl-parent-watchdog", daemon=True).start()
+        exit_with_parent(parent.pid)
 
 
 def run_task(fn: Callable[[Any], Any], chunk: Any, freeze: bool = False) -> Any:
