@@ -209,3 +209,19 @@ def test_a_damaged_selector_is_refused_by_every_reader(archive_file, tmp_path, c
         assert err.startswith(f"error: {path}: ") and "/selector" in err, err
         assert err.count("\n") == 1 and stdout == "", f"{name}: {err}"
         assert list(out.iterdir()) == [], f"{name} wrote {list(out.iterdir())}"
+
+
+def test_a_figure_replaces_what_a_killed_plot_left(archive_file, tmp_path, capsys):
+    """A plot killed while it saved leaves its temporary file beside the figure; the next
+    plot of that figure removes it, and leaves neither a temporary file nor a lock."""
+    path, _ = archive_file
+    figures = tmp_path / "figures"
+    figures.mkdir()
+    left = figures / ".archive.k1ll3d_x.png"  # as tempfile.mkstemp names it
+    left.write_bytes(b"\x89PNG half a figure")
+    other = figures / ".growth.k1ll3d_x.png"  # another figure's: not this plot's business
+    other.write_bytes(b"\x89PNG")
+    code, _, err = run(["plot", "archive", str(path), "-o", str(figures / "archive.png")],
+                       capsys)
+    assert code == 0, err
+    assert sorted(p.name for p in figures.iterdir()) == [other.name, "archive.png"]
