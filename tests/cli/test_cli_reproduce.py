@@ -164,12 +164,16 @@ def test_an_unfinished_evaluation_is_continued_and_what_follows_redone(tiny):
     figures and the report are then redrawn from it, the trainings are left alone."""
     out = tiny["out"]
     rows = load_results(out / "all.h5").rows
+    figures = {f: (out / "figures" / f).stat().st_mtime_ns for f in FIGURES}
     with h5py.File(out / "all.h5", "a") as h5:
         h5.attrs["complete"] = "false"
     report, err = reproduce(out, *tiny["options"])
     got = statuses(report)
     assert [s for s, v in got.items() if v == "done"] == ["evaluate", "figures", "report"]
     assert "evaluate): continuing" in err
+    # the figures drawn from all.h5 are drawn again, the others are current
+    redrawn = {f for f, t in figures.items() if (out / "figures" / f).stat().st_mtime_ns != t}
+    assert redrawn == {"results.png", "skill-usage-learned.png", "skill-usage-rule.png"}
     again = load_results(out / "all.h5")
     assert again.meta["complete"] is True
     for key in ("seed", "episode_seed", "victims", "coverage"):

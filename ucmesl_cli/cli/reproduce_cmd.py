@@ -18,10 +18,10 @@ stage                 output
 
 A stage whose output is complete is skipped; one whose output is partial (an interrupted
 run) is continued from its checkpoint; so the same command continues an interrupted study.
-A stage whose inputs changed in this run (an earlier stage did work) is brought up to date:
-``evaluate`` and ``ablate`` start again when the model files they were made from changed,
-a selector trained on other elites is trained again, the figures and the report are
-redrawn.
+A stage whose inputs changed is brought up to date: ``evaluate`` and ``ablate`` start
+again when the model files they were made from changed (their sha256), a selector trained
+on other elites is trained again, a figure or the report older than a file it is drawn from
+is drawn again.
 """
 
 from __future__ import annotations
@@ -71,8 +71,6 @@ class Study:
     families: list[str]
     quiet: bool
     """``--json``: the stages' progress bars off, as with their own ``--json``."""
-    changed: bool = False
-    """An earlier stage did work in this run (later stages must not trust what they hold)."""
     records: list[dict[str, Any]] = field(default_factory=list)
     step: str = ""
     """The running stage as ``[i/n] title``, the prefix of its lines."""
@@ -174,7 +172,6 @@ def _evolve(study: Study, stage: str) -> str:
     _quietly(lambda: evolve(preset=study.preset, config=study.config, output=path,
                             resume=True, workers=study.workers, backend=study.backend,
                             mode=mode, norm=study.norm, json_out=study.quiet))
-    study.changed = True
     return f"done ({_evolve_state(path, mode)[1]})"
 
 
@@ -194,7 +191,6 @@ def _selector(study: Study, stage: str) -> str:
                                     study.preset, config=None if state == "partial" else
                                     study.config, resume=state != "stale",
                                     force=state == "stale", json_out=study.quiet))
-    study.changed = True
     return f"done ({_selector_state(archive)[1]})"
 
 
@@ -213,7 +209,6 @@ def _policy(study: Study, stage: str) -> str:
     else:
         _quietly(lambda: train_baseline(stage, preset=study.preset, config=study.config,
                                         output=path, json_out=study.quiet))
-    study.changed = True
     return f"done ({_policy_state(path)[1]})"
 
 
@@ -276,8 +271,7 @@ def _evaluate(study: Study, stage: str) -> str:
             families=",".join(study.families), degradation="all", preset=study.preset,
             config=study.config, backend=study.backend, workers=study.workers, trace=True,
             force=force, output=path, json_out=study.quiet))
-        study.changed = True
-    _write_json(summary, evaluation_json(path))
+        _write_json(summary, evaluation_json(path))
     return f"done ({len(load_results(path))} episodes; {summary.name})"
 
 
@@ -303,27 +297,41 @@ def _ablate(study: Study, stage: str) -> str:
                                 degradation=ABLATION_LEVEL, preset=study.preset,
                                 config=study.config, backend=study.backend,
                                 workers=study.workers, output=path, json_out=study.quiet))
-        study.changed = True
-    _write_json(summary, ablation_json(path))
+        _write_json(summary, ablation_json(path))
     return f"done ({len(load_ablation(path)[0])} episodes; {summary.name})"
 
 
-def figure_jobs(study: Study) -> list[tuple[str, Callable[[Path], Any]]]:
-    """(file name, draw(path)) of every figure of the study's files (``ucmesl plot``)."""
+def _current(target: Path, inputs: list[Path]) -> bool:
+    """``target`` exists and is newer than every file it is drawn from."""
+    if not target.exists():
+        return False
+    made = target.stat().st_mtime_ns
+    return all(p.stat().st_mtime_ns <= made for p in inputs if p.exists())
+
+
+def figure_jobs(study: Study) -> list[tuple[str, list[Path], Callable[[Path], Any]]]:
+    """(file name, the files it is drawn from, draw(path)) of every figure of the study
+    (``ucmesl plot``)."""
     from ucmesl_cli.cli import plot_cmd
 
     s = study.path
-    jobs: list[tuple[str, Callable[[Path], Any]]] = [
-        ("archive.png", lambda p: plot_cmd.archive(s("skills"), output=p, force=True)),
-        ("growth.png", lambda p: plot_cmd.growth([s("skills")], output=p, force=True)),
-        ("results.png", lambda p: plot_cmd.results(s("evaluate"), output=p, force=True)),
-        ("ablation.png", lambda p: plot_cmd.ablation(s("ablate"), output=p, force=True)),
-        ("training.png", lambda p: plot_cmd.training(
-            [s("skills"), s("ppo"), s("sac"), s("ablate")], output=p, force=True))]
+    histories = [s("skills"), s("ppo"), s("sac"), s("ablate")]
+    jobs: list[tuple[str, list[Path], Callable[[Path], Any]]] = [
+        ("archive.png", [s("skills")],
+         lambda p: plot_cmd.archive(s("skills"), output=p, force=True)),
+        ("growth.png", [s("skills")],
+         lambda p: plot_cmd.growth([s("skills")], output=p, force=True)),
+        ("results.png", [s("evaluate")],
+         lambda p: plot_cmd.results(s("evaluate"), output=p, force=True)),
+        ("ablation.png", [s("ablate")],
+         lambda p: plot_cmd.ablation(s("ablate"), output=p, force=True)),
+        ("training.png", histories,
+         lambda p: plot_cmd.training(histories, output=p, force=True))]
     for method in ("learned", "rule"):
-        jobs.append((f"skill-usage-{method}.png", lambda p, m=method: plot_cmd.skill_usage(
-            s("evaluate"), method=m, episode=0, family=study.families[0],
-            degradation=ABLATION_LEVEL, output=p, force=True)))
+        jobs.append((f"skill-usage-{method}.png", [s("evaluate")],
+                     lambda p, m=method: plot_cmd.skill_usage(
+                         s("evaluate"), method=m, episode=0, family=study.families[0],
+                         degradation=ABLATION_LEVEL, output=p, force=True)))
     return jobs
 
 
@@ -331,26 +339,29 @@ def _figures(study: Study, stage: str) -> str:
     folder = study.out / "figures"
     folder.mkdir(exist_ok=True)
     drawn = 0
-    for name, draw in figure_jobs(study):
+    for name, inputs, draw in figure_jobs(study):
         target = folder / name
-        if target.exists() and not study.changed:
+        if _current(target, inputs):
             continue
         _quietly(lambda d=draw, t=target: d(t))
         drawn += 1
     if not drawn:
         return f"skipped: complete ({folder}/)"
-    study.changed = True
     return f"done ({drawn} figures in {folder}/)"
+
+
+REPORT_INPUTS = ("evaluate", "ablate", "skills", "ppo", "sac")
+"""The files of the report (single.h5 is a model of the results, not an archive of skills:
+Sec. 7.5 leaves it out)."""
 
 
 def _report(study: Study, stage: str) -> str:
     from ucmesl_cli.cli.report_cmd import report
 
     folder = study.out / "report"
-    if (folder / "REPORT.md").exists() and not study.changed:
+    files = [study.path(k) for k in REPORT_INPUTS]
+    if _current(folder / "REPORT.md", files):
         return f"skipped: complete ({folder}/REPORT.md)"
-    # single.h5 is a model of the results, not an archive of skills: Sec. 7.5 leaves it out
-    files = [study.path(k) for k in ("evaluate", "ablate", "skills", "ppo", "sac")]
     _quietly(lambda: report(files, output=folder, force=True))
     return f"done ({folder}/REPORT.md, report.html)"
 
