@@ -124,6 +124,16 @@ def test_workers_exit_when_the_parent_is_killed(tmp_path):
     assert not left, f"processes {left} outlived evolve"
 
 
+def test_reproduce_leaves_no_process_behind_when_killed(tmp_path):
+    # The whole study in one process: killed in its first stage, evolve's, once the
+    # archive holds a checkpoint.
+    study = tmp_path / "study"
+    left = _kill_when(_cli(tmp_path, "reproduce", "--preset", "smoke", "--norm", "paper",
+                           "--backend", "process", "--workers", "2", "-o", str(study)),
+                      helpers=3, out=study / "skills.h5")
+    assert not left, f"processes {left} outlived reproduce"
+
+
 def test_normalize_leaves_no_process_behind_when_killed(tmp_path):
     # normalize writes only at the end: killed while its two workers run pilot episodes.
     left = _kill_when(_cli(tmp_path, "normalize", "--preset", "smoke", "--episodes", "400",
