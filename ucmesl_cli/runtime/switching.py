@@ -128,7 +128,8 @@ class SwitchingController:
         self._trace = {}
         self._signals = {}
         self._fired = np.full(n, DEFAULT_RULE, dtype=np.int64)
-        self._anchor = np.array(mission.belief.est_pose[:, :2], dtype=np.float64, copy=True)
+        self._anchor = (np.array(mission.belief.est_pose[:, :2], dtype=np.float64, copy=True)
+                        if self.recovery_time > 0 else np.zeros((n, 2)))
         self._t_anchor = np.full(n, mission.t, dtype=np.float64)
         self._tries = np.zeros(n, dtype=np.int64)
         self.recoveries = np.zeros(n, dtype=np.int64)
