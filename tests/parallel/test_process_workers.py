@@ -11,6 +11,7 @@ from pathlib import Path
 
 import pytest
 
+from tests.proc_helpers import in_session
 from tests.runtime.learned_helpers import save_crafted
 from ucmesl_cli.storage.archive_file import check_archive
 
@@ -30,27 +31,6 @@ def _cli(tmp_path: Path, *args: str) -> list[str]:
     script = tmp_path / "ucmesl"
     script.write_text(SCRIPT)
     return [sys.executable, str(script), *args]
-
-
-def _live(field: int, value: int) -> list[int]:
-    """Live (not zombie) processes whose /proc stat field ``field`` (counted after the
-    command name: 0 state, 1 parent pid, 3 session id) equals ``value``."""
-    out = []
-    for entry in Path("/proc").iterdir():
-        if not entry.name.isdigit():
-            continue
-        try:
-            fields = (entry / "stat").read_text().rsplit(")", 1)[1].split()
-        except OSError:
-            continue
-        if int(fields[field]) == value and fields[0] != "Z":
-            out.append(int(entry.name))
-    return out
-
-
-def _children(pid: int) -> list[int]:
-    """Live processes whose parent is ``pid`` (read from /proc)."""
-    return _live(1, pid)
 
 
 def _alive(pid: int) -> bool:
@@ -74,12 +54,6 @@ def test_default_backend_runs_with_an_empty_numba_cache(tmp_path):
     assert check_archive(out).iterations == 2
 
 
-def _in_session(sid: int) -> list[int]:
-    """Live processes of the session ``sid``: a command started in its own session and every
-    process it started (none of them starts a session of its own)."""
-    return _live(3, sid)
-
-
 def _kill_when(argv: list[str], helpers: int, out: Path | None = None) -> list[int]:
     """Run ``argv`` in a session of its own; once at least ``helpers`` processes run beside
     it (and ``out``, if given, holds its first checkpoint: the helpers have done real work),
@@ -91,10 +65,10 @@ def _kill_when(argv: list[str], helpers: int, out: Path | None = None) -> list[i
         deadline = time.time() + 300
         while time.time() < deadline and not (
                 (out is None or (out.exists() and out.stat().st_size > 0))
-                and len(_in_session(proc.pid)) > helpers):
+                and len(in_session(proc.pid)) > helpers):
             assert proc.poll() is None, f"exited early: {proc.stderr.read().decode()[-2000:]}"
             time.sleep(0.2)
-        assert len(_in_session(proc.pid)) > helpers, "no helper processes started"
+        assert len(in_session(proc.pid)) > helpers, "no helper processes started"
         if out is None:  # nothing to wait for: let the helpers get to work
             time.sleep(3.0)
             assert proc.poll() is None, f"exited early: {proc.stderr.read().decode()[-2000:]}"
@@ -102,9 +76,9 @@ def _kill_when(argv: list[str], helpers: int, out: Path | None = None) -> list[i
         os.kill(proc.pid, signal.SIGKILL)
         proc.wait()
     deadline = time.time() + 10
-    while time.time() < deadline and _in_session(proc.pid):
+    while time.time() < deadline and in_session(proc.pid):
         time.sleep(0.2)
-    left = _in_session(proc.pid)
+    left = in_session(proc.pid)
     for pid in left:  # do not leave them behind on a failure
         os.kill(pid, signal.SIGKILL)
     return left
