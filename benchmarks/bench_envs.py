@@ -32,8 +32,8 @@ def main() -> None:
     rng = np.random.default_rng(args.seed)
     single_threaded()
     if args.archive:
-        from ucmesl_cli.envs.skill_select import SkillSelectVecEnv, archive_ranges
-        from ucmesl_cli.runtime.selectors import SkillLibrary
+        from ucmesl_cli.selectors.rule import SkillLibrary
+        from ucmesl_cli.selectors.skill_select import SkillSelectVecEnv, archive_ranges
         from ucmesl_cli.storage.archive_file import load_archive
 
         data = load_archive(args.archive)
@@ -44,7 +44,7 @@ def main() -> None:
         def act():
             return np.array([rng.choice(np.flatnonzero(m)) for m in env.action_masks()])
     else:
-        from ucmesl_cli.envs.rescue_nav import RescueNavVec
+        from ucmesl_cli.baselines.rescue_nav import RescueNavVec
 
         env = RescueNavVec(cfg, args.envs, seed=args.seed)
 

@@ -30,8 +30,8 @@ import time
 import numba
 import numpy as np
 
-from ucmesl_cli.bench import median_seconds
 from ucmesl_cli.config import NeatConfig, RobotConfig
+from ucmesl_cli.experiments.bench import median_seconds
 from ucmesl_cli.layout import OBS_DIM
 from ucmesl_cli.skills.genome import ACT_ELU, ACT_IDENTITY, ACT_TANH
 from ucmesl_cli.skills.innovation import InnovationTracker

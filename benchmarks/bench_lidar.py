@@ -15,8 +15,8 @@ import numba
 import numpy as np
 import pymunk
 
-from ucmesl_cli.bench import median_seconds
 from ucmesl_cli.config import Config
+from ucmesl_cli.experiments.bench import median_seconds
 from ucmesl_cli.sim.lidar import (
     LidarScene,
     cast_rays,

@@ -22,9 +22,9 @@ import numpy as np
 
 from ucmesl_cli import seeds
 from ucmesl_cli.config import FAMILIES, load_config
+from ucmesl_cli.mission.controllers import ControllerSpec
+from ucmesl_cli.mission.runner import ScenarioSet, concat, make_chunks, run_chunks
 from ucmesl_cli.parallel.executors import make_executor
-from ucmesl_cli.runtime.controllers import ControllerSpec
-from ucmesl_cli.runtime.evaluation import ScenarioSet, concat, make_chunks, run_chunks
 
 PAPER = {  # Table 1, Frontier+PID: (mean, std)
     "rubble": {"victims": (1.77, 0.61), "ttfv": (198.7, 44.2), "hazard": (0.091, 0.028),
@@ -54,8 +54,8 @@ def summarise(m: dict[str, np.ndarray]) -> dict[str, tuple[float, float]]:
 def controller_cost(cfg, n: int, steps: int, level: str) -> None:
     """Time ``act`` and ``Mission.step`` on one batch of ``n`` episodes per family."""
     from ucmesl_cli.baselines.frontier_pid import FrontierPID
-    from ucmesl_cli.runtime.evaluation import make_sensing
-    from ucmesl_cli.runtime.mission import Mission
+    from ucmesl_cli.mission.mission import Mission
+    from ucmesl_cli.mission.runner import make_sensing
     from ucmesl_cli.sim.generate import generate_world
 
     for fam in FAMILIES:

@@ -1,6 +1,6 @@
 """Probe what the simulated mission scores for the reference controllers.
 
-Runs each reference controller (``ucmesl_cli.runtime.reference``) over N worlds per family at
+Runs each reference controller (``ucmesl_cli.mission.reference``) over N worlds per family at
 the chosen degradation levels, all families in one batch, and prints one row per
 (controller, level, family) with the per-episode means of the probe quantities:
 
@@ -29,8 +29,8 @@ import numpy as np
 
 from ucmesl_cli.config import FAMILIES, load_config
 from ucmesl_cli.layout import G_INDEX
-from ucmesl_cli.runtime.episode import run_episodes
-from ucmesl_cli.runtime.reference import REFERENCE_POLICIES
+from ucmesl_cli.mission.episode import run_episodes
+from ucmesl_cli.mission.reference import REFERENCE_POLICIES
 from ucmesl_cli.sim.batch import HAZARD, Sensing
 from ucmesl_cli.sim.generate import generate_world
 

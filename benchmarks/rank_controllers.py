@@ -1,6 +1,6 @@
 """Rank fixed controllers by every score the project computes: what does Q reward?
 
-Runs Frontier+PID and the reference controllers (``ucmesl_cli.runtime.reference``) through
+Runs Frontier+PID and the reference controllers (``ucmesl_cli.mission.reference``) through
 whole missions with the safety layer on, as a skill would run, on worlds from a probe seed
 range no stage uses (``PROBE_SEED_BASE``), and prints one row per (controller, family): the
 mean Q and its terms, the raw and normalised descriptors, victims, coverage, near misses,
@@ -20,8 +20,8 @@ import time
 import numpy as np
 
 from ucmesl_cli.config import FAMILIES, load_config
-from ucmesl_cli.runtime.controllers import ControllerSpec, build_controller
-from ucmesl_cli.runtime.mission import Mission, run_mission
+from ucmesl_cli.mission.controllers import ControllerSpec, build_controller
+from ucmesl_cli.mission.mission import Mission, run_mission
 from ucmesl_cli.sim.batch import REASON_NAMES, Sensing
 from ucmesl_cli.sim.generate import generate_world
 

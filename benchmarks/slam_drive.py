@@ -21,7 +21,7 @@ import numpy as np
 from ucmesl_cli.baselines.frontier_pid import FrontierPID
 from ucmesl_cli.config import load_config
 from ucmesl_cli.layout import G_INDEX
-from ucmesl_cli.runtime.mission import Mission
+from ucmesl_cli.mission.mission import Mission
 from ucmesl_cli.sim.batch import Sensing
 from ucmesl_cli.sim.generate import generate_world
 

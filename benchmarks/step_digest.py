@@ -17,9 +17,9 @@ import json
 
 import numpy as np
 
-from ucmesl_cli.bench import _no_early_termination, _random_actions, make_sim
 from ucmesl_cli.config import load_config
-from ucmesl_cli.runtime.robot import OnboardEstimator, episode_specs
+from ucmesl_cli.estimation.onboard import OnboardEstimator, episode_specs
+from ucmesl_cli.experiments.bench import _no_early_termination, _random_actions, make_sim
 
 
 def _update(h, *arrays: np.ndarray) -> None:

@@ -83,7 +83,7 @@ def live_types() -> dict[str, int]:
     """Counts of a few object types the cyclic collector tracks."""
     import pymunk
 
-    from ucmesl_cli.runtime.mission import Mission
+    from ucmesl_cli.mission.mission import Mission
     from ucmesl_cli.sim.physics import BatchPhysics
     from ucmesl_cli.sim.world import World
 
@@ -100,7 +100,7 @@ def live_types() -> dict[str, int]:
 
 def probe(job: tuple[dict[str, Any], Any]) -> dict[str, Any]:
     """``run_chunk(chunk)`` plus this worker's measurements under ``"probe"``."""
-    import ucmesl_cli.runtime.evaluation as ev
+    import ucmesl_cli.mission.runner as ev
 
     opts, chunk = job
     if not _STATE:
@@ -156,7 +156,7 @@ class ProbingExecutor:
         self.reports: list[dict[str, Any]] = []
 
     def map(self, fn: Callable[[Any], Any], chunks: Sequence[Any]) -> list[Any]:
-        from ucmesl_cli.runtime.evaluation import run_chunk
+        from ucmesl_cli.mission.runner import run_chunk
 
         assert fn is run_chunk
         jobs = [(self.opts, c) for c in chunks]

@@ -48,15 +48,15 @@ __all__ = [
 ]
 
 _MISSION_EXPORTS: dict[str, str] = {
-    "Controller": "ucmesl_cli.runtime.controllers",
-    "ControllerSpec": "ucmesl_cli.runtime.controllers",
-    "FunctionController": "ucmesl_cli.runtime.controllers",
-    "EpisodeResults": "ucmesl_cli.runtime.mission",
-    "Mission": "ucmesl_cli.runtime.mission",
-    "run_mission": "ucmesl_cli.runtime.mission",
-    "SafetyLayer": "ucmesl_cli.runtime.safety",
-    "ScenarioSet": "ucmesl_cli.runtime.evaluation",
-    "run_controller": "ucmesl_cli.runtime.evaluation",
+    "Controller": "ucmesl_cli.mission.controllers",
+    "ControllerSpec": "ucmesl_cli.mission.controllers",
+    "FunctionController": "ucmesl_cli.mission.controllers",
+    "EpisodeResults": "ucmesl_cli.mission.mission",
+    "Mission": "ucmesl_cli.mission.mission",
+    "run_mission": "ucmesl_cli.mission.mission",
+    "SafetyLayer": "ucmesl_cli.mission.safety",
+    "ScenarioSet": "ucmesl_cli.mission.runner",
+    "run_controller": "ucmesl_cli.mission.runner",
     "generate_world": "ucmesl_cli.sim.generate",
 }
 
@@ -79,10 +79,10 @@ if TYPE_CHECKING:
         load_archive,
         load_config,
     )
-    from ucmesl_cli.runtime.controllers import Controller, ControllerSpec, FunctionController
-    from ucmesl_cli.runtime.evaluation import ScenarioSet, run_controller
-    from ucmesl_cli.runtime.mission import EpisodeResults, Mission, run_mission
-    from ucmesl_cli.runtime.safety import SafetyLayer
+    from ucmesl_cli.mission.controllers import Controller, ControllerSpec, FunctionController
+    from ucmesl_cli.mission.mission import EpisodeResults, Mission, run_mission
+    from ucmesl_cli.mission.runner import ScenarioSet, run_controller
+    from ucmesl_cli.mission.safety import SafetyLayer
     from ucmesl_cli.sim.generate import generate_world
 
 

@@ -21,8 +21,8 @@ from ucmesl_cli.baselines.frontiers import (
 )
 from ucmesl_cli.config import load_config
 from ucmesl_cli.estimation.occupancy import OccupancyGrid
-from ucmesl_cli.runtime.controllers import ControllerSpec, build_controller
-from ucmesl_cli.runtime.mission import Scan
+from ucmesl_cli.mission.controllers import ControllerSpec, build_controller
+from ucmesl_cli.mission.mission import Scan
 
 CFG = load_config("smoke")
 L_LO, L_HI = -0.7, 0.7

@@ -10,18 +10,18 @@ import numpy as np
 import pytest
 
 from tests.cli.stop_requests import ScriptedStop
-from tests.runtime.learned_helpers import save_crafted
-from tests.runtime.skill_helpers import ROWS, skill_genomes
+from tests.selectors.learned_helpers import save_crafted
+from tests.selectors.skill_helpers import ROWS, skill_genomes
 from ucmesl_cli.cli import ablate_cmd
 from ucmesl_cli.cli.main import main
 from ucmesl_cli.config import load_config
-from ucmesl_cli.envs.skill_select import SkillSelectVecEnv
 from ucmesl_cli.experiments import ablation as ab
 from ucmesl_cli.experiments.methods import GroupContext
 from ucmesl_cli.layout import G_INDEX, OBS_GROUPS
-from ucmesl_cli.runtime import learned_selector
-from ucmesl_cli.runtime.evaluation import ScenarioSet, make_chunks, run_chunk
-from ucmesl_cli.runtime.selectors import SkillLibrary
+from ucmesl_cli.mission.runner import ScenarioSet, make_chunks, run_chunk
+from ucmesl_cli.selectors import learned as learned_selector
+from ucmesl_cli.selectors.rule import SkillLibrary
+from ucmesl_cli.selectors.skill_select import SkillSelectVecEnv
 from ucmesl_cli.storage.ablation_file import load_ablation
 from ucmesl_cli.storage.archive_file import load_archive
 from ucmesl_cli.storage.selector_file import write_selector

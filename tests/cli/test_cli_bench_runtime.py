@@ -5,11 +5,11 @@ from __future__ import annotations
 import json
 import math
 
-from tests.runtime.learned_helpers import save_crafted
-from tests.runtime.skill_helpers import ROWS
-from ucmesl_cli.bench import GENERATED_ELITES, generated_library
+from tests.selectors.learned_helpers import save_crafted
+from tests.selectors.skill_helpers import ROWS
 from ucmesl_cli.cli.main import main
 from ucmesl_cli.config import load_config
+from ucmesl_cli.experiments.bench import GENERATED_ELITES, generated_library
 from ucmesl_cli.layout import OBS_DIM
 
 

@@ -15,9 +15,9 @@ from ucmesl_cli.cli import evaluate_cmd
 from ucmesl_cli.cli.main import main
 from ucmesl_cli.config import load_config
 from ucmesl_cli.layout import OBS_DIM
+from ucmesl_cli.mission.runner import EPISODE_KEYS
 from ucmesl_cli.qd.archive import SkillArchive
 from ucmesl_cli.qd.map_elites import METRIC_NAMES
-from ucmesl_cli.runtime.evaluation import EPISODE_KEYS
 from ucmesl_cli.skills.innovation import InnovationTracker
 from ucmesl_cli.skills.variation import minimal_genome
 from ucmesl_cli.storage.archive_file import empty_history, save_archive, save_normalization

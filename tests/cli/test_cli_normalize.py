@@ -16,7 +16,7 @@ import h5py
 import numpy as np
 import pytest
 
-import ucmesl_cli.runtime.evaluation as runner
+import ucmesl_cli.mission.runner as runner
 from ucmesl_cli.cli.main import main
 from ucmesl_cli.storage.archive_file import load_archive
 

@@ -14,7 +14,7 @@ import zipfile
 
 import pytest
 
-from tests.runtime.learned_helpers import save_crafted
+from tests.selectors.learned_helpers import save_crafted
 from ucmesl_cli.cli.main import main
 from ucmesl_cli.config import config_from_json
 from ucmesl_cli.storage.archive_file import check_archive, load_archive

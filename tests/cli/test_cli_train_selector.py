@@ -7,11 +7,11 @@ import json
 import numpy as np
 import pytest
 
-from tests.runtime.learned_helpers import save_crafted
-from tests.runtime.skill_helpers import ROWS, crafted_archive, skill_genomes
+from tests.selectors.learned_helpers import save_crafted
+from tests.selectors.skill_helpers import ROWS, crafted_archive, skill_genomes
 from ucmesl_cli.cli import selector_cmd
 from ucmesl_cli.cli.main import main
-from ucmesl_cli.runtime.learned_selector import learned_spec
+from ucmesl_cli.selectors.learned import learned_spec
 from ucmesl_cli.storage.archive_file import check_archive, load_archive, save_archive
 from ucmesl_cli.storage.selector_file import load_selector, read_selector
 

@@ -33,14 +33,14 @@ def _fresh(*ids: str) -> dict[str, object]:
 
 def test_module_qualified_ids_register_in_a_fresh_process_without_loading_the_stack():
     out = _fresh(*(f"ucmesl_cli.envs:{i}" for i in IDS), "ucmesl/RescueNav-v0")
-    assert out["ucmesl_cli.envs:ucmesl/RescueNav-v0"] == "ucmesl_cli.envs.rescue_nav:RescueNav"
+    assert out["ucmesl_cli.envs:ucmesl/RescueNav-v0"] == "ucmesl_cli.baselines.rescue_nav:RescueNav"
     assert out["ucmesl_cli.envs:ucmesl/SkillSelect-v0"] == (
-        "ucmesl_cli.envs.skill_select:SkillSelect")
+        "ucmesl_cli.selectors.skill_select:SkillSelect")
     # after the first import the bare id is known too
-    assert out["ucmesl/RescueNav-v0"] == "ucmesl_cli.envs.rescue_nav:RescueNav"
+    assert out["ucmesl/RescueNav-v0"] == "ucmesl_cli.baselines.rescue_nav:RescueNav"
     assert out["heavy"] == []
 
 
 def test_a_bare_id_needs_the_import_first():
     out = _fresh("ucmesl/RescueNav-v0")
-    assert out["ucmesl/RescueNav-v0"] != "ucmesl_cli.envs.rescue_nav:RescueNav"
+    assert out["ucmesl/RescueNav-v0"] != "ucmesl_cli.baselines.rescue_nav:RescueNav"

@@ -12,7 +12,7 @@ from pathlib import Path
 import pytest
 
 from tests.proc_helpers import in_session
-from tests.runtime.learned_helpers import save_crafted
+from tests.selectors.learned_helpers import save_crafted
 from ucmesl_cli.storage.archive_file import check_archive
 
 SCRIPT = """import sys

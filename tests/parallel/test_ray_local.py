@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from tests.runtime.learned_helpers import save_crafted
+from tests.selectors.learned_helpers import save_crafted
 from ucmesl_cli.config import load_config
 from ucmesl_cli.storage.archive_file import load_archive
 from ucmesl_cli.storage.selector_file import SelectorModel, elite_ids, write_selector

@@ -12,7 +12,7 @@ import dataclasses
 import numpy as np
 import pytest
 
-import ucmesl_cli.runtime.evaluation as runner
+import ucmesl_cli.mission.runner as runner
 from ucmesl_cli.config import load_config
 from ucmesl_cli.qd.evaluation import GenomeEvaluator, scenario_seeds
 from ucmesl_cli.skills.innovation import InnovationTracker

@@ -15,10 +15,10 @@ import pytest
 
 from tests.sim.helpers import open_loop_actions
 from ucmesl_cli.config import load_config
+from ucmesl_cli.mission.mission import _tally
+from ucmesl_cli.mission.runner import _slot_ends
 from ucmesl_cli.numerics import and_rows, clip_actions
 from ucmesl_cli.rowsel import selected_rows
-from ucmesl_cli.runtime.evaluation import _slot_ends
-from ucmesl_cli.runtime.mission import _tally
 from ucmesl_cli.sim import comms as comms_mod
 from ucmesl_cli.sim.batch import (
     BatchSim,

@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 import torch
 
+from ucmesl_cli.baselines.rescue_nav import RescueNavVec
 from ucmesl_cli.baselines.rl import (
     load_policy,
     make_model,
@@ -19,10 +20,9 @@ from ucmesl_cli.baselines.rl import (
     restore_training,
     rl_controller,
 )
-from ucmesl_cli.envs.rescue_nav import RescueNavVec
 from ucmesl_cli.layout import OBS_DIM
-from ucmesl_cli.runtime.controllers import ControllerSpec, build_controller
-from ucmesl_cli.runtime.evaluation import ScenarioSet, make_chunks, run_chunk
+from ucmesl_cli.mission.controllers import ControllerSpec, build_controller
+from ucmesl_cli.mission.runner import ScenarioSet, make_chunks, run_chunk
 from ucmesl_cli.storage.hdf5 import ArchiveError
 from ucmesl_cli.storage.policy_file import load_policy_file, save_policy
 

@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from ucmesl_cli.config import load_config
-from ucmesl_cli.runtime.controllers import ControllerSpec, FunctionController, build_controller
-from ucmesl_cli.runtime.mission import Mission, run_mission
+from ucmesl_cli.mission.controllers import ControllerSpec, FunctionController, build_controller
+from ucmesl_cli.mission.mission import Mission, run_mission
 from ucmesl_cli.sim.batch import Sensing
 from ucmesl_cli.sim.generate import generate_world
 

@@ -12,10 +12,10 @@ import pytest
 
 from ucmesl_cli.config import load_config
 from ucmesl_cli.layout import OBS_SLICES
-from ucmesl_cli.runtime.controllers import FunctionController
-from ucmesl_cli.runtime.episode import run_mission
-from ucmesl_cli.runtime.mission import Mission
-from ucmesl_cli.runtime.reference import explorer_policy
+from ucmesl_cli.mission.controllers import FunctionController
+from ucmesl_cli.mission.episode import run_mission
+from ucmesl_cli.mission.mission import Mission
+from ucmesl_cli.mission.reference import explorer_policy
 from ucmesl_cli.sim.batch import STUCK, Sensing
 from ucmesl_cli.sim.generate import generate_world
 

@@ -17,8 +17,8 @@ import pytest
 
 from ucmesl_cli.config import load_config
 from ucmesl_cli.layout import OBS_DIM
-from ucmesl_cli.runtime.controllers import ControllerSpec
-from ucmesl_cli.runtime.evaluation import (
+from ucmesl_cli.mission.controllers import ControllerSpec
+from ucmesl_cli.mission.runner import (
     EPISODE_KEYS,
     ScenarioSet,
     concat,

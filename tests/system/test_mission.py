@@ -1,7 +1,7 @@
 """The simulated mission scores what controllers do (calibration, docs/deviations.md).
 
 Each test runs the real episode engine with a reference controller
-(``ucmesl_cli.runtime.reference``) and pins one calibrated behaviour.
+(``ucmesl_cli.mission.reference``) and pins one calibrated behaviour.
 """
 
 from __future__ import annotations
@@ -10,10 +10,10 @@ import numpy as np
 import pytest
 
 from tests.system.conftest import mission_config, open_room
+from ucmesl_cli.estimation.onboard import OnboardEstimator, episode_specs
 from ucmesl_cli.layout import G_INDEX
-from ucmesl_cli.runtime.episode import run_episodes
-from ucmesl_cli.runtime.reference import driver_policy, explorer_policy, spin_policy
-from ucmesl_cli.runtime.robot import OnboardEstimator, episode_specs
+from ucmesl_cli.mission.episode import run_episodes
+from ucmesl_cli.mission.reference import driver_policy, explorer_policy, spin_policy
 from ucmesl_cli.sim.batch import HAZARD, BatchSim, Sensing
 from ucmesl_cli.sim.frame import DET_COLUMNS, DET_CONFIDENCE, DET_MODALITY, DET_RANGE, MOD_THERMAL
 from ucmesl_cli.sim.generate import generate_world
@@ -127,8 +127,8 @@ def test_an_explorer_brings_h_global_under_the_search_threshold():
 def test_reference_controllers_run_through_the_chunk_runner():
     """The registered kinds are the reference policies: a still robot never moves."""
     from ucmesl_cli.config import load_config
-    from ucmesl_cli.runtime.controllers import ControllerSpec
-    from ucmesl_cli.runtime.evaluation import ScenarioSet, make_chunks, run_chunk
+    from ucmesl_cli.mission.controllers import ControllerSpec
+    from ucmesl_cli.mission.runner import ScenarioSet, make_chunks, run_chunk
 
     cfg = load_config("smoke")
     sc = ScenarioSet.for_level(cfg, "rubble", "low", 2)
@@ -169,8 +169,8 @@ def test_a_real_victim_confirmed_through_a_drifting_map_is_found_not_false():
     # from the victim, the place relative to the robot does not. The metrics count the victim
     # as found, not as a false confirmation.
     from ucmesl_cli.estimation.victims import match_confirmations
-    from ucmesl_cli.runtime.controllers import FunctionController
-    from ucmesl_cli.runtime.mission import MATCH_RADIUS, Mission, run_mission
+    from ucmesl_cli.mission.controllers import FunctionController
+    from ucmesl_cli.mission.mission import MATCH_RADIUS, Mission, run_mission
 
     n = 3
     cfg = mission_config(20.0)

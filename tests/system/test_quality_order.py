@@ -15,8 +15,8 @@ import numpy as np
 import pytest
 
 from ucmesl_cli.config import FAMILIES, load_config
-from ucmesl_cli.runtime.controllers import ControllerSpec, build_controller
-from ucmesl_cli.runtime.mission import Mission, run_mission
+from ucmesl_cli.mission.controllers import ControllerSpec, build_controller
+from ucmesl_cli.mission.mission import Mission, run_mission
 from ucmesl_cli.sim.batch import STUCK, Sensing
 from ucmesl_cli.sim.generate import generate_world
 

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from ucmesl_cli.config import load_config
-from ucmesl_cli.runtime.evaluation import ScenarioSet
+from ucmesl_cli.mission.runner import ScenarioSet
 from ucmesl_cli.sim.generate import generate_world
 from ucmesl_cli.sim.generate.rubble import VICTIM_START_GAP
 from ucmesl_cli.sim.hazards import HazardField

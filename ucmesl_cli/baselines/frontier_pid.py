@@ -49,12 +49,12 @@ from ucmesl_cli.baselines.frontiers import (
     plan_path,
 )
 from ucmesl_cli.config import Config, FrontierPIDConfig
-from ucmesl_cli.runtime.robot import footprint_distance
-from ucmesl_cli.runtime.safety import escape_heading
+from ucmesl_cli.estimation.onboard import footprint_distance
+from ucmesl_cli.mission.safety import escape_heading
 
 if TYPE_CHECKING:
-    from ucmesl_cli.runtime.controllers import ControllerSpec
-    from ucmesl_cli.runtime.mission import Mission
+    from ucmesl_cli.mission.controllers import ControllerSpec
+    from ucmesl_cli.mission.mission import Mission
 
 EXPLORE, FACE, LOOK, WANDER, RECOVER = 0, 1, 2, 3, 4
 """Modes: follow a path to a frontier, face a reached frontier, look around, wander, and

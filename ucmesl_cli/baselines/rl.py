@@ -6,13 +6,13 @@ Both use the paper's network, an MLP of three layers of 256 units (``cfg.baselin
 (learning rate, rollout length, batch sizes, replay size, activations) is the
 Stable-Baselines3 default, in ``cfg.baselines``.
 
-Training runs on :class:`~ucmesl_cli.envs.rescue_nav.RescueNavVec` with the scenario streams
+Training runs on :class:`~ucmesl_cli.baselines.rescue_nav.RescueNavVec` with the scenario streams
 of the training range (``seeds.RL_SCENARIOS``), disjoint from the evaluation seeds. Policies
 are stored without pickles (:mod:`ucmesl_cli.storage.policy_file`) and rebuilt by
 constructing the same SB3 architecture and loading the ``state_dict``.
 
 :func:`load_policy` gives an object with ``predict(obs, deterministic=True)`` for evaluation;
-the controller kinds "ppo" and "sac" (``runtime.controllers.CONTROLLERS``) run one on a
+the controller kinds "ppo" and "sac" (``mission.controllers.CONTROLLERS``) run one on a
 Mission, acting deterministically on o_t.
 """
 
@@ -36,8 +36,13 @@ from stable_baselines3.common.save_util import recursive_getattr
 from stable_baselines3.common.vec_env import VecMonitor
 
 from ucmesl_cli import seeds
+from ucmesl_cli.baselines.rescue_nav import (
+    RescueNavVec,
+    action_space,
+    observation_space,
+    to_velocity,
+)
 from ucmesl_cli.config import Config, config_from_json
-from ucmesl_cli.envs.rescue_nav import RescueNavVec, action_space, observation_space, to_velocity
 from ucmesl_cli.errors import UcmeslError
 from ucmesl_cli.layout import OBS_DIM
 from ucmesl_cli.parallel.threads import single_threaded
@@ -52,8 +57,8 @@ from ucmesl_cli.storage.policy_file import (
 )
 
 if TYPE_CHECKING:
-    from ucmesl_cli.runtime.controllers import ControllerSpec
-    from ucmesl_cli.runtime.mission import Mission
+    from ucmesl_cli.mission.controllers import ControllerSpec
+    from ucmesl_cli.mission.mission import Mission
 
 ALGOS = ("ppo", "sac")
 _CLASSES: dict[str, type[BaseAlgorithm]] = {"ppo": PPO, "sac": SAC}

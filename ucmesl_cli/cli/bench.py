@@ -46,7 +46,7 @@ def sim(
     json_out: JsonOpt = False,
 ) -> None:
     """Robot-steps/s of world + physics + sensors with the 180-ray LiDAR (+ estimation)."""
-    from ucmesl_cli.bench import bench_sim
+    from ucmesl_cli.experiments.bench import bench_sim
 
     check_family(family)
     check_level(degradation)
@@ -95,7 +95,7 @@ def evolve(
     json_out: JsonOpt = False,
 ) -> None:
     """Seconds per MAP-Elites iteration, robot-steps/s, forward-pass genome-steps/s."""
-    from ucmesl_cli.bench import bench_evolve
+    from ucmesl_cli.experiments.bench import bench_evolve
     from ucmesl_cli.parallel.executors import BACKENDS
 
     check_positive(iters, "--iters")
@@ -134,7 +134,7 @@ def runtime(
     json_out: JsonOpt = False,
 ) -> None:
     """Per-step latency of the selector decision and the skill forward pass (Sec. 7.11)."""
-    from ucmesl_cli.bench import bench_runtime
+    from ucmesl_cli.experiments.bench import bench_runtime
 
     if batch is not None:
         check_positive(batch, "--batch")
@@ -182,8 +182,8 @@ def memory(
     json_out: JsonOpt = False,
 ) -> None:
     """Peak resident memory per episode in flight (fresh process per batch size)."""
-    from ucmesl_cli.bench import bench_memory
     from ucmesl_cli.config import FAMILIES
+    from ucmesl_cli.experiments.bench import bench_memory
 
     families = FAMILIES if family is None else (check_family(family),)
     check_level(degradation)

@@ -66,8 +66,8 @@ def _run_policy(policy: str, *, family: str, seed: int, degradation: str, cfg,
     from ucmesl_cli.config import DEGRADATION_LEVELS, FAMILIES
     from ucmesl_cli.errors import UcmeslError
     from ucmesl_cli.experiments.methods import METHODS, GroupContext, resolve_methods
-    from ucmesl_cli.runtime.controllers import ControllerSpec, build_controller
-    from ucmesl_cli.runtime.mission import Mission, run_mission
+    from ucmesl_cli.mission.controllers import ControllerSpec, build_controller
+    from ucmesl_cli.mission.mission import Mission, run_mission
     from ucmesl_cli.sim.batch import Sensing
     from ucmesl_cli.sim.generate import generate_world
 

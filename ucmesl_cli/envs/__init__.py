@@ -7,6 +7,6 @@
 from gymnasium.envs.registration import register, registry
 
 if "ucmesl/RescueNav-v0" not in registry:
-    register(id="ucmesl/RescueNav-v0", entry_point="ucmesl_cli.envs.rescue_nav:RescueNav")
+    register(id="ucmesl/RescueNav-v0", entry_point="ucmesl_cli.baselines.rescue_nav:RescueNav")
 if "ucmesl/SkillSelect-v0" not in registry:
-    register(id="ucmesl/SkillSelect-v0", entry_point="ucmesl_cli.envs.skill_select:SkillSelect")
+    register(id="ucmesl/SkillSelect-v0", entry_point="ucmesl_cli.selectors.skill_select:SkillSelect")

@@ -29,9 +29,8 @@ from ucmesl_cli.config import DEGRADATION_LEVELS, FAMILIES, Config
 from ucmesl_cli.errors import UcmeslError
 from ucmesl_cli.experiments import statistics as st
 from ucmesl_cli.experiments.methods import METHODS, GroupContext, Resolved
-from ucmesl_cli.parallel.executors import Executor
-from ucmesl_cli.runtime.controllers import ControllerSpec
-from ucmesl_cli.runtime.evaluation import (
+from ucmesl_cli.mission.controllers import ControllerSpec
+from ucmesl_cli.mission.runner import (
     EPISODE_KEYS,
     SWITCHING_KEYS,
     MissionChunk,
@@ -39,7 +38,8 @@ from ucmesl_cli.runtime.evaluation import (
     make_chunks,
     run_chunks,
 )
-from ucmesl_cli.runtime.switching import SKILL_TRACE_KEYS
+from ucmesl_cli.parallel.executors import Executor
+from ucmesl_cli.selectors.switching import SKILL_TRACE_KEYS
 
 METRICS = ("victims", "ttfv", "hazard", "coverage", "collisions", "near_misses",
            "false_confirmations", "safety_overrides", "switches_per_min",
@@ -57,7 +57,7 @@ TRACE_KEYS = ("t", "true_pose", "est_pose", "g", "action", "h_local_hazard", "em
               "hazard_cap", "energy_saving", "confirmed", *SKILL_TRACE_KEYS)
 """Per-step trace entries kept with ``--trace`` (one row per control step; floats as
 float32, integers as int16, flags as bool): the mission's, ``confirmed`` and the running
-skill (``runtime/switching.py::skill_trace``; -1 / NaN / False for methods that do not
+skill (``selectors/switching.py::skill_trace``; -1 / NaN / False for methods that do not
 switch). ``docs/results-format.md`` lists them."""
 SKILL_TRACE_SINCE = 3
 """The results format version whose traces first hold the running skill."""

@@ -2,7 +2,7 @@
 
 ``METHODS`` is the registry ``ucmesl evaluate`` runs, in table order: method name -> which
 model file it needs (a key of ``MODEL_FILES``, or None) and how to build the
-:class:`~ucmesl_cli.runtime.controllers.ControllerSpec` of one (family, level) group of
+:class:`~ucmesl_cli.mission.controllers.ControllerSpec` of one (family, level) group of
 episodes from the loaded models. A new method is one :class:`Method` entry (and, if it needs
 one, a :class:`ModelFile` entry with its loader).
 """
@@ -22,7 +22,7 @@ from ucmesl_cli import seeds
 from ucmesl_cli.config import Config
 from ucmesl_cli.errors import UcmeslError
 from ucmesl_cli.layout import OBS_DIM
-from ucmesl_cli.runtime.controllers import CONTROLLERS, ControllerSpec
+from ucmesl_cli.mission.controllers import CONTROLLERS, ControllerSpec
 from ucmesl_cli.storage.archive_file import ArchiveData, load_archive
 
 
@@ -164,14 +164,14 @@ def _random_elite(ctx: GroupContext) -> ControllerSpec:
 
 
 def _learned(ctx: GroupContext) -> ControllerSpec:
-    from ucmesl_cli.runtime.learned_selector import learned_spec
+    from ucmesl_cli.selectors.learned import learned_spec
 
     data, model = ctx.models["selector"]
     return learned_spec(data, model)
 
 
 def _rule(ctx: GroupContext) -> ControllerSpec:
-    from ucmesl_cli.runtime.switching import rule_spec
+    from ucmesl_cli.selectors.switching import rule_spec
 
     return rule_spec(ctx.models["archive"])
 

@@ -22,9 +22,9 @@ from matplotlib.figure import Figure
 
 from ucmesl_cli.errors import UcmeslError
 from ucmesl_cli.layout import G_NAMES
+from ucmesl_cli.mission.episode import EpisodeResults
 from ucmesl_cli.plots import atomic_write
 from ucmesl_cli.plots.world import draw_world
-from ucmesl_cli.runtime.episode import EpisodeResults
 from ucmesl_cli.sim.world import World
 
 ANIMATION_SUFFIXES = (".gif", ".mp4")

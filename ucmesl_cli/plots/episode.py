@@ -14,9 +14,9 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
 from ucmesl_cli.layout import G_INDEX
+from ucmesl_cli.mission.episode import EpisodeResults
 from ucmesl_cli.plots import save_figure
 from ucmesl_cli.plots.world import draw_world
-from ucmesl_cli.runtime.episode import EpisodeResults
 from ucmesl_cli.sim.world import World
 
 

@@ -3,7 +3,7 @@
 Top: stacked area of the share of time spent in each behaviour region of the archive (over
 a sliding window); the regions are those the paper names, on the running skill's normalised
 descriptor (rho, eta): frontier exploration (eta > 0.60, rho < 0.35), confirmation and
-approach (eta < 0.40, rho < 0.35), other / mixed (``runtime/switching.py::REGIONS``); steps
+approach (eta < 0.40, rho < 0.35), other / mixed (``selectors/switching.py::REGIONS``); steps
 where Rule 1 overrides (h_t >= h_crit) count as the safety region. Middle: v_t^max and
 H_global. Bottom: h_t with h_crit dotted and the Rule 1 steps shaded. For the rule selector
 a last panel shows the rule that chose the running skill. Victim confirmations are vertical
@@ -27,9 +27,9 @@ from matplotlib.figure import Figure
 from ucmesl_cli.errors import UcmeslError
 from ucmesl_cli.layout import G_INDEX
 from ucmesl_cli.plots import DPI, save_figure
-from ucmesl_cli.runtime.selectors import RULE_NAMES, RULES
-from ucmesl_cli.runtime.switching import REGIONS as REGION_NAMES
-from ucmesl_cli.runtime.switching import SKILL_TRACE_KEYS, behaviour_region
+from ucmesl_cli.selectors.rule import RULE_NAMES, RULES
+from ucmesl_cli.selectors.switching import REGIONS as REGION_NAMES
+from ucmesl_cli.selectors.switching import SKILL_TRACE_KEYS, behaviour_region
 
 REGIONS = ((f"{REGION_NAMES[0]} (high η, low ρ)", "tab:blue"),
            (f"{REGION_NAMES[1]} (low η, low ρ)", "tab:green"),

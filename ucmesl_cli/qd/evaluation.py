@@ -1,6 +1,6 @@
 """Evaluating genomes (and pilot random policies) on batches of rescue episodes.
 
-Built on the general chunked runner of :mod:`ucmesl_cli.runtime.evaluation`: an
+Built on the general chunked runner of :mod:`ucmesl_cli.mission.runner`: an
 iteration's episodes are cut into chunks of ``compute.chunk`` episodes, each run on
 ``compute.batch`` slots that take the next pending episode as soon as one ends. Every episode
 draws from streams seeded by (run seed, iteration, its index) alone, and the layout depends on
@@ -16,11 +16,8 @@ import numpy as np
 
 from ucmesl_cli import seeds
 from ucmesl_cli.config import Config
-from ucmesl_cli.parallel.executors import Executor
-from ucmesl_cli.qd.descriptors import descriptor_ranges
-from ucmesl_cli.qd.map_elites import METRIC_NAMES, Evaluation
-from ucmesl_cli.runtime.controllers import ControllerSpec
-from ucmesl_cli.runtime.evaluation import (
+from ucmesl_cli.mission.controllers import ControllerSpec
+from ucmesl_cli.mission.runner import (
     MissionChunk,
     ScenarioSet,
     concat,
@@ -29,6 +26,9 @@ from ucmesl_cli.runtime.evaluation import (
     training_scenario_seeds,
     training_world_config,
 )
+from ucmesl_cli.parallel.executors import Executor
+from ucmesl_cli.qd.descriptors import descriptor_ranges
+from ucmesl_cli.qd.map_elites import METRIC_NAMES, Evaluation
 from ucmesl_cli.sim.batch import STUCK
 from ucmesl_cli.skills.genome import Genome
 

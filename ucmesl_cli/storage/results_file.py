@@ -18,7 +18,7 @@ import h5py
 import numpy as np
 
 from ucmesl_cli.config import DEGRADATION_LEVELS, FAMILIES
-from ucmesl_cli.runtime.evaluation import EPISODE_KEYS, SWITCHING_KEYS
+from ucmesl_cli.mission.runner import EPISODE_KEYS, SWITCHING_KEYS
 from ucmesl_cli.storage.hdf5 import (
     ArchiveError,
     atomic_write,

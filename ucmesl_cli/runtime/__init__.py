@@ -1,1 +1,0 @@
-"""ucmesl_cli.runtime."""

@@ -1,0 +1,1 @@
+"""ucmesl_cli.selectors."""
