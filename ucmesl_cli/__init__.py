@@ -49,7 +49,8 @@ __all__ = [
 
 _MISSION_EXPORTS: dict[str, str] = {
     "Controller": "ucmesl_cli.mission.controllers",
-    "ControllerSpec": "ucmesl_cli.mission.controllers",
+    # through the API module, which registers every built-in controller kind
+    "ControllerSpec": "ucmesl_cli.api",
     "FunctionController": "ucmesl_cli.mission.controllers",
     "EpisodeResults": "ucmesl_cli.mission.mission",
     "Mission": "ucmesl_cli.mission.mission",
@@ -71,6 +72,7 @@ if TYPE_CHECKING:
         Archive,
         ArchiveInfo,
         Config,
+        ControllerSpec,
         Elite,
         Skill,
         SkillSet,
@@ -79,7 +81,7 @@ if TYPE_CHECKING:
         load_archive,
         load_config,
     )
-    from ucmesl_cli.mission.controllers import Controller, ControllerSpec, FunctionController
+    from ucmesl_cli.mission.controllers import Controller, FunctionController
     from ucmesl_cli.mission.mission import EpisodeResults, Mission, run_mission
     from ucmesl_cli.mission.runner import ScenarioSet, run_controller
     from ucmesl_cli.mission.safety import SafetyLayer

@@ -22,9 +22,12 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+import ucmesl_cli.baselines  # noqa: F401  (registers frontier-pid, ppo, sac)
+import ucmesl_cli.selectors  # noqa: F401  (registers rule, learned)
 from ucmesl_cli.config import Config, config_from_json, load_config
 from ucmesl_cli.errors import UcmeslError
 from ucmesl_cli.layout import OBS_DIM
+from ucmesl_cli.mission.controllers import ControllerSpec
 from ucmesl_cli.qd.archive import Elite
 from ucmesl_cli.qd.skill_types import SKILL_TYPES, skill_type
 from ucmesl_cli.storage.archive_file import ArchiveInfo, read_archive
@@ -40,6 +43,7 @@ __all__ = [
     "Archive",
     "ArchiveInfo",
     "Config",
+    "ControllerSpec",
     "Elite",
     "Skill",
     "SkillSet",

@@ -15,6 +15,7 @@ import dataclasses
 import numpy as np
 import pytest
 
+import ucmesl_cli.baselines  # noqa: F401  (registers the frontier-pid kind)
 from ucmesl_cli.config import load_config
 from ucmesl_cli.layout import OBS_DIM
 from ucmesl_cli.mission.controllers import ControllerSpec

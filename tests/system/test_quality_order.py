@@ -14,6 +14,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+import ucmesl_cli.baselines  # noqa: F401  (registers the frontier-pid kind)
 from ucmesl_cli.config import FAMILIES, load_config
 from ucmesl_cli.mission.controllers import ControllerSpec, build_controller
 from ucmesl_cli.mission.mission import Mission, run_mission

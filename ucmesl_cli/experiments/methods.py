@@ -18,6 +18,8 @@ from typing import Any
 
 import numpy as np
 
+import ucmesl_cli.baselines  # noqa: F401  (registers frontier-pid, ppo, sac)
+import ucmesl_cli.selectors  # noqa: F401  (registers rule, learned)
 from ucmesl_cli import seeds
 from ucmesl_cli.config import Config
 from ucmesl_cli.errors import UcmeslError

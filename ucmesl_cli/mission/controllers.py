@@ -12,11 +12,19 @@ draws come from the episodes' seeds (``mission.episode_seeds``), one stream per 
 
 Work is shipped to worker processes as a :class:`ControllerSpec` (a kind name, plain
 parameters and genomes; picklable, no code), rebuilt there by :func:`build_controller` from
-the registry ``CONTROLLERS`` (kind -> "module:factory", imported on first use).
+the registry ``CONTROLLERS`` (kind -> factory or "module:factory", imported on first use).
+The mission layer registers its own kinds (``random``, ``skills`` and the reference
+controllers); a package above it registers the kinds it provides with
+:func:`register_controller` when it is imported (``ucmesl_cli.selectors``: ``rule``,
+``learned``; ``ucmesl_cli.baselines``: ``frontier-pid``, ``ppo``, ``sac``), so this module
+never names a module above it. A spec cut into chunks (``mission/runner.py::make_chunks``)
+carries its kind's "module:factory" in :attr:`ControllerSpec.factory`, so a worker process
+that never imported the providing package rebuilds it all the same.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import importlib
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -138,6 +146,9 @@ class ControllerSpec:
     """Skill genomes the controller runs (skills, selectors)."""
     rows: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
     """Row -> genome index, for kinds that run one genome per episode."""
+    factory: str = ""
+    """``"module:factory"`` that builds the kind ("": look the kind up in ``CONTROLLERS``);
+    set by :func:`with_factory` so that another process can rebuild the spec."""
 
     def subset(self, lo: int, hi: int) -> ControllerSpec:
         """The spec for rows ``lo:hi`` of a larger batch (genomes renumbered)."""
@@ -147,7 +158,7 @@ class ControllerSpec:
         used, local = np.unique(rows, return_inverse=True)
         return ControllerSpec(kind=self.kind, params=dict(self.params),
                               genomes=[self.genomes[i] for i in used],
-                              rows=local.astype(np.int64))
+                              rows=local.astype(np.int64), factory=self.factory)
 
 
 def _random(spec: ControllerSpec, cfg: Config, n: int) -> Controller:
@@ -159,26 +170,56 @@ def _genomes(spec: ControllerSpec, cfg: Config, n: int) -> Controller:
     return GenomeController(cfg, spec.genomes, rows)
 
 
-CONTROLLERS: dict[str, str | Callable[[ControllerSpec, Config, int], Controller]] = {
+def _reference(name: str) -> Callable[[ControllerSpec, Config, int], Controller]:
+    """The factory of reference controller ``name`` (``mission/reference.py``)."""
+    def factory(spec: ControllerSpec, cfg: Config, n: int) -> Controller:
+        from ucmesl_cli.mission.reference import REFERENCE_POLICIES
+
+        policy = REFERENCE_POLICIES[name](**spec.params)
+        return FunctionController(lambda obs, g, mission: policy(obs, g, mission.frame),
+                                  pass_mission=True)
+    factory.__name__ = f"{name}_controller"
+    factory.__doc__ = f"Registry factory of kind {name!r} (``spec.params``: its keyword args)."
+    return factory
+
+
+Factory = Callable[[ControllerSpec, Config, int], Controller]
+"""``(spec, cfg, n) -> Controller`` for a batch of ``n`` slots."""
+
+CONTROLLERS: dict[str, str | Factory] = {
     "random": _random,
     "skills": _genomes,
-    "still": "ucmesl_cli.mission.reference:still_controller",
-    "spin": "ucmesl_cli.mission.reference:spin_controller",
-    "driver": "ucmesl_cli.mission.reference:driver_controller",
-    "explorer": "ucmesl_cli.mission.reference:explorer_controller",
-    "frontier-pid": "ucmesl_cli.baselines.frontier_pid:frontier_pid_controller",
-    "rule": "ucmesl_cli.selectors.switching:rule_controller",
-    "ppo": "ucmesl_cli.baselines.rl:rl_controller",
-    "sac": "ucmesl_cli.baselines.rl:rl_controller",
-    "learned": "ucmesl_cli.selectors.learned:learned_controller",
+    "still": _reference("still"),
+    "spin": _reference("spin"),
+    "driver": _reference("driver"),
+    "explorer": _reference("explorer"),
 }
-"""kind -> factory ``(spec, cfg, n) -> Controller`` (or ``"module:name"`` of one)."""
+"""kind -> factory (or ``"module:name"`` of one): this layer's kinds, and those the packages
+above registered (:func:`register_controller`)."""
+
+
+def register_controller(kind: str, factory: str | Factory) -> None:
+    """Make ``kind`` buildable: ``factory`` is the callable or its ``"module:name"`` (imported
+    on first use, so registering costs nothing). A package registers the kinds it provides
+    when it is imported."""
+    if isinstance(factory, str) and factory.count(":") != 1:
+        raise ValueError(f"a factory name is 'module:name', got {factory!r}")
+    CONTROLLERS[kind] = factory
+
+
+def with_factory(spec: ControllerSpec) -> ControllerSpec:
+    """``spec`` with its kind's ``"module:name"`` factory filled in (when its kind was
+    registered by name), for shipping to a process that may not have registered it."""
+    factory = CONTROLLERS.get(spec.kind)
+    if spec.factory or not isinstance(factory, str):
+        return spec
+    return dataclasses.replace(spec, factory=factory)
 
 
 def build_controller(spec: ControllerSpec, cfg: Config, n: int) -> Controller:
     """The controller ``spec`` names, for a batch of ``n`` slots."""
-    factory = CONTROLLERS.get(spec.kind)
-    if factory is None:
+    factory = CONTROLLERS.get(spec.kind) or spec.factory
+    if not factory:
         raise UcmeslError(f"unknown controller {spec.kind!r}; choose one of "
                           f"{', '.join(sorted(CONTROLLERS))}")
     if isinstance(factory, str):

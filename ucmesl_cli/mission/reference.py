@@ -130,22 +130,5 @@ def explorer_policy(speed: float = 0.4, omega: float = 0.8, near: float = 1.0,
 
 REFERENCE_POLICIES = {"still": still_policy, "spin": spin_policy, "driver": driver_policy,
                       "explorer": explorer_policy}
-"""Name -> factory of each reference controller."""
-
-
-def _controller(name: str):
-    def factory(spec, cfg, n):
-        from ucmesl_cli.mission.controllers import FunctionController
-
-        policy = REFERENCE_POLICIES[name](**spec.params)
-        return FunctionController(lambda obs, g, mission: policy(obs, g, mission.frame),
-                                  pass_mission=True)
-    factory.__name__ = f"{name}_controller"
-    factory.__doc__ = f"Registry factory of kind {name!r} (``spec.params``: its keyword args)."
-    return factory
-
-
-still_controller = _controller("still")
-spin_controller = _controller("spin")
-driver_controller = _controller("driver")
-explorer_controller = _controller("explorer")
+"""Name -> factory of each reference controller's policy (controller kinds of
+``mission/controllers.py``, ``spec.params`` its keyword arguments)."""

@@ -32,6 +32,7 @@ from ucmesl_cli.mission.controllers import (
     ControllerSpec,
     FunctionController,
     build_controller,
+    with_factory,
 )
 from ucmesl_cli.mission.mission import Mission, run_mission
 from ucmesl_cli.parallel.executors import Executor
@@ -343,6 +344,7 @@ def make_chunks(cfg: Config, scenarios: ScenarioSet, controller: ControllerSpec,
     if b < 1:
         raise ValueError(f"chunk_size must be >= 1, got {b}")
     every = streams.episode_seeds(seed, stream, 0, len(scenarios))
+    controller = with_factory(controller)  # rebuildable where its package was not imported
     return [MissionChunk(cfg_json=cfg_json, scenarios=scenarios.subset(lo, lo + b),
                          episode_seeds=every[lo:lo + b],
                          controller=controller.subset(lo, lo + b), **options)
