@@ -9,7 +9,7 @@ import numpy as np
 
 from tests.selectors.skill_helpers import ROWS, crafted_archive, skill_genomes
 from ucmesl_cli.config import Config, load_config
-from ucmesl_cli.qd.descriptors import descriptor_ranges
+from ucmesl_cli.mission.metrics import descriptor_ranges
 from ucmesl_cli.storage.archive_file import empty_history, normalization_dict, save_archive
 
 SMOKE = load_config("smoke")

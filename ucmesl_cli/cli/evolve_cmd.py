@@ -50,7 +50,7 @@ def _ranges(norm: dict[str, Any]) -> np.ndarray:
 
 
 def _paper_norm(cfg: Config) -> dict[str, Any]:
-    from ucmesl_cli.qd.descriptors import descriptor_ranges
+    from ucmesl_cli.mission.metrics import descriptor_ranges
     from ucmesl_cli.storage.archive_file import normalization_dict
 
     return normalization_dict(descriptor_ranges(cfg.descriptor)) | {"source": PAPER_SOURCE}
@@ -73,7 +73,8 @@ def pilot_percentiles(cfg: Config, executor: Executor, console: Console, episode
         (3, 2) percentiles of raw rho, eta, kappa, and the (episodes, 3) raw samples.
     """
     from ucmesl_cli.cli.progress import CliProgress
-    from ucmesl_cli.qd.descriptors import descriptor_ranges, percentile_ranges
+    from ucmesl_cli.mission.metrics import descriptor_ranges
+    from ucmesl_cli.qd.descriptors import percentile_ranges
     from ucmesl_cli.qd.evaluation import pilot_descriptors
 
     with CliProgress(console=console, disable=not show_progress) as progress:

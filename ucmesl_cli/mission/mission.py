@@ -27,8 +27,8 @@ from ucmesl_cli.config import Config
 from ucmesl_cli.estimation.coverage import coverage
 from ucmesl_cli.estimation.onboard import OnboardEstimator, episode_specs
 from ucmesl_cli.estimation.victims import match_confirmations, relocate
+from ucmesl_cli.mission.metrics import EpisodeAccumulator
 from ucmesl_cli.mission.safety import OVERRIDES, SafetyLayer
-from ucmesl_cli.qd.descriptors import EpisodeAccumulator
 from ucmesl_cli.sim.batch import BatchSim, Sensing
 from ucmesl_cli.sim.frame import SensorFrame
 from ucmesl_cli.sim.world import World

@@ -17,6 +17,7 @@ import numpy as np
 from ucmesl_cli import seeds
 from ucmesl_cli.config import Config
 from ucmesl_cli.mission.controllers import ControllerSpec
+from ucmesl_cli.mission.metrics import descriptor_ranges
 from ucmesl_cli.mission.runner import (
     MissionChunk,
     ScenarioSet,
@@ -27,7 +28,6 @@ from ucmesl_cli.mission.runner import (
     training_world_config,
 )
 from ucmesl_cli.parallel.executors import Executor
-from ucmesl_cli.qd.descriptors import descriptor_ranges
 from ucmesl_cli.qd.map_elites import METRIC_NAMES, Evaluation
 from ucmesl_cli.sim.batch import STUCK
 from ucmesl_cli.skills.genome import Genome

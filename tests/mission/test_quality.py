@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from ucmesl_cli.config import load_config
-from ucmesl_cli.qd.quality import (
+from ucmesl_cli.mission.quality import (
     collision_score,
     energy_score,
     quality,

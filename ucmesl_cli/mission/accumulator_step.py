@@ -1,6 +1,6 @@
-"""The compiled step of :meth:`ucmesl_cli.qd.descriptors.EpisodeAccumulator.add`.
+"""The compiled step of :meth:`ucmesl_cli.mission.metrics.EpisodeAccumulator.add`.
 
-Kept apart from :mod:`ucmesl_cli.qd.descriptors` so that reading an archive (which imports
+Kept apart from :mod:`ucmesl_cli.mission.metrics` so that reading an archive (which imports
 the descriptors, as the CLI's help does) loads no numba.
 """
 
