@@ -21,9 +21,15 @@ from ucmesl_cli.errors import UcmeslError
 from ucmesl_cli.layout import OBS_DIM
 from ucmesl_cli.mission.controllers import CONTROLLERS, ControllerSpec, build_controller
 from ucmesl_cli.mission.mission import Mission, run_mission
-from ucmesl_cli.mission.runner import EPISODE_KEYS, ScenarioSet, make_chunks, run_chunk
-from ucmesl_cli.selectors.switching import (
+from ucmesl_cli.mission.runner import (
+    EPISODE_KEYS,
     SKILL_TRACE_KEYS,
+    ScenarioSet,
+    make_chunks,
+    no_skill_trace,
+    run_chunk,
+)
+from ucmesl_cli.selectors.switching import (
     SwitchingController,
     behaviour_region,
     rule_spec,
@@ -382,6 +388,11 @@ def test_skill_trace_of_a_switching_and_of_a_fixed_controller():
     assert (fixed["elite"] == -1).all() and fixed["cell"].shape == (4, 2, 3)
     assert (fixed["rule"] == -1).all() and np.isnan(fixed["descriptor"]).all()
     assert not fixed["switched"].any() and not fixed["rule1"].any()
+    # the runner asks the controller (its method), and fills the absent form otherwise
+    mine = c.skill_trace(12, 3)
+    assert all(np.array_equal(mine[k], got[k], equal_nan=True) for k in SKILL_TRACE_KEYS)
+    blank = no_skill_trace(4, 2)
+    assert all(np.array_equal(blank[k], fixed[k], equal_nan=True) for k in SKILL_TRACE_KEYS)
 
 
 def test_a_recorded_chunk_carries_the_running_skill():

@@ -32,6 +32,7 @@ from ucmesl_cli.experiments.methods import METHODS, GroupContext, Resolved
 from ucmesl_cli.mission.controllers import ControllerSpec
 from ucmesl_cli.mission.runner import (
     EPISODE_KEYS,
+    SKILL_TRACE_KEYS,
     SWITCHING_KEYS,
     MissionChunk,
     ScenarioSet,
@@ -39,7 +40,6 @@ from ucmesl_cli.mission.runner import (
     run_chunks,
 )
 from ucmesl_cli.parallel.executors import Executor
-from ucmesl_cli.selectors.switching import SKILL_TRACE_KEYS
 
 METRICS = ("victims", "ttfv", "hazard", "coverage", "collisions", "near_misses",
            "false_confirmations", "safety_overrides", "switches_per_min",

@@ -233,15 +233,35 @@ def run_chunk(chunk: MissionChunk) -> dict[str, Any]:
     return out
 
 
+SKILL_TRACE_KEYS = ("elite", "cell", "descriptor", "region", "rule", "rule1", "queried",
+                    "switched")
+"""The running skill's entries of an evaluation trace: a controller that switches skills
+gives them (its ``skill_trace(steps, n)``, e.g.
+:meth:`~ucmesl_cli.selectors.switching.SwitchingController.skill_trace`), any other
+:func:`no_skill_trace`."""
+
+
+def no_skill_trace(steps: int, n: int) -> dict[str, np.ndarray]:
+    """``SKILL_TRACE_KEYS`` of a controller that runs no skill of the archive, (steps, n, ...):
+    -1 for the integers, NaN for the descriptor, False for the flags."""
+    return {"elite": np.full((steps, n), -1, dtype=np.int64),
+            "cell": np.full((steps, n, 3), -1, dtype=np.int64),
+            "descriptor": np.full((steps, n, 3), np.nan),
+            "region": np.full((steps, n), -1, dtype=np.int64),
+            "rule": np.full((steps, n), -1, dtype=np.int64),
+            "rule1": np.zeros((steps, n), dtype=bool),
+            "queried": np.zeros((steps, n), dtype=bool),
+            "switched": np.zeros((steps, n), dtype=bool)}
+
+
 def recorded_trace(res: Any, controller: Controller, n: int) -> dict[str, np.ndarray]:
     """The mission's per-step trace (``record=True``) with what the controller ran on each
-    step (:func:`~ucmesl_cli.selectors.switching.skill_trace`) and ``confirmed``, (T, n): the
-    steps on which the robot confirmed a victim."""
-    from ucmesl_cli.selectors.switching import skill_trace
-
+    step (``SKILL_TRACE_KEYS``) and ``confirmed``, (T, n): the steps on which the robot
+    confirmed a victim."""
     trace = dict(res.trace or {})
     steps = len(trace["t"]) if "t" in trace else 0
-    trace.update(skill_trace(controller, steps, n))
+    own = getattr(controller, "skill_trace", None)
+    trace.update(own(steps, n) if callable(own) else no_skill_trace(steps, n))
     confirmed = np.zeros((steps, n), dtype=bool)
     if steps and res.robot is not None:
         t = np.asarray(trace["t"], dtype=np.float64).reshape(steps, -1)

@@ -26,10 +26,11 @@ from matplotlib.figure import Figure
 
 from ucmesl_cli.errors import UcmeslError
 from ucmesl_cli.layout import G_INDEX
+from ucmesl_cli.mission.runner import SKILL_TRACE_KEYS
 from ucmesl_cli.plots import DPI, save_figure
 from ucmesl_cli.selectors.rule import RULE_NAMES, RULES
 from ucmesl_cli.selectors.switching import REGIONS as REGION_NAMES
-from ucmesl_cli.selectors.switching import SKILL_TRACE_KEYS, behaviour_region
+from ucmesl_cli.selectors.switching import behaviour_region
 
 REGIONS = ((f"{REGION_NAMES[0]} (high η, low ρ)", "tab:blue"),
            (f"{REGION_NAMES[1]} (low η, low ρ)", "tab:green"),

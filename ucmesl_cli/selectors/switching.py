@@ -25,6 +25,7 @@ from ucmesl_cli.config import Config
 from ucmesl_cli.errors import UcmeslError
 from ucmesl_cli.layout import G_INDEX
 from ucmesl_cli.mission.controllers import ControllerSpec
+from ucmesl_cli.mission.runner import no_skill_trace
 from ucmesl_cli.qd.archive import Elite, SkillArchive
 from ucmesl_cli.selectors.rule import RuleSelector, Selector, SkillLibrary, default_elite
 from ucmesl_cli.skills.network import NetworkBatch
@@ -224,6 +225,10 @@ class SwitchingController:
             raise UcmeslError("this controller keeps no trace: build it with trace=True")
         return {k: np.stack(v) for k, v in self._trace.items()}
 
+    def skill_trace(self, steps: int, n: int) -> dict[str, np.ndarray]:
+        """What each robot ran on each step (:func:`skill_trace`), for an evaluation trace."""
+        return skill_trace(self, steps, n)
+
     def episode_metrics(self) -> dict[str, np.ndarray]:
         """Sec. 7.9 figures of the episodes run since :meth:`reset`, (B,) each.
 
@@ -290,11 +295,6 @@ def switching_analysis(trace: dict[str, np.ndarray], dt: float, *,
             "fraction_all": float(co.sum() / total) if total else float("nan")}
 
 
-SKILL_TRACE_KEYS = ("elite", "cell", "descriptor", "region", "rule", "rule1", "queried",
-                    "switched")
-"""The running skill's entries of an evaluation trace (:func:`skill_trace`)."""
-
-
 def skill_trace(controller: Any, steps: int, n: int) -> dict[str, np.ndarray]:
     """What each robot ran on each step, (steps, n, ...) arrays for an evaluation trace.
 
@@ -306,14 +306,7 @@ def skill_trace(controller: Any, steps: int, n: int) -> dict[str, np.ndarray]:
     (it does not switch skills) gives -1 for the integers, NaN for the descriptor and False
     for the flags; so does ``rule`` for a selector without rules (the learned one).
     """
-    fill = {"elite": np.full((steps, n), -1, dtype=np.int64),
-            "cell": np.full((steps, n, 3), -1, dtype=np.int64),
-            "descriptor": np.full((steps, n, 3), np.nan),
-            "region": np.full((steps, n), -1, dtype=np.int64),
-            "rule": np.full((steps, n), -1, dtype=np.int64),
-            "rule1": np.zeros((steps, n), dtype=bool),
-            "queried": np.zeros((steps, n), dtype=bool),
-            "switched": np.zeros((steps, n), dtype=bool)}
+    fill = no_skill_trace(steps, n)
     if not getattr(controller, "keep_trace", False):
         return fill
     tr = controller.trace()
@@ -363,5 +356,5 @@ def rule_controller(spec: ControllerSpec, cfg: Config, n: int) -> SwitchingContr
 
 
 __all__ = ["CHANGE_LOOKBACK", "CHANGE_SIGNALS", "CHANGE_THRESHOLD", "DEFAULT_RULE", "REGIONS",
-           "SKILL_TRACE_KEYS", "SWITCH_WINDOW", "SwitchingController", "behaviour_region",
+           "SWITCH_WINDOW", "SwitchingController", "behaviour_region",
            "rule_controller", "rule_spec", "skill_trace", "switching_analysis"]
