@@ -13,13 +13,9 @@ not pay for numpy, h5py, pyribs or numba.
 from __future__ import annotations
 
 from importlib import import_module
-from importlib.metadata import PackageNotFoundError, version
 from typing import TYPE_CHECKING, Any
 
-try:
-    __version__ = version("ucmesl")
-except PackageNotFoundError:  # running from a source tree without installation
-    __version__ = "0.0.0+unknown"
+from ucmesl_cli._version import __version__
 
 __all__ = [
     "OBS_DIM",

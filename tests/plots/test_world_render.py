@@ -9,7 +9,8 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
 from ucmesl_cli.config import FAMILIES, load_config
-from ucmesl_cli.plots.world import draw_world, render_world
+from ucmesl_cli.plots.world import render_world
+from ucmesl_cli.sim.draw import draw_world
 from ucmesl_cli.sim.generate import generate_world
 
 

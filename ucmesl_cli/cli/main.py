@@ -22,7 +22,7 @@ from typer.core import TyperGroup
 from typer.main import get_command_from_info, get_group_from_info
 from typer.models import CommandInfo, TyperInfo
 
-from ucmesl_cli import __version__
+from ucmesl_cli._version import __version__
 from ucmesl_cli.errors import UcmeslError
 
 CONTEXT = {"help_option_names": ["-h", "--help"]}

@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-from ucmesl_cli import __version__
+from ucmesl_cli._version import __version__
 from ucmesl_cli.config import Config
 from ucmesl_cli.errors import UcmeslError
 from ucmesl_cli.parallel.executors import ProcessExecutor

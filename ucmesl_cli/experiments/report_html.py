@@ -12,7 +12,7 @@ import html
 from collections.abc import Sequence
 from pathlib import Path
 
-from ucmesl_cli import __version__
+from ucmesl_cli._version import __version__
 from ucmesl_cli.experiments.claims import FAILS, HOLDS, Claim
 from ucmesl_cli.experiments.report_tables import ReportTable
 

@@ -1,6 +1,6 @@
 """The ``rgb_array`` render mode of both environments: one running episode as an RGB frame.
 
-Left: the true world (:func:`ucmesl_cli.plots.world.draw_world`), the true path so far and
+Left: the true world (:func:`ucmesl_cli.sim.draw.draw_world`), the true path so far and
 the robot; right: g_t as gauges (as ``render episode -o ep.gif`` draws them). The title gives
 the family, world seed, mission time and, in ``SkillSelect``, the running elite's cell.
 
@@ -61,7 +61,7 @@ class EpisodeFrames:
         from matplotlib.figure import Figure
 
         from ucmesl_cli.layout import G_NAMES
-        from ucmesl_cli.plots.world import draw_world
+        from ucmesl_cli.sim.draw import draw_world
 
         fig = Figure(figsize=FIGSIZE, dpi=DPI)
         FigureCanvasAgg(fig)

@@ -24,7 +24,7 @@ from ucmesl_cli.errors import UcmeslError
 from ucmesl_cli.layout import G_NAMES
 from ucmesl_cli.mission.episode import EpisodeResults
 from ucmesl_cli.plots import atomic_write
-from ucmesl_cli.plots.world import draw_world
+from ucmesl_cli.sim.draw import draw_world
 from ucmesl_cli.sim.world import World
 
 ANIMATION_SUFFIXES = (".gif", ".mp4")

@@ -16,7 +16,7 @@ from matplotlib.figure import Figure
 from ucmesl_cli.layout import G_INDEX
 from ucmesl_cli.mission.episode import EpisodeResults
 from ucmesl_cli.plots import save_figure
-from ucmesl_cli.plots.world import draw_world
+from ucmesl_cli.sim.draw import draw_world
 from ucmesl_cli.sim.world import World
 
 

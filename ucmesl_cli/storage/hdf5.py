@@ -30,7 +30,7 @@ from typing import Any
 import h5py
 import numpy as np
 
-import ucmesl_cli
+from ucmesl_cli._version import __version__
 from ucmesl_cli.errors import UcmeslError
 from ucmesl_cli.machine import machine_info
 
@@ -161,7 +161,7 @@ def write_header(h5file: h5py.File, format_name: str, format_version: int, cfg_j
     attrs = h5file.attrs
     attrs["format"] = format_name
     attrs["format_version"] = np.int64(format_version)
-    attrs["ucmesl_version"] = ucmesl_cli.__version__
+    attrs["ucmesl_version"] = __version__
     attrs["created"] = datetime.now(UTC).strftime("%Y-%m-%dT%H:%M:%SZ")
     attrs["config"] = cfg_json
     attrs["python"] = sys.version.split()[0]
@@ -250,7 +250,7 @@ def _check_open(h5: h5py.File, p: Path, format_name: str, max_version: int,
         raise ArchiveError(f"{p}: missing or non-integer 'format_version' attribute")
     if version > max_version:
         raise ArchiveError(f"{p}: {format_name} format_version {version} is newer than this "
-                           f"ucmesl ({ucmesl_cli.__version__}) reads (<= {max_version}); "
+                           f"ucmesl ({__version__}) reads (<= {max_version}); "
                            "upgrade ucmesl")
     if version < 1:
         raise ArchiveError(f"{p}: invalid format_version {version}")
