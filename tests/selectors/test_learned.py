@@ -21,13 +21,12 @@ from ucmesl_cli.selectors.learned import (
     LearnedSelector,
     SafetyMask,
     SelectorWeights,
-    build_ppo,
-    extract_weights,
     learned_spec,
     parameter_count,
 )
 from ucmesl_cli.selectors.rule import SkillLibrary
 from ucmesl_cli.selectors.switching import SwitchingController
+from ucmesl_cli.selectors.training import build_ppo, extract_weights
 from ucmesl_cli.storage.archive_file import (
     check_archive,
     load_archive,

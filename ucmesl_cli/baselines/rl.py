@@ -31,11 +31,11 @@ import numpy as np
 import torch
 from stable_baselines3 import PPO, SAC
 from stable_baselines3.common.base_class import BaseAlgorithm
-from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.save_util import recursive_getattr
 from stable_baselines3.common.vec_env import VecMonitor
 
 from ucmesl_cli import seeds
+from ucmesl_cli.baselines.callback import TrainingCallback
 from ucmesl_cli.baselines.rescue_nav import (
     RescueNavVec,
     action_space,
@@ -161,64 +161,16 @@ def restore_training(model: BaseAlgorithm, data: PolicyData, where: str) -> None
 
 
 # ---------------------------------------------------------------------------- training
-class TrainingHooks(BaseCallback):
-    """Progress reports, periodic checkpoints and a clean stop, as an SB3 callback.
-
-    Args:
-        every: checkpoint every this many environment steps.
-        checkpoint: called with the model to write a checkpoint.
-        on_progress: called with a stats dict at most every ``report_s`` seconds.
-        should_stop: polled every step; True ends training after this step.
-        report_s: minimum seconds between progress reports.
-    """
-
-    def __init__(self, *, every: int, checkpoint: Callable[[BaseAlgorithm], None],
-                 on_progress: Callable[[dict[str, Any]], None] | None = None,
-                 should_stop: Callable[[], bool] | None = None, report_s: float = 0.5) -> None:
-        super().__init__(verbose=0)
-        self.every = int(every)
-        self.checkpoint = checkpoint
-        self.on_progress = on_progress
-        self.should_stop = should_stop
-        self.report_s = report_s
-        self.episodes = 0
-        self.stopped = False
-        self._next = 0
-        self._last_report = 0.0
-        self._t0 = time.perf_counter()
-        self._start_steps = 0
-
-    def _on_training_start(self) -> None:
-        self._t0 = time.perf_counter()
-        self._start_steps = self.num_timesteps
-        self._next = (self.num_timesteps // self.every + 1) * self.every
-
-    def stats(self) -> dict[str, Any]:
-        """Mean episode reward and victims over the last episodes, steps/s of this run."""
-        buf = list(self.model.ep_info_buffer or [])
-        elapsed = max(time.perf_counter() - self._t0, 1e-9)
-        return {"timesteps": int(self.num_timesteps), "episodes": self.episodes,
-                "mean_reward": float(np.mean([e["r"] for e in buf])) if buf else math.nan,
-                "mean_victims": (float(np.mean([e.get("victims", 0) for e in buf]))
-                                 if buf else math.nan),
-                "steps_per_s": (self.num_timesteps - self._start_steps) / elapsed,
-                "elapsed": elapsed}
-
-    def _on_step(self) -> bool:
-        dones = self.locals.get("dones")
-        if dones is not None:
-            self.episodes += int(np.sum(dones))
-        if self.num_timesteps >= self._next:
-            self.checkpoint(self.model)
-            self._next = (self.num_timesteps // self.every + 1) * self.every
-        now = time.perf_counter()
-        if self.on_progress is not None and now - self._last_report >= self.report_s:
-            self._last_report = now
-            self.on_progress(self.stats())
-        if self.should_stop is not None and self.should_stop():
-            self.stopped = True
-            return False
-        return True
+def _stats(cb: TrainingCallback) -> dict[str, Any]:
+    """Mean episode reward and victims over the last episodes, steps/s of this run."""
+    buf = list(cb.model.ep_info_buffer or [])
+    elapsed = max(time.perf_counter() - cb.t0, 1e-9)
+    return {"timesteps": int(cb.num_timesteps), "episodes": cb.episodes,
+            "mean_reward": float(np.mean([e["r"] for e in buf])) if buf else math.nan,
+            "mean_victims": (float(np.mean([e.get("victims", 0) for e in buf]))
+                             if buf else math.nan),
+            "steps_per_s": (cb.num_timesteps - cb.start_steps) / elapsed,
+            "elapsed": elapsed}
 
 
 def train(algo: str, cfg: Config, *, output: str | os.PathLike, steps: int | None = None,
@@ -309,8 +261,8 @@ def train(algo: str, cfg: Config, *, output: str | os.PathLike, steps: int | Non
         save_policy(out, policy_data(algo, m, cfg, target_steps=target, train_state=state,
                                      history={c: np.asarray(v) for c, v in history.items()}))
 
-    hooks = TrainingHooks(every=every, checkpoint=checkpoint, on_progress=on_progress,
-                          should_stop=should_stop)
+    hooks = TrainingCallback(stats=_stats, on_progress=on_progress, report_s=0.5,
+                             should_stop=should_stop, checkpoint=checkpoint, every=every)
     remaining = target - int(model.num_timesteps)
     if remaining > 0:
         model.learn(total_timesteps=remaining, callback=hooks, reset_num_timesteps=False,
@@ -477,6 +429,6 @@ def rl_controller(spec: ControllerSpec, cfg: Config, n: int) -> PolicyController
     return PolicyController(_POLICIES[key])
 
 
-__all__ = ["ALGOS", "LoadedPolicy", "PolicyController", "TrainingHooks", "budget",
+__all__ = ["ALGOS", "LoadedPolicy", "PolicyController", "budget",
            "hyperparameters", "learner_seed", "load_policy", "make_model", "policy_data",
            "restore_training", "rl_controller", "single_threaded", "train"]

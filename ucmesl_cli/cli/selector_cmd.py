@@ -62,7 +62,7 @@ def train_selector(
 def _train(archive: Path, preset: str | None, config: Path | None, steps: int | None,
            seed: int | None, resume: bool, force: bool, json_out: bool) -> None:
     from ucmesl_cli.selectors.learned import parameter_count
-    from ucmesl_cli.selectors.learned import train_selector as train
+    from ucmesl_cli.selectors.training import train_selector as train
 
     console = Console(stderr=True)
     data = load_archive(archive)

@@ -39,7 +39,8 @@ from ucmesl_cli.experiments.evaluate import (
 from ucmesl_cli.experiments.methods import METHODS, GroupContext, Resolved
 from ucmesl_cli.experiments.names import ABLATION_VARIANTS
 from ucmesl_cli.mission.controllers import ControllerSpec
-from ucmesl_cli.selectors.learned import learned_spec, train_selector
+from ucmesl_cli.selectors.learned import learned_spec
+from ucmesl_cli.selectors.training import train_selector
 from ucmesl_cli.storage.archive_file import ArchiveData
 from ucmesl_cli.storage.selector_file import (
     SelectorModel,
