@@ -7,7 +7,7 @@ import pytest
 
 from ucmesl_cli.config import load_config
 from ucmesl_cli.qd.archive import SkillArchive
-from ucmesl_cli.qd.descriptors import cell_index
+from ucmesl_cli.storage.elites import cell_index
 
 CFG = load_config("smoke")
 GRID = CFG.descriptor.grid

@@ -5,10 +5,11 @@ from __future__ import annotations
 import numpy as np
 
 from ucmesl_cli.layout import OBS_DIM
-from ucmesl_cli.qd.archive import Elite, SkillArchive
+from ucmesl_cli.qd.archive import SkillArchive
 from ucmesl_cli.skills.genome import Genome
 from ucmesl_cli.skills.innovation import InnovationTracker
 from ucmesl_cli.skills.variation import minimal_genome
+from ucmesl_cli.storage.elites import Elite
 
 GRID = (10, 10, 8)
 

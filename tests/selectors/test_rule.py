@@ -8,7 +8,6 @@ import pytest
 from tests.selectors.skill_helpers import GRID, crafted_archive, crafted_elites, elite
 from ucmesl_cli.config import SelectorConfig
 from ucmesl_cli.errors import UcmeslError
-from ucmesl_cli.qd.archive import Elite
 from ucmesl_cli.selectors.rule import (
     RuleSelector,
     Selector,
@@ -16,6 +15,7 @@ from ucmesl_cli.selectors.rule import (
     box_distance,
     fired_rule,
 )
+from ucmesl_cli.storage.elites import Elite
 
 SEL = SelectorConfig()
 ELITES = crafted_elites()

@@ -167,15 +167,19 @@ def test_reading_an_archive_does_not_import_pyribs_and_adding_to_it_then_does(sa
             "e = list(d.archive.elites())\n"
             "print(len(e), 'ribs' in sys.modules, 'torch' in sys.modules)\n"
             "best = max(e, key=lambda x: x.quality)\n"
-            "st = d.archive.add([best.genome], best.descriptor[None], [best.quality + 1.0],\n"
-            "                   {m: [best.metrics[m]] for m in d.archive.metric_names})\n"
-            "print(int(st[0]), len(d.archive), 'ribs' in sys.modules)\n")
+            "from ucmesl_cli.qd.archive import SkillArchive\n"
+            "run = SkillArchive.of(d.archive)  # continuing a run from the file\n"
+            "print('ribs' in sys.modules)\n"
+            "st = run.add([best.genome], best.descriptor[None], [best.quality + 1.0],\n"
+            "             {m: [best.metrics[m]] for m in run.metric_names})\n"
+            "print(int(st[0]), len(run), 'ribs' in sys.modules)\n")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                          check=True).stdout.split("\n")
     k = len(saved[1])
     assert out[0] == f"{k} False False"
+    assert out[1] == "False"
     # The improved elite replaces its cell's (status 1); every other elite is still there.
-    assert out[1] == f"1 {k} True"
+    assert out[2] == f"1 {k} True"
 
 
 def test_check_archive_summarises(saved):

@@ -157,10 +157,10 @@ def evolve(
     from ucmesl_cli.cli.progress import CliProgress
     from ucmesl_cli.layout import OBS_DIM
     from ucmesl_cli.parallel.executors import make_executor
-    from ucmesl_cli.qd.archive import SkillArchive
     from ucmesl_cli.qd.evaluation import GenomeEvaluator
     from ucmesl_cli.qd.map_elites import MapElites
     from ucmesl_cli.storage.archive_file import load_archive, normalization_dict, save_archive
+    from ucmesl_cli.storage.elites import EliteGrid
     from ucmesl_cli.storage.lock import output_lock
 
     if mode not in MODES:
@@ -195,7 +195,7 @@ def evolve(
                 _check_resume_norm(output, normalization, _norm_from_option(norm, cfg), norm)
             seed = cfg.seed
             state = MapElites.state_from(data.loop_state, data.history)
-            archive: SkillArchive | None = data.archive
+            archive: EliteGrid | None = data.archive
         else:
             check_output(output, hint="pass --resume to continue it, or choose another -o")
             cfg = resolve_config(preset, config)

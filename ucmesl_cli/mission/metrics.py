@@ -7,7 +7,8 @@ The descriptor of a policy is ``b = (rho, eta, kappa)``:
 * ``kappa``: search style, path tortuosity plus a turning-rate variance term.
 
 Raw values are mapped to ``[0, 1]`` with the pilot-episode percentiles (Eq. A1-A3); the
-archive side (the percentiles of the pilot episodes, the grid cells) is ``qd/descriptors.py``.
+archive side is ``qd/descriptors.py`` (the percentiles of the pilot episodes) and
+``storage/elites.py`` (the grid cells).
 
 :class:`EpisodeAccumulator` keeps running sums for a batch of episodes so that the episode
 engine never stores a per-step trace: one :meth:`~EpisodeAccumulator.add` call per control

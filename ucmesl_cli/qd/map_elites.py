@@ -24,12 +24,13 @@ import numpy as np
 from ucmesl_cli import seeds
 from ucmesl_cli.config import Config
 from ucmesl_cli.errors import UcmeslError
-from ucmesl_cli.qd.archive import Elite, SkillArchive
+from ucmesl_cli.qd.archive import SkillArchive
 from ucmesl_cli.qd.es_emitter import WeightEmitters
 from ucmesl_cli.skills.genome import Genome
 from ucmesl_cli.skills.innovation import InnovationTracker
 from ucmesl_cli.skills.variation import minimal_genome, reproduce
 from ucmesl_cli.storage.archive_file import HISTORY_COLUMNS, empty_history
+from ucmesl_cli.storage.elites import Elite, EliteGrid
 
 METRIC_NAMES = ("S_victim", "S_coverage", "S_energy", "S_collision", "rho_raw", "eta_raw",
                 "kappa_raw", "victims", "collisions", "near_misses", "steps", "ttfv", "mean_speed",
@@ -114,7 +115,7 @@ class MapElites:
     """
 
     def __init__(self, cfg: Config, evaluator: Evaluator, *, n_in: int, seed: int,
-                 mode: str = "map-elites", archive: SkillArchive | None = None,
+                 mode: str = "map-elites", archive: EliteGrid | None = None,
                  state: LoopState | None = None) -> None:
         if mode not in ("map-elites", "single"):
             raise ValueError(f"unknown mode {mode!r}; choose map-elites or single")
@@ -122,6 +123,8 @@ class MapElites:
         self.evaluator = evaluator
         self.mode = mode
         self.n_in = n_in
+        if archive is not None and not isinstance(archive, SkillArchive):
+            archive = SkillArchive.of(archive)  # a loaded archive file's elites
         self.archive = archive or SkillArchive.from_config(cfg, ARCHIVE_METRICS)
         missing = set(ARCHIVE_METRICS) - set(self.archive.metric_names)
         if missing:

@@ -26,7 +26,7 @@ import numpy as np
 from ucmesl_cli.config import SelectorConfig
 from ucmesl_cli.errors import UcmeslError
 from ucmesl_cli.layout import G_DIM, G_INDEX
-from ucmesl_cli.qd.archive import Elite
+from ucmesl_cli.storage.elites import Elite
 
 RHO, ETA, KAPPA = range(3)
 """Descriptor axes."""

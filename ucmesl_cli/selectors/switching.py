@@ -26,9 +26,9 @@ from ucmesl_cli.errors import UcmeslError
 from ucmesl_cli.layout import G_INDEX
 from ucmesl_cli.mission.controllers import ControllerSpec
 from ucmesl_cli.mission.runner import no_skill_trace
-from ucmesl_cli.qd.archive import Elite, SkillArchive
 from ucmesl_cli.selectors.rule import RuleSelector, Selector, SkillLibrary, default_elite
 from ucmesl_cli.skills.network import NetworkBatch
+from ucmesl_cli.storage.elites import Elite, EliteGrid
 
 if TYPE_CHECKING:
     from ucmesl_cli.mission.mission import Mission
@@ -329,8 +329,9 @@ def rule_spec(source: Any, *, dwell: bool = True) -> ControllerSpec:
 
     Args:
         source: an :class:`~ucmesl_cli.storage.archive_file.ArchiveData` (``load_archive``),
-            a :class:`~ucmesl_cli.qd.archive.SkillArchive`, or an iterable of
-            :class:`~ucmesl_cli.qd.archive.Elite` (grid from the config when run).
+            a grid of elites (:class:`~ucmesl_cli.storage.elites.EliteGrid`, e.g. a run's
+            ``SkillArchive``), or an iterable of :class:`~ucmesl_cli.storage.elites.Elite`
+            (grid from the config when run).
         dwell: enforce tau_dwell (False: the "no dwell hysteresis" ablation).
 
     Returns:
@@ -338,7 +339,7 @@ def rule_spec(source: Any, *, dwell: bool = True) -> ControllerSpec:
         their cells, descriptors, Q and metrics as plain lists.
     """
     archive = getattr(source, "archive", source)
-    if isinstance(archive, SkillArchive):
+    if isinstance(archive, EliteGrid):
         library = SkillLibrary.from_elites(archive.elites(), archive.grid)
     else:
         library = SkillLibrary.from_elites(source)

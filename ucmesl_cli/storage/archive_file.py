@@ -26,13 +26,12 @@ from typing import Any
 import h5py
 import numpy as np
 
-from ucmesl_cli.qd.archive import SkillArchive
-from ucmesl_cli.qd.descriptors import DESCRIPTOR_NAMES, cell_index
 from ucmesl_cli.skills.genome import (
     CONN_DTYPE,
     NODE_DTYPE,
     Genome,
 )
+from ucmesl_cli.storage.elites import DESCRIPTOR_NAMES, EliteGrid, cell_index
 from ucmesl_cli.storage.hdf5 import (
     ArchiveError,
     atomic_write,
@@ -61,8 +60,9 @@ _LOOP_KEYS = {"iteration", "rng_state", "innovation", "population"}
 class ArchiveData:
     """Everything in an archive file."""
 
-    archive: SkillArchive
-    """The elites, with Genome solutions."""
+    archive: EliteGrid
+    """The elites, with Genome solutions (continue evolving them with
+    :meth:`~ucmesl_cli.qd.archive.SkillArchive.of`)."""
     config_json: str
     """The producing config as JSON."""
     normalization: dict[str, Any]
@@ -212,7 +212,7 @@ def genome_structure_problem(g: Genome) -> str | None:
     return None
 
 
-def save_archive(path: str | os.PathLike, archive: SkillArchive, cfg_json: str,
+def save_archive(path: str | os.PathLike, archive: EliteGrid, cfg_json: str,
                  normalization: dict[str, Any], history: dict[str, np.ndarray],
                  loop_state: dict[str, Any], *, keep_selector: bool = True) -> Path:
     """Write ``archive`` and the loop's state to ``path`` atomically (format v2).
@@ -391,7 +391,7 @@ def _read_archive_open(h5: h5py.File, p: Path) -> tuple[ArchiveData, ArchiveInfo
 
     # The checks above make the stored rows a valid archive as they are: no insertion rule
     # (and no pyribs import) is needed to hold them.
-    archive = SkillArchive.from_rows(grid=tuple(grid.tolist()), metric_names=metric_names,
+    archive = EliteGrid.from_rows(grid=tuple(grid.tolist()), metric_names=metric_names,
                                      cells=index, genomes=genomes, descriptors=descriptor,
                                      quality=quality, metrics=metrics)
     q = quality

@@ -26,7 +26,6 @@ from typing import Any
 import h5py
 import numpy as np
 
-from ucmesl_cli.qd.archive import Elite
 from ucmesl_cli.skills.genome import CONN_DTYPE, NODE_DTYPE
 from ucmesl_cli.storage.archive_file import (
     ARCHIVE_FORMAT,
@@ -36,6 +35,7 @@ from ucmesl_cli.storage.archive_file import (
     _create,
     load_archive,
 )
+from ucmesl_cli.storage.elites import Elite
 from ucmesl_cli.storage.hdf5 import ArchiveError, atomic_write, attr_value, open_checked
 
 SELECTOR_LAYOUT = 1
