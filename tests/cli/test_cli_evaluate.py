@@ -15,13 +15,12 @@ from ucmesl_cli.cli import evaluate_cmd
 from ucmesl_cli.cli.main import main
 from ucmesl_cli.config import load_config
 from ucmesl_cli.layout import OBS_DIM
-from ucmesl_cli.mission.runner import EPISODE_KEYS
 from ucmesl_cli.qd.archive import SkillArchive
 from ucmesl_cli.qd.map_elites import METRIC_NAMES
 from ucmesl_cli.skills.innovation import InnovationTracker
 from ucmesl_cli.skills.variation import minimal_genome
 from ucmesl_cli.storage.archive_file import empty_history, save_archive, save_normalization
-from ucmesl_cli.storage.results_file import load_results
+from ucmesl_cli.storage.results_file import EPISODE_KEYS, load_results
 
 T_MAX = 1.0
 EVAL_BASE = load_config("smoke").evaluation.eval_seed_base

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from ucmesl_cli.experiments.evaluate import summarize_results
-from ucmesl_cli.mission.runner import EPISODE_KEYS
+from ucmesl_cli.storage.results_file import EPISODE_KEYS
 
 
 def _rows(spec):

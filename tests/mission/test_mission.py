@@ -13,9 +13,10 @@ from ucmesl_cli.mission.controllers import (
 )
 from ucmesl_cli.mission.episode import random_policy, run_episodes
 from ucmesl_cli.mission.mission import Mission, run_mission
-from ucmesl_cli.mission.runner import EPISODE_KEYS, ScenarioSet, make_chunks, run_chunk
+from ucmesl_cli.mission.runner import ScenarioSet, make_chunks, run_chunk
 from ucmesl_cli.sim.batch import Sensing
 from ucmesl_cli.sim.generate import generate_world
+from ucmesl_cli.storage.results_file import EPISODE_KEYS
 
 CFG = load_config("smoke", overrides={"episode": {"t_max": 20.0}})
 

@@ -106,7 +106,8 @@ def test_run_chunk_keeps_the_batch_full_in_episode_order():
     slot of its own (a robot standing still), in chunk order, and the same seed gives the
     same numbers."""
     from ucmesl_cli.mission.controllers import ControllerSpec
-    from ucmesl_cli.mission.runner import EPISODE_KEYS, ScenarioSet, make_chunks, run_chunk
+    from ucmesl_cli.mission.runner import ScenarioSet, make_chunks, run_chunk
+    from ucmesl_cli.storage.results_file import EPISODE_KEYS
 
     cfg = load_config("smoke", overrides={"episode": {"t_max": 4.0}})
     scen = ScenarioSet.for_level(cfg, "urban", "low", 5)

@@ -14,10 +14,9 @@ import numpy as np
 from tests.storage.skill_archives import write_skill_archive
 from ucmesl_cli.config import load_config
 from ucmesl_cli.experiments.evaluate import TTFV_CENSORING
-from ucmesl_cli.mission.runner import EPISODE_KEYS
 from ucmesl_cli.storage.ablation_file import save_ablation
 from ucmesl_cli.storage.archive_file import read_archive, save_archive
-from ucmesl_cli.storage.results_file import save_results
+from ucmesl_cli.storage.results_file import EPISODE_KEYS, save_results
 
 T_MAX = 60.0
 VICTIMS = {"learned": 2.4, "rule": 2.2, "ppo": 1.9, "frontier-pid": 1.7}

@@ -22,7 +22,6 @@ from ucmesl_cli.layout import OBS_DIM
 from ucmesl_cli.mission.controllers import CONTROLLERS, ControllerSpec, build_controller
 from ucmesl_cli.mission.mission import Mission, run_mission
 from ucmesl_cli.mission.runner import (
-    EPISODE_KEYS,
     SKILL_TRACE_KEYS,
     ScenarioSet,
     make_chunks,
@@ -40,6 +39,7 @@ from ucmesl_cli.sim.batch import Sensing
 from ucmesl_cli.sim.generate import generate_world
 from ucmesl_cli.skills.network import NetworkBatch, forward_reference
 from ucmesl_cli.storage.archive_file import HISTORY_COLUMNS, load_archive, save_archive
+from ucmesl_cli.storage.results_file import EPISODE_KEYS
 
 CFG = load_config("smoke")
 GENOMES = skill_genomes(len(ROWS))

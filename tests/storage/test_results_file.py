@@ -7,11 +7,11 @@ import numpy as np
 import pytest
 
 from ucmesl_cli.config import load_config
-from ucmesl_cli.mission.runner import EPISODE_KEYS
 from ucmesl_cli.storage.archive_file import save_normalization
 from ucmesl_cli.storage.hdf5 import ArchiveError
 from ucmesl_cli.storage.results_file import (
     COLUMNS,
+    EPISODE_KEYS,
     RESULTS_VERSION,
     load_results,
     save_results,

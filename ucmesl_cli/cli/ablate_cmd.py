@@ -260,7 +260,7 @@ def _ablate(archive: Path, family: str, degradation: str, seeds: int | None,
 def _empty_rows() -> dict[str, Any]:
     import numpy as np
 
-    from ucmesl_cli.mission.runner import EPISODE_KEYS, SWITCHING_KEYS
+    from ucmesl_cli.storage.results_file import EPISODE_KEYS, SWITCHING_KEYS
 
     rows: dict[str, Any] = {k: np.zeros(0, dtype=object) for k in ("method", "family",
                                                                     "degradation")}

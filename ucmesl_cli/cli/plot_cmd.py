@@ -82,9 +82,8 @@ def results(
 ) -> None:
     """Victims, TTFV and coverage against sensing degradation per method, with 95%
     bootstrap bands, one column per family."""
-    from ucmesl_cli.mission.runner import EPISODE_KEYS
     from ucmesl_cli.plots.results import render_results
-    from ucmesl_cli.storage.results_file import load_results
+    from ucmesl_cli.storage.results_file import EPISODE_KEYS, load_results
 
     chosen = [m.strip() for m in metrics.split(",") if m.strip()]
     bad = [m for m in chosen if m not in EPISODE_KEYS]

@@ -31,15 +31,14 @@ from ucmesl_cli.experiments import statistics as st
 from ucmesl_cli.experiments.methods import METHODS, GroupContext, Resolved
 from ucmesl_cli.mission.controllers import ControllerSpec
 from ucmesl_cli.mission.runner import (
-    EPISODE_KEYS,
     SKILL_TRACE_KEYS,
-    SWITCHING_KEYS,
     MissionChunk,
     ScenarioSet,
     make_chunks,
     run_chunks,
 )
 from ucmesl_cli.parallel.executors import Executor
+from ucmesl_cli.storage.results_file import EPISODE_KEYS, SWITCHING_KEYS
 
 METRICS = ("victims", "ttfv", "hazard", "coverage", "collisions", "near_misses",
            "false_confirmations", "safety_overrides", "switches_per_min",

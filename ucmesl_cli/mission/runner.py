@@ -40,17 +40,9 @@ from ucmesl_cli.sim.batch import Sensing
 from ucmesl_cli.sim.generate import generate_world
 from ucmesl_cli.sim.lidar_noise import sample_training_sensing, sensing_params
 from ucmesl_cli.sim.world import World
+from ucmesl_cli.storage.results_file import EPISODE_KEYS, SWITCHING_KEYS
 
 SENSING_KEYS = ("dropout", "noise", "max_range", "fp_scale", "outage_rate")
-EPISODE_KEYS = ("rho", "eta", "kappa", "rho_norm", "eta_norm", "kappa_norm", "Q", "S_victim",
-                "S_coverage", "S_energy", "S_collision", "victims", "collisions",
-                "near_misses", "steps", "ttfv", "mean_speed", "false_confirmations",
-                "termination", "hazard", "coverage", "emergency_stop", "hazard_cap",
-                "energy_saving", "safety_overrides", "switches_per_min")
-"""Per-episode metrics every chunk returns, as (n,) float arrays."""
-SWITCHING_KEYS = ("switches", "switch_cooccurrence")
-"""Per-episode Sec. 7.9 figures a chunk also returns: from the controller's
-``episode_metrics()`` when it has one (the switching controllers), NaN otherwise."""
 
 
 @dataclass

@@ -18,7 +18,6 @@ import h5py
 import numpy as np
 
 from ucmesl_cli.config import DEGRADATION_LEVELS, FAMILIES
-from ucmesl_cli.mission.runner import EPISODE_KEYS, SWITCHING_KEYS
 from ucmesl_cli.storage.hdf5 import (
     ArchiveError,
     atomic_write,
@@ -33,6 +32,17 @@ RESULTS_VERSION = 3
 """3: traces hold the running skill, the rule and the confirmations (``evaluate --trace``);
 2: ``episode_seed`` replaced ``chunk_seed``. Versions 1-3 are read (older traces lack the
 skill entries)."""
+EPISODE_KEYS = ("rho", "eta", "kappa", "rho_norm", "eta_norm", "kappa_norm", "Q", "S_victim",
+                "S_coverage", "S_energy", "S_collision", "victims", "collisions",
+                "near_misses", "steps", "ttfv", "mean_speed", "false_confirmations",
+                "termination", "hazard", "coverage", "emergency_stop", "hazard_cap",
+                "energy_saving", "safety_overrides", "switches_per_min")
+"""Per-episode metrics of every evaluation episode, as (n,) float arrays: what every mission
+chunk returns (``mission/runner.py``) and the metric columns of ``/episodes``."""
+SWITCHING_KEYS = ("switches", "switch_cooccurrence")
+"""Per-episode Sec. 7.9 figures a chunk also returns: from the controller's
+``episode_metrics()`` when it has one (the switching controllers), NaN otherwise; the
+optional columns of ``/episodes``."""
 STRING_COLUMNS = ("method", "family", "degradation")
 INT_COLUMNS = ("seed", "episode", "episode_seed")
 COLUMNS = (*STRING_COLUMNS, *INT_COLUMNS, *EPISODE_KEYS)
