@@ -142,7 +142,8 @@ def test_inspect_reads_through_the_python_api(archive_file, capsys, monkeypatch)
 def _with_selector(path):
     """Write a selector (random weights) for the archive's elites into ``path``."""
     from ucmesl_cli.storage.archive_file import load_archive
-    from ucmesl_cli.storage.selector_file import SelectorModel, elite_ids, write_selector
+    from ucmesl_cli.storage.selector_file import elite_ids, write_selector
+    from ucmesl_cli.storage.selector_group import SelectorModel
 
     data = load_archive(path)
     rng = np.random.default_rng(1)

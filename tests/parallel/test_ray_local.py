@@ -18,7 +18,8 @@ import pytest
 from tests.selectors.learned_helpers import save_crafted
 from ucmesl_cli.config import load_config
 from ucmesl_cli.storage.archive_file import load_archive
-from ucmesl_cli.storage.selector_file import SelectorModel, elite_ids, write_selector
+from ucmesl_cli.storage.selector_file import elite_ids, write_selector
+from ucmesl_cli.storage.selector_group import SelectorModel
 
 
 def _cli(*args: str) -> list[str]:

@@ -34,13 +34,13 @@ from ucmesl_cli.storage.archive_file import (
 )
 from ucmesl_cli.storage.hdf5 import ArchiveError
 from ucmesl_cli.storage.selector_file import (
-    SelectorModel,
     StaleSelectorError,
     elite_ids,
     load_selector,
     read_selector,
     write_selector,
 )
+from ucmesl_cli.storage.selector_group import SelectorModel
 
 GENOMES = skill_genomes(len(ROWS))
 LIBRARY = SkillLibrary.from_elites(crafted_elites(GENOMES), GRID)

@@ -168,7 +168,8 @@ def test_selector_names_are_written(loop_file, tmp_path):
     import shutil
 
     from ucmesl_cli.storage.archive_file import load_archive
-    from ucmesl_cli.storage.selector_file import SelectorModel, elite_ids, write_selector
+    from ucmesl_cli.storage.selector_file import elite_ids, write_selector
+    from ucmesl_cli.storage.selector_group import SelectorModel
 
     path = tmp_path / "with-selector.h5"
     shutil.copy(loop_file, path)

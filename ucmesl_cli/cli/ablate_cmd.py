@@ -32,7 +32,7 @@ from ucmesl_cli.experiments.names import ABLATION_VARIANTS
 from ucmesl_cli.parallel.executors import BACKENDS, local_workers
 
 if TYPE_CHECKING:
-    from ucmesl_cli.storage.selector_file import SelectorModel
+    from ucmesl_cli.storage.selector_group import SelectorModel
 
 def _cached(output: Path, archive: Path, sha: str, cfg_json: str
             ) -> tuple[dict[str, Any], dict[str, Any], dict[str, SelectorModel]]:

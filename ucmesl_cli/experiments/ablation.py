@@ -43,12 +43,12 @@ from ucmesl_cli.selectors.learned import learned_spec
 from ucmesl_cli.selectors.training import train_selector
 from ucmesl_cli.storage.archive_file import ArchiveData
 from ucmesl_cli.storage.selector_file import (
-    SelectorModel,
     StaleSelectorError,
     load_selector,
     read_selector,
     staleness,
 )
+from ucmesl_cli.storage.selector_group import SelectorModel
 
 REFERENCE = "full"
 """The variant every other is compared with."""

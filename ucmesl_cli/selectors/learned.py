@@ -41,7 +41,7 @@ from ucmesl_cli.selectors.rule import RHO, TIE, SkillLibrary
 if TYPE_CHECKING:
     from ucmesl_cli.selectors.switching import SwitchingController
     from ucmesl_cli.storage.archive_file import ArchiveData
-    from ucmesl_cli.storage.selector_file import SelectorModel
+    from ucmesl_cli.storage.selector_group import SelectorModel
 
 
 def parameter_count(k: int, hidden: tuple[int, ...] = (64, 64), n_in: int = G_DIM) -> int:

@@ -4,7 +4,7 @@
 :class:`~ucmesl_cli.selectors.skill_select.SkillSelect` environment (its vector form, one
 batched Mission) with the App. A.5 settings (:func:`build_ppo`), through the training
 callback the RL baselines use too (``baselines/callback.py``: stop requests, progress,
-checkpoints), and returns the :class:`~ucmesl_cli.storage.selector_file.SelectorModel` that
+checkpoints), and returns the :class:`~ucmesl_cli.storage.selector_group.SelectorModel` that
 ``storage/selector_file.py`` stores in the archive file. torch, SB3 and sb3-contrib are
 imported here only, so running a trained selector needs none of them.
 """
@@ -27,7 +27,7 @@ from ucmesl_cli.selectors.rule import SkillLibrary
 if TYPE_CHECKING:
     from ucmesl_cli.baselines.callback import TrainingCallback
     from ucmesl_cli.storage.archive_file import ArchiveData
-    from ucmesl_cli.storage.selector_file import SelectorModel
+    from ucmesl_cli.storage.selector_group import SelectorModel
 
 
 def policy_kwargs(cfg: SelectorConfig) -> dict[str, Any]:
@@ -111,13 +111,14 @@ def train_selector(cfg: Config, data: ArchiveData, *, steps: int, seed: int,
             ``extra["blank"]``.
 
     Returns:
-        The trained :class:`~ucmesl_cli.storage.selector_file.SelectorModel`.
+        The trained :class:`~ucmesl_cli.storage.selector_group.SelectorModel`.
     """
     from sb3_contrib import MaskablePPO  # noqa: F401  (fail early if missing)
 
     from ucmesl_cli.baselines.callback import TrainingCallback
     from ucmesl_cli.selectors.skill_select import SkillSelectVecEnv, archive_ranges
-    from ucmesl_cli.storage.selector_file import HISTORY_COLUMNS, SelectorModel, elite_ids
+    from ucmesl_cli.storage.selector_file import elite_ids
+    from ucmesl_cli.storage.selector_group import HISTORY_COLUMNS, SelectorModel
 
     sc = cfg.selector
     library = SkillLibrary.from_elites(data.archive.elites(), data.archive.grid)

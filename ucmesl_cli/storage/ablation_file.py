@@ -20,7 +20,7 @@ import numpy as np
 
 from ucmesl_cli.storage.hdf5 import ArchiveError
 from ucmesl_cli.storage.results_file import ResultsData, load_results, save_results
-from ucmesl_cli.storage.selector_file import SelectorModel, _read_group, _write_group
+from ucmesl_cli.storage.selector_group import SelectorModel, read_group, write_group
 
 ABLATION_KIND = "ablation"
 """``meta["kind"]`` of an ablation file."""
@@ -34,7 +34,7 @@ def save_ablation(path: str | os.PathLike, rows: dict[str, np.ndarray], cfg_json
     def extra(h5: h5py.File) -> None:
         group = h5.create_group(SELECTORS_GROUP)
         for key, model in selectors.items():
-            _write_group(group.create_group(key), model)
+            write_group(group.create_group(key), model)
 
     return save_results(path, rows, cfg_json, {**meta, "kind": ABLATION_KIND}, extra=extra)
 
@@ -55,7 +55,7 @@ def load_ablation(path: str | os.PathLike) -> tuple[ResultsData, dict[str, Selec
         with h5py.File(p, "r") as h5:
             group = h5.get(SELECTORS_GROUP)
             for key in ([] if group is None else list(group)):
-                selectors[key] = _read_group(group[key], p)
+                selectors[key] = read_group(group[key], p)
     except ArchiveError:
         raise
     except (OSError, RuntimeError, KeyError, TypeError, ValueError) as exc:

@@ -36,16 +36,16 @@ from ucmesl_cli.storage.hdf5 import (
     ArchiveError,
     atomic_write,
     attr_value,
+    create_dataset,
     open_checked,
     read_header,
     write_header,
 )
+from ucmesl_cli.storage.selector_group import SELECTOR_GROUP, selector_in
 
 ARCHIVE_FORMAT = "ucmesl-archive"
 ARCHIVE_VERSION = 2
 """Written by this ucmesl; every version from 1 up to it is read (v2: optional /selector)."""
-SELECTOR_GROUP = "selector"
-"""The learned selector's group (``storage/selector_file.py``)."""
 NORMALIZATION_FORMAT = "ucmesl-normalization"
 NORMALIZATION_VERSION = 1
 
@@ -153,12 +153,12 @@ def write_genome_tables(group: h5py.Group, genomes: Sequence[Genome]) -> None:
         raise ValueError(f"all genomes must share n_in and n_out, got {n_in} and {n_out}")
     nodes = [np.asarray(g.nodes, dtype=NODE_DTYPE) for g in genomes]
     conns = [np.asarray(g.conns, dtype=CONN_DTYPE) for g in genomes]
-    _create(group, "nodes", data=np.concatenate(nodes) if nodes
+    create_dataset(group, "nodes", data=np.concatenate(nodes) if nodes
                          else np.zeros(0, NODE_DTYPE))
-    _create(group, "node_offset", data=_offsets(nodes))
-    _create(group, "conns", data=np.concatenate(conns) if conns
+    create_dataset(group, "node_offset", data=_offsets(nodes))
+    create_dataset(group, "conns", data=np.concatenate(conns) if conns
                          else np.zeros(0, CONN_DTYPE))
-    _create(group, "conn_offset", data=_offsets(conns))
+    create_dataset(group, "conn_offset", data=_offsets(conns))
     group.attrs["n_in"] = np.int64(n_in.pop() if n_in else 0)
     group.attrs["n_out"] = np.int64(n_out.pop() if n_out else 0)
 
@@ -252,24 +252,24 @@ def save_archive(path: str | os.PathLike, archive: EliteGrid, cfg_json: str,
         el = h5.create_group("elites")
         el.attrs["grid"] = np.asarray(archive.grid, dtype=np.int64)
         el.attrs["metric_names"] = json.dumps(list(archive.metric_names))
-        _create(el, "index", data=arrays["index"].astype(np.int32))
-        _create(el, "descriptor", data=arrays["descriptor"])
-        _create(el, "quality", data=arrays["quality"])
+        create_dataset(el, "index", data=arrays["index"].astype(np.int32))
+        create_dataset(el, "descriptor", data=arrays["descriptor"])
+        create_dataset(el, "quality", data=arrays["quality"])
         met = el.create_group("metrics")
         for name in archive.metric_names:
-            _create(met, name, data=arrays["metrics"][name])
+            create_dataset(met, name, data=arrays["metrics"][name])
         write_genome_tables(h5.create_group("genomes"), arrays["genomes"])
         hg = h5.create_group("history")
         hg.attrs["columns"] = json.dumps(list(hist))
         for name, col in hist.items():
-            _create(hg, name, data=col)
+            create_dataset(hg, name, data=col)
         st = h5.create_group("state")
         st.attrs["iteration"] = np.int64(iteration)
         st.attrs["rng_state"] = rng_json
         st.attrs["extra"] = extra_json
         inn = st.create_group("innovation")
         for name, value in (loop_state.get("innovation") or {}).items():
-            _create(inn, name, data=np.asarray(value))
+            create_dataset(inn, name, data=np.asarray(value))
         if population is not None:
             write_genome_tables(st.create_group("population"), list(population))
         if keep_selector:
@@ -385,8 +385,6 @@ def _read_archive_open(h5: h5py.File, p: Path) -> tuple[ArchiveData, ArchiveInfo
                   "rng_state": rng_state, "innovation": innovation, "population": population}
     # The selector is read (and dropped) here so that every reader refuses a damaged one,
     # not only the commands that run it: a file is either whole or refused.
-    from ucmesl_cli.storage.selector_file import selector_in
-
     selector_in(h5, p)
 
     # The checks above make the stored rows a valid archive as they are: no insertion rule
@@ -458,8 +456,8 @@ def save_normalization(path: str | os.PathLike, percentiles: np.ndarray, cfg_jso
         write_header(h5, NORMALIZATION_FORMAT, NORMALIZATION_VERSION, cfg_json,
                      {"n_episodes": np.int64(n_episodes),
                       "descriptor_names": list(DESCRIPTOR_NAMES)})
-        _create(h5, "percentiles", data=pct)
-        _create(h5, "samples", data=raw)
+        create_dataset(h5, "percentiles", data=pct)
+        create_dataset(h5, "samples", data=raw)
 
     return atomic_write(path, writer)
 
@@ -514,16 +512,6 @@ def _check_history(history: dict[str, np.ndarray], err: type[Exception], where: 
             col = col.astype(np.int64)
         out[name] = col
     return out
-
-
-def _create(group: h5py.Group, name: str, data: Any) -> None:
-    """A gzip-compressed dataset with a Fletcher-32 checksum (damaged bytes fail on read)."""
-    arr = np.asarray(data)
-    if arr.ndim == 0:
-        group.create_dataset(name, data=arr)
-    else:
-        group.create_dataset(name, data=arr, fletcher32=True, compression="gzip",
-                             compression_opts=4, shuffle=True)
 
 
 def _dataset(group: h5py.Group, name: str, where: str, p: Path) -> np.ndarray:

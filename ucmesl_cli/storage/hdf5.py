@@ -146,6 +146,16 @@ def _fsync_dir(directory: Path) -> None:
         os.close(fd)
 
 
+def create_dataset(group: h5py.Group, name: str, data: Any) -> None:
+    """A gzip-compressed dataset with a Fletcher-32 checksum (damaged bytes fail on read)."""
+    arr = np.asarray(data)
+    if arr.ndim == 0:
+        group.create_dataset(name, data=arr)
+    else:
+        group.create_dataset(name, data=arr, fletcher32=True, compression="gzip",
+                             compression_opts=4, shuffle=True)
+
+
 def write_header(h5file: h5py.File, format_name: str, format_version: int, cfg_json: str,
                  extra_attrs: dict[str, Any] | None = None) -> None:
     """Write the root attributes every ucmesl file carries.
