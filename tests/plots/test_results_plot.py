@@ -110,3 +110,22 @@ def test_render_training_direct(tmp_path, monkeypatch):
     check_png(out, min_width=2000)
     legend = [t.get_text() for t in rec.figures[0].axes[0].get_legend().get_texts()]
     assert legend == ["selector", "empty (no rows)"]
+
+
+def test_selector_and_rl_histories_get_rows_of_their_own(tmp_path, monkeypatch):
+    # A selector's reward is per decision (~1), PPO's per control step summed (~60): on one
+    # axis the selector's curve would be a flat line at zero.
+    rec = FigureRecorder(monkeypatch, results_plot)
+    sel = {"steps": np.array([512.0, 1024.0]), "mean_reward": np.array([-0.5, 0.4]),
+           "mean_victims": np.array([0.8, 1.0])}
+    ppo = {"timesteps": np.array([2048.0, 4096.0, 6144.0]),
+           "mean_reward": np.array([20.0, 55.0, 60.0]), "mean_victims": np.array([0, .1, .3])}
+    out = results_plot.render_training([("selector", sel), ("PPO", ppo)], tmp_path / "t.png")
+    check_png(out, min_width=2000)
+    axes = rec.figures[0].axes
+    assert len(axes) == 4
+    assert [ln.get_label() for ln in axes[0].lines] == ["selector"]
+    assert [ln.get_label() for ln in axes[2].lines] == ["PPO"]
+    assert axes[0].get_xlabel() == "selector decisions"
+    assert axes[2].get_xlabel() == "environment steps"
+    assert max(axes[0].get_ylim()) < 5  # scaled to the selector's rewards, not PPO's

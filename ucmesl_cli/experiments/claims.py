@@ -182,7 +182,7 @@ def _archive_claims(archives: Sequence[Any]) -> list[Claim]:
     falls = [int(np.sum(np.diff(h) < -1e-9)) for h in hist]
     return [Claim("Sec. 7.10", text, FAILS if any(falls) else HOLDS,
                   f"falls in {sum(falls)} of {sum(len(h) - 1 for h in hist)} logged steps over "
-                  f"{len(hist)} archive(s) (the offset QD-score cannot fall)")]
+                  f"{len(hist)} archive(s) (re-evaluation lowers and merges elites)")]
 
 
 def _switching_claims(results: list[dict[str, Any]]) -> list[Claim]:

@@ -10,7 +10,8 @@ Pure functions over 1-D samples (one value per evaluation episode):
   victims (a ratio of means), with a paired bootstrap interval over scenarios, and the
   absolute paired difference mean(clean - degraded) with its own interval;
 * :func:`offset_qd_score`, :func:`qd_offset`: the QD-score with pyribs' ``qd_score_offset``
-  subtracted per elite, which only grows as cells fill or improve (Sec. 7.10);
+  subtracted per elite, which grows as cells fill or improve and falls only where
+  re-evaluation lowers an elite's mean Q or moves it into an occupied cell (Sec. 7.10);
 * :func:`compare`: the relative difference of two methods' means and a two-sided
   Mann-Whitney U test;
 * :func:`rank_marks`: best / second-best per column, direction-aware.

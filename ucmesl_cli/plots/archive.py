@@ -4,8 +4,10 @@ The colour scale of the heat maps is clipped to the 2nd-98th percentile of the e
 one outlier (a skill with many collisions, Q ~ -20) does not crush the rest into one colour;
 the colour bar's arrows and label say where it was clipped and how many elites lie beyond.
 The QD-score is drawn twice: the plain sum of Q (Sec. 5.2.3, what the archive file stores)
-and the offset QD-score of pyribs' ``qd_score_offset`` convention, which only grows
-(:func:`ucmesl_cli.experiments.statistics.qd_offset`).
+and the offset QD-score of pyribs' ``qd_score_offset`` convention
+(:func:`ucmesl_cli.experiments.statistics.qd_offset`), which grows as cells fill or improve
+and falls only where re-evaluation lowers an elite's mean Q or moves it into an occupied
+cell.
 """
 
 from __future__ import annotations
@@ -169,7 +171,7 @@ def render_growth(runs: Sequence[tuple[str, ArchiveData]], path: str | Path, *,
         ax.grid(alpha=0.3)
     axs[0].legend(fontsize=8, loc="lower right")
     axs[0].set_title("archive coverage", fontsize=10)
-    axs[1].set_title("QD-score (pyribs' offset convention: only grows)", fontsize=10)
+    axs[1].set_title("QD-score (pyribs' offset convention)", fontsize=10)
     fig.suptitle(f"archive growth over {len(series)} run(s)", fontsize=12)
     return save_figure(fig, path, dpi=dpi)
 

@@ -146,29 +146,36 @@ TRAINING_PANELS = (("mean_reward", "mean episode reward"),
 
 def render_training(runs: Sequence[tuple[str, dict[str, np.ndarray]]], path: str | Path, *,
                     dpi: int = DPI) -> Path:
-    """Training histories: mean reward and mean victims against environment steps, one
-    line per run (the selector's per-rollout history, PPO/SAC's per-checkpoint history).
+    """Training histories: mean reward and mean victims against training steps, one line per
+    run (the selector's per-rollout history, PPO/SAC's per-checkpoint history).
 
-    Each history maps column -> (R,) array with ``steps`` or ``timesteps`` and the panels'
-    columns; a run without rows is listed in the legend as empty.
+    Each history maps column -> (R,) array with ``steps`` (a selector's decisions, rewarded
+    per decision) or ``timesteps`` (an RL baseline's control steps, rewarded per step) and the
+    panels' columns. The two kinds count different steps and rewards of different scales, so
+    each kind present gets a row of its own; a run without rows is listed in the first row's
+    legend as empty.
     """
     if not runs:
         raise ValueError("render_training needs at least one history")
-    fig = Figure(figsize=(12, 4.2), constrained_layout=True)
+    kinds = [("steps", "selector decisions"), ("timesteps", "environment steps")]
+    rows = [k for k in kinds if any(k[0] in h for _, h in runs)] or kinds[:1]
+    fig = Figure(figsize=(12, 4.2 * len(rows)), constrained_layout=True)
     FigureCanvasAgg(fig)
-    axs = fig.subplots(1, len(TRAINING_PANELS))
+    axs = np.asarray(fig.subplots(len(rows), len(TRAINING_PANELS))).reshape(len(rows), -1)
     for k, (label, h) in enumerate(runs):
-        steps = np.asarray(h.get("steps", h.get("timesteps", [])), dtype=np.float64)
-        for ax, (key, _) in zip(axs, TRAINING_PANELS, strict=True):
+        row = next((i for i, (key, _) in enumerate(rows) if key in h), 0)
+        steps = np.asarray(h.get(rows[row][0], []), dtype=np.float64)
+        for ax, (key, _) in zip(axs[row], TRAINING_PANELS, strict=True):
             y = np.asarray(h.get(key, []), dtype=np.float64)
             n = min(len(steps), len(y))
             name = label if n else f"{label} (no rows)"
             ax.plot(steps[:n], y[:n], marker="o" if n < 30 else None, ms=3,
                     color=f"C{k % 10}", label=name)
-    for ax, (_, title) in zip(axs, TRAINING_PANELS, strict=True):
-        ax.set_xlabel("environment steps")
-        ax.set_ylabel(title)
-        ax.grid(alpha=0.3)
-    axs[0].legend(fontsize=8)
+    for r, (_, unit) in enumerate(rows):
+        for ax, (_, title) in zip(axs[r], TRAINING_PANELS, strict=True):
+            ax.set_xlabel(unit)
+            ax.set_ylabel(title)
+            ax.grid(alpha=0.3)
+        axs[r, 0].legend(fontsize=8)
     fig.suptitle("training history", fontsize=12)
     return save_figure(fig, path, dpi=dpi)
