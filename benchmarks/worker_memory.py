@@ -189,7 +189,7 @@ def main() -> None:
     from ucmesl_cli.config import load_config
     from ucmesl_cli.layout import OBS_DIM
     from ucmesl_cli.mission.metrics import descriptor_ranges
-    from ucmesl_cli.qd.evaluation import GenomeEvaluator
+    from ucmesl_cli.qd.evaluator import GenomeEvaluator
     from ucmesl_cli.qd.map_elites import MapElites
 
     cfg = dataclasses.replace(load_config(args.preset), seed=args.seed)

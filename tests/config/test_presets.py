@@ -6,7 +6,7 @@ from __future__ import annotations
 import pytest
 
 from ucmesl_cli.config import PRESETS, ConfigError, config_from_json, load_config
-from ucmesl_cli.qd.evaluation import skill_episode_config
+from ucmesl_cli.qd.evaluator import skill_episode_config
 
 
 @pytest.mark.parametrize("preset", PRESETS)

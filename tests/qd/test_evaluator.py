@@ -14,7 +14,7 @@ import pytest
 
 import ucmesl_cli.mission.runner as runner
 from ucmesl_cli.config import load_config
-from ucmesl_cli.qd.evaluation import GenomeEvaluator, scenario_seeds
+from ucmesl_cli.qd.evaluator import GenomeEvaluator, scenario_seeds
 from ucmesl_cli.skills.innovation import InnovationTracker
 from ucmesl_cli.skills.variation import minimal_genome
 

@@ -10,7 +10,7 @@ import pytest
 from ucmesl_cli.config import load_config
 from ucmesl_cli.errors import UcmeslError
 from ucmesl_cli.parallel.executors import ProcessExecutor, RayExecutor, SerialExecutor
-from ucmesl_cli.qd.evaluation import GenomeEvaluator
+from ucmesl_cli.qd.evaluator import GenomeEvaluator
 from ucmesl_cli.qd.map_elites import METRIC_NAMES, Evaluation, MapElites
 from ucmesl_cli.storage.archive_file import load_archive, save_archive
 

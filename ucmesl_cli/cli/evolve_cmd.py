@@ -75,7 +75,7 @@ def pilot_percentiles(cfg: Config, executor: Executor, console: Console, episode
     from ucmesl_cli.cli.progress import CliProgress
     from ucmesl_cli.mission.metrics import descriptor_ranges
     from ucmesl_cli.qd.descriptors import percentile_ranges
-    from ucmesl_cli.qd.evaluation import pilot_descriptors
+    from ucmesl_cli.qd.evaluator import pilot_descriptors
 
     with CliProgress(console=console, disable=not show_progress) as progress:
         task = progress.add_task("pilot episodes", total=episodes)
@@ -157,7 +157,7 @@ def evolve(
     from ucmesl_cli.cli.progress import CliProgress
     from ucmesl_cli.layout import OBS_DIM
     from ucmesl_cli.parallel.executors import make_executor
-    from ucmesl_cli.qd.evaluation import GenomeEvaluator
+    from ucmesl_cli.qd.evaluator import GenomeEvaluator
     from ucmesl_cli.qd.map_elites import MapElites
     from ucmesl_cli.storage.archive_file import load_archive, normalization_dict, save_archive
     from ucmesl_cli.storage.elites import EliteGrid

@@ -209,7 +209,7 @@ def bench_evolve(cfg: Config, *, iters: int, workers: int = 0, backend: str = "p
     from ucmesl_cli.layout import OBS_DIM
     from ucmesl_cli.mission.metrics import descriptor_ranges
     from ucmesl_cli.parallel.executors import make_executor
-    from ucmesl_cli.qd.evaluation import GenomeEvaluator
+    from ucmesl_cli.qd.evaluator import GenomeEvaluator
     from ucmesl_cli.qd.map_elites import MapElites
     from ucmesl_cli.skills.network import NetworkBatch
 
