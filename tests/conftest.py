@@ -2,9 +2,10 @@
 
 from __future__ import annotations
 
-from ucmesl_cli.machine import pin_kernels
+from ucmesl_cli.machine import pin_kernels, quiet_threads
 
 pin_kernels()  # as the ``ucmesl`` command does, before anything loads numpy
+quiet_threads()
 
 import pytest  # noqa: E402
 

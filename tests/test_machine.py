@@ -105,3 +105,28 @@ def test_ray_workers_are_started_with_the_pinned_kernels(monkeypatch):
     RayExecutor(workers=1, address="head:6379")
     assert seen["runtime_env"]["env_vars"] == {"NUMBA_NUM_THREADS": "1",
                                                "OPENBLAS_CORETYPE": BLAS_CORE}
+
+
+def test_quiet_threads_asks_for_passive_waiting_and_keeps_a_users_choice(monkeypatch):
+    from ucmesl_cli.machine import WAIT_POLICY, quiet_threads
+
+    monkeypatch.delenv("OMP_WAIT_POLICY", raising=False)
+    assert quiet_threads() == {"OMP_WAIT_POLICY": WAIT_POLICY} == {"OMP_WAIT_POLICY": "PASSIVE"}
+    assert os.environ["OMP_WAIT_POLICY"] == "PASSIVE"
+    monkeypatch.setenv("OMP_WAIT_POLICY", "ACTIVE")
+    assert quiet_threads() == {} and os.environ["OMP_WAIT_POLICY"] == "ACTIVE"
+
+
+def test_the_command_sets_the_wait_policy_before_its_command_runs(tmp_path):
+    code = """
+        import os, sys
+        import ucmesl_cli.cli.main as m
+        m.main = lambda: print(os.environ.get("OMP_WAIT_POLICY")) or 0
+        m.entry()
+    """
+    base = {k: v for k, v in os.environ.items() if k != "OMP_WAIT_POLICY"}
+    for env, want in (({}, "PASSIVE"), ({"OMP_WAIT_POLICY": "ACTIVE"}, "ACTIVE")):
+        done = subprocess.run([sys.executable, "-c", textwrap.dedent(code)], capture_output=True,
+                              text=True, env={**base, **env}, timeout=300)
+        assert done.returncode == 0, done.stderr
+        assert done.stdout.strip() == want

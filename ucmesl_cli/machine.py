@@ -20,7 +20,8 @@ BLAS_CORE = "Haswell"
 """The OpenBLAS core asked for: its kernels need AVX2 and FMA (most x86-64 CPUs made since
 2015 have both), and are the ones OpenBLAS picks by itself on an AVX2 machine."""
 PINNED = ("OPENBLAS_CORETYPE",)
-"""The environment variables :func:`pin_kernels` sets, and which workers carry on."""
+"""The environment variables :func:`pin_kernels` sets, and which workers carry on (they run
+numba on one thread, so :func:`quiet_threads` does not concern them)."""
 
 
 def _cpuinfo(path: str = "/proc/cpuinfo") -> dict[str, str]:
@@ -56,6 +57,27 @@ def pin_kernels(flags: set[str] | None = None) -> dict[str, str]:
         return {}
     os.environ["OPENBLAS_CORETYPE"] = BLAS_CORE
     return {"OPENBLAS_CORETYPE": BLAS_CORE}
+
+
+WAIT_POLICY = "PASSIVE"
+"""What :func:`quiet_threads` asks OpenMP for while a thread waits for work."""
+
+
+def quiet_threads() -> dict[str, str]:
+    """Let numba's OpenMP threads sleep rather than spin while they wait for work, unless the
+    user chose a policy.
+
+    The compiled kernels run their ``prange`` loops on numba's OpenMP layer (GNU libgomp),
+    whose threads spin at the end of each parallel loop before they sleep. On a machine
+    shared with other jobs a spinning thread takes the core its sibling needs to finish the
+    loop: one process on 2 threads beside two other jobs ran 2.7 k robot-steps/s, 6.2 k on 1
+    thread and 8.0 k on 2 passive threads (``docs/performance.md``, "Threads on a shared
+    machine"). libgomp reads the variable when it loads, at the first parallel loop, so this
+    must run before any kernel does; results do not depend on it. Returns what was set."""
+    if "OMP_WAIT_POLICY" in os.environ:
+        return {}
+    os.environ["OMP_WAIT_POLICY"] = WAIT_POLICY
+    return {"OMP_WAIT_POLICY": WAIT_POLICY}
 
 
 def pinned_environment() -> dict[str, str]:

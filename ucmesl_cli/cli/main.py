@@ -121,7 +121,8 @@ def main(argv: list[str] | None = None) -> int:
 
 def entry() -> None:
     """``ucmesl`` console script."""
-    from ucmesl_cli.machine import pin_kernels
+    from ucmesl_cli.machine import pin_kernels, quiet_threads
 
     pin_kernels()  # before any command loads numpy
+    quiet_threads()  # before any compiled kernel starts numba's threads
     sys.exit(main())
