@@ -4,7 +4,7 @@ random moments and run again until it completes, against an uninterrupted run of
 Each kill is ``kill -9`` of the script's whole process group, so every command it runs dies
 at once, mid-write or mid-chunk, as on a pre-empted machine. The moments are drawn from a
 fixed seed: one in the first seconds of the first run (before any checkpoint), then one
-within a second of each stage's first checkpoint in the current run (MAP-Elites, Single
+within 0.3 s of each stage's first checkpoint in the current run (MAP-Elites, Single
 NEAT, the learned selector, PPO, SAC, ``evaluate``, ``ablate``'s selector trainings and its
 evaluation), and one some seconds into the figures and into the report, so every stage is
 interrupted half-way and run again at least once. After each kill no process of the run may
@@ -77,7 +77,7 @@ STAGES = ("skills", "single", "selector", "ppo", "sac", "evaluate", "ablate-sele
           "ablate", "figures", "report")
 """The stages in the order the script runs them (PPO and SAC beside the selector; ablate
 trains its blanked-input variants' selectors, then evaluates)."""
-LOGGED = {"figures": ("] figures: ", 30.0), "report": ("] report: ", 20.0)}
+LOGGED = {"figures": ("] figures: ", 10.0), "report": ("] report: ", 2.0)}
 """Stages that write no checkpoint -> the script's line that starts them, and the longest
 delay after it of a kill (drawn from the seed)."""
 PATIENCE = 4 * 3600
@@ -180,7 +180,7 @@ def _study_until_complete(out: Path) -> list[str]:
     Returns, per kill, where it landed."""
     rng = random.Random(SEED)
     first_kill = rng.uniform(3.0, 40.0)  # seconds into the first run: before any checkpoint
-    delays = {stage: rng.uniform(0.0, LOGGED[stage][1] if stage in LOGGED else 1.0)
+    delays = {stage: rng.uniform(0.0, LOGGED[stage][1] if stage in LOGGED else 0.3)
               for stage in STAGES}
     pending = list(STAGES)
     kills: list[str] = []
@@ -211,7 +211,7 @@ def _study_until_complete(out: Path) -> list[str]:
                 assert not left, f"processes {left} outlived the kill ({why})"
                 kills.append(f"{why}, {time.time() - start:.0f} s into run {attempt + 1}")
                 break
-            time.sleep(0.5)
+            time.sleep(0.1)
         else:
             log = run.log()
             assert run.proc.returncode == 0, log[-4000:]
@@ -223,7 +223,7 @@ def _study_until_complete(out: Path) -> list[str]:
 def _same_archive(ref: Path, got: Path) -> None:
     a, b = load_archive(ref), load_archive(got)
     assert elite_ids(a) == elite_ids(b), f"{got.name}: other elites or genomes"
-    xa, xb = a.archive.as_arrays(), b.archive.as_arrays()
+    xa, xb = a.as_arrays(), b.as_arrays()
     for key in ("index", "descriptor", "quality"):
         np.testing.assert_array_equal(xa[key], xb[key], err_msg=f"{got.name} {key}")
     assert xa["metrics"].keys() == xb["metrics"].keys()

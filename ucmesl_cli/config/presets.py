@@ -58,7 +58,7 @@ PRESET_OVERRIDES: dict[str, dict[str, Any]] = {
                        "checkpoint_every": 1},
         "descriptor": {"pilot_episodes": 8},
         "selector": {"total_steps": 64, "n_steps": 16, "batch_size": 8, "n_epochs": 1,
-                     "decision_period": 0.2, "n_envs": 2, "checkpoint_every": 32},
+                     "decision_period": 0.2, "n_envs": 2, "checkpoint_every": 16},
         "baselines": {"ppo_steps": 256, "sac_steps": 128, "n_envs": 2, "ppo_n_steps": 32,
                       "ppo_batch_size": 32, "ppo_n_epochs": 1, "sac_buffer_size": 1_000,
                       "sac_batch_size": 32, "sac_learning_starts": 32, "checkpoint_every": 64},
