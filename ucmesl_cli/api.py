@@ -28,7 +28,7 @@ from ucmesl_cli.config import Config, config_from_json, load_config
 from ucmesl_cli.errors import UcmeslError
 from ucmesl_cli.layout import OBS_DIM
 from ucmesl_cli.mission.controllers import ControllerSpec
-from ucmesl_cli.qd.skill_types import SKILL_TYPES, skill_type
+from ucmesl_cli.skills.skill_types import SKILL_TYPES, skill_type
 from ucmesl_cli.storage.archive_file import ArchiveInfo, read_archive
 from ucmesl_cli.storage.archive_file import check_archive as _check_archive
 from ucmesl_cli.storage.elites import Elite

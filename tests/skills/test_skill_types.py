@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from ucmesl_cli.qd.skill_types import SKILL_TYPES, distribution, skill_type
+from ucmesl_cli.skills.skill_types import SKILL_TYPES, distribution, skill_type
 
 
 @pytest.mark.parametrize("rho, eta, kappa, speed, expected", [

@@ -23,7 +23,7 @@ def summarize(path: Path) -> tuple[dict[str, Any], Archive]:
 
     from ucmesl_cli.api import load_archive
     from ucmesl_cli.experiments.statistics import qd_offset
-    from ucmesl_cli.qd.skill_types import distribution
+    from ucmesl_cli.skills.skill_types import distribution
     from ucmesl_cli.storage.selector_file import read_selector
 
     archive = load_archive(path)
