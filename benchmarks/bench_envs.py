@@ -37,7 +37,7 @@ def main() -> None:
         from ucmesl_cli.storage.archive_file import load_archive
 
         data = load_archive(args.archive)
-        lib = SkillLibrary.from_elites(data.archive.elites(), data.archive.grid)
+        lib = SkillLibrary.from_elites(data.elites(), data.grid)
         env = SkillSelectVecEnv(cfg, lib, args.envs, seed=args.seed,
                                 ranges=archive_ranges(data))
 

@@ -164,3 +164,37 @@ def test_docs_api_examples_run(written, tmp_path, monkeypatch, capsys):
         exec(compile(block, "docs/api.md", "exec"), {})
     out = capsys.readouterr().out
     assert "unusable" not in out and "9/800 cells" in out
+
+
+def test_one_load_archive_and_one_archive_type(written):
+    """The package, the API module and the storage layer share one ``load_archive`` and one
+    ``Archive`` type; it holds everything the file stores and the API's reads."""
+    import ucmesl_cli.api as api
+    from ucmesl_cli.config import config_from_json
+    from ucmesl_cli.qd.archive import SkillArchive
+    from ucmesl_cli.storage import archive_file
+    from ucmesl_cli.storage.elites import EliteGrid
+
+    assert ucmesl_cli.load_archive is api.load_archive is archive_file.load_archive
+    assert ucmesl_cli.Archive is api.Archive is archive_file.Archive
+    assert ucmesl_cli.Skill is api.Skill and ucmesl_cli.SkillSet is api.SkillSet
+    assert not hasattr(archive_file, "ArchiveData") and not hasattr(archive_file, "read_archive")
+
+    archive = load_archive(written["path"])
+    # What the storage reader gave: the grid of elites, config JSON, normalisation,
+    # history, loop state, header and the /selector group (None here).
+    assert isinstance(archive.elite_grid, EliteGrid) and archive.archive is archive.elite_grid
+    assert archive.config == config_from_json(archive.config_json)
+    assert set(archive.normalization) >= {"rho", "eta", "kappa"}
+    assert "iteration" in archive.history and "rng_state" in archive.loop_state
+    assert archive.header["format"] == "ucmesl-archive" and archive.selector is None
+    # What the API's wrapper gave: the check_archive summary and the per-elite reads.
+    assert archive.info == check_archive(written["path"])
+    assert [e.genome for e in archive.elites()] == archive.genomes
+    assert archive.as_arrays()["genomes"] == archive.genomes
+    assert archive.elite_at(archive.best().cell).index == archive.best().index
+    assert len(archive.skills()) == len(archive)
+    # The writer continues from the one type and from its grid alike.
+    for source in (archive, archive.elite_grid):
+        run = SkillArchive.of(source)
+        np.testing.assert_array_equal(run.as_arrays()["quality"], archive.quality)

@@ -375,7 +375,7 @@ def test_the_variants_selector_sees_blanked_inputs_at_evaluation(made, variant, 
 def test_the_variants_selector_trains_on_blanked_inputs(made):
     cfg = load_config("smoke")
     data = load_archive(made["archive"])
-    library = SkillLibrary.from_elites(data.archive.elites(), data.archive.grid)
+    library = SkillLibrary.from_elites(data.elites(), data.grid)
     cols = _g_columns("uncertainty")
     plain = SkillSelectVecEnv(cfg, library, 2, seed=0).reset()
     blanked_env = SkillSelectVecEnv(cfg, library, 2, seed=0, blank=("uncertainty",))

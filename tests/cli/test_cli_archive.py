@@ -115,19 +115,22 @@ def test_plot_archive(archive_file, tmp_path, capsys):
     assert code == 1 and err.startswith("error: ")
 
 
-def test_inspect_reads_through_the_python_api(archive_file, capsys, monkeypatch):
-    """inspect-archive loads the file with ``ucmesl_cli.api.load_archive`` and reports it."""
+def test_inspect_reads_through_the_one_load_archive(archive_file, capsys, monkeypatch):
+    """inspect-archive loads the file with ``load_archive`` (the storage layer's, which the
+    Python API re-exports) and reports it."""
     import ucmesl_cli.api as api
+    import ucmesl_cli.storage.archive_file as archive_file_module
 
     path, _ = archive_file
     calls = []
-    real = api.load_archive
+    real = archive_file_module.load_archive
+    assert api.load_archive is real
 
     def spy(p):
         calls.append(p)
         return real(p)
 
-    monkeypatch.setattr(api, "load_archive", spy)
+    monkeypatch.setattr(archive_file_module, "load_archive", spy)
     code, out, _ = run(["inspect-archive", str(path), "--json"], capsys)
     assert code == 0 and calls == [path]
     data = json.loads(out)
@@ -147,7 +150,7 @@ def _with_selector(path):
 
     data = load_archive(path)
     rng = np.random.default_rng(1)
-    sizes = (8, 16, len(data.archive))
+    sizes = (8, 16, len(data))
     weights = {}
     for name, a, b in zip(("pi.0", "head"), sizes[:-1], sizes[1:], strict=True):
         weights[f"{name}.weight"] = rng.normal(size=(b, a))

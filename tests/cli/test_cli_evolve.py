@@ -36,7 +36,7 @@ def test_evolve_resume_equals_uninterrupted(tmp_path, capsys):
     code, out, _ = run(["evolve", "--preset", "smoke", "--backend", "serial", "--iters", "3",
                         "-o", str(b), "--resume", "--json"], capsys)
     assert code == 0
-    da, db = load_archive(a).archive.as_arrays(), load_archive(b).archive.as_arrays()
+    da, db = load_archive(a).as_arrays(), load_archive(b).as_arrays()
     assert (da["index"] == db["index"]).all() and (da["quality"] == db["quality"]).all()
     # Resuming a finished run runs nothing and leaves the file byte for byte as it was.
     before = b.read_bytes()
@@ -168,7 +168,7 @@ PAPER_RANGES = {"rho": [0.003, 0.52], "eta": [0.041, 0.89], "kappa": [1.02, 8.74
 
 
 def _elites(path):
-    d = load_archive(path).archive.as_arrays()
+    d = load_archive(path).as_arrays()
     order = d["index"].argsort()
     return d["index"][order], d["quality"][order]
 

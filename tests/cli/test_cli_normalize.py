@@ -84,7 +84,7 @@ def test_evolve_with_norm_uses_exactly_those_ranges(norm_file, tmp_path, capsys,
     data = load_archive(path)
     e = json.loads(data.config_json)["map_elites"]["episodes_per_eval"]
     lo, hi = pct[:, 0], pct[:, 1]
-    elites = list(data.archive.elites())
+    elites = list(data.elites())
     assert elites
     for elite in elites:
         runs = episodes[elite.genome.nodes.tobytes() + elite.genome.conns.tobytes()]

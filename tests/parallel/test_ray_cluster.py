@@ -97,7 +97,7 @@ def test_evolve_on_an_existing_ray_cluster_equals_serial(tmp_path, ray_head):
                               str(clustered), "--json"),
                          capture_output=True, text=True, timeout=600)
     assert res.returncode == 0, res.stderr
-    a, b = load_archive(serial).archive.as_arrays(), load_archive(clustered).archive.as_arrays()
+    a, b = load_archive(serial).as_arrays(), load_archive(clustered).as_arrays()
     assert len(a["index"]) > 0
     for key in ("index", "quality", "descriptor"):
         assert np.array_equal(a[key], b[key])

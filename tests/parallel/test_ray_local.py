@@ -112,7 +112,7 @@ def _ablate(tmp_path: Path) -> tuple[list[str], Path]:
     archive = save_crafted(tmp_path / "skills.h5")
     data = load_archive(archive)
     rng = np.random.default_rng(0)
-    sizes = (8, 64, 64, len(data.archive))
+    sizes = (8, 64, 64, len(data))
     weights = {}
     for name, a, b in zip(("pi.0", "pi.1", "head"), sizes[:-1], sizes[1:], strict=True):
         weights[f"{name}.weight"] = rng.normal(size=(b, a))

@@ -15,7 +15,7 @@ from tests.storage.skill_archives import write_skill_archive
 from ucmesl_cli.config import load_config
 from ucmesl_cli.experiments.evaluate import TTFV_CENSORING
 from ucmesl_cli.storage.ablation_file import save_ablation
-from ucmesl_cli.storage.archive_file import read_archive, save_archive
+from ucmesl_cli.storage.archive_file import load_archive, save_archive
 from ucmesl_cli.storage.results_file import EPISODE_KEYS, save_results
 
 T_MAX = 60.0
@@ -89,8 +89,8 @@ def write_grown_archive(path: Path, *, seed: int = 0, k: int = 9) -> Path:
     """A skill archive whose history has 20 rows: coverage rising to the archive's, the
     plain QD-score falling (new cells with negative Q), as in a short real run."""
     write_skill_archive(path, k=k, seed=seed)
-    data, _ = read_archive(path)
-    cells = int(np.prod(data.archive.grid))
+    data = load_archive(path)
+    cells = int(np.prod(data.grid))
     rng = np.random.default_rng(seed)
     filled = np.maximum(1, np.round(np.linspace(1, k, 20))).astype(int)
     per_cell = -1.0 + np.cumsum(rng.uniform(0, 0.05, 20))

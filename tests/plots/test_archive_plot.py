@@ -15,7 +15,7 @@ from tests.plots.study_files import write_grown_archive
 from ucmesl_cli.cli.main import main
 from ucmesl_cli.experiments import statistics as st
 from ucmesl_cli.plots import archive as archive_plot
-from ucmesl_cli.storage.archive_file import read_archive
+from ucmesl_cli.storage.archive_file import load_archive
 
 
 @pytest.fixture(scope="module")
@@ -36,8 +36,8 @@ def test_colour_limits_clip_an_outlier():
 def test_archive_png_is_high_resolution_with_greek_axes_and_marked_clip(archives, tmp_path,
                                                                          monkeypatch):
     rec = FigureRecorder(monkeypatch, archive_plot)
-    data, _ = read_archive(archives[0])
-    arrays = data.archive.as_arrays()
+    data = load_archive(archives[0])
+    arrays = data.as_arrays()
     arrays["quality"][0] = -20.0  # one outlier elite
     out = archive_plot.render_archive(data, tmp_path / "a.png")
     check_png(out, min_width=3000, dpi=200)
@@ -58,12 +58,12 @@ def test_archive_vector_formats(archives, tmp_path, capsys, suffix):
 
 
 def test_offset_qd_score_only_grows_while_the_plain_sum_falls(archives):
-    data, _ = read_archive(archives[0])
+    data = load_archive(archives[0])
     h = data.history
-    cells = int(np.prod(data.archive.grid))
+    cells = int(np.prod(data.grid))
     assert np.any(np.diff(h["qd_score"]) < 0)  # the fixture's plain sum falls
     offset = archive_plot.archive_offset(data)
-    assert offset <= min(0.0, float(data.archive.as_arrays()["quality"].min()))
+    assert offset <= min(0.0, float(data.as_arrays()["quality"].min()))
     series = archive_plot.growth_series(data, offset)["qd_offset"]
     assert np.all(np.diff(series) >= -1e-9)
     filled = np.rint(h["coverage"] * cells)

@@ -224,7 +224,7 @@ def test_a_version_1_archive_still_loads(tmp_path):
     with h5py.File(path, "r+") as h5:  # the v1 layout is v2 without the optional /selector
         h5.attrs["format_version"] = np.int64(1)
     data = load_archive(path)
-    assert data.header["format_version"] == 1 and len(data.archive) == K
+    assert data.header["format_version"] == 1 and len(data) == K
     assert check_archive(path).format_version == 1
     assert read_selector(path) is None
     with pytest.raises(ArchiveError, match="holds no trained selector"):

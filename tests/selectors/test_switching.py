@@ -258,7 +258,7 @@ def test_rule_spec_from_a_loaded_archive_file(tmp_path):
                  {c: np.zeros(0) for c in HISTORY_COLUMNS},
                  {"iteration": 0, "rng_state": np.random.default_rng(0).bit_generator.state})
     data = load_archive(path)
-    for source in (data, data.archive.elites()):
+    for source in (data, data.elites()):
         spec = rule_spec(source)
         assert spec.params["dwell"] is True
         c = build_controller(spec, CFG, 2)

@@ -122,14 +122,14 @@ def test_round_trip_every_field(saved):
     assert data.header["format_version"] == ARCHIVE_VERSION
     assert data.header["ucmesl_version"] == ucmesl_cli.__version__
     datetime.strptime(data.header["created"], "%Y-%m-%dT%H:%M:%SZ")
-    a, b = archive.as_arrays(), data.archive.as_arrays()
+    a, b = archive.as_arrays(), data.as_arrays()
     np.testing.assert_array_equal(a["index"], b["index"])
     np.testing.assert_array_equal(a["descriptor"], b["descriptor"])
     np.testing.assert_array_equal(a["quality"], b["quality"])
     for m in METRICS:
         np.testing.assert_array_equal(a["metrics"][m], b["metrics"][m])
     assert all(_genomes_equal(x, y) for x, y in zip(a["genomes"], b["genomes"], strict=True))
-    assert data.archive.metric_names == METRICS and data.archive.grid == archive.grid
+    assert data.metric_names == METRICS and data.grid == archive.grid
     assert data.archive.qd_score() == archive.qd_score()
     assert list(data.history) == list(hist)
     for c in hist:
@@ -202,7 +202,7 @@ def test_empty_archive_round_trips(tmp_path):
     save_archive(path, a, CFG.to_json(), NORM, hist,
                  {"iteration": 0, "rng_state": np.random.default_rng(0).bit_generator.state})
     data = load_archive(path)
-    assert len(data.archive) == 0 and data.loop_state["population"] is None
+    assert len(data) == 0 and data.loop_state["population"] is None
     assert check_archive(path).filled == 0
 
 
@@ -395,7 +395,7 @@ def test_real_neat_genomes_and_tracker_round_trip(tmp_path):
              "innovation": tracker.state(), "population": genomes}
     save_archive(tmp_path / "s.h5", a, CFG.to_json(), NORM, make_history(2), state)
     data = load_archive(tmp_path / "s.h5")
-    for g in data.archive.as_arrays()["genomes"] + data.loop_state["population"]:
+    for g in data.as_arrays()["genomes"] + data.loop_state["population"]:
         validate_genome(g)
     resumed = InnovationTracker.from_state(data.loop_state["innovation"])
     assert resumed.state().keys() == tracker.state().keys()

@@ -44,7 +44,7 @@ def test_reference_implementation_matches_the_library(tmp_path, monkeypatch):
     assert (n_in, v_max, omega_max) == (OBS_DIM, V_MAX, OMEGA_MAX)
     data = load_archive(written["path"])
     np.testing.assert_array_equal(cells, data.archive.filled_cells())
-    genomes = data.archive.as_arrays()["genomes"]
+    genomes = data.as_arrays()["genomes"]
     robot = json.loads(data.config_json)["robot"]
     library = NetworkBatch.from_genomes(genomes, v_max=robot["v_max"],
                                         omega_max=robot["omega_max"])
@@ -175,7 +175,7 @@ def test_selector_names_are_written(loop_file, tmp_path):
     shutil.copy(loop_file, path)
     data = load_archive(path)
     rng = np.random.default_rng(0)
-    sizes = (8, 64, 64, len(data.archive))
+    sizes = (8, 64, 64, len(data))
     weights = {}
     for name, a, b in zip(("pi.0", "pi.1", "head"), sizes[:-1], sizes[1:], strict=True):
         weights[f"{name}.weight"] = rng.normal(size=(b, a))

@@ -1,7 +1,8 @@
 """``ucmesl inspect-archive``: what is in a skills.h5 (the Sec. 7.5 table).
 
-The command reads the archive through the Python API (:func:`ucmesl_cli.api.load_archive`),
-imported when the command runs so that ``ucmesl --version`` does not load it.
+The command reads the archive with :func:`ucmesl_cli.storage.archive_file.load_archive` (the
+function the Python API re-exports as ``ucmesl_cli.load_archive``), imported when the command
+runs so that ``ucmesl --version`` does not load it.
 """
 
 from __future__ import annotations
@@ -14,16 +15,16 @@ import typer
 from ucmesl_cli.cli.common import JsonOpt, echo_json, parse_cell
 
 if TYPE_CHECKING:
-    from ucmesl_cli.api import Archive
+    from ucmesl_cli.storage.archive_file import Archive
 
 
 def summarize(path: Path) -> tuple[dict[str, Any], Archive]:
     """The inspect-archive report of ``path`` (validated first) and the loaded archive."""
     import numpy as np
 
-    from ucmesl_cli.api import load_archive
     from ucmesl_cli.experiments.statistics import qd_offset
     from ucmesl_cli.skills.skill_types import distribution
+    from ucmesl_cli.storage.archive_file import load_archive
     from ucmesl_cli.storage.selector_file import read_selector
 
     archive = load_archive(path)

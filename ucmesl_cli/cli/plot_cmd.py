@@ -44,10 +44,10 @@ def archive(
     """Best elite Q over each pair of descriptor axes (colour clipped to p2-p98) and
     coverage / QD-score growth (plain and offset)."""
     from ucmesl_cli.plots.archive import render_archive
-    from ucmesl_cli.storage.archive_file import read_archive
+    from ucmesl_cli.storage.archive_file import load_archive
 
     _out(output, force, dpi)
-    typer.echo(str(render_archive(read_archive(path)[0], output, dpi=dpi, offset=qd_offset)))
+    typer.echo(str(render_archive(load_archive(path), output, dpi=dpi, offset=qd_offset)))
 
 
 @app.command("growth")
@@ -62,10 +62,10 @@ def growth(
     """Coverage and offset QD-score against iteration for several archives, with the mean
     ± std over runs (Sec. 7.10); one offset for all, so the runs compare."""
     from ucmesl_cli.plots.archive import render_growth
-    from ucmesl_cli.storage.archive_file import read_archive
+    from ucmesl_cli.storage.archive_file import load_archive
 
     _out(output, force, dpi)
-    runs = [(p.stem, read_archive(p)[0]) for p in paths]
+    runs = [(p.stem, load_archive(p)) for p in paths]
     typer.echo(str(render_growth(runs, output, dpi=dpi, offset=qd_offset)))
 
 

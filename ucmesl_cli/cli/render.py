@@ -80,18 +80,19 @@ def _run_policy(policy: str, *, family: str, seed: int, degradation: str, cfg,
         spec = ControllerSpec(kind="random")
     elif policy == "skill":
         from ucmesl_cli.cli.common import parse_cell
-        from ucmesl_cli.storage.archive_file import read_archive
+        from ucmesl_cli.storage.archive_file import load_archive
 
         if archive is None:
             raise UcmeslError("--policy skill needs --archive FILE")
-        data, info = read_archive(archive)
-        elites = list(data.archive.elites())
+        data = load_archive(archive)
+        info = data.info
+        elites = list(data.elites())
         if not elites:
             raise UcmeslError(f"{archive} holds no elites")
         if cell is None:
             elite = max(elites, key=lambda e: e.quality)
         else:
-            elite = data.archive.elite_at(parse_cell(cell, info.grid))
+            elite = data.elite_at(parse_cell(cell, info.grid))
             if elite is None:
                 raise UcmeslError(f"cell {cell} of {archive} is empty")
         spec = ControllerSpec(kind="skills", genomes=[elite.genome],

@@ -41,7 +41,7 @@ from ucmesl_cli.experiments.names import ABLATION_VARIANTS
 from ucmesl_cli.mission.controllers import ControllerSpec
 from ucmesl_cli.selectors.learned import learned_spec
 from ucmesl_cli.selectors.training import train_selector
-from ucmesl_cli.storage.archive_file import ArchiveData
+from ucmesl_cli.storage.archive_file import Archive
 from ucmesl_cli.storage.selector_file import (
     StaleSelectorError,
     load_selector,
@@ -123,7 +123,7 @@ def needed_selectors(variants: list[str]) -> list[str]:
 # ------------------------------------------------------------------------------ selectors
 
 
-def selector_problem(model: SelectorModel, data: ArchiveData, cfg: Config,
+def selector_problem(model: SelectorModel, data: Archive, cfg: Config,
                      key: str) -> str | None:
     """Why ``model`` cannot serve as selector ``key`` of an ablation under ``cfg`` (None: it
     can). It must fit the archive's elites, be trained on the key's inputs, and with the
@@ -167,7 +167,7 @@ class SelectorSource:
         return self.origin in ("resume", "train")
 
 
-def find_selectors(keys: list[str], archive: Path, data: ArchiveData, cfg: Config,
+def find_selectors(keys: list[str], archive: Path, data: Archive, cfg: Config,
                    cached: dict[str, SelectorModel]) -> dict[str, SelectorSource]:
     """For each key: the archive's selector (``full`` only, when it matches), else the
     output file's cached one (when it matches), else a fresh training."""
@@ -211,7 +211,7 @@ def find_selectors(keys: list[str], archive: Path, data: ArchiveData, cfg: Confi
     return out
 
 
-def train_variant_selector(cfg: Config, data: ArchiveData, source: SelectorSource, *,
+def train_variant_selector(cfg: Config, data: Archive, source: SelectorSource, *,
                            checkpoint: Callable[[SelectorModel], None] | None = None,
                            on_progress: Callable[[dict[str, Any]], None] | None = None,
                            should_stop: Callable[[], bool] | None = None) -> SelectorModel:
@@ -223,7 +223,7 @@ def train_variant_selector(cfg: Config, data: ArchiveData, source: SelectorSourc
                           should_stop=should_stop, blank=SELECTOR_INPUTS[source.key])
 
 
-def _train_in_worker(cfg: Config, data: ArchiveData, source: SelectorSource, queue: Any,
+def _train_in_worker(cfg: Config, data: Archive, source: SelectorSource, queue: Any,
                      stop: Any) -> SelectorModel:
     key = source.key
     return train_variant_selector(
@@ -232,7 +232,7 @@ def _train_in_worker(cfg: Config, data: ArchiveData, source: SelectorSource, que
         should_stop=stop.is_set)
 
 
-def train_variant_selectors(cfg: Config, data: ArchiveData, sources: list[SelectorSource], *,
+def train_variant_selectors(cfg: Config, data: Archive, sources: list[SelectorSource], *,
                             processes: int = 1,
                             checkpoint: Callable[[str, SelectorModel], None] | None = None,
                             on_progress: Callable[[str, int], None] | None = None,
@@ -324,7 +324,7 @@ def builders(variants: list[str], selectors: dict[str, SelectorModel]
     return {name: make(name) for name in variants}
 
 
-def ablation_plan(cfg: Config, data: ArchiveData, identity: dict[str, str], variants: list[str],
+def ablation_plan(cfg: Config, data: Archive, identity: dict[str, str], variants: list[str],
                   selectors: dict[str, SelectorModel], *, family: str, level: str,
                   episodes: int, seed_offset: int = 0) -> EvaluationPlan:
     """The evaluation plan of ``variants`` on one (family, level) group."""

@@ -373,9 +373,9 @@ def bench_runtime(cfg: Config, *, archive: str | os.PathLike | None = None, batc
         )
 
         data = load_archive(archive)
-        if not len(data.archive):
+        if not len(data):
             raise UcmeslError(f"{archive}: the archive holds no elites")
-        library = SkillLibrary.from_elites(data.archive.elites(), data.archive.grid)
+        library = SkillLibrary.from_elites(data.elites(), data.grid)
         source = str(archive)
         if read_selector(archive) is not None:
             try:

@@ -205,7 +205,7 @@ def evaluate_claims(summary: dict[str, Any] | None, ablation: dict[str, Any] | N
     Args:
         summary: ``summarize_results`` of the evaluation rows, or None.
         ablation: ``summarize_results`` of the ablation rows, or None.
-        archives: ArchiveData of the skills archives.
+        archives: Archive of the skills archives.
     """
     results = summary["results"] if summary else []
     out = _table1_claims(results)

@@ -25,7 +25,7 @@ from ucmesl_cli.config import Config
 from ucmesl_cli.errors import UcmeslError
 from ucmesl_cli.layout import OBS_DIM
 from ucmesl_cli.mission.controllers import CONTROLLERS, ControllerSpec
-from ucmesl_cli.storage.archive_file import ArchiveData, load_archive
+from ucmesl_cli.storage.archive_file import Archive, load_archive
 
 
 @dataclass(frozen=True)
@@ -79,19 +79,19 @@ class Method:
     UC-MESL variants and its fixed-skill ablations are not."""
 
 
-def _archive_model(path: Path) -> ArchiveData:
+def _archive_model(path: Path) -> Archive:
     data = load_archive(path)
     mode = data.loop_state.get("mode", "map-elites")
     if mode != "map-elites":
         raise UcmeslError(f"{path}: holds a {mode!r} run, not a MAP-Elites skill archive "
                           "(pass it as --single)")
-    if not len(data.archive):
+    if not len(data):
         raise UcmeslError(f"{path}: the archive holds no elites")
-    _check_inputs(path, [e.genome for e in data.archive.elites()])
+    _check_inputs(path, [e.genome for e in data.elites()])
     return data
 
 
-def _single_model(path: Path) -> ArchiveData:
+def _single_model(path: Path) -> Archive:
     data = load_archive(path)
     mode = data.loop_state.get("mode", "map-elites")
     if mode != "single":
@@ -118,7 +118,7 @@ def _policy_model(algo: str) -> Callable[[Path], dict[str, str]]:
     return load
 
 
-def _selector_model(path: Path) -> tuple[ArchiveData, Any]:
+def _selector_model(path: Path) -> tuple[Archive, Any]:
     from ucmesl_cli.storage.selector_file import StaleSelectorError, load_selector, read_selector
 
     if read_selector(path) is None:
@@ -142,9 +142,9 @@ MODEL_FILES: dict[str, ModelFile] = {
 """Model-file key -> option and loader."""
 
 
-def best_elite(data: ArchiveData) -> Any:
+def best_elite(data: Archive) -> Any:
     """The genome of the highest-Q elite (the first in cell order on a tie)."""
-    elites = list(data.archive.elites())
+    elites = list(data.elites())
     q = np.array([e.quality for e in elites])
     return elites[int(np.argmax(q))].genome
 
@@ -159,7 +159,7 @@ def _best_elite(ctx: GroupContext) -> ControllerSpec:
 
 
 def _random_elite(ctx: GroupContext) -> ControllerSpec:
-    genomes = [e.genome for e in ctx.models["archive"].archive.elites()]
+    genomes = [e.genome for e in ctx.models["archive"].elites()]
     rng = seeds.generator(ctx.cfg.seed, seeds.RANDOM_ELITE, *ctx.stream)
     return ControllerSpec(kind="skills", genomes=genomes,
                           rows=rng.integers(0, len(genomes), ctx.n).astype(np.int64))

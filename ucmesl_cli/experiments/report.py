@@ -56,7 +56,7 @@ class StudyFiles:
     results: list[tuple[Path, ResultsData]] = field(default_factory=list)
     ablation: list[tuple[Path, ResultsData]] = field(default_factory=list)
     archives: list[tuple[Path, Any]] = field(default_factory=list)
-    """(path, ArchiveData) of every skills archive."""
+    """(path, Archive) of every skills archive."""
     training: list[tuple[str, dict[str, np.ndarray]]] = field(default_factory=list)
     """(label, history) of every stored training history."""
 
@@ -110,7 +110,7 @@ def training_histories(path: Path) -> list[tuple[str, dict[str, np.ndarray]]]:
 def read_study(paths: Sequence[Path]) -> StudyFiles:
     """Sort ``paths`` by kind and read them (a one-line error for a foreign file)."""
     from ucmesl_cli.storage.ablation_file import ABLATION_KIND
-    from ucmesl_cli.storage.archive_file import read_archive
+    from ucmesl_cli.storage.archive_file import load_archive
 
     study = StudyFiles()
     for p in paths:
@@ -120,7 +120,7 @@ def read_study(paths: Sequence[Path]) -> StudyFiles:
             (study.ablation if data.meta.get("kind") == ABLATION_KIND
              else study.results).append((p, data))
         elif kind == "ucmesl-archive":
-            study.archives.append((p, read_archive(p)[0]))
+            study.archives.append((p, load_archive(p)))
         elif kind != "ucmesl-policy":
             raise UcmeslError(f"{p}: not a ucmesl output file (format {kind or 'unknown'!r})")
         study.training += training_histories(p)

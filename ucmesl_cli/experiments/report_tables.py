@@ -221,9 +221,9 @@ def archive_records(archives: Sequence[tuple[Path, Any]]) -> list[dict[str, Any]
     """One record per skills archive: the Sec. 7.5 quantities and the offset QD-score."""
     out = []
     for p, data in archives:
-        q = data.archive.as_arrays()["quality"]
-        cells = int(np.prod(data.archive.grid))
-        elites = list(data.archive.elites())
+        q = data.as_arrays()["quality"]
+        cells = int(np.prod(data.grid))
+        elites = list(data.elites())
         off = qd_offset(q, data.history, cells)
         out.append({
             "archive": p.name, "mode": data.loop_state.get("mode", "map-elites"),

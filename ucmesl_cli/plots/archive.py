@@ -21,7 +21,7 @@ from matplotlib.figure import Figure
 
 from ucmesl_cli.experiments.statistics import offset_qd_score, qd_offset
 from ucmesl_cli.plots import DPI, save_figure
-from ucmesl_cli.storage.archive_file import ArchiveData
+from ucmesl_cli.storage.archive_file import Archive
 
 AXES = ("rho", "eta", "kappa")
 AXIS_LABELS = {"rho": r"$\rho$ risk exposure", "eta": r"$\eta$ uncertainty preference",
@@ -63,11 +63,11 @@ def colour_limits(q: np.ndarray, percentiles: tuple[float, float] = CLIP_PERCENT
     return lo, hi, extend
 
 
-def growth_series(data: ArchiveData, offset: float) -> dict[str, np.ndarray]:
+def growth_series(data: Archive, offset: float) -> dict[str, np.ndarray]:
     """``iteration``, ``coverage`` (fraction), ``qd_score`` (plain sum) and ``qd_offset``
     (offset QD-score) of an archive's history."""
     h = data.history
-    cells = int(np.prod(data.archive.grid))
+    cells = int(np.prod(data.grid))
     it = np.asarray(h.get("iteration", []), dtype=np.float64)
     cov = np.asarray(h.get("coverage", []), dtype=np.float64)
     qd = np.asarray(h.get("qd_score", []), dtype=np.float64)
@@ -75,13 +75,13 @@ def growth_series(data: ArchiveData, offset: float) -> dict[str, np.ndarray]:
             "qd_offset": offset_qd_score(qd, np.rint(cov * cells), offset)}
 
 
-def archive_offset(data: ArchiveData) -> float:
+def archive_offset(data: Archive) -> float:
     """:func:`qd_offset` of one archive file's elites and history."""
-    return qd_offset(data.archive.as_arrays()["quality"], data.history,
-                     int(np.prod(data.archive.grid)))
+    return qd_offset(data.as_arrays()["quality"], data.history,
+                     int(np.prod(data.grid)))
 
 
-def render_archive(data: ArchiveData, path: str | Path, *, dpi: int = DPI,
+def render_archive(data: Archive, path: str | Path, *, dpi: int = DPI,
                    offset: float | None = None) -> Path:
     """Three max-Q heat maps (rho-eta, rho-kappa, eta-kappa) and coverage / QD-score growth.
 
@@ -91,9 +91,9 @@ def render_archive(data: ArchiveData, path: str | Path, *, dpi: int = DPI,
         dpi: raster resolution.
         offset: QD-score offset (default: :func:`archive_offset`).
     """
-    arrays = data.archive.as_arrays()
+    arrays = data.as_arrays()
     cells, q = arrays["index"], arrays["quality"]
-    grid = tuple(int(g) for g in data.archive.grid)
+    grid = tuple(int(g) for g in data.grid)
     offset = archive_offset(data) if offset is None else float(offset)
     fig = Figure(figsize=(17, 4.6), constrained_layout=True)
     FigureCanvasAgg(fig)
@@ -137,7 +137,7 @@ def render_archive(data: ArchiveData, path: str | Path, *, dpi: int = DPI,
     return save_figure(fig, path, dpi=dpi)
 
 
-def render_growth(runs: Sequence[tuple[str, ArchiveData]], path: str | Path, *,
+def render_growth(runs: Sequence[tuple[str, Archive]], path: str | Path, *,
                   dpi: int = DPI, offset: float | None = None) -> Path:
     """Coverage and offset QD-score against iteration for several archives (Sec. 7.10).
 

@@ -6,8 +6,9 @@ Q, the measures are the normalised descriptor, and each per-episode-mean metric 
 float field. The archive keeps a copy of its rows in cell order, which every read serves, and
 builds pyribs' archive only on its first ``add``: a loaded archive is read, inspected and
 plotted without importing pyribs (which loads torch and scikit-learn); reading an archive
-file gives the rows alone, a :class:`~ucmesl_cli.storage.elites.EliteGrid`, and
-:meth:`SkillArchive.of` continues from one. The measure space is ``[0, 1]^3`` with pyribs'
+file gives an :class:`~ucmesl_cli.storage.archive_file.Archive` holding the rows alone (a
+:class:`~ucmesl_cli.storage.elites.EliteGrid`), and :meth:`SkillArchive.of` continues from
+it. The measure space is ``[0, 1]^3`` with pyribs'
 index epsilon set to 0, so the
 cell of a descriptor is exactly ``floor(b * N)`` of Sec. 5.2.3 (b = 1 in the last bin), the
 same as :func:`ucmesl_cli.storage.elites.cell_index`.
@@ -36,6 +37,8 @@ from ucmesl_cli.storage.elites import EliteGrid
 if TYPE_CHECKING:
     from ribs.archives import GridArchive
 
+    from ucmesl_cli.storage.archive_file import Archive
+
 __all__ = ["SkillArchive"]
 
 
@@ -59,9 +62,11 @@ class SkillArchive(EliteGrid):
         """pyribs' archive, built on the first :meth:`add` (reading never needs it)."""
 
     @classmethod
-    def of(cls, grid: EliteGrid) -> SkillArchive:
-        """An archive holding exactly the elites of ``grid`` (e.g. a loaded archive file's,
-        to continue evolving it); pyribs is built on the first :meth:`add`."""
+    def of(cls, source: EliteGrid | Archive) -> SkillArchive:
+        """An archive holding exactly the elites of ``source``: a loaded archive file
+        (:func:`~ucmesl_cli.storage.archive_file.load_archive`, to continue evolving it) or a
+        grid of elites; pyribs is built on the first :meth:`add`."""
+        grid: EliteGrid = getattr(source, "elite_grid", source)
         out = cls(grid=grid.grid, metric_names=grid.metric_names)
         out._rows = {k: v.copy() for k, v in grid._rows.items()}
         return out

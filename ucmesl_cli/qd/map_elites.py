@@ -29,7 +29,7 @@ from ucmesl_cli.qd.es_emitter import WeightEmitters
 from ucmesl_cli.skills.genome import Genome
 from ucmesl_cli.skills.innovation import InnovationTracker
 from ucmesl_cli.skills.variation import minimal_genome, reproduce
-from ucmesl_cli.storage.archive_file import HISTORY_COLUMNS, empty_history
+from ucmesl_cli.storage.archive_file import HISTORY_COLUMNS, Archive, empty_history
 from ucmesl_cli.storage.elites import Elite, EliteGrid
 
 METRIC_NAMES = ("S_victim", "S_coverage", "S_energy", "S_collision", "rho_raw", "eta_raw",
@@ -115,7 +115,7 @@ class MapElites:
     """
 
     def __init__(self, cfg: Config, evaluator: Evaluator, *, n_in: int, seed: int,
-                 mode: str = "map-elites", archive: EliteGrid | None = None,
+                 mode: str = "map-elites", archive: EliteGrid | Archive | None = None,
                  state: LoopState | None = None) -> None:
         if mode not in ("map-elites", "single"):
             raise ValueError(f"unknown mode {mode!r}; choose map-elites or single")

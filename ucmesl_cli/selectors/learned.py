@@ -40,7 +40,7 @@ from ucmesl_cli.selectors.rule import RHO, TIE, SkillLibrary
 
 if TYPE_CHECKING:
     from ucmesl_cli.selectors.switching import SwitchingController
-    from ucmesl_cli.storage.archive_file import ArchiveData
+    from ucmesl_cli.storage.archive_file import Archive
     from ucmesl_cli.storage.selector_group import SelectorModel
 
 
@@ -186,13 +186,13 @@ class LearnedSelector:
 # ----------------------------------------------------------------- naming the controller
 
 
-def learned_spec(source: str | Path | ArchiveData, model: SelectorModel | None = None, *,
+def learned_spec(source: str | Path | Archive, model: SelectorModel | None = None, *,
                  dwell: bool = True) -> ControllerSpec:
     """The ``"learned"`` controller spec: Alg. 2 with the archive's trained selector.
 
     Args:
         source: the archive file (its selector is loaded and checked for staleness), or an
-            :class:`~ucmesl_cli.storage.archive_file.ArchiveData` together with ``model``.
+            :class:`~ucmesl_cli.storage.archive_file.Archive` together with ``model``.
         model: the selector (default: the one stored in ``source``).
         dwell: enforce tau_dwell (False: the "no dwell hysteresis" ablation of Table 3).
 
@@ -200,10 +200,10 @@ def learned_spec(source: str | Path | ArchiveData, model: SelectorModel | None =
         A spec whose genomes are the elites' genomes in action order and whose params hold
         the library and the selector weights as plain lists.
     """
-    from ucmesl_cli.storage.archive_file import ArchiveData, load_archive
+    from ucmesl_cli.storage.archive_file import Archive, load_archive
     from ucmesl_cli.storage.selector_file import load_selector, staleness
 
-    if isinstance(source, ArchiveData):
+    if isinstance(source, Archive):
         data = source
         if model is None:
             raise UcmeslError("learned_spec needs the selector model with loaded archive data")
@@ -213,7 +213,7 @@ def learned_spec(source: str | Path | ArchiveData, model: SelectorModel | None =
     else:
         data = load_archive(source)
         model = load_selector(source, data) if model is None else model
-    library = SkillLibrary.from_elites(data.archive.elites(), data.archive.grid)
+    library = SkillLibrary.from_elites(data.elites(), data.grid)
     params = library.to_params()
     params.update(dwell=bool(dwell), hidden=list(model.hidden),
                   weights={k: np.asarray(v).tolist() for k, v in model.weights.items()})

@@ -354,22 +354,22 @@ class SelectorEpisodes:
 
 def _resolve(archive: Any, cfg: Config | str | None) -> tuple[Config, SkillLibrary,
                                                               np.ndarray | None]:
-    """(config, library, ranges) from an archive path, ArchiveData or SkillLibrary."""
-    from ucmesl_cli.storage.archive_file import ArchiveData, load_archive
+    """(config, library, ranges) from an archive path, Archive or SkillLibrary."""
+    from ucmesl_cli.storage.archive_file import Archive, load_archive
 
     if isinstance(archive, str | Path):
         archive = load_archive(archive)
     if isinstance(cfg, str):
         cfg = load_config(cfg)
-    if isinstance(archive, ArchiveData):
+    if isinstance(archive, Archive):
         cfg = config_from_json(archive.config_json) if cfg is None else cfg
-        lib = SkillLibrary.from_elites(archive.archive.elites(), archive.archive.grid)
+        lib = SkillLibrary.from_elites(archive.elites(), archive.grid)
         return cfg, lib, archive_ranges(archive)
     if isinstance(archive, SkillLibrary):
         if cfg is None:
             raise UcmeslError("a SkillSelect environment over a SkillLibrary needs a config")
         return cfg, archive, None
-    raise UcmeslError(f"SkillSelect needs an archive file, ArchiveData or SkillLibrary, "
+    raise UcmeslError(f"SkillSelect needs an archive file, Archive or SkillLibrary, "
                       f"not {type(archive).__name__}")
 
 
@@ -381,7 +381,7 @@ class SkillSelect(gym.Env):
     """The selector-training environment (module docstring), one episode at a time.
 
     Args:
-        archive: an archive file, its ``ArchiveData`` (``load_archive``), or a
+        archive: an archive file, its ``Archive`` (``load_archive``), or a
             ``SkillLibrary`` with genomes (then ``cfg`` is needed).
         cfg: config or preset name (default: the archive's own config).
         seed: run seed of the scenario stream (``reset(seed=...)`` restarts it).

@@ -328,7 +328,7 @@ def rule_spec(source: Any, *, dwell: bool = True) -> ControllerSpec:
     """The ``"rule"`` controller spec for an archive's elites.
 
     Args:
-        source: an :class:`~ucmesl_cli.storage.archive_file.ArchiveData` (``load_archive``),
+        source: an :class:`~ucmesl_cli.storage.archive_file.Archive` (``load_archive``),
             a grid of elites (:class:`~ucmesl_cli.storage.elites.EliteGrid`, e.g. a run's
             ``SkillArchive``), or an iterable of :class:`~ucmesl_cli.storage.elites.Elite`
             (grid from the config when run).
@@ -338,7 +338,7 @@ def rule_spec(source: Any, *, dwell: bool = True) -> ControllerSpec:
         A spec whose genomes are the elites' genomes in cell order and whose params hold
         their cells, descriptors, Q and metrics as plain lists.
     """
-    archive = getattr(source, "archive", source)
+    archive = getattr(source, "elite_grid", source)
     if isinstance(archive, EliteGrid):
         library = SkillLibrary.from_elites(archive.elites(), archive.grid)
     else:

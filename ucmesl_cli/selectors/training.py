@@ -26,7 +26,7 @@ from ucmesl_cli.selectors.rule import SkillLibrary
 
 if TYPE_CHECKING:
     from ucmesl_cli.baselines.callback import TrainingCallback
-    from ucmesl_cli.storage.archive_file import ArchiveData
+    from ucmesl_cli.storage.archive_file import Archive
     from ucmesl_cli.storage.selector_group import SelectorModel
 
 
@@ -83,7 +83,7 @@ def build_ppo(cfg: SelectorConfig, env: Any, seed: int) -> Any:
                        verbose=0)
 
 
-def train_selector(cfg: Config, data: ArchiveData, *, steps: int, seed: int,
+def train_selector(cfg: Config, data: Archive, *, steps: int, seed: int,
                    previous: SelectorModel | None = None,
                    checkpoint: Callable[[SelectorModel], None] | None = None,
                    on_progress: Callable[[dict[str, Any]], None] | None = None,
@@ -121,7 +121,7 @@ def train_selector(cfg: Config, data: ArchiveData, *, steps: int, seed: int,
     from ucmesl_cli.storage.selector_group import HISTORY_COLUMNS, SelectorModel
 
     sc = cfg.selector
-    library = SkillLibrary.from_elites(data.archive.elites(), data.archive.grid)
+    library = SkillLibrary.from_elites(data.elites(), data.grid)
     ids = elite_ids(data)
     done_before = 0 if previous is None else int(previous.trained_steps)
     # a resumed segment draws fresh episodes: its env seed depends on the steps already done

@@ -20,18 +20,23 @@ import json
 import os
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
+from functools import cached_property
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import h5py
 import numpy as np
 
+from ucmesl_cli.config import Config, config_from_json
+from ucmesl_cli.errors import UcmeslError
 from ucmesl_cli.skills.genome import (
     CONN_DTYPE,
     NODE_DTYPE,
     Genome,
 )
-from ucmesl_cli.storage.elites import DESCRIPTOR_NAMES, EliteGrid, cell_index
+from ucmesl_cli.skills.skill import Skill, SkillSet
+from ucmesl_cli.skills.skill_types import skill_type
+from ucmesl_cli.storage.elites import DESCRIPTOR_NAMES, Elite, EliteGrid, cell_index
 from ucmesl_cli.storage.hdf5 import (
     ArchiveError,
     atomic_write,
@@ -42,6 +47,9 @@ from ucmesl_cli.storage.hdf5 import (
     write_header,
 )
 from ucmesl_cli.storage.selector_group import SELECTOR_GROUP, selector_in
+
+if TYPE_CHECKING:
+    from ucmesl_cli.storage.selector_group import SelectorModel
 
 ARCHIVE_FORMAT = "ucmesl-archive"
 ARCHIVE_VERSION = 2
@@ -56,23 +64,174 @@ _INT_COLUMNS = {"iteration", "evaluations", "robot_steps"}
 _LOOP_KEYS = {"iteration", "rng_state", "innovation", "population"}
 
 
-@dataclass
-class ArchiveData:
-    """Everything in an archive file."""
+class Archive:
+    """A loaded, validated archive file (read-only): what :func:`load_archive` returns.
 
-    archive: EliteGrid
-    """The elites, with Genome solutions (continue evolving them with
-    :meth:`~ucmesl_cli.qd.archive.SkillArchive.of`)."""
-    config_json: str
-    """The producing config as JSON."""
-    normalization: dict[str, Any]
-    """``{"rho": [p1, p99], "eta": [...], "kappa": [...], ...}`` used for the descriptors."""
-    history: dict[str, np.ndarray]
-    """Column name -> (H,) array."""
-    loop_state: dict[str, Any]
-    """``iteration``, ``rng_state``, ``innovation``, ``population`` (list or None), extras."""
-    header: dict[str, Any] = field(default_factory=dict)
-    """Root header attributes (format, format_version, ucmesl_version, created, ...)."""
+    Everything the file holds -- the grid of elites with their genomes, the producing
+    config, the descriptor normalisation, the history, the loop state, the learned selector
+    -- and the reads on it: per-elite arrays, elites by cell, the best elite, skill types, and
+    the elites' networks (:meth:`skill`, :meth:`skills`). Every per-elite array is in cell
+    order (flat index ``i_rho * N_eta * N_kappa + i_eta * N_kappa + i_kappa``), the order of
+    :meth:`elites`. Continue evolving it with
+    :meth:`SkillArchive.of(archive) <ucmesl_cli.qd.archive.SkillArchive.of>`.
+
+    Attributes:
+        path: the file it was read from.
+        elite_grid: the elites as a read-only
+            :class:`~ucmesl_cli.storage.elites.EliteGrid` (cells, descriptors, Q, metrics,
+            genomes); ``archive`` is the same object under its earlier name.
+        config_json: the producing config as JSON (:attr:`config` parses it).
+        normalization: ``{"rho": [p1, p99], "eta": [...], "kappa": [...], ...}`` used to
+            normalise the descriptors (App. A.1).
+        history: column name -> (H,) array, one row per logged iteration (Alg. 1 line 19).
+        loop_state: the resumable MAP-Elites state: ``iteration``, ``rng_state``,
+            ``innovation``, ``population`` (list or None), extras such as ``mode``.
+        header: the file's root attributes (format, versions, creation time, platform).
+        info: the :func:`check_archive` summary.
+        selector: the learned selector stored with the elites (``/selector``), or None.
+    """
+
+    def __init__(self, *, elite_grid: EliteGrid, config_json: str,
+                 normalization: dict[str, Any], history: dict[str, np.ndarray],
+                 loop_state: dict[str, Any], header: dict[str, Any] | None = None,
+                 info: ArchiveInfo | None = None, path: Path | None = None,
+                 selector: SelectorModel | None = None) -> None:
+        self.elite_grid = elite_grid
+        self.config_json = config_json
+        self.normalization = normalization
+        self.history = history
+        self.loop_state = loop_state
+        self.header = {} if header is None else header
+        self.info = info
+        self.path = path
+        self.selector = selector
+        self._arrays: dict[str, Any] | None = None
+        self._elites: list[Elite] | None = None
+
+    @property
+    def archive(self) -> EliteGrid:
+        """The grid of elites (:attr:`elite_grid`), under the name earlier readers used."""
+        return self.elite_grid
+
+    @cached_property
+    def config(self) -> Config:
+        """The configuration the archive was made with (parsed from :attr:`config_json`)."""
+        return config_from_json(self.config_json)
+
+    def __len__(self) -> int:
+        return len(self.elite_grid)
+
+    def __repr__(self) -> str:
+        return (f"Archive({str(self.path)!r}, {len(self)}/{self.elite_grid.cells} cells, "
+                f"QD-score {self.elite_grid.qd_score():.4g})")
+
+    @property
+    def grid(self) -> tuple[int, int, int]:
+        """Bins per axis (N_rho, N_eta, N_kappa); (10, 10, 8) in the paper."""
+        g = self.elite_grid.grid
+        return (int(g[0]), int(g[1]), int(g[2]))
+
+    @property
+    def mode(self) -> str:
+        """``"map-elites"``, or ``"single"`` for the single-policy NEAT baseline."""
+        return str(self.loop_state.get("mode", "map-elites"))
+
+    @property
+    def metric_names(self) -> tuple[str, ...]:
+        """Names of the per-elite metrics (per-episode means)."""
+        return tuple(self.elite_grid.metric_names)
+
+    def _rows(self) -> dict[str, Any]:
+        if self._arrays is None:
+            self._arrays = self.elite_grid.as_arrays()
+        return self._arrays
+
+    @property
+    def cells(self) -> np.ndarray:
+        """(K, 3) int cells (i_rho, i_eta, i_kappa) of the filled cells."""
+        return np.asarray(self._rows()["index"], dtype=np.int64).reshape(-1, 3)
+
+    @property
+    def descriptors(self) -> np.ndarray:
+        """(K, 3) normalised descriptors (rho, eta, kappa) in [0, 1]."""
+        return self._rows()["descriptor"].copy()
+
+    @property
+    def quality(self) -> np.ndarray:
+        """(K,) quality Q of each elite (Sec. 5.2.2)."""
+        return self._rows()["quality"].copy()
+
+    @property
+    def metrics(self) -> dict[str, np.ndarray]:
+        """Metric name -> (K,) per-episode means (NaN where undefined, e.g. ``ttfv``)."""
+        return {k: v.copy() for k, v in self._rows()["metrics"].items()}
+
+    @property
+    def genomes(self) -> list[Genome]:
+        """(K,) the elites' genomes, in cell order."""
+        return list(self._rows()["genomes"])
+
+    def as_arrays(self) -> dict[str, Any]:
+        """Every elite as arrays in cell order (:meth:`EliteGrid.as_arrays`)."""
+        return self.elite_grid.as_arrays()
+
+    def elites(self) -> list[Elite]:
+        """Every elite (cell, index, descriptor, quality, metrics, genome), in cell order."""
+        if self._elites is None:
+            self._elites = list(self.elite_grid.elites())
+        return list(self._elites)
+
+    def elite_at(self, cell: Sequence[int]) -> Elite | None:
+        """The elite of grid cell ``cell``, or None if it is empty."""
+        return self.elite_grid.elite_at(cell)
+
+    def elite(self, cell: Sequence[int]) -> Elite:
+        """The elite of ``cell`` (i_rho, i_eta, i_kappa).
+
+        Raises:
+            UcmeslError: if the cell is outside the grid or empty.
+        """
+        c = tuple(int(x) for x in cell)
+        if len(c) != 3 or any(not 0 <= x < n for x, n in zip(c, self.grid, strict=True)):
+            raise UcmeslError(f"cell {c} is outside the {'x'.join(map(str, self.grid))} grid")
+        found = self.elite_grid.elite_at(c)
+        if found is None:
+            raise UcmeslError(f"cell {c} of {self.path} is empty")
+        return found
+
+    def best(self) -> Elite:
+        """The elite with the highest Q (the first in cell order on ties)."""
+        elites = self.elites()
+        if not elites:
+            raise UcmeslError(f"{self.path} holds no elites")
+        return elites[int(np.argmax(self._rows()["quality"]))]
+
+    def skill_types(self) -> list[str]:
+        """(K,) Sec. 7.5 skill-type label of each elite (rule in ``docs/deviations.md``)."""
+        v_max = self.config.robot.v_max
+        return [skill_type(e.descriptor, e.metrics.get("mean_speed", 0.0) / v_max)
+                for e in self.elites()]
+
+    def skill(self, cell: Sequence[int]) -> Skill:
+        """The skill of ``cell``, scaled by the stored config's ``robot.v_max``/``omega_max``.
+
+        Raises:
+            UcmeslError: if the cell is outside the grid or empty.
+        """
+        e = self.elite(cell)
+        return Skill(e.genome, v_max=self.config.robot.v_max,
+                     omega_max=self.config.robot.omega_max, elite=e)
+
+    def skills(self, cells: Sequence[Sequence[int]] | np.ndarray | None = None) -> SkillSet:
+        """Several skills compiled together; every elite (in cell order) by default.
+
+        Args:
+            cells: (S, 3) cells to include, in the order :meth:`SkillSet.act` indexes them.
+        """
+        elites = (self.elites() if cells is None
+                  else [self.elite(c) for c in np.asarray(cells, dtype=np.int64).reshape(-1, 3)])
+        return SkillSet(elites, v_max=self.config.robot.v_max,
+                        omega_max=self.config.robot.omega_max)
 
 
 @dataclass
@@ -291,9 +450,22 @@ def _carry_group(source: Path, h5: h5py.File, name: str) -> None:
         return
 
 
-def load_archive(path: str | os.PathLike) -> ArchiveData:
-    """Read and validate an archive file; ArchiveError (one line) if it is unusable."""
-    return _read_archive(Path(path))[0]
+def load_archive(path: str | os.PathLike) -> Archive:
+    """Read and validate a skill archive (the checks of :func:`check_archive`).
+
+    The one reader of an archive file (``ucmesl_cli.load_archive`` is this function).
+
+    Args:
+        path: a ``ucmesl-archive`` file (``skills.h5``).
+
+    Returns:
+        The :class:`Archive`, its :attr:`~Archive.info` the :func:`check_archive` summary.
+
+    Raises:
+        ArchiveError: (a :class:`~ucmesl_cli.errors.UcmeslError`, one line) if the file is
+            missing, damaged, foreign or written by a newer ucmesl.
+    """
+    return _read_archive(Path(path))
 
 
 def check_archive(path: str | os.PathLike) -> ArchiveInfo:
@@ -308,10 +480,12 @@ def check_archive(path: str | os.PathLike) -> ArchiveInfo:
     Raises:
         ArchiveError: with a one-line message naming the first problem found.
     """
-    return _read_archive(Path(path))[1]
+    info = _read_archive(Path(path)).info
+    assert info is not None
+    return info
 
 
-def _read_archive(p: Path) -> tuple[ArchiveData, ArchiveInfo]:
+def _read_archive(p: Path) -> Archive:
     with open_checked(p, ARCHIVE_FORMAT, ARCHIVE_VERSION,
                       required=("elites", "elites/metrics", "genomes", "history", "state")) as h5:
         try:
@@ -322,7 +496,7 @@ def _read_archive(p: Path) -> tuple[ArchiveData, ArchiveInfo]:
             raise ArchiveError(f"{p}: damaged archive file ({_first_line(exc)})") from None
 
 
-def _read_archive_open(h5: h5py.File, p: Path) -> tuple[ArchiveData, ArchiveInfo]:
+def _read_archive_open(h5: h5py.File, p: Path) -> Archive:
     header = read_header(h5)
     config_json = _json_attr(h5.attrs, "config", "/", p)
     if not isinstance(json.loads(config_json), dict):
@@ -383,9 +557,9 @@ def _read_archive_open(h5: h5py.File, p: Path) -> tuple[ArchiveData, ArchiveInfo
     _check_resume_state(rng_state, innovation, p)
     loop_state = {**extra, "iteration": _int_attr(st.attrs, "iteration", "/state", p),
                   "rng_state": rng_state, "innovation": innovation, "population": population}
-    # The selector is read (and dropped) here so that every reader refuses a damaged one,
-    # not only the commands that run it: a file is either whole or refused.
-    selector_in(h5, p)
+    # The selector is read here so that every reader refuses a damaged one, not only the
+    # commands that run it: a file is either whole or refused.
+    selector = selector_in(h5, p)
 
     # The checks above make the stored rows a valid archive as they are: no insertion rule
     # (and no pyribs import) is needed to hold them.
@@ -406,9 +580,9 @@ def _read_archive_open(h5: h5py.File, p: Path) -> tuple[ArchiveData, ArchiveInfo
                                   else float("nan")),
         history_rows=len(history["iteration"]),
         population_size=len(population) if population is not None else 0)
-    data = ArchiveData(archive=archive, config_json=config_json, normalization=normalization,
-                       history=history, loop_state=loop_state, header=header)
-    return data, info
+    return Archive(elite_grid=archive, config_json=config_json, normalization=normalization,
+                   history=history, loop_state=loop_state, header=header, info=info, path=p,
+                   selector=selector)
 
 
 # ------------------------------------------------------------------------- normalisation file
@@ -427,11 +601,6 @@ def _check_resume_state(rng_state: dict[str, Any], innovation: dict[str, Any], p
             InnovationTracker.from_state(innovation)
         except (TypeError, ValueError, KeyError) as exc:
             raise ArchiveError(f"{p}: /state/innovation is damaged ({exc})") from None
-
-
-def read_archive(path: str | os.PathLike) -> tuple[ArchiveData, ArchiveInfo]:
-    """Validate and load an archive in one pass: its contents and its summary."""
-    return _read_archive(Path(path))
 
 
 def save_normalization(path: str | os.PathLike, percentiles: np.ndarray, cfg_json: str,

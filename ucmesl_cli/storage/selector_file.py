@@ -27,7 +27,7 @@ from ucmesl_cli.skills.genome import CONN_DTYPE, NODE_DTYPE
 from ucmesl_cli.storage.archive_file import (
     ARCHIVE_FORMAT,
     ARCHIVE_VERSION,
-    ArchiveData,
+    Archive,
     load_archive,
 )
 from ucmesl_cli.storage.elites import Elite
@@ -57,14 +57,14 @@ def genome_digest(genome: Any) -> str:
     return h.hexdigest()[:16]
 
 
-def elite_ids(elites: Iterable[Elite] | ArchiveData) -> list[str]:
+def elite_ids(elites: Iterable[Elite] | Archive) -> list[str]:
     """``"i,j,k:<genome digest>"`` per elite, in the order the selector's actions use."""
-    if isinstance(elites, ArchiveData):
-        elites = elites.archive.elites()
+    if isinstance(elites, Archive):
+        elites = elites.elites()
     return [f"{e.cell[0]},{e.cell[1]},{e.cell[2]}:{genome_digest(e.genome)}" for e in elites]
 
 
-def staleness(model: SelectorModel, data: ArchiveData) -> str | None:
+def staleness(model: SelectorModel, data: Archive) -> str | None:
     """Why ``model`` does not fit the archive's current elites, or None if it does."""
     current = elite_ids(data)
     if current == model.elite_ids:
@@ -129,7 +129,7 @@ def read_selector(path: str | os.PathLike) -> SelectorModel | None:
         return selector_in(h5, p)
 
 
-def load_selector(path: str | os.PathLike, data: ArchiveData | None = None) -> SelectorModel:
+def load_selector(path: str | os.PathLike, data: Archive | None = None) -> SelectorModel:
     """The archive's selector, checked against its current elites.
 
     Args:

@@ -120,7 +120,7 @@ def write_group(g: h5py.Group, model: SelectorModel) -> None:
 def selector_in(h5: h5py.File, p: Path) -> SelectorModel | None:
     """The selector of the open archive ``h5`` (read from ``p``), or None if it has none.
 
-    Every reader of an archive calls it (``archive_file.read_archive`` too), so a damaged
+    Every reader of an archive calls it (``archive_file.load_archive`` too), so a damaged
     group is refused the same way whether or not the command runs the selector.
 
     Raises:
