@@ -56,13 +56,12 @@ def controller_cost(cfg, n: int, steps: int, level: str) -> None:
     """Time ``act`` and ``Mission.step`` on one batch of ``n`` episodes per family."""
     from ucmesl_cli.baselines.frontier_pid import FrontierPID
     from ucmesl_cli.mission.mission import Mission
-    from ucmesl_cli.mission.runner import make_sensing
     from ucmesl_cli.sim.generate import generate_world
 
     for fam in FAMILIES:
         sc = ScenarioSet.for_level(cfg, fam, level, n)
         worlds = [generate_world(fam, s, cfg) for s in sc.seeds]
-        mission = Mission(cfg, worlds, make_sensing(cfg, sc), seed=0)
+        mission = Mission(cfg, worlds, sc.sensing, seed=0)
         ctrl = FrontierPID(cfg, n)
         obs, g = mission.reset()
         ctrl.reset(mission)

@@ -115,7 +115,7 @@ def test_evaluation_scenarios_lie_in_the_evaluation_seed_range():
     assert sc.seeds == [CFG.evaluation.eval_seed_base + 10 + i for i in range(4)]
     train = ScenarioSet.for_training(CFG, 0, 0, 4)
     assert all(s < CFG.evaluation.selector_seed_base for s in train.seeds)
-    assert sc.sensing["noise"][0] == pytest.approx(max(CFG.degradation.high.range_noise,
+    assert sc.sensing.noise[0] == pytest.approx(max(CFG.degradation.high.range_noise,
                                                        CFG.scenarios.flood.lidar_noise_floor))
 
 
@@ -132,3 +132,23 @@ def test_a_users_controller_runs_over_a_scenario_set_like_the_built_in_ones():
         np.testing.assert_array_equal(mine[k], built_in[k])
     still = run_controller(CFG, lambda obs, g: np.zeros((len(obs), 2)), sc, seed=3, stream=11)
     assert (still["mean_speed"] < 1e-9).all() and still["coverage"].shape == (2,)
+
+
+def test_scenario_sets_carry_one_sensing_type():
+    """A scenario set's conditions are a ``Sensing``: the evaluation level's are
+    ``Sensing.for_level`` of its family, the training draws' ``Sensing.from_draws``; subsets
+    take their rows."""
+    import dataclasses as dc
+
+    sc = ScenarioSet.for_level(CFG, "rubble", "medium", 4)
+    ref = Sensing.for_level(CFG, ["rubble"] * 4, "medium")
+    assert isinstance(sc.sensing, Sensing) and sc.sensing.outage_rate is None
+    for f in dc.fields(Sensing):
+        if f.name != "outage_rate":
+            np.testing.assert_array_equal(getattr(sc.sensing, f.name), getattr(ref, f.name))
+    part = sc.take(np.array([2, 0]))
+    np.testing.assert_array_equal(part.sensing.noise, sc.sensing.noise[[2, 0]])
+    assert len(sc.subset(1, 3).sensing) == 2
+    train = ScenarioSet.for_training(CFG, 0, 0, 3)
+    assert isinstance(train.sensing, Sensing) and len(train.sensing) == 3
+    assert train.sensing.outage_rate is not None and train.sensing.comms_enabled.dtype == bool

@@ -63,7 +63,7 @@ def test_an_episode_scores_the_same_alone_in_a_batch_and_refilled(family, kind, 
     cfg = load_config("smoke", overrides={"episode": {"t_max": t_max}})
     train = ScenarioSet.for_training(cfg, 3, 0, N)
     scen = dataclasses.replace(train, family=family, training=False)
-    assert np.unique(scen.sensing["fp_scale"]).size == N  # neighbours differ
+    assert np.unique(scen.sensing.fp_scale).size == N  # neighbours differ
 
     def layout(size: int, slots: int) -> dict:
         chunks = make_chunks(cfg, scen, _spec(cfg, kind), seed=5, stream=2, chunk_size=size,

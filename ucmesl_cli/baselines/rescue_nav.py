@@ -52,7 +52,6 @@ from ucmesl_cli.layout import OBS_DIM
 from ucmesl_cli.mission.mission import MATCH_RADIUS, Mission
 from ucmesl_cli.mission.render import RENDER_FPS, RENDER_MODES, EpisodeFrames, check_render_mode
 from ucmesl_cli.mission.reward import MissionReward
-from ucmesl_cli.mission.runner import ScenarioSet, make_sensing
 from ucmesl_cli.sim.batch import REASON_NAMES, RUNNING, TIME_UP, Sensing
 from ucmesl_cli.sim.comms import default_outage_rate
 from ucmesl_cli.sim.generate import generate_world
@@ -192,10 +191,7 @@ class BatchedMissions:
         """The worlds and sensing rows of ``scenarios``."""
         cfg = self.cfg
         worlds = [generate_world(s.family, s.world_seed, self.world_cfg) for s in scenarios]
-        rows = [make_sensing(cfg, ScenarioSet(
-            family=s.family, seeds=[s.world_seed],
-            sensing={k: np.array([s.sensing[k]]) for k in SENSING_FIELDS}, training=True))
-            for s in scenarios]
+        rows = [Sensing.from_draws(cfg, s.family, s.sensing) for s in scenarios]
         return worlds, Sensing.concat(rows)
 
     def start_all(self, scenarios: Sequence[Scenario]) -> np.ndarray:

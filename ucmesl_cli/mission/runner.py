@@ -38,11 +38,9 @@ from ucmesl_cli.mission.mission import Mission, run_mission
 from ucmesl_cli.parallel.executors import Executor
 from ucmesl_cli.sim.batch import Sensing
 from ucmesl_cli.sim.generate import generate_world
-from ucmesl_cli.sim.lidar_noise import sample_training_sensing, sensing_params
+from ucmesl_cli.sim.lidar_noise import sample_training_sensing
 from ucmesl_cli.sim.world import World
 from ucmesl_cli.storage.results_file import EPISODE_KEYS, SWITCHING_KEYS
-
-SENSING_KEYS = ("dropout", "noise", "max_range", "fp_scale", "outage_rate")
 
 
 @dataclass
@@ -53,8 +51,9 @@ class ScenarioSet:
     """Environment family."""
     seeds: list[int]
     """Scenario seed of each episode's world."""
-    sensing: dict[str, np.ndarray | None]
-    """(n,) arrays ``SENSING_KEYS``; ``outage_rate`` None uses the Sec. 7.3 defaults."""
+    sensing: Sensing
+    """The episodes' sensing conditions, one row per episode (``outage_rate`` None uses the
+    Sec. 7.3 defaults)."""
     training: bool = False
     """Worlds drawn with the training randomisation (Sec. 5.3) instead of the family's."""
     level: str | None = None
@@ -65,39 +64,36 @@ class ScenarioSet:
 
     def subset(self, lo: int, hi: int) -> ScenarioSet:
         """Episodes ``lo:hi``."""
-        return dataclasses.replace(self, seeds=self.seeds[lo:hi], sensing={
-            k: None if v is None else np.asarray(v)[lo:hi] for k, v in self.sensing.items()})
+        rows = np.arange(len(self.seeds))[lo:hi]
+        return dataclasses.replace(self, seeds=self.seeds[lo:hi], sensing=self.sensing.take(rows))
 
     def take(self, index: np.ndarray) -> ScenarioSet:
         """The episodes at ``index`` (in that order; repeats allowed)."""
         idx = np.asarray(index, dtype=np.int64)
-        return dataclasses.replace(self, seeds=[self.seeds[i] for i in idx], sensing={
-            k: None if v is None else np.asarray(v)[idx] for k, v in self.sensing.items()})
+        return dataclasses.replace(self, seeds=[self.seeds[i] for i in idx],
+                                   sensing=self.sensing.take(idx))
 
     @classmethod
     def for_level(cls, cfg: Config, family: str, level: str, count: int, *,
                   offset: int = 0, base: int | None = None) -> ScenarioSet:
-        """``count`` evaluation scenarios of ``family`` at Sec. 7.2 level ``level``.
+        """``count`` evaluation scenarios of ``family`` at Sec. 7.2 level ``level``, their
+        conditions :meth:`Sensing.for_level <ucmesl_cli.sim.batch.Sensing.for_level>`.
 
         Seeds start at ``base + offset`` (default base: ``cfg.evaluation.eval_seed_base``, a
         range disjoint from training and selector training, App. A.6).
         """
         base = cfg.evaluation.eval_seed_base if base is None else int(base)
-        row = sensing_params(cfg, family, level)
-        sensing: dict[str, np.ndarray | None] = {
-            k: np.full(count, float(row[k])) for k in SENSING_KEYS if k != "outage_rate"}
-        sensing["outage_rate"] = None
         return cls(family=family, seeds=[base + int(offset) + i for i in range(count)],
-                   sensing=sensing, level=level)
+                   sensing=Sensing.for_level(cfg, [family] * count, level), level=level)
 
     @classmethod
     def for_training(cls, cfg: Config, seed: int, stream: int, count: int) -> ScenarioSet:
         """The ``count`` training scenarios of ``stream`` (an iteration) under run ``seed``."""
         rng = seeds.generator(seed, seeds.TRAINING_SENSING, stream)
-        sensing = sample_training_sensing(cfg, count, rng)
-        return cls(family=cfg.map_elites.train_family,
-                   seeds=training_scenario_seeds(cfg, seed, stream, count),
-                   sensing={k: np.asarray(sensing[k]) for k in SENSING_KEYS}, training=True)
+        family = cfg.map_elites.train_family
+        sensing = Sensing.from_draws(cfg, family, sample_training_sensing(cfg, count, rng))
+        return cls(family=family, seeds=training_scenario_seeds(cfg, seed, stream, count),
+                   sensing=sensing, training=True)
 
 
 def training_scenario_seeds(cfg: Config, seed: int, stream: int, count: int,
@@ -117,22 +113,6 @@ def training_world_config(cfg: Config) -> Config:
                               water_depth=tuple(me.train_water_depth))
     return dataclasses.replace(cfg, scenarios=dataclasses.replace(cfg.scenarios,
                                                                   **{name: fam}))
-
-
-def make_sensing(cfg: Config, scenarios: ScenarioSet) -> Sensing:
-    """The :class:`Sensing` of a scenario set (comms and drift from its family)."""
-    n = len(scenarios)
-    fam = cfg.scenarios.family(scenarios.family)
-    s = scenarios.sensing
-    comms = fam.comms_outages or (scenarios.training and cfg.map_elites.randomize_sensing)
-    return Sensing(dropout=np.asarray(s["dropout"], dtype=np.float64),
-                   noise=np.asarray(s["noise"], dtype=np.float64),
-                   max_range=np.asarray(s["max_range"], dtype=np.float64),
-                   fp_scale=np.asarray(s["fp_scale"], dtype=np.float64),
-                   outage_rate=(None if s.get("outage_rate") is None
-                                else np.asarray(s["outage_rate"], dtype=np.float64)),
-                   comms_enabled=np.full(n, bool(comms)),
-                   drift=np.array([fam.odometry_drift] * n, dtype=object))
 
 
 @dataclass
@@ -208,7 +188,7 @@ def run_chunk(chunk: MissionChunk) -> dict[str, Any]:
             out = _run_refilled(chunk, cfg, worlds, slots, controller)
             out["extra"] = chunk.extra
             return out
-    mission = Mission(cfg, worlds, make_sensing(cfg, chunk.scenarios), seed=chunk.episode_seeds,
+    mission = Mission(cfg, worlds, chunk.scenarios.sensing, seed=chunk.episode_seeds,
                       ranges=chunk.ranges, blank=chunk.blank, safety=chunk.safety,
                       record=chunk.record)
     controller = build_controller(chunk.controller, cfg, len(worlds))
@@ -279,7 +259,7 @@ def _run_refilled(chunk: MissionChunk, cfg: Config, worlds: list[World], slots: 
     pending episodes (lowest slot first, episodes in chunk order). Each episode draws what it
     would have drawn in a slot of its own (its own streams)."""
     n = len(worlds)
-    sensing = make_sensing(cfg, chunk.scenarios)
+    sensing = chunk.scenarios.sensing
     mission = Mission(cfg, worlds[:slots], sensing.take(np.arange(slots)),
                       seed=chunk.episode_seeds[:slots], ranges=chunk.ranges, blank=chunk.blank,
                       safety=chunk.safety)
@@ -414,7 +394,7 @@ def run_controller(cfg: Config, controller: Controller | Callable[..., np.ndarra
     out = []
     for chunk in chunks:
         worlds = chunk_worlds(chunk)
-        mission = Mission(cfg, worlds, make_sensing(cfg, chunk.scenarios),
+        mission = Mission(cfg, worlds, chunk.scenarios.sensing,
                           seed=chunk.episode_seeds, blank=tuple(blank), safety=safety)
         res = run_mission(mission, controller, steps=steps)
         out.append({k: np.asarray(res.metrics[k], dtype=np.float64) for k in EPISODE_KEYS})

@@ -56,7 +56,7 @@ from ucmesl_cli.layout import G_DIM
 from ucmesl_cli.mission.controllers import ControllerSpec
 from ucmesl_cli.mission.mission import MATCH_RADIUS, Mission
 from ucmesl_cli.mission.render import RENDER_FPS, RENDER_MODES, EpisodeFrames, check_render_mode
-from ucmesl_cli.mission.runner import MissionChunk, ScenarioSet, chunk_worlds, make_sensing
+from ucmesl_cli.mission.runner import MissionChunk, ScenarioSet, chunk_worlds
 from ucmesl_cli.selectors.learned import SafetyMask
 from ucmesl_cli.selectors.rule import SkillLibrary, default_elite
 from ucmesl_cli.sim.batch import TIME_UP, Sensing
@@ -76,7 +76,8 @@ def selector_scenario(cfg: Config, seed: int, slot: int, episode: int
     sensing = sample_training_sensing(cfg, 1, rng)
     scenario = ScenarioSet(family=cfg.map_elites.train_family,
                            seeds=[cfg.evaluation.selector_seed_base + int(a) % seeds.SEED_SPAN],
-                           sensing={k: np.asarray(v) for k, v in sensing.items()},
+                           sensing=Sensing.from_draws(cfg, cfg.map_elites.train_family,
+                                                      sensing),
                            training=True)
     return scenario, int(b)
 
@@ -174,7 +175,7 @@ class SelectorEpisodes:
                                  episode_seeds=np.array([mission_seed], dtype=np.uint64),
                                  controller=ControllerSpec(kind="learned"))
             worlds += chunk_worlds(chunk)
-            parts.append(make_sensing(self.cfg, scenario))
+            parts.append(scenario.sensing)
             mission_seeds.append(mission_seed)
         return worlds, Sensing.concat(parts), np.array(mission_seeds, dtype=np.uint64)
 

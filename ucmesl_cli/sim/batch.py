@@ -12,9 +12,10 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from functools import partial
+from typing import Any
 
 import numpy as np
 
@@ -110,20 +111,56 @@ class Sensing:
         return self.take(np.arange(len(self)))
 
     @classmethod
-    def for_level(cls, cfg: Config, worlds: Sequence[World], level: str) -> Sensing:
-        """The Sec. 7.2 row ``level`` applied to each world's family baseline."""
-        rows = [sensing_params(cfg, w.family, level) for w in worlds]
+    def for_level(cls, cfg: Config, worlds: Sequence[World | str], level: str) -> Sensing:
+        """The Sec. 7.2 row ``level`` applied to each episode's family baseline.
+
+        Args:
+            cfg: the resolved config.
+            worlds: one World (or family name) per episode.
+            level: the degradation level (``none``, ``low``, ``medium``, ``high``).
+        """
+        families = [w if isinstance(w, str) else w.family for w in worlds]
+        rows = [sensing_params(cfg, f, level) for f in families]
         return cls(
             dropout=np.array([r["dropout"] for r in rows], dtype=np.float64),
             noise=np.array([r["noise"] for r in rows], dtype=np.float64),
             max_range=np.array([r["max_range"] for r in rows], dtype=np.float64),
             fp_scale=np.array([r["fp_scale"] for r in rows], dtype=np.float64),
             outage_rate=None,
-            comms_enabled=np.array([cfg.scenarios.family(w.family).comms_outages
-                                    for w in worlds]),
-            drift=np.array([cfg.scenarios.family(w.family).odometry_drift for w in worlds],
+            comms_enabled=np.array([cfg.scenarios.family(f).comms_outages for f in families],
+                                   dtype=bool),
+            drift=np.array([cfg.scenarios.family(f).odometry_drift for f in families],
                            dtype=object),
         )
+
+    @classmethod
+    def from_draws(cls, cfg: Config, family: str, draws: Mapping[str, Any], *,
+                   training: bool = True) -> Sensing:
+        """The conditions of episodes of ``family`` with drawn LiDAR, detector and comms
+        values (the Sec. 5.3 training randomisation, ``sample_training_sensing``).
+
+        Args:
+            cfg: the resolved config.
+            family: the episodes' environment family (comms outages and odometry drift).
+            draws: (n,) arrays (or scalars for one episode) ``dropout``, ``noise``,
+                ``max_range``, ``fp_scale`` and optionally ``outage_rate`` (None or missing:
+                the Sec. 7.3 defaults).
+            training: the episodes are training episodes: outages happen whenever
+                ``map_elites.randomize_sensing`` is on, not only in families with outages.
+        """
+        dropout = np.atleast_1d(np.asarray(draws["dropout"], dtype=np.float64))
+        n = len(dropout)
+        fam = cfg.scenarios.family(family)
+        comms = fam.comms_outages or (training and cfg.map_elites.randomize_sensing)
+        rate = draws.get("outage_rate")
+        return cls(dropout=dropout,
+                   noise=np.atleast_1d(np.asarray(draws["noise"], dtype=np.float64)),
+                   max_range=np.atleast_1d(np.asarray(draws["max_range"], dtype=np.float64)),
+                   fp_scale=np.atleast_1d(np.asarray(draws["fp_scale"], dtype=np.float64)),
+                   outage_rate=(None if rate is None
+                                else np.atleast_1d(np.asarray(rate, dtype=np.float64))),
+                   comms_enabled=np.full(n, bool(comms)),
+                   drift=np.array([fam.odometry_drift] * n, dtype=object))
 
 
 class BatchSim:
