@@ -17,6 +17,7 @@ from ucmesl_cli.cli.common import (
     check_family,
     check_level,
     check_positive,
+    check_run_options,
     compile_note,
     echo_json,
     resolve_config,
@@ -96,13 +97,10 @@ def evolve(
 ) -> None:
     """Seconds per MAP-Elites iteration, robot-steps/s, forward-pass genome-steps/s."""
     from ucmesl_cli.experiments.bench import bench_evolve
-    from ucmesl_cli.parallel.executors import BACKENDS
 
     check_positive(iters, "--iters")
-    if workers < 0:
-        raise UcmeslError(f"--workers must be >= 0, got {workers}")
-    if backend not in BACKENDS:
-        raise UcmeslError(f"unknown --backend {backend!r}; choose one of {', '.join(BACKENDS)}")
+    check_run_options(workers=workers)
+    check_run_options(backend=backend)
     cfg = resolve_config(preset, config, default="quick")
     compile_note()
     result = bench_evolve(cfg, iters=iters, workers=workers, backend=backend, seed=seed)

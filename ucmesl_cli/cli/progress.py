@@ -84,4 +84,54 @@ class CliProgress(Progress):
                            soft_wrap=True)
 
 
-__all__ = ["LINE_EVERY", "CliProgress", "progress_line"]
+class JobBars:
+    """The ``progress`` hook a command hands a job (``ucmesl_cli.experiments.jobs``): its
+    notes become unwrapped lines on ``console``, its groups of tasks :class:`CliProgress`
+    bars. ``columns`` maps a group's name to its bars' columns (``"*"``: any other group;
+    rich's own columns where neither is given). A context manager: leaving it closes a
+    group a failed job left open."""
+
+    def __init__(self, console: Console, columns: dict[str, tuple[Any, ...]] | None = None,
+                 *, disable: bool = False) -> None:
+        self.console = console
+        self.columns = columns or {}
+        self.disable = disable
+        self._progress: CliProgress | None = None
+        self._tasks: dict[str, TaskID] = {}
+
+    def __call__(self, event: Any) -> None:
+        if event.kind == "note":
+            self.console.print(event.text, soft_wrap=True, markup=False, highlight=False)
+        elif event.kind == "open":
+            self.close()
+            columns = self.columns.get(event.task, self.columns.get("*", ()))
+            self._progress = CliProgress(*columns, console=self.console, disable=self.disable)
+            self._progress.__enter__()
+        elif event.kind == "start" and self._progress is not None:
+            self._tasks[event.task] = self._progress.add_task(
+                event.task, total=event.total, completed=event.completed,
+                info=event.info or "", unit=event.unit)
+        elif event.kind == "update" and self._progress is not None:
+            fields: dict[str, Any] = {"completed": event.completed}
+            if event.info is not None:
+                fields["info"] = event.info
+            if event.total is not None:
+                fields["total"] = event.total
+            self._progress.update(self._tasks[event.task], **fields)
+        elif event.kind == "close":
+            self.close()
+
+    def close(self) -> None:
+        """End the open group of bars, if any."""
+        progress, self._progress, self._tasks = self._progress, None, {}
+        if progress is not None:
+            progress.__exit__(None, None, None)
+
+    def __enter__(self) -> JobBars:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+__all__ = ["LINE_EVERY", "CliProgress", "JobBars", "progress_line"]

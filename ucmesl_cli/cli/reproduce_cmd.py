@@ -415,16 +415,12 @@ def reproduce(
     ones continue from their checkpoints. Stages run one after the other in this process;
     `examples/full-study.sh` runs the same stages from the shell.
     """
-    from ucmesl_cli.cli.common import check_choice
+    from ucmesl_cli.cli.common import check_choice, check_run_options
     from ucmesl_cli.experiments.evaluate import check_selection
-    from ucmesl_cli.parallel.executors import BACKENDS
     from ucmesl_cli.storage.lock import output_lock
 
     check_choice(preset, tuple(PRESETS), "preset")
-    if backend is not None and backend not in BACKENDS:
-        raise UcmeslError(f"unknown --backend {backend!r}; choose one of {', '.join(BACKENDS)}")
-    if workers is not None and workers < 0:
-        raise UcmeslError(f"--workers must be >= 0, got {workers}")
+    check_run_options(backend=backend, workers=workers)
     if config is not None and not config.is_file():
         raise UcmeslError(f"--config {config}: no such file")
     fams = check_selection([f.strip() for f in (families or ",".join(FAMILIES)).split(",")
