@@ -107,6 +107,20 @@ def echo_json(obj: Any) -> None:
     typer.echo(json.dumps(_json_safe(obj), indent=2, sort_keys=True, allow_nan=False))
 
 
+def finish_job(console: Any, result: Any, json_out: bool, done: Any) -> None:
+    """Print a training or evolution job's end as every such command does: its summary as
+    JSON, or one line ``done: ...`` (``stopped (checkpoint written): ...`` when a stop was
+    asked for) built by ``done(summary)``; exit 130 after a stop."""
+    summary = result.summary
+    if json_out:
+        echo_json(summary)
+    else:
+        status = "stopped (checkpoint written)" if result.interrupted else "done"
+        console.print(f"{status}: {done(summary)}")
+    if result.interrupted:
+        raise typer.Exit(130)
+
+
 class StopRequest:
     """Turns SIGINT/SIGTERM into a request to stop at the next safe point (keeping the work
     done); a second signal raises KeyboardInterrupt."""

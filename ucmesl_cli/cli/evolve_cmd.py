@@ -18,6 +18,7 @@ from ucmesl_cli.cli.common import (
     RunSeedOpt,
     StopRequest,
     echo_json,
+    finish_job,
 )
 from ucmesl_cli.experiments import jobs
 
@@ -75,16 +76,9 @@ def evolve(
             console.print(f"already complete: {output} holds {result.iteration}/{total} "
                           "iterations; nothing to do")
         return
-    summary = result.summary
-    if json_out:
-        echo_json(summary)
-    else:
-        status = "stopped (checkpoint written)" if result.interrupted else "done"
-        console.print(f"{status}: {summary['iteration']}/{total} iterations, coverage "
-                      f"{summary['coverage']:.1%}, QD-score {summary['qd_score']:.2f}, "
-                      f"max Q {summary['max_q']:.3f} -> {output}")
-    if result.interrupted:
-        raise typer.Exit(130)
+    finish_job(console, result, json_out, lambda s: (
+        f"{s['iteration']}/{total} iterations, coverage {s['coverage']:.1%}, QD-score "
+        f"{s['qd_score']:.2f}, max Q {s['max_q']:.3f} -> {output}"))
 
 
 def normalize(

@@ -19,6 +19,7 @@ from ucmesl_cli.cli.common import (
     RunSeedOpt,
     StopRequest,
     echo_json,
+    finish_job,
     fmt_number,
 )
 from ucmesl_cli.cli.progress import JobBars
@@ -64,13 +65,7 @@ def train_selector(
             console.print(f"already complete: the selector in {archive} has "
                           f"{result.steps}/{total} steps; nothing to do")
         return
-    summary = result.summary
-    if json_out:
-        echo_json(summary)
-    else:
-        status = "stopped (checkpoint written)" if result.interrupted else "done"
-        console.print(f"{status}: {result.steps}/{total} steps over {summary['k']} elites, "
-                      f"mean episode reward {fmt_number(summary['mean_reward'], '.3f')}, "
-                      f"victims {fmt_number(summary['mean_victims'], '.2f')} -> {archive}")
-    if result.interrupted:
-        raise typer.Exit(130)
+    finish_job(console, result, json_out, lambda s: (
+        f"{result.steps}/{total} steps over {s['k']} elites, mean episode reward "
+        f"{fmt_number(s['mean_reward'], '.3f')}, victims "
+        f"{fmt_number(s['mean_victims'], '.2f')} -> {archive}"))

@@ -18,7 +18,7 @@ from ucmesl_cli.cli.common import (
     PresetOpt,
     RunSeedOpt,
     StopRequest,
-    echo_json,
+    finish_job,
     fmt_number,
 )
 from ucmesl_cli.cli.progress import JobBars
@@ -60,18 +60,10 @@ def train_baseline(
             algo, output, preset, config=config, steps=steps, seed=seed, resume=resume,
             envs=envs, force=force, export_sb3=export_sb3, from_sb3=from_sb3, trust=trust,
             progress=bars, should_stop=lambda: stop.requested)
-    summary = result.summary
-    if json_out:
-        echo_json(summary)
-    else:
-        status = "stopped (checkpoint written)" if result.interrupted else "done"
-        console.print(f"{status}: {summary['timesteps']:,}/{summary['target_steps']:,} steps, "
-                      f"{summary['episodes']} episodes, mean reward "
-                      f"{fmt_number(summary['mean_reward'], '.2f')}, victims "
-                      f"{fmt_number(summary['mean_victims'], '.2f')}, "
-                      f"{summary['steps_per_s']:,.1f} steps/s -> {output}")
-    if result.interrupted:
-        raise typer.Exit(130)
+    finish_job(console, result, json_out, lambda s: (
+        f"{s['timesteps']:,}/{s['target_steps']:,} steps, {s['episodes']} episodes, mean "
+        f"reward {fmt_number(s['mean_reward'], '.2f')}, victims "
+        f"{fmt_number(s['mean_victims'], '.2f')}, {s['steps_per_s']:,.1f} steps/s -> {output}"))
 
 
 __all__ = ["train_baseline"]
