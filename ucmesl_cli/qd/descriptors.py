@@ -12,7 +12,7 @@ from __future__ import annotations
 import numpy as np
 
 PERCENTILE_LEVELS = (1.0, 99.0)
-"""Pilot-episode percentiles mapped to 0 and 1 (App. A.1; config.py has no field) (ours)."""
+"""Pilot-episode percentiles mapped to 0 and 1 (App. A.1; the config has no field) (ours)."""
 
 
 def percentile_ranges(raw: np.ndarray, low: float = PERCENTILE_LEVELS[0],
