@@ -420,3 +420,17 @@ def test_cycle_check_agrees_with_topological_sort():
         problem = genome_structure_problem(g)
         assert (problem is not None and "cycle" in problem) == cyclic
     assert seen == {True, False}
+
+
+def test_inspect_archive_loads_no_training_or_statistics_stack(saved):
+    """Reading and summarising an archive needs h5py and numpy, not pyribs, torch,
+    scikit-learn or scipy.stats (whose import alone took longer than the whole read)."""
+    code = ("import contextlib, io, sys\n"
+            "from ucmesl_cli.cli.main import main\n"
+            "with contextlib.redirect_stdout(io.StringIO()) as out:\n"
+            f"    rc = main(['inspect-archive', {str(saved[0])!r}, '--json'])\n"
+            "heavy = ('ribs', 'torch', 'sklearn', 'scipy.stats', 'stable_baselines3')\n"
+            "print(rc, '\"coverage\"' in out.getvalue(), [m for m in heavy if m in sys.modules])\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         check=True, timeout=300).stdout.strip().splitlines()[-1]
+    assert out == "0 True []"

@@ -23,7 +23,6 @@ from collections.abc import Sequence
 from dataclasses import asdict, dataclass
 
 import numpy as np
-from scipy import stats
 
 from ucmesl_cli import seeds
 
@@ -71,6 +70,9 @@ def bootstrap_ci(x: Sequence[float] | np.ndarray) -> tuple[float, float]:
         return (float("nan"), float("nan"))
     if np.all(a == a[0]):  # no spread: every resample has the same mean
         return (float(a[0]), float(a[0]))
+    from scipy import stats  # here: scipy.stats costs ~1 s to import, and reading an
+    # archive (inspect-archive's QD-score offset) needs none of it
+
     res = stats.bootstrap((a,), np.mean, confidence_level=CONFIDENCE, n_resamples=N_RESAMPLES,
                           method="percentile", vectorized=True, rng=_rng())
     return (float(res.confidence_interval.low), float(res.confidence_interval.high))
@@ -127,6 +129,8 @@ def degradation_delta(clean: Sequence[float] | np.ndarray,
         if np.all(c == c[0]) and np.all(d == d[0]):
             ci = (value, value)
         else:
+            from scipy import stats
+
             res = stats.bootstrap(
                 (c, d), lambda a, b, axis=-1: delta(a.mean(axis=axis), b.mean(axis=axis), eps),
                 paired=True, vectorized=True, confidence_level=CONFIDENCE,
@@ -191,6 +195,8 @@ def mann_whitney(x: Sequence[float] | np.ndarray, y: Sequence[float] | np.ndarra
         return float("nan")
     if np.all(a == a[0]) and np.all(b == a[0]):
         return 1.0
+    from scipy import stats
+
     return float(stats.mannwhitneyu(a, b, alternative="two-sided").pvalue)
 
 
