@@ -140,6 +140,11 @@ def test_ablate_trains_the_selector_and_writes_the_table(tmp_path, short_toml):
     assert set(selectors) == {"full"}
     assert "update" in events.kinds("selector full") and "update" in events.kinds("ablate")
     assert result.report()["complete"] is True and result.report()["output"] == str(out)
+    # The file gives back what the job returned (reproduce's ablate.json is made from it).
+    again = jobs.AblateResult.from_file(out)
+    assert json.dumps(again.report(), sort_keys=True, default=str) == json.dumps(
+        result.report(), sort_keys=True, default=str)
+    assert again.finished == result.finished
     with pytest.raises(UcmeslError, match="unknown --backend"):
         jobs.ablate(archive, tmp_path / "y.h5", backend="gpu")
 

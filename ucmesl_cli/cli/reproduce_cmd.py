@@ -224,21 +224,9 @@ def evaluation_json(path: Path) -> dict[str, Any]:
 
 def ablation_json(path: Path) -> dict[str, Any]:
     """What ``ucmesl ablate --json`` prints for the ablation file ``path`` (every variant)."""
-    from ucmesl_cli.experiments import ablation as ab
-    from ucmesl_cli.experiments.evaluate import TEST_NAME
-    from ucmesl_cli.storage.ablation_file import load_ablation
+    from ucmesl_cli.experiments.jobs import AblateResult
 
-    data, _ = load_ablation(path)
-    meta, names = data.meta, list(data.meta["methods"])
-    n = int(meta["episodes"])
-    finished = [v for v in names if int((data.rows["method"] == v).sum()) == n]
-    summary = (ab.summarize_ablation(data.rows, float(meta["t_max"]), names) if finished
-               else {"results": [], "comparisons": []})
-    return {**ab.as_variants(summary), "variants": names, "family": meta["families"][0],
-            "degradation": meta["levels"][0], "episodes": n,
-            "seed_offset": meta["seed_offset"], "t_max": meta["t_max"],
-            "reference": ab.REFERENCE, "test": TEST_NAME, "selectors": meta["selectors"],
-            "models": meta["models"], "complete": meta["complete"], "output": str(path)}
+    return AblateResult.from_file(path).report()
 
 
 def _models(study: Study) -> dict[str, Path]:

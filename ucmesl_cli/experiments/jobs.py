@@ -836,6 +836,22 @@ def _empty_rows() -> dict[str, Any]:
     return rows
 
 
+def _finished(rows: dict[str, Any], names: list[str], n: int) -> list[str]:
+    """The variants of ``names`` whose ``n`` episodes are all in ``rows``."""
+    return [v for v in names if int((rows["method"] == v).sum()) == n]
+
+
+def _ablation_summary(rows: dict[str, Any], names: list[str], n: int, t_max: float
+                      ) -> tuple[list[str], dict[str, Any]]:
+    """The finished variants and the Table 3 summary of their rows (empty when none is)."""
+    from ucmesl_cli.experiments import ablation as ab
+
+    finished = _finished(rows, names, n)
+    summary = ab.summarize_ablation(rows, t_max, names) if finished else {
+        "results": [], "comparisons": []}
+    return finished, summary
+
+
 @dataclass(frozen=True)
 class AblateResult:
     """What :func:`ablate` did: the Table 3 ``summary`` (``results``, ``comparisons``) of
@@ -856,6 +872,22 @@ class AblateResult:
     complete: bool
     selectors: dict[str, dict[str, str]]
     models: dict[str, Any]
+
+    @classmethod
+    def from_file(cls, path: str | Path) -> AblateResult:
+        """What the ablation file ``path`` holds, as :func:`ablate` returns it (its
+        :meth:`report` is what ``ucmesl ablate --json`` prints for the file)."""
+        from ucmesl_cli.storage.ablation_file import load_ablation
+
+        data, _ = load_ablation(path)
+        meta, names = data.meta, list(data.meta["methods"])
+        n = int(meta["episodes"])
+        finished, summary = _ablation_summary(data.rows, names, n, float(meta["t_max"]))
+        return cls(output=Path(path), variants=names, finished=finished,
+                   family=meta["families"][0], degradation=meta["levels"][0], episodes=n,
+                   seed_offset=meta["seed_offset"], t_max=meta["t_max"], summary=summary,
+                   rows=data.rows, complete=meta["complete"], selectors=meta["selectors"],
+                   models=meta["models"])
 
     def report(self) -> dict[str, Any]:
         """The JSON object ``ucmesl ablate --json`` prints."""
@@ -1001,12 +1033,11 @@ def ablate(archive: Path, output: Path, *, family: str = "rubble", degradation: 
             report("close")
         plan = plan_of(names)
         rows = ab.merge_rows(kept, run.rows, list(ab.VARIANTS)) if run is not None else kept
-        finished = [v for v in names if int((rows["method"] == v).sum()) == n]
+        finished = _finished(rows, names, n)
         complete = not report.stop() and set(finished) == set(names)
         if len(rows["method"]) or cache_of():
             write(rows, complete)
-    summary = ab.summarize_ablation(rows, plan.t_max, names) if finished else {
-        "results": [], "comparisons": []}
+    finished, summary = _ablation_summary(rows, names, n, plan.t_max)
     return AblateResult(output=output, variants=names, finished=finished, family=family,
                         degradation=degradation, episodes=n, seed_offset=seed_offset,
                         t_max=plan.t_max, summary=summary, rows=rows, complete=complete,
