@@ -10,11 +10,10 @@ from pathlib import Path
 import h5py
 import numpy as np
 import pytest
-import typer
 
 from tests.plots.figure_checks import check_png
-from ucmesl_cli.cli import reproduce_cmd
 from ucmesl_cli.cli.main import main
+from ucmesl_cli.experiments import study
 from ucmesl_cli.storage.ablation_file import load_ablation
 from ucmesl_cli.storage.archive_file import load_archive
 from ucmesl_cli.storage.policy_file import load_policy_file
@@ -78,7 +77,7 @@ def statuses(report: dict) -> dict[str, str]:
 
 def check_study(out: Path, report: dict, families: list[str]) -> None:
     """Every output of a first ``reproduce`` run exists and reads back."""
-    assert list(statuses(report)) == list(reproduce_cmd.STAGES)
+    assert list(statuses(report)) == list(study.STAGES)
     assert set(statuses(report).values()) == {"done"}
     skills = load_archive(out / "skills.h5")
     assert len(skills.archive) > 0 and skills.loop_state["mode"] == "map-elites"
@@ -129,7 +128,7 @@ def check_study(out: Path, report: dict, families: list[str]) -> None:
 def check_skipped(out: Path, again: dict, err: str, before: dict[Path, int]) -> None:
     """A second run of a finished study runs nothing and rewrites nothing."""
     assert set(statuses(again).values()) == {"skipped"}, statuses(again)
-    for stage in reproduce_cmd.TITLES.values():
+    for stage in study.TITLES.values():
         assert f"{stage}: skipped: complete" in err
     assert mtimes(out) == before
 
@@ -181,10 +180,10 @@ def test_an_unfinished_evaluation_is_continued_and_what_follows_redone(tiny):
 
 
 def test_a_stopped_stage_stops_the_study_with_its_exit_code(tmp_path, monkeypatch):
-    def stopped(study, stage):
-        raise typer.Exit(130)
+    def stopped(state, stage):
+        raise study.StageStopped
 
-    monkeypatch.setitem(reproduce_cmd.RUNNERS, "skills", stopped)
+    monkeypatch.setitem(study.RUNNERS, "skills", stopped)
     code, stdout, err = run(["reproduce", "--preset", "smoke", "-o", str(tmp_path / "s")])
     assert code == 130 and stdout == ""
     assert "skills (MAP-Elites): stopped" in err and "run the same command" in err

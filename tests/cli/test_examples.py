@@ -89,7 +89,7 @@ def test_full_study_runs_every_stage_and_a_second_run_continues(tmp_path):
     table1 = json.loads((tmp_path / "all.json").read_text())
     assert table1 and (tmp_path / "ablate.json").read_text().strip()
     # the same figures and report as `ucmesl reproduce` writes
-    from ucmesl_cli.cli.reproduce_cmd import STAGES  # noqa: F401 (the command exists)
+    from ucmesl_cli.experiments.study import STAGES  # noqa: F401 (the study job exists)
     for name in ("archive", "growth", "results", "ablation", "training",
                  "skill-usage-learned", "skill-usage-rule"):
         assert (tmp_path / "figures" / f"{name}.png").stat().st_size > 10_000, name

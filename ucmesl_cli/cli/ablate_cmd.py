@@ -58,39 +58,59 @@ def ablate(
     models. Without --preset/--config the preset is the one the archive was evolved with. Ctrl-C
     keeps the selectors trained so far and the finished variants (exit 130).
     """
-    from ucmesl_cli.experiments import ablation as ab
-    from ucmesl_cli.experiments.tables import comparison_table, switching_table, table1
-
-    columns = (TextColumn("[bold]{task.description}"), BarColumn(),
-               TextColumn("{task.completed}/{task.total} {task.fields[unit]}"),
-               TimeElapsedColumn(), TimeRemainingColumn())
     console = Console(stderr=True)
-    with StopRequest() as stop, JobBars(console, {"*": columns}, disable=json_out) as bars:
+    with (StopRequest() as stop,
+          JobBars(console, {"*": columns()}, disable=json_out) as bars):
         result = jobs.ablate(
             archive, output, family=family, degradation=degradation, seeds=seeds,
             seed_offset=seed_offset, variants=None if variants is None else variants.split(","),
             cfg=preset, config=config, backend=backend, workers=workers, progress=bars,
             should_stop=lambda: stop.requested)
-    summary = result.summary
     if json_out:
         echo_json(result.report())
     else:
-        out, compact = table_console()
-        for table in table1(summary["results"], degradation, result.t_max, labels=ab.LABELS,
-                            title="Ablation (Table 3)", underline=ab.REFERENCE,
-                            compact=compact):
-            out.print(table)
-        switching = switching_table(summary["results"], labels=ab.LABELS)
-        if switching is not None:
-            out.print(switching)
-        if summary["comparisons"]:
-            out.print(comparison_table(summary["comparisons"], degradation,
-                                       against="full UC-MESL (learned)", labels=ab.LABELS))
-        console.print(f"{len(result.rows['method'])} episodes -> {output}")
+        _tables(result)
+    show_end(console, result, json_out)
+    if not result.complete:
+        raise typer.Exit(130)
+
+
+def _tables(result: jobs.AblateResult) -> None:
+    """Table 3, its switching table and its comparisons on stdout."""
+    from ucmesl_cli.experiments import ablation as ab
+    from ucmesl_cli.experiments.tables import comparison_table, switching_table, table1
+
+    summary, level = result.summary, result.degradation
+    out, compact = table_console()
+    for table in table1(summary["results"], level, result.t_max, labels=ab.LABELS,
+                        title="Ablation (Table 3)", underline=ab.REFERENCE, compact=compact):
+        out.print(table)
+    switching = switching_table(summary["results"], labels=ab.LABELS)
+    if switching is not None:
+        out.print(switching)
+    if summary["comparisons"]:
+        out.print(comparison_table(summary["comparisons"], level,
+                                   against="full UC-MESL (learned)", labels=ab.LABELS))
+
+
+def columns() -> tuple:
+    """The columns of the ablate bars (the selector trainings and the evaluation)."""
+    return (TextColumn("[bold]{task.description}"), BarColumn(),
+            TextColumn("{task.completed}/{task.total} {task.fields[unit]}"),
+            TimeElapsedColumn(), TimeRemainingColumn())
+
+
+def show_end(console: Console, result: jobs.AblateResult, json_out: bool) -> None:
+    """The lines ``ucmesl ablate`` ends with on stderr: the episodes written (without
+    --json), and after a stop what it kept."""
+    if not json_out:
+        console.print(f"{len(result.rows['method'])} episodes -> {result.output}")
     if not result.complete:
         names = result.variants
         missing = [v for v in names if v not in result.finished]
         console.print(f"stopped: {len(result.finished)} of {len(names)} variants finished, "
-                      f"trained selectors kept in {output}; run the same command to continue "
-                      f"({', '.join(missing)} left)", soft_wrap=True)
-        raise typer.Exit(130)
+                      f"trained selectors kept in {result.output}; run the same command to "
+                      f"continue ({', '.join(missing)} left)", soft_wrap=True)
+
+
+__all__ = ["ablate", "columns", "show_end"]

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 import math
 import signal
 from pathlib import Path
@@ -64,21 +63,6 @@ def parse_cell(text: str, grid: tuple[int, ...]) -> tuple[int, int, int]:
     return cell  # type: ignore[return-value]
 
 
-def _json_safe(obj: Any) -> Any:
-    """Non-finite floats become null, so the output is strict JSON."""
-    if isinstance(obj, float):
-        return obj if math.isfinite(obj) else None
-    if isinstance(obj, dict):
-        return {k: _json_safe(v) for k, v in obj.items()}
-    if isinstance(obj, list | tuple):
-        return [_json_safe(v) for v in obj]
-    if hasattr(obj, "tolist"):
-        return _json_safe(obj.tolist())
-    if hasattr(obj, "item"):
-        return _json_safe(obj.item())
-    return obj
-
-
 def table_console() -> tuple[Any, bool]:
     """The rich console the result tables print on (stdout), and whether Table 1 takes its
     compact layout.
@@ -104,19 +88,26 @@ def fmt_number(x: float | None, spec: str) -> str:
 
 def echo_json(obj: Any) -> None:
     """Print one JSON object on stdout."""
-    typer.echo(json.dumps(_json_safe(obj), indent=2, sort_keys=True, allow_nan=False))
+    from ucmesl_cli.experiments.jobs import json_text
+
+    typer.echo(json_text(obj))
 
 
-def finish_job(console: Any, result: Any, json_out: bool, done: Any) -> None:
-    """Print a training or evolution job's end as every such command does: its summary as
-    JSON, or one line ``done: ...`` (``stopped (checkpoint written): ...`` when a stop was
-    asked for) built by ``done(summary)``; exit 130 after a stop."""
-    summary = result.summary
+def job_line(result: Any, text: str) -> str:
+    """``done: TEXT``, or ``stopped (checkpoint written): TEXT`` when a stop was asked for:
+    the line a training or evolution job ends with."""
+    status = "stopped (checkpoint written)" if result.interrupted else "done"
+    return f"{status}: {text}"
+
+
+def finish_job(console: Any, result: Any, json_out: bool, show_end: Any) -> None:
+    """End a training or evolution job as every such command does: its summary as JSON, or
+    the command's closing line (``show_end(console, result, json_out)``, see
+    :func:`job_line`); exit 130 after a stop."""
     if json_out:
-        echo_json(summary)
+        echo_json(result.summary)
     else:
-        status = "stopped (checkpoint written)" if result.interrupted else "done"
-        console.print(f"{status}: {done(summary)}")
+        show_end(console, result, json_out)
     if result.interrupted:
         raise typer.Exit(130)
 

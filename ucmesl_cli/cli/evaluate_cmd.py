@@ -70,15 +70,11 @@ def evaluate(
 
     Without --preset/--config the preset is the one the archive was evolved with.
     """
-    from rich.progress import BarColumn, TextColumn, TimeElapsedColumn, TimeRemainingColumn
-
     from ucmesl_cli.cli.progress import JobBars
 
-    columns = (TextColumn("[bold]evaluate"), BarColumn(), TextColumn("{task.completed}/"
-               "{task.total} episodes"), TimeElapsedColumn(), TimeRemainingColumn())
     console = Console(stderr=True)
     with (StopRequest() as stop,
-          JobBars(console, {"evaluate": columns}, disable=json_out) as bars):
+          JobBars(console, {"evaluate": columns()}, disable=json_out) as bars):
         result = jobs.evaluate(
             output, archive=archive, single=single, ppo=ppo, sac=sac, methods=_split(methods),
             families=_split(families), degradation=degradation, seeds=seeds,
@@ -86,12 +82,29 @@ def evaluate(
             workers=workers, trace=trace, force=force, progress=bars,
             should_stop=lambda: stop.requested)
     _show(result.plan, result.meta, result.rows, result.output, json_out, result.levels)
+    show_end(console, result, json_out)
     if not result.complete:
-        where = (f"{result.episodes} of {result.total} episodes written to {output}; run the "
-                 "same command to continue" if result.output is not None
+        raise typer.Exit(130)
+
+
+def columns() -> tuple:
+    """The columns of the evaluate bar."""
+    from rich.progress import BarColumn, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+
+    return (TextColumn("[bold]evaluate"), BarColumn(), TextColumn("{task.completed}/"
+            "{task.total} episodes"), TimeElapsedColumn(), TimeRemainingColumn())
+
+
+def show_end(console: Console, result: jobs.EvaluateResult, json_out: bool) -> None:
+    """The lines ``ucmesl evaluate`` ends with on stderr: the episodes written (without
+    --json), and after a stop where they are."""
+    if not json_out and result.output is not None:
+        console.print(f"{result.episodes} episodes -> {result.output}")
+    if not result.complete:
+        where = (f"{result.episodes} of {result.total} episodes written to {result.output}; "
+                 "run the same command to continue" if result.output is not None
                  else "nothing written")
         console.print(f"stopped: {where}", soft_wrap=True)
-        raise typer.Exit(130)
 
 
 def _show(plan: EvaluationPlan, meta: dict[str, Any], rows: dict[str, Any],
@@ -117,5 +130,3 @@ def _show(plan: EvaluationPlan, meta: dict[str, Any], rows: dict[str, Any],
         for level in levels:
             if any(c["degradation"] == level for c in summary["comparisons"]):
                 out.print(comparison_table(summary["comparisons"], level))
-        if output is not None:
-            Console(stderr=True).print(f"{len(rows['method'])} episodes -> {output}")

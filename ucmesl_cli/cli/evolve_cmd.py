@@ -19,6 +19,7 @@ from ucmesl_cli.cli.common import (
     StopRequest,
     echo_json,
     finish_job,
+    job_line,
 )
 from ucmesl_cli.experiments import jobs
 
@@ -51,34 +52,48 @@ def evolve(
     json_out: JsonOpt = False,
 ) -> None:
     """MAP-Elites + NEAT skill discovery (Alg. 1) into a versioned HDF5 archive."""
-    from rich.progress import BarColumn, TextColumn, TimeElapsedColumn, TimeRemainingColumn
-
     from ucmesl_cli.cli.progress import JobBars
 
-    columns = (TextColumn("[bold]evolve"), BarColumn(), TextColumn("{task.completed}/"
-               "{task.total}"), TextColumn("{task.fields[info]}"), TimeElapsedColumn(),
-               TimeRemainingColumn())
     console = Console(stderr=True)
     with (StopRequest() as stop,
-          JobBars(console, {"evolve": columns, "pilot": ()}, disable=json_out) as bars):
+          JobBars(console, {"evolve": columns(), "pilot": ()}, disable=json_out) as bars):
         result = jobs.evolve(preset, output, config=config, seed=seed, resume=resume,
                              iters=iters, checkpoint_every=checkpoint_every, workers=workers,
                              backend=backend, ray_address=ray_address, mode=mode, norm=norm,
                              progress=bars, should_stop=lambda: stop.requested)
-    total = result.target_iterations
     if result.stopped_in_pilot:
         raise typer.Exit(130)
-    if result.already_complete:
-        if json_out:
-            echo_json({"output": str(output), "iteration": result.iteration,
-                       "target_iterations": total, "already_complete": True, "mode": mode})
-        else:
-            console.print(f"already complete: {output} holds {result.iteration}/{total} "
-                          "iterations; nothing to do")
+    if result.already_complete and json_out:
+        echo_json({"output": str(output), "iteration": result.iteration,
+                   "target_iterations": result.target_iterations, "already_complete": True,
+                   "mode": mode})
         return
-    finish_job(console, result, json_out, lambda s: (
+    finish_job(console, result, json_out, show_end)
+
+
+def columns() -> tuple:
+    """The columns of the evolve bar."""
+    from rich.progress import BarColumn, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+
+    return (TextColumn("[bold]evolve"), BarColumn(), TextColumn("{task.completed}/"
+            "{task.total}"), TextColumn("{task.fields[info]}"), TimeElapsedColumn(),
+            TimeRemainingColumn())
+
+
+def show_end(console: Console, result: jobs.EvolveResult, json_out: bool) -> None:
+    """The line ``ucmesl evolve`` ends with on stderr (none with --json or after a stop in
+    the pilot)."""
+    total = result.target_iterations
+    if json_out or result.stopped_in_pilot:
+        return
+    if result.already_complete:
+        console.print(f"already complete: {result.output} holds {result.iteration}/{total} "
+                      "iterations; nothing to do")
+        return
+    s = result.summary
+    console.print(job_line(result, (
         f"{s['iteration']}/{total} iterations, coverage {s['coverage']:.1%}, QD-score "
-        f"{s['qd_score']:.2f}, max Q {s['max_q']:.3f} -> {output}"))
+        f"{s['qd_score']:.2f}, max Q {s['max_q']:.3f} -> {result.output}")))
 
 
 def normalize(
@@ -113,4 +128,4 @@ def normalize(
         console.print(f"-> {output}")
 
 
-__all__ = ["evolve", "normalize"]
+__all__ = ["columns", "evolve", "normalize", "show_end"]

@@ -13,6 +13,7 @@ rich prints the finished bars once at the end, as it does for any file.
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from typing import Any
 
 from rich.console import Console
@@ -87,12 +88,14 @@ class CliProgress(Progress):
 class JobBars:
     """The ``progress`` hook a command hands a job (``ucmesl_cli.experiments.jobs``): its
     notes become unwrapped lines on ``console``, its groups of tasks :class:`CliProgress`
-    bars. ``columns`` maps a group's name to its bars' columns (``"*"``: any other group;
-    rich's own columns where neither is given). A context manager: leaving it closes a
-    group a failed job left open."""
+    bars. ``columns`` maps a group's name to its bars' columns, or to a function returning
+    them (called for each group opened, so no two groups share column objects; ``"*"``: any
+    other group; rich's own columns where neither is given). A context manager: leaving it
+    closes a group a failed job left open."""
 
-    def __init__(self, console: Console, columns: dict[str, tuple[Any, ...]] | None = None,
-                 *, disable: bool = False) -> None:
+    def __init__(self, console: Console,
+                 columns: dict[str, tuple[Any, ...] | Callable[[], tuple[Any, ...]]]
+                 | None = None, *, disable: bool = False) -> None:
         self.console = console
         self.columns = columns or {}
         self.disable = disable
@@ -105,6 +108,8 @@ class JobBars:
         elif event.kind == "open":
             self.close()
             columns = self.columns.get(event.task, self.columns.get("*", ()))
+            if callable(columns):
+                columns = columns()
             self._progress = CliProgress(*columns, console=self.console, disable=self.disable)
             self._progress.__enter__()
         elif event.kind == "start" and self._progress is not None:

@@ -33,9 +33,6 @@ def report(
         raise UcmeslError(f"output folder's parent does not exist: {parent}")
     result = build_report(files, output, figures=study_figures,
                           progress=lambda line: typer.echo(f"report: {line}", err=True))
-    counts = {v: sum(c.verdict == v for c in result.claims)
-              for v in ("holds", "fails", "not tested")}
-    typer.echo(f"claims: {counts['holds']} hold, {counts['fails']} fail, "
-               f"{counts['not tested']} not tested", err=True)
+    typer.echo(result.claims_line(), err=True)
     typer.echo(str(result.markdown))
     typer.echo(str(result.html))

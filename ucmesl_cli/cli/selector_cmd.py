@@ -21,6 +21,7 @@ from ucmesl_cli.cli.common import (
     echo_json,
     finish_job,
     fmt_number,
+    job_line,
 )
 from ucmesl_cli.cli.progress import JobBars
 from ucmesl_cli.experiments import jobs
@@ -48,24 +49,39 @@ def train_selector(
     result are written into the archive file; Ctrl-C stops at the next step with a
     checkpoint (exit 130), --resume continues it (and starts one if there is none).
     """
-    columns = (TextColumn("[bold]train-selector"), BarColumn(),
-               TextColumn("{task.completed}/{task.total}"), TextColumn("{task.fields[info]}"),
-               TimeElapsedColumn(), TimeRemainingColumn())
     console = Console(stderr=True)
-    with StopRequest() as stop, JobBars(console, {"*": columns}, disable=json_out) as bars:
+    with (StopRequest() as stop,
+          JobBars(console, {"*": columns()}, disable=json_out) as bars):
         result = jobs.train_selector(archive, preset, config=config, steps=steps, seed=seed,
                                      resume=resume, force=force, progress=bars,
                                      should_stop=lambda: stop.requested)
-    total = result.target_steps
-    if result.already_complete:
-        if json_out:
-            echo_json({"archive": str(archive), "steps": result.steps,
-                       "target_steps": total, "already_complete": True})
-        else:
-            console.print(f"already complete: the selector in {archive} has "
-                          f"{result.steps}/{total} steps; nothing to do")
+    if result.already_complete and json_out:
+        echo_json({"archive": str(archive), "steps": result.steps,
+                   "target_steps": result.target_steps, "already_complete": True})
         return
-    finish_job(console, result, json_out, lambda s: (
+    finish_job(console, result, json_out, show_end)
+
+
+def columns() -> tuple:
+    """The columns of the train-selector bar."""
+    return (TextColumn("[bold]train-selector"), BarColumn(),
+            TextColumn("{task.completed}/{task.total}"), TextColumn("{task.fields[info]}"),
+            TimeElapsedColumn(), TimeRemainingColumn())
+
+
+def show_end(console: Console, result: jobs.TrainResult, json_out: bool) -> None:
+    """The line ``ucmesl train-selector`` ends with on stderr (none with --json)."""
+    if json_out:
+        return
+    archive, total, s = result.output, result.target_steps, result.summary
+    if result.already_complete:
+        console.print(f"already complete: the selector in {archive} has "
+                      f"{result.steps}/{total} steps; nothing to do")
+        return
+    console.print(job_line(result, (
         f"{result.steps}/{total} steps over {s['k']} elites, mean episode reward "
         f"{fmt_number(s['mean_reward'], '.3f')}, victims "
-        f"{fmt_number(s['mean_victims'], '.2f')} -> {archive}"))
+        f"{fmt_number(s['mean_victims'], '.2f')} -> {archive}")))
+
+
+__all__ = ["columns", "show_end", "train_selector"]

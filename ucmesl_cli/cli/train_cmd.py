@@ -20,6 +20,7 @@ from ucmesl_cli.cli.common import (
     StopRequest,
     finish_job,
     fmt_number,
+    job_line,
 )
 from ucmesl_cli.cli.progress import JobBars
 from ucmesl_cli.experiments import jobs
@@ -51,19 +52,33 @@ def train_baseline(
     json_out: JsonOpt = False,
 ) -> None:
     """Train an end-to-end PPO or SAC policy on o_t with the Eq. 1-6 reward (Sec. 7.4)."""
-    columns = (TextColumn(f"[bold]{algo}"), BarColumn(),
-               TextColumn("{task.completed:,}/{task.total:,} steps"),
-               TextColumn("{task.fields[info]}"), TimeElapsedColumn(), TimeRemainingColumn())
     console = Console(stderr=True)
-    with StopRequest() as stop, JobBars(console, {"*": columns}, disable=json_out) as bars:
+    with (StopRequest() as stop,
+          JobBars(console, {"*": columns(algo)}, disable=json_out) as bars):
         result = jobs.train_baseline(
             algo, output, preset, config=config, steps=steps, seed=seed, resume=resume,
             envs=envs, force=force, export_sb3=export_sb3, from_sb3=from_sb3, trust=trust,
             progress=bars, should_stop=lambda: stop.requested)
-    finish_job(console, result, json_out, lambda s: (
+    finish_job(console, result, json_out, show_end)
+
+
+def columns(algo: str) -> tuple:
+    """The columns of the ``algo`` training bar."""
+    return (TextColumn(f"[bold]{algo}"), BarColumn(),
+            TextColumn("{task.completed:,}/{task.total:,} steps"),
+            TextColumn("{task.fields[info]}"), TimeElapsedColumn(), TimeRemainingColumn())
+
+
+def show_end(console: Console, result: jobs.TrainResult, json_out: bool) -> None:
+    """The line ``ucmesl train-baseline`` ends with on stderr (none with --json)."""
+    if json_out:
+        return
+    s = result.summary
+    console.print(job_line(result, (
         f"{s['timesteps']:,}/{s['target_steps']:,} steps, {s['episodes']} episodes, mean "
         f"reward {fmt_number(s['mean_reward'], '.2f')}, victims "
-        f"{fmt_number(s['mean_victims'], '.2f')}, {s['steps_per_s']:,.1f} steps/s -> {output}"))
+        f"{fmt_number(s['mean_victims'], '.2f')}, {s['steps_per_s']:,.1f} steps/s -> "
+        f"{result.output}")))
 
 
-__all__ = ["train_baseline"]
+__all__ = ["columns", "show_end", "train_baseline"]

@@ -56,7 +56,9 @@ class JobEvent:
     """One thing a running job reports (see the module's docstring for the kinds)."""
 
     kind: str
-    """``"note"``, ``"open"``, ``"start"``, ``"update"`` or ``"close"``."""
+    """``"note"``, ``"open"``, ``"start"``, ``"update"`` or ``"close"`` (and ``"result"``
+    from :func:`ucmesl_cli.experiments.study.reproduce`: a job of the study ended,
+    ``data["result"]`` is what it returned)."""
     task: str = ""
     """The task (also the bar's label), or for ``"open"`` the group's name."""
     completed: float = 0
@@ -68,6 +70,31 @@ class JobEvent:
     """The line of a ``"note"``."""
     data: dict[str, Any] = field(default_factory=dict)
     """The raw numbers behind ``info`` (e.g. an iteration's coverage and QD-score)."""
+
+
+def json_safe(obj: Any) -> Any:
+    """``obj`` with non-finite floats as None and numpy values as plain ones (strict JSON)."""
+    import math
+
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    if isinstance(obj, dict):
+        return {k: json_safe(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [json_safe(v) for v in obj]
+    if hasattr(obj, "tolist"):
+        return json_safe(obj.tolist())
+    if hasattr(obj, "item"):
+        return json_safe(obj.item())
+    return obj
+
+
+def json_text(obj: Any) -> str:
+    """``obj`` as the JSON object a command's ``--json`` prints (:func:`json_safe`, sorted
+    keys, indented)."""
+    import json
+
+    return json.dumps(json_safe(obj), indent=2, sort_keys=True, allow_nan=False)
 
 
 Progress = Callable[[JobEvent], None]
@@ -1048,5 +1075,5 @@ def ablate(archive: Path, output: Path, *, family: str = "rubble", degradation: 
 
 __all__ = ["ALGOS", "MODES", "NORM_PAPER", "AblateResult", "EvaluateResult", "EvolveResult",
            "JobEvent", "NormalizeResult", "PilotStopped", "Progress", "TrainResult", "ablate",
-           "compile_message", "evaluate", "evolve", "normalize", "pilot_percentiles",
-           "train_baseline", "train_selector"]
+           "compile_message", "evaluate", "evolve", "json_safe", "json_text", "normalize",
+           "pilot_percentiles", "train_baseline", "train_selector"]

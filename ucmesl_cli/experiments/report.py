@@ -71,6 +71,13 @@ class Report:
     tables: list[Path]
     claims: list[Claim]
 
+    def claims_line(self) -> str:
+        """``claims: H hold, F fail, N not tested``: the verdicts counted."""
+        counts = {v: sum(c.verdict == v for c in self.claims)
+                  for v in ("holds", "fails", "not tested")}
+        return (f"claims: {counts['holds']} hold, {counts['fails']} fail, "
+                f"{counts['not tested']} not tested")
+
 
 def file_format(path: Path) -> str:
     """The ``format`` root attribute of a ucmesl HDF5 file; a one-line error otherwise."""
