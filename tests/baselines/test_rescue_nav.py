@@ -18,6 +18,7 @@ from ucmesl_cli.baselines.rescue_nav import (
 )
 from ucmesl_cli.config import FAMILIES, load_config
 from ucmesl_cli.layout import OBS_DIM
+from ucmesl_cli.sim.batch import Sensing
 
 
 @pytest.fixture(scope="module")
@@ -118,10 +119,11 @@ def test_scenarios_randomise_families_and_stay_in_training_range(smoke_cfg):
     me = smoke_cfg.map_elites
     for d in draws:
         fam = smoke_cfg.scenarios.family(d.family)
-        assert me.train_dropout[0] <= d.sensing["dropout"] <= me.train_dropout[1]
-        assert fam.lidar_noise_floor <= d.sensing["noise"] <= max(me.train_noise[1],
+        assert isinstance(d.sensing, Sensing) and len(d.sensing) == 1
+        assert me.train_dropout[0] <= d.sensing.dropout[0] <= me.train_dropout[1]
+        assert fam.lidar_noise_floor <= d.sensing.noise[0] <= max(me.train_noise[1],
                                                                   fam.lidar_noise_floor)
-        assert d.sensing["max_range"] == fam.lidar_max_range
+        assert d.sensing.max_range[0] == fam.lidar_max_range
     # another slot draws other scenarios; the same slot and seed the same ones
     other = ScenarioSampler.for_slot(smoke_cfg, 0, 1).draw()
     assert other.world_seed != draws[0].world_seed

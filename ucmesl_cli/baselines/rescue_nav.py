@@ -60,7 +60,6 @@ from ucmesl_cli.sim.world import World
 
 ENV_ID = "ucmesl/RescueNav-v0"
 """The registered gymnasium id."""
-SENSING_FIELDS = ("dropout", "noise", "max_range", "fp_scale", "outage_rate")
 
 
 def observation_space() -> gym.spaces.Box:
@@ -92,7 +91,9 @@ def rl_world_config(cfg: Config) -> Config:
 
 
 def sample_sensing(cfg: Config, family: str, rng: np.random.Generator) -> dict[str, float]:
-    """One episode's Sec. 5.3 sensing randomisation for ``family``.
+    """One episode's Sec. 5.3 sensing randomisation for ``family``: the draws
+    ``Sensing.from_draws`` takes (``dropout``, ``noise``, ``max_range``, ``fp_scale``,
+    ``outage_rate``).
 
     As ``sim.lidar_noise.sample_training_sensing`` for the QD training family, but with the
     LiDAR range and noise floor of ``family``. With ``map_elites.randomize_sensing`` off, the
@@ -122,8 +123,9 @@ class Scenario:
     family: str
     world_seed: int
     """Scenario seed inside the training range."""
-    sensing: dict[str, float]
-    """``SENSING_FIELDS`` of this episode."""
+    sensing: Sensing
+    """The episode's sensing conditions (one row, ``Sensing.from_draws`` of the draws of
+    :func:`sample_sensing`)."""
     mission_seed: int
     """Seed of the episode's sensor and estimation noise."""
 
@@ -154,7 +156,7 @@ class ScenarioSampler:
         family = self.families[int(rng.integers(len(self.families)))]
         world_seed = (self.cfg.evaluation.train_seed_base
                       + int(rng.integers(seeds.SEED_SPAN)))
-        sensing = sample_sensing(self.cfg, family, rng)
+        sensing = Sensing.from_draws(self.cfg, family, sample_sensing(self.cfg, family, rng))
         return Scenario(family=family, world_seed=world_seed, sensing=sensing,
                         mission_seed=int(rng.integers(2**31 - 1)))
 
@@ -189,10 +191,8 @@ class BatchedMissions:
 
     def _episodes(self, scenarios: Sequence[Scenario]) -> tuple[list[World], Sensing]:
         """The worlds and sensing rows of ``scenarios``."""
-        cfg = self.cfg
         worlds = [generate_world(s.family, s.world_seed, self.world_cfg) for s in scenarios]
-        rows = [Sensing.from_draws(cfg, s.family, s.sensing) for s in scenarios]
-        return worlds, Sensing.concat(rows)
+        return worlds, Sensing.concat([s.sensing for s in scenarios])
 
     def start_all(self, scenarios: Sequence[Scenario]) -> np.ndarray:
         """A new Mission with one episode per slot; the first o_t (K, OBS_DIM) float32.
