@@ -207,3 +207,55 @@ def memory(
         table.add_row(fam, f"{r['peak_mb'][str(lo)]:.0f} MB", f"{r['peak_mb'][str(hi)]:.0f} MB",
                       f"{r['per_episode_mb']:.2f} MB", f"{r['fixed_mb']:.0f} MB")
     Console().print(table)
+
+
+@app.command("forward")
+def forward(
+    calls: Annotated[int, typer.Option("--calls", help="Timed calls per figure (median).")
+                     ] = 200,
+    rows: Annotated[int, typer.Option("--rows", help="Rows of the second figure.")] = 1024,
+    threads: Annotated[int | None, typer.Option(
+        "--threads", help="numba threads of the parallel figure (default: numba's).")] = None,
+    seed: SeedOpt = 0,
+    json_out: JsonOpt = False,
+) -> None:
+    """Genome-steps/s of the NEAT forward pass on 64 paper-sized genomes, beside neat-python."""
+    from ucmesl_cli.experiments.bench_forward import bench_forward
+
+    check_positive(calls, "--calls")
+    check_positive(rows, "--rows")
+    if threads is not None:
+        check_positive(threads, "--threads")
+    compile_note()
+    r = bench_forward(calls=calls, rows=rows, threads=threads, seed=seed)
+    if json_out:
+        echo_json(r)
+        return
+    console = Console()
+    console.print(f"{r['genomes']} genomes: {r['hidden_nodes_mean']:.0f} hidden nodes, "
+                  f"{r['connections_mean']:.0f} connections; median of {calls} calls")
+    table = Table(title="bench forward: genome-steps/s")
+    for header in ("case", "us / call", "genome-steps/s"):
+        table.add_column(header, justify="right")
+    table.add_row("64 rows, one thread", f"{r['us_per_call']:.1f}",
+                  f"{r['genome_steps_per_s']:,.0f}")
+    for kind in ("serial", "parallel"):
+        case = r[f"rows_{kind}"]
+        label = "one thread" if kind == "serial" else f"{r['numba_threads']} threads"
+        table.add_row(f"{rows} rows, {label}", f"{case['us_per_call']:.1f}",
+                      f"{case['genome_steps_per_s']:,.0f}")
+    table.add_row(f"math.tanh alone ({r['tanh_alone']['calls']})",
+                  f"{r['tanh_alone']['us']:.1f}", f"{r['tanh_alone']['genome_steps_per_s']:,.0f}")
+    table.add_row("identity activations", "",
+                  f"{r['identity_activations_genome_steps_per_s']:,.0f}")
+    if r["neat_python"] is not None:
+        table.add_row(f"neat-python {r['neat_python']['version']} activate",
+                      f"{r['neat_python']['us_per_call']:.1f}",
+                      f"{r['neat_python']['genome_steps_per_s']:,.0f}")
+    console.print(table)
+    console.print(f"max |action - reference|: {r['max_abs_diff_vs_reference']:.1e}")
+    if r["neat_python"] is None:
+        console.print(r["neat_python_note"])
+    else:
+        console.print(f"x{r['speedup_vs_neat_python']:,.0f} neat-python's activate; max "
+                      f"|action - neat-python's|: {r['max_abs_diff_vs_neat_python']:.1e}")
