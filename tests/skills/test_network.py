@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 
@@ -9,7 +11,13 @@ from ucmesl_cli.config import RobotConfig
 from ucmesl_cli.layout import OBS_DIM
 from ucmesl_cli.skills.genome import ACT_ELU, ACT_TANH, NODE_HIDDEN, Genome
 from ucmesl_cli.skills.innovation import InnovationTracker
-from ucmesl_cli.skills.network import NetworkBatch, forward_reference
+from ucmesl_cli.skills.network import (
+    TANH_CLAMP,
+    NetworkBatch,
+    _tanh,
+    forward_reference,
+    tanh_rational,
+)
 from ucmesl_cli.skills.variation import (
     crossover,
     minimal_genome,
@@ -21,6 +29,13 @@ from ucmesl_cli.skills.variation import (
 )
 
 ROBOT = RobotConfig()
+
+TANH_REL = 3.8e-8
+"""Relative error bound of tanh_rational against tanh (docs/deviations.md)."""
+
+SEQUENTIAL_ATOL = 5e-7
+"""Bound on |action - the plain sequential sums with math.tanh| for the genomes here (the
+largest seen is 7.4e-8: each tanh's error, carried by the weights into the outputs)."""
 
 
 def _evolved(n: int, seed: int, n_in: int = OBS_DIM) -> list[Genome]:
@@ -58,15 +73,15 @@ def test_batched_forward_matches_reference():
     obs = rng.normal(0.0, 1.0, size=(300, OBS_DIM))
     out = batch.forward(obs, index)
     assert out.shape == (300, 2) and out.dtype == np.float64
-    np.testing.assert_allclose(out, _reference(genomes, obs, index), rtol=0, atol=1e-9)
+    # The reference sums in the kernel's chains and order, with the same tanh: the same bits.
+    np.testing.assert_array_equal(out, _reference(genomes, obs, index))
     np.testing.assert_array_equal(batch.forward(obs, index, parallel=False), out)
     np.testing.assert_array_equal(batch.forward(obs[:40], index[:40], parallel=True), out[:40])
 
 
 def _sequential(batch: NetworkBatch, obs: np.ndarray, g: int) -> tuple[float, float]:
-    """One row in plain Python floats: every node's sum over its edges in stored order."""
-    import math
-
+    """One row in plain Python floats: every node's sum over its edges in stored order, one
+    chain, and math.tanh (the forward pass before the chains and tanh_rational)."""
     base, end = batch.node_offset[g], batch.node_offset[g + 1]
     val = [float(x) for x in obs] + [1.0] + [0.0] * (end - base - OBS_DIM - 1)
     for k in range(OBS_DIM + 1, end - base):
@@ -80,9 +95,8 @@ def _sequential(batch: NetworkBatch, obs: np.ndarray, g: int) -> tuple[float, fl
     return 0.5 * (val[v_out] + 1.0) * ROBOT.v_max, val[w_out] * ROBOT.omega_max
 
 
-def test_actions_are_the_sequential_sums_bit_for_bit_alone_or_in_a_batch():
-    """Each row's actions are the plain sums over every node's edges in stored order, bit for
-    bit, serial or over the threads, alone or beside any other rows and genomes."""
+def _mixed_genomes() -> list[Genome]:
+    """Minimal genomes with differing edge counts, and evolved ones with hidden nodes."""
     rng = np.random.default_rng(5)
     tracker = InnovationTracker(OBS_DIM, 2)
     simple = []
@@ -93,17 +107,103 @@ def test_actions_are_the_sequential_sums_bit_for_bit_alone_or_in_a_batch():
         simple.append(mutate_weights(g, rng, 0.5))
     hidden = [g for g in _evolved(30, seed=0) if g.n_hidden >= 2][:4]
     assert len(simple) >= 4 and len(hidden) >= 2
-    genomes = simple + hidden
+    return simple + hidden
+
+
+def test_actions_are_the_sequential_sums_within_the_tolerance():
+    """The chains and tanh_rational move the actions off the plain sequential sums with
+    math.tanh by at most SEQUENTIAL_ATOL, not by zero (the order did change)."""
+    genomes = _mixed_genomes() + _evolved(20, seed=11)
+    batch = NetworkBatch.from_genomes(genomes, v_max=ROBOT.v_max, omega_max=ROBOT.omega_max)
+    rng = np.random.default_rng(7)
+    index = rng.integers(0, len(genomes), 200)
+    obs = rng.normal(0.0, 2.0, size=(200, OBS_DIM))
+    out = batch.forward(obs, index)
+    seq = np.array([_sequential(batch, obs[r], int(index[r])) for r in range(200)])
+    diff = np.abs(out - seq).max()
+    assert 0.0 < diff <= SEQUENTIAL_ATOL
+
+
+def test_a_row_is_the_same_alone_or_in_any_batch_serial_or_parallel():
+    """Each row's actions are the same bits alone, beside any other rows and genomes, in any
+    row order, serial or over the threads, and in the reference."""
+    genomes = _mixed_genomes()
     batch = NetworkBatch.from_genomes(genomes, v_max=ROBOT.v_max, omega_max=ROBOT.omega_max)
     rng = np.random.default_rng(7)
     index = rng.integers(0, len(genomes), 41)  # odd: the last row runs alone
     obs = rng.normal(0.0, 2.0, size=(41, OBS_DIM))
+    perm = rng.permutation(41)
+    serial = batch.forward(obs, index, parallel=False)
     for parallel in (False, True):
         out = batch.forward(obs, index, parallel=parallel)
+        assert out.tobytes() == serial.tobytes()
+        shuffled = batch.forward(obs[perm], index[perm], parallel=parallel)
+        assert shuffled.tobytes() == out[perm].tobytes()
         for r in range(41):
-            assert tuple(out[r]) == _sequential(batch, obs[r], int(index[r]))
             alone = batch.forward(obs[r:r + 1], index[r:r + 1], parallel=parallel)
             assert alone[0].tobytes() == out[r].tobytes()
+    np.testing.assert_array_equal(serial, _reference(genomes, obs, index))
+    # A batch compiled from one genome alone gives that genome's rows the same bits.
+    g = int(index[0])
+    single = NetworkBatch.from_genomes([genomes[g]], v_max=ROBOT.v_max,
+                                       omega_max=ROBOT.omega_max)
+    rows = np.flatnonzero(index == g)
+    assert single.forward(obs[rows], np.zeros(len(rows), np.int64)).tobytes() == \
+        serial[rows].tobytes()
+
+
+def test_forward_is_deterministic_across_calls_batches_and_threads():
+    import numba
+
+    genomes = _evolved(16, seed=12)
+    rng = np.random.default_rng(13)
+    index = rng.integers(0, 16, 600)  # over PARALLEL_MIN_ROWS: the threaded kernel
+    obs = rng.normal(0.0, 1.0, size=(600, OBS_DIM))
+    first = NetworkBatch.from_genomes(genomes, v_max=ROBOT.v_max, omega_max=ROBOT.omega_max)
+    again = NetworkBatch.from_genomes(genomes, v_max=ROBOT.v_max, omega_max=ROBOT.omega_max)
+    out = first.forward(obs, index)
+    assert first.forward(obs, index).tobytes() == out.tobytes()
+    assert again.forward(obs, index).tobytes() == out.tobytes()
+    threads = numba.get_num_threads()
+    try:
+        numba.set_num_threads(1)
+        assert first.forward(obs, index, parallel=True).tobytes() == out.tobytes()
+    finally:
+        numba.set_num_threads(threads)
+
+
+def test_tanh_rational_accuracy_and_bits():
+    xs = np.concatenate([np.linspace(-12.0, 12.0, 48_001), np.logspace(-300, 1, 601),
+                         -np.logspace(-300, 1, 601), [TANH_CLAMP, 30.0, 1e300]])
+    approx = np.array([tanh_rational(float(x)) for x in xs])
+    exact = np.tanh(xs)
+    nz = exact != 0.0
+    assert np.max(np.abs(approx[nz] - exact[nz]) / np.abs(exact[nz])) < TANH_REL
+    assert np.all(np.abs(approx) < 1.0)
+    np.testing.assert_array_equal(approx, -np.array([tanh_rational(float(-x)) for x in xs]))
+    # The compiled copy does the same operations: the same bits.
+    assert all(_tanh(float(x)) == a for x, a in zip(xs[::7], approx[::7], strict=True))
+    # Monotone up to |x| = 8.9; the fit's last ripple before the clamp dips by < 4e-9.
+    grid = approx[:48_001]
+    assert np.all(np.diff(grid[np.abs(xs[:48_001]) <= 8.9]) >= 0.0)
+    assert grid.max() - tanh_rational(TANH_CLAMP) < 4e-9
+
+
+def test_actions_agree_with_neat_python():
+    """neat-python's FeedForwardNetwork.activate (math.tanh, its plain sum) on the same
+    networks gives the kernel's actions within SEQUENTIAL_ATOL."""
+    pytest.importorskip("neat")
+    from ucmesl_cli.experiments.bench_forward import neat_python_actions, neat_python_networks
+
+    genomes = _mixed_genomes() + _evolved(20, seed=14)
+    batch = NetworkBatch.from_genomes(genomes, v_max=ROBOT.v_max, omega_max=ROBOT.omega_max)
+    nets = neat_python_networks(batch)
+    rng = np.random.default_rng(15)
+    obs = rng.normal(0.0, 1.0, size=(len(genomes), OBS_DIM))
+    index = np.arange(len(genomes))
+    ours = batch.forward(obs, index)
+    theirs = neat_python_actions(nets, obs, v_max=ROBOT.v_max, omega_max=ROBOT.omega_max)
+    assert np.abs(ours - theirs).max() <= SEQUENTIAL_ATOL
 
 
 def test_float32_observations_are_computed_in_float64():
@@ -113,7 +213,7 @@ def test_float32_observations_are_computed_in_float64():
     obs = rng.normal(size=(16, OBS_DIM)).astype(np.float32)
     index = np.arange(16) % 8
     out = batch.forward(obs, index)
-    np.testing.assert_allclose(out, _reference(genomes, obs.astype(np.float64), index), atol=1e-9)
+    np.testing.assert_array_equal(out, _reference(genomes, obs.astype(np.float64), index))
 
 
 def test_actions_stay_inside_the_action_box():
@@ -136,10 +236,11 @@ def test_minimal_genome_output_is_scaled_tanh():
     y = np.tanh(w[:, :4] @ obs + w[:, 4])
     expected = [(y[0] + 1.0) / 2.0 * ROBOT.v_max, y[1] * ROBOT.omega_max]
     batch = NetworkBatch.from_genomes([g], v_max=ROBOT.v_max, omega_max=ROBOT.omega_max)
+    atol = TANH_REL * max(ROBOT.v_max, ROBOT.omega_max)  # tanh_rational, not np.tanh
     np.testing.assert_allclose(batch.forward(obs[None], np.zeros(1, np.int64))[0], expected,
-                               atol=1e-12)
+                               atol=atol)
     np.testing.assert_allclose(forward_reference(g, obs, v_max=ROBOT.v_max,
-                                                 omega_max=ROBOT.omega_max), expected, atol=1e-12)
+                                                 omega_max=ROBOT.omega_max), expected, atol=atol)
 
 
 def test_disabled_connections_are_ignored():
@@ -182,8 +283,8 @@ def test_split_chain_deep_network():
     batch = NetworkBatch.from_genomes([g], v_max=ROBOT.v_max, omega_max=ROBOT.omega_max)
     assert batch.node_level.max() == 31
     obs = rng.normal(size=(5, 3))
-    np.testing.assert_allclose(batch.forward(obs, np.zeros(5, np.int64)),
-                               _reference([g], obs, np.zeros(5, np.int64)), atol=1e-9)
+    np.testing.assert_array_equal(batch.forward(obs, np.zeros(5, np.int64)),
+                                  _reference([g], obs, np.zeros(5, np.int64)))
 
 
 def test_forward_rejects_bad_input():

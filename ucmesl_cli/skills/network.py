@@ -2,16 +2,25 @@
 
 :class:`NetworkBatch` compiles a list of genomes into flat arrays: for each genome its nodes
 in topological-level order (inputs, then the bias, then hidden and output nodes by depth),
-and its enabled connections grouped by destination node, in that order (CSR). All genomes are
-concatenated with offsets, so one numba kernel, parallel over rows, evaluates rows that each
-use a different topology (in evolution, a batch of robots may run as many genomes). Small
-batches run the same row kernel on one thread (``PARALLEL_MIN_ROWS``).
+and its enabled connections grouped by destination node, in that order (CSR), each node's
+sorted by the source's position. All genomes are concatenated with offsets, so one numba
+kernel, parallel over rows, evaluates rows that each use a different topology (in evolution,
+a batch of robots may run as many genomes). Small batches run the same row kernel on one
+thread (``PARALLEL_MIN_ROWS``).
+
+A node's weighted sum runs in :data:`CHAINS` independent partial sums: its j-th incoming edge
+(in the stored order) goes to chain ``j % 4``, chain 0 starts from the node's bias, and the
+chains are combined as ``(c0 + c1) + (c2 + c3)``. The order is fixed by the genome alone, so
+a row's result does not depend on the batch, the other rows or the threads; for a node with
+at most three connections it is the plain sequential sum. ``tanh`` is :func:`tanh_rational`,
+a rational approximation (relative error < 3.8e-8), not libm's.
 
 The action of Sec. 5.1 comes from the two tanh outputs y_v, y_omega (output ids in order):
 ``v = (y_v + 1) / 2 * v_max`` in [0, v_max] and ``omega = y_omega * omega_max`` in
 [-omega_max, omega_max].
 
-:func:`forward_reference` is the slow, obvious per-node evaluation the kernel is tested against.
+:func:`forward_reference` is the slow, obvious per-node evaluation the kernel is tested
+against: the same summation order and the same ``tanh``, so the same bits.
 """
 
 from __future__ import annotations
@@ -38,13 +47,47 @@ N_ACTIONS = 2
 
 PARALLEL_MIN_ROWS = 256
 """Batches with fewer rows run on one thread: a 64-row batch takes tens of microseconds, less
-than waking the thread pool costs on a busy machine; see benchmarks/bench_forward.py (ours)."""
+than waking the thread pool costs on a busy machine; see ``ucmesl bench forward``."""
 
 
-@njit(cache=True)
+CHAINS = 4
+"""Independent partial sums per node: edge j of a node goes to chain ``j % CHAINS``."""
+
+TANH_CLAMP = 9.0
+"""|x| beyond which :func:`tanh_rational` returns its value at the clamp, 1 - 3.71e-8."""
+
+
+def tanh_rational(x: float) -> float:
+    """tanh(x) as ``x * P(x^2) / Q(x^2)`` on [-9, 9], clamped outside: relative error < 3.8e-8.
+
+    P has degree 6 and Q degree 3 in ``y = x^2`` (a least-squares fit of tanh(x)/x, weighted
+    towards the relative error); both are evaluated by Estrin's scheme, whose dependent chain
+    is shorter than Horner's. On [-9, 9] the relative error against tanh is at most 6.7e-9;
+    beyond, the clamped value 1 - 3.71e-8 is at most 3.71e-8 from tanh, and |result| < 1
+    everywhere (the action box holds). It is monotone up to |x| = 8.9; the fit's last ripple
+    before the clamp dips by 3.1e-9. Plain Python floats here and the compiled copy
+    ``_tanh`` do the same IEEE operations in the same order (numba contracts no multiply-add
+    without fastmath): the same bits.
+    """
+    x = min(max(x, -TANH_CLAMP), TANH_CLAMP)
+    y = x * x
+    y2 = y * y
+    p = (((0.9999999934638863 + 0.13084027195038295 * y)
+          + (0.00310397490554156 + 1.1154492788942465e-05 * y) * y2)
+         + ((-2.0225909739114702e-08 + 5.27824399920819e-11 * y)
+            + -8.489388144244582e-14 * y2) * (y2 * y2))
+    q = (1.0 + 0.46417354319626924 * y) + (0.024495253932357342
+                                           + 0.00025461717888875814 * y) * y2
+    return x * p / q
+
+
+_tanh = njit(cache=True, inline="always")(tanh_rational)
+
+
+@njit(cache=True, inline="always")
 def _activate(code: int, x: float) -> float:
     if code == ACT_TANH:
-        return math.tanh(x)
+        return _tanh(x)
     if code == ACT_ELU:
         return x if x > 0.0 else math.expm1(x)
     return x
@@ -55,23 +98,39 @@ def _forward_row(r, obs, genome_index, node_offset, node_act, node_bias, edge_pt
                  edge_weight, out_local, v_max, omega_max, scratch, out):
     n_in = obs.shape[1]
     g = genome_index[r]
-    base = node_offset[g]
-    n_nodes = node_offset[g + 1] - base
+    # Unsigned node and edge positions and sources: numba guards every signed index against
+    # a negative value (wraparound), a compare and select per gather that these skip.
+    base = uint64(node_offset[g])
+    n_nodes = uint64(node_offset[g + 1]) - base
     val = scratch[r]
     for i in range(n_in):
         val[i] = obs[r, i]
     val[n_in] = 1.0
-    for k in range(n_in + 1, n_nodes):
+    one, two, three, four = uint64(1), uint64(2), uint64(3), uint64(4)
+    k = uint64(n_in + 1)
+    while k < n_nodes:
         gk = base + k
-        s = node_bias[gk]
-        # Unsigned edge positions and sources: numba guards every signed index against a
-        # negative value (wraparound), a compare and select per gather that these skip
-        # (docs/performance.md, ninth pass). The sum's order is the edges', as before.
-        e, e_end = uint64(edge_ptr[gk]), uint64(edge_ptr[gk + 1])
-        while e < e_end:
-            s += edge_weight[e] * val[edge_src[e]]
-            e += uint64(1)
-        val[k] = _activate(node_act[gk], s)
+        # CHAINS = 4 partial sums, edge j into chain j % 4, chain 0 from the bias: four
+        # independent adds in flight instead of one dependent chain.
+        c0 = node_bias[gk]
+        c1 = 0.0
+        c2 = 0.0
+        c3 = 0.0
+        e, e_end = uint64(edge_ptr[gk]), uint64(edge_ptr[gk + one])
+        while e + four <= e_end:
+            c0 += edge_weight[e] * val[edge_src[e]]
+            c1 += edge_weight[e + one] * val[edge_src[e + one]]
+            c2 += edge_weight[e + two] * val[edge_src[e + two]]
+            c3 += edge_weight[e + three] * val[edge_src[e + three]]
+            e += four
+        if e < e_end:
+            c0 += edge_weight[e] * val[edge_src[e]]
+            if e + one < e_end:
+                c1 += edge_weight[e + one] * val[edge_src[e + one]]
+                if e + two < e_end:
+                    c2 += edge_weight[e + two] * val[edge_src[e + two]]
+        val[k] = _activate(node_act[gk], (c0 + c1) + (c2 + c3))
+        k += one
     # Sec. 5.1: tanh outputs scaled onto [0, v_max] x [-omega_max, omega_max].
     out[r, 0] = 0.5 * (val[out_local[g, 0]] + 1.0) * v_max
     out[r, 1] = val[out_local[g, 1]] * omega_max
@@ -254,6 +313,11 @@ def forward_reference(genome: Genome, obs: np.ndarray, *, v_max: float,
                       omega_max: float) -> np.ndarray:
     """Slow per-node evaluation of one genome by recursion over dicts (test reference).
 
+    Each node's sum is the kernel's: its incoming edges ordered by the source's position
+    (inputs and the bias by id, then the other nodes by depth, then id), edge j added to
+    chain ``j % CHAINS``, chain 0 starting from the bias, the chains combined as
+    ``(c0 + c1) + (c2 + c3)``; ``tanh`` is :func:`tanh_rational`.
+
     Args:
         genome: a valid genome with two outputs.
         obs: (n_in,) observation.
@@ -269,6 +333,18 @@ def forward_reference(genome: Genome, obs: np.ndarray, *, v_max: float,
     for c in genome.conns:
         if c["enabled"]:
             incoming[int(c["dst"])].append((int(c["src"]), float(c["weight"])))
+    depth: dict[int, int] = {}
+
+    def level(i: int) -> int:  # the longest path of enabled edges into node i
+        if i not in depth:
+            depth[i] = max((level(j) + 1 for j, _ in incoming[i]), default=0)
+        return depth[i]
+
+    def position(i: int) -> tuple[int, int, int]:
+        if node[i]["kind"] in (NODE_INPUT, NODE_BIAS):
+            return (0, 0, i)
+        return (1, level(i), i)
+
     value: dict[int, float] = {}
 
     def evaluate(i: int) -> float:
@@ -279,10 +355,14 @@ def forward_reference(genome: Genome, obs: np.ndarray, *, v_max: float,
             elif kind == NODE_BIAS:
                 value[i] = 1.0
             else:
-                s = float(node[i]["bias"]) + sum(w * evaluate(j) for j, w in incoming[i])
+                chains = [float(node[i]["bias"])] + [0.0] * (CHAINS - 1)
+                edges = sorted(incoming[i], key=lambda edge: position(edge[0]))
+                for j, (src, w) in enumerate(edges):
+                    chains[j % CHAINS] += w * evaluate(src)
+                s = (chains[0] + chains[1]) + (chains[2] + chains[3])
                 act = node[i]["activation"]
                 if act == ACT_TANH:
-                    value[i] = math.tanh(s)
+                    value[i] = tanh_rational(s)
                 elif act == ACT_ELU:
                     value[i] = s if s > 0.0 else math.expm1(s)
                 elif act == ACT_IDENTITY:
