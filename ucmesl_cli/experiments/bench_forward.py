@@ -136,11 +136,21 @@ def bench_forward(*, calls: int = 200, rows: int = 1024, threads: int | None = N
     """
     import numba
 
+    before = numba.get_num_threads()
+    if threads:
+        numba.set_num_threads(threads)
+    try:
+        return _bench_forward(calls=calls, rows=rows, seed=seed)
+    finally:
+        numba.set_num_threads(before)
+
+
+def _bench_forward(*, calls: int, rows: int, seed: int) -> dict[str, Any]:
+    import numba
+
     from ucmesl_cli.config import RobotConfig
     from ucmesl_cli.layout import OBS_DIM
 
-    if threads:
-        numba.set_num_threads(threads)
     robot = RobotConfig()
     genomes = typical_genomes(GENOMES, seed=seed)
     batch = NetworkBatch.from_genomes(genomes, v_max=robot.v_max, omega_max=robot.omega_max)
