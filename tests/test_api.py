@@ -183,7 +183,7 @@ def test_one_load_archive_and_one_archive_type(written):
     archive = load_archive(written["path"])
     # What the storage reader gave: the grid of elites, config JSON, normalisation,
     # history, loop state, header and the /selector group (None here).
-    assert isinstance(archive.elite_grid, EliteGrid) and archive.archive is archive.elite_grid
+    assert isinstance(archive.elite_grid, EliteGrid) and not hasattr(archive, "archive")
     assert archive.config == config_from_json(archive.config_json)
     assert set(archive.normalization) >= {"rho", "eta", "kappa"}
     assert "iteration" in archive.history and "rng_state" in archive.loop_state

@@ -80,7 +80,7 @@ def check_study(out: Path, report: dict, families: list[str]) -> None:
     assert list(statuses(report)) == list(study.STAGES)
     assert set(statuses(report).values()) == {"done"}
     skills = load_archive(out / "skills.h5")
-    assert len(skills.archive) > 0 and skills.loop_state["mode"] == "map-elites"
+    assert len(skills.elite_grid) > 0 and skills.loop_state["mode"] == "map-elites"
     assert load_archive(out / "single.h5").loop_state["mode"] == "single"
     model = read_selector(out / "skills.h5")
     assert model is not None and model.trained_steps >= model.target_steps > 0

@@ -98,7 +98,7 @@ def write_grown_archive(path: Path, *, seed: int = 0, k: int = 9) -> Path:
                "qd_score": filled * per_cell, "max_q": per_cell + 1, "mean_q": per_cell,
                "evaluations": np.arange(1, 21) * 10, "robot_steps": np.arange(1, 21) * 100,
                "wall_time": np.linspace(0.1, 2.0, 20)}
-    save_archive(path.with_suffix(".tmp.h5"), data.archive, data.config_json,
+    save_archive(path.with_suffix(".tmp.h5"), data.elite_grid, data.config_json,
                  data.normalization, history, data.loop_state)
     path.with_suffix(".tmp.h5").replace(path)
     return path

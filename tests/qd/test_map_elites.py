@@ -59,7 +59,7 @@ def test_resume_through_a_file_equals_uninterrupted(tmp_path, selection, revisit
     save_archive(path, first.archive, cfg.to_json(), norm, first.state.history,
                  first.loop_state())
     data = load_archive(path)
-    resumed = MapElites(cfg, _synthetic, n_in=132, seed=3, archive=data.archive,
+    resumed = MapElites(cfg, _synthetic, n_in=132, seed=3, archive=data.elite_grid,
                         state=MapElites.state_from(data.loop_state, data.history))
     resumed.run(12)
     a, b = straight.archive.as_arrays(), resumed.archive.as_arrays()
@@ -214,7 +214,7 @@ def test_cma_me_resume_through_a_file_equals_uninterrupted(tmp_path):
     save_archive(path, first.archive, cfg.to_json(), norm, first.state.history,
                  first.loop_state())
     data = load_archive(path)
-    resumed = MapElites(cfg, _target, n_in=132, seed=2, archive=data.archive,
+    resumed = MapElites(cfg, _target, n_in=132, seed=2, archive=data.elite_grid,
                         state=MapElites.state_from(data.loop_state, data.history))
     resumed.run(10)
     a, b = straight.archive.as_arrays(), resumed.archive.as_arrays()
@@ -222,7 +222,7 @@ def test_cma_me_resume_through_a_file_equals_uninterrupted(tmp_path):
     assert np.array_equal(a["quality"], b["quality"])
     # A cma-me archive is not continued with NEAT variation.
     with pytest.raises(UcmeslError, match="cma-me"):
-        MapElites(_cfg(), _target, n_in=132, seed=2, archive=data.archive,
+        MapElites(_cfg(), _target, n_in=132, seed=2, archive=data.elite_grid,
                   state=MapElites.state_from(data.loop_state, data.history))
 
 

@@ -180,7 +180,7 @@ def test_weights_round_trip_through_the_archive_file(archive):
         assert sorted(h5["selector"]) == ["elite_ids", "history", "optimizer_state",
                                           "policy_state", "weights"]
     check_archive(archive)  # the rest of the file is still a valid archive
-    assert len(load_archive(archive).archive) == K
+    assert len(load_archive(archive).elite_grid) == K
 
 
 def test_a_stale_selector_is_refused(archive):
@@ -204,10 +204,10 @@ def test_a_stale_selector_is_refused(archive):
 def test_a_checkpoint_with_unchanged_elites_keeps_a_fresh_selector(archive):
     write_selector(archive, model_for(archive))
     data = load_archive(archive)
-    save_archive(archive, data.archive, data.config_json, data.normalization, data.history,
+    save_archive(archive, data.elite_grid, data.config_json, data.normalization, data.history,
                  data.loop_state)
     assert load_selector(archive).trained_steps == 10
-    save_archive(archive, data.archive, data.config_json, data.normalization, data.history,
+    save_archive(archive, data.elite_grid, data.config_json, data.normalization, data.history,
                  data.loop_state, keep_selector=False)
     assert read_selector(archive) is None
 

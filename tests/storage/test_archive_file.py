@@ -130,7 +130,7 @@ def test_round_trip_every_field(saved):
         np.testing.assert_array_equal(a["metrics"][m], b["metrics"][m])
     assert all(_genomes_equal(x, y) for x, y in zip(a["genomes"], b["genomes"], strict=True))
     assert data.metric_names == METRICS and data.grid == archive.grid
-    assert data.archive.qd_score() == archive.qd_score()
+    assert data.elite_grid.qd_score() == archive.qd_score()
     assert list(data.history) == list(hist)
     for c in hist:
         np.testing.assert_array_equal(data.history[c], hist[c])
@@ -150,7 +150,7 @@ def test_round_trip_every_field(saved):
                for x, y in zip(ls["population"], state["population"], strict=True))
     # the reloaded archive gives the loop's parent draws exactly like the original
     kids = []
-    for arch in (archive, data.archive):
+    for arch in (archive, data.elite_grid):
         elites = list(arch.elites())
         tracker = InnovationTracker.from_state(state["innovation"])
         kids.append(reproduce([e.genome for e in elites], [e.quality for e in elites], 20,
@@ -164,11 +164,11 @@ def test_reading_an_archive_does_not_import_pyribs_and_adding_to_it_then_does(sa
     code = ("import sys\n"
             "from ucmesl_cli.storage.archive_file import load_archive\n"
             f"d = load_archive({str(path)!r})\n"
-            "e = list(d.archive.elites())\n"
+            "e = list(d.elite_grid.elites())\n"
             "print(len(e), 'ribs' in sys.modules, 'torch' in sys.modules)\n"
             "best = max(e, key=lambda x: x.quality)\n"
             "from ucmesl_cli.qd.archive import SkillArchive\n"
-            "run = SkillArchive.of(d.archive)  # continuing a run from the file\n"
+            "run = SkillArchive.of(d)  # continuing a run from the file\n"
             "print('ribs' in sys.modules)\n"
             "st = run.add([best.genome], best.descriptor[None], [best.quality + 1.0],\n"
             "             {m: [best.metrics[m]] for m in run.metric_names})\n"

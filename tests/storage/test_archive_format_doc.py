@@ -43,7 +43,7 @@ def test_reference_implementation_matches_the_library(tmp_path, monkeypatch):
     nets, cells, n_in, v_max, omega_max = ns["load_networks"]("skills.h5")
     assert (n_in, v_max, omega_max) == (OBS_DIM, V_MAX, OMEGA_MAX)
     data = load_archive(written["path"])
-    np.testing.assert_array_equal(cells, data.archive.filled_cells())
+    np.testing.assert_array_equal(cells, data.elite_grid.filled_cells())
     genomes = data.as_arrays()["genomes"]
     robot = json.loads(data.config_json)["robot"]
     library = NetworkBatch.from_genomes(genomes, v_max=robot["v_max"],

@@ -374,7 +374,7 @@ def evolve(cfg: Config | str | None, output: Path, *, config: Path | None = None
                 _check_resume_norm(output, normalization, _norm_from_option(norm, run_cfg),
                                    norm)
             state = MapElites.state_from(data.loop_state, data.history)
-            archive: EliteGrid | None = data.archive
+            archive: EliteGrid | None = data.elite_grid
         else:
             check_output(output, hint="pass --resume to continue it, or choose another -o")
             run_cfg = _with_seed(_config(cfg, config), seed)
@@ -494,7 +494,7 @@ def train_selector(archive: Path, cfg: Config | str | None = None, *,
         raise UcmeslError("--resume and --force exclude each other")
     with output_lock(archive):  # one writer; also checks the folder is writable
         data = load_archive(archive)
-        if len(data.archive) == 0:
+        if len(data.elite_grid) == 0:
             raise UcmeslError(f"{archive} holds no elites to select from")
         existing = read_selector(archive)
         previous = None
@@ -523,9 +523,9 @@ def train_selector(archive: Path, cfg: Config | str | None = None, *,
                                  else config_from_json(data.config_json), seed)
             seed = run_cfg.seed
             total = run_cfg.selector.total_steps if steps is None else steps
-        _check_grid(run_cfg, data.archive.grid)
+        _check_grid(run_cfg, data.elite_grid.grid)
 
-        k = len(data.archive)
+        k = len(data.elite_grid)
         last: dict[str, Any] = {"mean_reward": float("nan"), "mean_victims": float("nan"),
                                 "episodes": 0, "steps_per_s": float("nan"),
                                 "control_steps_per_s": float("nan")}
@@ -971,7 +971,7 @@ def ablate(archive: Path, output: Path, *, family: str = "rubble", degradation: 
         if cfg is None and config is None:
             cfg = config_from_json(data.config_json).preset
         run_cfg = _config(cfg, config)
-        _check_grid(run_cfg, data.archive.grid)
+        _check_grid(run_cfg, data.elite_grid.grid)
         n = run_cfg.evaluation.seeds if seeds is None else check_positive(seeds, "--seeds")
         cfg_json = run_cfg.to_json()
         old_rows, old_meta, cached = _cached(output, archive, sha, cfg_json)

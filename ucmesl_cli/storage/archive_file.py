@@ -79,7 +79,7 @@ class Archive:
         path: the file it was read from.
         elite_grid: the elites as a read-only
             :class:`~ucmesl_cli.storage.elites.EliteGrid` (cells, descriptors, Q, metrics,
-            genomes); ``archive`` is the same object under its earlier name.
+            genomes).
         config_json: the producing config as JSON (:attr:`config` parses it).
         normalization: ``{"rho": [p1, p99], "eta": [...], "kappa": [...], ...}`` used to
             normalise the descriptors (App. A.1).
@@ -107,11 +107,6 @@ class Archive:
         self.selector = selector
         self._arrays: dict[str, Any] | None = None
         self._elites: list[Elite] | None = None
-
-    @property
-    def archive(self) -> EliteGrid:
-        """The grid of elites (:attr:`elite_grid`), under the name earlier readers used."""
-        return self.elite_grid
 
     @cached_property
     def config(self) -> Config:
