@@ -136,7 +136,9 @@ def _forward_row(r, obs, genome_index, node_offset, node_act, node_bias, edge_pt
     out[r, 1] = val[out_local[g, 1]] * omega_max
 
 
-@njit(cache=True, parallel=True)
+# error_model="numpy": no ZeroDivisionError check on tanh_rational's division (its
+# denominator is >= 1), a compare and branch per node on the chain; x1.4 on 64 rows.
+@njit(cache=True, parallel=True, error_model="numpy")
 def _forward_parallel(obs, genome_index, node_offset, node_act, node_bias, edge_ptr, edge_src,
                       edge_weight, out_local, v_max, omega_max, scratch, out):
     for r in prange(obs.shape[0]):
@@ -144,7 +146,7 @@ def _forward_parallel(obs, genome_index, node_offset, node_act, node_bias, edge_
                      edge_weight, out_local, v_max, omega_max, scratch, out)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _forward_serial(obs, genome_index, node_offset, node_act, node_bias, edge_ptr, edge_src,
                     edge_weight, out_local, v_max, omega_max, scratch, out):
     for r in range(obs.shape[0]):
