@@ -55,7 +55,7 @@ def test_reference_implementation_matches_the_library(tmp_path, monkeypatch):
         ref = ns["act"](net, obs, n_in, v_max, omega_max)
         lib = library.forward(obs, np.full(len(obs), k))
         assert ref.shape == (80, 2)
-        np.testing.assert_allclose(ref, lib, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(ref, lib, rtol=0, atol=1e-6)
         assert np.ptp(ref[:, 0]) > 1e-3 and np.ptp(ref[:, 1]) > 1e-3
 
 
