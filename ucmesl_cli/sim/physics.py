@@ -135,6 +135,7 @@ class BatchPhysics:
         """Flat schedule parameters of every dynamic obstacle, episode by episode."""
         obstacles = [(b, o, body) for b in range(self.n) for o, body in self._dyn[b]]
         self._dyn_bodies = [body for _, _, body in obstacles]
+        self._c_dyn = [body._body for body in self._dyn_bodies]
         self._dyn_params = (
             np.array([o.kind == DYN_DOOR for _, o, _ in obstacles], dtype=bool),
             np.array([o.anchor for _, o, _ in obstacles], dtype=np.float64).reshape(-1, 3),
@@ -197,14 +198,23 @@ class BatchPhysics:
             state = np.concatenate([p0, rate], axis=1)
             stepped = np.zeros(n, dtype=bool)
             stepped[run] = True
-            moved = ~(state == self._dyn_state).all(axis=1) & stepped[self._dyn_owner]
-            for k in np.flatnonzero(moved).tolist():
-                body = self._dyn_bodies[k]
-                body.position = (p0[k, 0], p0[k, 1])
-                body.angle = p0[k, 2]
-                body.velocity = (rate[k, 0], rate[k, 1])
-                body.angular_velocity = rate[k, 2]
-                self._dyn_state[k] = state[k]
+            moved = np.flatnonzero(~(state == self._dyn_state).all(axis=1)
+                                   & stepped[self._dyn_owner])
+            if moved.size:
+                # What the Body.position, angle, velocity and angular_velocity setters call,
+                # without their Python attribute checks (the same calls, values and order).
+                c_dyn = self._c_dyn
+                set_position, set_angle = _chipmunk.cpBodySetPosition, _chipmunk.cpBodySetAngle
+                set_velocity, set_omega = (_chipmunk.cpBodySetVelocity,
+                                           _chipmunk.cpBodySetAngularVelocity)
+                for k, (x, y, a, vx, vy, w) in zip(moved.tolist(), state[moved].tolist(),
+                                                   strict=True):
+                    body = c_dyn[k]
+                    set_position(body, (x, y))
+                    set_angle(body, a)
+                    set_velocity(body, (vx, vy))
+                    set_omega(body, w)
+                self._dyn_state[moved] = state[moved]
         drive = _drive_kernel(self._pose[:, 2], run, np.ascontiguousarray(v, dtype=np.float64),
                               np.ascontiguousarray(omega, dtype=np.float64), float(dt))
         # Chipmunk's functions are called directly: they are what pymunk's ``Body.velocity``,
