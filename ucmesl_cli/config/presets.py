@@ -3,7 +3,8 @@
 * ``smoke``: a whole episode batch in seconds; for tests.
 * ``quick``: the README's main job; minutes on a 2-core machine (60 s training episodes).
 * ``lab``: the paper's 600 s missions for the selector, the RL baselines and evaluation,
-  skills scored on 60 s episodes, budgets sized to about two hours on a 2-core machine.
+  skills scored on 60 s episodes; the whole study takes 3-3.5 hours on a 2-core machine
+  (docs/performance.md, "The lab study").
 * ``paper``: the paper's numbers (a cluster job).
 
 ``load_config`` (``config/io.py``) applies a preset's overrides to ``Config(preset=name)``
@@ -37,7 +38,7 @@ PRESET_OVERRIDES: dict[str, dict[str, Any]] = {
         # The paper's 600 s missions for the selector, RL training and evaluation; skills are
         # scored on 60 s episodes, as at quick (a skill acts for a dwell period, not a
         # mission; docs/deviations.md "Skill episodes"), which buys 400 iterations in
-        # the time 160 of 600 s took. About two hours on 2 cores (README "Presets").
+        # the time 160 of 600 s took. 3-3.5 hours on 2 cores (README "Presets").
         "neat": {"population": 64},
         "map_elites": {"iterations": 400, "episodes_per_eval": 2, "log_every": 1,
                        "checkpoint_every": 10, "reevaluations": 16, "episode_t_max": 60.0},
