@@ -198,6 +198,17 @@ def _numba_threads() -> int:
     return int(numba.get_num_threads())
 
 
+def evolution_budget(cfg: Config) -> int:
+    """Robot-steps of ``cfg``'s whole evolution with full-length episodes (an upper bound):
+    every iteration's offspring and re-evaluated elites, each on ``episodes_per_eval``
+    episodes of the skill-episode length (``map_elites.episode_t_max`` where set)."""
+    from ucmesl_cli.qd.evaluator import skill_episode_config
+
+    me = cfg.map_elites
+    return (me.iterations * (cfg.neat.population + me.reevaluations) * me.episodes_per_eval
+            * skill_episode_config(cfg).steps_per_episode)
+
+
 def bench_evolve(cfg: Config, *, iters: int, workers: int = 0, backend: str = "process",
                  seed: int = 0, forward_calls: int = 200) -> dict[str, Any]:
     """Seconds per MAP-Elites iteration, robot-steps/s, and the NEAT forward pass alone.
@@ -240,15 +251,11 @@ def bench_evolve(cfg: Config, *, iters: int, workers: int = 0, backend: str = "p
     rate = statistics.median(rates)
     cores = os.cpu_count() or 1
 
-    def budget(c: Config) -> float:
-        return c.map_elites.iterations * c.neat.population * c.map_elites.episodes_per_eval \
-            * c.steps_per_episode
-
     from ucmesl_cli.config import load_config
 
     projections = {}
     for name in ("quick", "lab", "paper"):
-        steps = budget(load_config(name))
+        steps = evolution_budget(load_config(name))
         projections[name] = {
             "robot_steps": steps,
             "hours_here": steps / rate / 3600,
