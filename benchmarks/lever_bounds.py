@@ -65,7 +65,11 @@ def _skip(name: str) -> Callable[[], None]:
         swap(slam.PoseGraphSlam, "_optimise", lambda self, *a, **k: None)
     elif name == "all":
         restores = [_skip(lever) for lever in LEVERS]
-        return lambda: [r() for r in reversed(restores)] and None
+
+        def restore_all() -> None:
+            for restore_one in reversed(restores):
+                restore_one()
+        return restore_all
     else:
         raise ValueError(f"unknown lever {name!r}; choose from {', '.join(LEVERS)}")
 

@@ -207,14 +207,14 @@ class BatchPhysics:
                 set_position, set_angle = _chipmunk.cpBodySetPosition, _chipmunk.cpBodySetAngle
                 set_velocity, set_omega = (_chipmunk.cpBodySetVelocity,
                                            _chipmunk.cpBodySetAngularVelocity)
-                for k, (x, y, a, vx, vy, w) in zip(moved.tolist(), state[moved].tolist(),
-                                                   strict=True):
+                new = state[moved]
+                for k, (x, y, a, vx, vy, w) in zip(moved.tolist(), new.tolist(), strict=True):
                     body = c_dyn[k]
                     set_position(body, (x, y))
                     set_angle(body, a)
                     set_velocity(body, (vx, vy))
                     set_omega(body, w)
-                self._dyn_state[moved] = state[moved]
+                self._dyn_state[moved] = new
         drive = _drive_kernel(self._pose[:, 2], run, np.ascontiguousarray(v, dtype=np.float64),
                               np.ascontiguousarray(omega, dtype=np.float64), float(dt))
         # Chipmunk's functions are called directly: they are what pymunk's ``Body.velocity``,
