@@ -68,3 +68,15 @@ def test_bench_forward_table_and_bad_options(capsys):
     assert "64 rows, one thread" in out and "max |action - reference|: 0.0e+00" in out
     assert main(["bench", "forward", "--calls", "0"]) == 1
     assert "--calls" in capsys.readouterr().err
+
+
+def test_bench_forward_more_threads_than_the_pool_is_a_one_line_error(capsys):
+    import numba
+
+    most = int(numba.config.NUMBA_NUM_THREADS)
+    before = numba.get_num_threads()
+    assert main(["bench", "forward", "--calls", "3", "--threads", str(most + 1)]) == 1
+    err = capsys.readouterr().err
+    assert f"--threads must be between 1 and {most}" in err
+    assert "Traceback" not in err and len(err.strip().splitlines()) == 1
+    assert numba.get_num_threads() == before

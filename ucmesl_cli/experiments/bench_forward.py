@@ -30,6 +30,7 @@ import numpy as np
 
 from ucmesl_cli._jit import njit
 from ucmesl_cli._version import __version__
+from ucmesl_cli.errors import UcmeslError
 from ucmesl_cli.experiments.bench import median_seconds
 from ucmesl_cli.skills.genome import ACT_ELU, ACT_IDENTITY, ACT_TANH, Genome
 from ucmesl_cli.skills.network import NetworkBatch, forward_reference
@@ -138,6 +139,10 @@ def bench_forward(*, calls: int = 200, rows: int = 1024, threads: int | None = N
 
     before = numba.get_num_threads()
     if threads:
+        most = int(numba.config.NUMBA_NUM_THREADS)
+        if not 1 <= threads <= most:
+            raise UcmeslError(f"--threads must be between 1 and {most} (numba's thread pool), "
+                              f"got {threads}")
         numba.set_num_threads(threads)
     try:
         return _bench_forward(calls=calls, rows=rows, seed=seed)
